@@ -1,0 +1,161 @@
+//! Collision models: `CollisionV1`.
+//!
+//! The runtime does the broad phase (cell list over particles sorted by
+//! cell) and hands the model the **pair list** of one batch in one call. It
+//! also owns the per-contact history (e.g. the tangential spring of a
+//! Cundall–Strack model): a model declares how many `f64` it keeps per
+//! contact, the runtime keys them by the pair of particle ids, carries them
+//! across steps and checkpoints them. The model returns one force (and the
+//! torques) per pair; the runtime sums them into the particles in a fixed
+//! order, so results do not depend on the number of threads.
+
+use abi_stable::{
+    sabi_trait,
+    std_types::{RResult, RSlice, RSliceMut, RString},
+    StableAbi,
+};
+
+use crate::export::{check_len, guard};
+use crate::types::{PluginError, TimeLimitV1, Vec3Mut, Vec3Ref};
+
+/// Inputs of one batched collision call.
+#[repr(C)]
+#[derive(StableAbi, Debug, Clone, Copy)]
+pub struct CollisionInputV1<'a> {
+    /// Index of the first particle of each pair into the particle arrays.
+    pub pair_i: RSlice<'a, u32>,
+    /// Index of the second particle of each pair.
+    pub pair_j: RSlice<'a, u32>,
+    /// Separation x_j − x_i per pair (minimum periodic image).
+    pub separation: Vec3Ref<'a>,
+    /// Particle velocities (all particles).
+    pub velocity: Vec3Ref<'a>,
+    /// Particle angular velocities (all particles).
+    pub angular_velocity: Vec3Ref<'a>,
+    /// Particle diameters (all particles).
+    pub diameter: RSlice<'a, f64>,
+    /// Particle masses (all particles).
+    pub mass: RSlice<'a, f64>,
+    /// The particle step size.
+    pub dt: f64,
+}
+
+/// Outputs of one batched collision call, one entry per pair.
+#[repr(C)]
+#[derive(StableAbi, Debug)]
+pub struct CollisionOutputV1<'a> {
+    /// Contact force on particle i from j (j receives the opposite).
+    pub force: Vec3Mut<'a>,
+    /// Torque on particle i.
+    pub torque_i: Vec3Mut<'a>,
+    /// Torque on particle j.
+    pub torque_j: Vec3Mut<'a>,
+    /// Contact history, `history_len` values per pair, in and out (zero for
+    /// a new contact).
+    pub history: RSliceMut<'a, f64>,
+}
+
+/// What the collision model's time-step limit may depend on.
+#[repr(C)]
+#[derive(StableAbi, Debug, Clone, Copy)]
+pub struct CollisionScalesV1 {
+    /// Smallest particle diameter.
+    pub min_diameter: f64,
+    /// Smallest particle mass.
+    pub min_mass: f64,
+    /// Largest particle velocity fluctuation (about the mean).
+    pub max_fluctuation: f64,
+    /// The fluid step size.
+    pub fluid_dt: f64,
+}
+
+/// The ABI-stable collision-model trait object, version 1.
+#[sabi_trait]
+pub trait CollisionV1: Send + Sync {
+    /// Number of history values kept per contact.
+    fn history_len(&self) -> RResult<usize, PluginError>;
+
+    /// The model's stable particle step.
+    fn time_step_limit(&self, scales: CollisionScalesV1) -> RResult<TimeLimitV1, PluginError>;
+
+    /// Forces and torques for a batch of pairs.
+    fn compute(&self, input: CollisionInputV1<'_>, output: CollisionOutputV1<'_>) -> RResult<(), PluginError>;
+
+    /// The model's configuration with every default filled in, as TOML.
+    #[sabi(last_prefix_field)]
+    fn config(&self) -> RResult<RString, PluginError>;
+}
+
+/// An owned collision model behind the interface.
+pub type CollisionV1Box = CollisionV1_TO<'static, abi_stable::std_types::RBox<()>>;
+
+/// Implement this in a plugin to provide a collision model; export it with
+/// [`Registration::collision`](crate::Registration::collision).
+pub trait CollisionModel: Sized + Send + Sync + 'static {
+    /// The name case files select it by.
+    const NAME: &'static str;
+    /// The model's own version.
+    const VERSION: &'static str;
+    /// One line: the model and its reference.
+    const DESCRIPTION: &'static str;
+    /// Build the model from its setup.
+    fn new(setup: &crate::Setup<'_>) -> Result<Self, PluginError>;
+    /// The configuration with defaults filled in, as TOML text.
+    fn config(&self) -> String;
+    /// See [`CollisionV1::history_len`].
+    fn history_len(&self) -> usize;
+    /// See [`CollisionV1::time_step_limit`]: (Δt, name).
+    fn time_step_limit(&self, scales: &CollisionScalesV1) -> (f64, String);
+    /// See [`CollisionV1::compute`] (lengths are checked before).
+    fn compute(&self, input: &CollisionInputV1<'_>, output: &mut CollisionOutputV1<'_>) -> Result<(), PluginError>;
+}
+
+/// Wraps a [`CollisionModel`] as a [`CollisionV1`], catching panics.
+pub struct CollisionAdapter<M> {
+    pub(crate) model: M,
+    pub(crate) who: String,
+}
+
+impl<M: CollisionModel> CollisionV1 for CollisionAdapter<M> {
+    fn history_len(&self) -> RResult<usize, PluginError> {
+        guard(&self.who, || Ok(self.model.history_len()))
+    }
+
+    fn time_step_limit(&self, scales: CollisionScalesV1) -> RResult<TimeLimitV1, PluginError> {
+        guard(&self.who, || {
+            let (dt, name) = self.model.time_step_limit(&scales);
+            Ok(TimeLimitV1 { dt, name: name.into() })
+        })
+    }
+
+    fn compute(&self, input: CollisionInputV1<'_>, mut output: CollisionOutputV1<'_>) -> RResult<(), PluginError> {
+        guard(&self.who, || {
+            let n = input.pair_i.len();
+            check_len("pair_j", Some(input.pair_j.len()), n)?;
+            check_len("separation", input.separation.len(), n)?;
+            check_len("force", output.force.len(), n)?;
+            check_len("torque_i", output.torque_i.len(), n)?;
+            check_len("torque_j", output.torque_j.len(), n)?;
+            check_len("history", Some(output.history.len()), n * self.model.history_len())?;
+            let np = input.diameter.len();
+            check_len("mass", Some(input.mass.len()), np)?;
+            check_len("velocity", input.velocity.len(), np)?;
+            check_len("angular_velocity", input.angular_velocity.len(), np)?;
+            if let Some(bad) = input
+                .pair_i
+                .iter()
+                .chain(input.pair_j.iter())
+                .find(|&&p| p as usize >= np)
+            {
+                return Err(PluginError::new(format!(
+                    "pair index {bad} out of range for {np} particles"
+                )));
+            }
+            self.model.compute(&input, &mut output)
+        })
+    }
+
+    fn config(&self) -> RResult<RString, PluginError> {
+        guard(&self.who, || Ok(RString::from(self.model.config())))
+    }
+}

@@ -1,0 +1,312 @@
+//! The plugin side of the boundary: panic guards, strict configuration
+//! parsing, model registrations and the [`export_plugin!`](crate::export_plugin)
+//! macro that builds the root module.
+
+use std::any::Any;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+use abi_stable::{
+    sabi_trait::TD_Opaque,
+    std_types::{RResult, RStr, RString, RVec},
+};
+
+use crate::collision::{CollisionAdapter, CollisionModel, CollisionV1Box, CollisionV1_TO};
+use crate::drag::{DragAdapter, DragModel, DragV1Box, DragV1_TO};
+use crate::filter::{FilterAdapter, FilterModel, FilterV1Box, FilterV1_TO};
+use crate::fluid::{FluidAdapter, FluidModel, FluidV1Box, FluidV1_TO};
+use crate::statistics::{StatisticsAdapter, StatisticsModel, StatisticsV1Box, StatisticsV1_TO};
+use crate::types::{ModelInfo, ModelKind, ModelSetupV1, PluginError};
+use crate::{PluginMod, PluginModRef, INTERFACE_VERSION};
+
+/// What a model's constructor receives (an alias of [`ModelSetupV1`]).
+pub type Setup<'a> = ModelSetupV1<'a>;
+
+/// Text of a panic payload.
+fn panic_text(payload: &(dyn Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "(non-string panic payload)".to_string()
+    }
+}
+
+/// Run `f`, turning a panic into a [`PluginError`] that names `who`, and
+/// prefixing `who` to ordinary errors. Every exported function goes
+/// through this: a panic must never cross `extern "C"`.
+pub fn guard<T>(who: &str, f: impl FnOnce() -> Result<T, PluginError>) -> RResult<T, PluginError> {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(Ok(v)) => RResult::ROk(v),
+        Ok(Err(e)) => RResult::RErr(e),
+        Err(payload) => RResult::RErr(PluginError::new(format!(
+            "{who} panicked: {}",
+            panic_text(payload.as_ref())
+        ))),
+    }
+}
+
+/// Error unless `got == Some(want)`.
+pub(crate) fn check_len(what: &str, got: Option<usize>, want: usize) -> Result<(), PluginError> {
+    match got {
+        Some(n) if n == want => Ok(()),
+        Some(n) => Err(PluginError::new(format!(
+            "array `{what}` has {n} entries, expected {want}"
+        ))),
+        None => Err(PluginError::new(format!(
+            "the components of `{what}` have different lengths"
+        ))),
+    }
+}
+
+/// Parse a model's configuration text strictly. On error, find the key the
+/// error points at (the text the runtime sends has one `key = value` per
+/// line) so that the runtime can report the case file's line.
+pub fn parse_config<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, PluginError> {
+    toml::from_str(text).map_err(|e| {
+        let key = e.span().and_then(|span| {
+            let line_start = text[..span.start.min(text.len())].rfind('\n').map_or(0, |p| p + 1);
+            let line = text[line_start..].lines().next().unwrap_or("");
+            line.split_once('=')
+                .map(|(k, _)| k.trim().trim_matches('"').to_string())
+                .filter(|k| !k.is_empty())
+        });
+        PluginError {
+            message: RString::from(e.message().trim().to_string()),
+            key: key.map(RString::from).into(),
+        }
+    })
+}
+
+type Maker<T> = fn(&ModelSetupV1<'_>, String) -> Result<T, PluginError>;
+
+enum Make {
+    Fluid(Maker<FluidV1Box>),
+    Drag(Maker<DragV1Box>),
+    Collision(Maker<CollisionV1Box>),
+    Filter(Maker<FilterV1Box>),
+    Statistics(Maker<StatisticsV1Box>),
+}
+
+/// One model a plugin exports: its metadata and its constructor.
+pub struct Registration {
+    name: &'static str,
+    version: &'static str,
+    description: &'static str,
+    make: Make,
+}
+
+impl Registration {
+    /// Register a [`FluidModel`].
+    pub fn fluid<M: FluidModel>() -> Self {
+        Registration {
+            name: M::NAME,
+            version: M::VERSION,
+            description: M::DESCRIPTION,
+            make: Make::Fluid(|setup, who| {
+                let model = M::new(setup)?;
+                Ok(FluidV1_TO::from_value(FluidAdapter { model, who }, TD_Opaque))
+            }),
+        }
+    }
+
+    /// Register a [`DragModel`].
+    pub fn drag<M: DragModel>() -> Self {
+        Registration {
+            name: M::NAME,
+            version: M::VERSION,
+            description: M::DESCRIPTION,
+            make: Make::Drag(|setup, who| {
+                let model = M::new(setup)?;
+                Ok(DragV1_TO::from_value(DragAdapter { model, who }, TD_Opaque))
+            }),
+        }
+    }
+
+    /// Register a [`CollisionModel`].
+    pub fn collision<M: CollisionModel>() -> Self {
+        Registration {
+            name: M::NAME,
+            version: M::VERSION,
+            description: M::DESCRIPTION,
+            make: Make::Collision(|setup, who| {
+                let model = M::new(setup)?;
+                Ok(CollisionV1_TO::from_value(CollisionAdapter { model, who }, TD_Opaque))
+            }),
+        }
+    }
+
+    /// Register a [`FilterModel`].
+    pub fn filter<M: FilterModel>() -> Self {
+        Registration {
+            name: M::NAME,
+            version: M::VERSION,
+            description: M::DESCRIPTION,
+            make: Make::Filter(|setup, who| {
+                let model = M::new(setup)?;
+                let n_cells = setup.scene.mesh.n_cells();
+                Ok(FilterV1_TO::from_value(
+                    FilterAdapter { model, who, n_cells },
+                    TD_Opaque,
+                ))
+            }),
+        }
+    }
+
+    /// Register a [`StatisticsModel`].
+    pub fn statistics<M: StatisticsModel>() -> Self {
+        Registration {
+            name: M::NAME,
+            version: M::VERSION,
+            description: M::DESCRIPTION,
+            make: Make::Statistics(|setup, who| {
+                let model = M::new(setup)?;
+                Ok(StatisticsV1_TO::from_value(StatisticsAdapter { model, who }, TD_Opaque))
+            }),
+        }
+    }
+
+    fn kind(&self) -> ModelKind {
+        match self.make {
+            Make::Fluid(_) => ModelKind::Fluid,
+            Make::Drag(_) => ModelKind::Drag,
+            Make::Collision(_) => ModelKind::Collision,
+            Make::Filter(_) => ModelKind::Filter,
+            Make::Statistics(_) => ModelKind::Statistics,
+        }
+    }
+}
+
+/// Implemented by [`export_plugin!`](crate::export_plugin) for the plugin.
+pub trait PluginDef {
+    /// The plugin's name.
+    const NAME: &'static str;
+    /// Its models.
+    fn models() -> Vec<Registration>;
+}
+
+extern "C" fn manifest<P: PluginDef>() -> RResult<RVec<ModelInfo>, PluginError> {
+    guard(&format!("plugin '{}'", P::NAME), || {
+        Ok(P::models()
+            .iter()
+            .map(|r| ModelInfo {
+                name: r.name.into(),
+                kind: r.kind(),
+                version: r.version.into(),
+                description: r.description.into(),
+            })
+            .collect())
+    })
+}
+
+fn create<P: PluginDef, T>(
+    kind: ModelKind,
+    name: RStr<'_>,
+    setup: &ModelSetupV1<'_>,
+    pick: fn(&Make) -> Option<Maker<T>>,
+) -> RResult<T, PluginError> {
+    let who = format!("plugin '{}', {} model '{}'", P::NAME, kind, name.as_str());
+    guard(&who.clone(), || {
+        let models = P::models();
+        let maker = models
+            .iter()
+            .filter(|r| r.name == name.as_str())
+            .find_map(|r| pick(&r.make))
+            .ok_or_else(|| PluginError::new(format!("{who}: no such model in this plugin")))?;
+        maker(setup, who.clone())
+    })
+}
+
+extern "C" fn new_fluid<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV1<'_>) -> RResult<FluidV1Box, PluginError> {
+    create::<P, _>(ModelKind::Fluid, name, setup, |m| match m {
+        Make::Fluid(f) => Some(*f),
+        _ => None,
+    })
+}
+
+extern "C" fn new_drag<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV1<'_>) -> RResult<DragV1Box, PluginError> {
+    create::<P, _>(ModelKind::Drag, name, setup, |m| match m {
+        Make::Drag(f) => Some(*f),
+        _ => None,
+    })
+}
+
+extern "C" fn new_collision<P: PluginDef>(
+    name: RStr<'_>,
+    setup: &ModelSetupV1<'_>,
+) -> RResult<CollisionV1Box, PluginError> {
+    create::<P, _>(ModelKind::Collision, name, setup, |m| match m {
+        Make::Collision(f) => Some(*f),
+        _ => None,
+    })
+}
+
+extern "C" fn new_filter<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV1<'_>) -> RResult<FilterV1Box, PluginError> {
+    create::<P, _>(ModelKind::Filter, name, setup, |m| match m {
+        Make::Filter(f) => Some(*f),
+        _ => None,
+    })
+}
+
+extern "C" fn new_statistics<P: PluginDef>(
+    name: RStr<'_>,
+    setup: &ModelSetupV1<'_>,
+) -> RResult<StatisticsV1Box, PluginError> {
+    create::<P, _>(ModelKind::Statistics, name, setup, |m| match m {
+        Make::Statistics(f) => Some(*f),
+        _ => None,
+    })
+}
+
+/// The root module for plugin `P` (called by the code
+/// [`export_plugin!`](crate::export_plugin) generates).
+pub fn root_module<P: PluginDef>() -> PluginModRef {
+    use abi_stable::prefix_type::PrefixTypeTrait;
+    PluginMod {
+        interface_version: INTERFACE_VERSION,
+        plugin_name: RStr::from_str(P::NAME),
+        manifest: manifest::<P>,
+        new_fluid_v1: new_fluid::<P>,
+        new_drag_v1: new_drag::<P>,
+        new_collision_v1: new_collision::<P>,
+        new_filter_v1: new_filter::<P>,
+        new_statistics_v1: new_statistics::<P>,
+    }
+    .leak_into_prefix()
+}
+
+/// Export a plugin: its name and the models it provides. Generates the
+/// C-ABI [`Declaration`](crate::Declaration) and the `abi_stable` root
+/// module. The plugin crate must be a `cdylib` and depend on `abi_stable`
+/// (the root-module attribute refers to it by name).
+///
+/// ```ignore
+/// mesoflow_abi::export_plugin! {
+///     name = "stokes-drag",
+///     models = [mesoflow_abi::Registration::drag::<Stokes>()],
+/// }
+/// ```
+#[macro_export]
+macro_rules! export_plugin {
+    (name = $name:literal, models = [$($reg:expr),* $(,)?] $(,)?) => {
+        /// The plugin's C-ABI declaration, read by the loader first.
+        #[no_mangle]
+        pub static MESOFLOW_PLUGIN_DECLARATION: $crate::Declaration = $crate::Declaration::new($name);
+
+        #[doc(hidden)]
+        pub struct __MesoflowPlugin;
+
+        impl $crate::export::PluginDef for __MesoflowPlugin {
+            const NAME: &'static str = $name;
+            fn models() -> ::std::vec::Vec<$crate::Registration> {
+                ::std::vec![$($reg),*]
+            }
+        }
+
+        /// The plugin's root module.
+        #[::abi_stable::export_root_module]
+        pub fn __mesoflow_root_module() -> $crate::PluginModRef {
+            $crate::export::root_module::<__MesoflowPlugin>()
+        }
+    };
+}

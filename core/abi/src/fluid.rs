@@ -1,0 +1,156 @@
+//! Fluid solvers: `FluidV1`.
+//!
+//! A fluid solver owns the Eulerian state on the mesh of the scene
+//! ([`MeshV1`](crate::MeshV1)). The runtime calls [`FluidV1::advance`] once
+//! per fluid step with the exchange source, and reads the fields it
+//! interpolates to the particles through [`FluidV1::fields`]. Velocities
+//! are staggered (MAC): `u` on x-faces, `v` on y-faces, `w` on z-faces; an
+//! empty view means "identically zero", so a gas at rest costs no memory.
+
+use abi_stable::{
+    sabi_trait,
+    std_types::{RResult, RSlice, RString, RVec},
+    StableAbi,
+};
+
+use crate::export::guard;
+use crate::types::{PluginError, TimeLimitV1, Vec3Ref};
+
+/// What the runtime hands the fluid solver for one step.
+#[repr(C)]
+#[derive(StableAbi, Debug, Clone, Copy)]
+pub struct FluidStepV1<'a> {
+    /// Time at the start of the step.
+    pub time: f64,
+    /// Step size.
+    pub dt: f64,
+    /// Fluid volume fraction at cell centres, start of the step (empty in
+    /// one-way coupling).
+    pub alpha_f_old: RSlice<'a, f64>,
+    /// Fluid volume fraction at cell centres, end of the step (empty in
+    /// one-way coupling).
+    pub alpha_f_new: RSlice<'a, f64>,
+    /// Momentum exchange source −(ρp/ρf) αp Ã at cell centres, per unit
+    /// fluid mass and volume (empty in one-way coupling).
+    pub exchange: Vec3Ref<'a>,
+    /// Mean pressure gradient as a body acceleration on the fluid.
+    pub body_force: [f64; 3],
+}
+
+/// The fields the runtime reads from the fluid solver (all staggered,
+/// component `c` on the faces normal to direction `c`).
+#[repr(C)]
+#[derive(StableAbi, Debug, Clone, Copy)]
+pub struct FluidFieldsV1<'a> {
+    /// Fluid velocity u_f (empty: zero).
+    pub velocity: Vec3Ref<'a>,
+    /// Modified pressure gradient ∇p* (force per volume; empty: zero).
+    pub grad_p: Vec3Ref<'a>,
+    /// Divergence of the viscous stress ∇·σ (force per volume; empty: zero).
+    pub div_sigma: Vec3Ref<'a>,
+}
+
+/// What a fluid step reports back.
+#[repr(C)]
+#[derive(StableAbi, Debug, Clone)]
+pub struct FluidReportV1 {
+    /// Values of the solver's own monitors, in the order of
+    /// [`FluidV1::monitor_names`].
+    pub monitors: RVec<f64>,
+}
+
+/// The ABI-stable fluid-solver trait object, version 1.
+#[sabi_trait]
+pub trait FluidV1: Send + Sync {
+    /// Whether the solver takes the exchange source (two-way coupling).
+    fn accepts_exchange(&self) -> RResult<bool, PluginError>;
+
+    /// Names of the solver's own monitor columns.
+    fn monitor_names(&self) -> RResult<RVec<RString>, PluginError>;
+
+    /// Advance the fluid by one step.
+    fn advance(&mut self, step: FluidStepV1<'_>) -> RResult<FluidReportV1, PluginError>;
+
+    /// The current fields.
+    fn fields(&self) -> RResult<FluidFieldsV1<'_>, PluginError>;
+
+    /// The solver's stable step (CFL and viscous limits) for the given CFL
+    /// number.
+    fn time_step_limit(&self, cfl: f64) -> RResult<TimeLimitV1, PluginError>;
+
+    /// The model's configuration with every default filled in, as TOML.
+    #[sabi(last_prefix_field)]
+    fn config(&self) -> RResult<RString, PluginError>;
+}
+
+/// An owned fluid solver behind the interface.
+pub type FluidV1Box = FluidV1_TO<'static, abi_stable::std_types::RBox<()>>;
+
+/// Implement this in a plugin to provide a fluid solver; export it with
+/// [`Registration::fluid`](crate::Registration::fluid).
+pub trait FluidModel: Sized + Send + Sync + 'static {
+    /// The name case files select it by.
+    const NAME: &'static str;
+    /// The model's own version.
+    const VERSION: &'static str;
+    /// One line: the method and its reference.
+    const DESCRIPTION: &'static str;
+    /// Build the solver from its setup.
+    fn new(setup: &crate::Setup<'_>) -> Result<Self, PluginError>;
+    /// The configuration with defaults filled in, as TOML text.
+    fn config(&self) -> String;
+    /// See [`FluidV1::accepts_exchange`].
+    fn accepts_exchange(&self) -> bool;
+    /// See [`FluidV1::monitor_names`].
+    fn monitor_names(&self) -> Vec<String> {
+        Vec::new()
+    }
+    /// See [`FluidV1::advance`].
+    fn advance(&mut self, step: &FluidStepV1<'_>) -> Result<Vec<f64>, PluginError>;
+    /// See [`FluidV1::fields`].
+    fn fields(&self) -> FluidFieldsV1<'_>;
+    /// See [`FluidV1::time_step_limit`]: (Δt, name).
+    fn time_step_limit(&self, cfl: f64) -> (f64, String);
+}
+
+/// Wraps a [`FluidModel`] as a [`FluidV1`], catching panics.
+pub struct FluidAdapter<M> {
+    pub(crate) model: M,
+    pub(crate) who: String,
+}
+
+impl<M: FluidModel> FluidV1 for FluidAdapter<M> {
+    fn accepts_exchange(&self) -> RResult<bool, PluginError> {
+        guard(&self.who, || Ok(self.model.accepts_exchange()))
+    }
+
+    fn monitor_names(&self) -> RResult<RVec<RString>, PluginError> {
+        guard(&self.who, || {
+            Ok(self.model.monitor_names().into_iter().map(RString::from).collect())
+        })
+    }
+
+    fn advance(&mut self, step: FluidStepV1<'_>) -> RResult<FluidReportV1, PluginError> {
+        let model = &mut self.model;
+        guard(&self.who, || {
+            Ok(FluidReportV1 {
+                monitors: model.advance(&step)?.into(),
+            })
+        })
+    }
+
+    fn fields(&self) -> RResult<FluidFieldsV1<'_>, PluginError> {
+        guard(&self.who, || Ok(self.model.fields()))
+    }
+
+    fn time_step_limit(&self, cfl: f64) -> RResult<TimeLimitV1, PluginError> {
+        guard(&self.who, || {
+            let (dt, name) = self.model.time_step_limit(cfl);
+            Ok(TimeLimitV1 { dt, name: name.into() })
+        })
+    }
+
+    fn config(&self) -> RResult<RString, PluginError> {
+        guard(&self.who, || Ok(RString::from(self.model.config())))
+    }
+}

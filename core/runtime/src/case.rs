@@ -1,0 +1,836 @@
+//! Case files: strict TOML, resolved to physical quantities.
+//!
+//! Every key is documented in `cases/README.md`. Unknown keys, wrong
+//! types, missing keys and out-of-range values are errors of the form
+//! `cases/x.toml:12:3: scene.reynolds: must be > 0 (got -1)`.
+//!
+//! A scene is given either **dimensionless** — ρp/ρf, Re = τp g dp/ν,
+//! ⟨αp⟩ and the domain in units of L = τp² g, with τp = g = ρf = 1 — or in
+//! **SI** units. Either way the resolved values are recorded in the run
+//! directory's `case.toml` under `[derived]`.
+//!
+//! From τp = ρp dp²/(18 ρf ν) and Re = τp g dp/ν follows
+//! L/dp = τp² g/dp = (ρp/ρf) Re/18 (55.6 for the paper's ρp/ρf = 1000,
+//! Re = 1).
+
+use std::f64::consts::PI;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use mesoflow_abi::{MeshV1, SceneV1};
+use serde::{Deserialize, Serialize};
+
+use crate::spans::{line_col, locate, Part};
+
+/// An error about a case file, already located (`file:line:col: …`).
+#[derive(Debug, Clone)]
+pub struct CaseError(pub String);
+
+impl fmt::Display for CaseError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for CaseError {}
+
+/// How the scene's numbers are given.
+#[derive(Deserialize, Serialize, Debug, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Units {
+    /// τp = g = ρf = 1; lengths in L = τp² g.
+    Dimensionless,
+    /// SI units.
+    Si,
+}
+
+/// `[scene]` as written.
+#[derive(Deserialize, Serialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct SceneSpec {
+    /// `"dimensionless"` or `"si"`.
+    pub units: Units,
+    /// ρp/ρf (dimensionless).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub density_ratio: Option<f64>,
+    /// Re = τp g dp/ν (dimensionless).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reynolds: Option<f64>,
+    /// ρp in kg/m³ (SI).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rho_p: Option<f64>,
+    /// ρf in kg/m³ (SI).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rho_f: Option<f64>,
+    /// dp in m (SI).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub d_p: Option<f64>,
+    /// ν in m²/s (SI).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub nu: Option<f64>,
+    /// |g| in m/s² (SI).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub g: Option<f64>,
+    /// ⟨αp⟩ (give this or `n_particles`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub volume_fraction: Option<f64>,
+    /// Number of particles (give this or `volume_fraction`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub n_particles: Option<u64>,
+    /// Box size: in L (dimensionless) or m (SI).
+    pub domain: [f64; 3],
+    /// Direction of gravity (normalised; `[0, 0, 0]` switches it off).
+    #[serde(default = "default_gravity_direction")]
+    pub gravity_direction: [f64; 3],
+}
+
+fn default_gravity_direction() -> [f64; 3] {
+    [-1.0, 0.0, 0.0]
+}
+
+/// `[mesh]` as written.
+#[derive(Deserialize, Serialize, Debug, Clone, Default)]
+#[serde(deny_unknown_fields)]
+pub struct MeshSpec {
+    /// Cells per direction.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cells: Option<[u64; 3]>,
+    /// Target Δx/dp; cells = round(length/(Δx/dp · dp)).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dx_over_dp: Option<f64>,
+}
+
+/// `[time]` as written.
+#[derive(Deserialize, Serialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct TimeSpec {
+    /// Fixed step size (case time units). Without it, Δt = cfl · (the
+    /// tightest stability limit).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dt: Option<f64>,
+    /// Safety factor on the stability limits when `dt` is not given.
+    #[serde(default = "default_cfl")]
+    pub cfl: f64,
+    /// End time (give this or `steps`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub end: Option<f64>,
+    /// Number of steps (give this or `end`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub steps: Option<u64>,
+}
+
+fn default_cfl() -> f64 {
+    0.5
+}
+
+/// Initial particle arrangement.
+#[derive(Deserialize, Serialize, Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Arrangement {
+    /// Uniformly random positions (seeded).
+    #[default]
+    Random,
+    /// A lattice as close to cubic as the particle count allows.
+    Lattice,
+}
+
+/// The particle time integrator.
+#[derive(Deserialize, Serialize, Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Integrator {
+    /// Exact for linear drag over a step at any Δt/τp (uses β).
+    #[default]
+    Exponential,
+    /// Explicit midpoint (second order), forces recomputed at the midpoint.
+    Rk2,
+}
+
+impl Integrator {
+    /// Number of force evaluations per step.
+    pub fn stages(self) -> usize {
+        match self {
+            Integrator::Exponential => 1,
+            Integrator::Rk2 => 2,
+        }
+    }
+}
+
+/// `[particles]` as written, defaults filled.
+#[derive(Deserialize, Serialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct ParticlesSpec {
+    /// `"random"` or `"lattice"`.
+    #[serde(default)]
+    pub arrangement: Arrangement,
+    /// Seed of the random generator.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Initial velocity of every particle (case units).
+    #[serde(default)]
+    pub velocity: [f64; 3],
+    /// Standard deviation of Gaussian velocity fluctuations per component.
+    #[serde(default)]
+    pub fluctuation: f64,
+    /// `"exponential"` or `"rk2"`.
+    #[serde(default)]
+    pub integrator: Integrator,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+impl Default for ParticlesSpec {
+    fn default() -> Self {
+        ParticlesSpec {
+            arrangement: Arrangement::default(),
+            seed: default_seed(),
+            velocity: [0.0; 3],
+            fluctuation: 0.0,
+            integrator: Integrator::default(),
+        }
+    }
+}
+
+/// Coupling between the phases.
+#[derive(Deserialize, Serialize, Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum CouplingMode {
+    /// Particles feel the fluid; the fluid does not feel them.
+    #[default]
+    OneWay,
+    /// Momentum exchanged both ways (needs a fluid solver that takes it).
+    TwoWay,
+}
+
+/// `[coupling]` as written.
+#[derive(Deserialize, Serialize, Debug, Clone, Default)]
+#[serde(deny_unknown_fields)]
+pub struct CouplingSpec {
+    /// `"one-way"` or `"two-way"`.
+    #[serde(default)]
+    pub mode: CouplingMode,
+}
+
+/// `[output]` as written, defaults filled.
+#[derive(Deserialize, Serialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct OutputSpec {
+    /// Run directory (default `runs/<name>`; `--out` overrides).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dir: Option<String>,
+    /// Write a monitor row every this many steps.
+    #[serde(default = "one")]
+    pub monitor_every: u64,
+    /// Write mesh fields every this many steps (0: first and last only).
+    #[serde(default)]
+    pub fields_every: u64,
+    /// Write particle snapshots every this many steps (0: first and last only).
+    #[serde(default)]
+    pub particles_every: u64,
+    /// Seconds between plain progress lines when not on a terminal.
+    #[serde(default = "ten")]
+    pub progress_seconds: f64,
+}
+
+fn one() -> u64 {
+    1
+}
+
+fn ten() -> f64 {
+    10.0
+}
+
+impl Default for OutputSpec {
+    fn default() -> Self {
+        OutputSpec {
+            dir: None,
+            monitor_every: 1,
+            fields_every: 0,
+            particles_every: 0,
+            progress_seconds: 10.0,
+        }
+    }
+}
+
+/// The whole case file as written.
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct CaseSpec {
+    /// Case name (default: the file stem).
+    pub name: Option<String>,
+    /// Extra plugin libraries, relative to the case file.
+    #[serde(default)]
+    pub plugins: Vec<String>,
+    /// The physical scene.
+    pub scene: SceneSpec,
+    /// The mesh.
+    pub mesh: MeshSpec,
+    /// Time stepping.
+    pub time: TimeSpec,
+    /// Particles.
+    #[serde(default)]
+    pub particles: ParticlesSpec,
+    /// Coupling.
+    #[serde(default)]
+    pub coupling: CouplingSpec,
+    /// The fluid solver's table (`model = "…"` and its parameters).
+    pub fluid: toml::Table,
+    /// The drag law's table (absent: no drag).
+    pub drag: Option<toml::Table>,
+    /// Outputs.
+    #[serde(default)]
+    pub output: OutputSpec,
+    /// Written by mesoflow into a run directory's `case.toml`; recomputed,
+    /// never read.
+    #[serde(default, rename = "derived")]
+    pub _derived: Option<toml::Table>,
+}
+
+/// A model selection: `[section] model = "name"` plus its own keys.
+#[derive(Debug, Clone)]
+pub struct ModelTable {
+    /// The case-file section (`"drag"`).
+    pub section: String,
+    /// The selected model name.
+    pub model: String,
+    /// The remaining keys as TOML text, one per line (what the plugin parses).
+    pub config_text: String,
+}
+
+/// How long to run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum End {
+    /// Until this time.
+    Time(f64),
+    /// This many steps.
+    Steps(u64),
+}
+
+/// A resolved case.
+#[derive(Debug, Clone)]
+pub struct Case {
+    /// The case file as named by the user.
+    pub file: String,
+    /// Its directory (plugin paths are relative to it).
+    pub dir: PathBuf,
+    /// Its source text.
+    pub src: String,
+    /// The case as written, with defaults filled in.
+    pub spec: CaseSpec,
+    /// Case name.
+    pub name: String,
+    /// The resolved physical scene (case units).
+    pub scene: SceneV1,
+    /// |g|.
+    pub g: f64,
+    /// Normalised gravity direction (zero if gravity is off).
+    pub gravity_direction: [f64; 3],
+    /// L = τp² g.
+    pub length_scale: f64,
+    /// Fixed Δt, if given.
+    pub dt: Option<f64>,
+    /// When to stop.
+    pub end: End,
+    /// The fluid model.
+    pub fluid: ModelTable,
+    /// The drag model, if any.
+    pub drag: Option<ModelTable>,
+}
+
+impl Case {
+    /// Read and resolve a case file.
+    pub fn from_file(path: &Path) -> Result<Case, CaseError> {
+        let file = path.display().to_string();
+        let src =
+            std::fs::read_to_string(path).map_err(|e| CaseError(format!("{file}: cannot read case file: {e}")))?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let stem = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "case".into());
+        Case::from_source(&file, &dir, &stem, &src)
+    }
+
+    /// Resolve a case from its source text; `file` labels errors.
+    pub fn from_source(file: &str, dir: &Path, stem: &str, src: &str) -> Result<Case, CaseError> {
+        let spec: CaseSpec = toml::from_str(src).map_err(|e| {
+            let (l, c) = e.span().map_or((1, 1), |s| line_col(src, s.start));
+            CaseError(format!("{file}:{l}:{c}: {}", e.message().trim()))
+        })?;
+        Resolver { file, src }.resolve(spec, dir, stem)
+    }
+
+    /// `file:line:col` of the value (or key) at `path`.
+    pub fn locate(&self, path: &[&str], part: Part) -> String {
+        locate(&self.file, &self.src, path, part)
+    }
+
+    /// Time unit name for outputs.
+    pub fn time_unit(&self) -> &'static str {
+        match self.spec.scene.units {
+            Units::Dimensionless => "tau_p",
+            Units::Si => "s",
+        }
+    }
+
+    /// Length unit name for outputs.
+    pub fn length_unit(&self) -> &'static str {
+        match self.spec.scene.units {
+            Units::Dimensionless => "tau_p^2 g",
+            Units::Si => "m",
+        }
+    }
+
+    /// Mass loading φ = ρp⟨αp⟩/(ρf⟨αf⟩).
+    pub fn mass_loading(&self) -> f64 {
+        let s = &self.scene;
+        s.rho_p * s.volume_fraction / (s.rho_f * (1.0 - s.volume_fraction))
+    }
+
+    /// Particle volume πdp³/6.
+    pub fn particle_volume(&self) -> f64 {
+        PI * self.scene.d_p.powi(3) / 6.0
+    }
+
+    /// The `[derived]` table of the run directory's `case.toml`.
+    pub fn derived(&self) -> toml::Table {
+        let s = &self.scene;
+        let mut t = toml::Table::new();
+        let mut put = |k: &str, v: toml::Value| {
+            t.insert(k.to_string(), v);
+        };
+        put("units", self.time_unit_note().into());
+        put("time_unit", self.time_unit().into());
+        put("length_unit", self.length_unit().into());
+        put("tau_p", s.tau_p.into());
+        put("d_p", s.d_p.into());
+        put("g", self.g.into());
+        put(
+            "gravity_direction",
+            toml::Value::Array(self.gravity_direction.iter().map(|&v| v.into()).collect()),
+        );
+        put("rho_p", s.rho_p.into());
+        put("rho_f", s.rho_f.into());
+        put("nu", s.nu.into());
+        put("L", self.length_scale.into());
+        put("volume_fraction", s.volume_fraction.into());
+        put("n_particles", (s.n_particles as i64).into());
+        put("mass_loading", self.mass_loading().into());
+        put("density_ratio", (s.rho_p / s.rho_f).into());
+        put("reynolds", (s.tau_p * self.g * s.d_p / s.nu).into());
+        put("L_over_d_p", (self.length_scale / s.d_p).into());
+        put(
+            "cells",
+            toml::Value::Array(s.mesh.cells.iter().map(|&c| (c as i64).into()).collect()),
+        );
+        put(
+            "dx",
+            toml::Value::Array(s.mesh.spacing.iter().map(|&v| v.into()).collect()),
+        );
+        put(
+            "dx_over_d_p",
+            toml::Value::Array(s.mesh.spacing.iter().map(|&v| (v / s.d_p).into()).collect()),
+        );
+        put(
+            "domain",
+            toml::Value::Array(s.mesh.lengths().iter().map(|&v| v.into()).collect()),
+        );
+        put("terminal_velocity", (s.tau_p * self.g).into());
+        t
+    }
+
+    fn time_unit_note(&self) -> &'static str {
+        match self.spec.scene.units {
+            Units::Dimensionless => "dimensionless: tau_p = g = rho_f = 1",
+            Units::Si => "SI",
+        }
+    }
+}
+
+struct Resolver<'a> {
+    file: &'a str,
+    src: &'a str,
+}
+
+impl Resolver<'_> {
+    fn err(&self, path: &[&str], part: Part, msg: impl fmt::Display) -> CaseError {
+        CaseError(format!(
+            "{}: {}: {msg}",
+            locate(self.file, self.src, path, part),
+            path.join(".")
+        ))
+    }
+
+    fn positive(&self, path: &[&str], v: f64) -> Result<f64, CaseError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(path, Part::Value, format!("must be a finite number > 0 (got {v})")))
+        }
+    }
+
+    fn require(&self, path: &[&str], v: Option<f64>, why: &str) -> Result<f64, CaseError> {
+        match v {
+            Some(v) => self.positive(path, v),
+            None => Err(self.err(
+                &path[..path.len() - 1],
+                Part::Key,
+                format!("missing key `{}` ({why})", path[path.len() - 1]),
+            )),
+        }
+    }
+
+    fn forbid(&self, path: &[&str], present: bool, why: &str) -> Result<(), CaseError> {
+        if present {
+            Err(self.err(path, Part::Key, why))
+        } else {
+            Ok(())
+        }
+    }
+
+    fn model_table(&self, section: &str, table: &toml::Table) -> Result<ModelTable, CaseError> {
+        let model = match table.get("model") {
+            Some(toml::Value::String(s)) => s.clone(),
+            Some(_) => return Err(self.err(&[section, "model"], Part::Value, "must be a string naming a model")),
+            None => {
+                return Err(self.err(
+                    &[section],
+                    Part::Key,
+                    "missing key `model` (the name of the model to use)",
+                ))
+            }
+        };
+        let mut rest = table.clone();
+        rest.remove("model");
+        let config_text = toml::to_string(&rest).map_err(|e| self.err(&[section], Part::Key, e))?;
+        Ok(ModelTable {
+            section: section.to_string(),
+            model,
+            config_text,
+        })
+    }
+
+    fn resolve(&self, spec: CaseSpec, dir: &Path, stem: &str) -> Result<Case, CaseError> {
+        let sc = &spec.scene;
+        let si_keys = [
+            ("rho_p", sc.rho_p.is_some()),
+            ("rho_f", sc.rho_f.is_some()),
+            ("d_p", sc.d_p.is_some()),
+            ("nu", sc.nu.is_some()),
+            ("g", sc.g.is_some()),
+        ];
+        let (rho_p, rho_f, d_p, nu, g, length_scale) = match sc.units {
+            Units::Dimensionless => {
+                for (k, present) in si_keys {
+                    self.forbid(
+                        &["scene", k],
+                        present,
+                        "is an SI key; with units = \"dimensionless\" give density_ratio and reynolds",
+                    )?;
+                }
+                let ratio = self.require(&["scene", "density_ratio"], sc.density_ratio, "rho_p/rho_f")?;
+                let re = self.require(&["scene", "reynolds"], sc.reynolds, "Re = tau_p g d_p / nu")?;
+                // τp = g = ρf = 1, so L = 1 and L/dp = (ρp/ρf) Re/18.
+                let d_p = 18.0 / (ratio * re);
+                (ratio, 1.0, d_p, d_p / re, 1.0, 1.0)
+            }
+            Units::Si => {
+                self.forbid(
+                    &["scene", "density_ratio"],
+                    sc.density_ratio.is_some(),
+                    "is a dimensionless key; with units = \"si\" give rho_p, rho_f, d_p, nu and g",
+                )?;
+                self.forbid(
+                    &["scene", "reynolds"],
+                    sc.reynolds.is_some(),
+                    "is a dimensionless key; with units = \"si\" give rho_p, rho_f, d_p, nu and g",
+                )?;
+                let rho_p = self.require(&["scene", "rho_p"], sc.rho_p, "particle density, kg/m^3")?;
+                let rho_f = self.require(&["scene", "rho_f"], sc.rho_f, "fluid density, kg/m^3")?;
+                let d_p = self.require(&["scene", "d_p"], sc.d_p, "particle diameter, m")?;
+                let nu = self.require(&["scene", "nu"], sc.nu, "kinematic viscosity, m^2/s")?;
+                let g = match sc.g {
+                    Some(g) if g.is_finite() && g >= 0.0 => g,
+                    Some(g) => {
+                        return Err(self.err(
+                            &["scene", "g"],
+                            Part::Value,
+                            format!("must be finite and >= 0 (got {g})"),
+                        ))
+                    }
+                    None => return Err(self.err(&["scene"], Part::Key, "missing key `g` (gravity magnitude, m/s^2)")),
+                };
+                let tau_p = rho_p * d_p * d_p / (18.0 * rho_f * nu);
+                (rho_p, rho_f, d_p, nu, g, tau_p * tau_p * g)
+            }
+        };
+        let tau_p = rho_p * d_p * d_p / (18.0 * rho_f * nu);
+
+        let mut lengths = [0.0; 3];
+        for c in 0..3 {
+            let v = sc.domain[c];
+            if !(v.is_finite() && v > 0.0) {
+                return Err(self.err(
+                    &["scene", "domain"],
+                    Part::Value,
+                    format!("every length must be > 0 (got {v})"),
+                ));
+            }
+            lengths[c] = v * match sc.units {
+                Units::Dimensionless => length_scale,
+                Units::Si => 1.0,
+            };
+        }
+        let gd = sc.gravity_direction;
+        if gd.iter().any(|v| !v.is_finite()) {
+            return Err(self.err(
+                &["scene", "gravity_direction"],
+                Part::Value,
+                "components must be finite",
+            ));
+        }
+        let norm = (gd[0] * gd[0] + gd[1] * gd[1] + gd[2] * gd[2]).sqrt();
+        let gravity_direction = if norm > 0.0 { gd.map(|v| v / norm) } else { [0.0; 3] };
+
+        // Mesh.
+        let m = &spec.mesh;
+        let cells = match (m.cells, m.dx_over_dp) {
+            (Some(_), Some(_)) => {
+                return Err(self.err(
+                    &["mesh", "dx_over_dp"],
+                    Part::Key,
+                    "give either `cells` or `dx_over_dp`, not both",
+                ))
+            }
+            (None, None) => return Err(self.err(&["mesh"], Part::Key, "missing key: give `cells` or `dx_over_dp`")),
+            (Some(c), None) => {
+                if c.contains(&0) {
+                    return Err(self.err(&["mesh", "cells"], Part::Value, "every count must be >= 1"));
+                }
+                c.map(|v| v as usize)
+            }
+            (None, Some(r)) => {
+                let r = self.positive(&["mesh", "dx_over_dp"], r)?;
+                lengths.map(|l| ((l / (r * d_p)).round() as usize).max(1))
+            }
+        };
+        let mesh = MeshV1 {
+            cells,
+            spacing: [0, 1, 2].map(|c| lengths[c] / cells[c] as f64),
+            origin: [0.0; 3],
+        };
+        let volume = lengths[0] * lengths[1] * lengths[2];
+        let vp = PI * d_p.powi(3) / 6.0;
+
+        // Particle count.
+        let n_particles = match (sc.volume_fraction, sc.n_particles) {
+            (Some(_), Some(_)) => {
+                return Err(self.err(
+                    &["scene", "n_particles"],
+                    Part::Key,
+                    "give either `volume_fraction` or `n_particles`, not both",
+                ))
+            }
+            (None, None) => {
+                return Err(self.err(
+                    &["scene"],
+                    Part::Key,
+                    "missing key: give `volume_fraction` or `n_particles`",
+                ))
+            }
+            (Some(a), None) => {
+                if !(a.is_finite() && a > 0.0 && a < 1.0) {
+                    return Err(self.err(
+                        &["scene", "volume_fraction"],
+                        Part::Value,
+                        format!("must be in (0, 1) (got {a})"),
+                    ));
+                }
+                let n = (a * volume / vp).round();
+                if n < 1.0 {
+                    return Err(self.err(
+                        &["scene", "volume_fraction"],
+                        Part::Value,
+                        format!("gives {n} particles in this domain; use a larger domain or volume fraction"),
+                    ));
+                }
+                n as usize
+            }
+            (None, Some(n)) => n as usize,
+        };
+        let volume_fraction = n_particles as f64 * vp / volume;
+        if volume_fraction >= 1.0 {
+            return Err(self.err(
+                &["scene", "n_particles"],
+                Part::Value,
+                format!("{n_particles} particles fill {volume_fraction:.3} of the domain (must be < 1)"),
+            ));
+        }
+
+        // Time.
+        let t = &spec.time;
+        let dt = match t.dt {
+            Some(dt) => Some(self.positive(&["time", "dt"], dt)?),
+            None => None,
+        };
+        if !(t.cfl.is_finite() && t.cfl > 0.0 && t.cfl <= 1.0) {
+            return Err(self.err(
+                &["time", "cfl"],
+                Part::Value,
+                format!("must be in (0, 1] (got {})", t.cfl),
+            ));
+        }
+        let end = match (t.end, t.steps) {
+            (Some(_), Some(_)) => {
+                return Err(self.err(&["time", "steps"], Part::Key, "give either `end` or `steps`, not both"))
+            }
+            (None, None) => return Err(self.err(&["time"], Part::Key, "missing key: give `end` or `steps`")),
+            (Some(e), None) => End::Time(self.positive(&["time", "end"], e)?),
+            (None, Some(s)) => End::Steps(s),
+        };
+
+        // Particles and outputs.
+        let p = &spec.particles;
+        if p.velocity.iter().any(|v| !v.is_finite()) {
+            return Err(self.err(&["particles", "velocity"], Part::Value, "components must be finite"));
+        }
+        if !(p.fluctuation.is_finite() && p.fluctuation >= 0.0) {
+            return Err(self.err(
+                &["particles", "fluctuation"],
+                Part::Value,
+                format!("must be >= 0 (got {})", p.fluctuation),
+            ));
+        }
+        let o = &spec.output;
+        if o.monitor_every == 0 {
+            return Err(self.err(&["output", "monitor_every"], Part::Value, "must be >= 1"));
+        }
+        if !(o.progress_seconds.is_finite() && o.progress_seconds > 0.0) {
+            return Err(self.err(&["output", "progress_seconds"], Part::Value, "must be > 0"));
+        }
+        let name = spec.name.clone().unwrap_or_else(|| stem.to_string());
+        if name.is_empty() || name.contains(['/', '\\']) {
+            return Err(self.err(
+                &["name"],
+                Part::Value,
+                "must be non-empty and contain no path separators",
+            ));
+        }
+        let fluid = self.model_table("fluid", &spec.fluid)?;
+        let drag = spec.drag.as_ref().map(|t| self.model_table("drag", t)).transpose()?;
+
+        Ok(Case {
+            file: self.file.to_string(),
+            dir: dir.to_path_buf(),
+            src: self.src.to_string(),
+            name,
+            scene: SceneV1 {
+                rho_p,
+                rho_f,
+                nu,
+                d_p,
+                tau_p,
+                gravity: gravity_direction.map(|v| v * g),
+                volume_fraction,
+                n_particles,
+                mesh,
+            },
+            g,
+            gravity_direction,
+            length_scale,
+            dt,
+            end,
+            fluid,
+            drag,
+            spec,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAPER: &str = r#"
+[scene]
+units = "dimensionless"
+density_ratio = 1000
+reynolds = 1
+volume_fraction = 0.01
+domain = [64, 16, 16]
+[mesh]
+cells = [2048, 512, 512]
+[time]
+dt = 0.01
+end = 1.0
+[fluid]
+model = "prescribed"
+"#;
+
+    fn case(src: &str) -> Result<Case, CaseError> {
+        Case::from_source("x.toml", Path::new("."), "x", src)
+    }
+
+    #[test]
+    fn dimensionless_paper_scene_resolves_to_the_papers_numbers() {
+        let c = case(PAPER).unwrap();
+        let s = c.scene;
+        assert!((s.tau_p - 1.0).abs() < 1e-14);
+        assert!((s.tau_p * c.g * s.d_p / s.nu - 1.0).abs() < 1e-14);
+        assert!((c.length_scale / s.d_p - 1000.0 / 18.0).abs() < 1e-10);
+        // ⟨αp⟩ V / Vp = 5.37e7 particles (VALIDATION.md).
+        assert!((s.n_particles as f64 / 5.37e7 - 1.0).abs() < 2e-3, "{}", s.n_particles);
+        assert!((c.mass_loading() - 10.10).abs() < 5e-3);
+        assert!((s.mesh.spacing[0] / s.d_p - 1.736).abs() < 1e-3);
+    }
+
+    #[test]
+    fn reynolds_other_than_one_keeps_tau_p_and_re() {
+        let c = case(&PAPER.replace("reynolds = 1", "reynolds = 2.5")).unwrap();
+        let s = c.scene;
+        assert!((s.tau_p - 1.0).abs() < 1e-14);
+        assert!((s.tau_p * c.g * s.d_p / s.nu - 2.5).abs() < 1e-13);
+    }
+
+    #[test]
+    fn si_scene_derives_tau_p() {
+        let src = r#"
+[scene]
+units = "si"
+rho_p = 2500
+rho_f = 1.2
+d_p = 1e-4
+nu = 1.5e-5
+g = 9.81
+n_particles = 10
+domain = [0.01, 0.01, 0.01]
+[mesh]
+cells = [4, 4, 4]
+[time]
+dt = 1e-4
+steps = 3
+[fluid]
+model = "prescribed"
+"#;
+        let c = case(src).unwrap();
+        let tau = 2500.0 * 1e-8 / (18.0 * 1.2 * 1.5e-5);
+        assert!((c.scene.tau_p / tau - 1.0).abs() < 1e-14);
+        assert!((c.length_scale - tau * tau * 9.81).abs() < 1e-15);
+    }
+
+    #[test]
+    fn errors_name_file_line_and_column() {
+        let e = case(&PAPER.replace("reynolds = 1", "reynolds = -1")).unwrap_err().0;
+        assert_eq!(e, "x.toml:5:12: scene.reynolds: must be a finite number > 0 (got -1)");
+        let e = case(&PAPER.replace("volume_fraction = 0.01", "volume_fraction = 1.5"))
+            .unwrap_err()
+            .0;
+        assert!(
+            e.starts_with("x.toml:6:19: scene.volume_fraction: must be in (0, 1)"),
+            "{e}"
+        );
+        let e = case(&PAPER.replace("[mesh]", "[mesh]\nfoo = 1")).unwrap_err().0;
+        assert!(e.starts_with("x.toml:9:1: unknown field `foo`"), "{e}");
+    }
+}

@@ -1,0 +1,183 @@
+//! `mesoflow check`: validate a case and describe its scene — the
+//! dimensionless groups, the time-step limits and which binds, a memory
+//! and time estimate, and advice on the models it selects.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::Result;
+
+use crate::case::{CouplingMode, End, Integrator, Units};
+use crate::host::host;
+use crate::loader::Search;
+use crate::run::{load, thread_count};
+use crate::sim::Simulation;
+
+/// Bytes per particle held by the runtime (state, per-stage work arrays,
+/// the sort's buffers).
+pub const BYTES_PER_PARTICLE: usize = 256;
+
+/// Rough per-core throughput used for the time estimate: the
+/// memory-bandwidth bound measured on this project's machine (DESIGN.md §8):
+/// about 2.3e7 cell-steps/s for a full two-way fluid step and, for the
+/// particle update alone, about 5e7 particle-steps/s.
+const CELL_STEPS_PER_S: f64 = 2.3e7;
+const PARTICLE_STEPS_PER_S: f64 = 5e7;
+
+/// Build the report of `mesoflow check`.
+pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -> Result<String> {
+    let (case, registry) = load(case_path, search)?;
+    let s = case.scene;
+    let mut o = String::new();
+    let unit = case.time_unit();
+    writeln!(o, "case {} ({})", case.name, case.file)?;
+    writeln!(
+        o,
+        "scene ({}):",
+        match case.spec.scene.units {
+            Units::Dimensionless => "dimensionless: tau_p = g = rho_f = 1",
+            Units::Si => "SI",
+        }
+    )?;
+    writeln!(
+        o,
+        "  rho_p/rho_f = {:.6}, Re = tau_p g d_p/nu = {:.6}, <alpha_p> = {:.4e}, mass loading phi = {:.4}",
+        s.rho_p / s.rho_f,
+        s.tau_p * case.g * s.d_p / s.nu,
+        s.volume_fraction,
+        case.mass_loading()
+    )?;
+    writeln!(
+        o,
+        "  tau_p = {:.6e} {unit}, d_p = {:.6e}, L = tau_p^2 g = {:.6e} (L/d_p = {:.3}), tau_p g = {:.6e}",
+        s.tau_p,
+        s.d_p,
+        case.length_scale,
+        case.length_scale / s.d_p,
+        s.tau_p * case.g
+    )?;
+    let l = s.mesh.lengths();
+    writeln!(
+        o,
+        "  domain {:.4} x {:.4} x {:.4} ({:.3} x {:.3} x {:.3} L), {} particles",
+        l[0],
+        l[1],
+        l[2],
+        l[0] / case.length_scale,
+        l[1] / case.length_scale,
+        l[2] / case.length_scale,
+        s.n_particles
+    )?;
+    let c = s.mesh.cells;
+    writeln!(
+        o,
+        "mesh {} x {} x {} = {} cells, dx/d_p = {:.4} x {:.4} x {:.4}",
+        c[0],
+        c[1],
+        c[2],
+        s.mesh.n_cells(),
+        s.mesh.spacing[0] / s.d_p,
+        s.mesh.spacing[1] / s.d_p,
+        s.mesh.spacing[2] / s.d_p
+    )?;
+    let mut models = vec![(case.fluid.section.clone(), case.fluid.model.clone())];
+    if let Some(d) = &case.drag {
+        models.push((d.section.clone(), d.model.clone()));
+    }
+    for (section, name) in &models {
+        let kind = match section.as_str() {
+            "fluid" => mesoflow_abi::ModelKind::Fluid,
+            _ => mesoflow_abi::ModelKind::Drag,
+        };
+        match registry.find(kind, name) {
+            Some((p, m)) => writeln!(
+                o,
+                "{section}: \"{name}\" {} — {} (plugin '{}', {})",
+                m.version,
+                m.description,
+                p.name,
+                p.file.display()
+            )?,
+            None => writeln!(o, "{section}: \"{name}\" (not found)")?,
+        }
+    }
+    let particle_bytes = s.n_particles * BYTES_PER_PARTICLE;
+    let per_cell = match case.spec.coupling.mode {
+        CouplingMode::OneWay => 9 * 8,
+        CouplingMode::TwoWay => 40 * 8,
+    };
+    let cell_bytes = s.mesh.n_cells() * per_cell;
+    let total = (particle_bytes + cell_bytes) as f64;
+    writeln!(
+        o,
+        "memory estimate: {:.3} GiB ({} B/particle, ~{per_cell} B/cell for {} coupling)",
+        total / (1u64 << 30) as f64,
+        BYTES_PER_PARTICLE,
+        match case.spec.coupling.mode {
+            CouplingMode::OneWay => "one-way",
+            CouplingMode::TwoWay => "two-way",
+        }
+    )?;
+    let available = 24.0 * (1u64 << 30) as f64;
+    let threads = thread_count(threads);
+    if total > 0.5 * available {
+        writeln!(
+            o,
+            "  exceeds half of this machine's 24 GiB: it needs a distributed run; models were not instantiated"
+        )?;
+        return Ok(o);
+    }
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    let sim = pool.install(|| Simulation::new(case.clone(), &registry, host(threads)))?;
+    writeln!(o, "time-step limits:")?;
+    for lim in sim.limits()? {
+        writeln!(o, "  {:.6e} {unit}: {}", lim.dt, lim.name)?;
+    }
+    writeln!(o, "  dt = {:.6e} {unit} ({})", sim.dt, sim.dt_source)?;
+    let steps = match case.end {
+        End::Steps(n) => n as f64,
+        End::Time(t) => (t / sim.dt).ceil(),
+    };
+    let per_step = match case.spec.coupling.mode {
+        CouplingMode::TwoWay => s.mesh.n_cells() as f64 / CELL_STEPS_PER_S,
+        CouplingMode::OneWay => 0.0,
+    } + s.n_particles as f64 * case.spec.particles.integrator.stages() as f64 / PARTICLE_STEPS_PER_S;
+    writeln!(
+        o,
+        "time estimate: {steps} steps, about {:.3e} s of wall time on {threads} thread(s) (lower bound from memory bandwidth)",
+        steps * per_step / threads as f64
+    )?;
+    writeln!(o, "advice:")?;
+    let phi = case.mass_loading();
+    let mut advised = false;
+    match case.spec.coupling.mode {
+        CouplingMode::OneWay if phi > 0.1 => {
+            advised = true;
+            writeln!(
+                o,
+                "  - mass loading phi = {phi:.3}: the particles change the fluid; one-way coupling ignores that"
+            )?
+        }
+        CouplingMode::TwoWay if phi < 1e-3 => {
+            advised = true;
+            writeln!(
+                o,
+                "  - mass loading phi = {phi:.2e}: the fluid barely feels the particles; one-way coupling would do"
+            )?
+        }
+        _ => {}
+    }
+    if case.spec.particles.integrator == Integrator::Rk2 {
+        let z = sim.dt / s.tau_p;
+        advised = true;
+        writeln!(
+            o,
+            "  - integrator rk2 at dt/tau_p = {z:.3}: relative drag-response error ~ (dt/tau_p)^2/6 = {:.2e}; \"exponential\" is exact for linear drag",
+            z * z / 6.0
+        )?;
+    }
+    if !advised {
+        writeln!(o, "  - nothing to add")?;
+    }
+    Ok(o)
+}

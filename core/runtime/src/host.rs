@@ -1,0 +1,43 @@
+//! The services the runtime offers plugins ([`HostV1`]): logging and a
+//! parallel-for on the runtime's own thread pool, so that `--threads N`
+//! means N threads in total, plugins included.
+
+use std::ffi::c_void;
+
+use abi_stable::std_types::RStr;
+use mesoflow_abi::{HostV1, LogLevel, TaskFn};
+use rayon::prelude::*;
+
+extern "C" fn log(level: LogLevel, msg: RStr<'_>) {
+    match level {
+        LogLevel::Info => eprintln!("mesoflow: {msg}"),
+        LogLevel::Warn => eprintln!("warning: {msg}"),
+    }
+}
+
+struct SharedPtr(*const c_void);
+// SAFETY: the plugin guarantees that `data` may be shared across the tasks
+// of one parallel_for (each task writes disjoint outputs).
+unsafe impl Sync for SharedPtr {}
+unsafe impl Send for SharedPtr {}
+
+impl SharedPtr {
+    fn get(&self) -> *const c_void {
+        self.0
+    }
+}
+
+extern "C" fn parallel_for(n_tasks: usize, task: TaskFn, data: *const c_void) {
+    let data = SharedPtr(data);
+    // Runs on the pool the caller is in: the runtime's (see run.rs).
+    (0..n_tasks).into_par_iter().for_each(|i| (task.func)(data.get(), i));
+}
+
+/// The host services for a runtime running `n_threads` threads.
+pub fn host(n_threads: usize) -> HostV1 {
+    HostV1 {
+        n_threads,
+        log,
+        parallel_for,
+    }
+}

@@ -1,0 +1,127 @@
+//! Trilinear interpolation of mesh fields to particle positions,
+//! staggered-aware: component `c` of a staggered field lives on the faces
+//! normal to `c` (shift 0 along `c`, ½ along the others); cell-centred
+//! fields have shift ½ everywhere. Periodic in every direction.
+
+use rayon::prelude::*;
+
+use mesoflow_abi::MeshV1;
+
+use crate::particles::CHUNK;
+
+/// Where a field's samples sit in a cell, per direction (0 = lower face,
+/// 0.5 = centre).
+#[derive(Clone, Copy, Debug)]
+pub struct Stagger(pub [f64; 3]);
+
+impl Stagger {
+    /// The faces normal to direction `c` (MAC component `c`).
+    pub fn face(c: usize) -> Stagger {
+        let mut s = [0.5; 3];
+        s[c] = 0.0;
+        Stagger(s)
+    }
+
+    /// Cell centres.
+    pub fn centre() -> Stagger {
+        Stagger([0.5; 3])
+    }
+}
+
+/// Interpolate `field` (on `mesh`, sampled at `stagger`) at the points
+/// `(x, y, z)` into `out`, scaled by `scale`.
+pub fn interpolate(mesh: &MeshV1, field: &[f64], stagger: Stagger, pos: [&[f64]; 3], out: &mut [f64], scale: f64) {
+    let n = mesh.cells;
+    out.par_chunks_mut(CHUNK).enumerate().for_each(|(k, chunk)| {
+        let base = k * CHUNK;
+        for (m, o) in chunk.iter_mut().enumerate() {
+            let i = base + m;
+            let mut lo = [0usize; 3];
+            let mut hi = [0usize; 3];
+            let mut w = [0.0f64; 3];
+            for c in 0..3 {
+                let s = (pos[c][i] - mesh.origin[c]) / mesh.spacing[c] - stagger.0[c];
+                let f = s.floor();
+                w[c] = s - f;
+                let i0 = (f as i64).rem_euclid(n[c] as i64) as usize;
+                lo[c] = i0;
+                hi[c] = if i0 + 1 == n[c] { 0 } else { i0 + 1 };
+            }
+            let at = |a: usize, b: usize, c: usize| field[a + n[0] * (b + n[1] * c)];
+            let (wx, wy, wz) = (w[0], w[1], w[2]);
+            let v = (1.0 - wz)
+                * ((1.0 - wy) * ((1.0 - wx) * at(lo[0], lo[1], lo[2]) + wx * at(hi[0], lo[1], lo[2]))
+                    + wy * ((1.0 - wx) * at(lo[0], hi[1], lo[2]) + wx * at(hi[0], hi[1], lo[2])))
+                + wz * ((1.0 - wy) * ((1.0 - wx) * at(lo[0], lo[1], hi[2]) + wx * at(hi[0], lo[1], hi[2]))
+                    + wy * ((1.0 - wx) * at(lo[0], hi[1], hi[2]) + wx * at(hi[0], hi[1], hi[2])));
+            *o = scale * v;
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Trilinear interpolation reproduces any field linear in each
+    /// coordinate between samples exactly; check with a periodic-safe
+    /// sample away from the wrap.
+    #[test]
+    fn exact_for_linear_fields_on_faces_and_centres() {
+        let mesh = MeshV1 {
+            cells: [8, 6, 4],
+            spacing: [0.5, 1.0, 2.0],
+            origin: [1.0, -2.0, 0.0],
+        };
+        let f = |x: f64, y: f64, z: f64| 2.0 * x - 3.0 * y + 0.5 * z + 1.0;
+        for (st, name) in [
+            (Stagger::face(0), "u"),
+            (Stagger::face(1), "v"),
+            (Stagger::centre(), "c"),
+        ] {
+            let mut field = vec![0.0; 8 * 6 * 4];
+            for k in 0..4 {
+                for j in 0..6 {
+                    for i in 0..8 {
+                        let p = [i as f64, j as f64, k as f64];
+                        let x: Vec<f64> = (0..3)
+                            .map(|c| mesh.origin[c] + (p[c] + st.0[c]) * mesh.spacing[c])
+                            .collect();
+                        field[mesh.index(i, j, k)] = f(x[0], x[1], x[2]);
+                    }
+                }
+            }
+            let (px, py, pz) = ([2.3, 3.1], [-0.7, 0.2], [2.2, 4.9]);
+            let mut out = vec![0.0; 2];
+            interpolate(&mesh, &field, st, [&px, &py, &pz], &mut out, 1.0);
+            for m in 0..2 {
+                let want = f(px[m], py[m], pz[m]);
+                assert!((out[m] - want).abs() < 1e-12, "{name}: {} vs {want}", out[m]);
+            }
+        }
+    }
+
+    #[test]
+    fn periodic_wrap_between_last_and_first_sample() {
+        let mesh = MeshV1 {
+            cells: [4, 1, 1],
+            spacing: [1.0; 3],
+            origin: [0.0; 3],
+        };
+        let field = vec![0.0, 1.0, 2.0, 3.0];
+        let mut out = vec![0.0; 2];
+        // Centres at 0.5..3.5: x = 3.75 lies a quarter of the way from the
+        // last sample (3, at 3.5) to the first (0, at 4.5 ≡ 0.5); x = 0.25
+        // three quarters of the way from the last (at −0.5) to the first.
+        interpolate(
+            &mesh,
+            &field,
+            Stagger::centre(),
+            [&[3.75, 0.25], &[0.5, 0.5], &[0.5, 0.5]],
+            &mut out,
+            1.0,
+        );
+        assert!((out[0] - 2.25).abs() < 1e-15, "{}", out[0]);
+        assert!((out[1] - 0.75).abs() < 1e-15, "{}", out[1]);
+    }
+}

@@ -1,0 +1,24 @@
+//! # mesoflow runtime
+//!
+//! The loader, case files, particles, the coupled time step, I/O and the
+//! command-line interface of mesoflow. Models live in plugins (see
+//! `mesoflow-abi`); this crate never links them.
+//!
+//! The whole coupled algorithm is [`sim::Simulation::step`].
+
+pub mod bench;
+pub mod case;
+pub mod check;
+pub mod host;
+pub mod interp;
+pub mod loader;
+pub mod output;
+pub mod particles;
+pub mod progress;
+pub mod run;
+pub mod sim;
+pub mod spans;
+
+pub use case::Case;
+pub use loader::Registry;
+pub use sim::Simulation;

@@ -1,0 +1,188 @@
+//! The `mesoflow` command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use mesoflow::loader::{Registry, Search};
+use mesoflow::run::{run, RunOptions};
+
+/// mesoflow: Euler–Lagrange simulation of gas–solid flows.
+#[derive(Parser)]
+#[command(name = "mesoflow", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a case.
+    Run {
+        /// The case file.
+        case: PathBuf,
+        /// Run directory (default: runs/<case name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Stop after N steps.
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Stop at time T (case units).
+        #[arg(long)]
+        until: Option<f64>,
+        /// Threads in total, plugins included (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Replace an existing run directory.
+        #[arg(long)]
+        overwrite: bool,
+        /// No progress output.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Validate a case and describe its scene.
+    Check {
+        /// The case file.
+        case: PathBuf,
+        /// Threads (for the limits it evaluates).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// List every plugin found, and every library refused.
+    Plugins,
+    /// Benchmarks that write a markdown table.
+    Bench {
+        #[command(subcommand)]
+        what: Bench,
+    },
+}
+
+#[derive(Subcommand)]
+enum Bench {
+    /// Batched Stokes drag through the plugin interface against the inlined loop.
+    Drag {
+        /// Number of particles.
+        #[arg(long, default_value_t = 1_000_000)]
+        particles: usize,
+        /// Timed repetitions (medians are reported).
+        #[arg(long, default_value_t = 21)]
+        repeats: usize,
+        /// Thread counts to measure.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![1, 2])]
+        threads: Vec<usize>,
+    },
+}
+
+fn set_thread_env(threads: Option<usize>) {
+    // Each plugin links its own rayon; should one use its global pool,
+    // this caps it too. Set before any plugin is loaded, single-threaded.
+    if let Some(n) = threads {
+        std::env::set_var("RAYON_NUM_THREADS", n.to_string());
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(
+                e.kind(),
+                ErrorKind::DisplayHelp
+                    | ErrorKind::DisplayVersion
+                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+            ) {
+                let _ = e.print();
+                return ExitCode::SUCCESS;
+            }
+            let text = e.to_string();
+            let first = text
+                .lines()
+                .next()
+                .unwrap_or("invalid arguments")
+                .trim_start_matches("error: ");
+            eprintln!("error: {first} (see mesoflow --help)");
+            return ExitCode::from(2);
+        }
+    };
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Run {
+            case,
+            out,
+            steps,
+            until,
+            threads,
+            overwrite,
+            quiet,
+        } => {
+            set_thread_env(threads);
+            run(&RunOptions {
+                case,
+                out,
+                steps,
+                until,
+                threads,
+                overwrite,
+                quiet,
+                search: None,
+            })
+            .map(|r| {
+                eprintln!(
+                    "mesoflow: {} steps to t = {} in {:.2} s; outputs in {}",
+                    r.steps,
+                    r.time,
+                    r.wall_s,
+                    r.dir.display()
+                );
+            })
+        }
+        Command::Check { case, threads } => {
+            set_thread_env(threads);
+            mesoflow::check::check(&case, threads, None).map(|s| print!("{s}"))
+        }
+        Command::Plugins => {
+            let search = Search::standard(Vec::new());
+            let (reg, refused) = Registry::load_lenient(search);
+            println!(
+                "{:<14} {:<11} {:<8} {:<9} {:<16} file",
+                "model", "kind", "version", "interface", "plugin"
+            );
+            for p in &reg.plugins {
+                for m in &p.models {
+                    println!(
+                        "{:<14} {:<11} {:<8} {:<9} {:<16} {}",
+                        m.name,
+                        m.kind.as_str(),
+                        m.version,
+                        mesoflow_abi::INTERFACE_VERSION,
+                        p.name,
+                        p.file.display()
+                    );
+                }
+            }
+            for r in &refused {
+                println!("refused: {r}");
+            }
+            println!("({})", reg.search.describe());
+            Ok(())
+        }
+        Command::Bench {
+            what:
+                Bench::Drag {
+                    particles,
+                    repeats,
+                    threads,
+                },
+        } => Registry::load(Search::standard(Vec::new()))
+            .map_err(anyhow::Error::msg)
+            .and_then(|reg| mesoflow::bench::bench_drag(&reg, particles, repeats, &threads))
+            .map(|t| print!("{t}")),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

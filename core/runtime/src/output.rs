@@ -1,0 +1,529 @@
+//! The run directory: `case.toml`, `monitor.csv`, HDF5 snapshots with their
+//! XDMF index (opens in ParaView), `summary.json`.
+//!
+//! Every file except the append-only monitor is written to a temporary
+//! name and renamed, so a run that dies leaves no half-written output; the
+//! monitor is flushed after every row.
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context, Result};
+
+use crate::sim::{Sampler, Simulation, Stage};
+
+/// Write `bytes` to `path` through a temporary file and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = tmp_name(path);
+    fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))
+}
+
+fn tmp_name(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.tmp"))
+}
+
+/// Prepare the run directory. An existing run directory is replaced only
+/// with `overwrite`; a non-empty directory that is not a run directory is
+/// never removed.
+pub fn prepare_dir(dir: &Path, overwrite: bool) -> Result<()> {
+    if dir.exists() {
+        let is_run = dir.join("case.toml").exists() || dir.join("monitor.csv").exists();
+        let empty = fs::read_dir(dir).map(|mut d| d.next().is_none()).unwrap_or(false);
+        if !empty {
+            if !is_run {
+                bail!(
+                    "output directory {} exists and is not a mesoflow run directory; choose another with --out",
+                    dir.display()
+                );
+            }
+            if !overwrite {
+                bail!(
+                    "run directory {} exists; pass --overwrite to replace it, or --out DIR",
+                    dir.display()
+                );
+            }
+            fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))?;
+        }
+    }
+    for sub in ["", "fields", "particles"] {
+        fs::create_dir_all(dir.join(sub)).with_context(|| format!("cannot create {}", dir.join(sub).display()))?;
+    }
+    Ok(())
+}
+
+/// The monitor columns (before the fluid solver's own).
+pub const MONITOR_COLUMNS: [&str; 13] = [
+    "step",
+    "time",
+    "dt",
+    "dt_limit",
+    "up_mean_x",
+    "up_mean_y",
+    "up_mean_z",
+    "uf_mean_x",
+    "uf_mean_y",
+    "uf_mean_z",
+    "ke_p",
+    "n_particles",
+    "dt_source",
+];
+
+/// One snapshot written: (step, time, file name relative to the run dir).
+#[derive(Debug, Clone)]
+struct Snap {
+    time: f64,
+    file: String,
+}
+
+/// Outputs of one run.
+pub struct Outputs {
+    /// The run directory.
+    pub dir: PathBuf,
+    monitor: BufWriter<File>,
+    fields: Vec<Snap>,
+    particles: Vec<Snap>,
+    last_row: Vec<(String, String)>,
+    monitor_every: u64,
+    fields_every: u64,
+    particles_every: u64,
+}
+
+fn fmt_f(v: f64) -> String {
+    // Shortest representation that round-trips.
+    format!("{v:e}")
+}
+
+impl Outputs {
+    /// Create the outputs in `dir` (already prepared): `case.toml`, the
+    /// monitor header, and the snapshots of the initial state.
+    pub fn create(dir: &Path, sim: &Simulation) -> Result<Outputs> {
+        write_atomic(&dir.join("case.toml"), case_toml(sim)?.as_bytes())?;
+        let f = File::create(dir.join("monitor.csv"))
+            .with_context(|| format!("cannot create {}/monitor.csv", dir.display()))?;
+        let mut monitor = BufWriter::new(f);
+        let mut header: Vec<String> = MONITOR_COLUMNS.iter().map(|s| s.to_string()).collect();
+        header.extend(sim.fluid_monitor_names.iter().map(|n| format!("fluid_{n}")));
+        writeln!(monitor, "{}", header.join(","))?;
+        let o = &sim.case.spec.output;
+        let mut out = Outputs {
+            dir: dir.to_path_buf(),
+            monitor,
+            fields: Vec::new(),
+            particles: Vec::new(),
+            last_row: Vec::new(),
+            monitor_every: o.monitor_every,
+            fields_every: o.fields_every,
+            particles_every: o.particles_every,
+        };
+        out.sample(sim)?;
+        Ok(out)
+    }
+
+    fn monitor_row(&mut self, sim: &Simulation) -> Result<()> {
+        let up = sim.up_mean();
+        let uf = sim.uf_mean()?;
+        let mut row: Vec<(String, String)> = vec![
+            ("step".into(), sim.step.to_string()),
+            ("time".into(), fmt_f(sim.time)),
+            ("dt".into(), fmt_f(sim.dt)),
+            ("dt_limit".into(), fmt_f(sim.limit.dt)),
+        ];
+        for (c, v) in ["x", "y", "z"].iter().zip(up) {
+            row.push((format!("up_mean_{c}"), fmt_f(v)));
+        }
+        for (c, v) in ["x", "y", "z"].iter().zip(uf) {
+            row.push((format!("uf_mean_{c}"), fmt_f(v)));
+        }
+        row.push(("ke_p".into(), fmt_f(sim.ke_p())));
+        row.push(("n_particles".into(), sim.particles.len().to_string()));
+        row.push(("dt_source".into(), format!("\"{}\"", sim.dt_source.replace('"', "'"))));
+        for (n, v) in sim.fluid_monitor_names.iter().zip(&sim.fluid_monitors) {
+            row.push((format!("fluid_{n}"), fmt_f(*v)));
+        }
+        let line: Vec<&str> = row.iter().map(|(_, v)| v.as_str()).collect();
+        writeln!(self.monitor, "{}", line.join(","))?;
+        self.monitor.flush()?;
+        self.last_row = row;
+        Ok(())
+    }
+
+    fn due(every: u64, step: u64) -> bool {
+        step == 0 || (every > 0 && step.is_multiple_of(every))
+    }
+
+    /// Write the final state's snapshots if the last step did not, and
+    /// `summary.json`.
+    pub fn finish(&mut self, sim: &Simulation, wall: Duration, threads: usize, status: &str) -> Result<()> {
+        if self.last_row.first().map(|(_, v)| v.as_str()) != Some(sim.step.to_string().as_str()) {
+            self.monitor_row(sim)?;
+        }
+        if self.fields.last().map(|s| s.time) != Some(sim.time) {
+            self.write_fields(sim)?;
+        }
+        if self.particles.last().map(|s| s.time) != Some(sim.time) {
+            self.write_particles(sim)?;
+        }
+        write_summary(&self.dir, sim, wall, threads, status, &self.last_row)
+    }
+
+    fn snap_name(kind: &str, step: u64) -> String {
+        format!("{kind}/{step:06}.h5")
+    }
+
+    fn write_fields(&mut self, sim: &Simulation) -> Result<()> {
+        let rel = Self::snap_name("fields", sim.step);
+        let path = self.dir.join(&rel);
+        let tmp = tmp_name(&path);
+        write_fields_h5(&tmp, sim).with_context(|| format!("cannot write {}", path.display()))?;
+        fs::rename(&tmp, &path)?;
+        self.fields.push(Snap {
+            time: sim.time,
+            file: rel,
+        });
+        write_atomic(&self.dir.join("fields.xdmf"), fields_xdmf(sim, &self.fields).as_bytes())
+    }
+
+    fn write_particles(&mut self, sim: &Simulation) -> Result<()> {
+        let rel = Self::snap_name("particles", sim.step);
+        let path = self.dir.join(&rel);
+        let tmp = tmp_name(&path);
+        write_particles_h5(&tmp, sim).with_context(|| format!("cannot write {}", path.display()))?;
+        fs::rename(&tmp, &path)?;
+        self.particles.push(Snap {
+            time: sim.time,
+            file: rel,
+        });
+        write_atomic(
+            &self.dir.join("particles.xdmf"),
+            particles_xdmf(sim.particles.len(), &self.particles).as_bytes(),
+        )
+    }
+}
+
+impl Sampler for Outputs {
+    fn sample(&mut self, sim: &Simulation) -> Result<()> {
+        if Self::due(self.monitor_every, sim.step) {
+            self.monitor_row(sim)?;
+        }
+        if Self::due(self.fields_every, sim.step) {
+            self.write_fields(sim)?;
+        }
+        if Self::due(self.particles_every, sim.step) {
+            self.write_particles(sim)?;
+        }
+        Ok(())
+    }
+}
+
+fn h5err(e: hdf5::Error) -> anyhow::Error {
+    anyhow!("HDF5: {e}")
+}
+
+fn attrs(file: &hdf5::File, sim: &Simulation) -> Result<()> {
+    file.new_attr::<f64>()
+        .create("time")
+        .and_then(|a| a.write_scalar(&sim.time))
+        .map_err(h5err)?;
+    file.new_attr::<u64>()
+        .create("step")
+        .and_then(|a| a.write_scalar(&sim.step))
+        .map_err(h5err)?;
+    Ok(())
+}
+
+/// Cell-centred fluid velocity (mean of the two faces) and the particle
+/// volume fraction by trilinear (cloud-in-cell) deposition to cell centres.
+fn write_fields_h5(path: &Path, sim: &Simulation) -> Result<()> {
+    let mesh = sim.mesh;
+    let [nx, ny, nz] = mesh.cells;
+    let n = mesh.n_cells();
+    let f = sim.fluid_fields()?;
+    let mut vel = vec![0.0; 3 * n];
+    for c in 0..3 {
+        let v = f.velocity.slices()[c];
+        if v.is_empty() {
+            continue;
+        }
+        for k in 0..nz {
+            for j in 0..ny {
+                for i in 0..nx {
+                    let mut up = [i, j, k];
+                    up[c] = (up[c] + 1) % mesh.cells[c];
+                    let a = mesh.index(i, j, k);
+                    let b = mesh.index(up[0], up[1], up[2]);
+                    vel[3 * a + c] = 0.5 * (v[a] + v[b]);
+                }
+            }
+        }
+    }
+    let alpha_p = deposit_volume_fraction(sim);
+    let file = hdf5::File::create(path).map_err(h5err)?;
+    attrs(&file, sim)?;
+    file.new_dataset::<f64>()
+        .shape([nz, ny, nx, 3])
+        .create("fluid_velocity")
+        .and_then(|d| d.write_raw(&vel))
+        .map_err(h5err)?;
+    file.new_dataset::<f64>()
+        .shape([nz, ny, nx])
+        .create("alpha_p")
+        .and_then(|d| d.write_raw(&alpha_p))
+        .map_err(h5err)?;
+    Ok(())
+}
+
+/// αp at cell centres by trilinear deposition (serial, in particle order:
+/// deterministic). For output; the coupling's projection is its own stage.
+pub fn deposit_volume_fraction(sim: &Simulation) -> Vec<f64> {
+    let mesh = sim.mesh;
+    let n = mesh.cells;
+    let mut a = vec![0.0; mesh.n_cells()];
+    let vcell = mesh.spacing.iter().product::<f64>();
+    let p = &sim.particles;
+    for i in 0..p.len() {
+        let vol = std::f64::consts::PI * p.d[i].powi(3) / 6.0 / vcell;
+        let mut lo = [0usize; 3];
+        let mut hi = [0usize; 3];
+        let mut w = [0.0; 3];
+        for c in 0..3 {
+            let s = (p.x[c][i] - mesh.origin[c]) / mesh.spacing[c] - 0.5;
+            let fl = s.floor();
+            w[c] = s - fl;
+            lo[c] = (fl as i64).rem_euclid(n[c] as i64) as usize;
+            hi[c] = (lo[c] + 1) % n[c];
+        }
+        for (kk, wz) in [(lo[2], 1.0 - w[2]), (hi[2], w[2])] {
+            for (jj, wy) in [(lo[1], 1.0 - w[1]), (hi[1], w[1])] {
+                for (ii, wx) in [(lo[0], 1.0 - w[0]), (hi[0], w[0])] {
+                    a[mesh.index(ii, jj, kk)] += vol * wx * wy * wz;
+                }
+            }
+        }
+    }
+    a
+}
+
+fn write_particles_h5(path: &Path, sim: &Simulation) -> Result<()> {
+    let p = &sim.particles;
+    let n = p.len();
+    let mut pos = vec![0.0; 3 * n];
+    let mut vel = vec![0.0; 3 * n];
+    for i in 0..n {
+        for c in 0..3 {
+            pos[3 * i + c] = p.x[c][i];
+            vel[3 * i + c] = p.u[c][i];
+        }
+    }
+    let file = hdf5::File::create(path).map_err(h5err)?;
+    attrs(&file, sim)?;
+    file.new_dataset::<f64>()
+        .shape([n, 3])
+        .create("position")
+        .and_then(|d| d.write_raw(&pos))
+        .map_err(h5err)?;
+    file.new_dataset::<f64>()
+        .shape([n, 3])
+        .create("velocity")
+        .and_then(|d| d.write_raw(&vel))
+        .map_err(h5err)?;
+    file.new_dataset::<u64>()
+        .shape([n])
+        .create("id")
+        .and_then(|d| d.write_raw(&p.id))
+        .map_err(h5err)?;
+    file.new_dataset::<f64>()
+        .shape([n])
+        .create("diameter")
+        .and_then(|d| d.write_raw(&p.d))
+        .map_err(h5err)?;
+    Ok(())
+}
+
+fn fields_xdmf(sim: &Simulation, snaps: &[Snap]) -> String {
+    let m = sim.mesh;
+    let [nx, ny, nz] = m.cells;
+    let mut s = String::from(
+        "<?xml version=\"1.0\" ?>\n<Xdmf Version=\"3.0\">\n <Domain>\n  <Grid Name=\"fields\" GridType=\"Collection\" CollectionType=\"Temporal\">\n",
+    );
+    for snap in snaps {
+        s += &format!(
+            r#"   <Grid Name="mesh" GridType="Uniform">
+    <Time Value="{t:e}"/>
+    <Topology TopologyType="3DCoRectMesh" Dimensions="{n2} {n1} {n0}"/>
+    <Geometry GeometryType="ORIGIN_DXDYDZ">
+     <DataItem Name="Origin" Dimensions="3" NumberType="Float" Precision="8" Format="XML">{o2:e} {o1:e} {o0:e}</DataItem>
+     <DataItem Name="Spacing" Dimensions="3" NumberType="Float" Precision="8" Format="XML">{d2:e} {d1:e} {d0:e}</DataItem>
+    </Geometry>
+    <Attribute Name="alpha_p" AttributeType="Scalar" Center="Cell">
+     <DataItem Dimensions="{nz} {ny} {nx}" NumberType="Float" Precision="8" Format="HDF">{f}:/alpha_p</DataItem>
+    </Attribute>
+    <Attribute Name="fluid_velocity" AttributeType="Vector" Center="Cell">
+     <DataItem Dimensions="{nz} {ny} {nx} 3" NumberType="Float" Precision="8" Format="HDF">{f}:/fluid_velocity</DataItem>
+    </Attribute>
+   </Grid>
+"#,
+            t = snap.time,
+            n2 = nz + 1,
+            n1 = ny + 1,
+            n0 = nx + 1,
+            o2 = m.origin[2],
+            o1 = m.origin[1],
+            o0 = m.origin[0],
+            d2 = m.spacing[2],
+            d1 = m.spacing[1],
+            d0 = m.spacing[0],
+            f = snap.file,
+        );
+    }
+    s += "  </Grid>\n </Domain>\n</Xdmf>\n";
+    s
+}
+
+fn particles_xdmf(n: usize, snaps: &[Snap]) -> String {
+    let mut s = String::from(
+        "<?xml version=\"1.0\" ?>\n<Xdmf Version=\"3.0\">\n <Domain>\n  <Grid Name=\"particles\" GridType=\"Collection\" CollectionType=\"Temporal\">\n",
+    );
+    for snap in snaps {
+        s += &format!(
+            r#"   <Grid Name="particles" GridType="Uniform">
+    <Time Value="{t:e}"/>
+    <Topology TopologyType="Polyvertex" NumberOfElements="{n}" NodesPerElement="1"/>
+    <Geometry GeometryType="XYZ">
+     <DataItem Dimensions="{n} 3" NumberType="Float" Precision="8" Format="HDF">{f}:/position</DataItem>
+    </Geometry>
+    <Attribute Name="velocity" AttributeType="Vector" Center="Node">
+     <DataItem Dimensions="{n} 3" NumberType="Float" Precision="8" Format="HDF">{f}:/velocity</DataItem>
+    </Attribute>
+    <Attribute Name="id" AttributeType="Scalar" Center="Node">
+     <DataItem Dimensions="{n}" NumberType="UInt" Precision="8" Format="HDF">{f}:/id</DataItem>
+    </Attribute>
+    <Attribute Name="diameter" AttributeType="Scalar" Center="Node">
+     <DataItem Dimensions="{n}" NumberType="Float" Precision="8" Format="HDF">{f}:/diameter</DataItem>
+    </Attribute>
+   </Grid>
+"#,
+            t = snap.time,
+            f = snap.file,
+        );
+    }
+    s += "  </Grid>\n </Domain>\n</Xdmf>\n";
+    s
+}
+
+/// The case as run: every section with defaults filled, the models'
+/// resolved configurations, and `[derived]`.
+pub fn case_toml(sim: &Simulation) -> Result<String> {
+    let case = &sim.case;
+    let spec = &case.spec;
+    let mut t = toml::Table::new();
+    t.insert("name".into(), case.name.clone().into());
+    t.insert(
+        "plugins".into(),
+        toml::Value::Array(spec.plugins.iter().map(|p| p.clone().into()).collect()),
+    );
+    t.insert("scene".into(), val(&spec.scene)?);
+    let mut mesh = toml::Table::new();
+    mesh.insert(
+        "cells".into(),
+        toml::Value::Array(case.scene.mesh.cells.iter().map(|&c| (c as i64).into()).collect()),
+    );
+    t.insert("mesh".into(), mesh.into());
+    t.insert("time".into(), val(&spec.time)?);
+    t.insert("particles".into(), val(&spec.particles)?);
+    t.insert("coupling".into(), val(&spec.coupling)?);
+    t.insert("output".into(), val(&spec.output)?);
+    for (section, model, config) in &sim.model_configs {
+        let resolved: toml::Table = toml::from_str(config).map_err(|e| {
+            anyhow!(
+                "the {section} model's resolved configuration is not TOML: {}",
+                e.message()
+            )
+        })?;
+        let mut m = toml::Table::new();
+        m.insert("model".into(), model.clone().into());
+        m.extend(resolved);
+        t.insert(section.clone(), m.into());
+    }
+    let mut derived = case.derived();
+    derived.insert("dt_initial".into(), sim.dt.into());
+    derived.insert("dt_source".into(), sim.dt_source.clone().into());
+    t.insert("derived".into(), derived.into());
+    let head = format!(
+        "# The case as run by mesoflow {} from {}: every default filled in.\n# [derived] is written for reference and ignored on input.\n",
+        env!("CARGO_PKG_VERSION"),
+        case.file
+    );
+    Ok(head + &toml::to_string(&t)?)
+}
+
+fn val<T: serde::Serialize>(v: &T) -> Result<toml::Value> {
+    Ok(toml::Value::try_from(v)?)
+}
+
+fn write_summary(
+    dir: &Path,
+    sim: &Simulation,
+    wall: Duration,
+    threads: usize,
+    status: &str,
+    last_row: &[(String, String)],
+) -> Result<()> {
+    let steps = sim.step.max(1) as f64;
+    let total: f64 = sim.timers.total.iter().map(Duration::as_secs_f64).sum();
+    let stages: serde_json::Map<String, serde_json::Value> = Stage::ALL
+        .iter()
+        .zip(sim.timers.total.iter())
+        .map(|(s, d)| {
+            (
+                s.name().to_string(),
+                serde_json::json!({
+                    "total_s": d.as_secs_f64(),
+                    "per_step_ms": 1e3 * d.as_secs_f64() / steps,
+                    "share": if total > 0.0 { d.as_secs_f64() / total } else { 0.0 },
+                }),
+            )
+        })
+        .collect();
+    let final_monitors: serde_json::Map<String, serde_json::Value> = last_row
+        .iter()
+        .map(|(k, v)| {
+            let v = v.trim_matches('"');
+            let jv = if let Ok(i) = v.parse::<i64>() {
+                serde_json::Value::from(i)
+            } else {
+                v.parse::<f64>()
+                    .ok()
+                    .and_then(serde_json::Number::from_f64)
+                    .map_or_else(|| serde_json::Value::String(v.to_string()), serde_json::Value::Number)
+            };
+            (k.clone(), jv)
+        })
+        .collect();
+    let summary = serde_json::json!({
+        "status": status,
+        "case": sim.case.name,
+        "case_file": sim.case.file,
+        "mesoflow_version": env!("CARGO_PKG_VERSION"),
+        "threads": threads,
+        "steps": sim.step,
+        "time": sim.time,
+        "time_unit": sim.case.time_unit(),
+        "n_particles": sim.particles.len(),
+        "cells": sim.mesh.cells,
+        "wall_time_s": wall.as_secs_f64(),
+        "wall_per_step_ms": 1e3 * wall.as_secs_f64() / steps,
+        "stages": stages,
+        "final": final_monitors,
+    });
+    write_atomic(
+        &dir.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )
+}

@@ -1,0 +1,681 @@
+//! The coupled time step.
+//!
+//! [`Simulation::step`] is the whole algorithm, one named, timed stage per
+//! line:
+//!
+//! ```text
+//! for each integrator stage:
+//!     interpolate   fluid → particles: u_f, ∇p*, ∇·σ at x_p (trilinear, staggered-aware)
+//!     forces        drag law (batched) → β, rest; 𝒜 = β (u_f − u_p) + rest + (−∇p* + ∇·σ)/ρp
+//!     collide       (collision models arrive with their plugin kind)
+//!     advance       particle velocities and positions; periodic wrap; sort by cell
+//! project           particles → mesh (two-way coupling only)
+//! body force        mean pressure gradient (two-way coupling only)
+//! fluid             advance the fluid solver
+//! sample            monitors, snapshots
+//! ```
+//!
+//! Particle integrators (`[particles] integrator`):
+//!
+//! * `exponential` — with a = β (u_f − u) + b held at its start-of-step
+//!   value, the exact solution over Δt is
+//!   u₁ = u₀ + a₀ Δt φ₁(βΔt), x₁ = x₀ + u₀ Δt + a₀ Δt² φ₂(βΔt) with
+//!   φ₁(z) = (1 − e^(−z))/z, φ₂(z) = (z − 1 + e^(−z))/z². Exact for linear
+//!   drag in a steady uniform fluid at any Δt/τp, and unconditionally stable.
+//! * `rk2` — explicit midpoint: forces recomputed at the half step.
+//!   Second order; stable for β Δt ≤ 2, which is checked every stage.
+
+use std::time::{Duration, Instant};
+
+use abi_stable::std_types::RResult;
+use anyhow::{anyhow, bail, Result};
+use mesoflow_abi::{
+    DragInputV1, DragOutputV1, DragV1Box, FluidFieldsV1, FluidStepV1, FluidV1Box, HostV1, MeshV1, ModelSetupV1,
+    PluginError, Vec3Mut, Vec3Ref,
+};
+use rayon::prelude::*;
+
+use crate::case::{Case, CaseError, CouplingMode, Integrator, ModelTable};
+use crate::interp::{interpolate, Stagger};
+use crate::loader::{CreateError, Registry};
+use crate::particles::{det_sum, det_sum_by, view3, Particles, CHUNK};
+use crate::spans::Part;
+
+/// The named stages of a step, in order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// Fluid → particles.
+    Interpolate,
+    /// Drag and resolved stresses.
+    Forces,
+    /// Collisions.
+    Collide,
+    /// Particle update, wrap, sort.
+    Advance,
+    /// Particles → mesh.
+    Project,
+    /// Mean pressure gradient.
+    BodyForce,
+    /// Fluid solver.
+    Fluid,
+    /// Monitors and outputs.
+    Sample,
+}
+
+impl Stage {
+    /// All stages in order.
+    pub const ALL: [Stage; 8] = [
+        Stage::Interpolate,
+        Stage::Forces,
+        Stage::Collide,
+        Stage::Advance,
+        Stage::Project,
+        Stage::BodyForce,
+        Stage::Fluid,
+        Stage::Sample,
+    ];
+
+    /// The stage's name in outputs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Interpolate => "interpolate",
+            Stage::Forces => "forces",
+            Stage::Collide => "collide",
+            Stage::Advance => "advance",
+            Stage::Project => "project",
+            Stage::BodyForce => "body_force",
+            Stage::Fluid => "fluid",
+            Stage::Sample => "sample",
+        }
+    }
+}
+
+/// Accumulated wall time per stage.
+#[derive(Debug, Clone, Default)]
+pub struct Timers {
+    /// Total per stage, indexed like [`Stage::ALL`].
+    pub total: [Duration; 8],
+}
+
+/// Whatever samples the state after each step (outputs, tests).
+pub trait Sampler {
+    /// Called after every step (and once before the first).
+    fn sample(&mut self, sim: &Simulation) -> Result<()>;
+}
+
+impl Sampler for () {
+    fn sample(&mut self, _: &Simulation) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// Per-particle work arrays, rebuilt every stage.
+#[derive(Debug, Default)]
+struct Scratch {
+    uf: [Vec<f64>; 3],
+    alpha_f: Vec<f64>,
+    /// (−∇p* + ∇·σ)/ρp at the particles.
+    stress: [Vec<f64>; 3],
+    beta: Vec<f64>,
+    rest: [Vec<f64>; 3],
+    x0: [Vec<f64>; 3],
+    u0: [Vec<f64>; 3],
+    tmp: Vec<f64>,
+}
+
+/// A time-step limit and what sets it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Limit {
+    /// Largest stable Δt.
+    pub dt: f64,
+    /// What sets it.
+    pub name: String,
+}
+
+/// A running simulation: the case, the state and the model instances.
+pub struct Simulation {
+    /// The case.
+    pub case: Case,
+    /// The mesh.
+    pub mesh: MeshV1,
+    /// The particles.
+    pub particles: Particles,
+    /// The fluid solver.
+    pub fluid: FluidV1Box,
+    /// The drag law (none: no drag).
+    pub drag: Option<DragV1Box>,
+    /// Resolved configurations of the models (TOML), by case section.
+    pub model_configs: Vec<(String, String, String)>,
+    /// The fluid solver's own monitor names.
+    pub fluid_monitor_names: Vec<String>,
+    /// Their latest values.
+    pub fluid_monitors: Vec<f64>,
+    /// Current time.
+    pub time: f64,
+    /// Steps done.
+    pub step: u64,
+    /// Step size of the last (or next) step.
+    pub dt: f64,
+    /// The tightest stability limit at the last step.
+    pub limit: Limit,
+    /// What chose Δt ("time.dt (fixed)" or the binding limit).
+    pub dt_source: String,
+    /// Stage timers.
+    pub timers: Timers,
+    /// Runtime services passed to plugins.
+    pub host: HostV1,
+    integrator: Integrator,
+    scratch: Scratch,
+}
+
+/// Format a model-creation error with the case file's location.
+fn creation_error(case: &Case, table: &ModelTable, e: CreateError) -> anyhow::Error {
+    match e {
+        CreateError::Unknown(msg) => anyhow!(CaseError(format!(
+            "{}: {}.model: {msg}",
+            case.locate(&[&table.section, "model"], Part::Value),
+            table.section
+        ))),
+        CreateError::Plugin { plugin, file, error } => plugin_error(case, table, &plugin, &file, &error),
+    }
+}
+
+fn plugin_error(
+    case: &Case,
+    table: &ModelTable,
+    plugin: &str,
+    file: &std::path::Path,
+    e: &PluginError,
+) -> anyhow::Error {
+    let (loc, what) = match e.key.as_ref().into_option() {
+        Some(k) => (
+            case.locate(
+                &[&table.section, k.as_str()],
+                // An unknown key is about the key, anything else about its value.
+                if e.message.starts_with("unknown field") {
+                    Part::Key
+                } else {
+                    Part::Value
+                },
+            ),
+            format!("{}.{}", table.section, k),
+        ),
+        None => (case.locate(&[&table.section], Part::Key), table.section.clone()),
+    };
+    anyhow!(CaseError(format!(
+        "{loc}: {what}: {} (model '{}' of plugin '{plugin}', {})",
+        e.message,
+        table.model,
+        file.display()
+    )))
+}
+
+fn rerr<T>(r: RResult<T, PluginError>, what: &str) -> Result<T> {
+    match r {
+        RResult::ROk(v) => Ok(v),
+        RResult::RErr(e) => Err(anyhow!("{what}: {}", e.message)),
+    }
+}
+
+/// φ₁(z) = (1 − e^(−z))/z and φ₂(z) = (z − 1 + e^(−z))/z², accurate for
+/// all z ≥ 0: a series below 1e-2, where the closed forms cancel.
+#[inline]
+pub fn phi12(z: f64) -> (f64, f64) {
+    if z < 1e-2 {
+        phi12_series(z)
+    } else {
+        phi12_closed(z)
+    }
+}
+
+#[inline]
+fn phi12_series(z: f64) -> (f64, f64) {
+    // Truncation error below z⁶/7! ≈ 2e-16 at z = 1e-2.
+    let phi1 = 1.0 - z / 2.0 * (1.0 - z / 3.0 * (1.0 - z / 4.0 * (1.0 - z / 5.0 * (1.0 - z / 6.0))));
+    let phi2 = 0.5 * (1.0 - z / 3.0 * (1.0 - z / 4.0 * (1.0 - z / 5.0 * (1.0 - z / 6.0 * (1.0 - z / 7.0)))));
+    (phi1, phi2)
+}
+
+#[inline]
+fn phi12_closed(z: f64) -> (f64, f64) {
+    let em = (-z).exp_m1(); // e^(−z) − 1, without cancellation
+    (-em / z, (z + em) / (z * z))
+}
+
+fn zeros3(n: usize) -> [Vec<f64>; 3] {
+    [vec![0.0; n], vec![0.0; n], vec![0.0; n]]
+}
+
+impl Simulation {
+    /// Build a simulation: create the models through `registry`, place the
+    /// particles, evaluate the initial forces and choose Δt.
+    pub fn new(case: Case, registry: &Registry, host: HostV1) -> Result<Simulation> {
+        fn setup<'a>(case: &Case, t: &'a ModelTable, host: HostV1) -> ModelSetupV1<'a> {
+            ModelSetupV1 {
+                config: t.config_text.as_str().into(),
+                scene: case.scene,
+                host,
+            }
+        }
+        let mut model_configs = Vec::new();
+        let (fluid, fplugin) = registry
+            .new_fluid(&case.fluid.model, &setup(&case, &case.fluid, host))
+            .map_err(|e| creation_error(&case, &case.fluid, e))?;
+        model_configs.push((
+            "fluid".to_string(),
+            case.fluid.model.clone(),
+            rerr(fluid.config(), &format!("plugin '{}'", fplugin.name))?.into_string(),
+        ));
+        let accepts = rerr(fluid.accepts_exchange(), &format!("plugin '{}'", fplugin.name))?;
+        if case.spec.coupling.mode == CouplingMode::TwoWay && !accepts {
+            bail!(CaseError(format!(
+                "{}: coupling.mode: \"two-way\" needs a fluid solver that takes the exchange source; fluid model \"{}\" does not (valid here: \"one-way\")",
+                case.locate(&["coupling", "mode"], Part::Value),
+                case.fluid.model
+            )));
+        }
+        let drag = match &case.drag {
+            Some(t) => {
+                let (d, plugin) = registry
+                    .new_drag(&t.model, &setup(&case, t, host))
+                    .map_err(|e| creation_error(&case, t, e))?;
+                model_configs.push((
+                    "drag".to_string(),
+                    t.model.clone(),
+                    rerr(d.config(), &format!("plugin '{}'", plugin.name))?.into_string(),
+                ));
+                Some(d)
+            }
+            None => None,
+        };
+        let fluid_monitor_names: Vec<String> = rerr(fluid.monitor_names(), "fluid")?
+            .into_iter()
+            .map(|s| s.into_string())
+            .collect();
+        let mesh = case.scene.mesh;
+        let mut particles = Particles::initial(&case);
+        particles.wrap(&mesh);
+        particles.sort_by_cell(&mesh);
+        let n = particles.len();
+        let integrator = case.spec.particles.integrator;
+        let mut sim = Simulation {
+            mesh,
+            particles,
+            fluid,
+            drag,
+            model_configs,
+            fluid_monitors: vec![0.0; fluid_monitor_names.len()],
+            fluid_monitor_names,
+            time: 0.0,
+            step: 0,
+            dt: 0.0,
+            limit: Limit {
+                dt: f64::INFINITY,
+                name: String::new(),
+            },
+            dt_source: String::new(),
+            timers: Timers::default(),
+            host,
+            integrator,
+            scratch: Scratch {
+                uf: zeros3(n),
+                alpha_f: vec![1.0; n],
+                stress: zeros3(n),
+                beta: vec![0.0; n],
+                rest: zeros3(n),
+                x0: zeros3(0),
+                u0: zeros3(0),
+                tmp: vec![0.0; n],
+            },
+            case,
+        };
+        // Initial forces: the limits (and a bad Δt) are known before step 1.
+        sim.interpolate()?;
+        sim.forces()?;
+        sim.choose_dt(f64::INFINITY)?;
+        Ok(sim)
+    }
+
+    /// The stability limits that apply now (the fluid's, and the explicit
+    /// drag limit of `rk2`), tightest first.
+    pub fn limits(&self) -> Result<Vec<Limit>> {
+        let f = rerr(self.fluid.time_step_limit(1.0), "fluid")?;
+        let mut v = vec![Limit {
+            dt: f.dt,
+            name: f.name.into_string(),
+        }];
+        if self.integrator == Integrator::Rk2 && self.drag.is_some() {
+            let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
+            v.push(Limit {
+                dt: if bmax > 0.0 { 2.0 / bmax } else { f64::INFINITY },
+                name: "explicit drag (rk2: beta dt <= 2)".to_string(),
+            });
+        }
+        v.sort_by(|a, b| a.dt.total_cmp(&b.dt));
+        Ok(v)
+    }
+
+    /// Choose Δt for the next step: the fixed `time.dt` (checked against
+    /// every limit) or `cfl` times the tightest limit; never more than `max_dt`.
+    pub fn choose_dt(&mut self, max_dt: f64) -> Result<()> {
+        let limits = self.limits()?;
+        let tight = limits.first().cloned().unwrap_or(Limit {
+            dt: f64::INFINITY,
+            name: "none".into(),
+        });
+        match self.case.dt {
+            Some(dt) => {
+                if dt > tight.dt {
+                    bail!(CaseError(format!(
+                        "{}: time.dt: {dt} exceeds the stability limit {} set by {} at t = {}{}",
+                        self.case.locate(&["time", "dt"], Part::Value),
+                        tight.dt,
+                        tight.name,
+                        self.time,
+                        if self.integrator == Integrator::Rk2 {
+                            "; use integrator = \"exponential\" or a smaller dt"
+                        } else {
+                            ""
+                        }
+                    )));
+                }
+                self.dt = dt;
+                self.dt_source = "time.dt (fixed)".into();
+            }
+            None => {
+                if !tight.dt.is_finite() {
+                    bail!(CaseError(format!(
+                        "{}: time: no stability limit bounds this scene (fluid: {}); give `dt`",
+                        self.case.locate(&["time"], Part::Key),
+                        limits.first().map_or("none", |l| l.name.as_str())
+                    )));
+                }
+                self.dt = self.case.spec.time.cfl * tight.dt;
+                self.dt_source = format!("cfl x {}", tight.name);
+            }
+        }
+        self.dt = self.dt.min(max_dt);
+        self.limit = tight;
+        Ok(())
+    }
+
+    /// One coupled step. `max_dt` caps the step (to land on the end time).
+    pub fn step(&mut self, max_dt: f64, sampler: &mut dyn Sampler) -> Result<()> {
+        for stage in 0..self.integrator.stages() {
+            self.timed(Stage::Interpolate, Self::interpolate)?;
+            self.timed(Stage::Forces, Self::forces)?;
+            if stage == 0 {
+                self.choose_dt(max_dt)?;
+            }
+            self.timed(Stage::Collide, Self::collide)?;
+            self.timed(Stage::Advance, |s| s.advance(stage))?;
+        }
+        self.timed(Stage::Project, Self::project)?;
+        self.timed(Stage::BodyForce, Self::body_force)?;
+        self.timed(Stage::Fluid, Self::fluid_step)?;
+        self.step += 1;
+        // With a fixed Δt, t = n Δt exactly (no drift from summing), except
+        // for a last step shortened to land on the end time.
+        self.time = match self.case.dt {
+            Some(dt) if self.dt == dt => self.step as f64 * dt,
+            _ => self.time + self.dt,
+        };
+        self.timed(Stage::Sample, |s| sampler.sample(s))
+    }
+
+    fn timed(&mut self, stage: Stage, f: impl FnOnce(&mut Self) -> Result<()>) -> Result<()> {
+        let t0 = Instant::now();
+        let r = f(self);
+        let i = Stage::ALL.iter().position(|s| *s == stage).unwrap_or(0);
+        self.timers.total[i] += t0.elapsed();
+        r
+    }
+
+    /// The fluid's current fields.
+    pub fn fluid_fields(&self) -> Result<FluidFieldsV1<'_>> {
+        rerr(self.fluid.fields(), "fluid")
+    }
+
+    fn interpolate(&mut self) -> Result<()> {
+        let fields = rerr(self.fluid.fields(), "fluid")?;
+        let mesh = self.mesh;
+        let p = &self.particles;
+        let pos = [p.x[0].as_slice(), p.x[1].as_slice(), p.x[2].as_slice()];
+        let s = &mut self.scratch;
+        let rho_p = self.case.scene.rho_p;
+        for c in 0..3 {
+            let vel = fields.velocity.slices()[c];
+            if vel.is_empty() {
+                s.uf[c].fill(0.0);
+            } else {
+                interpolate(&mesh, vel, Stagger::face(c), pos, &mut s.uf[c], 1.0);
+            }
+            s.stress[c].fill(0.0);
+            for (field, sign) in [(fields.grad_p, -1.0), (fields.div_sigma, 1.0)] {
+                let f = field.slices()[c];
+                if !f.is_empty() {
+                    interpolate(&mesh, f, Stagger::face(c), pos, &mut s.tmp, sign / rho_p);
+                    s.stress[c]
+                        .par_iter_mut()
+                        .zip(s.tmp.par_iter())
+                        .for_each(|(a, b)| *a += b);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn forces(&mut self) -> Result<()> {
+        let Some(drag) = &self.drag else {
+            self.scratch.beta.fill(0.0);
+            for c in 0..3 {
+                self.scratch.rest[c].fill(0.0);
+            }
+            return Ok(());
+        };
+        let p = &self.particles;
+        let s = &mut self.scratch;
+        let sc = &self.case.scene;
+        let [rx, ry, rz] = &mut s.rest;
+        let (uf, af) = (&s.uf, &s.alpha_f);
+        s.beta
+            .par_chunks_mut(CHUNK)
+            .zip(rx.par_chunks_mut(CHUNK))
+            .zip(ry.par_chunks_mut(CHUNK).zip(rz.par_chunks_mut(CHUNK)))
+            .enumerate()
+            .try_for_each(|(k, ((beta, rx), (ry, rz)))| {
+                let r = k * CHUNK..k * CHUNK + beta.len();
+                let v3 = |a| view3(a, r.clone());
+                let input = DragInputV1 {
+                    position: v3(&p.x),
+                    velocity: v3(&p.u),
+                    fluid_velocity: v3(uf),
+                    alpha_f: af[r.clone()].into(),
+                    diameter: p.d[r.clone()].into(),
+                    rho_p: sc.rho_p,
+                    rho_f: sc.rho_f,
+                    nu: sc.nu,
+                };
+                let output = DragOutputV1 {
+                    beta: beta.into(),
+                    rest: Vec3Mut::new(rx, ry, rz),
+                };
+                match drag.compute(input, output) {
+                    RResult::ROk(()) => Ok(()),
+                    RResult::RErr(e) => Err(anyhow!("stage forces: drag model: {}", e.message)),
+                }
+            })?;
+        if let Some(i) = s.beta.iter().position(|b| !(b.is_finite() && *b >= 0.0)) {
+            bail!(
+                "stage forces: drag model returned beta = {} for particle id {} (must be finite and >= 0)",
+                s.beta[i],
+                p.id[i]
+            );
+        }
+        Ok(())
+    }
+
+    fn collide(&mut self) -> Result<()> {
+        // No collision model kind is selectable in a case yet.
+        Ok(())
+    }
+
+    fn advance(&mut self, stage: usize) -> Result<()> {
+        let dt = self.dt;
+        let g = self.case.scene.gravity;
+        let s = &mut self.scratch;
+        let p = &mut self.particles;
+        let n = p.len();
+        let integ = self.integrator;
+        if integ == Integrator::Rk2 && stage == 0 {
+            for c in 0..3 {
+                s.x0[c].clone_from(&p.x[c]);
+                s.u0[c].clone_from(&p.u[c]);
+            }
+        }
+        for c in 0..3 {
+            let (beta, uf, rest, stress) = (&s.beta, &s.uf[c], &s.rest[c], &s.stress[c]);
+            let gc = g[c];
+            let (x0, u0) = (&s.x0[c], &s.u0[c]);
+            p.x[c]
+                .par_chunks_mut(CHUNK)
+                .zip(p.u[c].par_chunks_mut(CHUNK))
+                .enumerate()
+                .for_each(|(k, (xs, us))| {
+                    for m in 0..xs.len() {
+                        let i = k * CHUNK + m;
+                        let a = beta[i] * (uf[i] - us[m]) + rest[i] + stress[i] + gc;
+                        match (integ, stage) {
+                            (Integrator::Exponential, _) => {
+                                let (p1, p2) = phi12(beta[i] * dt);
+                                xs[m] += us[m] * dt + a * dt * dt * p2;
+                                us[m] += a * dt * p1;
+                            }
+                            (Integrator::Rk2, 0) => {
+                                xs[m] = x0[i] + 0.5 * dt * u0[i];
+                                us[m] = u0[i] + 0.5 * dt * a;
+                            }
+                            (Integrator::Rk2, _) => {
+                                xs[m] = x0[i] + dt * us[m];
+                                us[m] = u0[i] + dt * a;
+                            }
+                        }
+                    }
+                });
+        }
+        let last = stage + 1 == integ.stages();
+        p.wrap(&self.mesh);
+        if last {
+            p.sort_by_cell(&self.mesh);
+        }
+        // Check the state at the stage boundary.
+        for c in 0..3 {
+            if let Some(i) = (0..n).find(|&i| !(p.u[c][i].is_finite() && p.x[c][i].is_finite())) {
+                bail!(
+                    "stage advance: non-finite state for particle id {} at t = {}: x = {}, u = {} (component {c})",
+                    p.id[i],
+                    self.time,
+                    p.x[c][i],
+                    p.u[c][i]
+                );
+            }
+        }
+        Ok(())
+    }
+
+    fn project(&mut self) -> Result<()> {
+        // One-way coupling: the fluid does not see the particles.
+        Ok(())
+    }
+
+    fn body_force(&mut self) -> Result<()> {
+        // One-way coupling: no mean pressure gradient to adjust.
+        Ok(())
+    }
+
+    fn fluid_step(&mut self) -> Result<()> {
+        let step = FluidStepV1 {
+            time: self.time,
+            dt: self.dt,
+            alpha_f_old: (&[][..]).into(),
+            alpha_f_new: (&[][..]).into(),
+            exchange: Vec3Ref::empty(),
+            body_force: [0.0; 3],
+        };
+        let report = rerr(self.fluid.advance(step), "stage fluid")?;
+        if report.monitors.len() != self.fluid_monitor_names.len() {
+            bail!(
+                "stage fluid: the fluid solver reported {} monitor values for {} names",
+                report.monitors.len(),
+                self.fluid_monitor_names.len()
+            );
+        }
+        self.fluid_monitors = report.monitors.into_vec();
+        Ok(())
+    }
+
+    /// Mean particle velocity.
+    pub fn up_mean(&self) -> [f64; 3] {
+        let n = self.particles.len().max(1) as f64;
+        [0, 1, 2].map(|c| det_sum(&self.particles.u[c]) / n)
+    }
+
+    /// Mean fluid velocity over the mesh (mean of the staggered samples).
+    pub fn uf_mean(&self) -> Result<[f64; 3]> {
+        let f = self.fluid_fields()?;
+        let n = self.mesh.n_cells() as f64;
+        Ok([0, 1, 2].map(|c| {
+            let v = f.velocity.slices()[c];
+            if v.is_empty() {
+                0.0
+            } else {
+                det_sum(v) / n
+            }
+        }))
+    }
+
+    /// Mean particle kinetic energy per unit mass, ½⟨|u_p|²⟩.
+    pub fn ke_p(&self) -> f64 {
+        let u = &self.particles.u;
+        let n = self.particles.len();
+        0.5 * det_sum_by(n, |i| u[0][i] * u[0][i] + u[1][i] * u[1][i] + u[2][i] * u[2][i]) / n.max(1) as f64
+    }
+
+    /// Fluid velocity interpolated at the particles (last interpolation).
+    pub fn uf_at_particles(&self) -> [&[f64]; 3] {
+        [&self.scratch.uf[0], &self.scratch.uf[1], &self.scratch.uf[2]]
+    }
+
+    /// The drag β at the particles (last forces stage).
+    pub fn beta(&self) -> &[f64] {
+        &self.scratch.beta
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::phi12;
+
+    #[test]
+    fn phi_functions_match_closed_forms_and_limits() {
+        use super::{phi12_closed, phi12_series};
+        // The two branches agree where they meet (the closed form of φ₂
+        // loses ~2 eps/z to cancellation there: ~5e-14).
+        let (a1, a2) = phi12_series(1e-2);
+        let (b1, b2) = phi12_closed(1e-2);
+        assert!(
+            (a1 - b1).abs() < 1e-15 && (a2 - b2).abs() < 1e-13,
+            "{a1} {b1} {a2} {b2}"
+        );
+        // Limits and large z.
+        assert_eq!(phi12(0.0), (1.0, 0.5));
+        let (p1, p2) = phi12(1e3);
+        assert!((p1 - 1e-3).abs() < 1e-18 && (p2 - (1e3 - 1.0) / 1e6).abs() < 1e-18);
+        // Against the closed forms evaluated in a well-conditioned range.
+        for z in [0.5f64, 1.0, 10.0] {
+            let e = (-z).exp();
+            let (p1, p2) = phi12(z);
+            assert!((p1 - (1.0 - e) / z).abs() < 1e-15 && (p2 - (z - 1.0 + e) / (z * z)).abs() < 1e-15);
+        }
+    }
+}

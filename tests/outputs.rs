@@ -1,0 +1,239 @@
+//! The run directory: results independent of the thread count (bitwise),
+//! XDMF files that reference datasets that exist with the declared shapes,
+//! and the `case.toml` / `summary.json` contracts.
+
+use std::path::Path;
+
+use mesoflow_suite::{cli, monitor, TempCase};
+
+/// Random particles with velocity fluctuations in a Taylor–Green vortex:
+/// interpolation, drag and the sort all matter; 20 000 particles span
+/// several parallel chunks.
+fn case(integrator: &str) -> String {
+    format!(
+        r#"name = "tg-particles"
+[scene]
+units = "dimensionless"
+density_ratio = 1000.0
+reynolds = 1.0
+n_particles = 20000
+domain = [2.0, 2.0, 1.0]
+[mesh]
+cells = [16, 16, 8]
+[time]
+dt = 0.05
+steps = 12
+[particles]
+fluctuation = 0.3
+integrator = "{integrator}"
+[fluid]
+model = "prescribed"
+flow = "taylor-green"
+amplitude = 2.0
+[drag]
+model = "stokes"
+[output]
+fields_every = 6
+particles_every = 4
+"#
+    )
+}
+
+fn run_cli(c: &TempCase, out: &Path, threads: &str) {
+    let o = cli(&[
+        "run",
+        &c.file.display().to_string(),
+        "--out",
+        &out.display().to_string(),
+        "--threads",
+        threads,
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+fn datasets(file: &Path) -> Vec<(String, Vec<u8>)> {
+    let f = hdf5::File::open(file).expect("open snapshot");
+    let mut out = Vec::new();
+    for name in f.member_names().expect("members") {
+        let ds = f.dataset(&name).expect("dataset");
+        let bytes: Vec<u8> = if name == "id" {
+            ds.read_raw::<u64>()
+                .unwrap()
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect()
+        } else {
+            ds.read_raw::<f64>()
+                .unwrap()
+                .iter()
+                .flat_map(|v| v.to_bits().to_le_bytes())
+                .collect()
+        };
+        out.push((name, bytes));
+    }
+    let t: f64 = f.attr("time").unwrap().read_scalar().unwrap();
+    out.push(("time".into(), t.to_bits().to_le_bytes().to_vec()));
+    out
+}
+
+#[test]
+fn one_and_two_threads_give_bitwise_identical_outputs() {
+    for integrator in ["exponential", "rk2"] {
+        let c = TempCase::new(&case(integrator));
+        let (a, b) = (c.dir.path().join("t1"), c.dir.path().join("t2"));
+        run_cli(&c, &a, "1");
+        run_cli(&c, &b, "2");
+        let ma = std::fs::read(a.join("monitor.csv")).unwrap();
+        let mb = std::fs::read(b.join("monitor.csv")).unwrap();
+        assert!(ma == mb, "{integrator}: monitor.csv differs between 1 and 2 threads");
+        let mut compared = 0;
+        for sub in ["particles", "fields"] {
+            let mut names: Vec<_> = std::fs::read_dir(a.join(sub))
+                .unwrap()
+                .map(|e| e.unwrap().file_name())
+                .collect();
+            names.sort();
+            assert!(names.len() >= 3, "{sub}: {names:?}");
+            for n in names {
+                let (da, db) = (datasets(&a.join(sub).join(&n)), datasets(&b.join(sub).join(&n)));
+                assert!(da == db, "{integrator}: {sub}/{n:?} differs between 1 and 2 threads");
+                compared += 1;
+            }
+        }
+        assert!(compared >= 6);
+        // The particles did move through the vortex (the comparison is not vacuous).
+        let (_, rows) = monitor(&a);
+        assert_eq!(rows.len(), 13);
+    }
+}
+
+/// `"a:/b"` of an XDMF HDF data item.
+fn split_ref(text: &str) -> (&str, &str) {
+    let (f, d) = text.trim().split_once(":/").expect("file:/dataset");
+    (f, d)
+}
+
+#[test]
+fn xdmf_references_datasets_with_the_declared_shapes_and_times() {
+    let c = TempCase::new(&case("exponential"));
+    c.run(2).expect("run");
+    let out = c.out();
+    let mut checked = 0;
+    for (xdmf, expect_grids) in [("fields.xdmf", 3), ("particles.xdmf", 4)] {
+        let text = std::fs::read_to_string(out.join(xdmf)).unwrap();
+        let doc = roxmltree::Document::parse(&text).expect("well-formed XDMF");
+        let grids: Vec<_> = doc
+            .descendants()
+            .filter(|n| n.has_tag_name("Grid") && n.attribute("GridType") == Some("Uniform"))
+            .collect();
+        assert_eq!(grids.len(), expect_grids, "{xdmf}");
+        for g in grids {
+            let time: f64 = g
+                .children()
+                .find(|n| n.has_tag_name("Time"))
+                .and_then(|n| n.attribute("Value"))
+                .unwrap()
+                .parse()
+                .unwrap();
+            let mut files = std::collections::BTreeSet::new();
+            for item in g
+                .descendants()
+                .filter(|n| n.has_tag_name("DataItem") && n.attribute("Format") == Some("HDF"))
+            {
+                let dims: Vec<usize> = item
+                    .attribute("Dimensions")
+                    .unwrap()
+                    .split_whitespace()
+                    .map(|d| d.parse().unwrap())
+                    .collect();
+                let (file, name) = split_ref(item.text().unwrap());
+                let f = hdf5::File::open(out.join(file)).unwrap_or_else(|e| panic!("{xdmf}: {file}: {e}"));
+                let ds = f
+                    .dataset(name)
+                    .unwrap_or_else(|e| panic!("{xdmf}: {file}:/{name}: {e}"));
+                assert_eq!(ds.shape(), dims, "{xdmf}: {file}:/{name}");
+                files.insert(file.to_string());
+                checked += 1;
+            }
+            for file in files {
+                let f = hdf5::File::open(out.join(&file)).unwrap();
+                let t: f64 = f.attr("time").unwrap().read_scalar().unwrap();
+                assert_eq!(t, time, "{xdmf}: {file}: time attribute");
+            }
+            if let Some(topo) = g.children().find(|n| n.has_tag_name("Topology")) {
+                if topo.attribute("TopologyType") == Some("3DCoRectMesh") {
+                    assert_eq!(topo.attribute("Dimensions"), Some("9 17 17"));
+                } else {
+                    assert_eq!(topo.attribute("NumberOfElements"), Some("20000"));
+                }
+            }
+        }
+    }
+    assert_eq!(checked, 3 * 2 + 4 * 4);
+}
+
+#[test]
+fn case_toml_records_every_resolved_value() {
+    let c = TempCase::new(&case("exponential"));
+    c.run(1).expect("run");
+    let text = std::fs::read_to_string(c.out().join("case.toml")).unwrap();
+    let t: toml::Table = toml::from_str(&text).unwrap();
+    let d = t["derived"].as_table().unwrap();
+    for k in [
+        "tau_p",
+        "d_p",
+        "g",
+        "gravity_direction",
+        "rho_p",
+        "rho_f",
+        "nu",
+        "L",
+        "volume_fraction",
+        "n_particles",
+        "mass_loading",
+    ] {
+        assert!(d.contains_key(k), "[derived] lacks {k}");
+    }
+    // τp = ρp dp²/(18 ρf ν) and Re = τp g dp/ν from the recorded values.
+    let f = |k: &str| d[k].as_float().unwrap();
+    assert!((f("rho_p") * f("d_p").powi(2) / (18.0 * f("rho_f") * f("nu")) - f("tau_p")).abs() < 1e-14);
+    assert!((f("tau_p") * f("g") * f("d_p") / f("nu") - 1.0).abs() < 1e-14);
+    assert_eq!(d["n_particles"].as_integer(), Some(20000));
+    // Defaults are filled in, plugin defaults included.
+    assert_eq!(t["time"]["cfl"].as_float(), Some(0.5));
+    assert_eq!(t["fluid"]["hydrostatic"].as_bool(), Some(false));
+    assert_eq!(t["particles"]["seed"].as_integer(), Some(1));
+    // The recorded case runs again and gives the same monitor.
+    let again = TempCase::new(&text);
+    again.run(1).expect("case.toml runs");
+    assert_eq!(
+        std::fs::read(c.out().join("monitor.csv")).unwrap(),
+        std::fs::read(again.out().join("monitor.csv")).unwrap()
+    );
+}
+
+#[test]
+fn summary_has_per_stage_times_and_final_monitors() {
+    let c = TempCase::new(&case("exponential"));
+    c.run(1).expect("run");
+    let s: serde_json::Value = serde_json::from_slice(&std::fs::read(c.out().join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["status"], "completed");
+    assert_eq!(s["steps"], 12);
+    for stage in [
+        "interpolate",
+        "forces",
+        "collide",
+        "advance",
+        "project",
+        "body_force",
+        "fluid",
+        "sample",
+    ] {
+        assert!(s["stages"][stage]["total_s"].as_f64().is_some(), "stage {stage}");
+    }
+    let up = s["final"]["up_mean_x"].as_f64().unwrap();
+    let (h, rows) = monitor(&c.out());
+    let i = h.iter().position(|c| c == "up_mean_x").unwrap();
+    assert_eq!(up, rows.last().unwrap()[i].parse::<f64>().unwrap());
+}

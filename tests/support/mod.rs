@@ -1,0 +1,123 @@
+//! Helpers for the workspace-level integration tests: where the built
+//! binary and plugins are, temporary cases, running them, reading outputs.
+//!
+//! The tests load the *built* cdylib plugins. Plain `cargo test` does not
+//! build cdylibs: run `scripts/test`, which builds the workspace first.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use mesoflow::loader::Search;
+use mesoflow::run::{run, RunOptions, RunReport};
+
+/// `target/<profile>` of the running test (its executable is in `deps/`).
+pub fn target_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("test executable in target/<profile>/deps")
+        .to_path_buf()
+}
+
+fn require(path: PathBuf) -> PathBuf {
+    assert!(
+        path.exists(),
+        "{} is missing: build the workspace first (scripts/test does; plain `cargo test` builds no cdylibs)",
+        path.display()
+    );
+    path
+}
+
+/// The built `mesoflow` binary.
+pub fn bin() -> PathBuf {
+    require(target_dir().join(format!("mesoflow{}", std::env::consts::EXE_SUFFIX)))
+}
+
+/// A built fixture or plugin library by crate name (`fixture-panic`).
+pub fn library(crate_name: &str) -> PathBuf {
+    require(target_dir().join(format!(
+        "{}{}{}",
+        std::env::consts::DLL_PREFIX,
+        crate_name.replace('-', "_"),
+        std::env::consts::DLL_SUFFIX
+    )))
+}
+
+/// The default plugins, as the binary would find them, and nothing else.
+pub fn search() -> Search {
+    require(target_dir().join(format!(
+        "{}mesoflow_stokes_drag{}",
+        std::env::consts::DLL_PREFIX,
+        std::env::consts::DLL_SUFFIX
+    )));
+    Search {
+        default_dirs: vec![target_dir()],
+        plugin_path: None,
+        files: Vec::new(),
+    }
+}
+
+/// A temporary directory holding a case file.
+pub struct TempCase {
+    /// The directory (removed on drop).
+    pub dir: tempfile::TempDir,
+    /// The case file.
+    pub file: PathBuf,
+}
+
+impl TempCase {
+    /// Write `text` as `case.toml` in a new temporary directory.
+    pub fn new(text: &str) -> TempCase {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let file = dir.path().join("case.toml");
+        std::fs::write(&file, text).expect("write case");
+        TempCase { dir, file }
+    }
+
+    /// The run directory used by [`TempCase::run`].
+    pub fn out(&self) -> PathBuf {
+        self.dir.path().join("run")
+    }
+
+    /// Run the case in-process with the default plugins.
+    pub fn run(&self, threads: usize) -> anyhow::Result<RunReport> {
+        run(&RunOptions {
+            case: self.file.clone(),
+            out: Some(self.out()),
+            threads: Some(threads),
+            overwrite: true,
+            quiet: true,
+            search: Some(search()),
+            ..Default::default()
+        })
+    }
+}
+
+/// Run the `mesoflow` binary with `args` (no plugin path from the
+/// environment).
+pub fn cli(args: &[&str]) -> Output {
+    Command::new(bin())
+        .args(args)
+        .env_remove("MESOFLOW_PLUGIN_PATH")
+        .output()
+        .expect("run mesoflow")
+}
+
+/// The monitor as (header, rows of text fields).
+pub fn monitor(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(dir.join("monitor.csv")).expect("monitor.csv");
+    let mut lines = text.lines();
+    let header: Vec<String> = lines.next().expect("header").split(',').map(str::to_string).collect();
+    let rows = lines.map(|l| l.split(',').map(str::to_string).collect()).collect();
+    (header, rows)
+}
+
+/// One numeric column of the monitor.
+pub fn column(dir: &Path, name: &str) -> Vec<f64> {
+    let (h, rows) = monitor(dir);
+    let i = h
+        .iter()
+        .position(|c| c == name)
+        .unwrap_or_else(|| panic!("no monitor column {name} in {h:?}"));
+    rows.iter().map(|r| r[i].parse::<f64>().expect("number")).collect()
+}
