@@ -15,9 +15,20 @@ use crate::case::{Arrangement, Case};
 /// depend on the number of threads.
 pub const CHUNK: usize = 4096;
 
+/// Buffers of the counting sort, kept across steps: allocating them anew
+/// every step costs more than the sort (page faults).
+#[derive(Debug, Clone, Default)]
+pub struct SortWork {
+    cell: Vec<u32>,
+    perm: Vec<u32>,
+    next: Vec<usize>,
+    spare: Vec<f64>,
+    spare_id: Vec<u64>,
+}
+
 /// All particles (structure of arrays). Order changes (sorting by cell);
 /// `id` is the identity.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default)]
 pub struct Particles {
     /// Particle ids, 0..N at creation.
     pub id: Vec<u64>,
@@ -29,6 +40,8 @@ pub struct Particles {
     pub d: Vec<f64>,
     /// Start of each cell's particles after the last sort (length cells + 1).
     pub cell_start: Vec<usize>,
+    /// Sort buffers.
+    pub work: SortWork,
 }
 
 /// Counts (a, b, c) with a·b·c = n whose spacings L/a, L/b, L/c are as
@@ -111,6 +124,7 @@ impl Particles {
             u,
             d: vec![case.scene.d_p; n],
             cell_start: Vec::new(),
+            work: SortWork::default(),
         }
     }
 
@@ -146,36 +160,70 @@ impl Particles {
         mesh.index(idx[0], idx[1], idx[2])
     }
 
-    /// Stable counting sort by cell; fills `cell_start`.
+    /// Stable counting sort by cell; fills `cell_start`. Indices are u32:
+    /// a block holds fewer than 2³² particles and cells.
     pub fn sort_by_cell(&mut self, mesh: &MeshV1) {
         let n = self.len();
         let nc = mesh.n_cells();
-        let cell: Vec<usize> = (0..n)
-            .into_par_iter()
-            .with_min_len(CHUNK)
-            .map(|i| Particles::cell_of(mesh, [self.x[0][i], self.x[1][i], self.x[2][i]]))
-            .collect();
-        let mut start = vec![0usize; nc + 1];
-        for &c in &cell {
-            start[c + 1] += 1;
+        let w = &mut self.work;
+        w.cell.resize(n, 0);
+        let x = &self.x;
+        w.cell.par_chunks_mut(CHUNK).enumerate().for_each(|(k, cs)| {
+            for (m, c) in cs.iter_mut().enumerate() {
+                let i = k * CHUNK + m;
+                *c = Particles::cell_of(mesh, [x[0][i], x[1][i], x[2][i]]) as u32;
+            }
+        });
+        let start = &mut self.cell_start;
+        start.clear();
+        start.resize(nc + 1, 0);
+        for &c in &w.cell {
+            start[c as usize + 1] += 1;
         }
         for c in 0..nc {
             start[c + 1] += start[c];
         }
-        let mut next = start.clone();
-        let mut perm = vec![0usize; n];
-        for (i, &c) in cell.iter().enumerate() {
-            perm[next[c]] = i;
-            next[c] += 1;
+        // Already in order (no particle changed cell order): nothing to move.
+        if w.cell.windows(2).all(|p| p[0] <= p[1]) {
+            return;
         }
-        let gather = |v: &Vec<f64>| -> Vec<f64> { perm.par_iter().with_min_len(CHUNK).map(|&i| v[i]).collect() };
+        w.next.clear();
+        w.next.extend_from_slice(&start[..nc]);
+        w.perm.resize(n, 0);
+        for (i, &c) in w.cell.iter().enumerate() {
+            let slot = &mut w.next[c as usize];
+            w.perm[*slot] = i as u32;
+            *slot += 1;
+        }
+        let perm = &w.perm;
+        let spare = &mut w.spare;
+        spare.resize(n, 0.0);
+        let mut gather = |v: &mut Vec<f64>| {
+            spare
+                .par_chunks_mut(CHUNK)
+                .zip(perm.par_chunks(CHUNK))
+                .for_each(|(out, idx)| {
+                    for (o, &i) in out.iter_mut().zip(idx) {
+                        *o = v[i as usize];
+                    }
+                });
+            std::mem::swap(v, spare);
+        };
         for c in 0..3 {
-            self.x[c] = gather(&self.x[c]);
-            self.u[c] = gather(&self.u[c]);
+            gather(&mut self.x[c]);
+            gather(&mut self.u[c]);
         }
-        self.d = gather(&self.d);
-        self.id = perm.par_iter().with_min_len(CHUNK).map(|&i| self.id[i]).collect();
-        self.cell_start = start;
+        gather(&mut self.d);
+        w.spare_id.resize(n, 0);
+        w.spare_id
+            .par_chunks_mut(CHUNK)
+            .zip(perm.par_chunks(CHUNK))
+            .for_each(|(out, idx)| {
+                for (o, &i) in out.iter_mut().zip(idx) {
+                    *o = self.id[i as usize];
+                }
+            });
+        std::mem::swap(&mut self.id, &mut w.spare_id);
     }
 }
 
@@ -224,6 +272,7 @@ mod tests {
             u: [vec![0.0, 1.0, 2.0, 3.0], vec![0.0; 4], vec![0.0; 4]],
             d: vec![1.0; 4],
             cell_start: vec![],
+            work: SortWork::default(),
         };
         p.sort_by_cell(&mesh);
         assert_eq!(p.id, vec![1, 2, 3, 0]);
@@ -244,6 +293,7 @@ mod tests {
             u: Default::default(),
             d: vec![],
             cell_start: vec![],
+            work: SortWork::default(),
         };
         p.wrap(&mesh);
         for &x in &p.x[0] {

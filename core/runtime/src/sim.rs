@@ -120,6 +120,8 @@ struct Scratch {
     rest: [Vec<f64>; 3],
     x0: [Vec<f64>; 3],
     u0: [Vec<f64>; 3],
+    phi1: Vec<f64>,
+    phi2: Vec<f64>,
     tmp: Vec<f64>,
 }
 
@@ -325,6 +327,8 @@ impl Simulation {
                 rest: zeros3(n),
                 x0: zeros3(0),
                 u0: zeros3(0),
+                phi1: Vec::new(),
+                phi2: Vec::new(),
                 tmp: vec![0.0; n],
             },
             case,
@@ -533,8 +537,32 @@ impl Simulation {
                 s.u0[c].clone_from(&p.u[c]);
             }
         }
+        if integ == Integrator::Exponential {
+            // φ₁, φ₂ once per particle (one exp_m1), reused across the
+            // components and across runs of equal β (monodisperse drag).
+            s.phi1.resize(n, 0.0);
+            s.phi2.resize(n, 0.0);
+            let beta = &s.beta;
+            s.phi1
+                .par_chunks_mut(CHUNK)
+                .zip(s.phi2.par_chunks_mut(CHUNK))
+                .enumerate()
+                .for_each(|(k, (p1, p2))| {
+                    let mut last = (f64::NAN, 0.0, 0.0);
+                    for m in 0..p1.len() {
+                        let z = beta[k * CHUNK + m] * dt;
+                        if z != last.0 {
+                            let (a, b) = phi12(z);
+                            last = (z, a, b);
+                        }
+                        p1[m] = last.1;
+                        p2[m] = last.2;
+                    }
+                });
+        }
         for c in 0..3 {
             let (beta, uf, rest, stress) = (&s.beta, &s.uf[c], &s.rest[c], &s.stress[c]);
+            let (phi1, phi2) = (&s.phi1, &s.phi2);
             let gc = g[c];
             let (x0, u0) = (&s.x0[c], &s.u0[c]);
             p.x[c]
@@ -547,9 +575,8 @@ impl Simulation {
                         let a = beta[i] * (uf[i] - us[m]) + rest[i] + stress[i] + gc;
                         match (integ, stage) {
                             (Integrator::Exponential, _) => {
-                                let (p1, p2) = phi12(beta[i] * dt);
-                                xs[m] += us[m] * dt + a * dt * dt * p2;
-                                us[m] += a * dt * p1;
+                                xs[m] += us[m] * dt + a * dt * dt * phi2[i];
+                                us[m] += a * dt * phi1[i];
                             }
                             (Integrator::Rk2, 0) => {
                                 xs[m] = x0[i] + 0.5 * dt * u0[i];
@@ -570,7 +597,12 @@ impl Simulation {
         }
         // Check the state at the stage boundary.
         for c in 0..3 {
-            if let Some(i) = (0..n).find(|&i| !(p.u[c][i].is_finite() && p.x[c][i].is_finite())) {
+            let (u, x) = (&p.u[c], &p.x[c]);
+            if let Some(i) = (0..n)
+                .into_par_iter()
+                .with_min_len(CHUNK)
+                .find_first(|&i| !(u[i].is_finite() && x[i].is_finite()))
+            {
                 bail!(
                     "stage advance: non-finite state for particle id {} at t = {}: x = {}, u = {} (component {c})",
                     p.id[i],
