@@ -170,7 +170,7 @@ fn xdmf_references_datasets_with_the_declared_shapes_and_times() {
             }
         }
     }
-    assert_eq!(checked, 3 * 2 + 4 * 4);
+    assert_eq!(checked, 3 * 3 + 4 * 4);
 }
 
 #[test]

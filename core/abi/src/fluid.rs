@@ -33,8 +33,13 @@ pub struct FluidStepV1<'a> {
     /// Momentum exchange source −(ρp/ρf) αp Ã at cell centres, per unit
     /// fluid mass and volume (empty in one-way coupling).
     pub exchange: Vec3Ref<'a>,
-    /// Mean pressure gradient as a body acceleration on the fluid.
+    /// Uniform body acceleration on the fluid's momentum equation, −G/ρf
+    /// for a mean pressure gradient G.
     pub body_force: [f64; 3],
+    /// Hold the mean fluid momentum ⟨αf uf⟩ at zero: after the step,
+    /// remove its mean (equivalent to an extra uniform body force, reported
+    /// back in [`FluidReportV1::body_force`]).
+    pub remove_mean_momentum: bool,
 }
 
 /// The fields the runtime reads from the fluid solver (all staggered,
@@ -44,6 +49,9 @@ pub struct FluidStepV1<'a> {
 pub struct FluidFieldsV1<'a> {
     /// Fluid velocity u_f (empty: zero).
     pub velocity: Vec3Ref<'a>,
+    /// Fluid momentum per unit mass and volume, αf u_f, the solver's
+    /// conserved variable (empty: equal to `velocity`, i.e. αf = 1).
+    pub momentum: Vec3Ref<'a>,
     /// Modified pressure gradient ∇p* (force per volume; empty: zero).
     pub grad_p: Vec3Ref<'a>,
     /// Divergence of the viscous stress ∇·σ (force per volume; empty: zero).
@@ -57,6 +65,9 @@ pub struct FluidReportV1 {
     /// Values of the solver's own monitors, in the order of
     /// [`FluidV1::monitor_names`].
     pub monitors: RVec<f64>,
+    /// The uniform body acceleration actually applied over the step
+    /// (`body_force` plus what holding the mean momentum added).
+    pub body_force: [f64; 3],
 }
 
 /// The ABI-stable fluid-solver trait object, version 1.
@@ -105,8 +116,8 @@ pub trait FluidModel: Sized + Send + Sync + 'static {
     fn monitor_names(&self) -> Vec<String> {
         Vec::new()
     }
-    /// See [`FluidV1::advance`].
-    fn advance(&mut self, step: &FluidStepV1<'_>) -> Result<Vec<f64>, PluginError>;
+    /// See [`FluidV1::advance`]: the monitor values and the body force applied.
+    fn advance(&mut self, step: &FluidStepV1<'_>) -> Result<(Vec<f64>, [f64; 3]), PluginError>;
     /// See [`FluidV1::fields`].
     fn fields(&self) -> FluidFieldsV1<'_>;
     /// See [`FluidV1::time_step_limit`]: (Δt, name).
@@ -133,8 +144,10 @@ impl<M: FluidModel> FluidV1 for FluidAdapter<M> {
     fn advance(&mut self, step: FluidStepV1<'_>) -> RResult<FluidReportV1, PluginError> {
         let model = &mut self.model;
         guard(&self.who, || {
+            let (monitors, body_force) = model.advance(&step)?;
             Ok(FluidReportV1 {
-                monitors: model.advance(&step)?.into(),
+                monitors: monitors.into(),
+                body_force,
             })
         })
     }

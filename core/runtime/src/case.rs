@@ -203,13 +203,47 @@ pub enum CouplingMode {
     TwoWay,
 }
 
+/// How the mean pressure gradient (the body force in ∇p*) is chosen.
+#[derive(Deserialize, Serialize, Debug, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum BodyForce {
+    /// None (one-way coupling, or a fluid without gravity).
+    None,
+    /// The mixture does not accelerate: G = ρmix g.
+    Mixture,
+    /// The mean fluid momentum is held at zero (the paper's authors' code).
+    Fluid,
+}
+
 /// `[coupling]` as written.
-#[derive(Deserialize, Serialize, Debug, Clone, Default)]
+#[derive(Deserialize, Serialize, Debug, Clone)]
 #[serde(deny_unknown_fields)]
 pub struct CouplingSpec {
     /// `"one-way"` or `"two-way"`.
     #[serde(default)]
     pub mode: CouplingMode,
+    /// `"none"`, `"mixture"` or `"fluid"` (default: `"mixture"` in two-way
+    /// coupling, `"none"` in one-way).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body_force: Option<BodyForce>,
+    /// Lower bound on αf; cells below it are raised to it and counted in the
+    /// monitor (`alpha_f_guarded`).
+    #[serde(default = "default_alpha_f_min")]
+    pub alpha_f_min: f64,
+}
+
+fn default_alpha_f_min() -> f64 {
+    0.3
+}
+
+impl Default for CouplingSpec {
+    fn default() -> Self {
+        CouplingSpec {
+            mode: CouplingMode::default(),
+            body_force: None,
+            alpha_f_min: default_alpha_f_min(),
+        }
+    }
 }
 
 /// `[output]` as written, defaults filled.
@@ -278,6 +312,8 @@ pub struct CaseSpec {
     pub fluid: toml::Table,
     /// The drag law's table (absent: no drag).
     pub drag: Option<toml::Table>,
+    /// The projection filter's table (absent: trilinear deposition only).
+    pub filter: Option<toml::Table>,
     /// Outputs.
     #[serde(default)]
     pub output: OutputSpec,
@@ -336,6 +372,10 @@ pub struct Case {
     pub fluid: ModelTable,
     /// The drag model, if any.
     pub drag: Option<ModelTable>,
+    /// The filter model, if any.
+    pub filter: Option<ModelTable>,
+    /// The resolved body-force mode.
+    pub body_force: BodyForce,
 }
 
 impl Case {
@@ -590,8 +630,15 @@ impl Resolver<'_> {
                 "components must be finite",
             ));
         }
-        let norm = (gd[0] * gd[0] + gd[1] * gd[1] + gd[2] * gd[2]).sqrt();
-        let gravity_direction = if norm > 0.0 { gd.map(|v| v / norm) } else { [0.0; 3] };
+        // Scale by the largest component first: no under- or overflow.
+        let big = gd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let gravity_direction = if big > 0.0 {
+            let s = gd.map(|v| v / big);
+            let norm = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
+            s.map(|v| v / norm)
+        } else {
+            [0.0; 3]
+        };
 
         // Mesh.
         let m = &spec.mesh;
@@ -615,6 +662,18 @@ impl Resolver<'_> {
                 lengths.map(|l| ((l / (r * d_p)).round() as usize).max(1))
             }
         };
+        // Indices are u32 in the sort and the pair lists.
+        let n_cells = cells.iter().try_fold(1usize, |a, &c| a.checked_mul(c));
+        if n_cells.is_none_or(|n| n > u32::MAX as usize) {
+            return Err(self.err(
+                &["mesh"],
+                Part::Key,
+                format!(
+                    "{} x {} x {} cells is more than one block can hold (2^32)",
+                    cells[0], cells[1], cells[2]
+                ),
+            ));
+        }
         let mesh = MeshV1 {
             cells,
             spacing: [0, 1, 2].map(|c| lengths[c] / cells[c] as f64),
@@ -659,6 +718,13 @@ impl Resolver<'_> {
             }
             (None, Some(n)) => n as usize,
         };
+        if n_particles > u32::MAX as usize {
+            return Err(self.err(
+                &["scene"],
+                Part::Key,
+                format!("{n_particles} particles are more than one block can hold (2^32)"),
+            ));
+        }
         let volume_fraction = n_particles as f64 * vp / volume;
         if volume_fraction >= 1.0 {
             return Err(self.err(
@@ -710,7 +776,7 @@ impl Resolver<'_> {
             return Err(self.err(&["output", "progress_seconds"], Part::Value, "must be > 0"));
         }
         let name = spec.name.clone().unwrap_or_else(|| stem.to_string());
-        if name.is_empty() || name.contains(['/', '\\']) {
+        if name.is_empty() || name == "." || name == ".." || name.contains(['/', '\\']) {
             return Err(self.err(
                 &["name"],
                 Part::Value,
@@ -719,6 +785,30 @@ impl Resolver<'_> {
         }
         let fluid = self.model_table("fluid", &spec.fluid)?;
         let drag = spec.drag.as_ref().map(|t| self.model_table("drag", t)).transpose()?;
+        let filter = spec
+            .filter
+            .as_ref()
+            .map(|t| self.model_table("filter", t))
+            .transpose()?;
+        let cp = &spec.coupling;
+        let body_force = match (cp.mode, cp.body_force) {
+            (CouplingMode::OneWay, None | Some(BodyForce::None)) => BodyForce::None,
+            (CouplingMode::OneWay, Some(_)) => {
+                return Err(self.err(
+                    &["coupling", "body_force"],
+                    Part::Value,
+                    "a mean pressure gradient needs two-way coupling (valid with mode = \"one-way\": \"none\")",
+                ))
+            }
+            (CouplingMode::TwoWay, b) => b.unwrap_or(BodyForce::Mixture),
+        };
+        if !(cp.alpha_f_min.is_finite() && cp.alpha_f_min > 0.0 && cp.alpha_f_min < 1.0) {
+            return Err(self.err(
+                &["coupling", "alpha_f_min"],
+                Part::Value,
+                format!("must be in (0, 1) (got {})", cp.alpha_f_min),
+            ));
+        }
 
         Ok(Case {
             file: self.file.to_string(),
@@ -743,6 +833,8 @@ impl Resolver<'_> {
             end,
             fluid,
             drag,
+            filter,
+            body_force,
             spec,
         })
     }

@@ -9,10 +9,16 @@ use mesoflow_abi::{HostV1, LogLevel, TaskFn};
 use rayon::prelude::*;
 
 extern "C" fn log(level: LogLevel, msg: RStr<'_>) {
-    match level {
-        LogLevel::Info => eprintln!("mesoflow: {msg}"),
-        LogLevel::Warn => eprintln!("warning: {msg}"),
-    }
+    use std::io::Write;
+    // Never panic here (eprintln! does on a closed stderr): this is called
+    // from plugin code through extern "C".
+    let _ = std::panic::catch_unwind(|| {
+        let prefix = match level {
+            LogLevel::Info => "mesoflow",
+            LogLevel::Warn => "warning",
+        };
+        let _ = writeln!(std::io::stderr().lock(), "{prefix}: {msg}");
+    });
 }
 
 struct SharedPtr(*const c_void);

@@ -83,7 +83,7 @@ impl Search {
             .collect();
         Search {
             default_dirs,
-            plugin_path: std::env::var("MESOFLOW_PLUGIN_PATH").ok(),
+            plugin_path: std::env::var_os("MESOFLOW_PLUGIN_PATH").map(|v| v.to_string_lossy().into_owned()),
             files,
         }
     }
@@ -186,12 +186,12 @@ fn condense_layout_error(raw: &str) -> String {
     if let (Some(x), Some(f)) = (value_after("Expected:", e), value_after("Found:", e)) {
         s.push_str(&format!("; expected {x}, found {f}"));
     }
-    let mut s: String = s.split_whitespace().collect::<Vec<_>>().join(" ");
-    if s.len() > 300 {
-        s.truncate(300);
-        s.push('…');
+    let s: String = s.split_whitespace().collect::<Vec<_>>().join(" ");
+    if s.chars().count() > 300 {
+        s.chars().take(300).chain(std::iter::once('…')).collect()
+    } else {
+        s
     }
-    s
 }
 
 /// Load one library file. The library is never unloaded.

@@ -81,6 +81,13 @@ fn set_thread_env(threads: Option<usize>) {
     }
 }
 
+/// Write to stdout, as an error rather than a panic when it is closed.
+fn print_out(s: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    std::io::stdout().lock().write_all(s.as_bytes())?;
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
@@ -138,18 +145,22 @@ fn main() -> ExitCode {
         }
         Command::Check { case, threads } => {
             set_thread_env(threads);
-            mesoflow::check::check(&case, threads, None).map(|s| print!("{s}"))
+            mesoflow::check::check(&case, threads, None).and_then(|s| print_out(&s))
         }
-        Command::Plugins => {
+        Command::Plugins => (|| -> anyhow::Result<()> {
+            use std::io::Write;
+            let mut out = std::io::stdout().lock();
             let search = Search::standard(Vec::new());
             let (reg, refused) = Registry::load_lenient(search);
-            println!(
+            writeln!(
+                out,
                 "{:<14} {:<11} {:<8} {:<9} {:<16} file",
                 "model", "kind", "version", "interface", "plugin"
-            );
+            )?;
             for p in &reg.plugins {
                 for m in &p.models {
-                    println!(
+                    writeln!(
+                        out,
                         "{:<14} {:<11} {:<8} {:<9} {:<16} {}",
                         m.name,
                         m.kind.as_str(),
@@ -157,15 +168,15 @@ fn main() -> ExitCode {
                         mesoflow_abi::INTERFACE_VERSION,
                         p.name,
                         p.file.display()
-                    );
+                    )?;
                 }
             }
             for r in &refused {
-                println!("refused: {r}");
+                writeln!(out, "refused: {r}")?;
             }
-            println!("({})", reg.search.describe());
+            writeln!(out, "({})", reg.search.describe())?;
             Ok(())
-        }
+        })(),
         Command::Bench {
             what:
                 Bench::Drag {
@@ -176,10 +187,17 @@ fn main() -> ExitCode {
         } => Registry::load(Search::standard(Vec::new()))
             .map_err(anyhow::Error::msg)
             .and_then(|reg| mesoflow::bench::bench_drag(&reg, particles, repeats, &threads))
-            .map(|t| print!("{t}")),
+            .and_then(|t| print_out(&t)),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        // `mesoflow plugins | head`: a closed stdout is not an error.
+        Err(e)
+            if e.downcast_ref::<std::io::Error>()
+                .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe) =>
+        {
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

@@ -32,9 +32,22 @@ fn tmp_name(path: &Path) -> PathBuf {
 /// Prepare the run directory. An existing run directory is replaced only
 /// with `overwrite`; a non-empty directory that is not a run directory is
 /// never removed.
-pub fn prepare_dir(dir: &Path, overwrite: bool) -> Result<()> {
+/// The marker file that makes a directory a run directory (and so one
+/// `--overwrite` may remove).
+pub const MARKER: &str = ".mesoflow-run";
+
+pub fn prepare_dir(dir: &Path, overwrite: bool, case_file: &Path) -> Result<()> {
     if dir.exists() {
-        let is_run = dir.join("case.toml").exists() || dir.join("monitor.csv").exists();
+        if let (Ok(d), Ok(c)) = (dir.canonicalize(), case_file.canonicalize()) {
+            if c.starts_with(&d) {
+                bail!(
+                    "output directory {} contains the case file {}; choose another with --out",
+                    dir.display(),
+                    case_file.display()
+                );
+            }
+        }
+        let is_run = dir.join(MARKER).exists();
         let empty = fs::read_dir(dir).map(|mut d| d.next().is_none()).unwrap_or(false);
         if !empty {
             if !is_run {
@@ -55,11 +68,13 @@ pub fn prepare_dir(dir: &Path, overwrite: bool) -> Result<()> {
     for sub in ["", "fields", "particles"] {
         fs::create_dir_all(dir.join(sub)).with_context(|| format!("cannot create {}", dir.join(sub).display()))?;
     }
+    fs::write(dir.join(MARKER), "written by mesoflow run\n")
+        .with_context(|| format!("cannot write in {}", dir.display()))?;
     Ok(())
 }
 
 /// The monitor columns (before the fluid solver's own).
-pub const MONITOR_COLUMNS: [&str; 13] = [
+pub const MONITOR_COLUMNS: [&str; 24] = [
     "step",
     "time",
     "dt",
@@ -72,6 +87,17 @@ pub const MONITOR_COLUMNS: [&str; 13] = [
     "uf_mean_z",
     "ke_p",
     "n_particles",
+    "uf_at_p_mean_x",
+    "uf_at_p_mean_y",
+    "uf_at_p_mean_z",
+    "body_force_x",
+    "body_force_y",
+    "body_force_z",
+    "mixture_momentum_x",
+    "mixture_momentum_y",
+    "mixture_momentum_z",
+    "alpha_f_min",
+    "alpha_f_guarded",
     "dt_source",
 ];
 
@@ -143,6 +169,21 @@ impl Outputs {
         }
         row.push(("ke_p".into(), fmt_f(sim.ke_p())));
         row.push(("n_particles".into(), sim.particles.len().to_string()));
+        for (c, v) in ["x", "y", "z"].iter().zip(sim.uf_at_p_mean()) {
+            row.push((format!("uf_at_p_mean_{c}"), fmt_f(v)));
+        }
+        for (c, v) in ["x", "y", "z"].iter().zip(sim.coupling.g_mean) {
+            row.push((format!("body_force_{c}"), fmt_f(v)));
+        }
+        for (c, v) in ["x", "y", "z"].iter().zip(sim.mixture_momentum()?) {
+            row.push((format!("mixture_momentum_{c}"), fmt_f(v)));
+        }
+        let cp = &sim.coupling;
+        row.push((
+            "alpha_f_min".into(),
+            fmt_f(if cp.two_way { cp.alpha_f_min_seen } else { 1.0 }),
+        ));
+        row.push(("alpha_f_guarded".into(), cp.guarded.to_string()));
         row.push(("dt_source".into(), format!("\"{}\"", sim.dt_source.replace('"', "'"))));
         for (n, v) in sim.fluid_monitor_names.iter().zip(&sim.fluid_monitors) {
             row.push((format!("fluid_{n}"), fmt_f(*v)));
@@ -263,7 +304,13 @@ fn write_fields_h5(path: &Path, sim: &Simulation) -> Result<()> {
             }
         }
     }
-    let alpha_p = deposit_volume_fraction(sim);
+    let (alpha_p, alpha_f) = if sim.coupling.two_way {
+        (sim.coupling.alpha_p.clone(), sim.coupling.alpha_f.clone())
+    } else {
+        let a = deposit_volume_fraction(sim);
+        let f = a.iter().map(|v| 1.0 - v).collect();
+        (a, f)
+    };
     let file = hdf5::File::create(path).map_err(h5err)?;
     attrs(&file, sim)?;
     file.new_dataset::<f64>()
@@ -275,6 +322,11 @@ fn write_fields_h5(path: &Path, sim: &Simulation) -> Result<()> {
         .shape([nz, ny, nx])
         .create("alpha_p")
         .and_then(|d| d.write_raw(&alpha_p))
+        .map_err(h5err)?;
+    file.new_dataset::<f64>()
+        .shape([nz, ny, nx])
+        .create("alpha_f")
+        .and_then(|d| d.write_raw(&alpha_f))
         .map_err(h5err)?;
     Ok(())
 }
@@ -363,6 +415,9 @@ fn fields_xdmf(sim: &Simulation, snaps: &[Snap]) -> String {
     </Geometry>
     <Attribute Name="alpha_p" AttributeType="Scalar" Center="Cell">
      <DataItem Dimensions="{nz} {ny} {nx}" NumberType="Float" Precision="8" Format="HDF">{f}:/alpha_p</DataItem>
+    </Attribute>
+    <Attribute Name="alpha_f" AttributeType="Scalar" Center="Cell">
+     <DataItem Dimensions="{nz} {ny} {nx}" NumberType="Float" Precision="8" Format="HDF">{f}:/alpha_f</DataItem>
     </Attribute>
     <Attribute Name="fluid_velocity" AttributeType="Vector" Center="Cell">
      <DataItem Dimensions="{nz} {ny} {nx} 3" NumberType="Float" Precision="8" Format="HDF">{f}:/fluid_velocity</DataItem>

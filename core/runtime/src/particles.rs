@@ -160,9 +160,15 @@ impl Particles {
         mesh.index(idx[0], idx[1], idx[2])
     }
 
-    /// Stable counting sort by cell; fills `cell_start`. Indices are u32:
-    /// a block holds fewer than 2³² particles and cells.
+    /// Stable counting sort by cell; fills `cell_start`.
     pub fn sort_by_cell(&mut self, mesh: &MeshV1) {
+        self.sort_by_cell_with(mesh, &mut []);
+    }
+
+    /// The same, permuting `extra` per-particle arrays along. Indices are
+    /// u32: a block holds fewer than 2³² particles and cells (checked when
+    /// the case is read).
+    pub fn sort_by_cell_with(&mut self, mesh: &MeshV1, extra: &mut [&mut Vec<f64>]) {
         let n = self.len();
         let nc = mesh.n_cells();
         let w = &mut self.work;
@@ -214,6 +220,9 @@ impl Particles {
             gather(&mut self.u[c]);
         }
         gather(&mut self.d);
+        for e in extra.iter_mut() {
+            gather(e);
+        }
         w.spare_id.resize(n, 0);
         w.spare_id
             .par_chunks_mut(CHUNK)

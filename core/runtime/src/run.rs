@@ -96,7 +96,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
     pool.install(|| {
         let start = Instant::now();
         let mut sim = Simulation::new(case, &registry, host(threads))?;
-        prepare_dir(&dir, opts.overwrite)?;
+        prepare_dir(&dir, opts.overwrite, &opts.case)?;
         let mut out = Outputs::create(&dir, &sim)?;
         let end = sim.case.end;
         let mut progress = Progress::new(end, sim.case.spec.output.progress_seconds, opts.quiet);
@@ -130,7 +130,10 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
             Err(e) => {
                 let status = format!("failed: {e}");
                 // The run's outputs up to the failure stay; say where.
-                let _ = out.finish(&sim, wall, threads, &status);
+                let e = match out.finish(&sim, wall, threads, &status) {
+                    Ok(()) => e,
+                    Err(e2) => e.context(format!("(and summary.json could not be written: {e2:#})")),
+                };
                 Err(e.context(format!(
                     "run stopped at step {} (t = {}); outputs so far in {}",
                     sim.step,

@@ -5,15 +5,34 @@
 //!
 //! ```text
 //! for each integrator stage:
-//!     interpolate   fluid → particles: u_f, ∇p*, ∇·σ at x_p (trilinear, staggered-aware)
+//!     interpolate   fluid → particles: u_f, αf, ∇p*, ∇·σ at x_p (trilinear, staggered-aware)
 //!     forces        drag law (batched) → β, rest; 𝒜 = β (u_f − u_p) + rest + (−∇p* + ∇·σ)/ρp
 //!     collide       (collision models arrive with their plugin kind)
 //!     advance       particle velocities and positions; periodic wrap; sort by cell
-//! project           particles → mesh (two-way coupling only)
-//! body force        mean pressure gradient (two-way coupling only)
-//! fluid             advance the fluid solver
+//! project           particles → mesh: deposit αp and αp Ã (trilinear), filter, αf = 1 − αp
+//! body force        the mean pressure gradient G in ∇p*
+//! fluid             advance the fluid solver with the exchange −(ρp/ρf) αp Ã
 //! sample            monitors, snapshots
 //! ```
+//!
+//! ## Exact momentum exchange
+//!
+//! The fluid receives exactly what the particles received: for each
+//! particle, Ã⁽ⁱ⁾ = (u⁽ⁱ⁾ₙ₊₁ − u⁽ⁱ⁾ₙ)/Δt − g, the mean fluid force over the
+//! step as the integrator actually applied it (drag, pressure and viscous
+//! stress, whatever the integrator). Deposition and filter conserve
+//! Σ Vp Ã, and the fluid's own terms telescope, so the mixture momentum
+//! changes only by gravity and the mean pressure gradient:
+//! d/dt [ρf Σ αf uf V + ρp Σ Vp up] = V (ρmix g − G).
+//!
+//! ## Mean pressure gradient (`[coupling] body_force`)
+//!
+//! * `mixture` — G = ρmix g with ρmix = ρp⟨αp⟩ + ρf⟨αf⟩: the mixture does
+//!   not accelerate.
+//! * `fluid` — the mean fluid momentum is held at zero (the fluid solver
+//!   removes its mean after each step and reports the equivalent G).
+//!
+//! The fluid feels −G/ρf, the particles −G/ρp (from the previous step's G).
 //!
 //! Particle integrators (`[particles] integrator`):
 //!
@@ -30,12 +49,13 @@ use std::time::{Duration, Instant};
 use abi_stable::std_types::RResult;
 use anyhow::{anyhow, bail, Result};
 use mesoflow_abi::{
-    DragInputV1, DragOutputV1, DragV1Box, FluidFieldsV1, FluidStepV1, FluidV1Box, HostV1, MeshV1, ModelSetupV1,
-    PluginError, Vec3Mut, Vec3Ref,
+    DragInputV1, DragOutputV1, DragV1Box, FilterV1Box, FluidFieldsV1, FluidStepV1, FluidV1Box, HostV1, MeshV1,
+    ModelSetupV1, PluginError, Vec3Mut, Vec3Ref,
 };
 use rayon::prelude::*;
 
-use crate::case::{Case, CaseError, CouplingMode, Integrator, ModelTable};
+use crate::case::{BodyForce, Case, CaseError, CouplingMode, Integrator, ModelTable};
+use crate::deposit::deposit;
 use crate::interp::{interpolate, Stagger};
 use crate::loader::{CreateError, Registry};
 use crate::particles::{det_sum, det_sum_by, view3, Particles, CHUNK};
@@ -123,6 +143,37 @@ struct Scratch {
     phi1: Vec<f64>,
     phi2: Vec<f64>,
     tmp: Vec<f64>,
+    /// Velocities at the start of the step (two-way).
+    u_start: [Vec<f64>; 3],
+    /// Per-particle exchange Ã = Δu/Δt − g of the last step (two-way).
+    exch: [Vec<f64>; 3],
+    /// Per-particle deposition weight Vp/Vcell.
+    weight: Vec<f64>,
+}
+
+/// The Eulerian side of two-way coupling.
+#[derive(Debug, Default)]
+pub struct Coupling {
+    /// Two-way coupling active.
+    pub two_way: bool,
+    /// Filtered particle volume fraction at cell centres.
+    pub alpha_p: Vec<f64>,
+    /// Fluid volume fraction, this step and the previous one.
+    pub alpha_f: Vec<f64>,
+    /// Fluid volume fraction of the previous step.
+    pub alpha_f_prev: Vec<f64>,
+    /// Exchange source −(ρp/ρf) αp Ã at cell centres.
+    pub exchange: [Vec<f64>; 3],
+    /// Deposition buffer (4 fields).
+    dep: Vec<f64>,
+    /// Cells raised to `alpha_f_min` at the last projection.
+    pub guarded: usize,
+    /// Smallest αf before the guard.
+    pub alpha_f_min_seen: f64,
+    /// The mean pressure gradient G of the last fluid step.
+    pub g_mean: [f64; 3],
+    /// Body acceleration given to the fluid for the next step.
+    body: [f64; 3],
 }
 
 /// A time-step limit and what sets it.
@@ -146,6 +197,10 @@ pub struct Simulation {
     pub fluid: FluidV1Box,
     /// The drag law (none: no drag).
     pub drag: Option<DragV1Box>,
+    /// The projection filter (none: trilinear deposition only).
+    pub filter: Option<FilterV1Box>,
+    /// Two-way coupling state.
+    pub coupling: Coupling,
     /// Resolved configurations of the models (TOML), by case section.
     pub model_configs: Vec<(String, String, String)>,
     /// The fluid solver's own monitor names.
@@ -244,6 +299,26 @@ fn phi12_closed(z: f64) -> (f64, f64) {
     (-em / z, (z + em) / (z * z))
 }
 
+/// The fluid's fields, each component empty or one value per cell.
+fn validated_fields<'a>(fluid: &'a FluidV1Box, n: usize, model: &str) -> Result<FluidFieldsV1<'a>> {
+    let f = rerr(fluid.fields(), "fluid")?;
+    for (name, v) in [
+        ("velocity", f.velocity),
+        ("momentum", f.momentum),
+        ("grad_p", f.grad_p),
+        ("div_sigma", f.div_sigma),
+    ] {
+        match v.len() {
+            Some(0) => {}
+            Some(len) if len == n => {}
+            _ => {
+                bail!("fluid model '{model}' returned a `{name}` field whose components are not all empty or {n} long")
+            }
+        }
+    }
+    Ok(f)
+}
+
 fn zeros3(n: usize) -> [Vec<f64>; 3] {
     [vec![0.0; n], vec![0.0; n], vec![0.0; n]]
 }
@@ -290,6 +365,20 @@ impl Simulation {
             }
             None => None,
         };
+        let filter = match &case.filter {
+            Some(t) => {
+                let (f, plugin) = registry
+                    .new_filter(&t.model, &setup(&case, t, host))
+                    .map_err(|e| creation_error(&case, t, e))?;
+                model_configs.push((
+                    "filter".to_string(),
+                    t.model.clone(),
+                    rerr(f.config(), &format!("plugin '{}'", plugin.name))?.into_string(),
+                ));
+                Some(f)
+            }
+            None => None,
+        };
         let fluid_monitor_names: Vec<String> = rerr(fluid.monitor_names(), "fluid")?
             .into_iter()
             .map(|s| s.into_string())
@@ -300,13 +389,36 @@ impl Simulation {
         particles.sort_by_cell(&mesh);
         let n = particles.len();
         let integrator = case.spec.particles.integrator;
+        let two_way = case.spec.coupling.mode == CouplingMode::TwoWay;
+        let nc = mesh.n_cells();
+        let coupling = Coupling {
+            two_way,
+            alpha_p: vec![0.0; if two_way { nc } else { 0 }],
+            alpha_f: vec![1.0; if two_way { nc } else { 0 }],
+            alpha_f_prev: vec![1.0; if two_way { nc } else { 0 }],
+            exchange: zeros3(if two_way { nc } else { 0 }),
+            dep: vec![0.0; if two_way { 4 * nc } else { 0 }],
+            guarded: 0,
+            alpha_f_min_seen: 1.0,
+            g_mean: [0.0; 3],
+            body: [0.0; 3],
+        };
+        let vcell: f64 = mesh.spacing.iter().product();
+        let weight: Vec<f64> = particles
+            .d
+            .iter()
+            .map(|d| std::f64::consts::PI * d * d * d / 6.0 / vcell)
+            .collect();
         let mut sim = Simulation {
             mesh,
             particles,
             fluid,
             drag,
+            filter,
+            coupling,
             model_configs,
-            fluid_monitors: vec![0.0; fluid_monitor_names.len()],
+            // No fluid step has run yet: its monitors are not available.
+            fluid_monitors: vec![f64::NAN; fluid_monitor_names.len()],
             fluid_monitor_names,
             time: 0.0,
             step: 0,
@@ -330,30 +442,63 @@ impl Simulation {
                 phi1: Vec::new(),
                 phi2: Vec::new(),
                 tmp: vec![0.0; n],
+                u_start: zeros3(if two_way { n } else { 0 }),
+                exch: zeros3(if two_way { n } else { 0 }),
+                weight,
             },
             case,
         };
-        // Initial forces: the limits (and a bad Δt) are known before step 1.
+        // The initial volume fraction (no exchange yet), then the initial
+        // forces: the limits (and a bad Δt) are known before step 1.
+        if two_way {
+            sim.project()?;
+            sim.coupling.alpha_f_prev.clone_from(&sim.coupling.alpha_f);
+        }
         sim.interpolate()?;
         sim.forces()?;
         sim.choose_dt(f64::INFINITY)?;
         Ok(sim)
     }
 
-    /// The stability limits that apply now (the fluid's, and the explicit
-    /// drag limit of `rk2`), tightest first.
+    /// The stability limits that apply now (the fluid's, the explicit
+    /// drag limit of `rk2`, the explicit two-way coupling limit), tightest
+    /// first. A limit that is not a positive number (NaN, 0, negative) is an
+    /// error naming its source.
     pub fn limits(&self) -> Result<Vec<Limit>> {
         let f = rerr(self.fluid.time_step_limit(1.0), "fluid")?;
         let mut v = vec![Limit {
             dt: f.dt,
             name: f.name.into_string(),
         }];
+        let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
         if self.integrator == Integrator::Rk2 && self.drag.is_some() {
-            let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
             v.push(Limit {
                 dt: if bmax > 0.0 { 2.0 / bmax } else { f64::INFINITY },
                 name: "explicit drag (rk2: beta dt <= 2)".to_string(),
             });
+        }
+        if self.coupling.two_way && bmax > 0.0 {
+            // The fluid feels the drag explicitly: φ_loc β Δt ≲ 2.
+            let s = &self.case.scene;
+            let phi = self
+                .coupling
+                .alpha_f
+                .iter()
+                .map(|af| s.rho_p * (1.0 - af) / (s.rho_f * af))
+                .fold(0.0, f64::max);
+            if phi > 0.0 {
+                v.push(Limit {
+                    dt: 2.0 / (phi * bmax),
+                    name: "explicit two-way coupling (phi_loc beta dt <= 2)".to_string(),
+                });
+            }
+        }
+        if let Some(bad) = v.iter().find(|l| l.dt.is_nan() || l.dt <= 0.0) {
+            bail!(
+                "time-step limit of {} is {} (must be a positive number)",
+                bad.name,
+                bad.dt
+            );
         }
         v.sort_by(|a, b| a.dt.total_cmp(&b.dt));
         Ok(v)
@@ -410,6 +555,8 @@ impl Simulation {
             self.timed(Stage::Forces, Self::forces)?;
             if stage == 0 {
                 self.choose_dt(max_dt)?;
+            } else {
+                self.check_rk2_stage()?;
             }
             self.timed(Stage::Collide, Self::collide)?;
             self.timed(Stage::Advance, |s| s.advance(stage))?;
@@ -427,6 +574,19 @@ impl Simulation {
         self.timed(Stage::Sample, |s| sampler.sample(s))
     }
 
+    /// β may change within a step (nonlinear drag): re-check β Δt ≤ 2.
+    fn check_rk2_stage(&self) -> Result<()> {
+        let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
+        if self.integrator == Integrator::Rk2 && bmax * self.dt > 2.0 {
+            bail!(
+                "stage forces: beta dt = {} > 2 at the midpoint of the step at t = {}: the rk2 integrator is unstable; use integrator = \"exponential\" or a smaller dt",
+                bmax * self.dt,
+                self.time
+            );
+        }
+        Ok(())
+    }
+
     fn timed(&mut self, stage: Stage, f: impl FnOnce(&mut Self) -> Result<()>) -> Result<()> {
         let t0 = Instant::now();
         let r = f(self);
@@ -437,11 +597,11 @@ impl Simulation {
 
     /// The fluid's current fields.
     pub fn fluid_fields(&self) -> Result<FluidFieldsV1<'_>> {
-        rerr(self.fluid.fields(), "fluid")
+        validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)
     }
 
     fn interpolate(&mut self) -> Result<()> {
-        let fields = rerr(self.fluid.fields(), "fluid")?;
+        let fields = validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?;
         let mesh = self.mesh;
         let p = &self.particles;
         let pos = [p.x[0].as_slice(), p.x[1].as_slice(), p.x[2].as_slice()];
@@ -454,7 +614,8 @@ impl Simulation {
             } else {
                 interpolate(&mesh, vel, Stagger::face(c), pos, &mut s.uf[c], 1.0);
             }
-            s.stress[c].fill(0.0);
+            // The mean pressure gradient of the last fluid step.
+            s.stress[c].fill(-self.coupling.g_mean[c] / rho_p);
             for (field, sign) in [(fields.grad_p, -1.0), (fields.div_sigma, 1.0)] {
                 let f = field.slices()[c];
                 if !f.is_empty() {
@@ -537,6 +698,12 @@ impl Simulation {
                 s.u0[c].clone_from(&p.u[c]);
             }
         }
+        let two_way = self.coupling.two_way;
+        if two_way && stage == 0 {
+            for c in 0..3 {
+                s.u_start[c].clone_from(&p.u[c]);
+            }
+        }
         if integ == Integrator::Exponential {
             // φ₁, φ₂ once per particle (one exp_m1), reused across the
             // components and across runs of equal β (monodisperse drag).
@@ -593,7 +760,21 @@ impl Simulation {
         let last = stage + 1 == integ.stages();
         p.wrap(&self.mesh);
         if last {
-            p.sort_by_cell(&self.mesh);
+            if two_way {
+                // What the fluid forces gave each particle over the step.
+                for c in 0..3 {
+                    let (u, u0, gc) = (&p.u[c], &s.u_start[c], g[c]);
+                    s.exch[c]
+                        .par_iter_mut()
+                        .with_min_len(CHUNK)
+                        .enumerate()
+                        .for_each(|(i, e)| *e = (u[i] - u0[i]) / dt - gc);
+                }
+                let [e0, e1, e2] = &mut s.exch;
+                p.sort_by_cell_with(&self.mesh, &mut [e0, e1, e2, &mut s.weight]);
+            } else {
+                p.sort_by_cell_with(&self.mesh, &mut [&mut s.weight]);
+            }
         }
         // Check the state at the stage boundary.
         for c in 0..3 {
@@ -616,23 +797,83 @@ impl Simulation {
     }
 
     fn project(&mut self) -> Result<()> {
-        // One-way coupling: the fluid does not see the particles.
+        if !self.coupling.two_way {
+            // One-way coupling: the fluid does not see the particles.
+            return Ok(());
+        }
+        let s = &self.scratch;
+        let c = &mut self.coupling;
+        let [e0, e1, e2] = &s.exch;
+        deposit(&self.mesh, &self.particles, &s.weight, &[e0, e1, e2], &mut c.dep);
+        if let Some(f) = &self.filter {
+            rerr(f.apply(c.dep.as_mut_slice().into(), 4), "stage project: filter")?;
+        }
+        let nc = self.mesh.n_cells();
+        let amin = self.case.spec.coupling.alpha_f_min;
+        std::mem::swap(&mut c.alpha_f_prev, &mut c.alpha_f);
+        c.alpha_p.copy_from_slice(&c.dep[..nc]);
+        let mut guarded = 0;
+        let mut seen = f64::INFINITY;
+        for (af, ap) in c.alpha_f.iter_mut().zip(&c.alpha_p) {
+            let v = 1.0 - ap;
+            seen = seen.min(v);
+            if v < amin {
+                guarded += 1;
+                *af = amin;
+            } else {
+                *af = v;
+            }
+        }
+        c.guarded = guarded;
+        c.alpha_f_min_seen = seen;
+        let ratio = -self.case.scene.rho_p / self.case.scene.rho_f;
+        for k in 0..3 {
+            let src = &c.dep[(k + 1) * nc..(k + 2) * nc];
+            for (e, v) in c.exchange[k].iter_mut().zip(src) {
+                *e = ratio * v;
+            }
+        }
         Ok(())
     }
 
     fn body_force(&mut self) -> Result<()> {
-        // One-way coupling: no mean pressure gradient to adjust.
+        let s = &self.case.scene;
+        self.coupling.body = match self.case.body_force {
+            BodyForce::None | BodyForce::Fluid => [0.0; 3],
+            BodyForce::Mixture => {
+                // ⟨αp⟩ of the particles present (the filter conserves it).
+                let vol: f64 = self.mesh.lengths().iter().product();
+                let ap = det_sum(&self.scratch.weight) * self.mesh.spacing.iter().product::<f64>() / vol;
+                let rho_mix = s.rho_p * ap + s.rho_f * (1.0 - ap);
+                s.gravity.map(|g| -rho_mix * g / s.rho_f)
+            }
+        };
         Ok(())
     }
 
     fn fluid_step(&mut self) -> Result<()> {
-        let step = FluidStepV1 {
-            time: self.time,
-            dt: self.dt,
-            alpha_f_old: (&[][..]).into(),
-            alpha_f_new: (&[][..]).into(),
-            exchange: Vec3Ref::empty(),
-            body_force: [0.0; 3],
+        let c = &self.coupling;
+        let empty: &[f64] = &[];
+        let step = if c.two_way {
+            FluidStepV1 {
+                time: self.time,
+                dt: self.dt,
+                alpha_f_old: c.alpha_f_prev.as_slice().into(),
+                alpha_f_new: c.alpha_f.as_slice().into(),
+                exchange: Vec3Ref::new(&c.exchange[0], &c.exchange[1], &c.exchange[2]),
+                body_force: c.body,
+                remove_mean_momentum: self.case.body_force == BodyForce::Fluid,
+            }
+        } else {
+            FluidStepV1 {
+                time: self.time,
+                dt: self.dt,
+                alpha_f_old: empty.into(),
+                alpha_f_new: empty.into(),
+                exchange: Vec3Ref::empty(),
+                body_force: [0.0; 3],
+                remove_mean_momentum: false,
+            }
         };
         let report = rerr(self.fluid.advance(step), "stage fluid")?;
         if report.monitors.len() != self.fluid_monitor_names.len() {
@@ -643,7 +884,33 @@ impl Simulation {
             );
         }
         self.fluid_monitors = report.monitors.into_vec();
+        // The applied body acceleration −G/ρf gives G.
+        let rf = self.case.scene.rho_f;
+        self.coupling.g_mean = report.body_force.map(|b| -rf * b);
         Ok(())
+    }
+
+    /// Mean fluid velocity interpolated at the particles (last interpolation).
+    pub fn uf_at_p_mean(&self) -> [f64; 3] {
+        let n = self.particles.len().max(1) as f64;
+        [0, 1, 2].map(|c| det_sum(&self.scratch.uf[c]) / n)
+    }
+
+    /// Mixture momentum per unit volume, ρf⟨αf uf⟩ + ρp Σ Vp up / V.
+    pub fn mixture_momentum(&self) -> Result<[f64; 3]> {
+        let f = self.fluid_fields()?;
+        let s = &self.case.scene;
+        let nc = self.mesh.n_cells() as f64;
+        let w = &self.scratch.weight;
+        let u = &self.particles.u;
+        let np = self.particles.len();
+        Ok([0, 1, 2].map(|c| {
+            let m = if f.momentum.is_empty() { f.velocity } else { f.momentum };
+            let fluid = if m.is_empty() { 0.0 } else { det_sum(m.slices()[c]) / nc };
+            // Σ Vp up / V = Σ (Vp/Vcell) up / n_cells.
+            let part = det_sum_by(np, |i| w[i] * u[c][i]) / nc;
+            s.rho_f * fluid + s.rho_p * part
+        }))
     }
 
     /// Mean particle velocity.

@@ -230,16 +230,18 @@ impl FluidModel for Prescribed {
         false
     }
 
-    fn advance(&mut self, step: &FluidStepV1<'_>) -> Result<Vec<f64>, PluginError> {
+    fn advance(&mut self, step: &FluidStepV1<'_>) -> Result<(Vec<f64>, [f64; 3]), PluginError> {
         if self.config.flow == Flow::TaylorGreen {
             self.evaluate(step.time + step.dt);
         }
-        Ok(Vec::new())
+        // Prescribed: no body force acts on it.
+        Ok((Vec::new(), [0.0; 3]))
     }
 
     fn fields(&self) -> FluidFieldsV1<'_> {
         FluidFieldsV1 {
             velocity: self.velocity.view(),
+            momentum: Vec3Ref::empty(),
             grad_p: self.grad_p.view(),
             div_sigma: self.div_sigma.view(),
         }

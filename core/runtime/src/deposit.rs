@@ -1,0 +1,111 @@
+//! Trilinear deposition of particle quantities to cell centres, parallel
+//! and independent of the number of threads.
+//!
+//! Particles are sorted by cell (k slowest), so a slab of k-planes holds a
+//! contiguous range of particles. A particle in slab s writes to the
+//! k-planes of the slab and one on either side; slabs at least two planes
+//! thick and an even number of them make the even slabs mutually disjoint,
+//! and the odd slabs too. The even slabs deposit in parallel, then the odd
+//! ones, each slab serially in particle order: every cell receives its
+//! contributions in one fixed order, whatever the thread count.
+
+use mesoflow_abi::MeshV1;
+use rayon::prelude::*;
+
+use crate::particles::Particles;
+
+struct SharedF64(*mut f64, usize);
+// SAFETY: slabs of one colour write disjoint k-planes (see module docs).
+unsafe impl Sync for SharedF64 {}
+unsafe impl Send for SharedF64 {}
+
+impl SharedF64 {
+    /// # Safety
+    /// No other task may write element `i` concurrently.
+    unsafe fn add(&self, i: usize, v: f64) {
+        assert!(i < self.1);
+        unsafe { *self.0.add(i) += v };
+    }
+}
+
+/// Slab boundaries in k: an even number of slabs, each ≥ 2 planes thick,
+/// or a single slab when the mesh is too thin.
+fn slabs(nz: usize) -> Vec<usize> {
+    let mut n = nz / 2;
+    n -= n % 2;
+    if n < 2 {
+        return vec![0, nz];
+    }
+    (0..=n).map(|s| s * nz / n).collect()
+}
+
+/// Deposit `n_fields` fields at once into `out` (`n_fields × n_cells`,
+/// zeroed here). Field 0 gets `weight[i]`, field f > 0 gets
+/// `weight[i] · values[f−1][i]`.
+pub fn deposit(mesh: &MeshV1, p: &Particles, weight: &[f64], values: &[&[f64]], out: &mut [f64]) {
+    let nc = mesh.n_cells();
+    let nf = values.len() + 1;
+    assert_eq!(out.len(), nf * nc);
+    assert_eq!(p.cell_start.len(), nc + 1, "particles must be sorted by cell");
+    out.fill(0.0);
+    let n = mesh.cells;
+    let bounds = slabs(n[2]);
+    let nslab = bounds.len() - 1;
+    let dst = SharedF64(out.as_mut_ptr(), out.len());
+    let plane = n[0] * n[1];
+    let one_slab = |s: usize| {
+        let (a, b) = (p.cell_start[bounds[s] * plane], p.cell_start[bounds[s + 1] * plane]);
+        for i in a..b {
+            let mut lo = [0usize; 3];
+            let mut hi = [0usize; 3];
+            let mut w = [0.0; 3];
+            for c in 0..3 {
+                let s = (p.x[c][i] - mesh.origin[c]) / mesh.spacing[c] - 0.5;
+                let fl = s.floor();
+                w[c] = s - fl;
+                lo[c] = (fl as i64).rem_euclid(n[c] as i64) as usize;
+                hi[c] = if lo[c] + 1 == n[c] { 0 } else { lo[c] + 1 };
+            }
+            for (kk, wz) in [(lo[2], 1.0 - w[2]), (hi[2], w[2])] {
+                for (jj, wy) in [(lo[1], 1.0 - w[1]), (hi[1], w[1])] {
+                    for (ii, wx) in [(lo[0], 1.0 - w[0]), (hi[0], w[0])] {
+                        let cell = ii + n[0] * (jj + n[1] * kk);
+                        let wt = weight[i] * wx * wy * wz;
+                        // SAFETY: slabs of one colour touch disjoint planes.
+                        unsafe {
+                            dst.add(cell, wt);
+                            for (f, v) in values.iter().enumerate() {
+                                dst.add((f + 1) * nc + cell, wt * v[i]);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    };
+    if nslab == 1 {
+        one_slab(0);
+    } else {
+        (0..nslab).into_par_iter().filter(|s| s % 2 == 0).for_each(one_slab);
+        (0..nslab).into_par_iter().filter(|s| s % 2 == 1).for_each(one_slab);
+    }
+    let _ = nf;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slabs_are_even_and_thick() {
+        for nz in 1..40 {
+            let b = slabs(nz);
+            let n = b.len() - 1;
+            assert_eq!((b[0], b[n]), (0, nz));
+            if n > 1 {
+                assert_eq!(n % 2, 0, "nz = {nz}");
+                assert!(b.windows(2).all(|w| w[1] - w[0] >= 2), "nz = {nz}: {b:?}");
+            }
+        }
+    }
+}

@@ -1,0 +1,254 @@
+//! Periodic 3-D real FFTs on mesoflow's mesh layout (`i` fastest), for the
+//! default plugins. Not a plugin itself.
+//!
+//! The transform is a real-to-complex FFT along x (`realfft`), then
+//! complex FFTs along y and z (`rustfft`), batched a plane at a time.
+//! Spectral layout: `ix + nxh (iy + ny iz)` with `nxh = nx/2 + 1`. The
+//! inverse is unnormalised (scale by 1/(nx ny nz)).
+//!
+//! Parallelism is the caller's: every pass takes a [`Par`], a parallel-for
+//! over task indices (a plugin passes the runtime's `HostV1::par_for`), and
+//! each task writes a disjoint part of the output.
+
+use std::marker::PhantomData;
+use std::sync::Arc;
+
+pub use realfft::num_complex::Complex64;
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
+use rustfft::{Fft, FftPlanner};
+
+/// A parallel-for: run the closure for every index in `0..n`.
+pub type Par<'a> = &'a (dyn Fn(usize, &(dyn Fn(usize) + Sync)) + Sync);
+
+/// Run the tasks one after the other.
+pub fn serial(n: usize, f: &(dyn Fn(usize) + Sync)) {
+    for i in 0..n {
+        f(i);
+    }
+}
+
+/// A mutable slice shared by parallel tasks that write disjoint parts.
+pub struct Shared<'a, T> {
+    ptr: *mut T,
+    len: usize,
+    _life: PhantomData<&'a mut [T]>,
+}
+
+// SAFETY: tasks write disjoint ranges (the caller's contract in `slice`).
+unsafe impl<T: Send> Sync for Shared<'_, T> {}
+unsafe impl<T: Send> Send for Shared<'_, T> {}
+
+impl<'a, T> Shared<'a, T> {
+    /// Share `s` among tasks.
+    pub fn new(s: &'a mut [T]) -> Self {
+        Shared {
+            ptr: s.as_mut_ptr(),
+            len: s.len(),
+            _life: PhantomData,
+        }
+    }
+
+    /// The sub-slice `start..start + len`.
+    ///
+    /// # Safety
+    /// No two live sub-slices may overlap.
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn slice(&self, start: usize, len: usize) -> &mut [T] {
+        assert!(start + len <= self.len, "Shared::slice out of range");
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), len) }
+    }
+
+    /// Element `i`.
+    ///
+    /// # Safety
+    /// No other task may access element `i` meanwhile.
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn at(&self, i: usize) -> &mut T {
+        assert!(i < self.len, "Shared::at out of range");
+        unsafe { &mut *self.ptr.add(i) }
+    }
+}
+
+/// Signed wavenumber index of `i` on a periodic line of `n` points.
+pub fn signed(i: usize, n: usize) -> f64 {
+    if 2 * i <= n {
+        i as f64
+    } else {
+        i as f64 - n as f64
+    }
+}
+
+/// Plans of a periodic 3-D real FFT.
+pub struct Fft3 {
+    /// Points per direction.
+    pub n: [usize; 3],
+    /// nx/2 + 1.
+    pub nxh: usize,
+    r2c: Arc<dyn RealToComplex<f64>>,
+    c2r: Arc<dyn ComplexToReal<f64>>,
+    fy: Arc<dyn Fft<f64>>,
+    iy: Arc<dyn Fft<f64>>,
+    fz: Arc<dyn Fft<f64>>,
+    iz: Arc<dyn Fft<f64>>,
+}
+
+impl Fft3 {
+    /// Plan transforms of an `n[0] × n[1] × n[2]` periodic array.
+    pub fn new(n: [usize; 3]) -> Fft3 {
+        let mut rp = RealFftPlanner::<f64>::new();
+        let mut cp = FftPlanner::<f64>::new();
+        Fft3 {
+            n,
+            nxh: n[0] / 2 + 1,
+            r2c: rp.plan_fft_forward(n[0]),
+            c2r: rp.plan_fft_inverse(n[0]),
+            fy: cp.plan_fft_forward(n[1]),
+            iy: cp.plan_fft_inverse(n[1]),
+            fz: cp.plan_fft_forward(n[2]),
+            iz: cp.plan_fft_inverse(n[2]),
+        }
+    }
+
+    /// Length of the spectral array.
+    pub fn spectral_len(&self) -> usize {
+        self.nxh * self.n[1] * self.n[2]
+    }
+
+    /// Forward transform of `input` (overwritten: used as scratch) into `spec`.
+    pub fn forward(&self, input: &mut [f64], spec: &mut [Complex64], par: Par<'_>) {
+        let [nx, ny, nz] = self.n;
+        let nxh = self.nxh;
+        assert_eq!(input.len(), nx * ny * nz);
+        assert_eq!(spec.len(), self.spectral_len());
+        {
+            let inp = Shared::new(input);
+            let out = Shared::new(spec);
+            par(nz, &|k| {
+                let mut scratch = self.r2c.make_scratch_vec();
+                for j in 0..ny {
+                    let line = j + ny * k;
+                    // SAFETY: task k owns lines of plane k, in and out.
+                    let (src, dst) = unsafe { (inp.slice(line * nx, nx), out.slice(line * nxh, nxh)) };
+                    // Lengths match the plan: cannot fail.
+                    let _ = self.r2c.process_with_scratch(src, dst, &mut scratch);
+                }
+            });
+        }
+        self.pass_y(spec, &self.fy, par);
+        self.pass_z(spec, &self.fz, par);
+    }
+
+    /// Unnormalised inverse transform of `spec` (overwritten) into `out`.
+    pub fn inverse(&self, spec: &mut [Complex64], out: &mut [f64], par: Par<'_>) {
+        let [nx, ny, nz] = self.n;
+        let nxh = self.nxh;
+        assert_eq!(out.len(), nx * ny * nz);
+        assert_eq!(spec.len(), self.spectral_len());
+        self.pass_z(spec, &self.iz, par);
+        self.pass_y(spec, &self.iy, par);
+        let inp = Shared::new(spec);
+        let dst = Shared::new(out);
+        par(nz, &|k| {
+            let mut scratch = self.c2r.make_scratch_vec();
+            for j in 0..ny {
+                let line = j + ny * k;
+                // SAFETY: task k owns lines of plane k.
+                let (src, o) = unsafe { (inp.slice(line * nxh, nxh), dst.slice(line * nx, nx)) };
+                // A real signal's DC and Nyquist coefficients are real;
+                // round-off leaves tiny imaginary parts that realfft refuses.
+                src[0].im = 0.0;
+                if nx % 2 == 0 {
+                    src[nxh - 1].im = 0.0;
+                }
+                let _ = self.c2r.process_with_scratch(src, o, &mut scratch);
+            }
+        });
+    }
+
+    fn pass_y(&self, spec: &mut [Complex64], fft: &Arc<dyn Fft<f64>>, par: Par<'_>) {
+        let [_, ny, nz] = self.n;
+        let nxh = self.nxh;
+        if ny == 1 {
+            return;
+        }
+        let s = Shared::new(spec);
+        par(nz, &|k| {
+            // SAFETY: task k owns plane k.
+            let plane = unsafe { s.slice(k * nxh * ny, nxh * ny) };
+            let mut buf = vec![Complex64::new(0.0, 0.0); nxh * ny];
+            for j in 0..ny {
+                for i in 0..nxh {
+                    buf[i * ny + j] = plane[i + nxh * j];
+                }
+            }
+            let mut scratch = vec![Complex64::new(0.0, 0.0); fft.get_inplace_scratch_len()];
+            fft.process_with_scratch(&mut buf, &mut scratch);
+            for j in 0..ny {
+                for i in 0..nxh {
+                    plane[i + nxh * j] = buf[i * ny + j];
+                }
+            }
+        });
+    }
+
+    fn pass_z(&self, spec: &mut [Complex64], fft: &Arc<dyn Fft<f64>>, par: Par<'_>) {
+        let [_, ny, nz] = self.n;
+        let nxh = self.nxh;
+        if nz == 1 {
+            return;
+        }
+        let s = Shared::new(spec);
+        par(ny, &|j| {
+            let mut buf = vec![Complex64::new(0.0, 0.0); nxh * nz];
+            for k in 0..nz {
+                // SAFETY: task j owns the row j of every plane.
+                let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
+                for i in 0..nxh {
+                    buf[i * nz + k] = row[i];
+                }
+            }
+            let mut scratch = vec![Complex64::new(0.0, 0.0); fft.get_inplace_scratch_len()];
+            fft.process_with_scratch(&mut buf, &mut scratch);
+            for k in 0..nz {
+                let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
+                for i in 0..nxh {
+                    row[i] = buf[i * nz + k];
+                }
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_a_single_mode() {
+        for n in [[8, 6, 4], [5, 3, 1], [1, 4, 4], [16, 16, 16]] {
+            let f = Fft3::new(n);
+            let len = n[0] * n[1] * n[2];
+            let orig: Vec<f64> = (0..len).map(|i| ((i * 7919) % 113) as f64 / 113.0 - 0.4).collect();
+            let mut a = orig.clone();
+            let mut spec = vec![Complex64::new(0.0, 0.0); f.spectral_len()];
+            f.forward(&mut a, &mut spec, &serial);
+            let mut back = vec![0.0; len];
+            f.inverse(&mut spec, &mut back, &serial);
+            for (x, y) in orig.iter().zip(&back) {
+                assert!((x - y / len as f64).abs() < 1e-14, "{n:?}");
+            }
+        }
+        // cos(2π·2x/nx): a real mode at ix = 2 of amplitude N/2.
+        let n = [8, 4, 2];
+        let f = Fft3::new(n);
+        let mut a: Vec<f64> = (0..64)
+            .map(|i| (2.0 * std::f64::consts::PI * 2.0 * (i % 8) as f64 / 8.0).cos())
+            .collect();
+        let mut spec = vec![Complex64::new(0.0, 0.0); f.spectral_len()];
+        f.forward(&mut a, &mut spec, &serial);
+        for (idx, c) in spec.iter().enumerate() {
+            let want = if idx == 2 { 32.0 } else { 0.0 };
+            assert!((c.re - want).abs() < 1e-12 && c.im.abs() < 1e-12, "{idx}: {c}");
+        }
+    }
+}

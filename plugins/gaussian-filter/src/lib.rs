@@ -1,0 +1,517 @@
+//! # `gaussian` — the Gaussian filter of the particle projection
+//!
+//! After trilinear deposition, the particle fields are smoothed so that the
+//! projection kernel G of Capecelatro, Desjardins & Fox (2014, eq. 2.5) is
+//! a Gaussian of full width at half maximum δf, independent of the mesh:
+//!
+//! ```text
+//! σ² = δf² / (8 ln 2)          (variance per direction)
+//! σd² = σ² − Δx²/6             (what the filter adds: deposition already spreads by Δx²/6 on average)
+//! ```
+//!
+//! Realizations (`realization`):
+//!
+//! * `implicit-diffusion` — diffuse for a pseudo-time T with Dᵀ = σd²/2 in
+//!   `pseudo_steps` implicit Euler steps, each factorised as in Briley &
+//!   McDonald (1977): (1 − cx δx²)(1 − cy δy²)(1 − cz δz²) f⁺ = f, i.e.
+//!   three sweeps of periodic tridiagonal solves with c = Dᵀ/(N Δx²). Each
+//!   1-D operator has column sums 1 (conservative) and adds variance 2cΔx²
+//!   exactly, so the variance is exact for any N; the *shape* is Gaussian
+//!   only as N grows (one step gives an exponential kernel r^|j|). The
+//!   paper uses N = 1. Solver (`solver`): `thomas`, a hand-written cyclic
+//!   Thomas with Sherman–Morrison, interleaved across lines; or `faer`,
+//!   faer's sparse Cholesky factorisation of the same matrix.
+//! * `spectral` — the exact Gaussian in Fourier space, exp(−σd² k²/2).
+//! * `direct` — direct periodic convolution with the sampled, normalised
+//!   Gaussian (the reference; O(n) per point and direction).
+//!
+//! | parameter | meaning | default |
+//! |---|---|---|
+//! | `width` | δf, full width at half maximum, in units of dp | `8.0` |
+//! | `realization` | `"implicit-diffusion"`, `"spectral"` or `"direct"` | `"implicit-diffusion"` |
+//! | `pseudo_steps` | N, implicit-diffusion only | `1` |
+//! | `solver` | `"thomas"` or `"faer"`, implicit-diffusion only | `"thomas"` |
+
+use std::f64::consts::PI;
+
+use faer::linalg::solvers::Solve;
+use faer::sparse::{SparseColMat, Triplet};
+use faer::{Mat, Side};
+use mesoflow_abi::{FilterModel, HostV1, PluginError, Registration, Setup};
+use mesoflow_fft::{signed, Complex64, Fft3, Shared};
+use serde::{Deserialize, Serialize};
+
+#[derive(Deserialize, Serialize, Clone, Copy, PartialEq, Debug)]
+#[serde(rename_all = "kebab-case")]
+enum Realization {
+    ImplicitDiffusion,
+    Spectral,
+    Direct,
+}
+
+#[derive(Deserialize, Serialize, Clone, Copy, PartialEq, Debug)]
+#[serde(rename_all = "kebab-case")]
+enum SolverKind {
+    Thomas,
+    Faer,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    width: Option<f64>,
+    realization: Option<Realization>,
+    pseudo_steps: Option<u32>,
+    solver: Option<SolverKind>,
+}
+
+#[derive(Serialize, Debug, Clone)]
+struct Config {
+    width: f64,
+    realization: Realization,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pseudo_steps: Option<u32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    solver: Option<SolverKind>,
+}
+
+/// The constant-coefficient periodic system (1 + 2c) x_i − c (x_{i−1} + x_{i+1}) = r_i,
+/// factorised once.
+struct Cyclic {
+    n: usize,
+    a: f64,
+    b: f64,
+    /// Thomas factors of the modified tridiagonal matrix T.
+    cp: Vec<f64>,
+    inv: Vec<f64>,
+    /// T z = u (Sherman–Morrison), and 1/(1 + v·z).
+    z: Vec<f64>,
+    gamma: f64,
+    sm: f64,
+    /// faer's factorisation, when that solver is chosen.
+    llt: Option<faer::sparse::linalg::solvers::Llt<usize, f64>>,
+}
+
+impl Cyclic {
+    fn new(n: usize, c: f64, faer: bool) -> Result<Cyclic, PluginError> {
+        let (a, b) = (-c, 1.0 + 2.0 * c);
+        let mut me = Cyclic {
+            n,
+            a,
+            b,
+            cp: vec![0.0; n],
+            inv: vec![0.0; n],
+            z: vec![0.0; n],
+            gamma: -b,
+            sm: 0.0,
+            llt: None,
+        };
+        if n >= 3 {
+            let g = me.gamma;
+            let mut diag = vec![b; n];
+            diag[0] = b - g;
+            diag[n - 1] = b - a * a / g;
+            me.inv[0] = 1.0 / diag[0];
+            me.cp[0] = a * me.inv[0];
+            for i in 1..n {
+                me.inv[i] = 1.0 / (diag[i] - a * me.cp[i - 1]);
+                me.cp[i] = a * me.inv[i];
+            }
+            let mut u = vec![0.0; n];
+            u[0] = g;
+            u[n - 1] = a;
+            me.thomas_one(&mut u);
+            me.sm = 1.0 / (1.0 + u[0] + a / g * u[n - 1]);
+            me.z = u;
+        }
+        if faer && n >= 3 {
+            let mut t = Vec::with_capacity(3 * n);
+            for i in 0..n {
+                t.push(Triplet::new(i, i, b));
+                t.push(Triplet::new(i, (i + 1) % n, a));
+                t.push(Triplet::new(i, (i + n - 1) % n, a));
+            }
+            let m = SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &t)
+                .map_err(|e| PluginError::new(format!("faer: cannot build the diffusion matrix: {e:?}")))?;
+            let llt = m
+                .sp_cholesky(Side::Lower)
+                .map_err(|e| PluginError::new(format!("faer: Cholesky of the diffusion matrix failed: {e:?}")))?;
+            me.llt = Some(llt);
+        }
+        Ok(me)
+    }
+
+    fn thomas_one(&self, r: &mut [f64]) {
+        let n = self.n;
+        r[0] *= self.inv[0];
+        for i in 1..n {
+            r[i] = (r[i] - self.a * r[i - 1]) * self.inv[i];
+        }
+        for i in (0..n - 1).rev() {
+            r[i] -= self.cp[i] * r[i + 1];
+        }
+    }
+
+    /// Solve `width` interleaved lines in place: element (i, l) at
+    /// `data[off + i*stride + l]`. `coef` has room for `width` values.
+    fn solve_interleaved(&self, data: &mut [f64], off: usize, stride: usize, width: usize, coef: &mut [f64]) {
+        let (n, a, b) = (self.n, self.a, self.b);
+        let at = |i: usize| off + i * stride;
+        match n {
+            1 => {}
+            2 => {
+                // [[b, 2a], [2a, b]]: both neighbours are the other cell.
+                let det = b * b - 4.0 * a * a;
+                for l in 0..width {
+                    let (r0, r1) = (data[at(0) + l], data[at(1) + l]);
+                    data[at(0) + l] = (b * r0 - 2.0 * a * r1) / det;
+                    data[at(1) + l] = (b * r1 - 2.0 * a * r0) / det;
+                }
+            }
+            _ => {
+                for l in 0..width {
+                    data[at(0) + l] *= self.inv[0];
+                }
+                for i in 1..n {
+                    let (p, q) = (at(i - 1), at(i));
+                    let inv = self.inv[i];
+                    for l in 0..width {
+                        data[q + l] = (data[q + l] - a * data[p + l]) * inv;
+                    }
+                }
+                for i in (0..n - 1).rev() {
+                    let (p, q) = (at(i), at(i + 1));
+                    let cp = self.cp[i];
+                    for l in 0..width {
+                        data[p + l] -= cp * data[q + l];
+                    }
+                }
+                let (first, last) = (at(0), at(n - 1));
+                let ag = a / self.gamma;
+                for l in 0..width {
+                    coef[l] = (data[first + l] + ag * data[last + l]) * self.sm;
+                }
+                for i in 0..n {
+                    let (q, z) = (at(i), self.z[i]);
+                    for l in 0..width {
+                        data[q + l] -= coef[l] * z;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The same with faer: gather the lines into a column-major matrix.
+    fn solve_faer(&self, data: &mut [f64], off: usize, stride: usize, width: usize, mat: &mut Mat<f64>) {
+        let Some(llt) = &self.llt else {
+            return self.solve_interleaved(data, off, stride, width, &mut vec![0.0; width]);
+        };
+        let n = self.n;
+        if mat.nrows() != n || mat.ncols() != width {
+            *mat = Mat::zeros(n, width);
+        }
+        for i in 0..n {
+            for l in 0..width {
+                mat[(i, l)] = data[off + i * stride + l];
+            }
+        }
+        llt.solve_in_place(mat.as_mut());
+        for i in 0..n {
+            for l in 0..width {
+                data[off + i * stride + l] = mat[(i, l)];
+            }
+        }
+    }
+}
+
+/// Lines solved together in one task.
+const BLOCK: usize = 64;
+
+/// The filter.
+pub struct Gaussian {
+    config: Config,
+    host: HostV1,
+    n: [usize; 3],
+    h: [f64; 3],
+    /// σd² per direction.
+    var: [f64; 3],
+    steps: u32,
+    cyc: Vec<Cyclic>,
+    fft: Option<Fft3>,
+    spectral_factor: Vec<f64>,
+    /// Direct-convolution weights per direction (periodic offsets 0..n).
+    weights: [Vec<f64>; 3],
+}
+
+impl Gaussian {
+    fn sweep(&self, f: &mut [f64], d: usize) -> Result<(), PluginError> {
+        let [nx, ny, nz] = self.n;
+        if self.n[d] == 1 {
+            return Ok(());
+        }
+        let cyc = &self.cyc[d];
+        let faer = self.config.solver == Some(SolverKind::Faer);
+        let plane = nx * ny;
+        let sh = Shared::new(f);
+        match d {
+            0 => self.host.par_for(nz, |k| {
+                // Rows of plane k, transposed so the recurrence runs over i
+                // with the rows interleaved.
+                // SAFETY: task k owns plane k.
+                let p = unsafe { sh.slice(k * plane, plane) };
+                let mut buf = vec![0.0; nx * BLOCK];
+                let mut coef = vec![0.0; BLOCK];
+                let mut mat = Mat::zeros(0, 0);
+                for j0 in (0..ny).step_by(BLOCK) {
+                    let w = BLOCK.min(ny - j0);
+                    for i in 0..nx {
+                        for l in 0..w {
+                            buf[i * w + l] = p[i + nx * (j0 + l)];
+                        }
+                    }
+                    if faer {
+                        cyc.solve_faer(&mut buf, 0, w, w, &mut mat);
+                    } else {
+                        cyc.solve_interleaved(&mut buf, 0, w, w, &mut coef);
+                    }
+                    for i in 0..nx {
+                        for l in 0..w {
+                            p[i + nx * (j0 + l)] = buf[i * w + l];
+                        }
+                    }
+                }
+            }),
+            1 => self.host.par_for(nz, |k| {
+                let p = unsafe { sh.slice(k * plane, plane) };
+                let mut coef = vec![0.0; nx];
+                let mut mat = Mat::zeros(0, 0);
+                if faer {
+                    cyc.solve_faer(p, 0, nx, nx, &mut mat);
+                } else {
+                    cyc.solve_interleaved(p, 0, nx, nx, &mut coef);
+                }
+            }),
+            _ => {
+                let blocks = plane.div_ceil(BLOCK);
+                self.host.par_for(blocks, |b| {
+                    let p0 = b * BLOCK;
+                    let w = BLOCK.min(plane - p0);
+                    // SAFETY: block b owns columns p0..p0+w of every plane;
+                    // the view spans the whole array but only those are touched.
+                    let all = unsafe { sh.slice(0, plane * nz) };
+                    let mut coef = vec![0.0; w];
+                    let mut mat = Mat::zeros(0, 0);
+                    if faer {
+                        cyc.solve_faer(all, p0, plane, w, &mut mat);
+                    } else {
+                        cyc.solve_interleaved(all, p0, plane, w, &mut coef);
+                    }
+                })
+            }
+        }
+    }
+
+    fn direct(&self, f: &mut [f64], d: usize) {
+        let n = self.n;
+        if n[d] == 1 {
+            return;
+        }
+        let w = &self.weights[d];
+        let src = f.to_vec();
+        let stride = match d {
+            0 => 1,
+            1 => n[0],
+            _ => n[0] * n[1],
+        };
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let ijk = [i, j, k];
+                    let id = i + n[0] * (j + n[1] * k);
+                    let base = id - ijk[d] * stride;
+                    let mut s = 0.0;
+                    for (off, wj) in w.iter().enumerate() {
+                        let q = (ijk[d] + n[d] - off) % n[d];
+                        s += wj * src[base + q * stride];
+                    }
+                    f[id] = s;
+                }
+            }
+        }
+    }
+
+    fn filter_one(&self, f: &mut [f64]) -> Result<(), PluginError> {
+        match self.config.realization {
+            Realization::ImplicitDiffusion => {
+                for _ in 0..self.steps {
+                    for d in 0..3 {
+                        self.sweep(f, d)?;
+                    }
+                }
+            }
+            Realization::Direct => {
+                for d in 0..3 {
+                    self.direct(f, d);
+                }
+            }
+            Realization::Spectral => {
+                let fft = self.fft.as_ref().expect("planned for spectral");
+                let mut spec = vec![Complex64::new(0.0, 0.0); fft.spectral_len()];
+                let par = |n: usize, t: &(dyn Fn(usize) + Sync)| {
+                    let _ = self.host.par_for(n, t);
+                };
+                fft.forward(f, &mut spec, &par);
+                for (s, w) in spec.iter_mut().zip(&self.spectral_factor) {
+                    *s *= *w;
+                }
+                fft.inverse(&mut spec, f, &par);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl FilterModel for Gaussian {
+    const NAME: &'static str = "gaussian";
+    const VERSION: &'static str = env!("CARGO_PKG_VERSION");
+    const DESCRIPTION: &'static str =
+        "Gaussian kernel of FWHM delta_f: implicit diffusion (Briley & McDonald 1977), spectral, or direct";
+
+    fn new(setup: &Setup<'_>) -> Result<Self, PluginError> {
+        let raw: RawConfig = setup.parse_config()?;
+        let realization = raw.realization.unwrap_or(Realization::ImplicitDiffusion);
+        let implicit = realization == Realization::ImplicitDiffusion;
+        if !implicit && raw.pseudo_steps.is_some() {
+            return Err(PluginError::at_key(
+                "pseudo_steps",
+                "applies only to realization = \"implicit-diffusion\"",
+            ));
+        }
+        if !implicit && raw.solver.is_some() {
+            return Err(PluginError::at_key(
+                "solver",
+                "applies only to realization = \"implicit-diffusion\"",
+            ));
+        }
+        let width = raw.width.unwrap_or(8.0);
+        if !(width.is_finite() && width > 0.0) {
+            return Err(PluginError::at_key("width", format!("must be > 0 (got {width})")));
+        }
+        let steps = raw.pseudo_steps.unwrap_or(1);
+        if steps == 0 {
+            return Err(PluginError::at_key("pseudo_steps", "must be >= 1"));
+        }
+        let config = Config {
+            width,
+            realization,
+            pseudo_steps: implicit.then_some(steps),
+            solver: implicit.then(|| raw.solver.unwrap_or(SolverKind::Thomas)),
+        };
+        let mesh = setup.scene.mesh;
+        let fwhm = width * setup.scene.d_p;
+        let sigma2 = fwhm * fwhm / (8.0 * 2f64.ln());
+        let mut var = [0.0; 3];
+        for d in 0..3 {
+            if mesh.cells[d] == 1 {
+                continue;
+            }
+            let h = mesh.spacing[d];
+            var[d] = sigma2 - h * h / 6.0;
+            if var[d] < 0.0 {
+                return Err(PluginError::at_key(
+                    "width",
+                    format!(
+                        "delta_f = {width} d_p is narrower than trilinear deposition on this mesh (dx^2/6 = {:.4e} > sigma^2 = {sigma2:.4e}); use width >= {:.3}",
+                        h * h / 6.0,
+                        (h * h / 6.0 * 8.0 * 2f64.ln()).sqrt() / setup.scene.d_p
+                    ),
+                ));
+            }
+        }
+        let mut me = Gaussian {
+            config,
+            host: setup.host,
+            n: mesh.cells,
+            h: mesh.spacing,
+            var,
+            steps,
+            cyc: Vec::new(),
+            fft: None,
+            spectral_factor: Vec::new(),
+            weights: Default::default(),
+        };
+        match realization {
+            Realization::ImplicitDiffusion => {
+                let faer = me.config.solver == Some(SolverKind::Faer);
+                for d in 0..3 {
+                    let c = var[d] / 2.0 / (steps as f64 * me.h[d] * me.h[d]);
+                    me.cyc.push(Cyclic::new(mesh.cells[d], c, faer)?);
+                }
+            }
+            Realization::Spectral => {
+                let fft = Fft3::new(mesh.cells);
+                let l = mesh.lengths();
+                let nxh = fft.nxh;
+                let mut w = vec![0.0; fft.spectral_len()];
+                for k in 0..mesh.cells[2] {
+                    for j in 0..mesh.cells[1] {
+                        for i in 0..nxh {
+                            let kk = [
+                                2.0 * PI * i as f64 / l[0],
+                                2.0 * PI * signed(j, mesh.cells[1]) / l[1],
+                                2.0 * PI * signed(k, mesh.cells[2]) / l[2],
+                            ];
+                            let e: f64 = (0..3).map(|d| var[d] * kk[d] * kk[d]).sum();
+                            // Normalised by 1/N for the unnormalised inverse.
+                            w[i + nxh * (j + mesh.cells[1] * k)] = (-0.5 * e).exp() / mesh.n_cells() as f64;
+                        }
+                    }
+                }
+                me.fft = Some(fft);
+                me.spectral_factor = w;
+            }
+            Realization::Direct => {
+                for d in 0..3 {
+                    let n = mesh.cells[d];
+                    let mut w = vec![0.0; n];
+                    if n == 1 || var[d] == 0.0 {
+                        w[0] = 1.0;
+                    } else {
+                        let images = (10.0 * var[d].sqrt() / (n as f64 * me.h[d])).ceil() as i64 + 1;
+                        for (j, wj) in w.iter_mut().enumerate() {
+                            for m in -images..=images {
+                                let r = (j as f64 + (m * n as i64) as f64) * me.h[d];
+                                *wj += (-r * r / (2.0 * var[d])).exp();
+                            }
+                        }
+                        let s: f64 = w.iter().sum();
+                        w.iter_mut().for_each(|v| *v /= s);
+                    }
+                    me.weights[d] = w;
+                }
+            }
+        }
+        Ok(me)
+    }
+
+    fn config(&self) -> String {
+        toml::to_string(&self.config).unwrap_or_default()
+    }
+
+    fn apply(&self, fields: &mut [f64], n_fields: usize) -> Result<(), PluginError> {
+        let nc = self.n.iter().product::<usize>();
+        for f in 0..n_fields {
+            self.filter_one(&mut fields[f * nc..(f + 1) * nc])?;
+        }
+        Ok(())
+    }
+
+    fn variance(&self) -> [f64; 3] {
+        self.var
+    }
+}
+
+mesoflow_abi::export_plugin! {
+    name = "gaussian-filter",
+    models = [Registration::filter::<Gaussian>()],
+}

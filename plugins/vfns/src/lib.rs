@@ -1,0 +1,610 @@
+//! # `vfns` — volume-filtered Navier–Stokes
+//!
+//! The fluid phase of Capecelatro, Desjardins & Fox (2014), eqs. 2.3–2.4
+//! (after Anderson & Jackson 1967; Capecelatro & Desjardins 2013):
+//!
+//! ```text
+//! ∂αf/∂t + ∇·(αf uf) = 0
+//! ∂(αf uf)/∂t + ∇·(αf uf ⊗ uf) = −∇p*/ρf + ∇·σ/ρf − (ρp/ρf) αp Ã + αf g
+//! σ = ρf ν (∇uf + ∇ufᵀ − ⅔ (∇·uf) I),   so  ∇·σ/ρf = ν (∇²uf + ⅓ ∇(∇·uf))
+//! ```
+//!
+//! ## Discretisation
+//!
+//! * Triply periodic, uniform staggered (MAC) mesh: αf and p at cell
+//!   centres, component c of the mass flux m = αf uf on the faces normal to
+//!   c (αf averaged to the face). Second order in space.
+//! * The momentum equation is advanced for **m**, so the projection is a
+//!   constant-coefficient Poisson problem ∇²φ = (∇·m* − D)/Δt with the
+//!   target D = −(αf^{n+1} − αf^n)/Δt. It is solved by FFT with the
+//!   discrete Laplacian's own eigenvalues −(4/Δ²) sin²(πk/n) per direction,
+//!   so the discrete continuity equation holds to round-off after every
+//!   projection.
+//! * Convection in conservative (flux) form with central averages
+//!   (energy-conserving for discretely solenoidal flux; Morinishi et al.
+//!   1998); viscous stress as above; every term telescopes, so the only
+//!   changes of the total momentum are the sources.
+//! * Time: Heun's second-order Runge–Kutta, projecting at both stages; the
+//!   exchange source and the body force are held over the step, αf is taken
+//!   at the start (stage 1) and end (stage 2) of the step.
+//!
+//! Explicit, so the step is bounded by the convective CFL, Δt ≤ Δx/|u|max,
+//! and the viscous limit νΔt Σ 4/Δ² ≤ 2 (Heun's real-axis stability).
+//!
+//! | parameter | meaning | default |
+//! |---|---|---|
+//! | `initial` | `"rest"`, `"uniform"` or `"taylor-green"` | `"rest"` |
+//! | `velocity` | initial uniform velocity, `uniform` only | `[0, 0, 0]` |
+//! | `amplitude` | U of the initial Taylor–Green vortex u = U sin(ax) cos(by), v = −U (a/b) cos(ax) sin(by), `taylor-green` only | `1.0` |
+
+use std::f64::consts::PI;
+
+use mesoflow_abi::{
+    FluidFieldsV1, FluidModel, FluidStepV1, HostV1, MeshV1, PluginError, Registration, SceneV1, Setup, Vec3Ref,
+};
+use mesoflow_fft::{Complex64, Fft3, Shared};
+use serde::{Deserialize, Serialize};
+
+#[derive(Deserialize, Serialize, Clone, Copy, PartialEq, Debug)]
+#[serde(rename_all = "kebab-case")]
+enum Initial {
+    Rest,
+    Uniform,
+    TaylorGreen,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    initial: Option<Initial>,
+    velocity: Option<[f64; 3]>,
+    amplitude: Option<f64>,
+}
+
+#[derive(Serialize, Debug, Clone)]
+struct Config {
+    initial: Initial,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    velocity: Option<[f64; 3]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    amplitude: Option<f64>,
+}
+
+type V3 = [Vec<f64>; 3];
+
+fn zeros3(n: usize) -> V3 {
+    [vec![0.0; n], vec![0.0; n], vec![0.0; n]]
+}
+
+/// Periodic neighbour tables and spacing.
+#[derive(Clone)]
+struct Grid {
+    n: [usize; 3],
+    h: [f64; 3],
+    /// next[d][i] = i + 1 (periodic), prev[d][i] = i − 1 along direction d.
+    next: [Vec<usize>; 3],
+    prev: [Vec<usize>; 3],
+}
+
+impl Grid {
+    fn new(m: &MeshV1) -> Grid {
+        let mk = |n: usize, s: i64| (0..n).map(|i| ((i as i64 + s).rem_euclid(n as i64)) as usize).collect();
+        Grid {
+            n: m.cells,
+            h: m.spacing,
+            next: [mk(m.cells[0], 1), mk(m.cells[1], 1), mk(m.cells[2], 1)],
+            prev: [mk(m.cells[0], -1), mk(m.cells[1], -1), mk(m.cells[2], -1)],
+        }
+    }
+
+    #[inline]
+    fn idx(&self, i: usize, j: usize, k: usize) -> usize {
+        i + self.n[0] * (j + self.n[1] * k)
+    }
+
+    fn len(&self) -> usize {
+        self.n[0] * self.n[1] * self.n[2]
+    }
+
+    /// Index of the neighbour of (i, j, k) shifted by ±1 along d.
+    #[inline]
+    fn shift(&self, ijk: [usize; 3], d: usize, up: bool) -> usize {
+        let mut q = ijk;
+        q[d] = if up { self.next[d][q[d]] } else { self.prev[d][q[d]] };
+        self.idx(q[0], q[1], q[2])
+    }
+}
+
+/// Run `f(k, plane_range)` for every k-plane on the runtime's pool.
+fn planes(host: &HostV1, g: &Grid, f: &(dyn Fn(usize) + Sync)) -> Result<(), PluginError> {
+    host.par_for(g.n[2], f)
+}
+
+/// The solver.
+pub struct Vfns {
+    config: Config,
+    scene: SceneV1,
+    host: HostV1,
+    g: Grid,
+    fft: Fft3,
+    /// Laplacian eigenvalues per direction.
+    eig: [Vec<f64>; 3],
+    m: V3,
+    u: V3,
+    af: Vec<f64>,
+    grad_p: V3,
+    div_sigma: V3,
+    // Work arrays.
+    m0: V3,
+    m1: V3,
+    rhs: V3,
+    face_af: V3,
+    src: V3,
+    scal: Vec<f64>,
+    scal2: Vec<f64>,
+    phi1: Vec<f64>,
+    spec: Vec<Complex64>,
+    max_div: f64,
+}
+
+impl Vfns {
+    /// αf averaged to the faces of component c.
+    fn faces_of(&self, af: &[f64], out: &mut V3) -> Result<(), PluginError> {
+        let g = &self.g;
+        for c in 0..3 {
+            let o = Shared::new(&mut out[c]);
+            planes(&self.host, g, &|k| {
+                for j in 0..g.n[1] {
+                    for i in 0..g.n[0] {
+                        let id = g.idx(i, j, k);
+                        let lo = g.shift([i, j, k], c, false);
+                        // SAFETY: plane k is this task's.
+                        unsafe { *o.at(id) = 0.5 * (af[id] + af[lo]) };
+                    }
+                }
+            })?;
+        }
+        Ok(())
+    }
+
+    /// u = m / αf on the faces.
+    fn velocity_from(&mut self, which_m1: bool) {
+        for c in 0..3 {
+            let m = if which_m1 { &self.m1[c] } else { &self.m[c] };
+            for ((u, m), a) in self.u[c].iter_mut().zip(m).zip(&self.face_af[c]) {
+                *u = m / a;
+            }
+        }
+    }
+
+    /// Cell-centred divergence of a face field into `out`.
+    fn divergence(host: &HostV1, g: &Grid, f: &V3, out: &mut [f64]) -> Result<(), PluginError> {
+        let o = Shared::new(out);
+        planes(host, g, &|k| {
+            for j in 0..g.n[1] {
+                for i in 0..g.n[0] {
+                    let id = g.idx(i, j, k);
+                    let mut d = 0.0;
+                    for c in 0..3 {
+                        let up = g.shift([i, j, k], c, true);
+                        d += (f[c][up] - f[c][id]) / g.h[c];
+                    }
+                    unsafe { *o.at(id) = d };
+                }
+            }
+        })
+    }
+
+    /// ν (∇²u + ⅓ ∇(∇·u)) on the faces, added to `out` times `scale`.
+    /// Uses `self.scal` for ∇·u.
+    fn add_viscous(&mut self, out_rhs: bool, scale: f64) -> Result<(), PluginError> {
+        let g = self.g.clone();
+        Self::divergence(&self.host, &g, &self.u, &mut self.scal)?;
+        let nu = self.scene.nu;
+        let (u, div) = (&self.u, &self.scal);
+        let target = if out_rhs { &mut self.rhs } else { &mut self.div_sigma };
+        for c in 0..3 {
+            let o = Shared::new(&mut target[c]);
+            let uc = &u[c];
+            planes(&self.host, &g, &|k| {
+                for j in 0..g.n[1] {
+                    for i in 0..g.n[0] {
+                        let ijk = [i, j, k];
+                        let id = g.idx(i, j, k);
+                        let mut lap = 0.0;
+                        for d in 0..3 {
+                            let (p, m) = (g.shift(ijk, d, true), g.shift(ijk, d, false));
+                            lap += (uc[p] - 2.0 * uc[id] + uc[m]) / (g.h[d] * g.h[d]);
+                        }
+                        let lo = g.shift(ijk, c, false);
+                        let grad_div = (div[id] - div[lo]) / g.h[c];
+                        unsafe { *o.at(id) += scale * nu * (lap + grad_div / 3.0) };
+                    }
+                }
+            })?;
+        }
+        Ok(())
+    }
+
+    /// rhs = −∇·(m ⊗ u) + viscous + S + αf g + b, for the state in
+    /// (m_or_m1, self.u, self.face_af).
+    fn rhs(&mut self, use_m1: bool, body: [f64; 3]) -> Result<(), PluginError> {
+        let g = self.g.clone();
+        let grav = self.scene.gravity;
+        {
+            let m = if use_m1 { &self.m1 } else { &self.m };
+            let (u, faf, src) = (&self.u, &self.face_af, &self.src);
+            for c in 0..3 {
+                let o = Shared::new(&mut self.rhs[c]);
+                planes(&self.host, &g, &|k| {
+                    for j in 0..g.n[1] {
+                        for i in 0..g.n[0] {
+                            let ijk = [i, j, k];
+                            let id = g.idx(i, j, k);
+                            let mut conv = 0.0;
+                            for d in 0..3 {
+                                if d == c {
+                                    // Fluxes at the centres on either side of the face.
+                                    let (up, lo) = (g.shift(ijk, c, true), g.shift(ijk, c, false));
+                                    let f_hi = 0.25 * (m[c][id] + m[c][up]) * (u[c][id] + u[c][up]);
+                                    let f_lo = 0.25 * (m[c][lo] + m[c][id]) * (u[c][lo] + u[c][id]);
+                                    conv += (f_hi - f_lo) / g.h[c];
+                                } else {
+                                    // Fluxes at the edges below and above along d.
+                                    // Edge flux at the lower-d edge of face q.
+                                    let edge = |q: [usize; 3]| {
+                                        let e = g.idx(q[0], q[1], q[2]);
+                                        let em_c = g.shift(q, c, false);
+                                        let em_d = g.shift(q, d, false);
+                                        0.25 * (m[d][e] + m[d][em_c]) * (u[c][e] + u[c][em_d])
+                                    };
+                                    let mut up = ijk;
+                                    up[d] = g.next[d][ijk[d]];
+                                    conv += (edge(up) - edge(ijk)) / g.h[d];
+                                }
+                            }
+                            unsafe {
+                                *o.at(id) = -conv + src[c][id] + faf[c][id] * grav[c] + body[c];
+                            }
+                        }
+                    }
+                })?;
+            }
+        }
+        self.add_viscous(true, 1.0)
+    }
+
+    /// Project `target` (m̂ on input) onto ∇·m = D with `scale` = Δt':
+    /// solves ∇²φ = (∇·m̂ − D)/Δt', m = m̂ − Δt' ∇φ; φ left in `self.scal2`.
+    fn project(&mut self, into_m1: bool, d_target: &[f64], dt: f64) -> Result<(), PluginError> {
+        let g = self.g.clone();
+        {
+            let m = if into_m1 { &self.m1 } else { &self.m };
+            Self::divergence(&self.host, &g, m, &mut self.scal)?;
+        }
+        for (s, d) in self.scal.iter_mut().zip(d_target) {
+            *s = (*s - d) / dt;
+        }
+        let par = |n: usize, f: &(dyn Fn(usize) + Sync)| {
+            let _ = self.host.par_for(n, f);
+        };
+        self.fft.forward(&mut self.scal, &mut self.spec, &par);
+        let nxh = self.fft.nxh;
+        let norm = 1.0 / g.len() as f64;
+        for k in 0..g.n[2] {
+            for j in 0..g.n[1] {
+                for i in 0..nxh {
+                    let id = i + nxh * (j + g.n[1] * k);
+                    let lam = self.eig[0][i] + self.eig[1][j] + self.eig[2][k];
+                    self.spec[id] = if lam == 0.0 {
+                        Complex64::new(0.0, 0.0)
+                    } else {
+                        self.spec[id] * (norm / lam)
+                    };
+                }
+            }
+        }
+        self.fft.inverse(&mut self.spec, &mut self.scal2, &par);
+        let phi = &self.scal2;
+        let target = if into_m1 { &mut self.m1 } else { &mut self.m };
+        for c in 0..3 {
+            let o = Shared::new(&mut target[c]);
+            planes(&self.host, &g, &|k| {
+                for j in 0..g.n[1] {
+                    for i in 0..g.n[0] {
+                        let id = g.idx(i, j, k);
+                        let lo = g.shift([i, j, k], c, false);
+                        unsafe { *o.at(id) -= dt * (phi[id] - phi[lo]) / g.h[c] };
+                    }
+                }
+            })?;
+        }
+        Ok(())
+    }
+
+    fn max_divergence_error(&mut self, d_target: &[f64]) -> Result<f64, PluginError> {
+        let g = self.g.clone();
+        Self::divergence(&self.host, &g, &self.m, &mut self.scal)?;
+        Ok(self
+            .scal
+            .iter()
+            .zip(d_target)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max))
+    }
+}
+
+impl FluidModel for Vfns {
+    const NAME: &'static str = "vfns";
+    const VERSION: &'static str = env!("CARGO_PKG_VERSION");
+    const DESCRIPTION: &'static str = "volume-filtered Navier-Stokes, staggered periodic mesh, FFT projection for alpha_f u_f (Capecelatro & Desjardins 2013)";
+
+    fn new(setup: &Setup<'_>) -> Result<Self, PluginError> {
+        let raw: RawConfig = setup.parse_config()?;
+        let initial = raw.initial.unwrap_or(Initial::Rest);
+        if raw.velocity.is_some() && initial != Initial::Uniform {
+            return Err(PluginError::at_key(
+                "velocity",
+                "`velocity` applies only to initial = \"uniform\"",
+            ));
+        }
+        if raw.amplitude.is_some() && initial != Initial::TaylorGreen {
+            return Err(PluginError::at_key(
+                "amplitude",
+                "`amplitude` applies only to initial = \"taylor-green\"",
+            ));
+        }
+        if raw.velocity.is_some_and(|v| v.iter().any(|x| !x.is_finite())) {
+            return Err(PluginError::at_key("velocity", "components must be finite"));
+        }
+        if raw.amplitude.is_some_and(|a| !a.is_finite()) {
+            return Err(PluginError::at_key("amplitude", "must be finite"));
+        }
+        let config = Config {
+            initial,
+            velocity: (initial == Initial::Uniform).then(|| raw.velocity.unwrap_or([0.0; 3])),
+            amplitude: (initial == Initial::TaylorGreen).then(|| raw.amplitude.unwrap_or(1.0)),
+        };
+        let mesh = setup.scene.mesh;
+        let g = Grid::new(&mesh);
+        let n = g.len();
+        let eig = [0, 1, 2].map(|d| {
+            let len = if d == 0 { mesh.cells[0] / 2 + 1 } else { mesh.cells[d] };
+            (0..len)
+                .map(|i| {
+                    let s = (PI * i as f64 / mesh.cells[d] as f64).sin();
+                    -4.0 * s * s / (mesh.spacing[d] * mesh.spacing[d])
+                })
+                .collect()
+        });
+        let fft = Fft3::new(mesh.cells);
+        let spec = vec![Complex64::new(0.0, 0.0); fft.spectral_len()];
+        let mut me = Vfns {
+            config,
+            scene: setup.scene,
+            host: setup.host,
+            g,
+            fft,
+            eig,
+            m: zeros3(n),
+            u: zeros3(n),
+            af: vec![1.0; n],
+            grad_p: zeros3(n),
+            div_sigma: zeros3(n),
+            m0: zeros3(n),
+            m1: zeros3(n),
+            rhs: zeros3(n),
+            face_af: [vec![1.0; n], vec![1.0; n], vec![1.0; n]],
+            src: zeros3(n),
+            scal: vec![0.0; n],
+            scal2: vec![0.0; n],
+            phi1: vec![0.0; n],
+            spec,
+            max_div: 0.0,
+        };
+        match me.config.initial {
+            Initial::Rest => {}
+            Initial::Uniform => {
+                let v = me.config.velocity.unwrap_or([0.0; 3]);
+                for c in 0..3 {
+                    me.m[c].fill(v[c]);
+                }
+            }
+            Initial::TaylorGreen => {
+                let l = mesh.lengths();
+                let (a, b) = (2.0 * PI / l[0], 2.0 * PI / l[1]);
+                let u0 = me.config.amplitude.unwrap_or(1.0);
+                for k in 0..mesh.cells[2] {
+                    for j in 0..mesh.cells[1] {
+                        for i in 0..mesh.cells[0] {
+                            let id = me.g.idx(i, j, k);
+                            let (xf, yc) = (i as f64 * mesh.spacing[0], (j as f64 + 0.5) * mesh.spacing[1]);
+                            let (xc, yf) = ((i as f64 + 0.5) * mesh.spacing[0], j as f64 * mesh.spacing[1]);
+                            me.m[0][id] = u0 * (a * xf).sin() * (b * yc).cos();
+                            me.m[1][id] = -u0 * (a / b) * (a * xc).cos() * (b * yf).sin();
+                        }
+                    }
+                }
+            }
+        }
+        for c in 0..3 {
+            me.u[c].clone_from(&me.m[c]);
+        }
+        me.add_viscous(false, 1.0)?;
+        let rf = me.scene.rho_f;
+        for c in 0..3 {
+            me.div_sigma[c].iter_mut().for_each(|v| *v *= rf);
+        }
+        Ok(me)
+    }
+
+    fn config(&self) -> String {
+        toml::to_string(&self.config).unwrap_or_default()
+    }
+
+    fn accepts_exchange(&self) -> bool {
+        true
+    }
+
+    fn monitor_names(&self) -> Vec<String> {
+        vec!["ke".into(), "max_div_error".into(), "cfl".into()]
+    }
+
+    fn advance(&mut self, step: &FluidStepV1<'_>) -> Result<(Vec<f64>, [f64; 3]), PluginError> {
+        let n = self.g.len();
+        let dt = step.dt;
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(PluginError::new(format!("step size {dt} is not a positive number")));
+        }
+        let af_old: Vec<f64> = if step.alpha_f_old.is_empty() {
+            self.af.clone()
+        } else {
+            step.alpha_f_old.to_vec()
+        };
+        let af_new: Vec<f64> = if step.alpha_f_new.is_empty() {
+            af_old.clone()
+        } else {
+            step.alpha_f_new.to_vec()
+        };
+        if af_old.len() != n || af_new.len() != n {
+            return Err(PluginError::new("alpha_f arrays do not match the mesh"));
+        }
+        // Source on the faces (held over the step).
+        match step.exchange.len() {
+            Some(0) => {
+                for c in 0..3 {
+                    self.src[c].fill(0.0);
+                }
+            }
+            Some(len) if len == n => {
+                let g = self.g.clone();
+                let ex = step.exchange.slices();
+                for c in 0..3 {
+                    let o = Shared::new(&mut self.src[c]);
+                    planes(&self.host, &g, &|k| {
+                        for j in 0..g.n[1] {
+                            for i in 0..g.n[0] {
+                                let id = g.idx(i, j, k);
+                                let lo = g.shift([i, j, k], c, false);
+                                unsafe { *o.at(id) = 0.5 * (ex[c][id] + ex[c][lo]) };
+                            }
+                        }
+                    })?;
+                }
+            }
+            _ => return Err(PluginError::new("exchange source does not match the mesh")),
+        }
+        // Target divergence of m^{n+1}: −∂αf/∂t.
+        let d_target: Vec<f64> = af_new.iter().zip(&af_old).map(|(a, b)| -(a - b) / dt).collect();
+        let body = step.body_force;
+
+        // Stage 1 at αf^n.
+        let mut tmp = std::mem::take(&mut self.face_af);
+        self.faces_of(&af_old, &mut tmp)?;
+        self.face_af = tmp;
+        self.velocity_from(false);
+        for c in 0..3 {
+            self.m0[c].clone_from(&self.m[c]);
+        }
+        self.rhs(false, body)?;
+        for c in 0..3 {
+            for ((m1, m), r) in self.m1[c].iter_mut().zip(&self.m[c]).zip(&self.rhs[c]) {
+                *m1 = m + dt * r;
+            }
+        }
+        self.project(true, &d_target, dt)?;
+        self.phi1.clone_from(&self.scal2);
+
+        // Stage 2 at αf^{n+1}.
+        let mut tmp = std::mem::take(&mut self.face_af);
+        self.faces_of(&af_new, &mut tmp)?;
+        self.face_af = tmp;
+        self.velocity_from(true);
+        self.rhs(true, body)?;
+        for c in 0..3 {
+            for (((m, m0), m1), r) in self.m[c].iter_mut().zip(&self.m0[c]).zip(&self.m1[c]).zip(&self.rhs[c]) {
+                *m = 0.5 * (m0 + m1 + dt * r);
+            }
+        }
+        self.project(false, &d_target, 1.0)?;
+        // Hold the mean momentum at zero if asked.
+        let mut applied = body;
+        if step.remove_mean_momentum {
+            for c in 0..3 {
+                let mean = self.m[c].iter().sum::<f64>() / n as f64;
+                self.m[c].iter_mut().for_each(|v| *v -= mean);
+                applied[c] -= mean / dt;
+            }
+        }
+        self.af = af_new;
+        self.velocity_from(false);
+
+        // Effective pressure gradient over the step: ρf (½ ∇φ1 + ∇ψ/Δt).
+        let g = self.g.clone();
+        let rf = self.scene.rho_f;
+        {
+            let (p1, psi) = (&self.phi1, &self.scal2);
+            for c in 0..3 {
+                let o = Shared::new(&mut self.grad_p[c]);
+                planes(&self.host, &g, &|k| {
+                    for j in 0..g.n[1] {
+                        for i in 0..g.n[0] {
+                            let id = g.idx(i, j, k);
+                            let lo = g.shift([i, j, k], c, false);
+                            let gp = 0.5 * (p1[id] - p1[lo]) + (psi[id] - psi[lo]) / dt;
+                            unsafe { *o.at(id) = rf * gp / g.h[c] };
+                        }
+                    }
+                })?;
+            }
+        }
+        for c in 0..3 {
+            self.div_sigma[c].fill(0.0);
+        }
+        self.add_viscous(false, rf)?;
+        self.max_div = self.max_divergence_error(&d_target)?;
+        let mut ke = 0.0;
+        let mut umax: f64 = 0.0;
+        for c in 0..3 {
+            for (m, u) in self.m[c].iter().zip(&self.u[c]) {
+                ke += 0.5 * m * u;
+                umax = umax.max(u.abs() / g.h[c]);
+            }
+        }
+        Ok((vec![ke / n as f64, self.max_div, umax * dt], applied))
+    }
+
+    fn fields(&self) -> FluidFieldsV1<'_> {
+        fn v(a: &V3) -> Vec3Ref<'_> {
+            Vec3Ref::new(&a[0], &a[1], &a[2])
+        }
+        FluidFieldsV1 {
+            velocity: v(&self.u),
+            momentum: v(&self.m),
+            grad_p: v(&self.grad_p),
+            div_sigma: v(&self.div_sigma),
+        }
+    }
+
+    fn time_step_limit(&self, cfl: f64) -> (f64, String) {
+        let h = self.g.h;
+        let mut umax: f64 = 0.0;
+        for c in 0..3 {
+            for u in &self.u[c] {
+                umax = umax.max(u.abs() / h[c]);
+            }
+        }
+        let conv = if umax > 0.0 { cfl / umax } else { f64::INFINITY };
+        let visc = 1.0 / (2.0 * self.scene.nu * h.iter().map(|h| 1.0 / (h * h)).sum::<f64>());
+        if conv < visc {
+            (conv, "fluid convective CFL".into())
+        } else {
+            (visc, "fluid viscous limit".into())
+        }
+    }
+}
+
+mesoflow_abi::export_plugin! {
+    name = "vfns",
+    models = [Registration::fluid::<Vfns>()],
+}
