@@ -121,3 +121,61 @@ pub fn column(dir: &Path, name: &str) -> Vec<f64> {
         .unwrap_or_else(|| panic!("no monitor column {name} in {h:?}"));
     rows.iter().map(|r| r[i].parse::<f64>().expect("number")).collect()
 }
+
+/// The fields of the last `fields/NNNNNN.h5` of a run: (name → values, shape).
+pub fn last_fields(dir: &Path, name: &str) -> (Vec<f64>, Vec<usize>) {
+    let mut files: Vec<_> = std::fs::read_dir(dir.join("fields"))
+        .expect("fields/")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "h5"))
+        .collect();
+    files.sort();
+    let f = hdf5::File::open(files.last().expect("a snapshot")).expect("open");
+    let ds = f.dataset(name).expect("dataset");
+    (ds.read_raw::<f64>().expect("read"), ds.shape())
+}
+
+/// A scene and host for calling a model directly, outside a run.
+pub fn scene(cells: [usize; 3], spacing: [f64; 3], d_p: f64) -> mesoflow_abi::SceneV1 {
+    mesoflow_abi::SceneV1 {
+        rho_p: 1000.0,
+        rho_f: 1.0,
+        nu: d_p,
+        d_p,
+        tau_p: 1.0,
+        gravity: [-1.0, 0.0, 0.0],
+        volume_fraction: 0.01,
+        n_particles: 0,
+        mesh: mesoflow_abi::MeshV1 {
+            cells,
+            spacing,
+            origin: [0.0; 3],
+        },
+    }
+}
+
+/// The default plugins' registry.
+pub fn registry() -> mesoflow::Registry {
+    mesoflow::Registry::load(search()).expect("default plugins load")
+}
+
+/// A filter model from the default plugins, configured by `config` (TOML).
+pub fn filter(reg: &mesoflow::Registry, config: &str, scene: mesoflow_abi::SceneV1) -> mesoflow_abi::FilterV1Box {
+    let setup = mesoflow_abi::ModelSetupV1 {
+        config: config.into(),
+        scene,
+        host: mesoflow::host::host(2),
+    };
+    match reg.new_filter("gaussian", &setup) {
+        Ok((f, _)) => f,
+        Err(e) => panic!("filter: {e:?}"),
+    }
+}
+
+/// Apply a filter to one field.
+pub fn apply(f: &mesoflow_abi::FilterV1Box, field: &mut [f64]) {
+    match f.apply(field.into(), 1) {
+        abi_stable::std_types::RResult::ROk(()) => {}
+        abi_stable::std_types::RResult::RErr(e) => panic!("filter failed: {}", e.message),
+    }
+}

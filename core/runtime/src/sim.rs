@@ -170,6 +170,8 @@ pub struct Coupling {
     pub guarded: usize,
     /// Smallest αf before the guard.
     pub alpha_f_min_seen: f64,
+    /// Steps in which the guard acted.
+    pub guarded_steps: u64,
     /// The mean pressure gradient G of the last fluid step.
     pub g_mean: [f64; 3],
     /// Body acceleration given to the fluid for the next step.
@@ -400,6 +402,7 @@ impl Simulation {
             dep: vec![0.0; if two_way { 4 * nc } else { 0 }],
             guarded: 0,
             alpha_f_min_seen: 1.0,
+            guarded_steps: 0,
             g_mean: [0.0; 3],
             body: [0.0; 3],
         };
@@ -823,6 +826,15 @@ impl Simulation {
             } else {
                 *af = v;
             }
+        }
+        if guarded > 0 && c.guarded_steps == 0 {
+            eprintln!(
+                "warning: alpha_f fell to {seen:.4} at t = {}: {guarded} cells raised to coupling.alpha_f_min = {amin} (counted every step in monitor column alpha_f_guarded)",
+                self.time
+            );
+        }
+        if guarded > 0 {
+            c.guarded_steps += 1;
         }
         c.guarded = guarded;
         c.alpha_f_min_seen = seen;

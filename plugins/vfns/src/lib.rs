@@ -145,6 +145,20 @@ pub struct Vfns {
     phi1: Vec<f64>,
     spec: Vec<Complex64>,
     max_div: f64,
+    /// Wall time spent in projections and, within them, in the Poisson
+    /// solve (FFT, divide, inverse FFT), in seconds: for benchmarks.
+    pub timing: Timing,
+}
+
+/// Accumulated wall times of the pressure projection.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Timing {
+    /// Whole projections (divergence, solve, correction).
+    pub project_s: f64,
+    /// Poisson solves alone.
+    pub solve_s: f64,
+    /// Number of projections.
+    pub projections: u64,
 }
 
 impl Vfns {
@@ -277,6 +291,7 @@ impl Vfns {
     /// Project `target` (m̂ on input) onto ∇·m = D with `scale` = Δt':
     /// solves ∇²φ = (∇·m̂ − D)/Δt', m = m̂ − Δt' ∇φ; φ left in `self.scal2`.
     fn project(&mut self, into_m1: bool, d_target: &[f64], dt: f64) -> Result<(), PluginError> {
+        let t0 = std::time::Instant::now();
         let g = self.g.clone();
         {
             let m = if into_m1 { &self.m1 } else { &self.m };
@@ -288,23 +303,31 @@ impl Vfns {
         let par = |n: usize, f: &(dyn Fn(usize) + Sync)| {
             let _ = self.host.par_for(n, f);
         };
+        let t1 = std::time::Instant::now();
         self.fft.forward(&mut self.scal, &mut self.spec, &par);
         let nxh = self.fft.nxh;
         let norm = 1.0 / g.len() as f64;
-        for k in 0..g.n[2] {
-            for j in 0..g.n[1] {
-                for i in 0..nxh {
-                    let id = i + nxh * (j + g.n[1] * k);
-                    let lam = self.eig[0][i] + self.eig[1][j] + self.eig[2][k];
-                    self.spec[id] = if lam == 0.0 {
-                        Complex64::new(0.0, 0.0)
-                    } else {
-                        self.spec[id] * (norm / lam)
-                    };
+        {
+            let eig = &self.eig;
+            let sp = Shared::new(&mut self.spec);
+            planes(&self.host, &g, &|k| {
+                for j in 0..g.n[1] {
+                    let row = nxh * (j + g.n[1] * k);
+                    // SAFETY: plane k of the spectrum is this task's.
+                    let r = unsafe { sp.slice(row, nxh) };
+                    for (i, v) in r.iter_mut().enumerate() {
+                        let lam = eig[0][i] + eig[1][j] + eig[2][k];
+                        *v = if lam == 0.0 {
+                            Complex64::new(0.0, 0.0)
+                        } else {
+                            *v * (norm / lam)
+                        };
+                    }
                 }
-            }
+            })?;
         }
         self.fft.inverse(&mut self.spec, &mut self.scal2, &par);
+        let solve = t1.elapsed().as_secs_f64();
         let phi = &self.scal2;
         let target = if into_m1 { &mut self.m1 } else { &mut self.m };
         for c in 0..3 {
@@ -319,6 +342,9 @@ impl Vfns {
                 }
             })?;
         }
+        self.timing.solve_s += solve;
+        self.timing.project_s += t0.elapsed().as_secs_f64();
+        self.timing.projections += 1;
         Ok(())
     }
 
@@ -401,6 +427,7 @@ impl FluidModel for Vfns {
             phi1: vec![0.0; n],
             spec,
             max_div: 0.0,
+            timing: Timing::default(),
         };
         match me.config.initial {
             Initial::Rest => {}
