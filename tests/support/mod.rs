@@ -146,6 +146,7 @@ pub fn scene(cells: [usize; 3], spacing: [f64; 3], d_p: f64) -> mesoflow_abi::Sc
         gravity: [-1.0, 0.0, 0.0],
         volume_fraction: 0.01,
         n_particles: 0,
+        time_step: 0.0,
         mesh: mesoflow_abi::MeshV1 {
             cells,
             spacing,

@@ -38,6 +38,10 @@ pub struct CollisionInputV1<'a> {
     pub mass: RSlice<'a, f64>,
     /// The particle step size.
     pub dt: f64,
+    /// Time since the start of the step at which this state is evaluated
+    /// (0 at the first stage, Δt/2 at a midpoint stage): history such as a
+    /// tangential spring is extrapolated to it for the force.
+    pub elapsed: f64,
 }
 
 /// Outputs of one batched collision call, one entry per pair.
@@ -50,8 +54,10 @@ pub struct CollisionOutputV1<'a> {
     pub torque_i: Vec3Mut<'a>,
     /// Torque on particle j.
     pub torque_j: Vec3Mut<'a>,
-    /// Contact history, `history_len` values per pair, in and out (zero for
-    /// a new contact).
+    /// Contact history, `history_len` values per pair: on input its value
+    /// at the start of the step (zero for a new contact), on output its
+    /// value at the end of the step as predicted from this state. Pairs
+    /// are oriented so that id(i) < id(j) always.
     pub history: RSliceMut<'a, f64>,
 }
 

@@ -248,6 +248,8 @@ pub struct SceneV1 {
     pub volume_fraction: f64,
     /// Number of particles.
     pub n_particles: usize,
+    /// The case's fixed step size (`time.dt`), or 0 when Δt is adaptive.
+    pub time_step: f64,
     /// The mesh.
     pub mesh: MeshV1,
 }

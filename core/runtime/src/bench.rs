@@ -37,6 +37,7 @@ pub fn bench_drag(registry: &Registry, n: usize, repeats: usize, threads: &[usiz
         gravity: [-1.0, 0.0, 0.0],
         volume_fraction: 0.01,
         n_particles: n,
+        time_step: 0.0,
         mesh: MeshV1 {
             cells: [1, 1, 1],
             spacing: [1.0; 3],

@@ -132,17 +132,23 @@ pub enum Arrangement {
     Random,
     /// A lattice as close to cubic as the particle count allows.
     Lattice,
+    /// Positions and velocities from a CSV file (`file`).
+    File,
 }
 
 /// The particle time integrator.
 #[derive(Deserialize, Serialize, Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum Integrator {
     /// Exact for linear drag over a step at any Δt/τp (uses β).
     #[default]
     Exponential,
     /// Explicit midpoint (second order), forces recomputed at the midpoint.
     Rk2,
+    /// Exponential midpoint: exact for linear drag like `exponential`, with
+    /// the other forces (collisions) recomputed at the half step: second
+    /// order for them.
+    ExponentialMidpoint,
 }
 
 impl Integrator {
@@ -150,7 +156,7 @@ impl Integrator {
     pub fn stages(self) -> usize {
         match self {
             Integrator::Exponential => 1,
-            Integrator::Rk2 => 2,
+            Integrator::Rk2 | Integrator::ExponentialMidpoint => 2,
         }
     }
 }
@@ -165,6 +171,10 @@ pub struct ParticlesSpec {
     /// Seed of the random generator.
     #[serde(default = "default_seed")]
     pub seed: u64,
+    /// With `arrangement = "file"`: a CSV file (relative to the case) with
+    /// the header `x,y,z,u,v,w` and one particle per row.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub file: Option<String>,
     /// Initial velocity of every particle (case units).
     #[serde(default)]
     pub velocity: [f64; 3],
@@ -185,6 +195,7 @@ impl Default for ParticlesSpec {
         ParticlesSpec {
             arrangement: Arrangement::default(),
             seed: default_seed(),
+            file: None,
             velocity: [0.0; 3],
             fluctuation: 0.0,
             integrator: Integrator::default(),
@@ -314,6 +325,8 @@ pub struct CaseSpec {
     pub drag: Option<toml::Table>,
     /// The projection filter's table (absent: trilinear deposition only).
     pub filter: Option<toml::Table>,
+    /// The collision model's table (absent: particles do not collide).
+    pub collisions: Option<toml::Table>,
     /// Outputs.
     #[serde(default)]
     pub output: OutputSpec,
@@ -374,6 +387,8 @@ pub struct Case {
     pub drag: Option<ModelTable>,
     /// The filter model, if any.
     pub filter: Option<ModelTable>,
+    /// The collision model, if any.
+    pub collisions: Option<ModelTable>,
     /// The resolved body-force mode.
     pub body_force: BodyForce,
 }
@@ -758,6 +773,19 @@ impl Resolver<'_> {
 
         // Particles and outputs.
         let p = &spec.particles;
+        match (p.arrangement, &p.file) {
+            (Arrangement::File, None) => {
+                return Err(self.err(&["particles"], Part::Key, "missing key `file` (arrangement = \"file\")"))
+            }
+            (Arrangement::Random | Arrangement::Lattice, Some(_)) => {
+                return Err(self.err(
+                    &["particles", "file"],
+                    Part::Key,
+                    "applies only to arrangement = \"file\"",
+                ))
+            }
+            _ => {}
+        }
         if p.velocity.iter().any(|v| !v.is_finite()) {
             return Err(self.err(&["particles", "velocity"], Part::Value, "components must be finite"));
         }
@@ -790,6 +818,27 @@ impl Resolver<'_> {
             .as_ref()
             .map(|t| self.model_table("filter", t))
             .transpose()?;
+        let collisions = spec
+            .collisions
+            .as_ref()
+            .map(|t| self.model_table("collisions", t))
+            .transpose()?;
+        if collisions.is_some() {
+            if spec.particles.integrator == Integrator::Exponential {
+                return Err(self.err(
+                    &["particles", "integrator"],
+                    Part::Value,
+                    "collisions need the contact force recomputed within the step: use \"exponential-midpoint\" or \"rk2\"",
+                ));
+            }
+            if let Some(c) = (0..3).find(|&c| lengths[c] < 3.0 * d_p) {
+                return Err(self.err(
+                    &["scene", "domain"],
+                    Part::Value,
+                    format!("side {c} is shorter than 3 particle diameters: periodic images would collide twice"),
+                ));
+            }
+        }
         let cp = &spec.coupling;
         let body_force = match (cp.mode, cp.body_force) {
             (CouplingMode::OneWay, None | Some(BodyForce::None)) => BodyForce::None,
@@ -824,6 +873,7 @@ impl Resolver<'_> {
                 gravity: gravity_direction.map(|v| v * g),
                 volume_fraction,
                 n_particles,
+                time_step: dt.unwrap_or(0.0),
                 mesh,
             },
             g,
@@ -834,6 +884,7 @@ impl Resolver<'_> {
             fluid,
             drag,
             filter,
+            collisions,
             body_force,
             spec,
         })

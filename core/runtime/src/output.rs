@@ -74,7 +74,7 @@ pub fn prepare_dir(dir: &Path, overwrite: bool, case_file: &Path) -> Result<()> 
 }
 
 /// The monitor columns (before the fluid solver's own).
-pub const MONITOR_COLUMNS: [&str; 24] = [
+pub const MONITOR_COLUMNS: [&str; 28] = [
     "step",
     "time",
     "dt",
@@ -98,6 +98,10 @@ pub const MONITOR_COLUMNS: [&str; 24] = [
     "mixture_momentum_z",
     "alpha_f_min",
     "alpha_f_guarded",
+    "theta_p",
+    "n_contacts",
+    "max_overlap",
+    "n_substeps",
     "dt_source",
 ];
 
@@ -184,6 +188,14 @@ impl Outputs {
             fmt_f(if cp.two_way { cp.alpha_f_min_seen } else { 1.0 }),
         ));
         row.push(("alpha_f_guarded".into(), cp.guarded.to_string()));
+        row.push(("theta_p".into(), fmt_f(sim.theta_p())));
+        let (nc, ov) = sim
+            .collider
+            .as_ref()
+            .map_or((0, 0.0), |c| (c.n_contacts, c.max_overlap));
+        row.push(("n_contacts".into(), nc.to_string()));
+        row.push(("max_overlap".into(), fmt_f(ov)));
+        row.push(("n_substeps".into(), sim.n_sub.to_string()));
         row.push(("dt_source".into(), format!("\"{}\"", sim.dt_source.replace('"', "'"))));
         for (n, v) in sim.fluid_monitor_names.iter().zip(&sim.fluid_monitors) {
             row.push((format!("fluid_{n}"), fmt_f(*v)));
@@ -367,10 +379,12 @@ fn write_particles_h5(path: &Path, sim: &Simulation) -> Result<()> {
     let n = p.len();
     let mut pos = vec![0.0; 3 * n];
     let mut vel = vec![0.0; 3 * n];
+    let mut omega = vec![0.0; 3 * n];
     for i in 0..n {
         for c in 0..3 {
             pos[3 * i + c] = p.x[c][i];
             vel[3 * i + c] = p.u[c][i];
+            omega[3 * i + c] = p.w[c][i];
         }
     }
     let file = hdf5::File::create(path).map_err(h5err)?;
@@ -384,6 +398,11 @@ fn write_particles_h5(path: &Path, sim: &Simulation) -> Result<()> {
         .shape([n, 3])
         .create("velocity")
         .and_then(|d| d.write_raw(&vel))
+        .map_err(h5err)?;
+    file.new_dataset::<f64>()
+        .shape([n, 3])
+        .create("angular_velocity")
+        .and_then(|d| d.write_raw(&omega))
         .map_err(h5err)?;
     file.new_dataset::<u64>()
         .shape([n])

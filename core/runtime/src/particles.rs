@@ -36,6 +36,8 @@ pub struct Particles {
     pub x: [Vec<f64>; 3],
     /// Velocities per component.
     pub u: [Vec<f64>; 3],
+    /// Angular velocities per component.
+    pub w: [Vec<f64>; 3],
     /// Diameters.
     pub d: Vec<f64>,
     /// Start of each cell's particles after the last sort (length cells + 1).
@@ -81,14 +83,32 @@ impl Particles {
     }
 
     /// The initial particles of a case (deterministic for a given seed).
-    pub fn initial(case: &Case) -> Particles {
+    /// With `non_overlapping`, random positions come from random sequential
+    /// addition (an error when it cannot place them all) and a lattice too
+    /// tight for the diameter is refused.
+    pub fn initial(case: &Case, non_overlapping: bool) -> Result<Particles, String> {
         let n = case.scene.n_particles;
         let spec = &case.spec.particles;
         let l = case.scene.mesh.lengths();
         let o = case.scene.mesh.origin;
+        let dp = case.scene.d_p;
         let mut rng = Pcg64::seed_from_u64(spec.seed);
         let mut x = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
         match spec.arrangement {
+            Arrangement::Random if non_overlapping => {
+                rsa(&mut rng, n, l, o, dp, &mut x)?;
+            }
+            Arrangement::Lattice if non_overlapping => {
+                let m = lattice_counts(n, l);
+                let h = (0..3).map(|c| l[c] / m[c] as f64).fold(f64::INFINITY, f64::min);
+                if h < dp {
+                    return Err(format!(
+                        "a lattice of {} x {} x {} particles has spacing {h:.4e} < d_p = {dp:.4e}: the particles overlap",
+                        m[0], m[1], m[2]
+                    ));
+                }
+                Self::lattice(n, l, o, &mut x);
+            }
             Arrangement::Random => {
                 for i in 0..n {
                     for c in 0..3 {
@@ -96,15 +116,8 @@ impl Particles {
                     }
                 }
             }
-            Arrangement::Lattice => {
-                let m = lattice_counts(n, l);
-                for i in 0..n {
-                    let idx = [i % m[0], (i / m[0]) % m[1], i / (m[0] * m[1])];
-                    for c in 0..3 {
-                        x[c][i] = o[c] + (idx[c] as f64 + 0.5) * l[c] / m[c] as f64;
-                    }
-                }
-            }
+            Arrangement::Lattice => Self::lattice(n, l, o, &mut x),
+            Arrangement::File => {}
         }
         let mut u = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
         for i in 0..n {
@@ -118,13 +131,28 @@ impl Particles {
                 u[c][i] = spec.velocity[c] + fluct;
             }
         }
-        Particles {
+        if spec.arrangement == Arrangement::File {
+            let path = case.dir.join(spec.file.as_deref().unwrap_or_default());
+            read_csv(&path, n, &mut x, &mut u)?;
+        }
+        Ok(Particles {
             id: (0..n as u64).collect(),
             x,
             u,
+            w: [vec![0.0; n], vec![0.0; n], vec![0.0; n]],
             d: vec![case.scene.d_p; n],
             cell_start: Vec::new(),
             work: SortWork::default(),
+        })
+    }
+
+    fn lattice(n: usize, l: [f64; 3], o: [f64; 3], x: &mut [Vec<f64>; 3]) {
+        let m = lattice_counts(n, l);
+        for i in 0..n {
+            let idx = [i % m[0], (i / m[0]) % m[1], i / (m[0] * m[1])];
+            for c in 0..3 {
+                x[c][i] = o[c] + (idx[c] as f64 + 0.5) * l[c] / m[c] as f64;
+            }
         }
     }
 
@@ -218,6 +246,7 @@ impl Particles {
         for c in 0..3 {
             gather(&mut self.x[c]);
             gather(&mut self.u[c]);
+            gather(&mut self.w[c]);
         }
         gather(&mut self.d);
         for e in extra.iter_mut() {
@@ -239,6 +268,109 @@ impl Particles {
 /// The sub-range `r` of three component arrays as a view.
 pub fn view3(a: &[Vec<f64>; 3], r: std::ops::Range<usize>) -> mesoflow_abi::Vec3Ref<'_> {
     mesoflow_abi::Vec3Ref::new(&a[0][r.clone()], &a[1][r.clone()], &a[2][r])
+}
+
+/// Read `n` particles (`x,y,z,u,v,w` per row, header first) from `path`.
+fn read_csv(path: &std::path::Path, n: usize, x: &mut [Vec<f64>; 3], u: &mut [Vec<f64>; 3]) -> Result<(), String> {
+    let f = path.display();
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{f}: cannot read: {e}"))?;
+    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+    let header: Vec<&str> = lines
+        .next()
+        .map(|(_, l)| l.split(',').map(str::trim).collect())
+        .unwrap_or_default();
+    if header != ["x", "y", "z", "u", "v", "w"] {
+        return Err(format!(
+            "{f}:1: the header must be x,y,z,u,v,w (got {})",
+            header.join(",")
+        ));
+    }
+    let mut count = 0;
+    for (ln, line) in lines {
+        if count == n {
+            return Err(format!("{f}:{}: more rows than scene.n_particles = {n}", ln + 1));
+        }
+        let vals: Result<Vec<f64>, _> = line.split(',').map(|v| v.trim().parse::<f64>()).collect();
+        let vals = vals.map_err(|e| format!("{f}:{}: {e}", ln + 1))?;
+        if vals.len() != 6 || vals.iter().any(|v| !v.is_finite()) {
+            return Err(format!("{f}:{}: expected 6 finite numbers", ln + 1));
+        }
+        for c in 0..3 {
+            x[c][count] = vals[c];
+            u[c][count] = vals[3 + c];
+        }
+        count += 1;
+    }
+    if count != n {
+        return Err(format!("{f}: {count} rows for scene.n_particles = {n}"));
+    }
+    Ok(())
+}
+
+/// Random sequential addition of `n` spheres of diameter `dp` in the
+/// periodic box, with a cell list (cells ≥ dp). Fails after 1000 n tries
+/// (RSA jams near a volume fraction of 0.38).
+fn rsa(rng: &mut Pcg64, n: usize, l: [f64; 3], o: [f64; 3], dp: f64, x: &mut [Vec<f64>; 3]) -> Result<(), String> {
+    let g = l.map(|v| ((v / dp).floor() as usize).max(1));
+    let mut head = vec![usize::MAX; g[0] * g[1] * g[2]];
+    let mut next = vec![usize::MAX; n];
+    let cell = |p: [f64; 3]| -> [usize; 3] { [0, 1, 2].map(|c| ((p[c] / l[c] * g[c] as f64) as usize).min(g[c] - 1)) };
+    let offs: Vec<Vec<usize>> = (0..3)
+        .map(|d| {
+            let mut v: Vec<usize> = [g[d] - 1, 0, 1].iter().map(|k| k % g[d]).collect();
+            v.sort_unstable();
+            v.dedup();
+            v
+        })
+        .collect();
+    let (mut placed, mut tries) = (0usize, 0usize);
+    while placed < n {
+        tries += 1;
+        if tries > 1000 * n.max(1) {
+            return Err(format!(
+                "random sequential addition placed only {placed} of {n} non-overlapping particles (it jams near volume fraction 0.38); use arrangement = \"lattice\" or fewer particles"
+            ));
+        }
+        let p = [
+            rng.random::<f64>() * l[0],
+            rng.random::<f64>() * l[1],
+            rng.random::<f64>() * l[2],
+        ];
+        let ci = cell(p);
+        let mut ok = true;
+        'search: for &oz in &offs[2] {
+            for &oy in &offs[1] {
+                for &ox in &offs[0] {
+                    let q = [(ci[0] + ox) % g[0], (ci[1] + oy) % g[1], (ci[2] + oz) % g[2]];
+                    let mut j = head[q[0] + g[0] * (q[1] + g[1] * q[2])];
+                    while j != usize::MAX {
+                        let mut r2 = 0.0;
+                        for c in 0..3 {
+                            let mut dx = p[c] - (x[c][j] - o[c]);
+                            dx -= l[c] * (dx / l[c]).round();
+                            r2 += dx * dx;
+                        }
+                        if r2 < dp * dp {
+                            ok = false;
+                            break 'search;
+                        }
+                        j = next[j];
+                    }
+                }
+            }
+        }
+        if !ok {
+            continue;
+        }
+        let id = ci[0] + g[0] * (ci[1] + g[1] * ci[2]);
+        for c in 0..3 {
+            x[c][placed] = o[c] + p[c];
+        }
+        next[placed] = head[id];
+        head[id] = placed;
+        placed += 1;
+    }
+    Ok(())
 }
 
 /// Sum of `v` in fixed-size chunks, then the chunk sums in order: the same
@@ -279,6 +411,7 @@ mod tests {
             id: vec![0, 1, 2, 3],
             x: [vec![0.9, 0.1, 0.6, 0.2], vec![0.9, 0.1, 0.1, 0.7], vec![0.5; 4]],
             u: [vec![0.0, 1.0, 2.0, 3.0], vec![0.0; 4], vec![0.0; 4]],
+            w: [vec![0.0; 4], vec![0.0; 4], vec![0.0; 4]],
             d: vec![1.0; 4],
             cell_start: vec![],
             work: SortWork::default(),
@@ -300,6 +433,7 @@ mod tests {
             id: vec![0, 1, 2],
             x: [vec![-1e-17, 2.0, 5.5], vec![0.0; 3], vec![0.0; 3]],
             u: Default::default(),
+            w: Default::default(),
             d: vec![],
             cell_start: vec![],
             work: SortWork::default(),

@@ -49,12 +49,13 @@ use std::time::{Duration, Instant};
 use abi_stable::std_types::RResult;
 use anyhow::{anyhow, bail, Result};
 use mesoflow_abi::{
-    DragInputV1, DragOutputV1, DragV1Box, FilterV1Box, FluidFieldsV1, FluidStepV1, FluidV1Box, HostV1, MeshV1,
-    ModelSetupV1, PluginError, Vec3Mut, Vec3Ref,
+    CollisionScalesV1, DragInputV1, DragOutputV1, DragV1Box, FilterV1Box, FluidFieldsV1, FluidStepV1, FluidV1Box,
+    HostV1, MeshV1, ModelSetupV1, PluginError, Vec3Mut, Vec3Ref,
 };
 use rayon::prelude::*;
 
 use crate::case::{BodyForce, Case, CaseError, CouplingMode, Integrator, ModelTable};
+use crate::collide::Collider;
 use crate::deposit::deposit;
 use crate::interp::{interpolate, Stagger};
 use crate::loader::{CreateError, Registry};
@@ -149,6 +150,15 @@ struct Scratch {
     exch: [Vec<f64>; 3],
     /// Per-particle deposition weight Vp/Vcell.
     weight: Vec<f64>,
+    /// Collision acceleration and angular acceleration of this stage.
+    fc: [Vec<f64>; 3],
+    alpha: [Vec<f64>; 3],
+    /// Collision impulse per unit mass accumulated over the sub-steps.
+    fc_imp: [Vec<f64>; 3],
+    /// Angular velocity at the start of a two-stage step.
+    w0: [Vec<f64>; 3],
+    mass: Vec<f64>,
+    inertia: Vec<f64>,
 }
 
 /// The Eulerian side of two-way coupling.
@@ -203,6 +213,12 @@ pub struct Simulation {
     pub filter: Option<FilterV1Box>,
     /// Two-way coupling state.
     pub coupling: Coupling,
+    /// Collisions (none: particles pass through each other).
+    pub collider: Option<Collider>,
+    /// Particle sub-steps in the last fluid step.
+    pub n_sub: u64,
+    /// Particle step of the last fluid step.
+    pub dt_sub: f64,
     /// Resolved configurations of the models (TOML), by case section.
     pub model_configs: Vec<(String, String, String)>,
     /// The fluid solver's own monitor names.
@@ -385,10 +401,40 @@ impl Simulation {
             .into_iter()
             .map(|s| s.into_string())
             .collect();
+        let collider = match &case.collisions {
+            Some(t) => {
+                let (m, plugin) = registry
+                    .new_collision(&t.model, &setup(&case, t, host))
+                    .map_err(|e| creation_error(&case, t, e))?;
+                model_configs.push((
+                    "collisions".to_string(),
+                    t.model.clone(),
+                    rerr(m.config(), &format!("plugin '{}'", plugin.name))?.into_string(),
+                ));
+                Some(Collider::new(m, case.scene.mesh.lengths(), case.scene.d_p)?)
+            }
+            None => None,
+        };
         let mesh = case.scene.mesh;
-        let mut particles = Particles::initial(&case);
+        let mut particles = Particles::initial(&case, collider.is_some()).map_err(|e| {
+            anyhow!(CaseError(format!(
+                "{}: particles.arrangement: {e}",
+                case.locate(&["particles", "arrangement"], Part::Value)
+            )))
+        })?;
         particles.wrap(&mesh);
         particles.sort_by_cell(&mesh);
+        let mut collider = collider;
+        if let Some(col) = &mut collider {
+            let (count, worst) = col.overlaps(&particles, mesh.lengths());
+            if count > 0 {
+                bail!(CaseError(format!(
+                    "{}: particles: {count} pairs of particles overlap initially (largest overlap {:.3} d_p); colliding particles must start apart",
+                    case.locate(&["particles"], Part::Key),
+                    worst
+                )));
+            }
+        }
         let n = particles.len();
         let integrator = case.spec.particles.integrator;
         let two_way = case.spec.coupling.mode == CouplingMode::TwoWay;
@@ -448,7 +494,16 @@ impl Simulation {
                 u_start: zeros3(if two_way { n } else { 0 }),
                 exch: zeros3(if two_way { n } else { 0 }),
                 weight,
+                fc: zeros3(n),
+                alpha: zeros3(n),
+                fc_imp: zeros3(if two_way { n } else { 0 }),
+                w0: zeros3(0),
+                mass: Vec::new(),
+                inertia: Vec::new(),
             },
+            collider,
+            n_sub: 1,
+            dt_sub: 0.0,
             case,
         };
         // The initial volume fraction (no exchange yet), then the initial
@@ -553,16 +608,23 @@ impl Simulation {
 
     /// One coupled step. `max_dt` caps the step (to land on the end time).
     pub fn step(&mut self, max_dt: f64, sampler: &mut dyn Sampler) -> Result<()> {
-        for stage in 0..self.integrator.stages() {
-            self.timed(Stage::Interpolate, Self::interpolate)?;
-            self.timed(Stage::Forces, Self::forces)?;
-            if stage == 0 {
-                self.choose_dt(max_dt)?;
-            } else {
-                self.check_rk2_stage()?;
+        let stages = self.integrator.stages();
+        self.timed(Stage::Interpolate, Self::interpolate)?;
+        self.timed(Stage::Forces, Self::forces)?;
+        self.choose_dt(max_dt)?;
+        // Particle sub-steps when the collision limit is tighter than Δt.
+        self.n_sub = self.substeps()?;
+        self.dt_sub = self.dt / self.n_sub as f64;
+        for sub in 0..self.n_sub {
+            for stage in 0..stages {
+                if sub > 0 || stage > 0 {
+                    self.timed(Stage::Interpolate, Self::interpolate)?;
+                    self.timed(Stage::Forces, Self::forces)?;
+                    self.check_rk2_stage()?;
+                }
+                self.timed(Stage::Collide, |s| s.collide(stage))?;
+                self.timed(Stage::Advance, |s| s.advance(sub as usize, stage))?;
             }
-            self.timed(Stage::Collide, Self::collide)?;
-            self.timed(Stage::Advance, |s| s.advance(stage))?;
         }
         self.timed(Stage::Project, Self::project)?;
         self.timed(Stage::BodyForce, Self::body_force)?;
@@ -577,13 +639,45 @@ impl Simulation {
         self.timed(Stage::Sample, |s| sampler.sample(s))
     }
 
+    /// Number of particle sub-steps for the fluid step `self.dt`.
+    fn substeps(&self) -> Result<u64> {
+        let Some(col) = &self.collider else {
+            return Ok(1);
+        };
+        let (lim, name) = col.limit(self.collision_scales())?;
+        if lim.is_nan() || lim <= 0.0 {
+            bail!("time-step limit of {name} is {lim} (must be a positive number)");
+        }
+        // Within a rounding error of a whole number of limits: that number.
+        Ok(((self.dt / lim) * (1.0 - 1e-12)).ceil().max(1.0) as u64)
+    }
+
+    /// What the collision model's step limit may depend on.
+    pub fn collision_scales(&self) -> CollisionScalesV1 {
+        let p = &self.particles;
+        let mean = self.up_mean();
+        let fl = (0..p.len())
+            .map(|i| {
+                let v = [p.u[0][i] - mean[0], p.u[1][i] - mean[1], p.u[2][i] - mean[2]];
+                (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+            })
+            .fold(0.0, f64::max);
+        let dmin = p.d.iter().cloned().fold(f64::INFINITY, f64::min);
+        CollisionScalesV1 {
+            min_diameter: dmin,
+            min_mass: self.case.scene.rho_p * std::f64::consts::PI * dmin.powi(3) / 6.0,
+            max_fluctuation: fl,
+            fluid_dt: self.dt,
+        }
+    }
+
     /// β may change within a step (nonlinear drag): re-check β Δt ≤ 2.
     fn check_rk2_stage(&self) -> Result<()> {
         let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
-        if self.integrator == Integrator::Rk2 && bmax * self.dt > 2.0 {
+        if self.integrator == Integrator::Rk2 && bmax * self.dt_sub > 2.0 {
             bail!(
                 "stage forces: beta dt = {} > 2 at the midpoint of the step at t = {}: the rk2 integrator is unstable; use integrator = \"exponential\" or a smaller dt",
-                bmax * self.dt,
+                bmax * self.dt_sub,
                 self.time
             );
         }
@@ -683,31 +777,67 @@ impl Simulation {
         Ok(())
     }
 
-    fn collide(&mut self) -> Result<()> {
-        // No collision model kind is selectable in a case yet.
+    fn collide(&mut self, stage: usize) -> Result<()> {
+        let s = &mut self.scratch;
+        for c in 0..3 {
+            s.fc[c].fill(0.0);
+            s.alpha[c].fill(0.0);
+        }
+        let Some(col) = &mut self.collider else {
+            return Ok(());
+        };
+        let p = &self.particles;
+        let rho = self.case.scene.rho_p;
+        s.mass.clear();
+        s.mass
+            .extend(p.d.iter().map(|d| rho * std::f64::consts::PI * d * d * d / 6.0));
+        s.inertia.clear();
+        s.inertia.extend(s.mass.iter().zip(&p.d).map(|(m, d)| m * d * d / 10.0));
+        let elapsed = if stage == 0 { 0.0 } else { 0.5 * self.dt_sub };
+        col.compute(
+            p,
+            self.mesh.lengths(),
+            &s.mass,
+            &s.inertia,
+            self.dt_sub,
+            elapsed,
+            &mut s.fc,
+            &mut s.alpha,
+        )?;
+        if stage + 1 == self.integrator.stages() {
+            col.commit_history(p);
+        }
         Ok(())
     }
 
-    fn advance(&mut self, stage: usize) -> Result<()> {
-        let dt = self.dt;
+    fn advance(&mut self, sub: usize, stage: usize) -> Result<()> {
+        let dt = self.dt_sub;
         let g = self.case.scene.gravity;
         let s = &mut self.scratch;
         let p = &mut self.particles;
         let n = p.len();
         let integ = self.integrator;
-        if integ == Integrator::Rk2 && stage == 0 {
+        let stages = integ.stages();
+        let two_way = self.coupling.two_way;
+        if stages == 2 && stage == 0 {
             for c in 0..3 {
                 s.x0[c].clone_from(&p.x[c]);
                 s.u0[c].clone_from(&p.u[c]);
+                s.w0[c].clone_from(&p.w[c]);
             }
         }
-        let two_way = self.coupling.two_way;
-        if two_way && stage == 0 {
+        if two_way && sub == 0 && stage == 0 {
             for c in 0..3 {
                 s.u_start[c].clone_from(&p.u[c]);
+                s.fc_imp[c].fill(0.0);
             }
         }
-        if integ == Integrator::Exponential {
+        // The step of this stage for the exponential factors.
+        let h = match (integ, stage) {
+            (Integrator::ExponentialMidpoint, 0) => 0.5 * dt,
+            _ => dt,
+        };
+        if matches!(integ, Integrator::Exponential | Integrator::ExponentialMidpoint) {
             // φ₁, φ₂ once per particle (one exp_m1), reused across the
             // components and across runs of equal β (monodisperse drag).
             s.phi1.resize(n, 0.0);
@@ -720,7 +850,7 @@ impl Simulation {
                 .for_each(|(k, (p1, p2))| {
                     let mut last = (f64::NAN, 0.0, 0.0);
                     for m in 0..p1.len() {
-                        let z = beta[k * CHUNK + m] * dt;
+                        let z = beta[k * CHUNK + m] * h;
                         if z != last.0 {
                             let (a, b) = phi12(z);
                             last = (z, a, b);
@@ -731,7 +861,7 @@ impl Simulation {
                 });
         }
         for c in 0..3 {
-            let (beta, uf, rest, stress) = (&s.beta, &s.uf[c], &s.rest[c], &s.stress[c]);
+            let (beta, uf, rest, stress, fc) = (&s.beta, &s.uf[c], &s.rest[c], &s.stress[c], &s.fc[c]);
             let (phi1, phi2) = (&s.phi1, &s.phi2);
             let gc = g[c];
             let (x0, u0) = (&s.x0[c], &s.u0[c]);
@@ -742,36 +872,77 @@ impl Simulation {
                 .for_each(|(k, (xs, us))| {
                     for m in 0..xs.len() {
                         let i = k * CHUNK + m;
-                        let a = beta[i] * (uf[i] - us[m]) + rest[i] + stress[i] + gc;
+                        let b = rest[i] + stress[i] + gc + fc[i];
                         match (integ, stage) {
                             (Integrator::Exponential, _) => {
+                                let a = beta[i] * (uf[i] - us[m]) + b;
                                 xs[m] += us[m] * dt + a * dt * dt * phi2[i];
                                 us[m] += a * dt * phi1[i];
                             }
+                            (Integrator::ExponentialMidpoint, 0) => {
+                                let a = beta[i] * (uf[i] - us[m]) + b;
+                                xs[m] = x0[i] + u0[i] * h + a * h * h * phi2[i];
+                                us[m] = u0[i] + a * h * phi1[i];
+                            }
+                            (Integrator::ExponentialMidpoint, _) => {
+                                // Drag exact from the start of the step, the
+                                // rest at the midpoint.
+                                let a = beta[i] * (uf[i] - u0[i]) + b;
+                                xs[m] = x0[i] + u0[i] * dt + a * dt * dt * phi2[i];
+                                us[m] = u0[i] + a * dt * phi1[i];
+                            }
                             (Integrator::Rk2, 0) => {
+                                let a = beta[i] * (uf[i] - us[m]) + b;
                                 xs[m] = x0[i] + 0.5 * dt * u0[i];
                                 us[m] = u0[i] + 0.5 * dt * a;
                             }
                             (Integrator::Rk2, _) => {
+                                let a = beta[i] * (uf[i] - us[m]) + b;
                                 xs[m] = x0[i] + dt * us[m];
                                 us[m] = u0[i] + dt * a;
                             }
                         }
                     }
                 });
+            // Angular velocity: explicit, same stages (torques from collisions only).
+            let (al, w0) = (&s.alpha[c], &s.w0[c]);
+            if self.collider.is_some() {
+                p.w[c]
+                    .par_iter_mut()
+                    .with_min_len(CHUNK)
+                    .enumerate()
+                    .for_each(|(i, w)| {
+                        *w = match (stages, stage) {
+                            (1, _) => *w + dt * al[i],
+                            (_, 0) => w0[i] + 0.5 * dt * al[i],
+                            _ => w0[i] + dt * al[i],
+                        };
+                    });
+            }
         }
-        let last = stage + 1 == integ.stages();
+        let last_stage = stage + 1 == stages;
+        if two_way && last_stage {
+            // Collision impulse per unit mass over the sub-step (the last
+            // stage's force is the one the update used).
+            for c in 0..3 {
+                for (a, f) in s.fc_imp[c].iter_mut().zip(&s.fc[c]) {
+                    *a += f * dt;
+                }
+            }
+        }
         p.wrap(&self.mesh);
-        if last {
+        if last_stage && sub + 1 == self.n_sub as usize {
+            let fluid_dt = self.dt;
             if two_way {
-                // What the fluid forces gave each particle over the step.
+                // What the fluid forces gave each particle over the step:
+                // Δu − (g + collisions) Δt.
                 for c in 0..3 {
-                    let (u, u0, gc) = (&p.u[c], &s.u_start[c], g[c]);
+                    let (u, u0, gc, fi) = (&p.u[c], &s.u_start[c], g[c], &s.fc_imp[c]);
                     s.exch[c]
                         .par_iter_mut()
                         .with_min_len(CHUNK)
                         .enumerate()
-                        .for_each(|(i, e)| *e = (u[i] - u0[i]) / dt - gc);
+                        .for_each(|(i, e)| *e = (u[i] - u0[i] - fi[i]) / fluid_dt - gc);
                 }
                 let [e0, e1, e2] = &mut s.exch;
                 p.sort_by_cell_with(&self.mesh, &mut [e0, e1, e2, &mut s.weight]);
@@ -943,6 +1114,17 @@ impl Simulation {
                 det_sum(v) / n
             }
         }))
+    }
+
+    /// Granular temperature Θ = ⅓⟨|u_p − ⟨u_p⟩|²⟩.
+    pub fn theta_p(&self) -> f64 {
+        let u = &self.particles.u;
+        let n = self.particles.len();
+        let m = self.up_mean();
+        det_sum_by(n, |i| {
+            let v = [u[0][i] - m[0], u[1][i] - m[1], u[2][i] - m[2]];
+            v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+        }) / (3.0 * n.max(1) as f64)
     }
 
     /// Mean particle kinetic energy per unit mass, ½⟨|u_p|²⟩.

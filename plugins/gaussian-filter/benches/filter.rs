@@ -23,6 +23,7 @@ fn scene(n: [usize; 3]) -> SceneV1 {
         gravity: [0.0; 3],
         volume_fraction: 0.0,
         n_particles: 0,
+        time_step: 0.0,
         mesh: MeshV1 {
             cells: n,
             spacing: [DX; 3],

@@ -34,6 +34,7 @@ fn main() {
                     gravity: [0.0; 3],
                     volume_fraction: 0.0,
                     n_particles: 0,
+                    time_step: 0.0,
                     mesh: MeshV1 {
                         cells: [n; 3],
                         spacing: [h; 3],

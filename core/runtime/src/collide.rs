@@ -1,0 +1,339 @@
+//! The collision stage's runtime half: broad phase, pair list, contact
+//! history, and the deterministic sum of pair forces into the particles.
+//!
+//! * **Broad phase**: a cell list of cells at least one largest diameter
+//!   wide (an index counting sort, rebuilt at every stage); each particle
+//!   looks at the (deduplicated) 27 neighbouring cells for partners of
+//!   higher index. Separations use the minimum periodic image, so pairs
+//!   across the periodic boundary are found like any other.
+//! * **Pairs** are found per cell in parallel and concatenated in cell
+//!   order; each pair is oriented so that id(i) < id(j). The list, and so
+//!   every result, does not depend on the number of threads.
+//! * **Contact history** (`history_len` values per contact) is kept in a
+//!   map keyed by the ids of the pair, carried from step to step, and
+//!   dropped when the contact ends.
+//! * **Forces** come from the collision model in batched calls over chunks
+//!   of the pair list; they are summed into the particles serially in pair
+//!   order.
+
+use std::collections::HashMap;
+
+use abi_stable::std_types::RResult;
+use anyhow::{anyhow, Result};
+use mesoflow_abi::{CollisionInputV1, CollisionOutputV1, CollisionScalesV1, CollisionV1Box, Vec3Mut, Vec3Ref};
+use rayon::prelude::*;
+
+use crate::particles::{Particles, CHUNK};
+
+/// One candidate contact.
+#[derive(Clone, Copy, Debug)]
+struct Pair {
+    i: u32,
+    j: u32,
+    r: [f64; 3],
+}
+
+/// Collision state owned by the runtime.
+pub struct Collider {
+    /// The model.
+    pub model: CollisionV1Box,
+    /// History values per contact.
+    pub history_len: usize,
+    /// History at the start of the current step, keyed by (id_i, id_j).
+    pub history: HashMap<(u64, u64), Vec<f64>>,
+    grid: [usize; 3],
+    cell_of: Vec<u32>,
+    start: Vec<usize>,
+    order: Vec<u32>,
+    pi: Vec<u32>,
+    pj: Vec<u32>,
+    sep: [Vec<f64>; 3],
+    force: [Vec<f64>; 3],
+    ti: [Vec<f64>; 3],
+    tj: [Vec<f64>; 3],
+    hist: Vec<f64>,
+    /// Contacts (pairs with overlap) at the last stage.
+    pub n_contacts: usize,
+    /// Largest overlap / dp at the last stage.
+    pub max_overlap: f64,
+}
+
+impl Collider {
+    /// A collider for `model` in a box of `lengths` with particles no
+    /// larger than `d_max`.
+    pub fn new(model: CollisionV1Box, lengths: [f64; 3], d_max: f64) -> Result<Collider> {
+        let history_len = match model.history_len() {
+            RResult::ROk(h) => h,
+            RResult::RErr(e) => return Err(anyhow!("collision model: {}", e.message)),
+        };
+        let grid = lengths.map(|l| ((l / d_max).floor() as usize).max(1));
+        Ok(Collider {
+            model,
+            history_len,
+            history: HashMap::new(),
+            grid,
+            cell_of: Vec::new(),
+            start: Vec::new(),
+            order: Vec::new(),
+            pi: Vec::new(),
+            pj: Vec::new(),
+            sep: Default::default(),
+            force: Default::default(),
+            ti: Default::default(),
+            tj: Default::default(),
+            hist: Vec::new(),
+            n_contacts: 0,
+            max_overlap: 0.0,
+        })
+    }
+
+    /// The model's stable particle step.
+    pub fn limit(&self, scales: CollisionScalesV1) -> Result<(f64, String)> {
+        match self.model.time_step_limit(scales) {
+            RResult::ROk(l) => Ok((l.dt, l.name.into_string())),
+            RResult::RErr(e) => Err(anyhow!("collision model: {}", e.message)),
+        }
+    }
+
+    /// Find the pairs of particles closer than the sum of their radii.
+    fn find_pairs(&mut self, p: &Particles, lengths: [f64; 3]) {
+        let n = p.len();
+        let g = self.grid;
+        let nc = g[0] * g[1] * g[2];
+        self.cell_of.resize(n, 0);
+        let x = &p.x;
+        self.cell_of.par_chunks_mut(CHUNK).enumerate().for_each(|(k, cs)| {
+            for (m, c) in cs.iter_mut().enumerate() {
+                let i = k * CHUNK + m;
+                let mut idx = [0usize; 3];
+                for d in 0..3 {
+                    idx[d] = ((x[d][i] / lengths[d] * g[d] as f64).floor().max(0.0) as usize).min(g[d] - 1);
+                }
+                *c = (idx[0] + g[0] * (idx[1] + g[1] * idx[2])) as u32;
+            }
+        });
+        self.start.clear();
+        self.start.resize(nc + 1, 0);
+        for &c in &self.cell_of {
+            self.start[c as usize + 1] += 1;
+        }
+        for c in 0..nc {
+            self.start[c + 1] += self.start[c];
+        }
+        let mut next = self.start.clone();
+        self.order.resize(n, 0);
+        for (i, &c) in self.cell_of.iter().enumerate() {
+            self.order[next[c as usize]] = i as u32;
+            next[c as usize] += 1;
+        }
+        // Neighbour offsets per direction, without repeats on thin grids.
+        let offs: Vec<Vec<usize>> = (0..3)
+            .map(|d| {
+                let mut v: Vec<usize> = [g[d] - 1, 0, 1].iter().map(|o| o % g[d]).collect();
+                v.sort_unstable();
+                v.dedup();
+                v
+            })
+            .collect();
+        let (start, order, id, d) = (&self.start, &self.order, &p.id, &p.d);
+        let per_cell: Vec<Vec<Pair>> = (0..nc)
+            .into_par_iter()
+            .map(|c| {
+                let ci = [c % g[0], (c / g[0]) % g[1], c / (g[0] * g[1])];
+                let mut out = Vec::new();
+                for &a in &order[start[c]..start[c + 1]] {
+                    let a = a as usize;
+                    for &oz in &offs[2] {
+                        for &oy in &offs[1] {
+                            for &ox in &offs[0] {
+                                let q = [(ci[0] + ox) % g[0], (ci[1] + oy) % g[1], (ci[2] + oz) % g[2]];
+                                let cq = q[0] + g[0] * (q[1] + g[1] * q[2]);
+                                for &b in &order[start[cq]..start[cq + 1]] {
+                                    let b = b as usize;
+                                    if b <= a {
+                                        continue;
+                                    }
+                                    let mut r = [0.0; 3];
+                                    let mut r2 = 0.0;
+                                    for k in 0..3 {
+                                        let mut dx = x[k][b] - x[k][a];
+                                        dx -= lengths[k] * (dx / lengths[k]).round();
+                                        r[k] = dx;
+                                        r2 += dx * dx;
+                                    }
+                                    let reach = 0.5 * (d[a] + d[b]);
+                                    if r2 < reach * reach {
+                                        // Orient by id, so history keeps its sense.
+                                        out.push(if id[a] < id[b] {
+                                            Pair {
+                                                i: a as u32,
+                                                j: b as u32,
+                                                r,
+                                            }
+                                        } else {
+                                            Pair {
+                                                i: b as u32,
+                                                j: a as u32,
+                                                r: r.map(|v| -v),
+                                            }
+                                        });
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+                out
+            })
+            .collect();
+        self.pi.clear();
+        self.pj.clear();
+        for s in &mut self.sep {
+            s.clear();
+        }
+        for pr in per_cell.iter().flatten() {
+            self.pi.push(pr.i);
+            self.pj.push(pr.j);
+            for k in 0..3 {
+                self.sep[k].push(pr.r[k]);
+            }
+        }
+    }
+
+    /// Pairs that overlap now and the largest overlap / dp.
+    pub fn overlaps(&mut self, p: &Particles, lengths: [f64; 3]) -> (usize, f64) {
+        self.find_pairs(p, lengths);
+        let (mut count, mut worst) = (0, 0.0f64);
+        for k in 0..self.pi.len() {
+            let (i, j) = (self.pi[k] as usize, self.pj[k] as usize);
+            let r2: f64 = (0..3).map(|c| self.sep[c][k] * self.sep[c][k]).sum();
+            let ov = 0.5 * (p.d[i] + p.d[j]) - r2.sqrt();
+            if ov > 0.0 {
+                count += 1;
+                worst = worst.max(ov / p.d[i].min(p.d[j]));
+            }
+        }
+        (count, worst)
+    }
+
+    /// Pairs, forces and torques at the current state; the collision
+    /// accelerations are *added* to `acc` and the angular ones to `alpha`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute(
+        &mut self,
+        p: &Particles,
+        lengths: [f64; 3],
+        mass: &[f64],
+        inertia: &[f64],
+        dt: f64,
+        elapsed: f64,
+        acc: &mut [Vec<f64>; 3],
+        alpha: &mut [Vec<f64>; 3],
+    ) -> Result<()> {
+        self.find_pairs(p, lengths);
+        let np = self.pi.len();
+        let h = self.history_len;
+        for v in [&mut self.force, &mut self.ti, &mut self.tj] {
+            for c in v.iter_mut() {
+                c.clear();
+                c.resize(np, 0.0);
+            }
+        }
+        // One slot per pair even without history, so the chunks line up.
+        self.hist.clear();
+        self.hist.resize(np * h.max(1), 0.0);
+        if h > 0 {
+            for k in 0..np {
+                let key = (p.id[self.pi[k] as usize], p.id[self.pj[k] as usize]);
+                if let Some(v) = self.history.get(&key) {
+                    self.hist[k * h..(k + 1) * h].copy_from_slice(v);
+                }
+            }
+        }
+        let model = &self.model;
+        let (pi, pj, sep) = (&self.pi, &self.pj, &self.sep);
+        let vel = Vec3Ref::new(&p.u[0], &p.u[1], &p.u[2]);
+        let omega = Vec3Ref::new(&p.w[0], &p.w[1], &p.w[2]);
+        let [fx, fy, fz] = &mut self.force;
+        let [ax, ay, az] = &mut self.ti;
+        let [bx, by, bz] = &mut self.tj;
+        let hc = CHUNK * h.max(1);
+        fx.par_chunks_mut(CHUNK)
+            .zip(fy.par_chunks_mut(CHUNK))
+            .zip(fz.par_chunks_mut(CHUNK))
+            .zip(
+                ax.par_chunks_mut(CHUNK)
+                    .zip(ay.par_chunks_mut(CHUNK))
+                    .zip(az.par_chunks_mut(CHUNK)),
+            )
+            .zip(
+                bx.par_chunks_mut(CHUNK)
+                    .zip(by.par_chunks_mut(CHUNK))
+                    .zip(bz.par_chunks_mut(CHUNK)),
+            )
+            .zip(self.hist.par_chunks_mut(hc))
+            .enumerate()
+            .try_for_each(|(k, (((((fx, fy), fz), ((ax, ay), az)), ((bx, by), bz)), hs))| {
+                let len = fx.len();
+                let r = k * CHUNK..k * CHUNK + len;
+                let input = CollisionInputV1 {
+                    pair_i: pi[r.clone()].into(),
+                    pair_j: pj[r.clone()].into(),
+                    separation: Vec3Ref::new(&sep[0][r.clone()], &sep[1][r.clone()], &sep[2][r.clone()]),
+                    velocity: vel,
+                    angular_velocity: omega,
+                    diameter: p.d.as_slice().into(),
+                    mass: mass.into(),
+                    dt,
+                    elapsed,
+                };
+                let output = CollisionOutputV1 {
+                    force: Vec3Mut::new(fx, fy, fz),
+                    torque_i: Vec3Mut::new(ax, ay, az),
+                    torque_j: Vec3Mut::new(bx, by, bz),
+                    history: (&mut hs[..len * h]).into(),
+                };
+                match model.compute(input, output) {
+                    RResult::ROk(()) => Ok(()),
+                    RResult::RErr(e) => Err(anyhow!("stage collide: collision model: {}", e.message)),
+                }
+            })?;
+        // Sum into the particles, in pair order.
+        let (mut contacts, mut worst) = (0, 0.0f64);
+        for k in 0..np {
+            let (i, j) = (self.pi[k] as usize, self.pj[k] as usize);
+            let s = [self.sep[0][k], self.sep[1][k], self.sep[2][k]];
+            let ov = 0.5 * (p.d[i] + p.d[j]) - (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
+            if ov > 0.0 {
+                contacts += 1;
+                worst = worst.max(ov / p.d[i].min(p.d[j]));
+            }
+            for c in 0..3 {
+                let f = self.force[c][k];
+                acc[c][i] += f / mass[i];
+                acc[c][j] -= f / mass[j];
+                alpha[c][i] += self.ti[c][k] / inertia[i];
+                alpha[c][j] += self.tj[c][k] / inertia[j];
+            }
+        }
+        self.n_contacts = contacts;
+        self.max_overlap = worst;
+        Ok(())
+    }
+
+    /// Keep the history the last stage predicted for the end of the step.
+    pub fn commit_history(&mut self, p: &Particles) {
+        let h = self.history_len;
+        if h == 0 {
+            return;
+        }
+        let mut next = HashMap::with_capacity(self.pi.len());
+        for k in 0..self.pi.len() {
+            let v = &self.hist[k * h..(k + 1) * h];
+            if v.iter().any(|x| *x != 0.0) {
+                next.insert((p.id[self.pi[k] as usize], p.id[self.pj[k] as usize]), v.to_vec());
+            }
+        }
+        self.history = next;
+    }
+}
