@@ -1,6 +1,7 @@
 //! Soft-sphere collisions (VALIDATION.md, "Binary collision"): the
 //! restitution and contact duration of a head-on collision resolved by 15
-//! steps, energy at e = 1, pairs across the periodic boundary, refusals.
+//! steps, energy at e = 1, Coulomb friction in the sliding and sticking
+//! regimes, pairs across the periodic boundary, refusals.
 
 use mesoflow_suite::{column, TempCase};
 
@@ -140,6 +141,49 @@ fn a_collision_across_the_periodic_boundary_equals_one_inside_the_box() {
         assert!((em - em_in).abs() < 1e-9, "{em} across the boundary vs {em_in} inside");
         assert!(column(&c.out(), "n_contacts").contains(&1.0));
     }
+}
+
+#[test]
+fn oblique_collision_slides_or_sticks() {
+    // Relative normal speed 2, relative tangential speed vt, μ = 0.1,
+    // e = 0.9, m = 1 (m12 = 1/2). Spheres slide throughout when
+    // vt > (7/2) μ (1 + e) vn = 1.33; then the tangential impulse is
+    // μ (1 + e) m12 vn = 0.19. The contact is short (τcol = 2.5e-4) so that
+    // the sliding barely tilts the normal during it (~0.4%).
+    let (e, mu, m12, vn) = (0.9, 0.1, 0.5, 2.0);
+    let cap = mu * (1.0 + e) * m12 * vn;
+    let mut res = Vec::new();
+    for vt in [3.0, 0.1] {
+        let c = pair_case(
+            &format!(
+                "4.49995,5.0,5.0,1.0,{},0.0\n5.50005,5.0,5.0,-1.0,{},0.0\n",
+                vt / 2.0,
+                -vt / 2.0
+            ),
+            "exponential-midpoint",
+            &format!("restitution = {e}\ntau_col = 2.5e-4\nsteps_per_collision = 50\nfriction = {mu}"),
+            100,
+            5e-6,
+        );
+        c.run(1).expect("run");
+        let a = track(&c, 0);
+        let last = a.len() - 1;
+        let jn = (a[last].1[0] - a[0].1[0]).abs();
+        let jt = (a[last].1[1] - a[0].1[1]).abs();
+        res.push((vt, jn, jt));
+    }
+    eprintln!("oblique: (vt, normal impulse, tangential impulse) = {res:?}; mu (1+e) m12 vn = {cap}");
+    let (_, jn, jt) = res[0];
+    assert!((jn - (1.0 + e) * m12 * vn).abs() / jn < 0.01, "normal impulse {jn}");
+    assert!(
+        (jt - cap).abs() / cap < 0.01,
+        "sliding: tangential impulse {jt} vs {cap}"
+    );
+    let (_, _, jt) = res[1];
+    assert!(
+        jt > 0.0 && jt < 0.5 * cap,
+        "sticking: tangential impulse {jt} should stay well below {cap}"
+    );
 }
 
 #[test]

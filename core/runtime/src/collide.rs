@@ -136,47 +136,57 @@ impl Collider {
             })
             .collect();
         let (start, order, id, d) = (&self.start, &self.order, &p.id, &p.d);
-        let per_cell: Vec<Vec<Pair>> = (0..nc)
+        // Fixed blocks of cells (not one task, nor one Vec, per cell).
+        const CELLS: usize = 256;
+        let per_block: Vec<Vec<Pair>> = (0..nc.div_ceil(CELLS))
             .into_par_iter()
-            .map(|c| {
-                let ci = [c % g[0], (c / g[0]) % g[1], c / (g[0] * g[1])];
+            .map(|blk| {
                 let mut out = Vec::new();
-                for &a in &order[start[c]..start[c + 1]] {
-                    let a = a as usize;
+                for c in blk * CELLS..((blk + 1) * CELLS).min(nc) {
+                    if start[c] == start[c + 1] {
+                        continue;
+                    }
+                    let ci = [c % g[0], (c / g[0]) % g[1], c / (g[0] * g[1])];
                     for &oz in &offs[2] {
+                        let qz = (ci[2] + oz) % g[2];
                         for &oy in &offs[1] {
+                            let qy = (ci[1] + oy) % g[1];
                             for &ox in &offs[0] {
-                                let q = [(ci[0] + ox) % g[0], (ci[1] + oy) % g[1], (ci[2] + oz) % g[2]];
-                                let cq = q[0] + g[0] * (q[1] + g[1] * q[2]);
-                                for &b in &order[start[cq]..start[cq + 1]] {
-                                    let b = b as usize;
-                                    if b <= a {
-                                        continue;
-                                    }
-                                    let mut r = [0.0; 3];
-                                    let mut r2 = 0.0;
-                                    for k in 0..3 {
-                                        let mut dx = x[k][b] - x[k][a];
-                                        dx -= lengths[k] * (dx / lengths[k]).round();
-                                        r[k] = dx;
-                                        r2 += dx * dx;
-                                    }
-                                    let reach = 0.5 * (d[a] + d[b]);
-                                    if r2 < reach * reach {
-                                        // Orient by id, so history keeps its sense.
-                                        out.push(if id[a] < id[b] {
-                                            Pair {
-                                                i: a as u32,
-                                                j: b as u32,
-                                                r,
+                                let qx = (ci[0] + ox) % g[0];
+                                let cq = qx + g[0] * (qy + g[1] * qz);
+                                for &a in &order[start[c]..start[c + 1]] {
+                                    let a = a as usize;
+                                    let (xa, ya, za) = (x[0][a], x[1][a], x[2][a]);
+                                    for &b in &order[start[cq]..start[cq + 1]] {
+                                        let b = b as usize;
+                                        if b <= a {
+                                            continue;
+                                        }
+                                        let mut r = [x[0][b] - xa, x[1][b] - ya, x[2][b] - za];
+                                        for k in 0..3 {
+                                            // Minimum image (cheap test first).
+                                            if r[k].abs() > 0.5 * lengths[k] {
+                                                r[k] -= lengths[k] * (r[k] / lengths[k]).round();
                                             }
-                                        } else {
-                                            Pair {
-                                                i: b as u32,
-                                                j: a as u32,
-                                                r: r.map(|v| -v),
-                                            }
-                                        });
+                                        }
+                                        let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                                        let reach = 0.5 * (d[a] + d[b]);
+                                        if r2 < reach * reach {
+                                            // Orient by id, so history keeps its sense.
+                                            out.push(if id[a] < id[b] {
+                                                Pair {
+                                                    i: a as u32,
+                                                    j: b as u32,
+                                                    r,
+                                                }
+                                            } else {
+                                                Pair {
+                                                    i: b as u32,
+                                                    j: a as u32,
+                                                    r: r.map(|v| -v),
+                                                }
+                                            });
+                                        }
                                     }
                                 }
                             }
@@ -186,6 +196,7 @@ impl Collider {
                 out
             })
             .collect();
+        let per_cell = per_block;
         self.pi.clear();
         self.pj.clear();
         for s in &mut self.sep {
