@@ -232,3 +232,93 @@ fn bad_collision_settings_are_refused() {
         assert!(e.contains(want), "{cfg}: {e}");
     }
 }
+
+/// A granular gas of `n` unit spheres (d = 1, m = 1) at volume fraction
+/// `phi`, Θ0 = 1, with friction, for `steps` steps.
+fn gas(n: usize, phi: f64, arrangement: &str, steps: u64) -> TempCase {
+    let l = (n as f64 * std::f64::consts::PI / 6.0 / phi).cbrt();
+    TempCase::new(&format!(
+        r#"
+[scene]
+units = "si"
+rho_p = 1.909859317102744
+rho_f = 1.0
+d_p = 1.0
+nu = 1.0
+g = 0.0
+n_particles = {n}
+domain = [{l}, {l}, {l}]
+gravity_direction = [0.0, 0.0, 0.0]
+[mesh]
+cells = [6, 6, 6]
+[time]
+dt = 0.001
+steps = {steps}
+[particles]
+arrangement = "{arrangement}"
+fluctuation = 1.0
+integrator = "exponential-midpoint"
+[fluid]
+model = "prescribed"
+[collisions]
+model = "soft-sphere"
+restitution = 0.9
+tau_col = 0.02
+steps_per_collision = 20
+friction = 0.3
+[output]
+monitor_every = 1
+particles_every = 50
+"#
+    ))
+}
+
+#[test]
+fn colliding_runs_are_bitwise_identical_on_one_and_two_threads() {
+    let c = gas(3000, 0.2, "random", 150);
+    let mut dirs = Vec::new();
+    for t in ["1", "2"] {
+        let out = c.dir.path().join(format!("t{t}"));
+        let o = mesoflow_suite::cli(&[
+            "run",
+            &c.file.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+            "--threads",
+            t,
+            "-q",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        dirs.push(out);
+    }
+    let m0 = std::fs::read(dirs[0].join("monitor.csv")).unwrap();
+    assert_eq!(
+        m0,
+        std::fs::read(dirs[1].join("monitor.csv")).unwrap(),
+        "monitor.csv differs"
+    );
+    // Contacts (and their history) did happen.
+    assert!(column(&dirs[0], "n_contacts").iter().sum::<f64>() > 100.0);
+}
+
+#[test]
+fn a_dense_packing_relaxes_without_blow_up() {
+    // A lattice at αp = 0.5 (spacing 1.015 d) with Θ0 = 1: every particle
+    // collides at once, repeatedly.
+    let c = gas(1000, 0.5, "lattice", 400);
+    c.run(2).expect("run");
+    let ov = column(&c.out(), "max_overlap");
+    let theta = column(&c.out(), "theta_p");
+    let worst = ov.iter().cloned().fold(0.0, f64::max);
+    eprintln!(
+        "dense packing: largest overlap {worst:.4} d_p, Theta {} -> {}",
+        theta[0],
+        theta[theta.len() - 1]
+    );
+    assert!(worst > 0.0 && worst < 0.05, "largest overlap {worst} d_p");
+    assert!(
+        theta.iter().all(|t| t.is_finite()) && theta[theta.len() - 1] < theta[0],
+        "the gas must cool"
+    );
+    assert!(column(&c.out(), "n_contacts").iter().any(|&n| n > 100.0));
+}

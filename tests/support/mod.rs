@@ -57,6 +57,13 @@ pub fn search() -> Search {
     }
 }
 
+/// As the `mesoflow` binary does: no HDF5 file locks (outputs are written
+/// under a temporary name and renamed). Must precede the first HDF5 call.
+pub fn no_hdf5_file_locks() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| std::env::set_var("HDF5_USE_FILE_LOCKING", "FALSE"));
+}
+
 /// A temporary directory holding a case file.
 pub struct TempCase {
     /// The directory (removed on drop).
@@ -68,6 +75,7 @@ pub struct TempCase {
 impl TempCase {
     /// Write `text` as `case.toml` in a new temporary directory.
     pub fn new(text: &str) -> TempCase {
+        no_hdf5_file_locks();
         let dir = tempfile::tempdir().expect("temp dir");
         let file = dir.path().join("case.toml");
         std::fs::write(&file, text).expect("write case");

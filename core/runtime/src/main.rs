@@ -89,6 +89,12 @@ fn print_out(s: &str) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
+    // Outputs are written under a temporary name and renamed, so readers
+    // never see a file being written; HDF5's own file locks only get in
+    // the way (they fail on some file systems and between threads).
+    if std::env::var_os("HDF5_USE_FILE_LOCKING").is_none() {
+        std::env::set_var("HDF5_USE_FILE_LOCKING", "FALSE");
+    }
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
