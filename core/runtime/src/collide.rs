@@ -1,14 +1,16 @@
 //! The collision stage's runtime half: broad phase, pair list, contact
 //! history, and the deterministic sum of pair forces into the particles.
 //!
-//! * **Broad phase**: a cell list of cells at least one largest diameter
-//!   wide (an index counting sort, rebuilt at every stage); each particle
-//!   looks at the (deduplicated) 27 neighbouring cells for partners of
-//!   higher index. Separations use the minimum periodic image, so pairs
-//!   across the periodic boundary are found like any other.
-//! * **Pairs** are found per cell in parallel and concatenated in cell
-//!   order; each pair is oriented so that id(i) < id(j). The list, and so
-//!   every result, does not depend on the number of threads.
+//! * **Broad phase**: a Verlet list of the pairs closer than their radii
+//!   plus a skin of 0.3 d, rebuilt when a particle has moved more than half
+//!   the skin since the last build, from a cell list (cells at least one
+//!   diameter plus the skin wide, an index counting sort; each particle
+//!   looks at the deduplicated 27 neighbouring cells). Separations use the
+//!   minimum periodic image, so pairs across the periodic boundary are
+//!   found like any other.
+//! * **Pairs** are found per block of cells in parallel and concatenated
+//!   in cell order; each pair is oriented so that id(i) < id(j). The list,
+//!   and so every result, does not depend on the number of threads.
 //! * **Contact history** (`history_len` values per contact) is kept in a
 //!   map keyed by the ids of the pair, carried from step to step, and
 //!   dropped when the contact ends.
@@ -24,14 +26,6 @@ use mesoflow_abi::{CollisionInputV1, CollisionOutputV1, CollisionScalesV1, Colli
 use rayon::prelude::*;
 
 use crate::particles::{Particles, CHUNK};
-
-/// One candidate contact.
-#[derive(Clone, Copy, Debug)]
-struct Pair {
-    i: u32,
-    j: u32,
-    r: [f64; 3],
-}
 
 /// Collision state owned by the runtime.
 pub struct Collider {
@@ -56,6 +50,15 @@ pub struct Collider {
     pub n_contacts: usize,
     /// Largest overlap / dp at the last stage.
     pub max_overlap: f64,
+    /// Verlet skin (a fraction of the largest diameter).
+    skin: f64,
+    /// Candidate pairs (ids, lower first) and positions at the last build.
+    cand_a: Vec<u64>,
+    cand_b: Vec<u64>,
+    x_build: [Vec<f64>; 3],
+    index_of: Vec<u32>,
+    /// Verlet-list builds so far.
+    pub builds: u64,
 }
 
 impl Collider {
@@ -66,7 +69,9 @@ impl Collider {
             RResult::ROk(h) => h,
             RResult::RErr(e) => return Err(anyhow!("collision model: {}", e.message)),
         };
-        let grid = lengths.map(|l| ((l / d_max).floor() as usize).max(1));
+        // Verlet skin: 0.3 d. Build cells hold the radii plus the skin.
+        let skin = 0.3 * d_max;
+        let grid = lengths.map(|l| ((l / (d_max + skin)).floor() as usize).max(1));
         Ok(Collider {
             model,
             history_len,
@@ -84,6 +89,12 @@ impl Collider {
             hist: Vec::new(),
             n_contacts: 0,
             max_overlap: 0.0,
+            skin,
+            cand_a: Vec::new(),
+            cand_b: Vec::new(),
+            x_build: Default::default(),
+            index_of: Vec::new(),
+            builds: 0,
         })
     }
 
@@ -95,9 +106,69 @@ impl Collider {
         }
     }
 
-    /// Find the pairs of particles closer than the sum of their radii.
+    /// Find the pairs of particles closer than the sum of their radii:
+    /// from the Verlet list (candidates within the radii plus `skin`),
+    /// rebuilt when some particle has moved more than skin/2 since.
     fn find_pairs(&mut self, p: &Particles, lengths: [f64; 3]) {
         let n = p.len();
+        self.index_of.resize(n, 0);
+        for (k, &id) in p.id.iter().enumerate() {
+            self.index_of[id as usize] = k as u32;
+        }
+        let moved = if self.x_build[0].len() == n {
+            let xb = &self.x_build;
+            (0..n)
+                .into_par_iter()
+                .with_min_len(CHUNK)
+                .map(|k| {
+                    let id = p.id[k] as usize;
+                    let mut r2 = 0.0;
+                    for c in 0..3 {
+                        let mut dx = p.x[c][k] - xb[c][id];
+                        dx -= lengths[c] * (dx / lengths[c]).round();
+                        r2 += dx * dx;
+                    }
+                    r2
+                })
+                .reduce(|| 0.0, f64::max)
+                .sqrt()
+        } else {
+            f64::INFINITY
+        };
+        if moved > 0.5 * self.skin {
+            self.build_candidates(p, lengths);
+            self.builds += 1;
+        }
+        self.pi.clear();
+        self.pj.clear();
+        for s in &mut self.sep {
+            s.clear();
+        }
+        let (x, d) = (&p.x, &p.d);
+        for (&a, &b) in self.cand_a.iter().zip(&self.cand_b) {
+            let (i, j) = (self.index_of[a as usize] as usize, self.index_of[b as usize] as usize);
+            let mut r = [x[0][j] - x[0][i], x[1][j] - x[1][i], x[2][j] - x[2][i]];
+            for k in 0..3 {
+                if r[k].abs() > 0.5 * lengths[k] {
+                    r[k] -= lengths[k] * (r[k] / lengths[k]).round();
+                }
+            }
+            let reach = 0.5 * (d[i] + d[j]);
+            if r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < reach * reach {
+                self.pi.push(i as u32);
+                self.pj.push(j as u32);
+                for k in 0..3 {
+                    self.sep[k].push(r[k]);
+                }
+            }
+        }
+    }
+
+    /// Rebuild the Verlet list: every pair closer than its radii plus the
+    /// skin, by ids (lower first), in cell order.
+    fn build_candidates(&mut self, p: &Particles, lengths: [f64; 3]) {
+        let n = p.len();
+        let skin = self.skin;
         let g = self.grid;
         let nc = g[0] * g[1] * g[2];
         self.cell_of.resize(n, 0);
@@ -138,7 +209,7 @@ impl Collider {
         let (start, order, id, d) = (&self.start, &self.order, &p.id, &p.d);
         // Fixed blocks of cells (not one task, nor one Vec, per cell).
         const CELLS: usize = 256;
-        let per_block: Vec<Vec<Pair>> = (0..nc.div_ceil(CELLS))
+        let per_block: Vec<Vec<(u64, u64)>> = (0..nc.div_ceil(CELLS))
             .into_par_iter()
             .map(|blk| {
                 let mut out = Vec::new();
@@ -170,22 +241,10 @@ impl Collider {
                                             }
                                         }
                                         let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
-                                        let reach = 0.5 * (d[a] + d[b]);
+                                        let reach = 0.5 * (d[a] + d[b]) + skin;
                                         if r2 < reach * reach {
                                             // Orient by id, so history keeps its sense.
-                                            out.push(if id[a] < id[b] {
-                                                Pair {
-                                                    i: a as u32,
-                                                    j: b as u32,
-                                                    r,
-                                                }
-                                            } else {
-                                                Pair {
-                                                    i: b as u32,
-                                                    j: a as u32,
-                                                    r: r.map(|v| -v),
-                                                }
-                                            });
+                                            out.push(if id[a] < id[b] { (id[a], id[b]) } else { (id[b], id[a]) });
                                         }
                                     }
                                 }
@@ -196,17 +255,16 @@ impl Collider {
                 out
             })
             .collect();
-        let per_cell = per_block;
-        self.pi.clear();
-        self.pj.clear();
-        for s in &mut self.sep {
-            s.clear();
+        self.cand_a.clear();
+        self.cand_b.clear();
+        for &(a, b) in per_block.iter().flatten() {
+            self.cand_a.push(a);
+            self.cand_b.push(b);
         }
-        for pr in per_cell.iter().flatten() {
-            self.pi.push(pr.i);
-            self.pj.push(pr.j);
-            for k in 0..3 {
-                self.sep[k].push(pr.r[k]);
+        for c in 0..3 {
+            self.x_build[c].resize(n, 0.0);
+            for (k, &id) in p.id.iter().enumerate() {
+                self.x_build[c][id as usize] = p.x[c][k];
             }
         }
     }
