@@ -27,6 +27,19 @@ use rayon::prelude::*;
 
 use crate::particles::{Particles, CHUNK};
 
+/// The minimum periodic image of a separation between two positions in
+/// the box (so |dx| < L): no division or rounding call on the hot path.
+#[inline]
+fn min_image(dx: f64, l: f64) -> f64 {
+    if dx > 0.5 * l {
+        dx - l
+    } else if dx < -0.5 * l {
+        dx + l
+    } else {
+        dx
+    }
+}
+
 /// Collision state owned by the runtime.
 pub struct Collider {
     /// The model.
@@ -124,8 +137,7 @@ impl Collider {
                     let id = p.id[k] as usize;
                     let mut r2 = 0.0;
                     for c in 0..3 {
-                        let mut dx = p.x[c][k] - xb[c][id];
-                        dx -= lengths[c] * (dx / lengths[c]).round();
+                        let dx = min_image(p.x[c][k] - xb[c][id], lengths[c]);
                         r2 += dx * dx;
                     }
                     r2
@@ -149,9 +161,7 @@ impl Collider {
             let (i, j) = (self.index_of[a as usize] as usize, self.index_of[b as usize] as usize);
             let mut r = [x[0][j] - x[0][i], x[1][j] - x[1][i], x[2][j] - x[2][i]];
             for k in 0..3 {
-                if r[k].abs() > 0.5 * lengths[k] {
-                    r[k] -= lengths[k] * (r[k] / lengths[k]).round();
-                }
+                r[k] = min_image(r[k], lengths[k]);
             }
             let reach = 0.5 * (d[i] + d[j]);
             if r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < reach * reach {
@@ -235,10 +245,7 @@ impl Collider {
                                         }
                                         let mut r = [x[0][b] - xa, x[1][b] - ya, x[2][b] - za];
                                         for k in 0..3 {
-                                            // Minimum image (cheap test first).
-                                            if r[k].abs() > 0.5 * lengths[k] {
-                                                r[k] -= lengths[k] * (r[k] / lengths[k]).round();
-                                            }
+                                            r[k] = min_image(r[k], lengths[k]);
                                         }
                                         let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
                                         let reach = 0.5 * (d[a] + d[b]) + skin;

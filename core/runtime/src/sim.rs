@@ -141,8 +141,6 @@ struct Scratch {
     rest: [Vec<f64>; 3],
     x0: [Vec<f64>; 3],
     u0: [Vec<f64>; 3],
-    phi1: Vec<f64>,
-    phi2: Vec<f64>,
     tmp: Vec<f64>,
     /// Velocities at the start of the step (two-way).
     u_start: [Vec<f64>; 3],
@@ -337,6 +335,54 @@ fn validated_fields<'a>(fluid: &'a FluidV1Box, n: usize, model: &str) -> Result<
     Ok(f)
 }
 
+/// A position put back into [o, o + l) (one period at most away).
+#[inline]
+fn wrap(x: f64, o: f64, l: f64) -> f64 {
+    if x >= o && x < o + l {
+        return x;
+    }
+    let mut r = o + (x - o).rem_euclid(l);
+    // rem_euclid can round up to exactly l.
+    if r >= o + l {
+        r -= l;
+    }
+    r
+}
+
+/// Three arrays shared by parallel tasks that each own a chunk.
+struct SharedMut {
+    ptr: [*mut f64; 3],
+    len: usize,
+}
+
+// SAFETY: tasks access disjoint chunks (see `chunk`).
+unsafe impl Sync for SharedMut {}
+unsafe impl Send for SharedMut {}
+
+impl SharedMut {
+    fn new3(v: &mut [Vec<f64>; 3]) -> SharedMut {
+        let len = v[0].len().min(v[1].len()).min(v[2].len());
+        let [a, b, c] = v;
+        SharedMut {
+            ptr: [a.as_mut_ptr(), b.as_mut_ptr(), c.as_mut_ptr()],
+            len,
+        }
+    }
+
+    /// The range `r` of the three arrays (empty if they are shorter).
+    ///
+    /// # Safety
+    /// No two live chunks may overlap.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn chunk(&self, r: std::ops::Range<usize>) -> [&mut [f64]; 3] {
+        if r.end > self.len {
+            return Default::default();
+        }
+        self.ptr
+            .map(|p| unsafe { std::slice::from_raw_parts_mut(p.add(r.start), r.end - r.start) })
+    }
+}
+
 fn zeros3(n: usize) -> [Vec<f64>; 3] {
     [vec![0.0; n], vec![0.0; n], vec![0.0; n]]
 }
@@ -488,8 +534,6 @@ impl Simulation {
                 rest: zeros3(n),
                 x0: zeros3(0),
                 u0: zeros3(0),
-                phi1: Vec::new(),
-                phi2: Vec::new(),
                 tmp: vec![0.0; n],
                 u_start: zeros3(if two_way { n } else { 0 }),
                 exch: zeros3(if two_way { n } else { 0 }),
@@ -810,129 +854,147 @@ impl Simulation {
         Ok(())
     }
 
+    /// One integrator stage of one particle sub-step: a single parallel
+    /// pass over fixed chunks of particles, all components at once
+    /// (update, angular velocity, periodic wrap, the finite check).
     fn advance(&mut self, sub: usize, stage: usize) -> Result<()> {
         let dt = self.dt_sub;
         let g = self.case.scene.gravity;
-        let s = &mut self.scratch;
-        let p = &mut self.particles;
-        let n = p.len();
         let integ = self.integrator;
         let stages = integ.stages();
         let two_way = self.coupling.two_way;
-        if stages == 2 && stage == 0 {
-            for c in 0..3 {
-                s.x0[c].clone_from(&p.x[c]);
-                s.u0[c].clone_from(&p.u[c]);
-                s.w0[c].clone_from(&p.w[c]);
+        let rotate = self.collider.is_some();
+        let lengths = self.mesh.lengths();
+        let origin = self.mesh.origin;
+        let s = &mut self.scratch;
+        let p = &mut self.particles;
+        let n = p.len();
+        let save_start = stages == 2 && stage == 0;
+        if save_start {
+            for v in [&mut s.x0, &mut s.u0, &mut s.w0] {
+                for c in v.iter_mut() {
+                    c.resize(n, 0.0);
+                }
             }
         }
-        if two_way && sub == 0 && stage == 0 {
-            for c in 0..3 {
-                s.u_start[c].clone_from(&p.u[c]);
-                s.fc_imp[c].fill(0.0);
-            }
-        }
+        let start_two_way = two_way && sub == 0 && stage == 0;
+        let last_stage = stage + 1 == stages;
         // The step of this stage for the exponential factors.
         let h = match (integ, stage) {
             (Integrator::ExponentialMidpoint, 0) => 0.5 * dt,
             _ => dt,
         };
-        if matches!(integ, Integrator::Exponential | Integrator::ExponentialMidpoint) {
-            // φ₁, φ₂ once per particle (one exp_m1), reused across the
-            // components and across runs of equal β (monodisperse drag).
-            s.phi1.resize(n, 0.0);
-            s.phi2.resize(n, 0.0);
-            let beta = &s.beta;
-            s.phi1
-                .par_chunks_mut(CHUNK)
-                .zip(s.phi2.par_chunks_mut(CHUNK))
-                .enumerate()
-                .for_each(|(k, (p1, p2))| {
-                    let mut last = (f64::NAN, 0.0, 0.0);
-                    for m in 0..p1.len() {
-                        let z = beta[k * CHUNK + m] * h;
+        let exp = matches!(integ, Integrator::Exponential | Integrator::ExponentialMidpoint);
+        let mx = SharedMut::new3(&mut p.x);
+        let mu = SharedMut::new3(&mut p.u);
+        let mw = SharedMut::new3(&mut p.w);
+        let mx0 = SharedMut::new3(&mut s.x0);
+        let mu0 = SharedMut::new3(&mut s.u0);
+        let mw0 = SharedMut::new3(&mut s.w0);
+        let mus = SharedMut::new3(&mut s.u_start);
+        let mfi = SharedMut::new3(&mut s.fc_imp);
+        let (beta, uf, rest, stress, fc, alpha) = (&s.beta, &s.uf, &s.rest, &s.stress, &s.fc, &s.alpha);
+        let bad = (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|k| {
+                let r = k * CHUNK..((k + 1) * CHUNK).min(n);
+                // SAFETY: chunk k is this task's in every array.
+                let (x, u, w) = unsafe { (mx.chunk(r.clone()), mu.chunk(r.clone()), mw.chunk(r.clone())) };
+                let (x0, u0, w0) = if save_start || stages == 2 {
+                    unsafe { (mx0.chunk(r.clone()), mu0.chunk(r.clone()), mw0.chunk(r.clone())) }
+                } else {
+                    Default::default()
+                };
+                let (us, fi) = if two_way {
+                    unsafe { (mus.chunk(r.clone()), mfi.chunk(r.clone())) }
+                } else {
+                    Default::default()
+                };
+                let mut last = (f64::NAN, 1.0, 0.5);
+                let mut first_bad = None;
+                for (m, i) in r.clone().enumerate() {
+                    let (p1, p2) = if exp {
+                        let z = beta[i] * h;
                         if z != last.0 {
                             let (a, b) = phi12(z);
                             last = (z, a, b);
                         }
-                        p1[m] = last.1;
-                        p2[m] = last.2;
-                    }
-                });
-        }
-        for c in 0..3 {
-            let (beta, uf, rest, stress, fc) = (&s.beta, &s.uf[c], &s.rest[c], &s.stress[c], &s.fc[c]);
-            let (phi1, phi2) = (&s.phi1, &s.phi2);
-            let gc = g[c];
-            let (x0, u0) = (&s.x0[c], &s.u0[c]);
-            p.x[c]
-                .par_chunks_mut(CHUNK)
-                .zip(p.u[c].par_chunks_mut(CHUNK))
-                .enumerate()
-                .for_each(|(k, (xs, us))| {
-                    for m in 0..xs.len() {
-                        let i = k * CHUNK + m;
-                        let b = rest[i] + stress[i] + gc + fc[i];
-                        match (integ, stage) {
+                        (last.1, last.2)
+                    } else {
+                        (1.0, 0.5)
+                    };
+                    for c in 0..3 {
+                        if save_start {
+                            x0[c][m] = x[c][m];
+                            u0[c][m] = u[c][m];
+                            w0[c][m] = w[c][m];
+                        }
+                        if start_two_way {
+                            us[c][m] = u[c][m];
+                            fi[c][m] = 0.0;
+                        }
+                        let b = rest[c][i] + stress[c][i] + g[c] + fc[c][i];
+                        let (xn, un) = match (integ, stage) {
                             (Integrator::Exponential, _) => {
-                                let a = beta[i] * (uf[i] - us[m]) + b;
-                                xs[m] += us[m] * dt + a * dt * dt * phi2[i];
-                                us[m] += a * dt * phi1[i];
+                                let a = beta[i] * (uf[c][i] - u[c][m]) + b;
+                                (x[c][m] + u[c][m] * dt + a * dt * dt * p2, u[c][m] + a * dt * p1)
                             }
                             (Integrator::ExponentialMidpoint, 0) => {
-                                let a = beta[i] * (uf[i] - us[m]) + b;
-                                xs[m] = x0[i] + u0[i] * h + a * h * h * phi2[i];
-                                us[m] = u0[i] + a * h * phi1[i];
+                                let a = beta[i] * (uf[c][i] - u0[c][m]) + b;
+                                (x0[c][m] + u0[c][m] * h + a * h * h * p2, u0[c][m] + a * h * p1)
                             }
                             (Integrator::ExponentialMidpoint, _) => {
                                 // Drag exact from the start of the step, the
                                 // rest at the midpoint.
-                                let a = beta[i] * (uf[i] - u0[i]) + b;
-                                xs[m] = x0[i] + u0[i] * dt + a * dt * dt * phi2[i];
-                                us[m] = u0[i] + a * dt * phi1[i];
+                                let a = beta[i] * (uf[c][i] - u0[c][m]) + b;
+                                (x0[c][m] + u0[c][m] * dt + a * dt * dt * p2, u0[c][m] + a * dt * p1)
                             }
                             (Integrator::Rk2, 0) => {
-                                let a = beta[i] * (uf[i] - us[m]) + b;
-                                xs[m] = x0[i] + 0.5 * dt * u0[i];
-                                us[m] = u0[i] + 0.5 * dt * a;
+                                let a = beta[i] * (uf[c][i] - u[c][m]) + b;
+                                (x0[c][m] + 0.5 * dt * u0[c][m], u0[c][m] + 0.5 * dt * a)
                             }
                             (Integrator::Rk2, _) => {
-                                let a = beta[i] * (uf[i] - us[m]) + b;
-                                xs[m] = x0[i] + dt * us[m];
-                                us[m] = u0[i] + dt * a;
+                                let a = beta[i] * (uf[c][i] - u[c][m]) + b;
+                                (x0[c][m] + dt * u[c][m], u0[c][m] + dt * a)
                             }
+                        };
+                        u[c][m] = un;
+                        x[c][m] = wrap(xn, origin[c], lengths[c]);
+                        if rotate {
+                            // Angular velocity: explicit, the same stages.
+                            w[c][m] = match (stages, stage) {
+                                (1, _) => w[c][m] + dt * alpha[c][i],
+                                (_, 0) => w0[c][m] + 0.5 * dt * alpha[c][i],
+                                _ => w0[c][m] + dt * alpha[c][i],
+                            };
+                        }
+                        if two_way && last_stage {
+                            // Collision impulse per unit mass over the sub-step.
+                            fi[c][m] += fc[c][i] * dt;
+                        }
+                        if first_bad.is_none() && !(un.is_finite() && xn.is_finite()) {
+                            first_bad = Some((i, c, xn, un));
                         }
                     }
-                });
-            // Angular velocity: explicit, same stages (torques from collisions only).
-            let (al, w0) = (&s.alpha[c], &s.w0[c]);
-            if self.collider.is_some() {
-                p.w[c]
-                    .par_iter_mut()
-                    .with_min_len(CHUNK)
-                    .enumerate()
-                    .for_each(|(i, w)| {
-                        *w = match (stages, stage) {
-                            (1, _) => *w + dt * al[i],
-                            (_, 0) => w0[i] + 0.5 * dt * al[i],
-                            _ => w0[i] + dt * al[i],
-                        };
-                    });
-            }
-        }
-        let last_stage = stage + 1 == stages;
-        if two_way && last_stage {
-            // Collision impulse per unit mass over the sub-step (the last
-            // stage's force is the one the update used).
-            for c in 0..3 {
-                for (a, f) in s.fc_imp[c].iter_mut().zip(&s.fc[c]) {
-                    *a += f * dt;
                 }
-            }
+                first_bad
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .flatten()
+            .next();
+        if let Some((i, c, x, u)) = bad {
+            bail!(
+                "stage advance: non-finite state for particle id {} at t = {}: x = {x}, u = {u} (component {c})",
+                p.id[i],
+                self.time
+            );
         }
-        p.wrap(&self.mesh);
         if last_stage && sub + 1 == self.n_sub as usize {
             let fluid_dt = self.dt;
+            // Two-way coupling deposits from particles sorted by cell every
+            // step; otherwise the sort only keeps memory access local, and
+            // every 20 steps is enough.
             if two_way {
                 // What the fluid forces gave each particle over the step:
                 // Δu − (g + collisions) Δt.
@@ -946,25 +1008,8 @@ impl Simulation {
                 }
                 let [e0, e1, e2] = &mut s.exch;
                 p.sort_by_cell_with(&self.mesh, &mut [e0, e1, e2, &mut s.weight]);
-            } else {
+            } else if self.step.is_multiple_of(20) {
                 p.sort_by_cell_with(&self.mesh, &mut [&mut s.weight]);
-            }
-        }
-        // Check the state at the stage boundary.
-        for c in 0..3 {
-            let (u, x) = (&p.u[c], &p.x[c]);
-            if let Some(i) = (0..n)
-                .into_par_iter()
-                .with_min_len(CHUNK)
-                .find_first(|&i| !(u[i].is_finite() && x[i].is_finite()))
-            {
-                bail!(
-                    "stage advance: non-finite state for particle id {} at t = {}: x = {}, u = {} (component {c})",
-                    p.id[i],
-                    self.time,
-                    p.x[c][i],
-                    p.u[c][i]
-                );
             }
         }
         Ok(())
