@@ -3,7 +3,8 @@
 //!
 //! * **Broad phase**: a Verlet list of the pairs closer than their radii
 //!   plus a skin of 0.3 d, rebuilt when a particle has moved more than half
-//!   the skin since the last build, from a cell list (cells at least one
+//!   the skin since the last build (or the particles were reordered by the
+//!   sort), from a cell list (cells at least one
 //!   diameter plus the skin wide, an index counting sort; each particle
 //!   looks at the deduplicated 27 neighbouring cells). Separations use the
 //!   minimum periodic image, so pairs across the periodic boundary are
@@ -65,11 +66,12 @@ pub struct Collider {
     pub max_overlap: f64,
     /// Verlet skin (a fraction of the largest diameter).
     skin: f64,
-    /// Candidate pairs (ids, lower first) and positions at the last build.
-    cand_a: Vec<u64>,
-    cand_b: Vec<u64>,
+    /// Candidate pairs (indices, lower id first) and positions at the last
+    /// build, valid while the particles keep their order.
+    cand_a: Vec<u32>,
+    cand_b: Vec<u32>,
     x_build: [Vec<f64>; 3],
-    index_of: Vec<u32>,
+    built_at: Option<u64>,
     /// Verlet-list builds so far.
     pub builds: u64,
 }
@@ -106,7 +108,7 @@ impl Collider {
             cand_a: Vec::new(),
             cand_b: Vec::new(),
             x_build: Default::default(),
-            index_of: Vec::new(),
+            built_at: None,
             builds: 0,
         })
     }
@@ -124,20 +126,16 @@ impl Collider {
     /// rebuilt when some particle has moved more than skin/2 since.
     fn find_pairs(&mut self, p: &Particles, lengths: [f64; 3]) {
         let n = p.len();
-        self.index_of.resize(n, 0);
-        for (k, &id) in p.id.iter().enumerate() {
-            self.index_of[id as usize] = k as u32;
-        }
-        let moved = if self.x_build[0].len() == n {
+        // A reorder of the particles invalidates the index-based list.
+        let moved = if self.x_build[0].len() == n && self.built_at == Some(p.reorders) {
             let xb = &self.x_build;
             (0..n)
                 .into_par_iter()
                 .with_min_len(CHUNK)
                 .map(|k| {
-                    let id = p.id[k] as usize;
                     let mut r2 = 0.0;
                     for c in 0..3 {
-                        let dx = min_image(p.x[c][k] - xb[c][id], lengths[c]);
+                        let dx = min_image(p.x[c][k] - xb[c][k], lengths[c]);
                         r2 += dx * dx;
                     }
                     r2
@@ -149,6 +147,7 @@ impl Collider {
         };
         if moved > 0.5 * self.skin {
             self.build_candidates(p, lengths);
+            self.built_at = Some(p.reorders);
             self.builds += 1;
         }
         self.pi.clear();
@@ -157,8 +156,8 @@ impl Collider {
             s.clear();
         }
         let (x, d) = (&p.x, &p.d);
-        for (&a, &b) in self.cand_a.iter().zip(&self.cand_b) {
-            let (i, j) = (self.index_of[a as usize] as usize, self.index_of[b as usize] as usize);
+        for (&i, &j) in self.cand_a.iter().zip(&self.cand_b) {
+            let (i, j) = (i as usize, j as usize);
             let mut r = [x[0][j] - x[0][i], x[1][j] - x[1][i], x[2][j] - x[2][i]];
             for k in 0..3 {
                 r[k] = min_image(r[k], lengths[k]);
@@ -219,7 +218,7 @@ impl Collider {
         let (start, order, id, d) = (&self.start, &self.order, &p.id, &p.d);
         // Fixed blocks of cells (not one task, nor one Vec, per cell).
         const CELLS: usize = 256;
-        let per_block: Vec<Vec<(u64, u64)>> = (0..nc.div_ceil(CELLS))
+        let per_block: Vec<Vec<(u32, u32)>> = (0..nc.div_ceil(CELLS))
             .into_par_iter()
             .map(|blk| {
                 let mut out = Vec::new();
@@ -251,7 +250,11 @@ impl Collider {
                                         let reach = 0.5 * (d[a] + d[b]) + skin;
                                         if r2 < reach * reach {
                                             // Orient by id, so history keeps its sense.
-                                            out.push(if id[a] < id[b] { (id[a], id[b]) } else { (id[b], id[a]) });
+                                            out.push(if id[a] < id[b] {
+                                                (a as u32, b as u32)
+                                            } else {
+                                                (b as u32, a as u32)
+                                            });
                                         }
                                     }
                                 }
@@ -269,10 +272,7 @@ impl Collider {
             self.cand_b.push(b);
         }
         for c in 0..3 {
-            self.x_build[c].resize(n, 0.0);
-            for (k, &id) in p.id.iter().enumerate() {
-                self.x_build[c][id as usize] = p.x[c][k];
-            }
+            self.x_build[c].clone_from(&p.x[c]);
         }
     }
 

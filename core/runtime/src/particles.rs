@@ -44,6 +44,8 @@ pub struct Particles {
     pub cell_start: Vec<usize>,
     /// Sort buffers.
     pub work: SortWork,
+    /// Number of sorts that reordered the particles (indices change then).
+    pub reorders: u64,
 }
 
 /// Counts (a, b, c) with a·b·c = n whose spacings L/a, L/b, L/c are as
@@ -143,6 +145,7 @@ impl Particles {
             d: vec![case.scene.d_p; n],
             cell_start: Vec::new(),
             work: SortWork::default(),
+            reorders: 0,
         })
     }
 
@@ -221,6 +224,7 @@ impl Particles {
         if w.cell.windows(2).all(|p| p[0] <= p[1]) {
             return;
         }
+        self.reorders += 1;
         w.next.clear();
         w.next.extend_from_slice(&start[..nc]);
         w.perm.resize(n, 0);
@@ -415,6 +419,7 @@ mod tests {
             d: vec![1.0; 4],
             cell_start: vec![],
             work: SortWork::default(),
+            reorders: 0,
         };
         p.sort_by_cell(&mesh);
         assert_eq!(p.id, vec![1, 2, 3, 0]);
@@ -437,6 +442,7 @@ mod tests {
             d: vec![],
             cell_start: vec![],
             work: SortWork::default(),
+            reorders: 0,
         };
         p.wrap(&mesh);
         for &x in &p.x[0] {

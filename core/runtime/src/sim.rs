@@ -910,70 +910,89 @@ impl Simulation {
                 } else {
                     Default::default()
                 };
-                let mut last = (f64::NAN, 1.0, 0.5);
-                let mut first_bad = None;
-                for (m, i) in r.clone().enumerate() {
-                    let (p1, p2) = if exp {
+                // φ₁, φ₂ once per particle (one exp_m1, reused over runs of
+                // equal β), then one component at a time: few memory
+                // streams per loop, which the prefetchers can follow.
+                let len = r.end - r.start;
+                let mut phi = vec![(1.0, 0.5); len];
+                if exp {
+                    let mut last = (f64::NAN, 1.0, 0.5);
+                    for (m, i) in r.clone().enumerate() {
                         let z = beta[i] * h;
                         if z != last.0 {
                             let (a, b) = phi12(z);
                             last = (z, a, b);
                         }
-                        (last.1, last.2)
-                    } else {
-                        (1.0, 0.5)
-                    };
-                    for c in 0..3 {
-                        if save_start {
-                            x0[c][m] = x[c][m];
-                            u0[c][m] = u[c][m];
-                            w0[c][m] = w[c][m];
-                        }
-                        if start_two_way {
-                            us[c][m] = u[c][m];
-                            fi[c][m] = 0.0;
-                        }
-                        let b = rest[c][i] + stress[c][i] + g[c] + fc[c][i];
+                        phi[m] = (last.1, last.2);
+                    }
+                }
+                let mut first_bad = None;
+                for c in 0..3 {
+                    let (xc, uc, wc) = (&mut *x[c], &mut *u[c], &mut *w[c]);
+                    let (bc, ufc, rc, sc, fcc, alc) = (
+                        &beta[r.clone()],
+                        &uf[c][r.clone()],
+                        &rest[c][r.clone()],
+                        &stress[c][r.clone()],
+                        &fc[c][r.clone()],
+                        &alpha[c][r.clone()],
+                    );
+                    if save_start {
+                        x0[c].copy_from_slice(xc);
+                        u0[c].copy_from_slice(uc);
+                        w0[c].copy_from_slice(wc);
+                    }
+                    if start_two_way {
+                        us[c].copy_from_slice(uc);
+                        fi[c].fill(0.0);
+                    }
+                    for m in 0..len {
+                        let (p1, p2) = phi[m];
+                        let b = rc[m] + sc[m] + g[c] + fcc[m];
                         let (xn, un) = match (integ, stage) {
                             (Integrator::Exponential, _) => {
-                                let a = beta[i] * (uf[c][i] - u[c][m]) + b;
-                                (x[c][m] + u[c][m] * dt + a * dt * dt * p2, u[c][m] + a * dt * p1)
+                                let a = bc[m] * (ufc[m] - uc[m]) + b;
+                                (xc[m] + uc[m] * dt + a * dt * dt * p2, uc[m] + a * dt * p1)
                             }
                             (Integrator::ExponentialMidpoint, 0) => {
-                                let a = beta[i] * (uf[c][i] - u0[c][m]) + b;
+                                let a = bc[m] * (ufc[m] - u0[c][m]) + b;
                                 (x0[c][m] + u0[c][m] * h + a * h * h * p2, u0[c][m] + a * h * p1)
                             }
                             (Integrator::ExponentialMidpoint, _) => {
                                 // Drag exact from the start of the step, the
                                 // rest at the midpoint.
-                                let a = beta[i] * (uf[c][i] - u0[c][m]) + b;
+                                let a = bc[m] * (ufc[m] - u0[c][m]) + b;
                                 (x0[c][m] + u0[c][m] * dt + a * dt * dt * p2, u0[c][m] + a * dt * p1)
                             }
                             (Integrator::Rk2, 0) => {
-                                let a = beta[i] * (uf[c][i] - u[c][m]) + b;
+                                let a = bc[m] * (ufc[m] - uc[m]) + b;
                                 (x0[c][m] + 0.5 * dt * u0[c][m], u0[c][m] + 0.5 * dt * a)
                             }
                             (Integrator::Rk2, _) => {
-                                let a = beta[i] * (uf[c][i] - u[c][m]) + b;
-                                (x0[c][m] + dt * u[c][m], u0[c][m] + dt * a)
+                                let a = bc[m] * (ufc[m] - uc[m]) + b;
+                                (x0[c][m] + dt * uc[m], u0[c][m] + dt * a)
                             }
                         };
-                        u[c][m] = un;
-                        x[c][m] = wrap(xn, origin[c], lengths[c]);
-                        if rotate {
-                            // Angular velocity: explicit, the same stages.
-                            w[c][m] = match (stages, stage) {
-                                (1, _) => w[c][m] + dt * alpha[c][i],
-                                (_, 0) => w0[c][m] + 0.5 * dt * alpha[c][i],
-                                _ => w0[c][m] + dt * alpha[c][i],
+                        uc[m] = un;
+                        xc[m] = wrap(xn, origin[c], lengths[c]);
+                        if first_bad.is_none() && !(un.is_finite() && xn.is_finite()) {
+                            first_bad = Some((r.start + m, c, xn, un));
+                        }
+                    }
+                    if rotate {
+                        // Angular velocity: explicit, the same stages.
+                        for m in 0..len {
+                            wc[m] = match (stages, stage) {
+                                (1, _) => wc[m] + dt * alc[m],
+                                (_, 0) => w0[c][m] + 0.5 * dt * alc[m],
+                                _ => w0[c][m] + dt * alc[m],
                             };
                         }
-                        if two_way && last_stage {
-                            // Collision impulse per unit mass over the sub-step.
-                            fi[c][m] += fc[c][i] * dt;
-                        }
-                        if first_bad.is_none() && !(un.is_finite() && xn.is_finite()) {
-                            first_bad = Some((i, c, xn, un));
+                    }
+                    if two_way && last_stage {
+                        // Collision impulse per unit mass over the sub-step.
+                        for m in 0..len {
+                            fi[c][m] += fcc[m] * dt;
                         }
                     }
                 }
