@@ -28,6 +28,24 @@ impl SharedF64 {
     }
 }
 
+/// The 8 cell centres around `x` and the trilinear weights along each
+/// direction: (lower index, upper index, weight of the upper one), periodic.
+#[inline]
+pub fn centre_stencil(mesh: &MeshV1, x: [f64; 3]) -> ([usize; 3], [usize; 3], [f64; 3]) {
+    let n = mesh.cells;
+    let mut lo = [0usize; 3];
+    let mut hi = [0usize; 3];
+    let mut w = [0.0; 3];
+    for c in 0..3 {
+        let s = (x[c] - mesh.origin[c]) / mesh.spacing[c] - 0.5;
+        let fl = s.floor();
+        w[c] = s - fl;
+        lo[c] = (fl as i64).rem_euclid(n[c] as i64) as usize;
+        hi[c] = if lo[c] + 1 == n[c] { 0 } else { lo[c] + 1 };
+    }
+    (lo, hi, w)
+}
+
 /// Slab boundaries in k: an even number of slabs, each ≥ 2 planes thick,
 /// or a single slab when the mesh is too thin.
 fn slabs(nz: usize) -> Vec<usize> {
@@ -56,16 +74,7 @@ pub fn deposit(mesh: &MeshV1, p: &Particles, weight: &[f64], values: &[&[f64]], 
     let one_slab = |s: usize| {
         let (a, b) = (p.cell_start[bounds[s] * plane], p.cell_start[bounds[s + 1] * plane]);
         for i in a..b {
-            let mut lo = [0usize; 3];
-            let mut hi = [0usize; 3];
-            let mut w = [0.0; 3];
-            for c in 0..3 {
-                let s = (p.x[c][i] - mesh.origin[c]) / mesh.spacing[c] - 0.5;
-                let fl = s.floor();
-                w[c] = s - fl;
-                lo[c] = (fl as i64).rem_euclid(n[c] as i64) as usize;
-                hi[c] = if lo[c] + 1 == n[c] { 0 } else { lo[c] + 1 };
-            }
+            let (lo, hi, w) = centre_stencil(mesh, [p.x[0][i], p.x[1][i], p.x[2][i]]);
             for (kk, wz) in [(lo[2], 1.0 - w[2]), (hi[2], w[2])] {
                 for (jj, wy) in [(lo[1], 1.0 - w[1]), (hi[1], w[1])] {
                     for (ii, wx) in [(lo[0], 1.0 - w[0]), (hi[0], w[0])] {

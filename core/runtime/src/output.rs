@@ -347,22 +347,12 @@ fn write_fields_h5(path: &Path, sim: &Simulation) -> Result<()> {
 /// deterministic). For output; the coupling's projection is its own stage.
 pub fn deposit_volume_fraction(sim: &Simulation) -> Vec<f64> {
     let mesh = sim.mesh;
-    let n = mesh.cells;
     let mut a = vec![0.0; mesh.n_cells()];
     let vcell = mesh.spacing.iter().product::<f64>();
     let p = &sim.particles;
     for i in 0..p.len() {
         let vol = std::f64::consts::PI * p.d[i].powi(3) / 6.0 / vcell;
-        let mut lo = [0usize; 3];
-        let mut hi = [0usize; 3];
-        let mut w = [0.0; 3];
-        for c in 0..3 {
-            let s = (p.x[c][i] - mesh.origin[c]) / mesh.spacing[c] - 0.5;
-            let fl = s.floor();
-            w[c] = s - fl;
-            lo[c] = (fl as i64).rem_euclid(n[c] as i64) as usize;
-            hi[c] = (lo[c] + 1) % n[c];
-        }
+        let (lo, hi, w) = crate::deposit::centre_stencil(&mesh, [p.x[0][i], p.x[1][i], p.x[2][i]]);
         for (kk, wz) in [(lo[2], 1.0 - w[2]), (hi[2], w[2])] {
             for (jj, wy) in [(lo[1], 1.0 - w[1]), (hi[1], w[1])] {
                 for (ii, wx) in [(lo[0], 1.0 - w[0]), (hi[0], w[0])] {

@@ -58,7 +58,7 @@ use crate::case::{BodyForce, Case, CaseError, CouplingMode, Integrator, ModelTab
 use crate::collide::Collider;
 use crate::deposit::deposit;
 use crate::interp::{interpolate, Stagger};
-use crate::loader::{CreateError, Registry};
+use crate::loader::{CreateError, Plugin, Registry};
 use crate::particles::{det_sum, det_sum_by, view3, Particles, CHUNK};
 use crate::spans::Part;
 
@@ -399,15 +399,30 @@ impl Simulation {
             }
         }
         let mut model_configs = Vec::new();
-        let (fluid, fplugin) = registry
-            .new_fluid(&case.fluid.model, &setup(&case, &case.fluid, host))
-            .map_err(|e| creation_error(&case, &case.fluid, e))?;
-        model_configs.push((
-            "fluid".to_string(),
-            case.fluid.model.clone(),
-            rerr(fluid.config(), &format!("plugin '{}'", fplugin.name))?.into_string(),
-        ));
-        let accepts = rerr(fluid.accepts_exchange(), &format!("plugin '{}'", fplugin.name))?;
+        // Create a model through the registry, with errors located in the
+        // case, and record its resolved configuration.
+        fn make<'r, T>(
+            case: &Case,
+            t: &ModelTable,
+            host: HostV1,
+            configs: &mut Vec<(String, String, String)>,
+            create: impl FnOnce(&str, &ModelSetupV1<'_>) -> Result<(T, &'r Plugin), CreateError>,
+            config: impl FnOnce(&T) -> RResult<abi_stable::std_types::RString, PluginError>,
+        ) -> Result<T> {
+            let (m, plugin) = create(&t.model, &setup(case, t, host)).map_err(|e| creation_error(case, t, e))?;
+            let text = rerr(config(&m), &format!("plugin '{}'", plugin.name))?;
+            configs.push((t.section.clone(), t.model.clone(), text.into_string()));
+            Ok(m)
+        }
+        let fluid = make(
+            &case,
+            &case.fluid,
+            host,
+            &mut model_configs,
+            |n, s| registry.new_fluid(n, s),
+            |m| m.config(),
+        )?;
+        let accepts = rerr(fluid.accepts_exchange(), &format!("fluid model '{}'", case.fluid.model))?;
         if case.spec.coupling.mode == CouplingMode::TwoWay && !accepts {
             bail!(CaseError(format!(
                 "{}: coupling.mode: \"two-way\" needs a fluid solver that takes the exchange source; fluid model \"{}\" does not (valid here: \"one-way\")",
@@ -416,31 +431,25 @@ impl Simulation {
             )));
         }
         let drag = match &case.drag {
-            Some(t) => {
-                let (d, plugin) = registry
-                    .new_drag(&t.model, &setup(&case, t, host))
-                    .map_err(|e| creation_error(&case, t, e))?;
-                model_configs.push((
-                    "drag".to_string(),
-                    t.model.clone(),
-                    rerr(d.config(), &format!("plugin '{}'", plugin.name))?.into_string(),
-                ));
-                Some(d)
-            }
+            Some(t) => Some(make(
+                &case,
+                t,
+                host,
+                &mut model_configs,
+                |n, s| registry.new_drag(n, s),
+                |m| m.config(),
+            )?),
             None => None,
         };
         let filter = match &case.filter {
-            Some(t) => {
-                let (f, plugin) = registry
-                    .new_filter(&t.model, &setup(&case, t, host))
-                    .map_err(|e| creation_error(&case, t, e))?;
-                model_configs.push((
-                    "filter".to_string(),
-                    t.model.clone(),
-                    rerr(f.config(), &format!("plugin '{}'", plugin.name))?.into_string(),
-                ));
-                Some(f)
-            }
+            Some(t) => Some(make(
+                &case,
+                t,
+                host,
+                &mut model_configs,
+                |n, s| registry.new_filter(n, s),
+                |m| m.config(),
+            )?),
             None => None,
         };
         let fluid_monitor_names: Vec<String> = rerr(fluid.monitor_names(), "fluid")?
@@ -449,14 +458,14 @@ impl Simulation {
             .collect();
         let collider = match &case.collisions {
             Some(t) => {
-                let (m, plugin) = registry
-                    .new_collision(&t.model, &setup(&case, t, host))
-                    .map_err(|e| creation_error(&case, t, e))?;
-                model_configs.push((
-                    "collisions".to_string(),
-                    t.model.clone(),
-                    rerr(m.config(), &format!("plugin '{}'", plugin.name))?.into_string(),
-                ));
+                let m = make(
+                    &case,
+                    t,
+                    host,
+                    &mut model_configs,
+                    |n, s| registry.new_collision(n, s),
+                    |m| m.config(),
+                )?;
                 Some(Collider::new(m, case.scene.mesh.lengths(), case.scene.d_p)?)
             }
             None => None,
