@@ -322,3 +322,32 @@ fn a_dense_packing_relaxes_without_blow_up() {
     );
     assert!(column(&c.out(), "n_contacts").iter().any(|&n| n > 100.0));
 }
+
+#[test]
+fn cooling_gas_follows_haffs_law_like_lammps_does() {
+    // cases/hcs.toml (the LAMMPS anchor's case: N = 1e4, αp = 0.1, e = 0.9)
+    // to 2 t0 (Enskog t0 = 17.9). Not the 3%: at αp = 0.1 the
+    // simulated gas cools more slowly than Enskog–Haff in LAMMPS too
+    // (+3.3% at t0, +4.4% at 2 t0 on the same case); mesoflow measured
+    // +2.8% and +3.5%. This pins that agreement to within 4%.
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/hcs.toml"))
+        .unwrap()
+        .replace("monitor_every = 100", "monitor_every = 500");
+    let c = TempCase::new(&text);
+    c.run(2).expect("run");
+    let (t, theta) = (column(&c.out(), "time"), column(&c.out(), "theta_p"));
+    let phi = 1e4 * std::f64::consts::PI / 6.0 / 37.41101f64.powi(3);
+    let g0 = (1.0 - phi / 2.0) / (1.0 - phi).powi(3);
+    let t0 = std::f64::consts::PI.sqrt() / (4.0 * (1.0 - 0.81) * phi * g0 * theta[0].sqrt());
+    let mut worst: f64 = 0.0;
+    for (tt, th) in t.iter().zip(&theta) {
+        let haff = theta[0] / (1.0 + tt / t0).powi(2);
+        worst = worst.max((th - haff).abs() / haff);
+    }
+    eprintln!(
+        "cooling gas: t_end = {:.2} t0, max |Theta/Theta_Haff - 1| = {worst:.4}",
+        t[t.len() - 1] / t0
+    );
+    assert!(t[t.len() - 1] >= 1.99 * t0);
+    assert!(worst < 0.04, "{worst}");
+}
