@@ -80,15 +80,19 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
         s.mesh.spacing[1] / s.d_p,
         s.mesh.spacing[2] / s.d_p
     )?;
-    let mut models = vec![(case.fluid.section.clone(), case.fluid.model.clone())];
-    if let Some(d) = &case.drag {
-        models.push((d.section.clone(), d.model.clone()));
+    use mesoflow_abi::ModelKind;
+    let mut models = vec![(ModelKind::Fluid, &case.fluid)];
+    for (kind, t) in [
+        (ModelKind::Drag, &case.drag),
+        (ModelKind::Filter, &case.filter),
+        (ModelKind::Collision, &case.collisions),
+    ] {
+        if let Some(t) = t {
+            models.push((kind, t));
+        }
     }
-    for (section, name) in &models {
-        let kind = match section.as_str() {
-            "fluid" => mesoflow_abi::ModelKind::Fluid,
-            _ => mesoflow_abi::ModelKind::Drag,
-        };
+    for (kind, t) in models {
+        let (section, name) = (&t.section, &t.model);
         match registry.find(kind, name) {
             Some((p, m)) => writeln!(
                 o,
@@ -134,6 +138,14 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
         writeln!(o, "  {:.6e} {unit}: {}", lim.dt, lim.name)?;
     }
     writeln!(o, "  dt = {:.6e} {unit} ({})", sim.dt, sim.dt_source)?;
+    if let Some(col) = &sim.collider {
+        let (lim, name) = col.limit(sim.collision_scales())?;
+        writeln!(
+            o,
+            "  particle sub-steps: {lim:.6e} {unit} ({name}): {} per fluid step",
+            ((sim.dt / lim) * (1.0 - 1e-12)).ceil().max(1.0)
+        )?;
+    }
     let steps = match case.end {
         End::Steps(n) => n as f64,
         End::Time(t) => (t / sim.dt).ceil(),
