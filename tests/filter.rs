@@ -92,7 +92,7 @@ fn implicit_diffusion_plus_deposition_has_the_gaussians_variance() {
                 let mesh = scene(cells, [DX; 3], DP).mesh;
                 p.sort_by_cell(&mesh);
                 let mut field = vec![0.0; mesh.n_cells()];
-                deposit(&mesh, &p, &[1.0], &[], &mut field);
+                deposit(&mesh, &p, &[1.0], &[], &mut field).expect("sorted");
                 apply(&f, &mut field);
                 let (mean, var) = moments(&field, cells, d, x[d]);
                 let want = want_d + s * (1.0 - s) * DX * DX;

@@ -72,14 +72,16 @@ pub struct Collider {
     cand_b: Vec<u32>,
     x_build: [Vec<f64>; 3],
     built_at: Option<u64>,
+    /// Lower corner of the box.
+    origin: [f64; 3],
     /// Verlet-list builds so far.
     pub builds: u64,
 }
 
 impl Collider {
-    /// A collider for `model` in a box of `lengths` with particles no
-    /// larger than `d_max`.
-    pub fn new(model: CollisionV1Box, lengths: [f64; 3], d_max: f64) -> Result<Collider> {
+    /// A collider for `model` in the box at `origin` of `lengths` with
+    /// particles no larger than `d_max`.
+    pub fn new(model: CollisionV1Box, origin: [f64; 3], lengths: [f64; 3], d_max: f64) -> Result<Collider> {
         let history_len = match model.history_len() {
             RResult::ROk(h) => h,
             RResult::RErr(e) => return Err(anyhow!("collision model: {}", e.message)),
@@ -109,6 +111,7 @@ impl Collider {
             cand_b: Vec::new(),
             x_build: Default::default(),
             built_at: None,
+            origin,
             builds: 0,
         })
     }
@@ -177,6 +180,7 @@ impl Collider {
     /// skin, by ids (lower first), in cell order.
     fn build_candidates(&mut self, p: &Particles, lengths: [f64; 3]) {
         let n = p.len();
+        let origin = self.origin;
         let skin = self.skin;
         let g = self.grid;
         let nc = g[0] * g[1] * g[2];
@@ -187,7 +191,8 @@ impl Collider {
                 let i = k * CHUNK + m;
                 let mut idx = [0usize; 3];
                 for d in 0..3 {
-                    idx[d] = ((x[d][i] / lengths[d] * g[d] as f64).floor().max(0.0) as usize).min(g[d] - 1);
+                    idx[d] =
+                        (((x[d][i] - origin[d]) / lengths[d] * g[d] as f64).floor().max(0.0) as usize).min(g[d] - 1);
                 }
                 *c = (idx[0] + g[0] * (idx[1] + g[1] * idx[2])) as u32;
             }

@@ -59,18 +59,26 @@ fn slabs(nz: usize) -> Vec<usize> {
 
 /// Deposit `n_fields` fields at once into `out` (`n_fields × n_cells`,
 /// zeroed here). Field 0 gets `weight[i]`, field f > 0 gets
-/// `weight[i] · values[f−1][i]`.
-pub fn deposit(mesh: &MeshV1, p: &Particles, weight: &[f64], values: &[&[f64]], out: &mut [f64]) {
+/// `weight[i] · values[f−1][i]`. The particles must be sorted by cell at
+/// their current positions (checked: the parallel slabs rely on it).
+pub fn deposit(mesh: &MeshV1, p: &Particles, weight: &[f64], values: &[&[f64]], out: &mut [f64]) -> Result<(), String> {
     let nc = mesh.n_cells();
     let nf = values.len() + 1;
     assert_eq!(out.len(), nf * nc);
     assert_eq!(p.cell_start.len(), nc + 1, "particles must be sorted by cell");
-    out.fill(0.0);
     let n = mesh.cells;
+    let plane = n[0] * n[1];
+    // Every particle must lie in the cell range `cell_start` gives it.
+    let stale = (0..mesh.n_cells()).into_par_iter().any(|c| {
+        (p.cell_start[c]..p.cell_start[c + 1]).any(|i| Particles::cell_of(mesh, [p.x[0][i], p.x[1][i], p.x[2][i]]) != c)
+    });
+    if stale {
+        return Err("deposition needs the particles sorted by cell at their current positions".into());
+    }
+    out.fill(0.0);
     let bounds = slabs(n[2]);
     let nslab = bounds.len() - 1;
     let dst = SharedF64(out.as_mut_ptr(), out.len());
-    let plane = n[0] * n[1];
     let one_slab = |s: usize| {
         let (a, b) = (p.cell_start[bounds[s] * plane], p.cell_start[bounds[s + 1] * plane]);
         for i in a..b {
@@ -99,6 +107,7 @@ pub fn deposit(mesh: &MeshV1, p: &Particles, weight: &[f64], values: &[&[f64]], 
         (0..nslab).into_par_iter().filter(|s| s % 2 == 1).for_each(one_slab);
     }
     let _ = nf;
+    Ok(())
 }
 
 #[cfg(test)]

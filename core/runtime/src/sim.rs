@@ -466,7 +466,12 @@ impl Simulation {
                     |n, s| registry.new_collision(n, s),
                     |m| m.config(),
                 )?;
-                Some(Collider::new(m, case.scene.mesh.lengths(), case.scene.d_p)?)
+                Some(Collider::new(
+                    m,
+                    case.scene.mesh.origin,
+                    case.scene.mesh.lengths(),
+                    case.scene.d_p,
+                )?)
             }
             None => None,
         };
@@ -777,6 +782,17 @@ impl Simulation {
                 }
             }
         }
+        if self.coupling.two_way {
+            // αf at the particles, for drag laws that depend on it.
+            interpolate(
+                &mesh,
+                &self.coupling.alpha_f,
+                Stagger::centre(),
+                pos,
+                &mut s.alpha_f,
+                1.0,
+            );
+        }
         Ok(())
     }
 
@@ -1051,7 +1067,8 @@ impl Simulation {
         let s = &self.scratch;
         let c = &mut self.coupling;
         let [e0, e1, e2] = &s.exch;
-        deposit(&self.mesh, &self.particles, &s.weight, &[e0, e1, e2], &mut c.dep);
+        deposit(&self.mesh, &self.particles, &s.weight, &[e0, e1, e2], &mut c.dep)
+            .map_err(|e| anyhow!("stage project: {e}"))?;
         if let Some(f) = &self.filter {
             rerr(f.apply(c.dep.as_mut_slice().into(), 4), "stage project: filter")?;
         }

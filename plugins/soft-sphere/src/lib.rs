@@ -209,9 +209,19 @@ impl CollisionModel for SoftSphere {
                 if fric {
                     let hs = &mut out.history.as_mut_slice()[h * p..h * p + 3];
                     let vt = [vc[0] - vn * n[0], vc[1] - vn * n[1], vc[2] - vn * n[2]];
-                    // Spring at the start of the step, turned into the tangent plane.
+                    // Spring at the start of the step, turned into the tangent
+                    // plane with its length kept (no energy lost to rotation).
                     let xn = hs[0] * n[0] + hs[1] * n[1] + hs[2] * n[2];
                     let mut xi = [hs[0] - xn * n[0], hs[1] - xn * n[1], hs[2] - xn * n[2]];
+                    let (old, new) = (
+                        (hs[0] * hs[0] + hs[1] * hs[1] + hs[2] * hs[2]).sqrt(),
+                        (xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2]).sqrt(),
+                    );
+                    if new > 0.0 {
+                        for v in &mut xi {
+                            *v *= old / new;
+                        }
+                    }
                     for c in 0..3 {
                         xi[c] += vt[c] * inp.elapsed;
                     }
@@ -221,7 +231,8 @@ impl CollisionModel for SoftSphere {
                         ft[c] = -kt * xi[c] - etat * vt[c];
                     }
                     let ft_mag = (ft[0] * ft[0] + ft[1] * ft[1] + ft[2] * ft[2]).sqrt();
-                    let cap = self.c.friction * fn_mag.abs();
+                    // No friction from an attractive (dashpot-dominated) normal force.
+                    let cap = self.c.friction * fn_mag.max(0.0);
                     if ft_mag > cap {
                         // Sliding: Coulomb's cap, the spring consistent with it.
                         for c in 0..3 {
