@@ -3,8 +3,8 @@
 //!
 //! * **Broad phase**: a Verlet list of the pairs closer than their radii
 //!   plus a skin of 0.3 d, rebuilt when a particle has moved more than half
-//!   the skin since the last build (or the particles were reordered by the
-//!   sort), from a cell list (cells at least one
+//!   the skin since the last build (the list follows the sort's
+//!   reorders), from a cell list (cells at least one
 //!   diameter plus the skin wide, an index counting sort; each particle
 //!   looks at the deduplicated 27 neighbouring cells). Separations use the
 //!   minimum periodic image, so pairs across the periodic boundary are
@@ -129,7 +129,23 @@ impl Collider {
     /// rebuilt when some particle has moved more than skin/2 since.
     fn find_pairs(&mut self, p: &Particles, lengths: [f64; 3]) {
         let n = p.len();
-        // A reorder of the particles invalidates the index-based list.
+        // One reorder since the build: carry the list through it.
+        if self.x_build[0].len() == n && p.reorders > 0 && self.built_at == Some(p.reorders - 1) {
+            let perm = p.last_permutation();
+            let mut inv = vec![0u32; n];
+            for (k, &old) in perm.iter().enumerate() {
+                inv[old as usize] = k as u32;
+            }
+            for v in self.cand_a.iter_mut().chain(self.cand_b.iter_mut()) {
+                *v = inv[*v as usize];
+            }
+            for c in 0..3 {
+                let old = std::mem::take(&mut self.x_build[c]);
+                self.x_build[c] = perm.iter().map(|&k| old[k as usize]).collect();
+            }
+            self.built_at = Some(p.reorders);
+        }
+        // Otherwise a reorder invalidates the index-based list.
         let moved = if self.x_build[0].len() == n && self.built_at == Some(p.reorders) {
             let xb = &self.x_build;
             (0..n)

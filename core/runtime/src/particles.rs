@@ -191,6 +191,12 @@ impl Particles {
         mesh.index(idx[0], idx[1], idx[2])
     }
 
+    /// The permutation of the last reorder: new index k holds the particle
+    /// that had index `last_permutation()[k]`.
+    pub fn last_permutation(&self) -> &[u32] {
+        &self.work.perm
+    }
+
     /// Stable counting sort by cell; fills `cell_start`.
     pub fn sort_by_cell(&mut self, mesh: &MeshV1) {
         self.sort_by_cell_with(mesh, &mut []);
