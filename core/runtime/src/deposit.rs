@@ -63,8 +63,7 @@ fn slabs(nz: usize) -> Vec<usize> {
 /// their current positions (checked: the parallel slabs rely on it).
 pub fn deposit(mesh: &MeshV1, p: &Particles, weight: &[f64], values: &[&[f64]], out: &mut [f64]) -> Result<(), String> {
     let nc = mesh.n_cells();
-    let nf = values.len() + 1;
-    assert_eq!(out.len(), nf * nc);
+    assert_eq!(out.len(), (values.len() + 1) * nc);
     assert_eq!(p.cell_start.len(), nc + 1, "particles must be sorted by cell");
     let n = mesh.cells;
     let plane = n[0] * n[1];
@@ -106,7 +105,6 @@ pub fn deposit(mesh: &MeshV1, p: &Particles, weight: &[f64], values: &[&[f64]], 
         (0..nslab).into_par_iter().filter(|s| s % 2 == 0).for_each(one_slab);
         (0..nslab).into_par_iter().filter(|s| s % 2 == 1).for_each(one_slab);
     }
-    let _ = nf;
     Ok(())
 }
 

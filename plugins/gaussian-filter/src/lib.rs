@@ -355,16 +355,25 @@ impl Gaussian {
                 }
             }
             Realization::Spectral => {
-                let fft = self.fft.as_ref().expect("planned for spectral");
+                let Some(fft) = self.fft.as_ref() else {
+                    return Err(PluginError::new("spectral filter without an FFT plan"));
+                };
                 let mut spec = vec![Complex64::new(0.0, 0.0); fft.spectral_len()];
+                // A failed task (a panic caught by par_for) is reported, not lost.
+                let failed = std::sync::atomic::AtomicBool::new(false);
                 let par = |n: usize, t: &(dyn Fn(usize) + Sync)| {
-                    let _ = self.host.par_for(n, t);
+                    if self.host.par_for(n, t).is_err() {
+                        failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                    }
                 };
                 fft.forward(f, &mut spec, &par);
                 for (s, w) in spec.iter_mut().zip(&self.spectral_factor) {
                     *s *= *w;
                 }
                 fft.inverse(&mut spec, f, &par);
+                if failed.into_inner() {
+                    return Err(PluginError::new("the spectral filter's FFT failed"));
+                }
             }
         }
         Ok(())

@@ -300,8 +300,12 @@ impl Vfns {
         for (s, d) in self.scal.iter_mut().zip(d_target) {
             *s = (*s - d) / dt;
         }
+        // A failed task (a panic caught by par_for) is reported, not lost.
+        let failed = std::sync::atomic::AtomicBool::new(false);
         let par = |n: usize, f: &(dyn Fn(usize) + Sync)| {
-            let _ = self.host.par_for(n, f);
+            if self.host.par_for(n, f).is_err() {
+                failed.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
         };
         let t1 = std::time::Instant::now();
         self.fft.forward(&mut self.scal, &mut self.spec, &par);
@@ -327,6 +331,9 @@ impl Vfns {
             })?;
         }
         self.fft.inverse(&mut self.spec, &mut self.scal2, &par);
+        if failed.into_inner() {
+            return Err(PluginError::new("the pressure solve's FFT failed"));
+        }
         let solve = t1.elapsed().as_secs_f64();
         let phi = &self.scal2;
         let target = if into_m1 { &mut self.m1 } else { &mut self.m };
