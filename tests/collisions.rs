@@ -276,21 +276,7 @@ particles_every = 50
 #[test]
 fn colliding_runs_are_bitwise_identical_on_one_and_two_threads() {
     let c = gas(3000, 0.2, "random", 150);
-    let mut dirs = Vec::new();
-    for t in ["1", "2"] {
-        let out = c.dir.path().join(format!("t{t}"));
-        let o = mesoflow_suite::cli(&[
-            "run",
-            &c.file.display().to_string(),
-            "--out",
-            &out.display().to_string(),
-            "--threads",
-            t,
-            "-q",
-        ]);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        dirs.push(out);
-    }
+    let dirs = c.run_on_one_and_two_threads();
     let m0 = std::fs::read(dirs[0].join("monitor.csv")).unwrap();
     assert_eq!(
         m0,

@@ -4,7 +4,7 @@
 //! momentum bookkeeping, the gas at rest to round-off when its mean
 //! momentum is held at zero, and thread-count independence.
 
-use mesoflow_suite::{cli, column, last_fields, TempCase};
+use mesoflow_suite::{column, last_fields, TempCase};
 
 const RHO: f64 = 1000.0; // ρp/ρf, ρf = τp = g = 1
 const AP: f64 = 0.01;
@@ -108,21 +108,7 @@ fn coupled_runs_are_bitwise_identical_on_one_and_two_threads() {
             "monitor_every = 1\nfields_every = 10\nparticles_every = 10",
         );
     let c = TempCase::new(&text);
-    let mut dirs = Vec::new();
-    for t in ["1", "2"] {
-        let out = c.dir.path().join(format!("t{t}"));
-        let o = cli(&[
-            "run",
-            &c.file.display().to_string(),
-            "--out",
-            &out.display().to_string(),
-            "--threads",
-            t,
-            "-q",
-        ]);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        dirs.push(out);
-    }
+    let dirs = c.run_on_one_and_two_threads();
     assert_eq!(
         std::fs::read(dirs[0].join("monitor.csv")).unwrap(),
         std::fs::read(dirs[1].join("monitor.csv")).unwrap(),

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use mesoflow_suite::{cli, monitor, TempCase};
+use mesoflow_suite::{monitor, TempCase};
 
 /// Random particles with velocity fluctuations in a Taylor–Green vortex:
 /// interpolation, drag and the sort all matter; 20 000 particles span
@@ -39,19 +39,6 @@ particles_every = 4
     )
 }
 
-fn run_cli(c: &TempCase, out: &Path, threads: &str) {
-    let o = cli(&[
-        "run",
-        &c.file.display().to_string(),
-        "--out",
-        &out.display().to_string(),
-        "--threads",
-        threads,
-        "-q",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-}
-
 fn datasets(file: &Path) -> Vec<(String, Vec<u8>)> {
     let f = hdf5::File::open(file).expect("open snapshot");
     let mut out = Vec::new();
@@ -81,9 +68,7 @@ fn datasets(file: &Path) -> Vec<(String, Vec<u8>)> {
 fn one_and_two_threads_give_bitwise_identical_outputs() {
     for integrator in ["exponential", "rk2"] {
         let c = TempCase::new(&case(integrator));
-        let (a, b) = (c.dir.path().join("t1"), c.dir.path().join("t2"));
-        run_cli(&c, &a, "1");
-        run_cli(&c, &b, "2");
+        let [a, b] = c.run_on_one_and_two_threads();
         let ma = std::fs::read(a.join("monitor.csv")).unwrap();
         let mb = std::fs::read(b.join("monitor.csv")).unwrap();
         assert!(ma == mb, "{integrator}: monitor.csv differs between 1 and 2 threads");

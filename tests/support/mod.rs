@@ -87,6 +87,25 @@ impl TempCase {
         self.dir.path().join("run")
     }
 
+    /// Run the case with the `mesoflow` binary on 1 and on 2 threads;
+    /// returns the two run directories.
+    pub fn run_on_one_and_two_threads(&self) -> [PathBuf; 2] {
+        ["1", "2"].map(|t| {
+            let out = self.dir.path().join(format!("t{t}"));
+            let o = cli(&[
+                "run",
+                &self.file.display().to_string(),
+                "--out",
+                &out.display().to_string(),
+                "--threads",
+                t,
+                "-q",
+            ]);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            out
+        })
+    }
+
     /// Run the case in-process with the default plugins.
     pub fn run(&self, threads: usize) -> anyhow::Result<RunReport> {
         run(&RunOptions {
