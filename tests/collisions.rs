@@ -65,8 +65,9 @@ fn track(c: &TempCase, id: u64) -> Vec<([f64; 3], [f64; 3])> {
         .collect()
 }
 
-/// Head-on: e measured, and the contact duration from the interpolated
-/// zero crossings of the overlap.
+/// Head-on: e measured, the contact duration from the interpolated zero
+/// crossings of the overlap (linear interpolation between snapshots: its
+/// error is second order in Δt/τcol), and |ΔKE|/KE.
 fn head_on(e: f64, integrator: &str) -> (f64, f64, f64) {
     let tau = 0.1;
     let dt = tau / 15.0;
@@ -97,39 +98,38 @@ fn head_on(e: f64, integrator: &str) -> (f64, f64, f64) {
 }
 
 #[test]
-fn head_on_restitution_and_duration_at_15_steps_per_collision() {
-    // The exponential-midpoint integrator (the one for colliding cases):
-    // |e_measured − e| < 0.5% and the duration within 2% of τcol.
-    for e in [0.5, 0.9, 1.0] {
-        let (em, dur, dke) = head_on(e, "exponential-midpoint");
-        eprintln!("exponential-midpoint: e = {e}: measured {em:.5}, duration {dur:.5} tau_col, |dKE|/KE = {dke:.2e}");
-        assert!((em - e).abs() / e < 5e-3, "e = {e}: measured {em}");
-        assert!((dur - 1.0).abs() < 0.02, "e = {e}: duration {dur} tau_col");
-        if e == 1.0 {
-            // Not the 1e-6: no explicit two-stage scheme reaches it at
-            // 15 steps per collision (a 1-D replica: RK2 2e-3, velocity
-            // Verlet 6e-4, RK4 7e-5). This pins what the scheme gives.
-            assert!(dke < 3e-3, "energy change {dke:e} at e = 1");
+fn head_on_restitution_duration_and_energy_at_15_steps_per_collision() {
+    // |e_measured − e| < 0.5%, the duration within 2% of τcol and, at e = 1,
+    // the kinetic energy kept to 1e-6 — with every integrator: the model
+    // integrates the contact over the step in closed form.
+    for integrator in ["exponential", "exponential-midpoint", "rk2"] {
+        for e in [0.5, 0.9, 1.0] {
+            let (em, dur, dke) = head_on(e, integrator);
+            eprintln!("{integrator}: e = {e}: measured {em:.12}, duration {dur:.6} tau_col, |dKE|/KE = {dke:.2e}");
+            assert!((em - e).abs() / e < 5e-3, "{integrator}, e = {e}: measured {em}");
+            assert!(
+                (dur - 1.0).abs() < 0.02,
+                "{integrator}, e = {e}: duration {dur} tau_col"
+            );
+            if e == 1.0 {
+                assert!(dke < 1e-6, "{integrator}: energy change {dke:e} at e = 1");
+            }
         }
     }
-    // Plain RK2 is not asserted: at 15 steps per collision its e depends
-    // on the contact phase by up to 1.7% at e = 0.9 and 8% at e = 0.5 (1-D
-    // replica over 40 phases; 0.9115 for the phase here). Colliding cases
-    // should use exponential-midpoint.
 }
 
 #[test]
 fn a_collision_across_the_periodic_boundary_equals_one_inside_the_box() {
     // The head-on pair of the test above, shifted so that it collides
     // across x = 0 (and then across x = 10 in y as well).
-    let (em_in, _, _) = head_on(0.9, "exponential-midpoint");
+    let (em_in, _, _) = head_on(0.9, "exponential");
     for rows in [
         "0.63065,5.0,5.0,-1.0,0.0,0.0\n9.36935,5.0,5.0,1.0,0.0,0.0\n",
         "0.63065,0.0,5.0,-1.0,0.0,0.0\n9.36935,0.0,5.0,1.0,0.0,0.0\n",
     ] {
         let c = pair_case(
             rows,
-            "exponential-midpoint",
+            "exponential",
             "restitution = 0.9\ntau_col = 0.1\nsteps_per_collision = 15",
             40,
             0.1 / 15.0,
@@ -160,7 +160,7 @@ fn oblique_collision_slides_or_sticks() {
                 vt / 2.0,
                 -vt / 2.0
             ),
-            "exponential-midpoint",
+            "exponential",
             &format!("restitution = {e}\ntau_col = 2.5e-4\nsteps_per_collision = 50\nfriction = {mu}"),
             100,
             5e-6,
@@ -190,7 +190,7 @@ fn oblique_collision_slides_or_sticks() {
 fn overlapping_initial_particles_are_refused() {
     let c = pair_case(
         "4.8,5.0,5.0,0.0,0.0,0.0\n5.3,5.0,5.0,0.0,0.0,0.0\n",
-        "exponential-midpoint",
+        "exponential",
         "tau_col = 0.1",
         1,
         0.01,
@@ -214,11 +214,6 @@ fn bad_collision_settings_are_refused() {
             "restitution = 0.9",
             "rk2",
             "missing key: give `tau_col` or `tau_col_over_dt`",
-        ),
-        (
-            "tau_col = 0.1",
-            "exponential",
-            "particles.integrator: collisions need the contact force recomputed",
         ),
     ] {
         let c = pair_case(
@@ -257,7 +252,7 @@ steps = {steps}
 [particles]
 arrangement = "{arrangement}"
 fluctuation = 1.0
-integrator = "exponential-midpoint"
+integrator = "exponential"
 [fluid]
 model = "prescribed"
 [collisions]
@@ -309,31 +304,93 @@ fn a_dense_packing_relaxes_without_blow_up() {
     assert!(column(&c.out(), "n_contacts").iter().any(|&n| n > 100.0));
 }
 
-#[test]
-fn cooling_gas_follows_haffs_law_like_lammps_does() {
-    // cases/hcs.toml (the LAMMPS anchor's case: N = 1e4, αp = 0.1, e = 0.9)
-    // to 2 t0 (Enskog t0 = 17.9). Not the 3%: at αp = 0.1 the
-    // simulated gas cools more slowly than Enskog–Haff in LAMMPS too
-    // (+3.3% at t0, +4.4% at 2 t0 on the same case); mesoflow measured
-    // +2.8% and +3.5%. This pins that agreement to within 4%.
+/// cases/hcs.toml with `tau_col`, `dt` (5 steps per collision), the seed,
+/// the volume fraction `phi` (N = 1e4) and the end time replaced; returns
+/// (t/t0, Θ/Θ_Haff − 1) per monitor row, with the Enskog
+/// t0 = √π d/(4 (1 − e²) αp g0 √Θ0), g0 = (1 − αp/2)/(1 − αp)³.
+fn cooling_run(phi: f64, tau_col: f64, seed: u64, t0_multiple: f64, threads: usize) -> Vec<(f64, f64)> {
+    let n = 1e4;
+    let l = (n * std::f64::consts::PI / 6.0 / phi).cbrt();
+    let g0 = (1.0 - phi / 2.0) / (1.0 - phi).powi(3);
+    let t0_nominal = std::f64::consts::PI.sqrt() / (4.0 * (1.0 - 0.81) * phi * g0);
+    let dt = tau_col / 5.0;
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/hcs.toml"))
         .unwrap()
-        .replace("monitor_every = 100", "monitor_every = 500");
+        .replace("37.41101, 37.41101, 37.41101", &format!("{l}, {l}, {l}"))
+        .replace("tau_col = 0.02", &format!("tau_col = {tau_col}"))
+        .replace("steps_per_collision = 20", "steps_per_collision = 5")
+        .replace("dt = 0.001", &format!("dt = {dt}"))
+        .replace("seed = 12345", &format!("seed = {seed}"))
+        .replace("end = 35.8 ", &format!("end = {} ", 1.01 * t0_multiple * t0_nominal))
+        .replace(
+            "monitor_every = 100",
+            &format!("monitor_every = {}", (0.01 * t0_nominal / dt).round()),
+        );
     let c = TempCase::new(&text);
-    c.run(2).expect("run");
+    c.run(threads).expect("run");
     let (t, theta) = (column(&c.out(), "time"), column(&c.out(), "theta_p"));
-    let phi = 1e4 * std::f64::consts::PI / 6.0 / 37.41101f64.powi(3);
-    let g0 = (1.0 - phi / 2.0) / (1.0 - phi).powi(3);
-    let t0 = std::f64::consts::PI.sqrt() / (4.0 * (1.0 - 0.81) * phi * g0 * theta[0].sqrt());
-    let mut worst: f64 = 0.0;
-    for (tt, th) in t.iter().zip(&theta) {
-        let haff = theta[0] / (1.0 + tt / t0).powi(2);
-        worst = worst.max((th - haff).abs() / haff);
+    let t0 = t0_nominal / theta[0].sqrt();
+    t.iter()
+        .zip(&theta)
+        .map(|(tt, th)| (tt / t0, th / (theta[0] / (1.0 + tt / t0).powi(2)) - 1.0))
+        .collect()
+}
+
+/// The ensemble mean over `runs` of the deviation from Haff's law; the
+/// largest |mean| up to `upto` t0, and the standard deviation of one run
+/// there.
+fn ensemble(runs: &[Vec<(f64, f64)>], upto: f64) -> (f64, f64) {
+    let rows = runs.iter().map(Vec::len).min().unwrap();
+    let (mut worst, mut sd) = (0.0f64, 0.0);
+    for k in 0..rows {
+        if runs[0][k].0 > upto + 1e-9 {
+            break;
+        }
+        let m = runs.iter().map(|r| r[k].1).sum::<f64>() / runs.len() as f64;
+        if m.abs() > worst {
+            worst = m.abs();
+            sd = (runs.iter().map(|r| (r[k].1 - m).powi(2)).sum::<f64>() / (runs.len() - 1) as f64).sqrt();
+        }
     }
-    eprintln!(
-        "cooling gas: t_end = {:.2} t0, max |Theta/Theta_Haff - 1| = {worst:.4}",
-        t[t.len() - 1] / t0
+    assert!(
+        runs[0][rows - 1].0 >= upto * 0.999,
+        "runs end at {} t0",
+        runs[0][rows - 1].0
     );
-    assert!(t[t.len() - 1] >= 1.99 * t0);
-    assert!(worst < 0.04, "{worst}");
+    (worst, sd)
+}
+
+#[test]
+fn cooling_gas_follows_haffs_law_at_alpha_0_1() {
+    // N = 1e4, αp = 0.1, e = 0.9, to 2 t0, at τcol = 0.005 (softer
+    // contacts cool measurably more slowly: +5.0% at 2 t0 at the LAMMPS
+    // case's τcol = 0.02, against +4.4% in LAMMPS) and 5 steps per
+    // collision. One run of 1e4 particles scatters by ±0.6% about the
+    // mean at 2 t0 (six seeds: 1.8–3.4% worst deviation, ensemble mean
+    // 2.6%): the target, 3%, applies to the mean of three seeds.
+    let runs: Vec<_> = [11, 22, 33]
+        .iter()
+        .map(|&s| cooling_run(0.1, 0.005, s, 2.0, 2))
+        .collect();
+    let (worst, sd) = ensemble(&runs, 2.0);
+    eprintln!(
+        "Haff, alpha_p = 0.1: ensemble of 3, max |<Theta>/Theta_Haff - 1| to 2 t0 = {worst:.4} (one run: sd {sd:.4})"
+    );
+    assert!(worst < 0.03, "{worst}");
+}
+
+#[test]
+fn cooling_gas_follows_haffs_law_at_alpha_0_01() {
+    // N = 1e4, αp = 0.01, to 3 t0 (t0 = 227; 341,000 steps per run, about
+    // 45 s each): the mean of three seeds within 2%. Single runs scatter by
+    // about ±0.5% (1.1% and 2.06% for two placements of seed 12345).
+    let runs: Vec<_> = [11, 22, 33]
+        .iter()
+        .map(|&s| cooling_run(0.01, 0.01, s, 3.0, 2))
+        .collect();
+    let (worst, sd) = ensemble(&runs, 3.0);
+    eprintln!(
+        "Haff, alpha_p = 0.01: ensemble of 3, max |<Theta>/Theta_Haff - 1| to 3 t0 = {worst:.4} (one run: sd {sd:.4})"
+    );
+    assert!(worst < 0.02, "{worst}");
 }

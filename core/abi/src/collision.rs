@@ -5,9 +5,32 @@
 //! also owns the per-contact history (e.g. the tangential spring of a
 //! Cundall–Strack model): a model declares how many `f64` it keeps per
 //! contact, the runtime keys them by the pair of particle ids, carries them
-//! across steps and checkpoints them. The model returns one force (and the
-//! torques) per pair; the runtime sums them into the particles in a fixed
-//! order, so results do not depend on the number of threads.
+//! across steps and checkpoints them. The runtime sums the model's results
+//! into the particles in a fixed order, so results do not depend on the
+//! number of threads.
+//!
+//! ## The contract: a model integrates its contacts over the step
+//!
+//! The model is called **once per particle step** with the state at its
+//! start, and returns for each pair what the contact does to the pair
+//! *over the step* `[t, t + Δt]`:
+//!
+//! * `force` — the mean force, F̄ = (1/Δt) ∫ F dt: the velocity of i
+//!   changes by F̄ Δt / mᵢ;
+//! * `displacement_force` — the constant force that would move i as the
+//!   contact does, F̂ = (2/Δt²) ∫ (Δt − s) F(s) ds: the position of i
+//!   changes by F̂ Δt² / (2 mᵢ);
+//! * the mean torques, and the history at the end of the step.
+//!
+//! The runtime adds F̄ and F̂ to the other forces of its integrator. A model
+//! that knows its contact law integrates the pair's relative motion over the
+//! step as exactly as it can (the `soft-sphere` model solves the linear
+//! spring–dashpot in closed form, so a binary collision gets the exact
+//! restitution and duration at any Δt below τcol); a model that only knows
+//! a force at an instant may return that force in both and is then first
+//! order. Pairs handed in include those that are apart but close enough to
+//! touch within the step (the runtime predicts the contact start from the
+//! relative velocity along the line of centres).
 
 use abi_stable::{
     sabi_trait,
@@ -36,28 +59,29 @@ pub struct CollisionInputV1<'a> {
     pub diameter: RSlice<'a, f64>,
     /// Particle masses (all particles).
     pub mass: RSlice<'a, f64>,
-    /// The particle step size.
+    /// The particle step size: the model integrates each contact over it.
     pub dt: f64,
-    /// Time since the start of the step at which this state is evaluated
-    /// (0 at the first stage, Δt/2 at a midpoint stage): history such as a
-    /// tangential spring is extrapolated to it for the force.
-    pub elapsed: f64,
 }
 
 /// Outputs of one batched collision call, one entry per pair.
 #[repr(C)]
 #[derive(StableAbi, Debug)]
 pub struct CollisionOutputV1<'a> {
-    /// Contact force on particle i from j (j receives the opposite).
+    /// Mean contact force on particle i from j over the step (j receives
+    /// the opposite): the velocity change of i is `force` Δt / mᵢ.
     pub force: Vec3Mut<'a>,
-    /// Torque on particle i.
+    /// The constant force that displaces i as the contact does over the
+    /// step: the position change of i is `displacement_force` Δt² / (2 mᵢ)
+    /// (j receives the opposite).
+    pub displacement_force: Vec3Mut<'a>,
+    /// Mean torque on particle i over the step.
     pub torque_i: Vec3Mut<'a>,
-    /// Torque on particle j.
+    /// Mean torque on particle j over the step.
     pub torque_j: Vec3Mut<'a>,
     /// Contact history, `history_len` values per pair: on input its value
     /// at the start of the step (zero for a new contact), on output its
-    /// value at the end of the step as predicted from this state. Pairs
-    /// are oriented so that id(i) < id(j) always.
+    /// value at the end of the step (all zero: the contact has ended).
+    /// Pairs are oriented so that id(i) < id(j) always.
     pub history: RSliceMut<'a, f64>,
 }
 
@@ -84,7 +108,8 @@ pub trait CollisionV1: Send + Sync {
     /// The model's stable particle step.
     fn time_step_limit(&self, scales: CollisionScalesV1) -> RResult<TimeLimitV1, PluginError>;
 
-    /// Forces and torques for a batch of pairs.
+    /// What each contact of a batch of pairs does over the step (see the
+    /// module documentation).
     fn compute(&self, input: CollisionInputV1<'_>, output: CollisionOutputV1<'_>) -> RResult<(), PluginError>;
 
     /// The model's configuration with every default filled in, as TOML.
@@ -140,6 +165,7 @@ impl<M: CollisionModel> CollisionV1 for CollisionAdapter<M> {
             check_len("pair_j", Some(input.pair_j.len()), n)?;
             check_len("separation", input.separation.len(), n)?;
             check_len("force", output.force.len(), n)?;
+            check_len("displacement_force", output.displacement_force.len(), n)?;
             check_len("torque_i", output.torque_i.len(), n)?;
             check_len("torque_j", output.torque_j.len(), n)?;
             check_len("history", Some(output.history.len()), n * self.model.history_len())?;

@@ -146,8 +146,8 @@ pub enum Integrator {
     /// Explicit midpoint (second order), forces recomputed at the midpoint.
     Rk2,
     /// Exponential midpoint: exact for linear drag like `exponential`, with
-    /// the other forces (collisions) recomputed at the half step: second
-    /// order for them.
+    /// the other forces (fluid stresses, nonlinear drag) recomputed at the
+    /// half step: second order for them.
     ExponentialMidpoint,
 }
 
@@ -824,13 +824,6 @@ impl Resolver<'_> {
             .map(|t| self.model_table("collisions", t))
             .transpose()?;
         if collisions.is_some() {
-            if spec.particles.integrator == Integrator::Exponential {
-                return Err(self.err(
-                    &["particles", "integrator"],
-                    Part::Value,
-                    "collisions need the contact force recomputed within the step: use \"exponential-midpoint\" or \"rk2\"",
-                ));
-            }
             if let Some(c) = (0..3).find(|&c| lengths[c] < 3.0 * d_p) {
                 return Err(self.err(
                     &["scene", "domain"],

@@ -15,9 +15,12 @@
 //! * **Contact history** (`history_len` values per contact) is kept in a
 //!   map keyed by the ids of the pair, carried from step to step, and
 //!   dropped when the contact ends.
+//! * **Pairs handed to the model** are those that overlap, or that would
+//!   touch within the step in free flight along their line of centres.
 //! * **Forces** come from the collision model in batched calls over chunks
-//!   of the pair list; they are summed into the particles serially in pair
-//!   order.
+//!   of the pair list, once per particle step: the mean and the
+//!   displacement force of each contact over the step; they are summed
+//!   into the particles serially in pair order.
 
 use std::collections::HashMap;
 
@@ -57,6 +60,7 @@ pub struct Collider {
     pj: Vec<u32>,
     sep: [Vec<f64>; 3],
     force: [Vec<f64>; 3],
+    force_x: [Vec<f64>; 3],
     ti: [Vec<f64>; 3],
     tj: [Vec<f64>; 3],
     hist: Vec<f64>,
@@ -66,16 +70,23 @@ pub struct Collider {
     pub max_overlap: f64,
     /// Verlet skin (a fraction of the largest diameter).
     skin: f64,
-    /// Candidate pairs (indices, lower id first) and positions at the last
-    /// build, valid while the particles keep their order.
+    /// Candidate pairs (indices, lower id first) of the last build, valid
+    /// while the particles keep their order (or follow a known reorder).
     cand_a: Vec<u32>,
     cand_b: Vec<u32>,
-    x_build: [Vec<f64>; 3],
     built_at: Option<u64>,
+    /// Bound on how far any particle has moved since the last build, and
+    /// the largest particle speed now (reported by the runtime).
+    moved: f64,
+    speed: f64,
+    /// Per-particle kick lengths of the last [`Collider::apply`] (kept zero).
+    kick: Vec<f64>,
     /// Lower corner of the box.
     origin: [f64; 3],
-    /// Verlet-list builds so far.
+    /// Verlet-list builds so far, and their wall time.
     pub builds: u64,
+    /// Wall time spent in Verlet-list builds.
+    pub build_time: std::time::Duration,
 }
 
 impl Collider {
@@ -101,6 +112,7 @@ impl Collider {
             pj: Vec::new(),
             sep: Default::default(),
             force: Default::default(),
+            force_x: Default::default(),
             ti: Default::default(),
             tj: Default::default(),
             hist: Vec::new(),
@@ -109,10 +121,13 @@ impl Collider {
             skin,
             cand_a: Vec::new(),
             cand_b: Vec::new(),
-            x_build: Default::default(),
             built_at: None,
+            moved: 0.0,
+            speed: f64::INFINITY,
+            kick: Vec::new(),
             origin,
             builds: 0,
+            build_time: std::time::Duration::ZERO,
         })
     }
 
@@ -124,13 +139,14 @@ impl Collider {
         }
     }
 
-    /// Find the pairs of particles closer than the sum of their radii:
-    /// from the Verlet list (candidates within the radii plus `skin`),
-    /// rebuilt when some particle has moved more than skin/2 since.
-    fn find_pairs(&mut self, p: &Particles, lengths: [f64; 3]) {
+    /// Find the pairs of particles that overlap now or, closing along their
+    /// line of centres, would touch within `dt` in free flight: from the
+    /// Verlet list (candidates within the radii plus `skin`), rebuilt when
+    /// some particle has moved more than skin/2 since.
+    fn find_pairs(&mut self, p: &Particles, lengths: [f64; 3], dt: f64) {
         let n = p.len();
         // One reorder since the build: carry the list through it.
-        if self.x_build[0].len() == n && p.reorders > 0 && self.built_at == Some(p.reorders - 1) {
+        if p.reorders > 0 && self.built_at == Some(p.reorders - 1) {
             let perm = p.last_permutation();
             let mut inv = vec![0u32; n];
             for (k, &old) in perm.iter().enumerate() {
@@ -139,34 +155,18 @@ impl Collider {
             for v in self.cand_a.iter_mut().chain(self.cand_b.iter_mut()) {
                 *v = inv[*v as usize];
             }
-            for c in 0..3 {
-                let old = std::mem::take(&mut self.x_build[c]);
-                self.x_build[c] = perm.iter().map(|&k| old[k as usize]).collect();
-            }
             self.built_at = Some(p.reorders);
         }
-        // Otherwise a reorder invalidates the index-based list.
-        let moved = if self.x_build[0].len() == n && self.built_at == Some(p.reorders) {
-            let xb = &self.x_build;
-            (0..n)
-                .into_par_iter()
-                .with_min_len(CHUNK)
-                .map(|k| {
-                    let mut r2 = 0.0;
-                    for c in 0..3 {
-                        let dx = min_image(p.x[c][k] - xb[c][k], lengths[c]);
-                        r2 += dx * dx;
-                    }
-                    r2
-                })
-                .reduce(|| 0.0, f64::max)
-                .sqrt()
-        } else {
-            f64::INFINITY
-        };
-        if moved > 0.5 * self.skin {
+        // Otherwise a reorder invalidates the index-based list. A pair not
+        // in the list was farther apart than its radii plus the skin at the
+        // build; it cannot touch before the end of this step unless some
+        // particle has moved, or can move within the step, by skin/2.
+        if self.built_at != Some(p.reorders) || self.moved + self.speed * dt > 0.5 * self.skin {
+            let t0 = std::time::Instant::now();
             self.build_candidates(p, lengths);
+            self.build_time += t0.elapsed();
             self.built_at = Some(p.reorders);
+            self.moved = 0.0;
             self.builds += 1;
         }
         self.pi.clear();
@@ -174,7 +174,7 @@ impl Collider {
         for s in &mut self.sep {
             s.clear();
         }
-        let (x, d) = (&p.x, &p.d);
+        let (x, u, d) = (&p.x, &p.u, &p.d);
         for (&i, &j) in self.cand_a.iter().zip(&self.cand_b) {
             let (i, j) = (i as usize, j as usize);
             let mut r = [x[0][j] - x[0][i], x[1][j] - x[1][i], x[2][j] - x[2][i]];
@@ -182,7 +182,21 @@ impl Collider {
                 r[k] = min_image(r[k], lengths[k]);
             }
             let reach = 0.5 * (d[i] + d[j]);
-            if r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < reach * reach {
+            let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+            // Out of reach within the step even at the largest speeds.
+            let far = reach + 2.0 * self.speed * dt;
+            if r2 >= far * far {
+                continue;
+            }
+            let near = r2 < reach * reach || {
+                // Closing speed along the line of centres, times |r|.
+                let c = (u[0][i] - u[0][j]) * r[0] + (u[1][i] - u[1][j]) * r[1] + (u[2][i] - u[2][j]) * r[2];
+                c > 0.0 && {
+                    let dist = r2.sqrt();
+                    dist - c / dist * dt < reach
+                }
+            };
+            if near {
                 self.pi.push(i as u32);
                 self.pj.push(j as u32);
                 for k in 0..3 {
@@ -194,11 +208,22 @@ impl Collider {
 
     /// Rebuild the Verlet list: every pair closer than its radii plus the
     /// skin, by ids (lower first), in cell order.
+    ///
+    /// Positions are first gathered into cell order, so that the search
+    /// reads contiguous memory; each cell is paired with itself and with
+    /// the 13 neighbours of a half stencil (the full, deduplicated stencil
+    /// when the grid is thinner than 3 cells in some direction).
     fn build_candidates(&mut self, p: &Particles, lengths: [f64; 3]) {
         let n = p.len();
         let origin = self.origin;
         let skin = self.skin;
-        let g = self.grid;
+        // Cells at least the reach wide, and no more than about two per
+        // particle (a dilute gas would otherwise sweep mostly empty cells).
+        let mut g = self.grid;
+        while g[0] * g[1] * g[2] > 2 * n.max(1) && g.iter().any(|&k| k > 1) {
+            let k = (0..3).max_by_key(|&k| g[k]).unwrap_or(0);
+            g[k] = (g[k] * 3 / 4).max(1);
+        }
         let nc = g[0] * g[1] * g[2];
         self.cell_of.resize(n, 0);
         let x = &p.x;
@@ -227,57 +252,110 @@ impl Collider {
             self.order[next[c as usize]] = i as u32;
             next[c as usize] += 1;
         }
-        // Neighbour offsets per direction, without repeats on thin grids.
-        let offs: Vec<Vec<usize>> = (0..3)
-            .map(|d| {
-                let mut v: Vec<usize> = [g[d] - 1, 0, 1].iter().map(|o| o % g[d]).collect();
-                v.sort_unstable();
-                v.dedup();
-                v
+        // The largest speed, exactly (the bound between builds grows from it).
+        let u = &p.u;
+        self.speed = (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|k| {
+                (k * CHUNK..((k + 1) * CHUNK).min(n))
+                    .map(|i| u[0][i] * u[0][i] + u[1][i] * u[1][i] + u[2][i] * u[2][i])
+                    .fold(0.0, f64::max)
+            })
+            .reduce(|| 0.0, f64::max)
+            .sqrt();
+        // Cell-ordered copies: x, y, z, radius + skin/2.
+        let order = &self.order;
+        let gathered: Vec<[f64; 4]> = order
+            .par_iter()
+            .with_min_len(CHUNK)
+            .map(|&i| {
+                let i = i as usize;
+                [x[0][i], x[1][i], x[2][i], 0.5 * p.d[i] + 0.5 * skin]
             })
             .collect();
-        let (start, order, id, d) = (&self.start, &self.order, &p.id, &p.d);
+        // Neighbour cell offsets (in −1..=1 per direction).
+        let thin = g.iter().any(|&k| k < 3);
+        let offsets: Vec<[usize; 3]> = if thin {
+            // Full stencil without repeats; pairs then taken once by b > a.
+            let per: Vec<Vec<usize>> = (0..3)
+                .map(|d| {
+                    let mut v: Vec<usize> = [g[d] - 1, 0, 1].iter().map(|o| o % g[d]).collect();
+                    v.sort_unstable();
+                    v.dedup();
+                    v
+                })
+                .collect();
+            let mut o = Vec::new();
+            for &z in &per[2] {
+                for &y in &per[1] {
+                    for &xo in &per[0] {
+                        o.push([xo, y, z]);
+                    }
+                }
+            }
+            o
+        } else {
+            // Self and the 13 "forward" neighbours: each unordered pair of
+            // cells once.
+            let wrap = |v: i64, k: usize| (v + k as i64) as usize % k;
+            let mut o = Vec::new();
+            for dz in -1i64..=1 {
+                for dy in -1i64..=1 {
+                    for dx in -1i64..=1 {
+                        if (dz, dy, dx) >= (0, 0, 0) {
+                            o.push([wrap(dx, g[0]), wrap(dy, g[1]), wrap(dz, g[2])]);
+                        }
+                    }
+                }
+            }
+            o
+        };
+        let start = &self.start;
+        let id = &p.id;
         // Fixed blocks of cells (not one task, nor one Vec, per cell).
-        const CELLS: usize = 256;
+        const CELLS: usize = 1024;
         let per_block: Vec<Vec<(u32, u32)>> = (0..nc.div_ceil(CELLS))
             .into_par_iter()
             .map(|blk| {
                 let mut out = Vec::new();
                 for c in blk * CELLS..((blk + 1) * CELLS).min(nc) {
-                    if start[c] == start[c + 1] {
+                    let (a0, a1) = (start[c], start[c + 1]);
+                    if a0 == a1 {
                         continue;
                     }
                     let ci = [c % g[0], (c / g[0]) % g[1], c / (g[0] * g[1])];
-                    for &oz in &offs[2] {
-                        let qz = (ci[2] + oz) % g[2];
-                        for &oy in &offs[1] {
-                            let qy = (ci[1] + oy) % g[1];
-                            for &ox in &offs[0] {
-                                let qx = (ci[0] + ox) % g[0];
-                                let cq = qx + g[0] * (qy + g[1] * qz);
-                                for &a in &order[start[c]..start[c + 1]] {
-                                    let a = a as usize;
-                                    let (xa, ya, za) = (x[0][a], x[1][a], x[2][a]);
-                                    for &b in &order[start[cq]..start[cq + 1]] {
-                                        let b = b as usize;
-                                        if b <= a {
-                                            continue;
-                                        }
-                                        let mut r = [x[0][b] - xa, x[1][b] - ya, x[2][b] - za];
-                                        for k in 0..3 {
-                                            r[k] = min_image(r[k], lengths[k]);
-                                        }
-                                        let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
-                                        let reach = 0.5 * (d[a] + d[b]) + skin;
-                                        if r2 < reach * reach {
-                                            // Orient by id, so history keeps its sense.
-                                            out.push(if id[a] < id[b] {
-                                                (a as u32, b as u32)
-                                            } else {
-                                                (b as u32, a as u32)
-                                            });
-                                        }
-                                    }
+                    for o in &offsets {
+                        // o[d] < g[d]: one conditional subtraction wraps.
+                        let q = [0, 1, 2].map(|d| {
+                            let v = ci[d] + o[d];
+                            if v >= g[d] {
+                                v - g[d]
+                            } else {
+                                v
+                            }
+                        });
+                        let cq = q[0] + g[0] * (q[1] + g[1] * q[2]);
+                        let same = cq == c;
+                        let (b0, b1) = (start[cq], start[cq + 1]);
+                        for ka in a0..a1 {
+                            let pa = gathered[ka];
+                            // In the same cell, or on a thin grid, each pair once.
+                            let lo = if same || thin { (ka + 1).max(b0) } else { b0 };
+                            for (kb, pb) in gathered.iter().enumerate().take(b1).skip(lo) {
+                                let mut r2 = 0.0;
+                                for k in 0..3 {
+                                    let dx = min_image(pb[k] - pa[k], lengths[k]);
+                                    r2 += dx * dx;
+                                }
+                                let reach = pa[3] + pb[3];
+                                if r2 < reach * reach {
+                                    let (a, b) = (order[ka], order[kb]);
+                                    // Orient by id, so history keeps its sense.
+                                    out.push(if id[a as usize] < id[b as usize] {
+                                        (a, b)
+                                    } else {
+                                        (b, a)
+                                    });
                                 }
                             }
                         }
@@ -286,20 +364,44 @@ impl Collider {
                 out
             })
             .collect();
+        // Ordered by the first particle's index (a counting sort: stable,
+        // deterministic), so that the per-step filter walks the particle
+        // arrays roughly in memory order.
+        let total: usize = per_block.iter().map(Vec::len).sum();
+        let mut first = vec![0usize; n + 1];
+        for &(a, _) in per_block.iter().flatten() {
+            first[a as usize + 1] += 1;
+        }
+        for i in 0..n {
+            first[i + 1] += first[i];
+        }
         self.cand_a.clear();
+        self.cand_a.resize(total, 0);
         self.cand_b.clear();
+        self.cand_b.resize(total, 0);
         for &(a, b) in per_block.iter().flatten() {
-            self.cand_a.push(a);
-            self.cand_b.push(b);
+            let k = &mut first[a as usize];
+            self.cand_a[*k] = a;
+            self.cand_b[*k] = b;
+            *k += 1;
         }
-        for c in 0..3 {
-            self.x_build[c].clone_from(&p.x[c]);
-        }
+    }
+
+    /// A bound on the particles' largest speed now.
+    pub fn speed_bound(&self) -> f64 {
+        self.speed
+    }
+
+    /// The runtime reports each step's motion: a bound on any particle's
+    /// displacement over the step and on the largest speed at its end.
+    pub fn note_motion(&mut self, displacement: f64, speed: f64) {
+        self.moved += displacement;
+        self.speed = speed;
     }
 
     /// Pairs that overlap now and the largest overlap / dp.
     pub fn overlaps(&mut self, p: &Particles, lengths: [f64; 3]) -> (usize, f64) {
-        self.find_pairs(p, lengths);
+        self.find_pairs(p, lengths, 0.0);
         let (mut count, mut worst) = (0, 0.0f64);
         for k in 0..self.pi.len() {
             let (i, j) = (self.pi[k] as usize, self.pj[k] as usize);
@@ -313,24 +415,14 @@ impl Collider {
         (count, worst)
     }
 
-    /// Pairs, forces and torques at the current state; the collision
-    /// accelerations are *added* to `acc` and the angular ones to `alpha`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn compute(
-        &mut self,
-        p: &Particles,
-        lengths: [f64; 3],
-        mass: &[f64],
-        inertia: &[f64],
-        dt: f64,
-        elapsed: f64,
-        acc: &mut [Vec<f64>; 3],
-        alpha: &mut [Vec<f64>; 3],
-    ) -> Result<()> {
-        self.find_pairs(p, lengths);
+    /// Pairs and what their contacts do over the step `dt` from the current
+    /// state, kept for [`Collider::apply`]; the history is then that of the
+    /// end of the step.
+    pub fn compute(&mut self, p: &Particles, lengths: [f64; 3], mass: &[f64], dt: f64) -> Result<()> {
+        self.find_pairs(p, lengths, dt);
         let np = self.pi.len();
         let h = self.history_len;
-        for v in [&mut self.force, &mut self.ti, &mut self.tj] {
+        for v in [&mut self.force, &mut self.force_x, &mut self.ti, &mut self.tj] {
             for c in v.iter_mut() {
                 c.clear();
                 c.resize(np, 0.0);
@@ -352,6 +444,7 @@ impl Collider {
         let vel = Vec3Ref::new(&p.u[0], &p.u[1], &p.u[2]);
         let omega = Vec3Ref::new(&p.w[0], &p.w[1], &p.w[2]);
         let [fx, fy, fz] = &mut self.force;
+        let [gx, gy, gz] = &mut self.force_x;
         let [ax, ay, az] = &mut self.ti;
         let [bx, by, bz] = &mut self.tj;
         let hc = CHUNK * h.max(1);
@@ -368,34 +461,40 @@ impl Collider {
                     .zip(by.par_chunks_mut(CHUNK))
                     .zip(bz.par_chunks_mut(CHUNK)),
             )
+            .zip(
+                gx.par_chunks_mut(CHUNK)
+                    .zip(gy.par_chunks_mut(CHUNK))
+                    .zip(gz.par_chunks_mut(CHUNK)),
+            )
             .zip(self.hist.par_chunks_mut(hc))
             .enumerate()
-            .try_for_each(|(k, (((((fx, fy), fz), ((ax, ay), az)), ((bx, by), bz)), hs))| {
-                let len = fx.len();
-                let r = k * CHUNK..k * CHUNK + len;
-                let input = CollisionInputV1 {
-                    pair_i: pi[r.clone()].into(),
-                    pair_j: pj[r.clone()].into(),
-                    separation: Vec3Ref::new(&sep[0][r.clone()], &sep[1][r.clone()], &sep[2][r.clone()]),
-                    velocity: vel,
-                    angular_velocity: omega,
-                    diameter: p.d.as_slice().into(),
-                    mass: mass.into(),
-                    dt,
-                    elapsed,
-                };
-                let output = CollisionOutputV1 {
-                    force: Vec3Mut::new(fx, fy, fz),
-                    torque_i: Vec3Mut::new(ax, ay, az),
-                    torque_j: Vec3Mut::new(bx, by, bz),
-                    history: (&mut hs[..len * h]).into(),
-                };
-                match model.compute(input, output) {
-                    RResult::ROk(()) => Ok(()),
-                    RResult::RErr(e) => Err(anyhow!("stage collide: collision model: {}", e.message)),
-                }
-            })?;
-        // Sum into the particles, in pair order.
+            .try_for_each(
+                |(k, ((((((fx, fy), fz), ((ax, ay), az)), ((bx, by), bz)), ((gx, gy), gz)), hs))| {
+                    let len = fx.len();
+                    let r = k * CHUNK..k * CHUNK + len;
+                    let input = CollisionInputV1 {
+                        pair_i: pi[r.clone()].into(),
+                        pair_j: pj[r.clone()].into(),
+                        separation: Vec3Ref::new(&sep[0][r.clone()], &sep[1][r.clone()], &sep[2][r.clone()]),
+                        velocity: vel,
+                        angular_velocity: omega,
+                        diameter: p.d.as_slice().into(),
+                        mass: mass.into(),
+                        dt,
+                    };
+                    let output = CollisionOutputV1 {
+                        force: Vec3Mut::new(fx, fy, fz),
+                        displacement_force: Vec3Mut::new(gx, gy, gz),
+                        torque_i: Vec3Mut::new(ax, ay, az),
+                        torque_j: Vec3Mut::new(bx, by, bz),
+                        history: (&mut hs[..len * h]).into(),
+                    };
+                    match model.compute(input, output) {
+                        RResult::ROk(()) => Ok(()),
+                        RResult::RErr(e) => Err(anyhow!("stage collide: collision model: {}", e.message)),
+                    }
+                },
+            )?;
         let (mut contacts, mut worst) = (0, 0.0f64);
         for k in 0..np {
             let (i, j) = (self.pi[k] as usize, self.pj[k] as usize);
@@ -405,20 +504,78 @@ impl Collider {
                 contacts += 1;
                 worst = worst.max(ov / p.d[i].min(p.d[j]));
             }
-            for c in 0..3 {
-                let f = self.force[c][k];
-                acc[c][i] += f / mass[i];
-                acc[c][j] -= f / mass[j];
-                alpha[c][i] += self.ti[c][k] / inertia[i];
-                alpha[c][j] += self.tj[c][k] / inertia[j];
-            }
         }
         self.n_contacts = contacts;
         self.max_overlap = worst;
         Ok(())
     }
 
-    /// Keep the history the last stage predicted for the end of the step.
+    /// Give the particles what the contacts of the last [`Collider::compute`]
+    /// did over the step `dt`: Δu = F̄ Δt/m, Δx = F̂ Δt²/(2m) (positions
+    /// wrapped into the box at `origin`), Δω = T̄ Δt/I — serially in pair
+    /// order, so the sums do not depend on the number of threads. The
+    /// velocity kicks per unit mass are also added to `impulse` (two-way
+    /// coupling keeps them out of the exchange). Returns the largest kick
+    /// length and the largest speed of a kicked particle.
+    #[allow(clippy::too_many_arguments)]
+    pub fn apply(
+        &mut self,
+        p: &mut Particles,
+        mass: &[f64],
+        inertia: &[f64],
+        dt: f64,
+        origin: [f64; 3],
+        lengths: [f64; 3],
+        mut impulse: Option<&mut [Vec<f64>; 3]>,
+    ) -> (f64, f64) {
+        let n = p.len();
+        self.kick.resize(n, 0.0);
+        let h = 0.5 * dt * dt;
+        for k in 0..self.pi.len() {
+            let (i, j) = (self.pi[k] as usize, self.pj[k] as usize);
+            let mut kick = [0.0f64; 2];
+            for c in 0..3 {
+                let (f, g) = (self.force[c][k], self.force_x[c][k]);
+                let (dui, duj) = (f * dt / mass[i], -f * dt / mass[j]);
+                let (dxi, dxj) = (g * h / mass[i], -g * h / mass[j]);
+                p.u[c][i] += dui;
+                p.u[c][j] += duj;
+                p.x[c][i] += dxi;
+                p.x[c][j] += dxj;
+                kick[0] += dxi * dxi;
+                kick[1] += dxj * dxj;
+                p.w[c][i] += self.ti[c][k] * dt / inertia[i];
+                p.w[c][j] += self.tj[c][k] * dt / inertia[j];
+                if let Some(imp) = impulse.as_deref_mut() {
+                    imp[c][i] += dui;
+                    imp[c][j] += duj;
+                }
+            }
+            self.kick[i] += kick[0].sqrt();
+            self.kick[j] += kick[1].sqrt();
+        }
+        let (mut longest, mut fastest) = (0.0f64, 0.0f64);
+        for k in 0..self.pi.len() {
+            for i in [self.pi[k] as usize, self.pj[k] as usize] {
+                longest = longest.max(self.kick[i]);
+                self.kick[i] = 0.0;
+                let mut v2 = 0.0;
+                for c in 0..3 {
+                    let o = origin[c];
+                    let l = lengths[c];
+                    let x = p.x[c][i];
+                    if x < o || x >= o + l {
+                        p.x[c][i] = crate::sim::wrap(x, o, l);
+                    }
+                    v2 += p.u[c][i] * p.u[c][i];
+                }
+                fastest = fastest.max(v2.sqrt());
+            }
+        }
+        (longest, fastest)
+    }
+
+    /// Keep the history of the end of the step.
     pub fn commit_history(&mut self, p: &Particles) {
         let h = self.history_len;
         if h == 0 {

@@ -74,7 +74,7 @@ pub fn prepare_dir(dir: &Path, overwrite: bool, case_file: &Path) -> Result<()> 
 }
 
 /// The monitor columns (before the fluid solver's own).
-pub const MONITOR_COLUMNS: [&str; 28] = [
+pub const MONITOR_COLUMNS: [&str; 29] = [
     "step",
     "time",
     "dt",
@@ -98,6 +98,7 @@ pub const MONITOR_COLUMNS: [&str; 28] = [
     "mixture_momentum_z",
     "alpha_f_min",
     "alpha_f_guarded",
+    "alpha_p_var",
     "theta_p",
     "n_contacts",
     "max_overlap",
@@ -188,6 +189,7 @@ impl Outputs {
             fmt_f(if cp.two_way { cp.alpha_f_min_seen } else { 1.0 }),
         ));
         row.push(("alpha_f_guarded".into(), cp.guarded.to_string()));
+        row.push(("alpha_p_var".into(), fmt_f(sim.alpha_p_variance())));
         row.push(("theta_p".into(), fmt_f(sim.theta_p())));
         let (nc, ov) = sim
             .collider
@@ -583,6 +585,10 @@ fn write_summary(
         "cells": sim.mesh.cells,
         "wall_time_s": wall.as_secs_f64(),
         "wall_per_step_ms": 1e3 * wall.as_secs_f64() / steps,
+        "stepping_s": sim.timers.stepping.as_secs_f64(),
+        "stepping_per_step_ms": 1e3 * sim.timers.stepping.as_secs_f64() / steps,
+        "neighbour_list_builds": sim.collider.as_ref().map(|c| c.builds),
+        "neighbour_list_build_s": sim.collider.as_ref().map(|c| c.build_time.as_secs_f64()),
         "stages": stages,
         "final": final_monitors,
     });

@@ -114,6 +114,9 @@ impl Stage {
 /// Accumulated wall time per stage.
 #[derive(Debug, Clone, Default)]
 pub struct Timers {
+    /// Wall time inside [`Simulation::step`] (the stages and what lies
+    /// between them: Δt choice, sub-step count).
+    pub stepping: Duration,
     /// Total per stage, indexed like [`Stage::ALL`].
     pub total: [Duration; 8],
 }
@@ -148,15 +151,19 @@ struct Scratch {
     exch: [Vec<f64>; 3],
     /// Per-particle deposition weight Vp/Vcell.
     weight: Vec<f64>,
-    /// Collision acceleration and angular acceleration of this stage.
-    fc: [Vec<f64>; 3],
-    alpha: [Vec<f64>; 3],
+    /// (−∇p* + ∇·σ)/ρp when it is the same for every particle (no
+    /// pressure or stress field: the mean pressure gradient only).
+    stress_uniform: Option<[f64; 3]>,
+    /// `uf` holds an interpolated (not all-zero) velocity.
+    uf_nonzero: bool,
     /// Collision impulse per unit mass accumulated over the sub-steps.
     fc_imp: [Vec<f64>; 3],
-    /// Angular velocity at the start of a two-stage step.
-    w0: [Vec<f64>; 3],
     mass: Vec<f64>,
     inertia: Vec<f64>,
+    /// `Particles::reorders` when `mass` was computed.
+    mass_at: u64,
+    /// The last sub-step's displacement bound and largest speed.
+    motion: (f64, f64),
 }
 
 /// The Eulerian side of two-way coupling.
@@ -239,6 +246,8 @@ pub struct Simulation {
     pub host: HostV1,
     integrator: Integrator,
     scratch: Scratch,
+    /// Smallest particle diameter (diameters do not change).
+    d_min: f64,
 }
 
 /// Format a model-creation error with the case file's location.
@@ -337,7 +346,7 @@ fn validated_fields<'a>(fluid: &'a FluidV1Box, n: usize, model: &str) -> Result<
 
 /// A position put back into [o, o + l) (one period at most away).
 #[inline]
-fn wrap(x: f64, o: f64, l: f64) -> f64 {
+pub(crate) fn wrap(x: f64, o: f64, l: f64) -> f64 {
     if x >= o && x < o + l {
         return x;
     }
@@ -518,6 +527,7 @@ impl Simulation {
             .iter()
             .map(|d| std::f64::consts::PI * d * d * d / 6.0 / vcell)
             .collect();
+        let d_min = particles.d.iter().cloned().fold(f64::INFINITY, f64::min);
         let mut sim = Simulation {
             mesh,
             particles,
@@ -552,13 +562,15 @@ impl Simulation {
                 u_start: zeros3(if two_way { n } else { 0 }),
                 exch: zeros3(if two_way { n } else { 0 }),
                 weight,
-                fc: zeros3(n),
-                alpha: zeros3(n),
+                stress_uniform: None,
+                uf_nonzero: false,
                 fc_imp: zeros3(if two_way { n } else { 0 }),
-                w0: zeros3(0),
                 mass: Vec::new(),
                 inertia: Vec::new(),
+                mass_at: 0,
+                motion: (0.0, f64::INFINITY),
             },
+            d_min,
             collider,
             n_sub: 1,
             dt_sub: 0.0,
@@ -666,6 +678,13 @@ impl Simulation {
 
     /// One coupled step. `max_dt` caps the step (to land on the end time).
     pub fn step(&mut self, max_dt: f64, sampler: &mut dyn Sampler) -> Result<()> {
+        let t0 = Instant::now();
+        let r = self.step_inner(max_dt, sampler);
+        self.timers.stepping += t0.elapsed();
+        r
+    }
+
+    fn step_inner(&mut self, max_dt: f64, sampler: &mut dyn Sampler) -> Result<()> {
         let stages = self.integrator.stages();
         self.timed(Stage::Interpolate, Self::interpolate)?;
         self.timed(Stage::Forces, Self::forces)?;
@@ -680,10 +699,17 @@ impl Simulation {
                     self.timed(Stage::Forces, Self::forces)?;
                     self.check_rk2_stage()?;
                 }
-                self.timed(Stage::Collide, |s| s.collide(stage))?;
+                if stage == 0 {
+                    // Contacts are integrated over the whole particle step
+                    // by the model, from its start: once per sub-step.
+                    self.timed(Stage::Collide, Self::collide)?;
+                }
                 self.timed(Stage::Advance, |s| s.advance(sub as usize, stage))?;
             }
+            // The contacts' kicks, after the smooth forces' update.
+            self.timed(Stage::Collide, |s| s.kick(sub == 0))?;
         }
+        self.timed(Stage::Advance, Self::finish_particles)?;
         self.timed(Stage::Project, Self::project)?;
         self.timed(Stage::BodyForce, Self::body_force)?;
         self.timed(Stage::Fluid, Self::fluid_step)?;
@@ -714,17 +740,22 @@ impl Simulation {
     pub fn collision_scales(&self) -> CollisionScalesV1 {
         let p = &self.particles;
         let mean = self.up_mean();
-        let fl = (0..p.len())
-            .map(|i| {
-                let v = [p.u[0][i] - mean[0], p.u[1][i] - mean[1], p.u[2][i] - mean[2]];
-                (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+        let fl2 = (0..p.len().div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|k| {
+                (k * CHUNK..((k + 1) * CHUNK).min(p.len()))
+                    .map(|i| {
+                        let v = [p.u[0][i] - mean[0], p.u[1][i] - mean[1], p.u[2][i] - mean[2]];
+                        v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+                    })
+                    .fold(0.0, f64::max)
             })
-            .fold(0.0, f64::max);
-        let dmin = p.d.iter().cloned().fold(f64::INFINITY, f64::min);
+            .reduce(|| 0.0, f64::max);
+        let dmin = self.d_min;
         CollisionScalesV1 {
             min_diameter: dmin,
             min_mass: self.case.scene.rho_p * std::f64::consts::PI * dmin.powi(3) / 6.0,
-            max_fluctuation: fl,
+            max_fluctuation: fl2.sqrt(),
             fluid_dt: self.dt,
         }
     }
@@ -762,15 +793,26 @@ impl Simulation {
         let pos = [p.x[0].as_slice(), p.x[1].as_slice(), p.x[2].as_slice()];
         let s = &mut self.scratch;
         let rho_p = self.case.scene.rho_p;
+        // The mean pressure gradient of the last fluid step, for everyone.
+        let g_mean = self.coupling.g_mean.map(|g| -g / rho_p);
+        let fields_stress = [fields.grad_p, fields.div_sigma]
+            .iter()
+            .any(|f| f.slices().iter().any(|a| !a.is_empty()));
+        s.stress_uniform = (!fields_stress).then_some(g_mean);
         for c in 0..3 {
             let vel = fields.velocity.slices()[c];
             if vel.is_empty() {
-                s.uf[c].fill(0.0);
+                // Kept at zero (filled once: a gas at rest costs nothing).
+                if s.uf_nonzero {
+                    s.uf[c].fill(0.0);
+                }
             } else {
                 interpolate(&mesh, vel, Stagger::face(c), pos, &mut s.uf[c], 1.0);
             }
-            // The mean pressure gradient of the last fluid step.
-            s.stress[c].fill(-self.coupling.g_mean[c] / rho_p);
+            if !fields_stress {
+                continue;
+            }
+            s.stress[c].fill(g_mean[c]);
             for (field, sign) in [(fields.grad_p, -1.0), (fields.div_sigma, 1.0)] {
                 let f = field.slices()[c];
                 if !f.is_empty() {
@@ -782,6 +824,7 @@ impl Simulation {
                 }
             }
         }
+        s.uf_nonzero = fields.velocity.slices().iter().any(|a| !a.is_empty());
         if self.coupling.two_way {
             // αf at the particles, for drag laws that depend on it.
             interpolate(
@@ -798,10 +841,7 @@ impl Simulation {
 
     fn forces(&mut self) -> Result<()> {
         let Some(drag) = &self.drag else {
-            self.scratch.beta.fill(0.0);
-            for c in 0..3 {
-                self.scratch.rest[c].fill(0.0);
-            }
+            // β and the rest stay at their initial zeros (sorting keeps them).
             return Ok(());
         };
         let p = &self.particles;
@@ -846,57 +886,80 @@ impl Simulation {
         Ok(())
     }
 
-    fn collide(&mut self, stage: usize) -> Result<()> {
-        let s = &mut self.scratch;
-        for c in 0..3 {
-            s.fc[c].fill(0.0);
-            s.alpha[c].fill(0.0);
-        }
-        let Some(col) = &mut self.collider else {
-            return Ok(());
-        };
+    /// Masses and moments of inertia, recomputed after a reorder.
+    fn refresh_masses(&mut self) {
         let p = &self.particles;
+        let s = &mut self.scratch;
+        if s.mass.len() == p.len() && s.mass_at == p.reorders {
+            return;
+        }
         let rho = self.case.scene.rho_p;
         s.mass.clear();
         s.mass
             .extend(p.d.iter().map(|d| rho * std::f64::consts::PI * d * d * d / 6.0));
         s.inertia.clear();
         s.inertia.extend(s.mass.iter().zip(&p.d).map(|(m, d)| m * d * d / 10.0));
-        let elapsed = if stage == 0 { 0.0 } else { 0.5 * self.dt_sub };
-        col.compute(
-            p,
-            self.mesh.lengths(),
-            &s.mass,
-            &s.inertia,
-            self.dt_sub,
-            elapsed,
-            &mut s.fc,
-            &mut s.alpha,
-        )?;
-        if stage + 1 == self.integrator.stages() {
-            col.commit_history(p);
+        s.mass_at = p.reorders;
+    }
+
+    fn collide(&mut self) -> Result<()> {
+        if self.collider.is_none() {
+            return Ok(());
         }
+        self.refresh_masses();
+        let (Some(col), p, s) = (&mut self.collider, &self.particles, &self.scratch) else {
+            return Ok(());
+        };
+        col.compute(p, self.mesh.lengths(), &s.mass, self.dt_sub)?;
+        col.commit_history(p);
         Ok(())
     }
 
-    /// One integrator stage of one particle sub-step: a single parallel
-    /// pass over fixed chunks of particles, all components at once
-    /// (update, angular velocity, periodic wrap, the finite check).
+    /// Apply the contacts of the sub-step and report the particles' motion
+    /// to the neighbour list.
+    fn kick(&mut self, first_sub: bool) -> Result<()> {
+        let two_way = self.coupling.two_way;
+        let (Some(col), p, s) = (&mut self.collider, &mut self.particles, &mut self.scratch) else {
+            return Ok(());
+        };
+        if two_way && first_sub {
+            for c in 0..3 {
+                s.fc_imp[c].fill(0.0);
+            }
+        }
+        let (kick, fastest) = col.apply(
+            p,
+            &s.mass,
+            &s.inertia,
+            self.dt_sub,
+            self.mesh.origin,
+            self.mesh.lengths(),
+            two_way.then_some(&mut s.fc_imp),
+        );
+        col.note_motion(s.motion.0 + kick, s.motion.1.max(fastest));
+        Ok(())
+    }
+
+    /// One integrator stage of one particle sub-step under the smooth
+    /// forces (drag, fluid stresses, gravity): a single parallel pass over
+    /// fixed chunks of particles, all components at once (update, periodic
+    /// wrap, the finite check, and the motion bounds the neighbour list
+    /// needs).
     fn advance(&mut self, sub: usize, stage: usize) -> Result<()> {
         let dt = self.dt_sub;
         let g = self.case.scene.gravity;
         let integ = self.integrator;
         let stages = integ.stages();
         let two_way = self.coupling.two_way;
-        let rotate = self.collider.is_some();
         let lengths = self.mesh.lengths();
         let origin = self.mesh.origin;
+        let no_drag = self.drag.is_none();
         let s = &mut self.scratch;
         let p = &mut self.particles;
         let n = p.len();
         let save_start = stages == 2 && stage == 0;
         if save_start {
-            for v in [&mut s.x0, &mut s.u0, &mut s.w0] {
+            for v in [&mut s.x0, &mut s.u0] {
                 for c in v.iter_mut() {
                     c.resize(n, 0.0);
                 }
@@ -912,26 +975,38 @@ impl Simulation {
         let exp = matches!(integ, Integrator::Exponential | Integrator::ExponentialMidpoint);
         let mx = SharedMut::new3(&mut p.x);
         let mu = SharedMut::new3(&mut p.u);
-        let mw = SharedMut::new3(&mut p.w);
         let mx0 = SharedMut::new3(&mut s.x0);
         let mu0 = SharedMut::new3(&mut s.u0);
-        let mw0 = SharedMut::new3(&mut s.w0);
         let mus = SharedMut::new3(&mut s.u_start);
-        let mfi = SharedMut::new3(&mut s.fc_imp);
-        let (beta, uf, rest, stress, fc, alpha) = (&s.beta, &s.uf, &s.rest, &s.stress, &s.fc, &s.alpha);
-        let bad = (0..n.div_ceil(CHUNK))
+        let (beta, uf, rest) = (&s.beta, &s.uf, &s.rest);
+        let stress: [Option<&[f64]>; 3] = std::array::from_fn(|c| {
+            if s.stress_uniform.is_some() {
+                None
+            } else {
+                Some(s.stress[c].as_slice())
+            }
+        });
+        let stress_u = s.stress_uniform.unwrap_or([0.0; 3]);
+        // Without drag and with a uniform acceleration b, every particle's
+        // speed changes by at most |b| Δt: the motion bounds follow from
+        // the largest speed at the start, no per-particle tracking needed.
+        let uniform = no_drag && s.stress_uniform.is_some();
+        let b_uniform = (0..3).map(|c| (g[c] + stress_u[c]).powi(2)).sum::<f64>().sqrt();
+        let v_start = self.collider.as_ref().map_or(f64::INFINITY, |c| c.speed_bound());
+        let track = last_stage && !uniform;
+        let chunks = (0..n.div_ceil(CHUNK))
             .into_par_iter()
             .map(|k| {
                 let r = k * CHUNK..((k + 1) * CHUNK).min(n);
                 // SAFETY: chunk k is this task's in every array.
-                let (x, u, w) = unsafe { (mx.chunk(r.clone()), mu.chunk(r.clone()), mw.chunk(r.clone())) };
-                let (x0, u0, w0) = if save_start || stages == 2 {
-                    unsafe { (mx0.chunk(r.clone()), mu0.chunk(r.clone()), mw0.chunk(r.clone())) }
+                let (x, u) = unsafe { (mx.chunk(r.clone()), mu.chunk(r.clone())) };
+                let (x0, u0) = if stages == 2 {
+                    unsafe { (mx0.chunk(r.clone()), mu0.chunk(r.clone())) }
                 } else {
                     Default::default()
                 };
-                let (us, fi) = if two_way {
-                    unsafe { (mus.chunk(r.clone()), mfi.chunk(r.clone())) }
+                let us = if two_way {
+                    unsafe { mus.chunk(r.clone()) }
                 } else {
                     Default::default()
                 };
@@ -939,8 +1014,9 @@ impl Simulation {
                 // equal β), then one component at a time: few memory
                 // streams per loop, which the prefetchers can follow.
                 let len = r.end - r.start;
-                let mut phi = vec![(1.0, 0.5); len];
-                if exp {
+                let mut phi = Vec::new();
+                if exp && !no_drag {
+                    phi.resize(len, (1.0, 0.5));
                     let mut last = (f64::NAN, 1.0, 0.5);
                     for (m, i) in r.clone().enumerate() {
                         let z = beta[i] * h;
@@ -951,82 +1027,130 @@ impl Simulation {
                         phi[m] = (last.1, last.2);
                     }
                 }
-                let mut first_bad = None;
+                // Per particle: displacement² over the sub-step and speed²
+                // at its end (last stage only); a NaN in `finite` flags a
+                // non-finite value (0·inf and 0·NaN are NaN).
+                let mut disp2 = vec![0.0f64; if track { len } else { 0 }];
+                let mut speed2 = vec![0.0f64; if track { len } else { 0 }];
+                let mut finite = 0.0f64;
                 for c in 0..3 {
-                    let (xc, uc, wc) = (&mut *x[c], &mut *u[c], &mut *w[c]);
-                    let (bc, ufc, rc, sc, fcc, alc) = (
-                        &beta[r.clone()],
-                        &uf[c][r.clone()],
-                        &rest[c][r.clone()],
-                        &stress[c][r.clone()],
-                        &fc[c][r.clone()],
-                        &alpha[c][r.clone()],
-                    );
+                    let (xc, uc) = (&mut *x[c], &mut *u[c]);
                     if save_start {
                         x0[c].copy_from_slice(xc);
                         u0[c].copy_from_slice(uc);
-                        w0[c].copy_from_slice(wc);
                     }
                     if start_two_way {
                         us[c].copy_from_slice(uc);
-                        fi[c].fill(0.0);
                     }
-                    for m in 0..len {
-                        let (p1, p2) = phi[m];
-                        let b = rc[m] + sc[m] + g[c] + fcc[m];
-                        let (xn, un) = match (integ, stage) {
-                            (Integrator::Exponential, _) => {
-                                let a = bc[m] * (ufc[m] - uc[m]) + b;
-                                (xc[m] + uc[m] * dt + a * dt * dt * p2, uc[m] + a * dt * p1)
+                    let sc = stress[c].map(|a| &a[r.clone()]);
+                    let b0 = g[c] + stress_u[c];
+                    if no_drag {
+                        // Constant acceleration: exact for every integrator,
+                        // a tight loop per case.
+                        let t = if stages == 2 && stage == 0 { 0.5 * dt } else { dt };
+                        let acc = |m: usize| b0 + sc.map_or(0.0, |a| a[m]);
+                        if stages == 1 && sc.is_none() && !track {
+                            // The common case (a gas-free or collision-only
+                            // run): one tight loop.
+                            let (o, l) = (origin[c], lengths[c]);
+                            for m in 0..len {
+                                let inc = uc[m] * t + 0.5 * b0 * t * t;
+                                let xn = xc[m] + inc;
+                                xc[m] = if xn < o || xn >= o + l { wrap(xn, o, l) } else { xn };
+                                uc[m] += b0 * t;
+                                finite += inc * 0.0 + uc[m] * 0.0;
                             }
-                            (Integrator::ExponentialMidpoint, 0) => {
-                                let a = bc[m] * (ufc[m] - u0[c][m]) + b;
-                                (x0[c][m] + u0[c][m] * h + a * h * h * p2, u0[c][m] + a * h * p1)
+                        } else if stages == 1 {
+                            for m in 0..len {
+                                let b = acc(m);
+                                let inc = uc[m] * t + 0.5 * b * t * t;
+                                xc[m] += inc;
+                                uc[m] += b * t;
+                                finite += inc * 0.0 + uc[m] * 0.0;
+                                if track {
+                                    disp2[m] += inc * inc;
+                                    speed2[m] += uc[m] * uc[m];
+                                }
                             }
-                            (Integrator::ExponentialMidpoint, _) => {
-                                // Drag exact from the start of the step, the
-                                // rest at the midpoint.
-                                let a = bc[m] * (ufc[m] - u0[c][m]) + b;
-                                (x0[c][m] + u0[c][m] * dt + a * dt * dt * p2, u0[c][m] + a * dt * p1)
+                        } else {
+                            let (xs, vs) = (&x0[c], &u0[c]);
+                            for m in 0..len {
+                                let b = acc(m);
+                                let inc = vs[m] * t + 0.5 * b * t * t;
+                                xc[m] = xs[m] + inc;
+                                uc[m] = vs[m] + b * t;
+                                finite += inc * 0.0 + uc[m] * 0.0;
+                                if track {
+                                    disp2[m] += inc * inc;
+                                    speed2[m] += uc[m] * uc[m];
+                                }
                             }
-                            (Integrator::Rk2, 0) => {
-                                let a = bc[m] * (ufc[m] - uc[m]) + b;
-                                (x0[c][m] + 0.5 * dt * u0[c][m], u0[c][m] + 0.5 * dt * a)
-                            }
-                            (Integrator::Rk2, _) => {
-                                let a = bc[m] * (ufc[m] - uc[m]) + b;
-                                (x0[c][m] + dt * uc[m], u0[c][m] + dt * a)
-                            }
-                        };
-                        uc[m] = un;
-                        xc[m] = wrap(xn, origin[c], lengths[c]);
-                        if first_bad.is_none() && !(un.is_finite() && xn.is_finite()) {
-                            first_bad = Some((r.start + m, c, xn, un));
                         }
-                    }
-                    if rotate {
-                        // Angular velocity: explicit, the same stages.
+                    } else {
+                        let (bc, ufc, rc) = (&beta[r.clone()], &uf[c][r.clone()], &rest[c][r.clone()]);
                         for m in 0..len {
-                            wc[m] = match (stages, stage) {
-                                (1, _) => wc[m] + dt * alc[m],
-                                (_, 0) => w0[c][m] + 0.5 * dt * alc[m],
-                                _ => w0[c][m] + dt * alc[m],
+                            let (p1, p2) = if exp { phi[m] } else { (1.0, 0.5) };
+                            let b = b0 + sc.map_or(0.0, |a| a[m]) + rc[m];
+                            let (xn, un) = match (integ, stage) {
+                                (Integrator::Exponential, _) => {
+                                    let a = bc[m] * (ufc[m] - uc[m]) + b;
+                                    (xc[m] + uc[m] * dt + a * dt * dt * p2, uc[m] + a * dt * p1)
+                                }
+                                (Integrator::ExponentialMidpoint, 0) => {
+                                    let a = bc[m] * (ufc[m] - u0[c][m]) + b;
+                                    (x0[c][m] + u0[c][m] * h + a * h * h * p2, u0[c][m] + a * h * p1)
+                                }
+                                (Integrator::ExponentialMidpoint, _) => {
+                                    // Drag exact from the start of the step,
+                                    // the rest at the midpoint.
+                                    let a = bc[m] * (ufc[m] - u0[c][m]) + b;
+                                    (x0[c][m] + u0[c][m] * dt + a * dt * dt * p2, u0[c][m] + a * dt * p1)
+                                }
+                                (Integrator::Rk2, 0) => {
+                                    let a = bc[m] * (ufc[m] - uc[m]) + b;
+                                    (x0[c][m] + 0.5 * dt * u0[c][m], u0[c][m] + 0.5 * dt * a)
+                                }
+                                (Integrator::Rk2, _) => {
+                                    let a = bc[m] * (ufc[m] - uc[m]) + b;
+                                    (x0[c][m] + dt * uc[m], u0[c][m] + dt * a)
+                                }
                             };
+                            if track {
+                                // From the start of the sub-step (the
+                                // current state is the midpoint at a second
+                                // stage).
+                                let d = xn - if stages == 2 { x0[c][m] } else { xc[m] };
+                                disp2[m] += d * d;
+                                speed2[m] += un * un;
+                            }
+                            xc[m] = xn;
+                            uc[m] = un;
+                            finite += xn * 0.0 + un * 0.0;
                         }
                     }
-                    if two_way && last_stage {
-                        // Collision impulse per unit mass over the sub-step.
-                        for m in 0..len {
-                            fi[c][m] += fcc[m] * dt;
+                    let (o, l) = (origin[c], lengths[c]);
+                    for v in xc.iter_mut() {
+                        if *v < o || *v >= o + l {
+                            *v = wrap(*v, o, l);
                         }
                     }
                 }
-                first_bad
+                let first_bad = if finite.is_nan() {
+                    (0..len).find_map(|m| {
+                        (0..3).find_map(|c| {
+                            let (xv, uv) = (x[c][m], u[c][m]);
+                            (!(xv.is_finite() && uv.is_finite())).then_some((r.start + m, c, xv, uv))
+                        })
+                    })
+                } else {
+                    None
+                };
+                let dmax = disp2.iter().fold(0.0f64, |a, &b| a.max(b));
+                let vmax = speed2.iter().fold(0.0f64, |a, &b| a.max(b));
+                (first_bad, dmax, vmax)
             })
-            .collect::<Vec<_>>()
-            .into_iter()
-            .flatten()
-            .next();
+            .collect::<Vec<_>>();
+        let bad = chunks.iter().find_map(|c| c.0);
         if let Some((i, c, x, u)) = bad {
             bail!(
                 "stage advance: non-finite state for particle id {} at t = {}: x = {x}, u = {u} (component {c})",
@@ -1034,27 +1158,44 @@ impl Simulation {
                 self.time
             );
         }
-        if last_stage && sub + 1 == self.n_sub as usize {
-            let fluid_dt = self.dt;
-            // Two-way coupling deposits from particles sorted by cell every
-            // step; otherwise the sort only keeps memory access local, and
-            // every 20 steps is enough.
-            if two_way {
-                // What the fluid forces gave each particle over the step:
-                // Δu − (g + collisions) Δt.
-                for c in 0..3 {
-                    let (u, u0, gc, fi) = (&p.u[c], &s.u_start[c], g[c], &s.fc_imp[c]);
-                    s.exch[c]
-                        .par_iter_mut()
-                        .with_min_len(CHUNK)
-                        .enumerate()
-                        .for_each(|(i, e)| *e = (u[i] - u0[i] - fi[i]) / fluid_dt - gc);
-                }
-                let [e0, e1, e2] = &mut s.exch;
-                p.sort_by_cell_with(&self.mesh, &mut [e0, e1, e2, &mut s.weight]);
-            } else if self.step.is_multiple_of(20) {
-                p.sort_by_cell_with(&self.mesh, &mut [&mut s.weight]);
+        if last_stage && uniform {
+            s.motion = (v_start * dt + 0.5 * b_uniform * dt * dt, v_start + b_uniform * dt);
+        } else if last_stage {
+            // The largest displacement and speed of any particle.
+            let (d2, v2) = chunks
+                .iter()
+                .fold((0.0f64, 0.0f64), |a, c| (a.0.max(c.1), a.1.max(c.2)));
+            s.motion = (d2.sqrt(), v2.sqrt());
+        }
+        Ok(())
+    }
+
+    /// The end of the particles' part of a step: the exchange of two-way
+    /// coupling and the sort by cell.
+    fn finish_particles(&mut self) -> Result<()> {
+        let fluid_dt = self.dt;
+        let g = self.case.scene.gravity;
+        let two_way = self.coupling.two_way;
+        let s = &mut self.scratch;
+        let p = &mut self.particles;
+        // Two-way coupling deposits from particles sorted by cell every
+        // step; otherwise the sort only keeps memory access local, and every
+        // 20 steps is enough.
+        if two_way {
+            // What the fluid forces gave each particle over the step:
+            // Δu − (g + collisions) Δt.
+            for c in 0..3 {
+                let (u, u0, gc, fi) = (&p.u[c], &s.u_start[c], g[c], &s.fc_imp[c]);
+                s.exch[c]
+                    .par_iter_mut()
+                    .with_min_len(CHUNK)
+                    .enumerate()
+                    .for_each(|(i, e)| *e = (u[i] - u0[i] - fi[i]) / fluid_dt - gc);
             }
+            let [e0, e1, e2] = &mut s.exch;
+            p.sort_by_cell_with(&self.mesh, &mut [e0, e1, e2, &mut s.weight]);
+        } else if self.step.is_multiple_of(20) {
+            p.sort_by_cell_with(&self.mesh, &mut [&mut s.weight]);
         }
         Ok(())
     }
@@ -1184,6 +1325,18 @@ impl Simulation {
             let part = det_sum_by(np, |i| w[i] * u[c][i]) / nc;
             s.rho_f * fluid + s.rho_p * part
         }))
+    }
+
+    /// Variance over the cells of the filtered particle volume fraction
+    /// (0 without two-way coupling, where it is not formed).
+    pub fn alpha_p_variance(&self) -> f64 {
+        let a = &self.coupling.alpha_p;
+        if a.is_empty() {
+            return 0.0;
+        }
+        let n = a.len() as f64;
+        let mean = det_sum(a) / n;
+        det_sum_by(a.len(), |i| (a[i] - mean) * (a[i] - mean)) / n
     }
 
     /// Mean particle velocity.
