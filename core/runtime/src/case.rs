@@ -276,6 +276,17 @@ pub struct OutputSpec {
     /// Seconds between plain progress lines when not on a terminal.
     #[serde(default = "ten")]
     pub progress_seconds: f64,
+    /// Sample the statistics model every this many steps.
+    #[serde(default = "ten_steps")]
+    pub statistics_every: u64,
+    /// Sample the statistics model only from this time on (e.g. once the
+    /// flow is stationary).
+    #[serde(default)]
+    pub statistics_start: f64,
+}
+
+fn ten_steps() -> u64 {
+    10
 }
 
 fn one() -> u64 {
@@ -291,6 +302,8 @@ impl Default for OutputSpec {
         OutputSpec {
             dir: None,
             monitor_every: 1,
+            statistics_every: 10,
+            statistics_start: 0.0,
             fields_every: 0,
             particles_every: 0,
             progress_seconds: 10.0,
@@ -325,6 +338,8 @@ pub struct CaseSpec {
     pub drag: Option<toml::Table>,
     /// The projection filter's table (absent: trilinear deposition only).
     pub filter: Option<toml::Table>,
+    /// The statistics model's table (absent: no statistics).
+    pub statistics: Option<toml::Table>,
     /// The collision model's table (absent: particles do not collide).
     pub collisions: Option<toml::Table>,
     /// Outputs.
@@ -387,6 +402,8 @@ pub struct Case {
     pub drag: Option<ModelTable>,
     /// The filter model, if any.
     pub filter: Option<ModelTable>,
+    /// The statistics model, if any.
+    pub statistics: Option<ModelTable>,
     /// The collision model, if any.
     pub collisions: Option<ModelTable>,
     /// The resolved body-force mode.
@@ -803,6 +820,16 @@ impl Resolver<'_> {
         if !(o.progress_seconds.is_finite() && o.progress_seconds > 0.0) {
             return Err(self.err(&["output", "progress_seconds"], Part::Value, "must be > 0"));
         }
+        if o.statistics_every == 0 {
+            return Err(self.err(&["output", "statistics_every"], Part::Value, "must be >= 1"));
+        }
+        if !(o.statistics_start.is_finite() && o.statistics_start >= 0.0) {
+            return Err(self.err(
+                &["output", "statistics_start"],
+                Part::Value,
+                "must be a finite number >= 0",
+            ));
+        }
         let name = spec.name.clone().unwrap_or_else(|| stem.to_string());
         if name.is_empty() || name == "." || name == ".." || name.contains(['/', '\\']) {
             return Err(self.err(
@@ -817,6 +844,11 @@ impl Resolver<'_> {
             .filter
             .as_ref()
             .map(|t| self.model_table("filter", t))
+            .transpose()?;
+        let statistics = spec
+            .statistics
+            .as_ref()
+            .map(|t| self.model_table("statistics", t))
             .transpose()?;
         let collisions = spec
             .collisions
@@ -877,6 +909,7 @@ impl Resolver<'_> {
             fluid,
             drag,
             filter,
+            statistics,
             collisions,
             body_force,
             spec,

@@ -17,12 +17,23 @@ use crate::sim::Simulation;
 /// the sort's buffers).
 pub const BYTES_PER_PARTICLE: usize = 256;
 
-/// Rough per-core throughput used for the time estimate: the
-/// memory-bandwidth bound measured on this project's machine (DESIGN.md §8):
-/// about 2.3e7 cell-steps/s for a full two-way fluid step and, for the
-/// particle update alone, about 5e7 particle-steps/s.
-const CELL_STEPS_PER_S: f64 = 2.3e7;
-const PARTICLE_STEPS_PER_S: f64 = 5e7;
+/// Per-core throughput used for the time estimate, measured on this
+/// project's 2-core machine with `cases/cit-smoke.toml` (2026-12-13, two
+/// threads, BENCHMARKS.md): a two-way fluid step (vfns, filter, deposition)
+/// at 318 ns per cell, the particle stages (interpolation, drag, colliding
+/// sub-steps) at 790 ns per particle and fluid step.
+const CELL_STEPS_PER_S: f64 = 0.5 / 318e-9;
+const PARTICLE_STEPS_PER_S: f64 = 0.5 / 790e-9;
+
+/// Wall-time estimate of `steps` steps on `threads` threads.
+fn estimate(case: &crate::case::Case, steps: f64, threads: usize) -> f64 {
+    let s = case.scene;
+    let per_step = match case.spec.coupling.mode {
+        CouplingMode::TwoWay => s.mesh.n_cells() as f64 / CELL_STEPS_PER_S,
+        CouplingMode::OneWay => 0.0,
+    } + s.n_particles as f64 / PARTICLE_STEPS_PER_S;
+    steps * per_step / threads as f64
+}
 
 /// Build the report of `mesoflow check`.
 pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -> Result<String> {
@@ -129,6 +140,19 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
             o,
             "  exceeds half of this machine's 24 GiB: it needs a distributed run; models were not instantiated"
         )?;
+        // Δt from the explicit viscous limit, 1/(2ν Σ 1/Δx²), times the CFL factor.
+        let inv: f64 = s.mesh.spacing.iter().map(|h| 1.0 / (h * h)).sum();
+        let dt = case.dt.unwrap_or(case.spec.time.cfl / (2.0 * s.nu * inv));
+        let steps = match case.end {
+            End::Steps(n) => n as f64,
+            End::Time(t) => (t / dt).ceil(),
+        };
+        let wall = estimate(&case, steps, threads);
+        writeln!(
+            o,
+            "time estimate: {steps} steps (dt = {dt:.3e} {unit} from the viscous limit), about {wall:.3e} s ({:.1} days) of wall time on {threads} thread(s) at this machine's measured throughput, if it fitted",
+            wall / 86400.0
+        )?;
         return Ok(o);
     }
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
@@ -150,14 +174,10 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
         End::Steps(n) => n as f64,
         End::Time(t) => (t / sim.dt).ceil(),
     };
-    let per_step = match case.spec.coupling.mode {
-        CouplingMode::TwoWay => s.mesh.n_cells() as f64 / CELL_STEPS_PER_S,
-        CouplingMode::OneWay => 0.0,
-    } + s.n_particles as f64 * case.spec.particles.integrator.stages() as f64 / PARTICLE_STEPS_PER_S;
     writeln!(
         o,
-        "time estimate: {steps} steps, about {:.3e} s of wall time on {threads} thread(s) (lower bound from memory bandwidth)",
-        steps * per_step / threads as f64
+        "time estimate: {steps} steps, about {:.3e} s of wall time on {threads} thread(s) (at this machine's measured throughput for CIT)",
+        estimate(&case, steps, threads)
     )?;
     writeln!(o, "advice:")?;
     let phi = case.mass_loading();

@@ -121,6 +121,8 @@ pub struct Outputs {
     fields: Vec<Snap>,
     particles: Vec<Snap>,
     last_row: Vec<(String, String)>,
+    /// `Simulation::statistics_samples` at the last tables written.
+    statistics_written: u64,
     monitor_every: u64,
     fields_every: u64,
     particles_every: u64,
@@ -149,6 +151,7 @@ impl Outputs {
             fields: Vec::new(),
             particles: Vec::new(),
             last_row: Vec::new(),
+            statistics_written: 0,
             monitor_every: o.monitor_every,
             fields_every: o.fields_every,
             particles_every: o.particles_every,
@@ -206,6 +209,34 @@ impl Outputs {
         writeln!(self.monitor, "{}", line.join(","))?;
         self.monitor.flush()?;
         self.last_row = row;
+        Ok(())
+    }
+
+    /// The statistics model's tables as `stats/NAME.csv` (each written to a
+    /// temporary name, then renamed).
+    fn write_statistics(&mut self, sim: &Simulation) -> Result<()> {
+        let dir = self.dir.join("stats");
+        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        for t in sim.statistics_tables()? {
+            let cols = t.columns.len();
+            if cols == 0 || t.values.len() % cols != 0 || t.name.is_empty() || t.name.contains(['/', '\\', '.']) {
+                bail!(
+                    "statistics: table '{}' is malformed ({} columns, {} values; names must be plain file stems)",
+                    t.name,
+                    cols,
+                    t.values.len()
+                );
+            }
+            let mut text = t.columns.iter().map(|c| c.as_str()).collect::<Vec<_>>().join(",");
+            text.push('\n');
+            for row in t.values.chunks(cols) {
+                let line: Vec<String> = row.iter().map(|v| fmt_f(*v)).collect();
+                text.push_str(&line.join(","));
+                text.push('\n');
+            }
+            write_atomic(&dir.join(format!("{}.csv", t.name)), text.as_bytes())?;
+        }
+        self.statistics_written = sim.statistics_samples;
         Ok(())
     }
 
@@ -272,6 +303,9 @@ impl Sampler for Outputs {
         }
         if Self::due(self.particles_every, sim.step) {
             self.write_particles(sim)?;
+        }
+        if sim.statistics_samples > self.statistics_written {
+            self.write_statistics(sim)?;
         }
         Ok(())
     }

@@ -50,7 +50,7 @@ use abi_stable::std_types::RResult;
 use anyhow::{anyhow, bail, Result};
 use mesoflow_abi::{
     CollisionScalesV1, DragInputV1, DragOutputV1, DragV1Box, FilterV1Box, FluidFieldsV1, FluidStepV1, FluidV1Box,
-    HostV1, MeshV1, ModelSetupV1, PluginError, Vec3Mut, Vec3Ref,
+    HostV1, MeshV1, ModelSetupV1, PluginError, SnapshotV1, StatisticsV1Box, TableV1, Vec3Mut, Vec3Ref,
 };
 use rayon::prelude::*;
 
@@ -216,6 +216,10 @@ pub struct Simulation {
     pub drag: Option<DragV1Box>,
     /// The projection filter (none: trilinear deposition only).
     pub filter: Option<FilterV1Box>,
+    /// The statistics model (none: no statistics).
+    pub statistics: Option<StatisticsV1Box>,
+    /// Snapshots handed to the statistics model so far.
+    pub statistics_samples: u64,
     /// Two-way coupling state.
     pub coupling: Coupling,
     /// Collisions (none: particles pass through each other).
@@ -461,6 +465,17 @@ impl Simulation {
             )?),
             None => None,
         };
+        let statistics = match &case.statistics {
+            Some(t) => Some(make(
+                &case,
+                t,
+                host,
+                &mut model_configs,
+                |n, s| registry.new_statistics(n, s),
+                |m| m.config(),
+            )?),
+            None => None,
+        };
         let fluid_monitor_names: Vec<String> = rerr(fluid.monitor_names(), "fluid")?
             .into_iter()
             .map(|s| s.into_string())
@@ -534,6 +549,8 @@ impl Simulation {
             fluid,
             drag,
             filter,
+            statistics,
+            statistics_samples: 0,
             coupling,
             model_configs,
             // No fluid step has run yet: its monitors are not available.
@@ -720,6 +737,14 @@ impl Simulation {
             Some(dt) if self.dt == dt => self.step as f64 * dt,
             _ => self.time + self.dt,
         };
+        let o = &self.case.spec.output;
+        if self.statistics.is_some()
+            && self.time >= o.statistics_start * (1.0 - 1e-12)
+            && self.step.is_multiple_of(o.statistics_every)
+        {
+            self.timed(Stage::Sample, Self::sample_statistics)?;
+            self.statistics_samples += 1;
+        }
         self.timed(Stage::Sample, |s| sampler.sample(s))
     }
 
@@ -1325,6 +1350,34 @@ impl Simulation {
             let part = det_sum_by(np, |i| w[i] * u[c][i]) / nc;
             s.rho_f * fluid + s.rho_p * part
         }))
+    }
+
+    /// Hand the statistics model the current state.
+    pub fn sample_statistics(&mut self) -> Result<()> {
+        let fluid = validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?;
+        let p = &self.particles;
+        let snap = SnapshotV1 {
+            time: self.time,
+            step: self.step,
+            id: p.id.as_slice().into(),
+            position: Vec3Ref::new(&p.x[0], &p.x[1], &p.x[2]),
+            velocity: Vec3Ref::new(&p.u[0], &p.u[1], &p.u[2]),
+            diameter: p.d.as_slice().into(),
+            alpha_p: self.coupling.alpha_p.as_slice().into(),
+            fluid,
+        };
+        if let Some(st) = &mut self.statistics {
+            rerr(st.sample(snap), "statistics")?;
+        }
+        Ok(())
+    }
+
+    /// The statistics model's tables so far (none without a model).
+    pub fn statistics_tables(&self) -> Result<Vec<TableV1>> {
+        match &self.statistics {
+            Some(st) => Ok(rerr(st.tables(), "statistics")?.into_iter().collect()),
+            None => Ok(Vec::new()),
+        }
     }
 
     /// Variance over the cells of the filtered particle volume fraction

@@ -1,0 +1,516 @@
+//! # `cit` — the statistics of cluster-induced turbulence
+//!
+//! Capecelatro, Desjardins & Fox (JFM 2014), §3, measured on *blocks*: the
+//! mesh cut into cubes of `block` × `block` × `block` cells (the analysis
+//! volume; about the coupling filter's width for the default 4 cells at
+//! Δx = 2.3 dp). Each sample accumulates:
+//!
+//! * **Particle counts per block** → the PDF of αp/⟨αp⟩ beside its Poisson
+//!   reference (uniform random particles) and the log-normal with the
+//!   sample's mean and variance, s² = ln(1 + Var/μ²), m = ln μ − s²/2
+//!   (paper Fig. 2b), with the Kolmogorov–Smirnov distance of the counts'
+//!   CDF to each;
+//! * **The energy split** (eq. 3.3): κp = ⟨|u − ⟨u⟩|²⟩/2 over particles,
+//!   kp = ⟨|ũ − ⟨u⟩|²⟩p/2 and ⟨Θ⟩p with Θ = (1/3)⟨|u − ũ|²⟩, where ũ(x)
+//!   is the particles' velocity field filtered on the block: the
+//!   least-squares linear fit u ≈ a + B (x − x̄) over the block's particles
+//!   (so a rigid-body motion has no granular temperature). Θ is unbiased
+//!   (residual / (n − 4) per component); blocks with fewer than 8 particles
+//!   carry none. The residual κp − kp − (3/2)⟨Θ⟩p is reported;
+//! * **The slip along gravity conditioned on αp** (Fig. 2a): per block,
+//!   (ū_f − ũ)·(−ĝ)/(τp |g|), binned in αp/⟨αp⟩.
+//!
+//! Tables (CSV under `stats/`): `cit_samples` (one row per sample),
+//! `cit_alpha_pdf`, `cit_slip`, and `cit_summary` (time averages with 95%
+//! confidence intervals from five batch means).
+//!
+//! | parameter | meaning | default |
+//! |---|---|---|
+//! | `block` | block edge in cells (≥ 1) | `4` |
+//! | `slip_bins` | bins of αp/⟨αp⟩ in [0, `slip_max`) | `20` |
+//! | `slip_max` | upper end of the slip bins | `10.0` |
+//!
+//! Not here yet (issue 5): the adaptive filter of eq. 3.4, two-point
+//! statistics (eqs. 3.5–3.8), the Θ and ∇·ũp fields.
+
+use abi_stable::std_types::{RString, RVec};
+use mesoflow_abi::{PluginError, Registration, Setup, SnapshotV1, StatisticsModel, TableV1};
+use serde::{Deserialize, Serialize};
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    block: Option<i64>,
+    slip_bins: Option<i64>,
+    slip_max: Option<f64>,
+}
+
+#[derive(Serialize, Debug, Clone)]
+struct Config {
+    block: usize,
+    slip_bins: usize,
+    slip_max: f64,
+}
+
+/// One sample's scalars.
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    time: f64,
+    var_alpha: f64,
+    ks_poisson: f64,
+    ks_lognormal: f64,
+    kappa_p: f64,
+    k_p: f64,
+    theta_p: f64,
+}
+
+/// The model.
+pub struct CitStatistics {
+    c: Config,
+    cells: [usize; 3],
+    nb: [usize; 3],
+    origin: [f64; 3],
+    lengths: [f64; 3],
+    /// Unit vector along gravity and |g| τp (the slip scale).
+    g_hat: [f64; 3],
+    slip_scale: f64,
+    /// Histogram of particle counts per block over all samples.
+    counts: Vec<u64>,
+    slip_sum: Vec<f64>,
+    slip_n: Vec<u64>,
+    samples: Vec<Sample>,
+}
+
+fn config_error(key: &str, v: impl std::fmt::Display, what: &str) -> PluginError {
+    PluginError::at_key(key, format!("must be {what} (got {v})"))
+}
+
+impl StatisticsModel for CitStatistics {
+    const NAME: &'static str = "cit";
+    const VERSION: &'static str = env!("CARGO_PKG_VERSION");
+    const DESCRIPTION: &'static str =
+        "CIT statistics on blocks of cells: alpha_p PDF vs Poisson and log-normal, slip vs alpha_p, kappa_p = k_p + 3/2 <Theta>_p (Capecelatro, Desjardins & Fox 2014)";
+
+    fn new(setup: &Setup<'_>) -> Result<Self, PluginError> {
+        let r: RawConfig = setup.parse_config()?;
+        let block = r.block.unwrap_or(4);
+        if block < 1 {
+            return Err(config_error("block", block, "an integer >= 1"));
+        }
+        let slip_bins = r.slip_bins.unwrap_or(20);
+        if slip_bins < 1 {
+            return Err(config_error("slip_bins", slip_bins, "an integer >= 1"));
+        }
+        let slip_max = r.slip_max.unwrap_or(10.0);
+        if !(slip_max.is_finite() && slip_max > 0.0) {
+            return Err(config_error("slip_max", slip_max, "a finite number > 0"));
+        }
+        let mesh = setup.scene.mesh;
+        let nb = mesh.cells.map(|n| (n / block as usize).max(1));
+        let g = setup.scene.gravity;
+        let gm = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+        let g_hat = if gm > 0.0 { g.map(|v| v / gm) } else { [0.0; 3] };
+        let scale = if gm > 0.0 { gm * setup.scene.tau_p } else { 1.0 };
+        Ok(CitStatistics {
+            c: Config {
+                block: block as usize,
+                slip_bins: slip_bins as usize,
+                slip_max,
+            },
+            cells: mesh.cells,
+            nb,
+            origin: mesh.origin,
+            lengths: [0, 1, 2].map(|d| mesh.cells[d] as f64 * mesh.spacing[d]),
+            g_hat,
+            slip_scale: scale,
+            counts: Vec::new(),
+            slip_sum: vec![0.0; slip_bins as usize],
+            slip_n: vec![0; slip_bins as usize],
+            samples: Vec::new(),
+        })
+    }
+
+    fn config(&self) -> String {
+        toml::to_string(&self.c).unwrap_or_default()
+    }
+
+    fn sample(&mut self, s: &SnapshotV1<'_>) -> Result<(), PluginError> {
+        let n = s.id.len();
+        let [px, py, pz] = s.position.slices();
+        let [ux, uy, uz] = s.velocity.slices();
+        let nbt = self.nb[0] * self.nb[1] * self.nb[2];
+        // Per block: count, Σx, Σxxᵀ, Σu, Σxuᵀ, Σ|u|².
+        let mut cnt = vec![0u64; nbt];
+        let mut acc = vec![BlockSums::default(); nbt];
+        let mut mean = [0.0f64; 3];
+        for i in 0..n {
+            let x = [px[i], py[i], pz[i]];
+            let b = self.block_of(x);
+            let u = [ux[i], uy[i], uz[i]];
+            cnt[b] += 1;
+            acc[b].add(x, u);
+            for c in 0..3 {
+                mean[c] += u[c];
+            }
+        }
+        let nf = n.max(1) as f64;
+        mean = mean.map(|m| m / nf);
+        let su: Vec<[f64; 3]> = acc.iter().map(|a| a.u).collect();
+        // Energy split.
+        let (mut kappa, mut kp, mut theta_w, mut theta_n) = (0.0, 0.0, 0.0, 0.0);
+        for (b, a) in acc.iter().enumerate() {
+            if cnt[b] == 0 {
+                continue;
+            }
+            let m = cnt[b] as f64;
+            let fit = a.fit(cnt[b] >= 8);
+            let d = [fit.mean[0] - mean[0], fit.mean[1] - mean[1], fit.mean[2] - mean[2]];
+            let offset = m * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+            kappa += offset + fit.explained + fit.residual;
+            kp += offset + fit.explained;
+            if cnt[b] >= 8 {
+                theta_w += m * fit.residual / (3.0 * (m - 4.0));
+                theta_n += m;
+            }
+        }
+        let kappa = 0.5 * kappa / nf;
+        let kp = 0.5 * kp / nf;
+        let theta = if theta_n > 0.0 { theta_w / theta_n } else { 0.0 };
+        // Counts: this sample's distribution and the pooled histogram.
+        let lam = n as f64 / nbt as f64;
+        let var = cnt.iter().map(|&c| (c as f64 - lam).powi(2)).sum::<f64>() / nbt as f64;
+        let kmax = cnt.iter().cloned().max().unwrap_or(0) as usize;
+        let mut hist = vec![0u64; kmax + 1];
+        for &c in &cnt {
+            hist[c as usize] += 1;
+        }
+        if self.counts.len() < hist.len() {
+            self.counts.resize(hist.len(), 0);
+        }
+        for (k, h) in hist.iter().enumerate() {
+            self.counts[k] += h;
+        }
+        let (ks_p, ks_l) = ks_distances(&hist, lam, var);
+        // Slip along gravity, per block, binned by αp/⟨αp⟩ = count/λ.
+        let fluid = s.fluid.velocity.slices();
+        if fluid
+            .iter()
+            .all(|f| f.len() == self.cells[0] * self.cells[1] * self.cells[2])
+            && lam > 0.0
+        {
+            let mut sf = vec![[0.0f64; 3]; nbt];
+            let mut nc = vec![0u64; nbt];
+            for k in 0..self.cells[2] {
+                for j in 0..self.cells[1] {
+                    for i in 0..self.cells[0] {
+                        let cidx = i + self.cells[0] * (j + self.cells[1] * k);
+                        let b = self.block_index([i, j, k]);
+                        for c in 0..3 {
+                            sf[b][c] += fluid[c][cidx];
+                        }
+                        nc[b] += 1;
+                    }
+                }
+            }
+            for b in 0..nbt {
+                if cnt[b] == 0 {
+                    continue;
+                }
+                let m = cnt[b] as f64;
+                let w: f64 = (0..3)
+                    .map(|c| (sf[b][c] / nc[b] as f64 - su[b][c] / m) * -self.g_hat[c])
+                    .sum();
+                let x = m / lam;
+                let bin = (x / self.c.slip_max * self.c.slip_bins as f64).floor() as usize;
+                if bin < self.c.slip_bins {
+                    self.slip_sum[bin] += w / self.slip_scale;
+                    self.slip_n[bin] += 1;
+                }
+            }
+        }
+        self.samples.push(Sample {
+            time: s.time,
+            var_alpha: var / (lam * lam).max(f64::MIN_POSITIVE),
+            ks_poisson: ks_p,
+            ks_lognormal: ks_l,
+            kappa_p: kappa,
+            k_p: kp,
+            theta_p: theta,
+        });
+        Ok(())
+    }
+
+    fn tables(&self) -> Result<Vec<TableV1>, PluginError> {
+        let mut out = Vec::new();
+        let table = |name: &str, cols: &[&str], values: Vec<f64>| TableV1 {
+            name: RString::from(name),
+            columns: cols.iter().map(|c| RString::from(*c)).collect::<RVec<_>>(),
+            values: values.into_iter().collect(),
+        };
+        let mut v = Vec::new();
+        for s in &self.samples {
+            v.extend([
+                s.time,
+                s.var_alpha,
+                s.ks_poisson,
+                s.ks_lognormal,
+                s.kappa_p,
+                s.k_p,
+                s.theta_p,
+                s.kappa_p - s.k_p - 1.5 * s.theta_p,
+            ]);
+        }
+        out.push(table(
+            "cit_samples",
+            &[
+                "time",
+                "var_alpha_over_mean2",
+                "ks_poisson",
+                "ks_lognormal",
+                "kappa_p",
+                "k_p",
+                "theta_p",
+                "split_residual",
+            ],
+            v,
+        ));
+        // Pooled PDF of αp/⟨αp⟩ with its references.
+        let total: u64 = self.counts.iter().sum();
+        if total > 0 {
+            let mean = self
+                .counts
+                .iter()
+                .enumerate()
+                .map(|(k, &h)| k as f64 * h as f64)
+                .sum::<f64>()
+                / total as f64;
+            let var = self
+                .counts
+                .iter()
+                .enumerate()
+                .map(|(k, &h)| (k as f64 - mean).powi(2) * h as f64)
+                .sum::<f64>()
+                / total as f64;
+            let mut v = Vec::new();
+            let (mut cp, mut cl) = (0.0, 0.0);
+            for (k, &h) in self.counts.iter().enumerate() {
+                let p_cdf = poisson_cdf(k, mean);
+                let l_cdf = lognormal_cdf(k as f64 + 0.5, mean, var);
+                v.extend([
+                    k as f64,
+                    if mean > 0.0 { k as f64 / mean } else { 0.0 },
+                    h as f64 / total as f64,
+                    p_cdf - cp,
+                    l_cdf - cl,
+                ]);
+                (cp, cl) = (p_cdf, l_cdf);
+            }
+            out.push(table(
+                "cit_alpha_pdf",
+                &["count", "alpha_over_mean", "pdf", "poisson", "lognormal"],
+                v,
+            ));
+        }
+        let mut v = Vec::new();
+        for b in 0..self.c.slip_bins {
+            let x = (b as f64 + 0.5) * self.c.slip_max / self.c.slip_bins as f64;
+            let n = self.slip_n[b];
+            v.extend([x, if n > 0 { self.slip_sum[b] / n as f64 } else { f64::NAN }, n as f64]);
+        }
+        out.push(table("cit_slip", &["alpha_over_mean", "slip", "blocks"], v));
+        // Time averages with 95% intervals from five batch means.
+        let mut v = Vec::new();
+        // Rows, in order: var_alpha_over_mean2, ks_poisson, ks_lognormal,
+        // kappa_p, k_p, theta_p.
+        let series: [fn(&Sample) -> f64; 6] = [
+            |s| s.var_alpha,
+            |s| s.ks_poisson,
+            |s| s.ks_lognormal,
+            |s| s.kappa_p,
+            |s| s.k_p,
+            |s| s.theta_p,
+        ];
+        for (k, f) in series.iter().enumerate() {
+            let x: Vec<f64> = self.samples.iter().map(f).collect();
+            let (m, ci) = batch_means(&x, 5);
+            v.extend([k as f64, m, ci]);
+        }
+        out.push(table("cit_summary", &["quantity", "mean", "ci95"], v));
+        Ok(out)
+    }
+}
+
+impl CitStatistics {
+    fn block_index(&self, cell: [usize; 3]) -> usize {
+        let b = [0, 1, 2].map(|d| (cell[d] * self.nb[d] / self.cells[d]).min(self.nb[d] - 1));
+        b[0] + self.nb[0] * (b[1] + self.nb[1] * b[2])
+    }
+
+    fn block_of(&self, x: [f64; 3]) -> usize {
+        let cell = [0, 1, 2].map(|d| {
+            let f = (x[d] - self.origin[d]) / self.lengths[d];
+            ((f * self.cells[d] as f64).floor().max(0.0) as usize).min(self.cells[d] - 1)
+        });
+        self.block_index(cell)
+    }
+}
+
+/// Sums over one block's particles.
+#[derive(Debug, Clone, Copy, Default)]
+struct BlockSums {
+    n: f64,
+    x: [f64; 3],
+    xx: [[f64; 3]; 3],
+    u: [f64; 3],
+    xu: [[f64; 3]; 3],
+    uu: f64,
+}
+
+/// A block's velocity decomposition: Σ|u − ū|² = explained + residual.
+struct Fit {
+    mean: [f64; 3],
+    explained: f64,
+    residual: f64,
+}
+
+impl BlockSums {
+    fn add(&mut self, x: [f64; 3], u: [f64; 3]) {
+        self.n += 1.0;
+        for i in 0..3 {
+            self.x[i] += x[i];
+            self.u[i] += u[i];
+            self.uu += u[i] * u[i];
+            for j in 0..3 {
+                self.xx[i][j] += x[i] * x[j];
+                self.xu[i][j] += x[i] * u[j];
+            }
+        }
+    }
+
+    /// The least-squares linear fit (or the mean alone when `linear` is
+    /// false or the positions are degenerate).
+    fn fit(&self, linear: bool) -> Fit {
+        let m = self.n;
+        let xb = self.x.map(|v| v / m);
+        let ub = self.u.map(|v| v / m);
+        let total = (self.uu - m * (ub[0] * ub[0] + ub[1] * ub[1] + ub[2] * ub[2])).max(0.0);
+        let mut explained = 0.0;
+        if linear {
+            let mut sxx = [[0.0; 3]; 3];
+            let mut sxu = [[0.0; 3]; 3];
+            for i in 0..3 {
+                for j in 0..3 {
+                    sxx[i][j] = self.xx[i][j] - m * xb[i] * xb[j];
+                    sxu[i][j] = self.xu[i][j] - m * xb[i] * ub[j];
+                }
+            }
+            if let Some(inv) = inverse3(sxx) {
+                // B = Sxx⁻¹ Sxu; explained = tr(Sxuᵀ B).
+                for j in 0..3 {
+                    for i in 0..3 {
+                        let bij: f64 = (0..3).map(|k| inv[i][k] * sxu[k][j]).sum();
+                        explained += sxu[i][j] * bij;
+                    }
+                }
+                explained = explained.clamp(0.0, total);
+            }
+        }
+        Fit {
+            mean: ub,
+            explained,
+            residual: total - explained,
+        }
+    }
+}
+
+/// Inverse of a symmetric 3×3 matrix, None when (nearly) singular.
+fn inverse3(a: [[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
+    let c = |i: usize, j: usize| {
+        let (i1, i2, j1, j2) = ((i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3);
+        a[i1][j1] * a[i2][j2] - a[i1][j2] * a[i2][j1]
+    };
+    let det = a[0][0] * c(0, 0) + a[0][1] * c(0, 1) + a[0][2] * c(0, 2);
+    let scale = a[0][0] * a[1][1] * a[2][2];
+    if !(det.is_finite() && det.abs() > 1e-12 * scale.abs() && scale != 0.0) {
+        return None;
+    }
+    let mut inv = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            inv[i][j] = c(j, i) / det;
+        }
+    }
+    Some(inv)
+}
+
+/// Poisson CDF P(K ≤ k) for mean λ.
+fn poisson_cdf(k: usize, lam: f64) -> f64 {
+    if lam <= 0.0 {
+        return 1.0;
+    }
+    let mut p = (-lam).exp();
+    let mut sum = p;
+    for i in 1..=k {
+        p *= lam / i as f64;
+        sum += p;
+    }
+    sum.min(1.0)
+}
+
+/// CDF at `x` of the log-normal with mean `mu` and variance `var`.
+fn lognormal_cdf(x: f64, mu: f64, var: f64) -> f64 {
+    if x <= 0.0 || mu <= 0.0 {
+        return 0.0;
+    }
+    let s2 = (1.0 + var / (mu * mu)).ln();
+    if s2 <= 0.0 {
+        return if x >= mu { 1.0 } else { 0.0 };
+    }
+    let m = mu.ln() - 0.5 * s2;
+    0.5 * libm::erfc(-(x.ln() - m) / (2.0 * s2).sqrt())
+}
+
+/// Kolmogorov–Smirnov distances of a count histogram to Poisson(λ) and
+/// to the log-normal of mean λ and variance `var`, on the integers (the
+/// log-normal's CDF taken at k + ½).
+fn ks_distances(hist: &[u64], lam: f64, var: f64) -> (f64, f64) {
+    let total: u64 = hist.iter().sum();
+    let (mut f, mut dp, mut dl) = (0.0, 0.0f64, 0.0f64);
+    for (k, &h) in hist.iter().enumerate() {
+        f += h as f64 / total as f64;
+        dp = dp.max((f - poisson_cdf(k, lam)).abs());
+        dl = dl.max((f - lognormal_cdf(k as f64 + 0.5, lam, var)).abs());
+    }
+    (dp, dl)
+}
+
+/// Mean and 95% half-interval from `b` batch means (Student t, b − 1
+/// degrees of freedom); NaN interval when there are fewer samples.
+fn batch_means(x: &[f64], b: usize) -> (f64, f64) {
+    let n = x.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = x.iter().sum::<f64>() / n as f64;
+    if n < b || b < 2 {
+        return (mean, f64::NAN);
+    }
+    let len = n / b;
+    let means: Vec<f64> = (0..b)
+        .map(|k| x[k * len..(k + 1) * len].iter().sum::<f64>() / len as f64)
+        .collect();
+    let mb = means.iter().sum::<f64>() / b as f64;
+    let sd = (means.iter().map(|m| (m - mb).powi(2)).sum::<f64>() / (b - 1) as f64).sqrt();
+    // t(0.975) for 1..=9 degrees of freedom.
+    const T: [f64; 9] = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262];
+    let t = T[(b - 2).min(8)];
+    (mean, t * sd / (b as f64).sqrt())
+}
+
+mesoflow_abi::export_plugin! {
+    name = "cit-statistics",
+    models = [Registration::statistics::<CitStatistics>()],
+}
+
+#[cfg(test)]
+mod tests;

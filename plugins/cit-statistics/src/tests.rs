@@ -1,0 +1,212 @@
+//! The statistics on synthetic inputs with known answers.
+
+use super::*;
+use mesoflow_abi::{FluidFieldsV1, HostV1, LogLevel, MeshV1, ModelSetupV1, SceneV1, TaskFn, Vec3Ref};
+use std::ffi::c_void;
+
+extern "C" fn log(_: LogLevel, _: abi_stable::std_types::RStr<'_>) {}
+extern "C" fn serial(n: usize, task: TaskFn, data: *const c_void) {
+    for i in 0..n {
+        (task.func)(data, i);
+    }
+}
+
+/// A box of 32³ unit cells (blocks of 4³: 512 blocks), gravity along −x.
+fn model(config: &str) -> CitStatistics {
+    let mesh = MeshV1 {
+        cells: [32, 32, 32],
+        spacing: [1.0; 3],
+        origin: [0.0; 3],
+    };
+    let setup = ModelSetupV1 {
+        config: config.into(),
+        scene: SceneV1 {
+            rho_p: 1000.0,
+            rho_f: 1.0,
+            nu: 1.0,
+            d_p: 0.1,
+            tau_p: 1.0,
+            gravity: [-1.0, 0.0, 0.0],
+            volume_fraction: 0.01,
+            n_particles: 0,
+            time_step: 0.0,
+            mesh,
+        },
+        host: HostV1 {
+            n_threads: 1,
+            log,
+            parallel_for: serial,
+        },
+    };
+    CitStatistics::new(&setup).unwrap()
+}
+
+/// A small deterministic generator (xorshift64*), uniform in [0, 1).
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        (self.0.wrapping_mul(0x2545F4914F6CDD1D) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn gauss(&mut self) -> f64 {
+        let (a, b) = (self.next().max(1e-300), self.next());
+        (-2.0 * a.ln()).sqrt() * (2.0 * std::f64::consts::PI * b).cos()
+    }
+}
+
+struct Particles {
+    x: [Vec<f64>; 3],
+    u: [Vec<f64>; 3],
+}
+
+fn sample(m: &mut CitStatistics, p: &Particles, fluid: [&[f64]; 3]) {
+    let n = p.x[0].len();
+    let id: Vec<u64> = (0..n as u64).collect();
+    let d = vec![0.1; n];
+    let snap = SnapshotV1 {
+        time: 0.0,
+        step: 0,
+        id: id.as_slice().into(),
+        position: Vec3Ref::new(&p.x[0], &p.x[1], &p.x[2]),
+        velocity: Vec3Ref::new(&p.u[0], &p.u[1], &p.u[2]),
+        diameter: d.as_slice().into(),
+        alpha_p: (&[] as &[f64]).into(),
+        fluid: FluidFieldsV1 {
+            velocity: if fluid[0].is_empty() {
+                Vec3Ref::empty()
+            } else {
+                Vec3Ref::new(fluid[0], fluid[1], fluid[2])
+            },
+            momentum: Vec3Ref::empty(),
+            grad_p: Vec3Ref::empty(),
+            div_sigma: Vec3Ref::empty(),
+        },
+    };
+    m.sample(&snap).unwrap();
+}
+
+fn uniform(n: usize, rng: &mut Rng, vel: impl Fn([f64; 3], &mut Rng) -> [f64; 3]) -> Particles {
+    let mut p = Particles {
+        x: Default::default(),
+        u: Default::default(),
+    };
+    for _ in 0..n {
+        let x = [32.0 * rng.next(), 32.0 * rng.next(), 32.0 * rng.next()];
+        let u = vel(x, rng);
+        for c in 0..3 {
+            p.x[c].push(x[c]);
+            p.u[c].push(u[c]);
+        }
+    }
+    p
+}
+
+#[test]
+fn uniform_random_particles_give_poisson_counts() {
+    // 512 blocks × λ = 16 particles, 20 samples: a χ² test of the pooled
+    // count histogram against Poisson(16) over the bins with ≥ 5 expected
+    // (the 99.9% point of χ² with ~25 degrees of freedom is 52.6).
+    let mut m = model("");
+    let mut rng = Rng(0x9E3779B97F4A7C15);
+    for _ in 0..20 {
+        let p = uniform(512 * 16, &mut rng, |_, _| [0.0; 3]);
+        sample(&mut m, &p, [&[], &[], &[]]);
+    }
+    let total: u64 = m.counts.iter().sum();
+    let (mut chi2, mut dof, mut lo) = (0.0, 0i64, 0.0);
+    for k in 0..m.counts.len() {
+        let p = poisson_cdf(k, 16.0) - lo;
+        lo += p;
+        let e = p * total as f64;
+        if e >= 5.0 {
+            chi2 += (m.counts[k] as f64 - e).powi(2) / e;
+            dof += 1;
+        }
+    }
+    eprintln!("chi2 = {chi2:.1} over {dof} bins");
+    assert!(dof > 15 && chi2 < 52.6, "chi2 = {chi2} over {dof} bins");
+    // And each sample is closer to Poisson than to a log-normal... or at
+    // least close to it: KS distance of 512 blocks, 99% point 1.63/√512.
+    for s in &m.samples {
+        assert!(s.ks_poisson < 1.63 / 512f64.sqrt(), "KS {}", s.ks_poisson);
+    }
+}
+
+#[test]
+fn rigid_body_motion_has_no_granular_temperature() {
+    // 64 particles per block (every block gets its fit). Translation plus
+    // rotation about the box centre: the block's linear
+    // fit reproduces it, so Θ = 0 and κp = kp (to rounding).
+    let mut m = model("");
+    let mut rng = Rng(7);
+    let w = [0.3, -0.2, 0.5];
+    let p = uniform(512 * 64, &mut rng, |x, _| {
+        let r = [x[0] - 16.0, x[1] - 16.0, x[2] - 16.0];
+        [
+            1.0 + w[1] * r[2] - w[2] * r[1],
+            -2.0 + w[2] * r[0] - w[0] * r[2],
+            0.5 + w[0] * r[1] - w[1] * r[0],
+        ]
+    });
+    sample(&mut m, &p, [&[], &[], &[]]);
+    let s = m.samples[0];
+    eprintln!("rigid: kappa {} k {} theta {}", s.kappa_p, s.k_p, s.theta_p);
+    assert!(s.theta_p.abs() < 1e-9 * s.kappa_p, "theta {}", s.theta_p);
+    assert!((s.kappa_p - s.k_p).abs() < 1e-9 * s.kappa_p);
+}
+
+#[test]
+fn uncorrelated_gaussian_velocities_give_theta_equal_to_their_variance() {
+    // u = mean flow + N(0, s²) per component: Θ = s² within its noise
+    // (≈ √(2/(3 · 8192)) ≈ 0.9% per sample), and the split closes.
+    let s2: f64 = 0.04;
+    let mut m = model("");
+    let mut rng = Rng(11);
+    for _ in 0..4 {
+        let p = uniform(512 * 16, &mut rng, |x, r| {
+            [
+                -1.0 + 0.01 * x[1] + s2.sqrt() * r.gauss(),
+                s2.sqrt() * r.gauss(),
+                s2.sqrt() * r.gauss(),
+            ]
+        });
+        sample(&mut m, &p, [&[], &[], &[]]);
+    }
+    for s in &m.samples {
+        eprintln!("gauss: theta {} kappa {} k {}", s.theta_p, s.kappa_p, s.k_p);
+        assert!((s.theta_p / s2 - 1.0).abs() < 0.04, "theta {}", s.theta_p);
+    }
+}
+
+#[test]
+fn slip_is_the_block_fluid_velocity_minus_the_particles_along_minus_g() {
+    // Fluid at +0.3 along x everywhere, particles at −0.7: slip
+    // (uf − up)·(−ĝ)/(τp g) = 1.0 in every occupied bin.
+    let mut m = model("");
+    let mut rng = Rng(3);
+    let p = uniform(512 * 16, &mut rng, |_, _| [-0.7, 0.0, 0.0]);
+    let n = 32 * 32 * 32;
+    let (fx, zero) = (vec![0.3; n], vec![0.0; n]);
+    sample(&mut m, &p, [&fx, &zero, &zero]);
+    let filled: Vec<usize> = (0..m.slip_n.len()).filter(|&b| m.slip_n[b] > 0).collect();
+    assert!(filled.len() >= 3);
+    for b in filled {
+        let v = m.slip_sum[b] / m.slip_n[b] as f64;
+        assert!((v - 1.0).abs() < 1e-12, "bin {b}: {v}");
+    }
+}
+
+#[test]
+fn log_normal_and_poisson_references_are_distributions() {
+    assert!((poisson_cdf(200, 16.0) - 1.0).abs() < 1e-12);
+    assert!((lognormal_cdf(1e6, 16.0, 30.0) - 1.0).abs() < 1e-12);
+    // The median of the log-normal is e^m.
+    let (mu, var) = (16.0f64, 30.0f64);
+    let s2 = (1.0 + var / (mu * mu)).ln();
+    let med = (mu.ln() - 0.5 * s2).exp();
+    assert!((lognormal_cdf(med, mu, var) - 0.5).abs() < 1e-12);
+    let (m, ci) = batch_means(&[1.0, 2.0, 3.0, 4.0, 5.0], 5);
+    assert!((m - 3.0).abs() < 1e-15 && (ci - 2.776 * (2.5f64).sqrt() / 5f64.sqrt()).abs() < 1e-12);
+}

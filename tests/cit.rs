@@ -1,0 +1,37 @@
+//! Cluster-induced turbulence, smoke scale (cases/cit-smoke.toml, issue 5):
+//! from uniformly random particles, clusters form — the filtered αp's
+//! variance grows at least threefold, and the block αp PDF ends closer
+//! (Kolmogorov–Smirnov) to its log-normal reference than to Poisson.
+
+use mesoflow_suite::{column, TempCase};
+
+#[test]
+fn cit_smoke_clusters() {
+    // The README's main job, to t = 10 τp (about a minute on 2 cores).
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/cit-smoke.toml"))
+        .unwrap()
+        .replace("end = 15.0", "end = 10.0")
+        .replace("fields_every = 500", "fields_every = 0");
+    let c = TempCase::new(&text);
+    c.run(2).expect("run");
+    let var = column(&c.out(), "alpha_p_var");
+    let (v0, v1) = (var[0], var[var.len() - 1]);
+    let up = column(&c.out(), "up_mean_x");
+    eprintln!(
+        "cit-smoke: Var[alpha_p] {v0:.3e} -> {v1:.3e} ({:.2}x), <u_p,x> = {:.3}",
+        v1 / v0,
+        up[up.len() - 1]
+    );
+    assert!(v1 > 3.0 * v0, "Var[alpha_p] grew only {:.2}x", v1 / v0);
+    let rows = std::fs::read_to_string(c.out().join("stats/cit_samples.csv")).unwrap();
+    let mut lines = rows.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let last: Vec<f64> = lines.last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    let get = |name: &str| last[head.iter().position(|h| *h == name).unwrap()];
+    let (ks_p, ks_l) = (get("ks_poisson"), get("ks_lognormal"));
+    eprintln!(
+        "cit-smoke: at t = {:.2}: KS to Poisson {ks_p:.4}, to log-normal {ks_l:.4}",
+        get("time")
+    );
+    assert!(ks_l < ks_p, "KS log-normal {ks_l} vs Poisson {ks_p}");
+}
