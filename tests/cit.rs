@@ -3,7 +3,7 @@
 //! variance grows at least threefold, and the block αp PDF ends closer
 //! (Kolmogorov–Smirnov) to its log-normal reference than to Poisson.
 
-use mesoflow_suite::{column, TempCase};
+use mesoflow_suite::{cli, column, TempCase};
 
 #[test]
 fn cit_smoke_clusters() {
@@ -34,4 +34,26 @@ fn cit_smoke_clusters() {
         get("time")
     );
     assert!(ks_l < ks_p, "KS log-normal {ks_l} vs Poisson {ks_p}");
+
+    // Its report: every figure a PNG, linked from the page.
+    let out = cli(&["report", c.out().to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let page = std::fs::read_to_string(c.out().join("report/index.html")).unwrap();
+    for f in ["monitors.png", "fig1_slice.png", "fig2a_slip.png", "fig2b_pdf.png"] {
+        let bytes = std::fs::read(c.out().join("report").join(f)).unwrap();
+        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() > 10_000, "{f}");
+        assert!(page.contains(f), "{f} not linked");
+    }
+}
+
+#[test]
+fn report_of_a_directory_that_is_not_a_run_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let out = cli(&["report", d.path().to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("not a run directory (no monitor.csv)"),
+        "{err}"
+    );
+    assert_eq!(err.lines().count(), 1, "{err}");
 }

@@ -31,6 +31,9 @@ pub struct SnapshotV1<'a> {
     pub velocity: Vec3Ref<'a>,
     /// Particle diameters.
     pub diameter: RSlice<'a, f64>,
+    /// The fluid velocity interpolated at the particles (the one their
+    /// drag sees; empty when the fluid has no velocity field).
+    pub fluid_velocity_at_particles: Vec3Ref<'a>,
     /// Particle volume fraction at cell centres (filtered; may be empty).
     pub alpha_p: RSlice<'a, f64>,
     /// The fluid's fields.

@@ -17,6 +17,7 @@ pub mod loader;
 pub mod output;
 pub mod particles;
 pub mod progress;
+pub mod report;
 pub mod run;
 pub mod sim;
 pub mod spans;

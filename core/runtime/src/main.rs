@@ -48,6 +48,11 @@ enum Command {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// Figures of a run (PNG) and a page linking them, in RUN_DIR/report/.
+    Report {
+        /// The run directory.
+        run: PathBuf,
+    },
     /// List every plugin found, and every library refused.
     Plugins,
     /// Benchmarks that write a markdown table.
@@ -153,6 +158,9 @@ fn main() -> ExitCode {
             set_thread_env(threads);
             mesoflow::check::check(&case, threads, None).and_then(|s| print_out(&s))
         }
+        Command::Report { run } => mesoflow::report::report(&run).map(|dir| {
+            eprintln!("mesoflow: report in {}", dir.join("index.html").display());
+        }),
         Command::Plugins => (|| -> anyhow::Result<()> {
             use std::io::Write;
             let mut out = std::io::stdout().lock();

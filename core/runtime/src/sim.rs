@@ -1363,6 +1363,10 @@ impl Simulation {
             position: Vec3Ref::new(&p.x[0], &p.x[1], &p.x[2]),
             velocity: Vec3Ref::new(&p.u[0], &p.u[1], &p.u[2]),
             diameter: p.d.as_slice().into(),
+            fluid_velocity_at_particles: {
+                let u = &self.scratch.uf;
+                Vec3Ref::new(&u[0], &u[1], &u[2])
+            },
             alpha_p: self.coupling.alpha_p.as_slice().into(),
             fluid,
         };

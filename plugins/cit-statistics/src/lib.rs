@@ -18,7 +18,8 @@
 //!   (residual / (n − 4) per component); blocks with fewer than 8 particles
 //!   carry none. The residual κp − kp − (3/2)⟨Θ⟩p is reported;
 //! * **The slip along gravity conditioned on αp** (Fig. 2a): per block,
-//!   (ū_f − ũ)·(−ĝ)/(τp |g|), binned in αp/⟨αp⟩.
+//!   the mean over its particles of (u_f(x_p) − u_p)·(−ĝ)/(τp |g|) with
+//!   u_f interpolated at the particle, binned in αp/⟨αp⟩.
 //!
 //! Tables (CSV under `stats/`): `cit_samples` (one row per sample),
 //! `cit_alpha_pdf`, `cit_slip`, and `cit_summary` (time averages with 95%
@@ -155,7 +156,6 @@ impl StatisticsModel for CitStatistics {
         }
         let nf = n.max(1) as f64;
         mean = mean.map(|m| m / nf);
-        let su: Vec<[f64; 3]> = acc.iter().map(|a| a.u).collect();
         // Energy split.
         let (mut kappa, mut kp, mut theta_w, mut theta_n) = (0.0, 0.0, 0.0, 0.0);
         for (b, a) in acc.iter().enumerate() {
@@ -191,39 +191,26 @@ impl StatisticsModel for CitStatistics {
             self.counts[k] += h;
         }
         let (ks_p, ks_l) = ks_distances(&hist, lam, var);
-        // Slip along gravity, per block, binned by αp/⟨αp⟩ = count/λ.
-        let fluid = s.fluid.velocity.slices();
-        if fluid
-            .iter()
-            .all(|f| f.len() == self.cells[0] * self.cells[1] * self.cells[2])
-            && lam > 0.0
-        {
-            let mut sf = vec![[0.0f64; 3]; nbt];
-            let mut nc = vec![0u64; nbt];
-            for k in 0..self.cells[2] {
-                for j in 0..self.cells[1] {
-                    for i in 0..self.cells[0] {
-                        let cidx = i + self.cells[0] * (j + self.cells[1] * k);
-                        let b = self.block_index([i, j, k]);
-                        for c in 0..3 {
-                            sf[b][c] += fluid[c][cidx];
-                        }
-                        nc[b] += 1;
-                    }
-                }
+        // Slip along gravity, per block, binned by αp/⟨αp⟩ = count/λ: the
+        // fluid velocity at the particles (what their drag sees) minus
+        // theirs, averaged over the block's particles.
+        let [fx, fy, fz] = s.fluid_velocity_at_particles.slices();
+        if fx.len() == n && lam > 0.0 {
+            let mut sw = vec![0.0f64; nbt];
+            for i in 0..n {
+                let b = self.block_of([px[i], py[i], pz[i]]);
+                let w = [fx[i] - ux[i], fy[i] - uy[i], fz[i] - uz[i]];
+                sw[b] -= w[0] * self.g_hat[0] + w[1] * self.g_hat[1] + w[2] * self.g_hat[2];
             }
             for b in 0..nbt {
                 if cnt[b] == 0 {
                     continue;
                 }
                 let m = cnt[b] as f64;
-                let w: f64 = (0..3)
-                    .map(|c| (sf[b][c] / nc[b] as f64 - su[b][c] / m) * -self.g_hat[c])
-                    .sum();
                 let x = m / lam;
                 let bin = (x / self.c.slip_max * self.c.slip_bins as f64).floor() as usize;
                 if bin < self.c.slip_bins {
-                    self.slip_sum[bin] += w / self.slip_scale;
+                    self.slip_sum[bin] += sw[b] / m / self.slip_scale;
                     self.slip_n[bin] += 1;
                 }
             }

@@ -61,6 +61,7 @@ struct Particles {
     u: [Vec<f64>; 3],
 }
 
+/// `fluid`: the fluid velocity at the particles (empty: none).
 fn sample(m: &mut CitStatistics, p: &Particles, fluid: [&[f64]; 3]) {
     let n = p.x[0].len();
     let id: Vec<u64> = (0..n as u64).collect();
@@ -72,13 +73,14 @@ fn sample(m: &mut CitStatistics, p: &Particles, fluid: [&[f64]; 3]) {
         position: Vec3Ref::new(&p.x[0], &p.x[1], &p.x[2]),
         velocity: Vec3Ref::new(&p.u[0], &p.u[1], &p.u[2]),
         diameter: d.as_slice().into(),
+        fluid_velocity_at_particles: if fluid[0].is_empty() {
+            Vec3Ref::empty()
+        } else {
+            Vec3Ref::new(fluid[0], fluid[1], fluid[2])
+        },
         alpha_p: (&[] as &[f64]).into(),
         fluid: FluidFieldsV1 {
-            velocity: if fluid[0].is_empty() {
-                Vec3Ref::empty()
-            } else {
-                Vec3Ref::new(fluid[0], fluid[1], fluid[2])
-            },
+            velocity: Vec3Ref::empty(),
             momentum: Vec3Ref::empty(),
             grad_p: Vec3Ref::empty(),
             div_sigma: Vec3Ref::empty(),
@@ -181,13 +183,13 @@ fn uncorrelated_gaussian_velocities_give_theta_equal_to_their_variance() {
 }
 
 #[test]
-fn slip_is_the_block_fluid_velocity_minus_the_particles_along_minus_g() {
-    // Fluid at +0.3 along x everywhere, particles at −0.7: slip
+fn slip_is_the_fluid_velocity_at_the_particles_minus_theirs_along_minus_g() {
+    // Fluid at +0.3 along x at every particle, particles at −0.7: slip
     // (uf − up)·(−ĝ)/(τp g) = 1.0 in every occupied bin.
     let mut m = model("");
     let mut rng = Rng(3);
     let p = uniform(512 * 16, &mut rng, |_, _| [-0.7, 0.0, 0.0]);
-    let n = 32 * 32 * 32;
+    let n = p.x[0].len();
     let (fx, zero) = (vec![0.3; n], vec![0.0; n]);
     sample(&mut m, &p, [&fx, &zero, &zero]);
     let filled: Vec<usize> = (0..m.slip_n.len()).filter(|&b| m.slip_n[b] > 0).collect();

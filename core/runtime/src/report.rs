@@ -1,0 +1,468 @@
+//! `mesoflow report RUN_DIR`: figures of a run as PNG files and a page
+//! linking them, in `RUN_DIR/report/`.
+//!
+//! * `monitors.png` — the monitor time series that tell stationarity:
+//!   Var[αp] (relative to t = 0), the fluid kinetic energy, the mean
+//!   particle velocity along gravity, the mean pressure gradient;
+//! * `fig1_slice.png` — the analogue of the paper's Fig. 1: αp/⟨αp⟩ and
+//!   the fluid velocity along gravity on the mid plane of the last field
+//!   snapshot, with the cells at αp ≥ 3⟨αp⟩ outlined;
+//! * `fig2a_slip.png`, `fig2b_pdf.png` — the analogues of Fig. 2 from the
+//!   `cit` statistics (`stats/cit_slip.csv`, `stats/cit_alpha_pdf.csv`);
+//! * `index.html` — the figures with the run's case and summary.
+//!
+//! Text is drawn with DejaVu Sans (Debian package `fonts-dejavu-core`,
+//! installed by `scripts/ensure-deps`). Each file is written under a
+//! temporary name and renamed.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context, Result};
+use plotters::prelude::*;
+
+use crate::output::write_atomic;
+
+const FONT_PATHS: [&str; 2] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+];
+
+/// A CSV table: header and rows of numbers (non-numbers as NaN).
+struct Table {
+    columns: Vec<String>,
+    rows: Vec<Vec<f64>>,
+}
+
+impl Table {
+    fn read(path: &Path) -> Result<Table> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut lines = text.lines();
+        let columns: Vec<String> = lines
+            .next()
+            .ok_or_else(|| anyhow!("{}: empty file", path.display()))?
+            .split(',')
+            .map(|s| s.trim().to_string())
+            .collect();
+        let rows = lines
+            .filter(|l| !l.trim().is_empty())
+            .map(|l| l.split(',').map(|v| v.trim().parse().unwrap_or(f64::NAN)).collect())
+            .collect();
+        Ok(Table { columns, rows })
+    }
+
+    fn col(&self, name: &str) -> Option<Vec<f64>> {
+        let k = self.columns.iter().position(|c| c == name)?;
+        Some(
+            self.rows
+                .iter()
+                .map(|r| r.get(k).copied().unwrap_or(f64::NAN))
+                .collect(),
+        )
+    }
+}
+
+fn load_font() -> Result<()> {
+    let path = FONT_PATHS.iter().find(|p| Path::new(p).exists()).ok_or_else(|| {
+        anyhow!(
+            "no DejaVu Sans font found (looked in {}); install the Debian package fonts-dejavu-core",
+            FONT_PATHS.join(", ")
+        )
+    })?;
+    let bytes: &'static [u8] = Box::leak(std::fs::read(path)?.into_boxed_slice());
+    plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+        .map_err(|_| anyhow!("{path}: not a usable font"))?;
+    Ok(())
+}
+
+/// Render into a temporary PNG and rename it into place.
+fn png(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
+) -> Result<()> {
+    // The backend takes the format from the extension: a hidden temporary
+    // name that still ends in .png.
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("figure.png");
+    let tmp = path.with_file_name(format!(".{name}.tmp.png"));
+    {
+        let root = BitMapBackend::new(&tmp, size).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
+        draw(root.clone())?;
+        root.present().map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    }
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+fn range(v: &[f64]) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for &x in v.iter().filter(|x| x.is_finite()) {
+        lo = lo.min(x);
+        hi = hi.max(x);
+    }
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    if hi - lo < 1e-300 {
+        let pad = if lo == 0.0 { 1.0 } else { 0.1 * lo.abs() };
+        return (lo - pad, hi + pad);
+    }
+    let pad = 0.05 * (hi - lo);
+    (lo - pad, hi + pad)
+}
+
+/// One line chart in `area`.
+fn line_chart<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    xlabel: &str,
+    series: &[(&str, &[f64], &[f64], RGBColor)],
+    log_y: bool,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let xs: Vec<f64> = series.iter().flat_map(|s| s.1.iter().copied()).collect();
+    let ys: Vec<f64> = series
+        .iter()
+        .flat_map(|s| s.2.iter().copied())
+        .filter(|y| !log_y || *y > 0.0)
+        .collect();
+    let (x0, x1) = range(&xs);
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e}");
+    let mut b = ChartBuilder::on(area);
+    b.caption(title, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(70);
+    if log_y {
+        // The lower end from the first series (the data), not the references' tails.
+        let first: Vec<f64> = series[0].2.iter().copied().filter(|y| *y > 0.0).collect();
+        let lo = first.iter().cloned().fold(f64::INFINITY, f64::min).max(1e-12) * 0.3;
+        let hi = ys.iter().cloned().fold(0.0, f64::max).max(lo * 10.0) * 2.0;
+        let mut c = b.build_cartesian_2d(x0..x1, (lo..hi).log_scale()).map_err(e)?;
+        c.configure_mesh()
+            .x_desc(xlabel)
+            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        for (name, x, y, col) in series {
+            let pts: Vec<(f64, f64)> = x
+                .iter()
+                .zip(y.iter())
+                .filter(|p| *p.1 >= lo)
+                .map(|(a, b)| (*a, *b))
+                .collect();
+            c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
+                .map_err(e)?
+                .label(*name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
+        }
+        c.configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+    } else {
+        let (y0, y1) = range(&ys);
+        let mut c = b.build_cartesian_2d(x0..x1, y0..y1).map_err(e)?;
+        c.configure_mesh()
+            .x_desc(xlabel)
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        for (name, x, y, col) in series {
+            let pts: Vec<(f64, f64)> = x
+                .iter()
+                .zip(y.iter())
+                .filter(|p| p.1.is_finite())
+                .map(|(a, b)| (*a, *b))
+                .collect();
+            c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
+                .map_err(e)?
+                .label(*name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
+        }
+        if series.len() > 1 {
+            c.configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 14))
+                .draw()
+                .map_err(e)?;
+        }
+    }
+    Ok(())
+}
+
+/// A diverging blue–white–red colour for t in [0, 1].
+fn colour(t: f64) -> RGBColor {
+    let t = t.clamp(0.0, 1.0);
+    let (r, g, b) = if t < 0.5 {
+        let s = t / 0.5;
+        (s, s, 1.0)
+    } else {
+        let s = (1.0 - t) / 0.5;
+        (1.0, s, s)
+    };
+    RGBColor((255.0 * r) as u8, (255.0 * g) as u8, (255.0 * b) as u8)
+}
+
+/// The last field snapshot: (cells [nx, ny, nz], αp, fluid velocity).
+fn last_fields(run: &Path) -> Result<Option<([usize; 3], Vec<f64>, Vec<f64>)>> {
+    let dir = run.join("fields");
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Ok(None);
+    };
+    let mut files: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "h5"))
+        .collect();
+    files.sort();
+    let Some(f) = files.last() else {
+        return Ok(None);
+    };
+    let h = hdf5::File::open(f).map_err(|e| anyhow!("{}: {e}", f.display()))?;
+    let a = h
+        .dataset("alpha_p")
+        .map_err(|e| anyhow!("{}: alpha_p: {e}", f.display()))?;
+    let shape = a.shape();
+    if shape.len() != 3 {
+        bail!("{}: alpha_p has shape {shape:?}, expected [nz, ny, nx]", f.display());
+    }
+    let alpha = a.read_raw::<f64>().map_err(|e| anyhow!("{}: {e}", f.display()))?;
+    let vel = h
+        .dataset("fluid_velocity")
+        .and_then(|d| d.read_raw::<f64>())
+        .map_err(|e| anyhow!("{}: fluid_velocity: {e}", f.display()))?;
+    Ok(Some(([shape[2], shape[1], shape[0]], alpha, vel)))
+}
+
+/// The gravity axis (0, 1 or 2) and sign from the run's case.toml.
+fn gravity_axis(case: &toml::Table) -> (usize, f64) {
+    let dir: Vec<f64> = case
+        .get("scene")
+        .and_then(|s| s.get("gravity_direction"))
+        .and_then(|v| v.as_array())
+        .map(|a| {
+            a.iter()
+                .filter_map(|x| x.as_float().or(x.as_integer().map(|i| i as f64)))
+                .collect()
+        })
+        .unwrap_or_else(|| vec![-1.0, 0.0, 0.0]);
+    let k = (0..dir.len().min(3))
+        .max_by(|&a, &b| dir[a].abs().total_cmp(&dir[b].abs()))
+        .unwrap_or(0);
+    (
+        k,
+        if dir.get(k).copied().unwrap_or(-1.0) < 0.0 {
+            -1.0
+        } else {
+            1.0
+        },
+    )
+}
+
+fn slice_figure(path: &Path, cells: [usize; 3], alpha: &[f64], vel: &[f64], g_axis: usize, g_sign: f64) -> Result<()> {
+    let [nx, ny, nz] = cells;
+    let k = nz / 2;
+    let mean = alpha.iter().sum::<f64>() / alpha.len().max(1) as f64;
+    let idx = |i: usize, j: usize| i + nx * (j + ny * k);
+    // Vertical fluid velocity: along −g (upward positive).
+    let w: Vec<f64> = (0..nx * ny)
+        .map(|m| -g_sign * vel[3 * (m + nx * ny * k) + g_axis])
+        .collect();
+    let wmax = w.iter().fold(0.0f64, |a, b| a.max(b.abs())).max(1e-300);
+    let scale = (900 / nx.max(ny)).max(2) as u32;
+    let (wpx, hpx) = (nx as u32 * scale, ny as u32 * scale);
+    png(path, (wpx + 40, 2 * hpx + 120), |root| {
+        let (top, bottom) = root.split_vertically(hpx + 60);
+        for (area, title, value) in [
+            (
+                &top,
+                format!("alpha_p / <alpha_p> (0 to 6; outlined: >= 3), mid plane z = {k}"),
+                Box::new(|i: usize, j: usize| colour(alpha[idx(i, j)] / mean / 6.0))
+                    as Box<dyn Fn(usize, usize) -> RGBColor>,
+            ),
+            (
+                &bottom,
+                format!("fluid velocity against gravity (+-{wmax:.3}), same plane"),
+                Box::new(|i: usize, j: usize| colour(0.5 + 0.5 * w[i + nx * j] / wmax)),
+            ),
+        ] {
+            area.draw(&Text::new(title, (10, 8), ("sans-serif", 18)))
+                .map_err(|e| anyhow!("{e}"))?;
+            for j in 0..ny {
+                for i in 0..nx {
+                    let (x, y) = (
+                        20 + (i as u32 * scale) as i32,
+                        40 + ((ny - 1 - j) as u32 * scale) as i32,
+                    );
+                    let mut c = value(i, j);
+                    // Outline the cluster boundary αp = 3⟨αp⟩.
+                    let dense = |i: usize, j: usize| alpha[idx(i, j)] >= 3.0 * mean;
+                    let edge = dense(i, j)
+                        && [(1, 0), (nx - 1, 0), (0, 1), (0, ny - 1)]
+                            .iter()
+                            .any(|&(di, dj)| !dense((i + di) % nx, (j + dj) % ny));
+                    if edge {
+                        c = BLACK;
+                    }
+                    area.draw(&Rectangle::new(
+                        [(x, y), (x + scale as i32, y + scale as i32)],
+                        c.filled(),
+                    ))
+                    .map_err(|e| anyhow!("{e}"))?;
+                }
+            }
+        }
+        Ok(())
+    })
+}
+
+/// Build the report of the run in `run`; returns the report directory.
+pub fn report(run: &Path) -> Result<PathBuf> {
+    let monitor = run.join("monitor.csv");
+    if !monitor.exists() {
+        bail!("{}: not a run directory (no monitor.csv)", run.display());
+    }
+    load_font()?;
+    let out = run.join("report");
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let case_text = std::fs::read_to_string(run.join("case.toml")).unwrap_or_default();
+    let case: toml::Table = case_text.parse().unwrap_or_default();
+    let (g_axis, g_sign) = gravity_axis(&case);
+    let mut figures: Vec<(String, String)> = Vec::new();
+
+    // Monitors.
+    let m = Table::read(&monitor)?;
+    let t = m
+        .col("time")
+        .ok_or_else(|| anyhow!("{}: no time column", monitor.display()))?;
+    png(&out.join("monitors.png"), (1200, 800), |root| {
+        let areas = root.split_evenly((2, 2));
+        let axis = ["x", "y", "z"][g_axis];
+        let var = m.col("alpha_p_var").unwrap_or_default();
+        let v0 = var.iter().copied().find(|v| *v > 0.0).unwrap_or(1.0);
+        let var_rel: Vec<f64> = var.iter().map(|v| v / v0).collect();
+        let ke = m.col("fluid_ke").unwrap_or_default();
+        let up = m.col(&format!("up_mean_{axis}")).unwrap_or_default();
+        let bf = m.col(&format!("body_force_{axis}")).unwrap_or_default();
+        let up_name = format!("mean particle velocity, {axis}");
+        let bf_name = format!("mean pressure gradient, {axis}");
+        let panels: [(&str, &[f64]); 4] = [
+            ("Var[alpha_p] / Var at t = 0", &var_rel),
+            ("fluid kinetic energy", &ke),
+            (up_name.as_str(), &up),
+            (bf_name.as_str(), &bf),
+        ];
+        for (area, (name, y)) in areas.iter().zip(panels) {
+            line_chart(area, name, "time", &[(name, &t, y, BLUE)], false)?;
+        }
+        Ok(())
+    })?;
+    figures.push(("monitors.png".into(), "Monitor time series (stationarity)".into()));
+
+    // Fig. 1 analogue.
+    if let Some((cells, alpha, vel)) = last_fields(run)? {
+        slice_figure(&out.join("fig1_slice.png"), cells, &alpha, &vel, g_axis, g_sign)?;
+        figures.push((
+            "fig1_slice.png".into(),
+            "Fig. 1 analogue: alpha_p and the vertical fluid velocity on the mid plane (last snapshot)".into(),
+        ));
+    }
+
+    // Fig. 2 analogues from the cit statistics.
+    let stats = run.join("stats");
+    if let Ok(slip) = Table::read(&stats.join("cit_slip.csv")) {
+        let (x, y) = (
+            slip.col("alpha_over_mean").unwrap_or_default(),
+            slip.col("slip").unwrap_or_default(),
+        );
+        png(&out.join("fig2a_slip.png"), (800, 600), |root| {
+            line_chart(
+                &root,
+                "slip along gravity / (tau_p g) vs alpha_p/<alpha_p>",
+                "alpha_p / <alpha_p>",
+                &[("slip", &x, &y, BLUE)],
+                false,
+            )
+        })?;
+        figures.push((
+            "fig2a_slip.png".into(),
+            "Fig. 2a analogue: slip conditioned on alpha_p".into(),
+        ));
+    }
+    if let Ok(pdf) = Table::read(&stats.join("cit_alpha_pdf.csv")) {
+        let x = pdf.col("alpha_over_mean").unwrap_or_default();
+        let (p, po, ln) = (
+            pdf.col("pdf").unwrap_or_default(),
+            pdf.col("poisson").unwrap_or_default(),
+            pdf.col("lognormal").unwrap_or_default(),
+        );
+        png(&out.join("fig2b_pdf.png"), (800, 600), |root| {
+            line_chart(
+                &root,
+                "PDF of alpha_p/<alpha_p> (block counts)",
+                "alpha_p / <alpha_p>",
+                &[
+                    ("simulation", &x, &p, BLACK),
+                    ("Poisson", &x, &po, BLUE),
+                    ("log-normal", &x, &ln, RED),
+                ],
+                true,
+            )
+        })?;
+        figures.push((
+            "fig2b_pdf.png".into(),
+            "Fig. 2b analogue: alpha_p PDF with Poisson and log-normal references".into(),
+        ));
+    }
+
+    // The page.
+    let summary: HashMap<String, serde_json::Value> = std::fs::read_to_string(run.join("summary.json"))
+        .ok()
+        .and_then(|s| serde_json::from_str(&s).ok())
+        .unwrap_or_default();
+    let esc = |s: &str| s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;");
+    let mut html = String::from("<!doctype html><meta charset=\"utf-8\"><title>mesoflow report</title>\n");
+    html.push_str(&format!(
+        "<h1>mesoflow report: {}</h1>\n",
+        esc(&run.display().to_string())
+    ));
+    for key in ["status", "steps", "time", "wall_time_s", "threads"] {
+        if let Some(v) = summary.get(key) {
+            html.push_str(&format!("<p><b>{key}</b>: {}</p>\n", esc(&v.to_string())));
+        }
+    }
+    if let Ok(s) = Table::read(&stats.join("cit_summary.csv")) {
+        let names = [
+            "Var[alpha_p]/mean^2 (blocks)",
+            "KS to Poisson",
+            "KS to log-normal",
+            "kappa_p",
+            "k_p",
+            "<Theta>_p",
+        ];
+        html.push_str(
+            "<h2>Time averages (95% batch-means intervals)</h2><table border=1><tr><th>quantity<th>mean<th>+-</tr>\n",
+        );
+        for r in &s.rows {
+            let name = names.get(r[0] as usize).copied().unwrap_or("?");
+            html.push_str(&format!("<tr><td>{name}<td>{:.4e}<td>{:.2e}</tr>\n", r[1], r[2]));
+        }
+        html.push_str("</table>\n");
+    }
+    for (file, caption) in &figures {
+        html.push_str(&format!(
+            "<h2>{}</h2><img src=\"{file}\" style=\"max-width:100%\">\n",
+            esc(caption)
+        ));
+    }
+    html.push_str(&format!("<h2>Case as run</h2><pre>{}</pre>\n", esc(&case_text)));
+    write_atomic(&out.join("index.html"), html.as_bytes())?;
+    Ok(out)
+}
