@@ -211,8 +211,11 @@ fn colour(t: f64) -> RGBColor {
     RGBColor((255.0 * r) as u8, (255.0 * g) as u8, (255.0 * b) as u8)
 }
 
-/// The last field snapshot: (cells [nx, ny, nz], αp, fluid velocity).
-fn last_fields(run: &Path) -> Result<Option<([usize; 3], Vec<f64>, Vec<f64>)>> {
+/// A field snapshot: cells [nx, ny, nz], αp, fluid velocity (3 per cell).
+type Fields = ([usize; 3], Vec<f64>, Vec<f64>);
+
+/// The last field snapshot.
+fn last_fields(run: &Path) -> Result<Option<Fields>> {
     let dir = run.join("fields");
     let Ok(entries) = std::fs::read_dir(&dir) else {
         return Ok(None);
