@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use mesoflow_suite::{monitor, TempCase};
+use mesoflow_suite::{column, monitor, TempCase};
 
 /// Random particles with velocity fluctuations in a Taylor–Green vortex:
 /// interpolation, drag and the sort all matter; 20 000 particles span
@@ -221,4 +221,47 @@ fn summary_has_per_stage_times_and_final_monitors() {
     let (h, rows) = monitor(&c.out());
     let i = h.iter().position(|c| c == "up_mean_x").unwrap();
     assert_eq!(up, rows.last().unwrap()[i].parse::<f64>().unwrap());
+}
+
+#[test]
+fn stationarity_is_declared_where_the_windowed_means_stop_drifting() {
+    // Settling from rest: the mean velocity along gravity is 1 − e^(−t)
+    // (exact integrator). With a window of 1 τp and a tolerance of 1e-3,
+    // the halves' means first differ by less than 1e-3 at the time the
+    // same sampling of the analytic curve predicts.
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/settling.toml"))
+        .unwrap()
+        .replace("end = 5.0", "end = 10.0")
+        .replace("[output]", "[output]\nstationarity_window = 1.0\nstationarity_tolerance = 1e-3");
+    let c = TempCase::new(&text);
+    c.run(1).expect("run");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(c.out().join("summary.json")).unwrap()).unwrap();
+    let since = s["stationary_since"].as_f64().expect("stationary");
+    // The same test on v(t) = 1 − e^(−t) sampled every Δt = 0.05.
+    let dt = 0.05;
+    let v = |k: usize| 1.0 - (-(k as f64) * dt).exp();
+    let expected = (20..=200)
+        .find(|&k| {
+            let (t, t0) = (k as f64 * dt, (k - 20) as f64 * dt);
+            let mid = 0.5 * (t0 + t);
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            for j in k - 20..=k {
+                if (j as f64 * dt) < mid {
+                    a.push(v(j))
+                } else {
+                    b.push(v(j))
+                }
+            }
+            let (m1, m2) = (a.iter().sum::<f64>() / a.len() as f64, b.iter().sum::<f64>() / b.len() as f64);
+            (m2 - m1).abs() / m1.abs().max(m2.abs()) < 1e-3
+        })
+        .unwrap() as f64
+        * dt;
+    eprintln!("stationary since {since} (expected {expected})");
+    assert!((since - expected).abs() < 1e-9, "{since} vs {expected}");
+    assert_eq!(s["stationary"], serde_json::Value::Bool(true));
+    let st = column(&c.out(), "stationary");
+    assert_eq!(st[st.len() - 1], 1.0);
+    assert_eq!(st[0], 0.0);
 }

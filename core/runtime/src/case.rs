@@ -283,6 +283,18 @@ pub struct OutputSpec {
     /// flow is stationary).
     #[serde(default)]
     pub statistics_start: f64,
+    /// Stationarity: the window (case time units) over which the monitored
+    /// means must not drift.
+    #[serde(default = "ten")]
+    pub stationarity_window: f64,
+    /// Stationarity: the largest relative drift between the two halves of
+    /// the window.
+    #[serde(default = "five_percent")]
+    pub stationarity_tolerance: f64,
+}
+
+fn five_percent() -> f64 {
+    0.05
 }
 
 fn ten_steps() -> u64 {
@@ -304,6 +316,8 @@ impl Default for OutputSpec {
             monitor_every: 1,
             statistics_every: 10,
             statistics_start: 0.0,
+            stationarity_window: 10.0,
+            stationarity_tolerance: 0.05,
             fields_every: 0,
             particles_every: 0,
             progress_seconds: 10.0,
@@ -819,6 +833,12 @@ impl Resolver<'_> {
         }
         if !(o.progress_seconds.is_finite() && o.progress_seconds > 0.0) {
             return Err(self.err(&["output", "progress_seconds"], Part::Value, "must be > 0"));
+        }
+        if !(o.stationarity_window.is_finite() && o.stationarity_window > 0.0) {
+            return Err(self.err(&["output", "stationarity_window"], Part::Value, "must be a finite number > 0"));
+        }
+        if !(o.stationarity_tolerance.is_finite() && o.stationarity_tolerance > 0.0) {
+            return Err(self.err(&["output", "stationarity_tolerance"], Part::Value, "must be a finite number > 0"));
         }
         if o.statistics_every == 0 {
             return Err(self.err(&["output", "statistics_every"], Part::Value, "must be >= 1"));

@@ -74,7 +74,7 @@ pub fn prepare_dir(dir: &Path, overwrite: bool, case_file: &Path) -> Result<()> 
 }
 
 /// The monitor columns (before the fluid solver's own).
-pub const MONITOR_COLUMNS: [&str; 29] = [
+pub const MONITOR_COLUMNS: [&str; 31] = [
     "step",
     "time",
     "dt",
@@ -99,12 +99,94 @@ pub const MONITOR_COLUMNS: [&str; 29] = [
     "alpha_f_min",
     "alpha_f_guarded",
     "alpha_p_var",
+    "stationarity_drift",
+    "stationary",
     "theta_p",
     "n_contacts",
     "max_overlap",
     "n_substeps",
     "dt_source",
 ];
+
+/// Stationarity detection: the windowed means of Var[αp], the fluid
+/// kinetic energy (the fluid solver's `ke` monitor), the mean particle
+/// velocity and the mean pressure gradient along gravity. Over the last
+/// `window` of time, the means of its two halves must differ by less than
+/// `tolerance` relative to their size, for every quantity that is not
+/// identically zero; the run is stationary from the first row where that
+/// holds (and stays stationary while it keeps holding).
+#[derive(Debug, Clone)]
+pub struct Stationarity {
+    window: f64,
+    tolerance: f64,
+    rows: std::collections::VecDeque<(f64, [f64; 4])>,
+    /// Start of the current stationary stretch (the end of the first
+    /// window that passed), if stationary now.
+    pub since: Option<f64>,
+}
+
+impl Stationarity {
+    fn new(window: f64, tolerance: f64) -> Stationarity {
+        Stationarity {
+            window,
+            tolerance,
+            rows: Default::default(),
+            since: None,
+        }
+    }
+
+    /// Add the current state; returns the largest drift (NaN until the
+    /// window has filled) and whether the run is stationary.
+    fn update(&mut self, sim: &Simulation, var_alpha: f64) -> (f64, bool) {
+        let g = sim.case.gravity_direction;
+        let along = |v: [f64; 3]| v[0] * g[0] + v[1] * g[1] + v[2] * g[2];
+        let ke = sim
+            .fluid_monitor_names
+            .iter()
+            .position(|n| n == "ke")
+            .map_or(0.0, |k| sim.fluid_monitors.get(k).copied().unwrap_or(0.0));
+        let ke = if ke.is_finite() { ke } else { 0.0 };
+        let q = [var_alpha, ke, along(sim.up_mean()), along(sim.coupling.g_mean)];
+        let t = sim.time;
+        self.rows.push_back((t, q));
+        // Times are sums or multiples of Δt: compare within a rounding error.
+        let eps = 1e-9 * self.window;
+        while self.rows.front().is_some_and(|r| r.0 < t - self.window - eps) {
+            self.rows.pop_front();
+        }
+        let t0 = self.rows.front().map_or(t, |r| r.0);
+        if t - t0 < self.window - eps || self.rows.len() < 4 {
+            self.since = None;
+            return (f64::NAN, false);
+        }
+        let mid = 0.5 * (t0 + t);
+        let mut drift = 0.0f64;
+        for k in 0..4 {
+            let (mut s1, mut n1, mut s2, mut n2) = (0.0, 0.0f64, 0.0, 0.0f64);
+            for (tt, v) in &self.rows {
+                if *tt < mid {
+                    s1 += v[k];
+                    n1 += 1.0;
+                } else {
+                    s2 += v[k];
+                    n2 += 1.0;
+                }
+            }
+            let (m1, m2) = (s1 / n1.max(1.0), s2 / n2.max(1.0));
+            let size = m1.abs().max(m2.abs());
+            if size > 0.0 {
+                drift = drift.max((m2 - m1).abs() / size);
+            }
+        }
+        let stationary = drift < self.tolerance;
+        if !stationary {
+            self.since = None;
+        } else if self.since.is_none() {
+            self.since = Some(t);
+        }
+        (drift, stationary)
+    }
+}
 
 /// One snapshot written: (step, time, file name relative to the run dir).
 #[derive(Debug, Clone)]
@@ -123,6 +205,8 @@ pub struct Outputs {
     last_row: Vec<(String, String)>,
     /// `Simulation::statistics_samples` at the last tables written.
     statistics_written: u64,
+    /// Stationarity detection over the monitor rows.
+    pub stationarity: Stationarity,
     monitor_every: u64,
     fields_every: u64,
     particles_every: u64,
@@ -152,6 +236,10 @@ impl Outputs {
             particles: Vec::new(),
             last_row: Vec::new(),
             statistics_written: 0,
+            stationarity: Stationarity::new(
+                sim.case.spec.output.stationarity_window,
+                sim.case.spec.output.stationarity_tolerance,
+            ),
             monitor_every: o.monitor_every,
             fields_every: o.fields_every,
             particles_every: o.particles_every,
@@ -192,7 +280,11 @@ impl Outputs {
             fmt_f(if cp.two_way { cp.alpha_f_min_seen } else { 1.0 }),
         ));
         row.push(("alpha_f_guarded".into(), cp.guarded.to_string()));
-        row.push(("alpha_p_var".into(), fmt_f(sim.alpha_p_variance())));
+        let var = sim.alpha_p_variance();
+        row.push(("alpha_p_var".into(), fmt_f(var)));
+        let (drift, stationary) = self.stationarity.update(sim, var);
+        row.push(("stationarity_drift".into(), fmt_f(drift)));
+        row.push(("stationary".into(), u8::from(stationary).to_string()));
         row.push(("theta_p".into(), fmt_f(sim.theta_p())));
         let (nc, ov) = sim
             .collider
@@ -256,7 +348,7 @@ impl Outputs {
         if self.particles.last().map(|s| s.time) != Some(sim.time) {
             self.write_particles(sim)?;
         }
-        write_summary(&self.dir, sim, wall, threads, status, &self.last_row)
+        write_summary(&self.dir, sim, wall, threads, status, &self.last_row, self.stationarity.since)
     }
 
     fn snap_name(kind: &str, step: u64) -> String {
@@ -574,6 +666,7 @@ fn write_summary(
     threads: usize,
     status: &str,
     last_row: &[(String, String)],
+    stationary_since: Option<f64>,
 ) -> Result<()> {
     let steps = sim.step.max(1) as f64;
     let total: f64 = sim.timers.total.iter().map(Duration::as_secs_f64).sum();
@@ -621,6 +714,10 @@ fn write_summary(
         "wall_per_step_ms": 1e3 * wall.as_secs_f64() / steps,
         "stepping_s": sim.timers.stepping.as_secs_f64(),
         "stepping_per_step_ms": 1e3 * sim.timers.stepping.as_secs_f64() / steps,
+        "stationary": stationary_since.is_some(),
+        "stationary_since": stationary_since,
+        "stationarity_window": sim.case.spec.output.stationarity_window,
+        "stationarity_tolerance": sim.case.spec.output.stationarity_tolerance,
         "neighbour_list_builds": sim.collider.as_ref().map(|c| c.builds),
         "neighbour_list_build_s": sim.collider.as_ref().map(|c| c.build_time.as_secs_f64()),
         "stages": stages,

@@ -9,6 +9,8 @@
 //!   snapshot, with the cells at αp ≥ 3⟨αp⟩ outlined;
 //! * `fig2a_slip.png`, `fig2b_pdf.png` — the analogues of Fig. 2 from the
 //!   `cit` statistics (`stats/cit_slip.csv`, `stats/cit_alpha_pdf.csv`);
+//! * `fig4_theta.png` — the analogue of Fig. 4: Θ conditioned on αp, all
+//!   blocks and by the sign of ∇·ũp (`stats/cit_theta.csv`);
 //! * `index.html` — the figures with the run's case and summary.
 //!
 //! Text is drawn with DejaVu Sans (Debian package `fonts-dejavu-core`,
@@ -422,6 +424,28 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         figures.push((
             "fig2b_pdf.png".into(),
             "Fig. 2b analogue: alpha_p PDF with Poisson and log-normal references".into(),
+        ));
+    }
+
+    if let Ok(th) = Table::read(&stats.join("cit_theta.csv")) {
+        let x = th.col("alpha_over_mean").unwrap_or_default();
+        let (a, c, e) = (
+            th.col("theta").unwrap_or_default(),
+            th.col("theta_compressing").unwrap_or_default(),
+            th.col("theta_expanding").unwrap_or_default(),
+        );
+        png(&out.join("fig4_theta.png"), (800, 600), |root| {
+            line_chart(
+                &root,
+                "granular temperature vs alpha_p/<alpha_p>",
+                "alpha_p / <alpha_p>",
+                &[("all blocks", &x, &a, BLACK), ("div u_p < 0", &x, &c, RED), ("div u_p > 0", &x, &e, BLUE)],
+                false,
+            )
+        })?;
+        figures.push((
+            "fig4_theta.png".into(),
+            "Fig. 4 analogue: Theta conditioned on alpha_p and on the sign of div u_p (block fit)".into(),
         ));
     }
 

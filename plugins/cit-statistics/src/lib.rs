@@ -21,9 +21,13 @@
 //!   the mean over its particles of (u_f(x_p) − u_p)·(−ĝ)/(τp |g|) with
 //!   u_f interpolated at the particle, binned in αp/⟨αp⟩.
 //!
+//! * **Θ conditioned on αp** (Fig. 4): per block, binned in αp/⟨αp⟩, for
+//!   all blocks and separately where the fitted field compresses
+//!   (∇·ũ = tr B < 0) or expands.
+//!
 //! Tables (CSV under `stats/`): `cit_samples` (one row per sample),
-//! `cit_alpha_pdf`, `cit_slip`, and `cit_summary` (time averages with 95%
-//! confidence intervals from five batch means).
+//! `cit_alpha_pdf`, `cit_slip`, `cit_theta`, and `cit_summary` (time
+//! averages with 95% confidence intervals from five batch means).
 //!
 //! | parameter | meaning | default |
 //! |---|---|---|
@@ -31,8 +35,9 @@
 //! | `slip_bins` | bins of αp/⟨αp⟩ in [0, `slip_max`) | `20` |
 //! | `slip_max` | upper end of the slip bins | `10.0` |
 //!
-//! Not here yet (issue 5): the adaptive filter of eq. 3.4, two-point
-//! statistics (eqs. 3.5–3.8), the Θ and ∇·ũp fields.
+//! Not here yet (issue 5): the adaptive filter of eq. 3.4 (blocks stand in
+//! for it), two-point statistics (eqs. 3.5–3.8), the Θ and ∇·ũp fields in
+//! HDF5.
 
 use abi_stable::std_types::{RString, RVec};
 use mesoflow_abi::{PluginError, Registration, Setup, SnapshotV1, StatisticsModel, TableV1};
@@ -79,6 +84,9 @@ pub struct CitStatistics {
     counts: Vec<u64>,
     slip_sum: Vec<f64>,
     slip_n: Vec<u64>,
+    /// Θ per block binned by αp/⟨αp⟩: all blocks, ∇·ũ < 0, ∇·ũ ≥ 0.
+    theta_sum: [Vec<f64>; 3],
+    theta_n: [Vec<u64>; 3],
     samples: Vec<Sample>,
 }
 
@@ -127,6 +135,8 @@ impl StatisticsModel for CitStatistics {
             counts: Vec::new(),
             slip_sum: vec![0.0; slip_bins as usize],
             slip_n: vec![0; slip_bins as usize],
+            theta_sum: std::array::from_fn(|_| vec![0.0; slip_bins as usize]),
+            theta_n: std::array::from_fn(|_| vec![0; slip_bins as usize]),
             samples: Vec::new(),
         })
     }
@@ -169,8 +179,18 @@ impl StatisticsModel for CitStatistics {
             kappa += offset + fit.explained + fit.residual;
             kp += offset + fit.explained;
             if cnt[b] >= 8 {
-                theta_w += m * fit.residual / (3.0 * (m - 4.0));
+                let th = fit.residual / (3.0 * (m - 4.0));
+                theta_w += m * th;
                 theta_n += m;
+                // Θ conditioned on αp/⟨αp⟩, all blocks and by the sign of ∇·ũ.
+                let bin = (m / (n as f64 / nbt as f64) / self.c.slip_max * self.c.slip_bins as f64).floor() as usize;
+                if bin < self.c.slip_bins {
+                    let side = if fit.divergence < 0.0 { 1 } else { 2 };
+                    for k in [0, side] {
+                        self.theta_sum[k][bin] += th;
+                        self.theta_n[k][bin] += 1;
+                    }
+                }
             }
         }
         let kappa = 0.5 * kappa / nf;
@@ -305,6 +325,21 @@ impl StatisticsModel for CitStatistics {
             v.extend([x, if n > 0 { self.slip_sum[b] / n as f64 } else { f64::NAN }, n as f64]);
         }
         out.push(table("cit_slip", &["alpha_over_mean", "slip", "blocks"], v));
+        let mut v = Vec::new();
+        for b in 0..self.c.slip_bins {
+            let x = (b as f64 + 0.5) * self.c.slip_max / self.c.slip_bins as f64;
+            v.push(x);
+            for k in 0..3 {
+                let n = self.theta_n[k][b];
+                v.push(if n > 0 { self.theta_sum[k][b] / n as f64 } else { f64::NAN });
+            }
+            v.push(self.theta_n[0][b] as f64);
+        }
+        out.push(table(
+            "cit_theta",
+            &["alpha_over_mean", "theta", "theta_compressing", "theta_expanding", "blocks"],
+            v,
+        ));
         // Time averages with 95% intervals from five batch means.
         let mut v = Vec::new();
         // Rows, in order: var_alpha_over_mean2, ks_poisson, ks_lognormal,
@@ -353,11 +388,13 @@ struct BlockSums {
     uu: f64,
 }
 
-/// A block's velocity decomposition: Σ|u − ū|² = explained + residual.
+/// A block's velocity decomposition: Σ|u − ū|² = explained + residual,
+/// and the divergence of the fitted field, ∇·ũ = tr B.
 struct Fit {
     mean: [f64; 3],
     explained: f64,
     residual: f64,
+    divergence: f64,
 }
 
 impl BlockSums {
@@ -382,6 +419,7 @@ impl BlockSums {
         let ub = self.u.map(|v| v / m);
         let total = (self.uu - m * (ub[0] * ub[0] + ub[1] * ub[1] + ub[2] * ub[2])).max(0.0);
         let mut explained = 0.0;
+        let mut divergence = 0.0;
         if linear {
             let mut sxx = [[0.0; 3]; 3];
             let mut sxu = [[0.0; 3]; 3];
@@ -397,6 +435,9 @@ impl BlockSums {
                     for i in 0..3 {
                         let bij: f64 = (0..3).map(|k| inv[i][k] * sxu[k][j]).sum();
                         explained += sxu[i][j] * bij;
+                        if i == j {
+                            divergence += bij;
+                        }
                     }
                 }
                 explained = explained.clamp(0.0, total);
@@ -406,6 +447,7 @@ impl BlockSums {
             mean: ub,
             explained,
             residual: total - explained,
+            divergence,
         }
     }
 }

@@ -212,3 +212,27 @@ fn log_normal_and_poisson_references_are_distributions() {
     let (m, ci) = batch_means(&[1.0, 2.0, 3.0, 4.0, 5.0], 5);
     assert!((m - 3.0).abs() < 1e-15 && (ci - 2.776 * (2.5f64).sqrt() / 5f64.sqrt()).abs() < 1e-12);
 }
+
+#[test]
+fn theta_is_conditioned_on_the_sign_of_the_fitted_divergence() {
+    // u = c (x − 16) along x plus noise: ∇·ũ = c. With c < 0 every block
+    // compresses, and Θ (= s²) lands in the compressing column only.
+    let s2: f64 = 0.01;
+    for c in [-0.2, 0.2] {
+        let mut m = model("");
+        let mut rng = Rng(5);
+        let p = uniform(512 * 32, &mut rng, |x, r| {
+            [c * (x[0] - 16.0) + s2.sqrt() * r.gauss(), s2.sqrt() * r.gauss(), s2.sqrt() * r.gauss()]
+        });
+        sample(&mut m, &p, [&[], &[], &[]]);
+        let (comp, exp) = (m.theta_n[1].iter().sum::<u64>(), m.theta_n[2].iter().sum::<u64>());
+        let all: u64 = m.theta_n[0].iter().sum();
+        if c < 0.0 {
+            assert!(comp == all && exp == 0, "{comp} {exp} {all}");
+        } else {
+            assert!(exp == all && comp == 0, "{comp} {exp} {all}");
+        }
+        let th = m.theta_sum[0].iter().sum::<f64>() / all as f64;
+        assert!((th / s2 - 1.0).abs() < 0.05, "theta {th}");
+    }
+}
