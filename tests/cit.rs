@@ -39,7 +39,13 @@ fn cit_smoke_clusters() {
     let out = cli(&["report", c.out().to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let page = std::fs::read_to_string(c.out().join("report/index.html")).unwrap();
-    for f in ["monitors.png", "fig1_slice.png", "fig2a_slip.png", "fig2b_pdf.png", "fig4_theta.png"] {
+    for f in [
+        "monitors.png",
+        "fig1_slice.png",
+        "fig2a_slip.png",
+        "fig2b_pdf.png",
+        "fig4_theta.png",
+    ] {
         let bytes = std::fs::read(c.out().join("report").join(f)).unwrap();
         assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() > 10_000, "{f}");
         assert!(page.contains(f), "{f} not linked");

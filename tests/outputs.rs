@@ -232,7 +232,10 @@ fn stationarity_is_declared_where_the_windowed_means_stop_drifting() {
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/settling.toml"))
         .unwrap()
         .replace("end = 5.0", "end = 10.0")
-        .replace("[output]", "[output]\nstationarity_window = 1.0\nstationarity_tolerance = 1e-3");
+        .replace(
+            "[output]",
+            "[output]\nstationarity_window = 1.0\nstationarity_tolerance = 1e-3",
+        );
     let c = TempCase::new(&text);
     c.run(1).expect("run");
     let s: serde_json::Value =
@@ -253,7 +256,10 @@ fn stationarity_is_declared_where_the_windowed_means_stop_drifting() {
                     b.push(v(j))
                 }
             }
-            let (m1, m2) = (a.iter().sum::<f64>() / a.len() as f64, b.iter().sum::<f64>() / b.len() as f64);
+            let (m1, m2) = (
+                a.iter().sum::<f64>() / a.len() as f64,
+                b.iter().sum::<f64>() / b.len() as f64,
+            );
             (m2 - m1).abs() / m1.abs().max(m2.abs()) < 1e-3
         })
         .unwrap() as f64

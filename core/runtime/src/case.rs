@@ -835,10 +835,18 @@ impl Resolver<'_> {
             return Err(self.err(&["output", "progress_seconds"], Part::Value, "must be > 0"));
         }
         if !(o.stationarity_window.is_finite() && o.stationarity_window > 0.0) {
-            return Err(self.err(&["output", "stationarity_window"], Part::Value, "must be a finite number > 0"));
+            return Err(self.err(
+                &["output", "stationarity_window"],
+                Part::Value,
+                "must be a finite number > 0",
+            ));
         }
         if !(o.stationarity_tolerance.is_finite() && o.stationarity_tolerance > 0.0) {
-            return Err(self.err(&["output", "stationarity_tolerance"], Part::Value, "must be a finite number > 0"));
+            return Err(self.err(
+                &["output", "stationarity_tolerance"],
+                Part::Value,
+                "must be a finite number > 0",
+            ));
         }
         if o.statistics_every == 0 {
             return Err(self.err(&["output", "statistics_every"], Part::Value, "must be >= 1"));

@@ -348,7 +348,15 @@ impl Outputs {
         if self.particles.last().map(|s| s.time) != Some(sim.time) {
             self.write_particles(sim)?;
         }
-        write_summary(&self.dir, sim, wall, threads, status, &self.last_row, self.stationarity.since)
+        write_summary(
+            &self.dir,
+            sim,
+            wall,
+            threads,
+            status,
+            &self.last_row,
+            self.stationarity.since,
+        )
     }
 
     fn snap_name(kind: &str, step: u64) -> String {

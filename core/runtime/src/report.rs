@@ -439,7 +439,11 @@ pub fn report(run: &Path) -> Result<PathBuf> {
                 &root,
                 "granular temperature vs alpha_p/<alpha_p>",
                 "alpha_p / <alpha_p>",
-                &[("all blocks", &x, &a, BLACK), ("div u_p < 0", &x, &c, RED), ("div u_p > 0", &x, &e, BLUE)],
+                &[
+                    ("all blocks", &x, &a, BLACK),
+                    ("div u_p < 0", &x, &c, RED),
+                    ("div u_p > 0", &x, &e, BLUE),
+                ],
                 false,
             )
         })?;

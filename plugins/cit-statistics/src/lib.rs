@@ -331,13 +331,23 @@ impl StatisticsModel for CitStatistics {
             v.push(x);
             for k in 0..3 {
                 let n = self.theta_n[k][b];
-                v.push(if n > 0 { self.theta_sum[k][b] / n as f64 } else { f64::NAN });
+                v.push(if n > 0 {
+                    self.theta_sum[k][b] / n as f64
+                } else {
+                    f64::NAN
+                });
             }
             v.push(self.theta_n[0][b] as f64);
         }
         out.push(table(
             "cit_theta",
-            &["alpha_over_mean", "theta", "theta_compressing", "theta_expanding", "blocks"],
+            &[
+                "alpha_over_mean",
+                "theta",
+                "theta_compressing",
+                "theta_expanding",
+                "blocks",
+            ],
             v,
         ));
         // Time averages with 95% intervals from five batch means.

@@ -222,7 +222,11 @@ fn theta_is_conditioned_on_the_sign_of_the_fitted_divergence() {
         let mut m = model("");
         let mut rng = Rng(5);
         let p = uniform(512 * 32, &mut rng, |x, r| {
-            [c * (x[0] - 16.0) + s2.sqrt() * r.gauss(), s2.sqrt() * r.gauss(), s2.sqrt() * r.gauss()]
+            [
+                c * (x[0] - 16.0) + s2.sqrt() * r.gauss(),
+                s2.sqrt() * r.gauss(),
+                s2.sqrt() * r.gauss(),
+            ]
         });
         sample(&mut m, &p, [&[], &[], &[]]);
         let (comp, exp) = (m.theta_n[1].iter().sum::<u64>(), m.theta_n[2].iter().sum::<u64>());
