@@ -44,6 +44,7 @@ fn cit_smoke_clusters() {
         "fig1_slice.png",
         "fig2a_slip.png",
         "fig2b_pdf.png",
+        "fig3_two_point.png",
         "fig4_theta.png",
     ] {
         let bytes = std::fs::read(c.out().join("report").join(f)).unwrap();

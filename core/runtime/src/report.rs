@@ -9,6 +9,8 @@
 //!   snapshot, with the cells at αp ≥ 3⟨αp⟩ outlined;
 //! * `fig2a_slip.png`, `fig2b_pdf.png` — the analogues of Fig. 2 from the
 //!   `cit` statistics (`stats/cit_slip.csv`, `stats/cit_alpha_pdf.csv`);
+//! * `fig3_two_point.png` — the analogue of Fig. 3: the r.d.f. (Lagrangian
+//!   and Eulerian) and the velocity correlation, streamwise and spanwise;
 //! * `fig4_theta.png` — the analogue of Fig. 4: Θ conditioned on αp, all
 //!   blocks and by the sign of ∇·ũp (`stats/cit_theta.csv`);
 //! * `index.html` — the figures with the run's case and summary.
@@ -427,6 +429,56 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         ));
     }
 
+    if let (Ok(lag), Ok(eul)) = (
+        Table::read(&stats.join("cit_rdf.csv")),
+        Table::read(&stats.join("cit_rdf_euler.csv")),
+    ) {
+        // Streamwise (along gravity) and one spanwise axis.
+        let span = (g_axis + 1) % 3;
+        let pick = |t: &Table, axis: usize, col: &str| -> (Vec<f64>, Vec<f64>) {
+            let (a, r, v) = (
+                t.col("axis").unwrap_or_default(),
+                t.col("r").unwrap_or_default(),
+                t.col(col).unwrap_or_default(),
+            );
+            (0..a.len())
+                .filter(|&k| a[k] as usize == axis && r[k] > 0.0)
+                .map(|k| (r[k], v[k]))
+                .unzip()
+        };
+        let (rs, gs) = pick(&lag, g_axis, "g0");
+        let (rp, gp) = pick(&lag, span, "g0");
+        let (es, egs) = pick(&eul, g_axis, "g0");
+        let (ep, egp) = pick(&eul, span, "g0");
+        let (_, rrs) = pick(&lag, g_axis, "R");
+        let (_, rrp) = pick(&lag, span, "R");
+        png(&out.join("fig3_two_point.png"), (1200, 500), |root| {
+            let (a, b) = root.split_horizontally(600);
+            line_chart(
+                &a,
+                "r.d.f. g0(r): Lagrangian and Eulerian",
+                "r",
+                &[
+                    ("Lagrangian, streamwise", &rs, &gs, BLACK),
+                    ("Lagrangian, spanwise", &rp, &gp, BLUE),
+                    ("Eulerian, streamwise", &es, &egs, RED),
+                    ("Eulerian, spanwise", &ep, &egp, MAGENTA),
+                ],
+                false,
+            )?;
+            line_chart(
+                &b,
+                "two-point velocity correlation R(r) (Lagrangian)",
+                "r",
+                &[("streamwise", &rs, &rrs, BLACK), ("spanwise", &rp, &rrp, BLUE)],
+                false,
+            )
+        })?;
+        figures.push((
+            "fig3_two_point.png".into(),
+            "Fig. 3 analogue: two-point statistics, streamwise and spanwise".into(),
+        ));
+    }
     if let Ok(th) = Table::read(&stats.join("cit_theta.csv")) {
         let x = th.col("alpha_over_mean").unwrap_or_default();
         let (a, c, e) = (

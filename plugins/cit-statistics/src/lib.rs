@@ -34,14 +34,24 @@
 //! | `block` | block edge in cells (≥ 1) | `4` |
 //! | `slip_bins` | bins of αp/⟨αp⟩ in [0, `slip_max`) | `20` |
 //! | `slip_max` | upper end of the slip bins | `10.0` |
+//! | `rdf_radius` | radius of the pair cylinder, in dp | `2.0` |
+//! | `rdf_bins` | bins up to half the box along each axis | `40` |
+//!
+//! * **Two-point statistics** (eqs. 3.5–3.7, module `twopoint`): the
+//!   Lagrangian r.d.f. g0(r eᵢ) and velocity correlation R(r eᵢ) from pairs
+//!   within a cylinder of radius `rdf_radius` dp around each axis, and the
+//!   Eulerian ⟨αp αp(+r eᵢ)⟩/⟨αp⟩² of the filtered αp (`cit_rdf`,
+//!   `cit_rdf_euler`; axis 0, 1, 2 = x, y, z).
 //!
 //! Not here yet (issue 5): the adaptive filter of eq. 3.4 (blocks stand in
-//! for it), two-point statistics (eqs. 3.5–3.8), the Θ and ∇·ũp fields in
-//! HDF5.
+//! for it), the Eulerian velocity correlation (eq. 3.8), the Θ and ∇·ũp
+//! fields in HDF5.
 
 use abi_stable::std_types::{RString, RVec};
 use mesoflow_abi::{PluginError, Registration, Setup, SnapshotV1, StatisticsModel, TableV1};
 use serde::{Deserialize, Serialize};
+
+mod twopoint;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -49,6 +59,8 @@ struct RawConfig {
     block: Option<i64>,
     slip_bins: Option<i64>,
     slip_max: Option<f64>,
+    rdf_radius: Option<f64>,
+    rdf_bins: Option<i64>,
 }
 
 #[derive(Serialize, Debug, Clone)]
@@ -56,6 +68,9 @@ struct Config {
     block: usize,
     slip_bins: usize,
     slip_max: f64,
+    /// Radius of the pair cylinder of the two-point statistics, in dp.
+    rdf_radius: f64,
+    rdf_bins: usize,
 }
 
 /// One sample's scalars.
@@ -88,6 +103,7 @@ pub struct CitStatistics {
     theta_sum: [Vec<f64>; 3],
     theta_n: [Vec<u64>; 3],
     samples: Vec<Sample>,
+    two: twopoint::TwoPoint,
 }
 
 fn config_error(key: &str, v: impl std::fmt::Display, what: &str) -> PluginError {
@@ -114,6 +130,18 @@ impl StatisticsModel for CitStatistics {
         if !(slip_max.is_finite() && slip_max > 0.0) {
             return Err(config_error("slip_max", slip_max, "a finite number > 0"));
         }
+        let rdf_radius = r.rdf_radius.unwrap_or(2.0);
+        if !(rdf_radius.is_finite() && rdf_radius > 0.0) {
+            return Err(config_error(
+                "rdf_radius",
+                rdf_radius,
+                "a finite number > 0 (particle diameters)",
+            ));
+        }
+        let rdf_bins = r.rdf_bins.unwrap_or(40);
+        if rdf_bins < 1 {
+            return Err(config_error("rdf_bins", rdf_bins, "an integer >= 1"));
+        }
         let mesh = setup.scene.mesh;
         let nb = mesh.cells.map(|n| (n / block as usize).max(1));
         let g = setup.scene.gravity;
@@ -125,7 +153,15 @@ impl StatisticsModel for CitStatistics {
                 block: block as usize,
                 slip_bins: slip_bins as usize,
                 slip_max,
+                rdf_radius,
+                rdf_bins: rdf_bins as usize,
             },
+            two: twopoint::TwoPoint::new(
+                rdf_radius * setup.scene.d_p,
+                rdf_bins as usize,
+                [0, 1, 2].map(|d| mesh.cells[d] as f64 * mesh.spacing[d]),
+                mesh.cells,
+            ),
             cells: mesh.cells,
             nb,
             origin: mesh.origin,
@@ -235,6 +271,15 @@ impl StatisticsModel for CitStatistics {
                 }
             }
         }
+        // Two-point statistics: the velocity about its mean.
+        let uprime: [Vec<f64>; 3] = [(ux, 0), (uy, 1), (uz, 2)].map(|(v, c)| v.iter().map(|w| w - mean[c]).collect());
+        self.two.sample_particles(
+            [px, py, pz],
+            [&uprime[0], &uprime[1], &uprime[2]],
+            self.origin,
+            self.lengths,
+        );
+        self.two.sample_field(s.alpha_p.as_slice(), self.cells);
         self.samples.push(Sample {
             time: s.time,
             var_alpha: var / (lam * lam).max(f64::MIN_POSITIVE),
@@ -350,6 +395,32 @@ impl StatisticsModel for CitStatistics {
             ],
             v,
         ));
+        // Two-point statistics, Lagrangian and Eulerian, per axis.
+        let t = &self.two;
+        let mut v = Vec::new();
+        for axis in 0..3 {
+            for b in 0..t.bins {
+                let (n, e) = (t.pairs[axis][b], t.expected[axis][b]);
+                v.extend([
+                    axis as f64,
+                    (b as f64 + 0.5) * t.dr[axis],
+                    if e > 0.0 { n / e } else { f64::NAN },
+                    if n > 0.0 { 0.5 * t.uu[axis][b] / n } else { f64::NAN },
+                    n,
+                ]);
+            }
+        }
+        out.push(table("cit_rdf", &["axis", "r", "g0", "R", "pairs"], v));
+        let mut v = Vec::new();
+        if t.euler_samples > 0 {
+            for axis in 0..3 {
+                let dx = self.lengths[axis] / self.cells[axis] as f64;
+                for (k, g) in t.euler[axis].iter().enumerate() {
+                    v.extend([axis as f64, k as f64 * dx, g / t.euler_samples as f64]);
+                }
+            }
+        }
+        out.push(table("cit_rdf_euler", &["axis", "r", "g0"], v));
         // Time averages with 95% intervals from five batch means.
         let mut v = Vec::new();
         // Rows, in order: var_alpha_over_mean2, ks_poisson, ks_lognormal,

@@ -240,3 +240,52 @@ fn theta_is_conditioned_on_the_sign_of_the_fitted_divergence() {
         assert!((th / s2 - 1.0).abs() < 0.05, "theta {th}");
     }
 }
+
+#[test]
+fn uniform_random_particles_have_a_radial_distribution_function_of_one() {
+    // 8192 uniform points, 20 samples: g0 = 1 in every bin along every
+    // axis within 4 standard errors (1/√pairs), and R = 0 for independent
+    // velocities within its noise.
+    let mut m = model("rdf_radius = 20.0\nrdf_bins = 8");
+    let mut rng = Rng(99);
+    for _ in 0..20 {
+        let p = uniform(8192, &mut rng, |_, r| [r.gauss(), r.gauss(), r.gauss()]);
+        sample(&mut m, &p, [&[], &[], &[]]);
+    }
+    let t = &m.two;
+    for axis in 0..3 {
+        for b in 0..t.bins {
+            let (n, e) = (t.pairs[axis][b], t.expected[axis][b]);
+            let g = n / e;
+            assert!(n > 1000.0, "axis {axis} bin {b}: {n} pairs");
+            assert!(
+                (g - 1.0).abs() < 4.0 / n.sqrt(),
+                "axis {axis} bin {b}: g0 = {g} ({n} pairs)"
+            );
+            let r = 0.5 * t.uu[axis][b] / n;
+            // Var of u·u' for independent unit Gaussians is 3: sd of R = ½√(3/n).
+            assert!(r.abs() < 4.0 * 0.5 * (3.0 / n).sqrt(), "axis {axis} bin {b}: R = {r}");
+        }
+    }
+}
+
+#[test]
+fn the_eulerian_correlation_of_a_prescribed_field_matches_its_closed_form() {
+    // αp = 1 + a cos(2π x/L) on 32³ cells: ⟨αp(x) αp(x + r)⟩/⟨αp⟩² =
+    // 1 + (a²/2) cos(2π r/L) along x, 1 + a²/2 along y and z.
+    let mut t = twopoint::TwoPoint::new(0.1, 4, [32.0; 3], [32; 3]);
+    let a = 0.5;
+    let field: Vec<f64> = (0..32 * 32 * 32)
+        .map(|c| 1.0 + a * (2.0 * std::f64::consts::PI * (c % 32) as f64 / 32.0).cos())
+        .collect();
+    t.sample_field(&field, [32; 3]);
+    for (s, g) in t.euler[0].iter().enumerate() {
+        let want = 1.0 + 0.5 * a * a * (2.0 * std::f64::consts::PI * s as f64 / 32.0).cos();
+        assert!((g - want).abs() < 1e-12, "shift {s}: {g} vs {want}");
+    }
+    for axis in 1..3 {
+        for g in &t.euler[axis] {
+            assert!((g - (1.0 + 0.5 * a * a)).abs() < 1e-12);
+        }
+    }
+}

@@ -1,0 +1,151 @@
+//! Two-point statistics along the coordinate axes (CDF 2014 eqs. 3.5–3.7).
+//!
+//! * Lagrangian, eq. 3.5–3.6: pairs of particles whose separation lies
+//!   within a thin cylinder of radius `rho` around axis i, binned in
+//!   |r·eᵢ|; the r.d.f. is their count over the count a homogeneous
+//!   distribution gives, N(N − 1)/2 · 2Δr πρ²/V, and R(r) = ½⟨u′ₘ·u′ₙ⟩ over
+//!   them, with u′ the velocity about the mean (the mean fall would
+//!   otherwise dominate).
+//! * Eulerian, eq. 3.7: ⟨αp(x) αp(x + r eᵢ)⟩/⟨αp⟩² from the filtered αp
+//!   on the mesh, at the mesh's own shifts.
+
+/// Accumulated two-point statistics for the three axes.
+#[derive(Debug, Clone)]
+pub struct TwoPoint {
+    /// Cylinder radius.
+    pub rho: f64,
+    /// Bin width and count, per axis.
+    pub dr: [f64; 3],
+    pub bins: usize,
+    /// Pair counts, Σ u′·u′ per bin, and the expected counts, per axis.
+    pub pairs: [Vec<f64>; 3],
+    pub uu: [Vec<f64>; 3],
+    pub expected: [Vec<f64>; 3],
+    /// Σ over samples of ⟨αp αp(shifted)⟩/⟨αp⟩² per cell shift, per axis,
+    /// and the number of samples.
+    pub euler: [Vec<f64>; 3],
+    pub euler_samples: u64,
+}
+
+impl TwoPoint {
+    /// Bins of width L_i/2/`bins` up to half the box along each axis.
+    pub fn new(rho: f64, bins: usize, lengths: [f64; 3], cells: [usize; 3]) -> TwoPoint {
+        TwoPoint {
+            rho,
+            dr: lengths.map(|l| 0.5 * l / bins as f64),
+            bins,
+            pairs: std::array::from_fn(|_| vec![0.0; bins]),
+            uu: std::array::from_fn(|_| vec![0.0; bins]),
+            expected: std::array::from_fn(|_| vec![0.0; bins]),
+            euler: std::array::from_fn(|d| vec![0.0; cells[d] / 2 + 1]),
+            euler_samples: 0,
+        }
+    }
+
+    /// One snapshot of particles (positions in the periodic box at
+    /// `origin` of `lengths`; `u` about the mean).
+    pub fn sample_particles(&mut self, x: [&[f64]; 3], u: [&[f64]; 3], origin: [f64; 3], lengths: [f64; 3]) {
+        let n = x[0].len();
+        if n < 2 {
+            return;
+        }
+        let vol = lengths[0] * lengths[1] * lengths[2];
+        let rho2 = self.rho * self.rho;
+        for axis in 0..3 {
+            let (p, q) = ((axis + 1) % 3, (axis + 2) % 3);
+            // Columns across the axis, at least ρ wide.
+            let nc = [p, q].map(|d| ((lengths[d] / self.rho).floor() as usize).max(1));
+            let col = |i: usize| {
+                let c = [p, q].map(|d| (x[d][i] - origin[d]) / lengths[d]);
+                let a = ((c[0] * nc[0] as f64).floor().max(0.0) as usize).min(nc[0] - 1);
+                let b = ((c[1] * nc[1] as f64).floor().max(0.0) as usize).min(nc[1] - 1);
+                a + nc[0] * b
+            };
+            let mut members: Vec<Vec<u32>> = vec![Vec::new(); nc[0] * nc[1]];
+            for i in 0..n {
+                members[col(i)].push(i as u32);
+            }
+            let rmax = self.dr[axis] * self.bins as f64;
+            let half = |v: f64, l: f64| {
+                if v > 0.5 * l {
+                    v - l
+                } else if v < -0.5 * l {
+                    v + l
+                } else {
+                    v
+                }
+            };
+            // Neighbouring columns without repeats on thin grids.
+            let offs = |k: usize| {
+                let mut v: Vec<usize> = [k - 1, 0, 1].iter().map(|o| o % k).collect();
+                v.sort_unstable();
+                v.dedup();
+                v
+            };
+            let (oa, ob) = (offs(nc[0]), offs(nc[1]));
+            for ca in 0..nc[0] {
+                for cb in 0..nc[1] {
+                    let here = &members[ca + nc[0] * cb];
+                    for &da in &oa {
+                        for &db in &ob {
+                            let there = &members[(ca + da) % nc[0] + nc[0] * ((cb + db) % nc[1])];
+                            for &i in here {
+                                for &j in there {
+                                    if j <= i {
+                                        continue;
+                                    }
+                                    let (i, j) = (i as usize, j as usize);
+                                    let dp = half(x[p][j] - x[p][i], lengths[p]);
+                                    let dq = half(x[q][j] - x[q][i], lengths[q]);
+                                    if dp * dp + dq * dq >= rho2 {
+                                        continue;
+                                    }
+                                    let r = half(x[axis][j] - x[axis][i], lengths[axis]).abs();
+                                    if r >= rmax {
+                                        continue;
+                                    }
+                                    let b = ((r / self.dr[axis]) as usize).min(self.bins - 1);
+                                    self.pairs[axis][b] += 1.0;
+                                    self.uu[axis][b] += u[0][i] * u[0][j] + u[1][i] * u[1][j] + u[2][i] * u[2][j];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            let per_bin = 0.5 * (n as f64) * (n as f64 - 1.0) * 2.0 * self.dr[axis] * std::f64::consts::PI * rho2 / vol;
+            for e in &mut self.expected[axis] {
+                *e += per_bin;
+            }
+        }
+    }
+
+    /// One snapshot of the filtered αp on the mesh (x fastest).
+    pub fn sample_field(&mut self, alpha: &[f64], cells: [usize; 3]) {
+        let [nx, ny, nz] = cells;
+        if alpha.len() != nx * ny * nz || alpha.is_empty() {
+            return;
+        }
+        let mean = alpha.iter().sum::<f64>() / alpha.len() as f64;
+        if mean <= 0.0 {
+            return;
+        }
+        let idx = |i: usize, j: usize, k: usize| i + nx * (j + ny * k);
+        for axis in 0..3 {
+            for (s, acc) in self.euler[axis].iter_mut().enumerate() {
+                let mut sum = 0.0;
+                for k in 0..nz {
+                    for j in 0..ny {
+                        for i in 0..nx {
+                            let mut c = [i, j, k];
+                            c[axis] = (c[axis] + s) % cells[axis];
+                            sum += alpha[idx(i, j, k)] * alpha[idx(c[0], c[1], c[2])];
+                        }
+                    }
+                }
+                *acc += sum / alpha.len() as f64 / (mean * mean);
+            }
+        }
+        self.euler_samples += 1;
+    }
+}
