@@ -126,7 +126,8 @@ pub struct Stationarity {
 }
 
 impl Stationarity {
-    fn new(window: f64, tolerance: f64) -> Stationarity {
+    /// A detector over `window` with relative `tolerance`.
+    pub fn new(window: f64, tolerance: f64) -> Stationarity {
         Stationarity {
             window,
             tolerance,
@@ -145,13 +146,23 @@ impl Stationarity {
             .iter()
             .position(|n| n == "ke")
             .map_or(0.0, |k| sim.fluid_monitors.get(k).copied().unwrap_or(0.0));
-        let ke = if ke.is_finite() { ke } else { 0.0 };
-        let q = [var_alpha, ke, along(sim.up_mean()), along(sim.coupling.g_mean)];
-        let t = sim.time;
+        self.push(
+            sim.time,
+            [var_alpha, ke, along(sim.up_mean()), along(sim.coupling.g_mean)],
+        )
+    }
+
+    /// Add a row of the four monitored quantities at time `t` (non-finite
+    /// values count as zero); returns the largest drift (NaN until the
+    /// window has filled) and whether the run is stationary.
+    pub fn push(&mut self, t: f64, q: [f64; 4]) -> (f64, bool) {
+        let q = q.map(|v| if v.is_finite() { v } else { 0.0 });
         self.rows.push_back((t, q));
-        // Times are sums or multiples of Δt: compare within a rounding error.
+        // Keep one row at or before t − window, so that the rows span the
+        // whole window once there are enough (times are sums of Δt:
+        // compared within a rounding error).
         let eps = 1e-9 * self.window;
-        while self.rows.front().is_some_and(|r| r.0 < t - self.window - eps) {
+        while self.rows.len() >= 2 && self.rows[1].0 <= t - self.window + eps {
             self.rows.pop_front();
         }
         let t0 = self.rows.front().map_or(t, |r| r.0);
@@ -159,12 +170,12 @@ impl Stationarity {
             self.since = None;
             return (f64::NAN, false);
         }
-        let mid = 0.5 * (t0 + t);
+        let mid = t - 0.5 * self.window;
         let mut drift = 0.0f64;
         for k in 0..4 {
             let (mut s1, mut n1, mut s2, mut n2) = (0.0, 0.0f64, 0.0, 0.0f64);
             for (tt, v) in &self.rows {
-                if *tt < mid {
+                if *tt < mid - eps {
                     s1 += v[k];
                     n1 += 1.0;
                 } else {

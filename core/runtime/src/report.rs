@@ -505,6 +505,43 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         ));
     }
 
+    // Stationarity, recomputed from the monitor with the case's window.
+    let out_tab = case.get("output").and_then(|o| o.as_table());
+    let num = |k: &str, d: f64| {
+        out_tab
+            .and_then(|o| o.get(k))
+            .and_then(|v| v.as_float().or(v.as_integer().map(|i| i as f64)))
+            .unwrap_or(d)
+    };
+    let (window, tol) = (num("stationarity_window", 10.0), num("stationarity_tolerance", 0.05));
+    let axis = ["x", "y", "z"][g_axis];
+    let cols = [
+        m.col("alpha_p_var"),
+        m.col("fluid_ke"),
+        m.col(&format!("up_mean_{axis}")),
+        m.col(&format!("body_force_{axis}")),
+    ];
+    let mut st = crate::output::Stationarity::new(window, tol);
+    for (k, &tt) in t.iter().enumerate() {
+        let q = [0, 1, 2, 3].map(|c| {
+            let v = cols[c].as_ref().and_then(|v| v.get(k)).copied().unwrap_or(0.0);
+            if c >= 2 {
+                g_sign * v
+            } else {
+                v
+            }
+        });
+        st.push(tt, q);
+    }
+    let stationarity = match st.since {
+        Some(s) => format!(
+            "stationary since t = {s:.3} (windowed means of Var[alpha_p], fluid KE, mean particle velocity and pressure gradient along gravity drift by less than {tol} over {window}; recomputed from monitor.csv)"
+        ),
+        None => format!(
+            "not stationary at the end (window {window}, tolerance {tol}; recomputed from monitor.csv)"
+        ),
+    };
+
     // The page.
     let summary: HashMap<String, serde_json::Value> = std::fs::read_to_string(run.join("summary.json"))
         .ok()
@@ -521,6 +558,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
             html.push_str(&format!("<p><b>{key}</b>: {}</p>\n", esc(&v.to_string())));
         }
     }
+    html.push_str(&format!("<p><b>stationarity</b>: {}</p>\n", esc(&stationarity)));
     if let Ok(s) = Table::read(&stats.join("cit_summary.csv")) {
         let names = [
             "Var[alpha_p]/mean^2 (blocks)",
