@@ -747,3 +747,41 @@ fn write_summary(
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )
 }
+
+#[cfg(test)]
+mod stationarity_tests {
+    use super::Stationarity;
+
+    /// Rows at irregular times (as with an adaptive Δt) that never fall
+    /// exactly on the window's start: a constant signal is declared
+    /// stationary once the rows span the window, a linear ramp of slope
+    /// s never is when its halves differ by more than the tolerance.
+    #[test]
+    fn irregular_rows_fill_the_window() {
+        let mut st = Stationarity::new(10.0, 0.05);
+        let mut t = 0.0;
+        let mut first = None;
+        for k in 0..400 {
+            t += 0.1 + 0.037 * ((k * 7919) % 13) as f64 / 13.0;
+            let (_, s) = st.push(t, [2.0, 1.0, -1.2, 0.0]);
+            if s && first.is_none() {
+                first = Some(t);
+            }
+        }
+        let first = first.expect("a constant signal is stationary");
+        assert!((10.0..10.2).contains(&first), "stationary from {first}");
+        // A ramp 1 + 0.1 t: halves 5 apart in time differ by 0.5, relative
+        // to ~1 + 0.1 t: above 5% until t ≈ 90 − 10.
+        let mut st = Stationarity::new(10.0, 0.05);
+        let mut t = 0.0;
+        let mut since = None;
+        while t < 200.0 {
+            t += 0.13;
+            st.push(t, [1.0 + 0.1 * t, 0.0, 0.0, 0.0]);
+            since = since.or(st.since);
+        }
+        // Drift = 0.5/(1 + 0.1 (t − 2.5)) < 0.05 from t ≈ 92.5.
+        let s = since.expect("the ramp flattens relatively");
+        assert!((91.0..94.5).contains(&s), "since {s}");
+    }
+}
