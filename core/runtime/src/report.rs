@@ -479,7 +479,13 @@ pub fn report(run: &Path) -> Result<PathBuf> {
             "Fig. 3 analogue: two-point statistics, streamwise and spanwise".into(),
         ));
     }
-    if let Ok(th) = Table::read(&stats.join("cit_theta.csv")) {
+    // The adaptive filter's Θ when present (the paper's), else the blocks'.
+    let (theta_file, theta_how) = if stats.join("cit_adaptive_theta.csv").exists() {
+        ("cit_adaptive_theta.csv", "adaptive filter, eq. 3.4")
+    } else {
+        ("cit_theta.csv", "blocks")
+    };
+    if let Ok(th) = Table::read(&stats.join(theta_file)) {
         let x = th.col("alpha_over_mean").unwrap_or_default();
         let (a, c, e) = (
             th.col("theta").unwrap_or_default(),
@@ -501,7 +507,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         })?;
         figures.push((
             "fig4_theta.png".into(),
-            "Fig. 4 analogue: Theta conditioned on alpha_p and on the sign of div u_p (block fit)".into(),
+            format!("Fig. 4 analogue: Theta conditioned on alpha_p and on the sign of div u_p ({theta_how})"),
         ));
     }
 

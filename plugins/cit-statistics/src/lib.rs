@@ -36,6 +36,11 @@
 //! | `slip_max` | upper end of the slip bins | `10.0` |
 //! | `rdf_radius` | radius of the pair cylinder, in dp | `2.0` |
 //! | `rdf_bins` | bins up to half the box along each axis | `40` |
+//! | `adaptive_width0` | δf0 / dp | `8.0` |
+//! | `adaptive_np` | Np of eq. 3.4 | `10` |
+//! | `adaptive_max` | bound on δf / δf0 | `1.5` |
+//! | `adaptive_particles` | particles evaluated per sample (0: off) | `2000` |
+//! | `adaptive_every` | every this many samples | `5` |
 //!
 //! * **Two-point statistics** (eqs. 3.5–3.7, module `twopoint`): the
 //!   Lagrangian r.d.f. g0(r eᵢ) and velocity correlation R(r eᵢ) from pairs
@@ -43,14 +48,19 @@
 //!   Eulerian ⟨αp αp(+r eᵢ)⟩/⟨αp⟩² of the filtered αp (`cit_rdf`,
 //!   `cit_rdf_euler`; axis 0, 1, 2 = x, y, z).
 //!
-//! Not here yet (issue 5): the adaptive filter of eq. 3.4 (blocks stand in
-//! for it), the Eulerian velocity correlation (eq. 3.8), the Θ and ∇·ũp
-//! fields in HDF5.
+//! * **The adaptive filter** (eq. 3.4, module `adaptive`) at a subset of
+//!   the particles: κp, kp, ⟨Θ⟩p and the mean width per evaluation
+//!   (`cit_adaptive`), Θ conditioned on the filtered αp and the sign of
+//!   ∇·ũp (`cit_adaptive_theta`).
+//!
+//! Not here yet (issue 5): the Eulerian velocity correlation (eq. 3.8), the
+//! Θ and ∇·ũp fields in HDF5.
 
 use abi_stable::std_types::{RString, RVec};
 use mesoflow_abi::{PluginError, Registration, Setup, SnapshotV1, StatisticsModel, TableV1};
 use serde::{Deserialize, Serialize};
 
+mod adaptive;
 mod twopoint;
 
 #[derive(Deserialize)]
@@ -61,6 +71,11 @@ struct RawConfig {
     slip_max: Option<f64>,
     rdf_radius: Option<f64>,
     rdf_bins: Option<i64>,
+    adaptive_width0: Option<f64>,
+    adaptive_np: Option<f64>,
+    adaptive_max: Option<f64>,
+    adaptive_particles: Option<i64>,
+    adaptive_every: Option<i64>,
 }
 
 #[derive(Serialize, Debug, Clone)]
@@ -71,6 +86,13 @@ struct Config {
     /// Radius of the pair cylinder of the two-point statistics, in dp.
     rdf_radius: f64,
     rdf_bins: usize,
+    /// The adaptive filter: δf0 in dp, Np, the bound on δf/δf0, the
+    /// particles it is evaluated at per sample, every how many samples.
+    adaptive_width0: f64,
+    adaptive_np: f64,
+    adaptive_max: f64,
+    adaptive_particles: usize,
+    adaptive_every: usize,
 }
 
 /// One sample's scalars.
@@ -104,6 +126,12 @@ pub struct CitStatistics {
     theta_n: [Vec<u64>; 3],
     samples: Vec<Sample>,
     two: twopoint::TwoPoint,
+    dp: f64,
+    /// Adaptive-filter Θ per particle binned by αp/⟨αp⟩: all, ∇·ũ < 0, ≥ 0.
+    ad_theta_sum: [Vec<f64>; 3],
+    ad_theta_n: [Vec<u64>; 3],
+    /// Per adaptive sample: time, κp, kp, ⟨Θ⟩p, mean δf/dp (over the subset).
+    ad_rows: Vec<[f64; 5]>,
 }
 
 fn config_error(key: &str, v: impl std::fmt::Display, what: &str) -> PluginError {
@@ -142,6 +170,29 @@ impl StatisticsModel for CitStatistics {
         if rdf_bins < 1 {
             return Err(config_error("rdf_bins", rdf_bins, "an integer >= 1"));
         }
+        let pos = |key: &str, v: Option<f64>, d: f64| -> Result<f64, PluginError> {
+            let v = v.unwrap_or(d);
+            if v.is_finite() && v > 0.0 {
+                Ok(v)
+            } else {
+                Err(config_error(key, v, "a finite number > 0"))
+            }
+        };
+        let adaptive_width0 = pos("adaptive_width0", r.adaptive_width0, 8.0)?;
+        let adaptive_np = pos("adaptive_np", r.adaptive_np, 10.0)?;
+        let adaptive_max = pos("adaptive_max", r.adaptive_max, 1.5)?;
+        let adaptive_particles = r.adaptive_particles.unwrap_or(2000);
+        if adaptive_particles < 0 {
+            return Err(config_error(
+                "adaptive_particles",
+                adaptive_particles,
+                "an integer >= 0 (0: off)",
+            ));
+        }
+        let adaptive_every = r.adaptive_every.unwrap_or(5);
+        if adaptive_every < 1 {
+            return Err(config_error("adaptive_every", adaptive_every, "an integer >= 1"));
+        }
         let mesh = setup.scene.mesh;
         let nb = mesh.cells.map(|n| (n / block as usize).max(1));
         let g = setup.scene.gravity;
@@ -155,7 +206,16 @@ impl StatisticsModel for CitStatistics {
                 slip_max,
                 rdf_radius,
                 rdf_bins: rdf_bins as usize,
+                adaptive_width0,
+                adaptive_np,
+                adaptive_max,
+                adaptive_particles: adaptive_particles as usize,
+                adaptive_every: adaptive_every as usize,
             },
+            dp: setup.scene.d_p,
+            ad_theta_sum: std::array::from_fn(|_| vec![0.0; slip_bins as usize]),
+            ad_theta_n: std::array::from_fn(|_| vec![0; slip_bins as usize]),
+            ad_rows: Vec::new(),
             two: twopoint::TwoPoint::new(
                 rdf_radius * setup.scene.d_p,
                 rdf_bins as usize,
@@ -280,6 +340,9 @@ impl StatisticsModel for CitStatistics {
             self.lengths,
         );
         self.two.sample_field(s.alpha_p.as_slice(), self.cells);
+        if self.c.adaptive_particles > 0 && self.samples.len().is_multiple_of(self.c.adaptive_every) && n > 0 {
+            self.sample_adaptive([px, py, pz], [ux, uy, uz], mean, s.time);
+        }
         self.samples.push(Sample {
             time: s.time,
             var_alpha: var / (lam * lam).max(f64::MIN_POSITIVE),
@@ -384,6 +447,35 @@ impl StatisticsModel for CitStatistics {
             }
             v.push(self.theta_n[0][b] as f64);
         }
+        let mut va = Vec::new();
+        for b in 0..self.c.slip_bins {
+            va.push((b as f64 + 0.5) * self.c.slip_max / self.c.slip_bins as f64);
+            for k in 0..3 {
+                let n = self.ad_theta_n[k][b];
+                va.push(if n > 0 {
+                    self.ad_theta_sum[k][b] / n as f64
+                } else {
+                    f64::NAN
+                });
+            }
+            va.push(self.ad_theta_n[0][b] as f64);
+        }
+        out.push(table(
+            "cit_adaptive_theta",
+            &[
+                "alpha_over_mean",
+                "theta",
+                "theta_compressing",
+                "theta_expanding",
+                "particles",
+            ],
+            va,
+        ));
+        out.push(table(
+            "cit_adaptive",
+            &["time", "kappa_p", "k_p", "theta_p", "width_over_dp"],
+            self.ad_rows.iter().flatten().copied().collect(),
+        ));
         out.push(table(
             "cit_theta",
             &[
@@ -444,6 +536,50 @@ impl StatisticsModel for CitStatistics {
 }
 
 impl CitStatistics {
+    /// The adaptive filter at every k-th particle (k = ⌈N / adaptive_particles⌉;
+    /// their neighbours are all particles).
+    fn sample_adaptive(&mut self, x: [&[f64]; 3], u: [&[f64]; 3], mean: [f64; 3], time: f64) {
+        let n = x[0].len();
+        let stride = n.div_ceil(self.c.adaptive_particles).max(1);
+        let f = adaptive::filter(
+            x,
+            u,
+            self.dp,
+            self.c.adaptive_width0 * self.dp,
+            self.c.adaptive_np,
+            self.c.adaptive_max,
+            self.origin,
+            self.lengths,
+            stride,
+        );
+        let vp = std::f64::consts::PI * self.dp.powi(3) / 6.0;
+        let alpha_mean = n as f64 * vp / (self.lengths[0] * self.lengths[1] * self.lengths[2]);
+        let (mut kappa, mut kp, mut theta, mut width, mut m) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for (k, p) in (0..n).step_by(stride).enumerate() {
+            let ut = f.u[k];
+            let d: [f64; 3] = [0, 1, 2].map(|c| u[c][p] - ut[c]);
+            let th = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) / 3.0;
+            let e: [f64; 3] = [0, 1, 2].map(|c| ut[c] - mean[c]);
+            let a: [f64; 3] = [0, 1, 2].map(|c| u[c][p] - mean[c]);
+            kappa += 0.5 * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+            kp += 0.5 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
+            theta += th;
+            width += f.width[k] / self.dp;
+            m += 1.0;
+            let bin = (f.alpha[k] / alpha_mean / self.c.slip_max * self.c.slip_bins as f64).floor() as usize;
+            if bin < self.c.slip_bins {
+                let side = if f.div[k] < 0.0 { 1 } else { 2 };
+                for s in [0, side] {
+                    self.ad_theta_sum[s][bin] += th;
+                    self.ad_theta_n[s][bin] += 1;
+                }
+            }
+        }
+        if m > 0.0 {
+            self.ad_rows.push([time, kappa / m, kp / m, theta / m, width / m]);
+        }
+    }
+
     fn block_index(&self, cell: [usize; 3]) -> usize {
         let b = [0, 1, 2].map(|d| (cell[d] * self.nb[d] / self.cells[d]).min(self.nb[d] - 1));
         b[0] + self.nb[0] * (b[1] + self.nb[1] * b[2])

@@ -289,3 +289,47 @@ fn the_eulerian_correlation_of_a_prescribed_field_matches_its_closed_form() {
         }
     }
 }
+
+#[test]
+fn the_adaptive_filter_reproduces_linear_fields_and_their_divergence() {
+    // u = a + G x (any linear field, rigid motions included) on uniform
+    // random particles: away from the periodic faces (where the field
+    // jumps) ũ(x_p) = u(x_p), Θ = 0 and ∇·ũ = tr G, to rounding.
+    let mut rng = Rng(17);
+    let gm = [[0.02, -0.3, 0.1], [0.3, -0.05, 0.2], [-0.1, -0.2, 0.01]];
+    let p = uniform(20000, &mut rng, |x, _| {
+        [0, 1, 2].map(|j| 0.5 + (0..3).map(|i| gm[j][i] * (x[i] - 16.0)).sum::<f64>())
+    });
+    let dp = 0.5;
+    let f = adaptive::filter(
+        [&p.x[0], &p.x[1], &p.x[2]],
+        [&p.u[0], &p.u[1], &p.u[2]],
+        dp,
+        8.0 * dp,
+        10.0,
+        1.5,
+        [0.0; 3],
+        [32.0; 3],
+        1,
+    );
+    let cut = 1.5 * 1.5 * 8.0 * dp;
+    let mut checked = 0;
+    for k in 0..p.x[0].len() {
+        let x = [p.x[0][k], p.x[1][k], p.x[2][k]];
+        if x.iter().any(|&v| v < cut || v > 32.0 - cut) {
+            continue;
+        }
+        checked += 1;
+        for c in 0..3 {
+            assert!(
+                (f.u[k][c] - p.u[c][k]).abs() < 1e-9,
+                "particle {k}: {:?} vs {}",
+                f.u[k],
+                p.u[c][k]
+            );
+        }
+        assert!((f.div[k] - (0.02 - 0.05 + 0.01)).abs() < 1e-9, "div {}", f.div[k]);
+        assert!(f.width[k] >= dp && f.width[k] <= 1.5 * 8.0 * dp);
+    }
+    assert!(checked > 1000, "{checked}");
+}
