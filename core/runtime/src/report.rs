@@ -127,78 +127,100 @@ fn line_chart<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    let xs: Vec<f64> = series.iter().flat_map(|s| s.1.iter().copied()).collect();
-    let ys: Vec<f64> = series
+    // A logarithmic axis is drawn as log10(y) on a linear one, labelled 10^v;
+    // its lower end comes from the first series (the data), not from the
+    // references' tails.
+    let lo = if log_y {
+        series[0]
+            .2
+            .iter()
+            .copied()
+            .filter(|y| *y > 0.0)
+            .fold(f64::INFINITY, f64::min)
+            .max(1e-12)
+            * 0.3
+    } else {
+        f64::NEG_INFINITY
+    };
+    let map = |y: f64| if log_y { y.log10() } else { y };
+    let points: Vec<Vec<(f64, f64)>> = series
         .iter()
-        .flat_map(|s| s.2.iter().copied())
-        .filter(|y| !log_y || *y > 0.0)
+        .map(|(_, x, y, _)| {
+            x.iter()
+                .zip(y.iter())
+                .filter(|p| p.1.is_finite() && *p.1 >= lo && (!log_y || *p.1 > 0.0))
+                .map(|(a, b)| (*a, map(*b)))
+                .collect()
+        })
         .collect();
-    let (x0, x1) = range(&xs);
+    let xs: Vec<f64> = points.iter().flatten().map(|p| p.0).collect();
+    let ys: Vec<f64> = points.iter().flatten().map(|p| p.1).collect();
+    let ((x0, x1), (y0, y1)) = (range(&xs), range(&ys));
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e}");
-    let mut b = ChartBuilder::on(area);
-    b.caption(title, ("sans-serif", 20))
+    let mut c = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 20))
         .margin(10)
         .x_label_area_size(40)
-        .y_label_area_size(70);
-    if log_y {
-        // The lower end from the first series (the data), not the references' tails.
-        let first: Vec<f64> = series[0].2.iter().copied().filter(|y| *y > 0.0).collect();
-        let lo = first.iter().cloned().fold(f64::INFINITY, f64::min).max(1e-12) * 0.3;
-        let hi = ys.iter().cloned().fold(0.0, f64::max).max(lo * 10.0) * 2.0;
-        let mut c = b.build_cartesian_2d(x0..x1, (lo..hi).log_scale()).map_err(e)?;
-        c.configure_mesh()
-            .x_desc(xlabel)
-            .y_label_formatter(&|v| format!("{v:.0e}"))
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
-        for (name, x, y, col) in series {
-            let pts: Vec<(f64, f64)> = x
-                .iter()
-                .zip(y.iter())
-                .filter(|p| *p.1 >= lo)
-                .map(|(a, b)| (*a, *b))
-                .collect();
-            c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
-                .map_err(e)?
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(e)?;
+    let fmt = |v: &f64| {
+        if log_y {
+            format!("{:.0e}", 10f64.powf(*v))
+        } else {
+            format!("{v}")
         }
+    };
+    c.configure_mesh()
+        .x_desc(xlabel)
+        .y_label_formatter(&fmt)
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(e)?;
+    for ((name, _, _, col), pts) in series.iter().zip(points) {
+        c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
+            .map_err(e)?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
+    }
+    if series.len() > 1 {
         c.configure_series_labels()
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .label_font(("sans-serif", 14))
             .draw()
             .map_err(e)?;
-    } else {
-        let (y0, y1) = range(&ys);
-        let mut c = b.build_cartesian_2d(x0..x1, y0..y1).map_err(e)?;
-        c.configure_mesh()
-            .x_desc(xlabel)
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
-        for (name, x, y, col) in series {
-            let pts: Vec<(f64, f64)> = x
-                .iter()
-                .zip(y.iter())
-                .filter(|p| p.1.is_finite())
-                .map(|(a, b)| (*a, *b))
-                .collect();
-            c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
-                .map_err(e)?
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
-        }
-        if series.len() > 1 {
-            c.configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .draw()
-                .map_err(e)?;
-        }
     }
+    Ok(())
+}
+
+/// One figure from a statistics table: the columns `ys` (label, column,
+/// colour) against `x`, added to `figures`; nothing when the table is
+/// absent.
+#[allow(clippy::too_many_arguments)]
+fn table_figure(
+    table: &Path,
+    png_path: &Path,
+    title: &str,
+    x: &str,
+    ys: &[(&str, &str, RGBColor)],
+    log_y: bool,
+    caption: String,
+    figures: &mut Vec<(String, String)>,
+) -> Result<()> {
+    let Ok(t) = Table::read(table) else {
+        return Ok(());
+    };
+    let xv = t.col(x).unwrap_or_default();
+    let cols: Vec<Vec<f64>> = ys.iter().map(|(_, c, _)| t.col(c).unwrap_or_default()).collect();
+    let series: Vec<(&str, &[f64], &[f64], RGBColor)> = ys
+        .iter()
+        .zip(&cols)
+        .map(|((label, _, colour), v)| (*label, xv.as_slice(), v.as_slice(), *colour))
+        .collect();
+    png(png_path, (800, 600), |root| line_chart(&root, title, x, &series, log_y))?;
+    let name = png_path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+    figures.push((name.to_string(), caption));
     Ok(())
 }
 
@@ -384,51 +406,30 @@ pub fn report(run: &Path) -> Result<PathBuf> {
 
     // Fig. 2 analogues from the cit statistics.
     let stats = run.join("stats");
-    if let Ok(slip) = Table::read(&stats.join("cit_slip.csv")) {
-        let (x, y) = (
-            slip.col("alpha_over_mean").unwrap_or_default(),
-            slip.col("slip").unwrap_or_default(),
-        );
-        png(&out.join("fig2a_slip.png"), (800, 600), |root| {
-            line_chart(
-                &root,
-                "slip along gravity / (tau_p g) vs alpha_p/<alpha_p>",
-                "alpha_p / <alpha_p>",
-                &[("slip", &x, &y, BLUE)],
-                false,
-            )
-        })?;
-        figures.push((
-            "fig2a_slip.png".into(),
-            "Fig. 2a analogue: slip conditioned on alpha_p".into(),
-        ));
-    }
-    if let Ok(pdf) = Table::read(&stats.join("cit_alpha_pdf.csv")) {
-        let x = pdf.col("alpha_over_mean").unwrap_or_default();
-        let (p, po, ln) = (
-            pdf.col("pdf").unwrap_or_default(),
-            pdf.col("poisson").unwrap_or_default(),
-            pdf.col("lognormal").unwrap_or_default(),
-        );
-        png(&out.join("fig2b_pdf.png"), (800, 600), |root| {
-            line_chart(
-                &root,
-                "PDF of alpha_p/<alpha_p> (block counts)",
-                "alpha_p / <alpha_p>",
-                &[
-                    ("simulation", &x, &p, BLACK),
-                    ("Poisson", &x, &po, BLUE),
-                    ("log-normal", &x, &ln, RED),
-                ],
-                true,
-            )
-        })?;
-        figures.push((
-            "fig2b_pdf.png".into(),
-            "Fig. 2b analogue: alpha_p PDF with Poisson and log-normal references".into(),
-        ));
-    }
-
+    table_figure(
+        &stats.join("cit_slip.csv"),
+        &out.join("fig2a_slip.png"),
+        "slip along gravity / (tau_p g) vs alpha_p/<alpha_p>",
+        "alpha_over_mean",
+        &[("slip", "slip", BLUE)],
+        false,
+        "Fig. 2a analogue: slip conditioned on alpha_p".into(),
+        &mut figures,
+    )?;
+    table_figure(
+        &stats.join("cit_alpha_pdf.csv"),
+        &out.join("fig2b_pdf.png"),
+        "PDF of alpha_p/<alpha_p> (block counts)",
+        "alpha_over_mean",
+        &[
+            ("simulation", "pdf", BLACK),
+            ("Poisson", "poisson", BLUE),
+            ("log-normal", "lognormal", RED),
+        ],
+        true,
+        "Fig. 2b analogue: alpha_p PDF with Poisson and log-normal references".into(),
+        &mut figures,
+    )?;
     if let (Ok(lag), Ok(eul)) = (
         Table::read(&stats.join("cit_rdf.csv")),
         Table::read(&stats.join("cit_rdf_euler.csv")),
@@ -485,31 +486,20 @@ pub fn report(run: &Path) -> Result<PathBuf> {
     } else {
         ("cit_theta.csv", "blocks")
     };
-    if let Ok(th) = Table::read(&stats.join(theta_file)) {
-        let x = th.col("alpha_over_mean").unwrap_or_default();
-        let (a, c, e) = (
-            th.col("theta").unwrap_or_default(),
-            th.col("theta_compressing").unwrap_or_default(),
-            th.col("theta_expanding").unwrap_or_default(),
-        );
-        png(&out.join("fig4_theta.png"), (800, 600), |root| {
-            line_chart(
-                &root,
-                "granular temperature vs alpha_p/<alpha_p>",
-                "alpha_p / <alpha_p>",
-                &[
-                    ("all blocks", &x, &a, BLACK),
-                    ("div u_p < 0", &x, &c, RED),
-                    ("div u_p > 0", &x, &e, BLUE),
-                ],
-                false,
-            )
-        })?;
-        figures.push((
-            "fig4_theta.png".into(),
-            format!("Fig. 4 analogue: Theta conditioned on alpha_p and on the sign of div u_p ({theta_how})"),
-        ));
-    }
+    table_figure(
+        &stats.join(theta_file),
+        &out.join("fig4_theta.png"),
+        "granular temperature vs alpha_p/<alpha_p>",
+        "alpha_over_mean",
+        &[
+            ("all", "theta", BLACK),
+            ("div u_p < 0", "theta_compressing", RED),
+            ("div u_p > 0", "theta_expanding", BLUE),
+        ],
+        false,
+        format!("Fig. 4 analogue: Theta conditioned on alpha_p and on the sign of div u_p ({theta_how})"),
+        &mut figures,
+    )?;
 
     // Stationarity, recomputed from the monitor with the case's window.
     let out_tab = case.get("output").and_then(|o| o.as_table());

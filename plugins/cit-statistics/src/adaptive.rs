@@ -55,23 +55,7 @@ pub fn filter(
     for i in 0..n {
         members[cell(i)].push(i as u32);
     }
-    let half = |v: f64, l: f64| {
-        if v > 0.5 * l {
-            v - l
-        } else if v < -0.5 * l {
-            v + l
-        } else {
-            v
-        }
-    };
-    let offs: Vec<Vec<usize>> = (0..3)
-        .map(|d| {
-            let mut v: Vec<usize> = [g[d] - 1, 0, 1].iter().map(|o| o % g[d]).collect();
-            v.sort_unstable();
-            v.dedup();
-            v
-        })
-        .collect();
+    let offs: Vec<Vec<usize>> = (0..3).map(|d| crate::stencil(g[d])).collect();
     // Visit the neighbours of p within `radius`: f(q, r) with r = x_q − x_p.
     let neighbours = |p: usize, radius: f64, f: &mut dyn FnMut(usize, [f64; 3])| {
         let c = cell(p);
@@ -83,7 +67,7 @@ pub fn filter(
                     let q = [(ci[0] + ox) % g[0], (ci[1] + oy) % g[1], (ci[2] + oz) % g[2]];
                     for &j in &members[q[0] + g[0] * (q[1] + g[1] * q[2])] {
                         let j = j as usize;
-                        let r = [0, 1, 2].map(|d| half(x[d][j] - x[d][p], lengths[d]));
+                        let r = [0, 1, 2].map(|d| crate::min_image(x[d][j] - x[d][p], lengths[d]));
                         if r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < r2max {
                             f(j, r);
                         }

@@ -250,9 +250,10 @@ impl StatisticsModel for CitStatistics {
         let mut cnt = vec![0u64; nbt];
         let mut acc = vec![BlockSums::default(); nbt];
         let mut mean = [0.0f64; 3];
+        let block: Vec<usize> = (0..n).map(|i| self.block_of([px[i], py[i], pz[i]])).collect();
         for i in 0..n {
             let x = [px[i], py[i], pz[i]];
-            let b = self.block_of(x);
+            let b = block[i];
             let u = [ux[i], uy[i], uz[i]];
             cnt[b] += 1;
             acc[b].add(x, u);
@@ -314,7 +315,7 @@ impl StatisticsModel for CitStatistics {
         if fx.len() == n && lam > 0.0 {
             let mut sw = vec![0.0f64; nbt];
             for i in 0..n {
-                let b = self.block_of([px[i], py[i], pz[i]]);
+                let b = block[i];
                 let w = [fx[i] - ux[i], fy[i] - uy[i], fz[i] - uz[i]];
                 sw[b] -= w[0] * self.g_hat[0] + w[1] * self.g_hat[1] + w[2] * self.g_hat[2];
             }
@@ -687,6 +688,26 @@ fn inverse3(a: [[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
         }
     }
     Some(inv)
+}
+
+/// The minimum periodic image of a separation `v` in a box side `l`.
+pub(crate) fn min_image(v: f64, l: f64) -> f64 {
+    if v > 0.5 * l {
+        v - l
+    } else if v < -0.5 * l {
+        v + l
+    } else {
+        v
+    }
+}
+
+/// Neighbour cell offsets (−1, 0, +1 as wrapped indices) on a periodic
+/// axis of `k` cells, without repeats when k < 3.
+pub(crate) fn stencil(k: usize) -> Vec<usize> {
+    let mut v: Vec<usize> = [k - 1, 0, 1].iter().map(|o| o % k).collect();
+    v.sort_unstable();
+    v.dedup();
+    v
 }
 
 /// Poisson CDF P(K ≤ k) for mean λ.

@@ -66,23 +66,7 @@ impl TwoPoint {
                 members[col(i)].push(i as u32);
             }
             let rmax = self.dr[axis] * self.bins as f64;
-            let half = |v: f64, l: f64| {
-                if v > 0.5 * l {
-                    v - l
-                } else if v < -0.5 * l {
-                    v + l
-                } else {
-                    v
-                }
-            };
-            // Neighbouring columns without repeats on thin grids.
-            let offs = |k: usize| {
-                let mut v: Vec<usize> = [k - 1, 0, 1].iter().map(|o| o % k).collect();
-                v.sort_unstable();
-                v.dedup();
-                v
-            };
-            let (oa, ob) = (offs(nc[0]), offs(nc[1]));
+            let (oa, ob) = (crate::stencil(nc[0]), crate::stencil(nc[1]));
             for ca in 0..nc[0] {
                 for cb in 0..nc[1] {
                     let here = &members[ca + nc[0] * cb];
@@ -95,12 +79,12 @@ impl TwoPoint {
                                         continue;
                                     }
                                     let (i, j) = (i as usize, j as usize);
-                                    let dp = half(x[p][j] - x[p][i], lengths[p]);
-                                    let dq = half(x[q][j] - x[q][i], lengths[q]);
+                                    let dp = crate::min_image(x[p][j] - x[p][i], lengths[p]);
+                                    let dq = crate::min_image(x[q][j] - x[q][i], lengths[q]);
                                     if dp * dp + dq * dq >= rho2 {
                                         continue;
                                     }
-                                    let r = half(x[axis][j] - x[axis][i], lengths[axis]).abs();
+                                    let r = crate::min_image(x[axis][j] - x[axis][i], lengths[axis]).abs();
                                     if r >= rmax {
                                         continue;
                                     }
