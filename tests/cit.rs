@@ -35,6 +35,23 @@ fn cit_smoke_clusters() {
     );
     assert!(ks_l < ks_p, "KS log-normal {ks_l} vs Poisson {ks_p}");
 
+    // The adaptive filter's energy split from its Eulerian fields, printed
+    // for the record (it need not close: the fields' kp and ⟨Θ⟩p are phase
+    // averages of smoothed fields).
+    let ad = std::fs::read_to_string(c.out().join("stats/cit_adaptive.csv")).unwrap();
+    let last: Vec<f64> = ad
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    eprintln!(
+        "cit-smoke: adaptive filter at t = {:.2}: kappa_p {:.3e}, particles k_p {:.3e} Theta {:.3e}, fields k_p {:.3e} Theta {:.3e}",
+        last[0], last[1], last[2], last[3], last[5], last[6]
+    );
+    assert!(last[5] > 0.0 && last[6] > 0.0 && last[5] < last[1], "{last:?}");
+
     // Its report: every figure a PNG, linked from the page.
     let out = cli(&["report", c.out().to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -46,6 +63,7 @@ fn cit_smoke_clusters() {
         "fig2b_pdf.png",
         "fig3_two_point.png",
         "fig4_theta.png",
+        "fig4_planes.png",
     ] {
         let bytes = std::fs::read(c.out().join("report").join(f)).unwrap();
         assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() > 10_000, "{f}");

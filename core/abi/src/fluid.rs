@@ -89,6 +89,14 @@ pub trait FluidV1: Send + Sync {
     /// number.
     fn time_step_limit(&self, cfl: f64) -> RResult<TimeLimitV1, PluginError>;
 
+    /// The solver's complete state (everything the next step and
+    /// [`FluidV1::fields`] depend on) as bytes, for a checkpoint.
+    fn save_state(&self) -> RResult<RVec<u8>, PluginError>;
+
+    /// Restore the state from [`FluidV1::save_state`]'s bytes; afterwards the
+    /// solver must behave bitwise as the one that saved it.
+    fn restore_state(&mut self, state: RSlice<'_, u8>) -> RResult<(), PluginError>;
+
     /// The model's configuration with every default filled in, as TOML.
     #[sabi(last_prefix_field)]
     fn config(&self) -> RResult<RString, PluginError>;
@@ -122,6 +130,21 @@ pub trait FluidModel: Sized + Send + Sync + 'static {
     fn fields(&self) -> FluidFieldsV1<'_>;
     /// See [`FluidV1::time_step_limit`]: (Δt, name).
     fn time_step_limit(&self, cfl: f64) -> (f64, String);
+    /// See [`FluidV1::save_state`]; by default the solver cannot be
+    /// checkpointed.
+    fn save_state(&self) -> Result<Vec<u8>, PluginError> {
+        Err(PluginError::new(format!(
+            "fluid model '{}' cannot be checkpointed (no save_state)",
+            Self::NAME
+        )))
+    }
+    /// See [`FluidV1::restore_state`].
+    fn restore_state(&mut self, _state: &[u8]) -> Result<(), PluginError> {
+        Err(PluginError::new(format!(
+            "fluid model '{}' cannot be restored (no restore_state)",
+            Self::NAME
+        )))
+    }
 }
 
 /// Wraps a [`FluidModel`] as a [`FluidV1`], catching panics.
@@ -161,6 +184,15 @@ impl<M: FluidModel> FluidV1 for FluidAdapter<M> {
             let (dt, name) = self.model.time_step_limit(cfl);
             Ok(TimeLimitV1 { dt, name: name.into() })
         })
+    }
+
+    fn save_state(&self) -> RResult<RVec<u8>, PluginError> {
+        guard(&self.who, || Ok(self.model.save_state()?.into()))
+    }
+
+    fn restore_state(&mut self, state: RSlice<'_, u8>) -> RResult<(), PluginError> {
+        let model = &mut self.model;
+        guard(&self.who, || model.restore_state(state.as_slice()))
     }
 
     fn config(&self) -> RResult<RString, PluginError> {

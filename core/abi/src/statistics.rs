@@ -52,6 +52,20 @@ pub struct TableV1 {
     pub values: RVec<f64>,
 }
 
+/// An Eulerian field a statistics model derives from a snapshot, written
+/// by the runtime beside the fluid's fields (HDF5 + XDMF).
+#[repr(C)]
+#[derive(StableAbi, Debug, Clone)]
+pub struct FieldV1 {
+    /// Dataset name.
+    pub name: RString,
+    /// Components per cell: 1 (scalar) or 3 (vector).
+    pub components: u32,
+    /// Values at the cell centres, x fastest, components innermost:
+    /// `components × cells` of them.
+    pub values: RVec<f64>,
+}
+
 /// The ABI-stable statistics trait object, version 1.
 #[sabi_trait]
 pub trait StatisticsV1: Send + Sync {
@@ -60,6 +74,16 @@ pub trait StatisticsV1: Send + Sync {
 
     /// The statistics accumulated so far.
     fn tables(&self) -> RResult<RVec<TableV1>, PluginError>;
+
+    /// Eulerian fields derived from this snapshot (none: empty), written
+    /// with the field output.
+    fn fields(&self, snapshot: SnapshotV1<'_>) -> RResult<RVec<FieldV1>, PluginError>;
+
+    /// The accumulators as bytes, for a checkpoint.
+    fn save_state(&self) -> RResult<RVec<u8>, PluginError>;
+
+    /// Restore the accumulators from [`StatisticsV1::save_state`]'s bytes.
+    fn restore_state(&mut self, state: RSlice<'_, u8>) -> RResult<(), PluginError>;
 
     /// The model's configuration with every default filled in, as TOML.
     #[sabi(last_prefix_field)]
@@ -86,6 +110,25 @@ pub trait StatisticsModel: Sized + Send + Sync + 'static {
     fn sample(&mut self, snapshot: &SnapshotV1<'_>) -> Result<(), PluginError>;
     /// See [`StatisticsV1::tables`].
     fn tables(&self) -> Result<Vec<TableV1>, PluginError>;
+    /// See [`StatisticsV1::fields`]; by default none.
+    fn fields(&self, _snapshot: &SnapshotV1<'_>) -> Result<Vec<FieldV1>, PluginError> {
+        Ok(Vec::new())
+    }
+    /// See [`StatisticsV1::save_state`]; by default the model cannot be
+    /// checkpointed.
+    fn save_state(&self) -> Result<Vec<u8>, PluginError> {
+        Err(PluginError::new(format!(
+            "statistics model '{}' cannot be checkpointed (no save_state)",
+            Self::NAME
+        )))
+    }
+    /// See [`StatisticsV1::restore_state`].
+    fn restore_state(&mut self, _state: &[u8]) -> Result<(), PluginError> {
+        Err(PluginError::new(format!(
+            "statistics model '{}' cannot be restored (no restore_state)",
+            Self::NAME
+        )))
+    }
 }
 
 /// Wraps a [`StatisticsModel`] as a [`StatisticsV1`], catching panics.
@@ -102,6 +145,19 @@ impl<M: StatisticsModel> StatisticsV1 for StatisticsAdapter<M> {
 
     fn tables(&self) -> RResult<RVec<TableV1>, PluginError> {
         guard(&self.who, || Ok(self.model.tables()?.into()))
+    }
+
+    fn fields(&self, snapshot: SnapshotV1<'_>) -> RResult<RVec<FieldV1>, PluginError> {
+        guard(&self.who, || Ok(self.model.fields(&snapshot)?.into()))
+    }
+
+    fn save_state(&self) -> RResult<RVec<u8>, PluginError> {
+        guard(&self.who, || Ok(self.model.save_state()?.into()))
+    }
+
+    fn restore_state(&mut self, state: RSlice<'_, u8>) -> RResult<(), PluginError> {
+        let model = &mut self.model;
+        guard(&self.who, || model.restore_state(state.as_slice()))
     }
 
     fn config(&self) -> RResult<RString, PluginError> {

@@ -204,6 +204,8 @@ impl Stationarity {
 struct Snap {
     time: f64,
     file: String,
+    /// The statistics model's fields in the file: name and components.
+    extra: Vec<(String, u32)>,
 }
 
 /// Outputs of one run.
@@ -378,11 +380,13 @@ impl Outputs {
         let rel = Self::snap_name("fields", sim.step);
         let path = self.dir.join(&rel);
         let tmp = tmp_name(&path);
-        write_fields_h5(&tmp, sim).with_context(|| format!("cannot write {}", path.display()))?;
+        let extra = sim.statistics_fields()?;
+        write_fields_h5(&tmp, sim, &extra).with_context(|| format!("cannot write {}", path.display()))?;
         fs::rename(&tmp, &path)?;
         self.fields.push(Snap {
             time: sim.time,
             file: rel,
+            extra: extra.iter().map(|f| (f.name.to_string(), f.components)).collect(),
         });
         write_atomic(&self.dir.join("fields.xdmf"), fields_xdmf(sim, &self.fields).as_bytes())
     }
@@ -396,6 +400,7 @@ impl Outputs {
         self.particles.push(Snap {
             time: sim.time,
             file: rel,
+            extra: Vec::new(),
         });
         write_atomic(
             &self.dir.join("particles.xdmf"),
@@ -438,9 +443,10 @@ fn attrs(file: &hdf5::File, sim: &Simulation) -> Result<()> {
     Ok(())
 }
 
-/// Cell-centred fluid velocity (mean of the two faces) and the particle
-/// volume fraction by trilinear (cloud-in-cell) deposition to cell centres.
-fn write_fields_h5(path: &Path, sim: &Simulation) -> Result<()> {
+/// Cell-centred fluid velocity (mean of the two faces), the particle
+/// volume fraction by trilinear (cloud-in-cell) deposition to cell centres,
+/// and the statistics model's fields.
+fn write_fields_h5(path: &Path, sim: &Simulation, extra: &[mesoflow_abi::FieldV1]) -> Result<()> {
     let mesh = sim.mesh;
     let [nx, ny, nz] = mesh.cells;
     let n = mesh.n_cells();
@@ -487,6 +493,16 @@ fn write_fields_h5(path: &Path, sim: &Simulation) -> Result<()> {
         .create("alpha_f")
         .and_then(|d| d.write_raw(&alpha_f))
         .map_err(h5err)?;
+    for f in extra {
+        let ds = if f.components == 1 {
+            file.new_dataset::<f64>().shape([nz, ny, nx])
+        } else {
+            file.new_dataset::<f64>().shape([nz, ny, nx, f.components as usize])
+        };
+        ds.create(f.name.as_str())
+            .and_then(|d| d.write_raw(f.values.as_slice()))
+            .map_err(h5err)?;
+    }
     Ok(())
 }
 
@@ -578,8 +594,23 @@ fn fields_xdmf(sim: &Simulation, snaps: &[Snap]) -> String {
     <Attribute Name="fluid_velocity" AttributeType="Vector" Center="Cell">
      <DataItem Dimensions="{nz} {ny} {nx} 3" NumberType="Float" Precision="8" Format="HDF">{f}:/fluid_velocity</DataItem>
     </Attribute>
-   </Grid>
+{extra}   </Grid>
 "#,
+            extra = snap
+                .extra
+                .iter()
+                .map(|(name, c)| {
+                    let (kind, dims) = if *c == 1 {
+                        ("Scalar", format!("{nz} {ny} {nx}"))
+                    } else {
+                        ("Vector", format!("{nz} {ny} {nx} {c}"))
+                    };
+                    format!(
+                        "    <Attribute Name=\"{name}\" AttributeType=\"{kind}\" Center=\"Cell\">\n     <DataItem Dimensions=\"{dims}\" NumberType=\"Float\" Precision=\"8\" Format=\"HDF\">{f}:/{name}</DataItem>\n    </Attribute>\n",
+                        f = snap.file
+                    )
+                })
+                .collect::<String>(),
             t = snap.time,
             n2 = nz + 1,
             n1 = ny + 1,

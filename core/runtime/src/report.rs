@@ -167,8 +167,14 @@ where
     let fmt = |v: &f64| {
         if log_y {
             format!("{:.0e}", 10f64.powf(*v))
+        } else if *v == 0.0 {
+            "0".into()
+        } else if v.abs() < 1e-2 || v.abs() >= 1e4 {
+            format!("{v:.1e}")
         } else {
-            format!("{v}")
+            // Three significant digits, trailing zeros dropped.
+            let s = format!("{v:.3}");
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
         }
     };
     c.configure_mesh()
@@ -237,11 +243,8 @@ fn colour(t: f64) -> RGBColor {
     RGBColor((255.0 * r) as u8, (255.0 * g) as u8, (255.0 * b) as u8)
 }
 
-/// A field snapshot: cells [nx, ny, nz], αp, fluid velocity (3 per cell).
-type Fields = ([usize; 3], Vec<f64>, Vec<f64>);
-
-/// The last field snapshot.
-fn last_fields(run: &Path) -> Result<Option<Fields>> {
+/// The last field snapshot: its cells [nx, ny, nz] and the HDF5 file.
+fn last_fields(run: &Path) -> Result<Option<([usize; 3], hdf5::File, PathBuf)>> {
     let dir = run.join("fields");
     let Ok(entries) = std::fs::read_dir(&dir) else {
         return Ok(None);
@@ -255,19 +258,25 @@ fn last_fields(run: &Path) -> Result<Option<Fields>> {
         return Ok(None);
     };
     let h = hdf5::File::open(f).map_err(|e| anyhow!("{}: {e}", f.display()))?;
-    let a = h
+    let shape = h
         .dataset("alpha_p")
-        .map_err(|e| anyhow!("{}: alpha_p: {e}", f.display()))?;
-    let shape = a.shape();
+        .map_err(|e| anyhow!("{}: alpha_p: {e}", f.display()))?
+        .shape();
     if shape.len() != 3 {
         bail!("{}: alpha_p has shape {shape:?}, expected [nz, ny, nx]", f.display());
     }
-    let alpha = a.read_raw::<f64>().map_err(|e| anyhow!("{}: {e}", f.display()))?;
-    let vel = h
-        .dataset("fluid_velocity")
+    Ok(Some(([shape[2], shape[1], shape[0]], h, f.clone())))
+}
+
+/// A dataset of the snapshot (None when absent).
+fn dataset(h: &hdf5::File, f: &Path, name: &str) -> Result<Option<Vec<f64>>> {
+    if !h.link_exists(name) {
+        return Ok(None);
+    }
+    h.dataset(name)
         .and_then(|d| d.read_raw::<f64>())
-        .map_err(|e| anyhow!("{}: fluid_velocity: {e}", f.display()))?;
-    Ok(Some(([shape[2], shape[1], shape[0]], alpha, vel)))
+        .map(Some)
+        .map_err(|e| anyhow!("{}: {name}: {e}", f.display()))
 }
 
 /// The gravity axis (0, 1 or 2) and sign from the run's case.toml.
@@ -295,51 +304,45 @@ fn gravity_axis(case: &toml::Table) -> (usize, f64) {
     )
 }
 
-fn slice_figure(path: &Path, cells: [usize; 3], alpha: &[f64], vel: &[f64], g_axis: usize, g_sign: f64) -> Result<()> {
+/// Panels of one mid plane (z = nz/2), stacked: each a title and a colour
+/// value in [0, 1] per plane cell (x fastest); the cluster boundary
+/// αp = 3⟨αp⟩ is outlined in black on every panel.
+fn plane_figure(path: &Path, cells: [usize; 3], alpha: &[f64], panels: &[(String, Vec<f64>)]) -> Result<()> {
     let [nx, ny, nz] = cells;
     let k = nz / 2;
     let mean = alpha.iter().sum::<f64>() / alpha.len().max(1) as f64;
     let idx = |i: usize, j: usize| i + nx * (j + ny * k);
-    // Vertical fluid velocity: along −g (upward positive).
-    let w: Vec<f64> = (0..nx * ny)
-        .map(|m| -g_sign * vel[3 * (m + nx * ny * k) + g_axis])
-        .collect();
-    let wmax = w.iter().fold(0.0f64, |a, b| a.max(b.abs())).max(1e-300);
     let scale = (900 / nx.max(ny)).max(2) as u32;
     let (wpx, hpx) = (nx as u32 * scale, ny as u32 * scale);
-    png(path, (wpx + 40, 2 * hpx + 120), |root| {
-        let (top, bottom) = root.split_vertically(hpx + 60);
-        for (area, title, value) in [
-            (
-                &top,
-                format!("alpha_p / <alpha_p> (0 to 6; outlined: >= 3), mid plane z = {k}"),
-                Box::new(|i: usize, j: usize| colour(alpha[idx(i, j)] / mean / 6.0))
-                    as Box<dyn Fn(usize, usize) -> RGBColor>,
-            ),
-            (
-                &bottom,
-                format!("fluid velocity against gravity (+-{wmax:.3}), same plane"),
-                Box::new(|i: usize, j: usize| colour(0.5 + 0.5 * w[i + nx * j] / wmax)),
-            ),
-        ] {
-            area.draw(&Text::new(title, (10, 8), ("sans-serif", 18)))
-                .map_err(|e| anyhow!("{e}"))?;
+    let np = panels.len() as u32;
+    png(path, (wpx + 40, np * (hpx + 60)), |root| {
+        let areas = root.split_evenly((panels.len(), 1));
+        for (area, (title, value)) in areas.iter().zip(panels) {
+            area.draw(&Text::new(
+                format!("{title}, mid plane z = {k}"),
+                (10, 8),
+                ("sans-serif", 18),
+            ))
+            .map_err(|e| anyhow!("{e}"))?;
             for j in 0..ny {
                 for i in 0..nx {
                     let (x, y) = (
                         20 + (i as u32 * scale) as i32,
                         40 + ((ny - 1 - j) as u32 * scale) as i32,
                     );
-                    let mut c = value(i, j);
-                    // Outline the cluster boundary αp = 3⟨αp⟩.
                     let dense = |i: usize, j: usize| alpha[idx(i, j)] >= 3.0 * mean;
                     let edge = dense(i, j)
                         && [(1, 0), (nx - 1, 0), (0, 1), (0, ny - 1)]
                             .iter()
                             .any(|&(di, dj)| !dense((i + di) % nx, (j + dj) % ny));
-                    if edge {
-                        c = BLACK;
-                    }
+                    let v = value[i + nx * j];
+                    let c = if edge {
+                        BLACK
+                    } else if v.is_finite() {
+                        colour(v)
+                    } else {
+                        RGBColor(160, 160, 160)
+                    };
                     area.draw(&Rectangle::new(
                         [(x, y), (x + scale as i32, y + scale as i32)],
                         c.filled(),
@@ -350,6 +353,103 @@ fn slice_figure(path: &Path, cells: [usize; 3], alpha: &[f64], vel: &[f64], g_ax
         }
         Ok(())
     })
+}
+
+/// The mid plane of a scalar field (x fastest).
+fn plane(cells: [usize; 3], v: &[f64]) -> Vec<f64> {
+    let [nx, ny, nz] = cells;
+    v[nx * ny * (nz / 2)..nx * ny * (nz / 2 + 1)].to_vec()
+}
+
+/// The largest finite |v|, or a tiny positive number.
+fn abs_max(v: &[f64]) -> f64 {
+    v.iter()
+        .filter(|x| x.is_finite())
+        .fold(0.0f64, |a, b| a.max(b.abs()))
+        .max(1e-300)
+}
+
+/// The `q` quantile of the finite |v| (a tiny positive number if none).
+fn percentile(v: &[f64], q: f64) -> f64 {
+    let mut a: Vec<f64> = v.iter().filter(|x| x.is_finite()).map(|x| x.abs()).collect();
+    if a.is_empty() {
+        return 1e-300;
+    }
+    a.sort_by(f64::total_cmp);
+    a[((a.len() - 1) as f64 * q).round() as usize].max(1e-300)
+}
+
+/// Fig. 1 and, when the statistics model wrote them, Fig. 4a/4b: planes of
+/// the last field snapshot.
+fn plane_figures(
+    run: &Path,
+    out: &Path,
+    g_axis: usize,
+    g_sign: f64,
+    figures: &mut Vec<(String, String)>,
+) -> Result<()> {
+    let Some((cells, h, f)) = last_fields(run)? else {
+        return Ok(());
+    };
+    let alpha = dataset(&h, &f, "alpha_p")?.unwrap_or_default();
+    let vel = dataset(&h, &f, "fluid_velocity")?.unwrap_or_default();
+    let n = cells.iter().product::<usize>();
+    if alpha.len() != n || vel.len() != 3 * n {
+        bail!(
+            "{}: alpha_p / fluid_velocity do not match the mesh {cells:?}",
+            f.display()
+        );
+    }
+    let mean = alpha.iter().sum::<f64>() / n as f64;
+    // Vertical fluid velocity: along −g (upward positive).
+    let w: Vec<f64> = (0..n).map(|m| -g_sign * vel[3 * m + g_axis]).collect();
+    let (wp, wmax) = (plane(cells, &w), abs_max(&w));
+    plane_figure(
+        &out.join("fig1_slice.png"),
+        cells,
+        &alpha,
+        &[
+            (
+                "alpha_p / <alpha_p> (0 to 6; outlined: >= 3)".into(),
+                plane(cells, &alpha).iter().map(|a| a / mean / 6.0).collect(),
+            ),
+            (
+                format!("fluid velocity against gravity (+-{wmax:.3})"),
+                wp.iter().map(|v| 0.5 + 0.5 * v / wmax).collect(),
+            ),
+        ],
+    )?;
+    figures.push((
+        "fig1_slice.png".into(),
+        "Fig. 1 analogue: alpha_p and the vertical fluid velocity on the mid plane (last snapshot)".into(),
+    ));
+    if let (Some(theta), Some(div)) = (dataset(&h, &f, "theta")?, dataset(&h, &f, "div_up")?) {
+        if theta.len() != n || div.len() != n {
+            bail!("{}: theta / div_up do not match the mesh {cells:?}", f.display());
+        }
+        // Θ is skewed: scale it by its 99th percentile, ∇·ũ by its 99th of |·|.
+        let (tmax, dmax) = (percentile(&theta, 0.99), percentile(&div, 0.99));
+        plane_figure(
+            &out.join("fig4_planes.png"),
+            cells,
+            &alpha,
+            &[
+                (
+                    format!("(a) granular temperature Theta (0 to {tmax:.2e}, the 99th percentile; grey: undefined)"),
+                    plane(cells, &theta).iter().map(|t| t / tmax).collect(),
+                ),
+                (
+                    format!("(b) div of the filtered particle velocity (+-{dmax:.2e}; blue: compressing)"),
+                    plane(cells, &div).iter().map(|d| 0.5 + 0.5 * d / dmax).collect(),
+                ),
+            ],
+        )?;
+        figures.push((
+            "fig4_planes.png".into(),
+            "Fig. 4 analogue: Theta and div u_p from the adaptive filter on the mid plane, alpha_p = 3<alpha_p> outlined (last snapshot)".into(),
+        ));
+    }
+    Ok(())
 }
 
 /// Build the report of the run in `run`; returns the report directory.
@@ -395,14 +495,8 @@ pub fn report(run: &Path) -> Result<PathBuf> {
     })?;
     figures.push(("monitors.png".into(), "Monitor time series (stationarity)".into()));
 
-    // Fig. 1 analogue.
-    if let Some((cells, alpha, vel)) = last_fields(run)? {
-        slice_figure(&out.join("fig1_slice.png"), cells, &alpha, &vel, g_axis, g_sign)?;
-        figures.push((
-            "fig1_slice.png".into(),
-            "Fig. 1 analogue: alpha_p and the vertical fluid velocity on the mid plane (last snapshot)".into(),
-        ));
-    }
+    // Fig. 1 and Fig. 4a/4b analogues.
+    plane_figures(run, &out, g_axis, g_sign, &mut figures)?;
 
     // Fig. 2 analogues from the cit statistics.
     let stats = run.join("stats");
@@ -453,6 +547,13 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         let (ep, egp) = pick(&eul, span, "g0");
         let (_, rrs) = pick(&lag, g_axis, "R");
         let (_, rrp) = pick(&lag, span, "R");
+        // The adaptive filter's Eulerian statistics (eqs. 3.7–3.8), if sampled.
+        let field = Table::read(&stats.join("cit_rdf_field.csv")).ok();
+        let empty = || (Vec::new(), Vec::new());
+        let (fs, fgs) = field.as_ref().map(|t| pick(t, g_axis, "g0")).unwrap_or_else(empty);
+        let (fp, fgp) = field.as_ref().map(|t| pick(t, span, "g0")).unwrap_or_else(empty);
+        let (_, frs) = field.as_ref().map(|t| pick(t, g_axis, "R")).unwrap_or_else(empty);
+        let (_, frp) = field.as_ref().map(|t| pick(t, span, "R")).unwrap_or_else(empty);
         png(&out.join("fig3_two_point.png"), (1200, 500), |root| {
             let (a, b) = root.split_horizontally(600);
             line_chart(
@@ -462,16 +563,23 @@ pub fn report(run: &Path) -> Result<PathBuf> {
                 &[
                     ("Lagrangian, streamwise", &rs, &gs, BLACK),
                     ("Lagrangian, spanwise", &rp, &gp, BLUE),
-                    ("Eulerian, streamwise", &es, &egs, RED),
-                    ("Eulerian, spanwise", &ep, &egp, MAGENTA),
+                    ("Eulerian (coupling filter), streamwise", &es, &egs, RED),
+                    ("Eulerian (coupling filter), spanwise", &ep, &egp, MAGENTA),
+                    ("Eulerian (adaptive filter), streamwise", &fs, &fgs, GREEN),
+                    ("Eulerian (adaptive filter), spanwise", &fp, &fgp, CYAN),
                 ],
                 false,
             )?;
             line_chart(
                 &b,
-                "two-point velocity correlation R(r) (Lagrangian)",
+                "two-point velocity correlation R(r)",
                 "r",
-                &[("streamwise", &rs, &rrs, BLACK), ("spanwise", &rp, &rrp, BLUE)],
+                &[
+                    ("Lagrangian, streamwise", &rs, &rrs, BLACK),
+                    ("Lagrangian, spanwise", &rp, &rrp, BLUE),
+                    ("Eulerian (adaptive filter), streamwise", &fs, &frs, GREEN),
+                    ("Eulerian (adaptive filter), spanwise", &fp, &frp, CYAN),
+                ],
                 false,
             )
         })?;

@@ -49,8 +49,8 @@ use std::time::{Duration, Instant};
 use abi_stable::std_types::RResult;
 use anyhow::{anyhow, bail, Result};
 use mesoflow_abi::{
-    CollisionScalesV1, DragInputV1, DragOutputV1, DragV1Box, FilterV1Box, FluidFieldsV1, FluidStepV1, FluidV1Box,
-    HostV1, MeshV1, ModelSetupV1, PluginError, SnapshotV1, StatisticsV1Box, TableV1, Vec3Mut, Vec3Ref,
+    CollisionScalesV1, DragInputV1, DragOutputV1, DragV1Box, FieldV1, FilterV1Box, FluidFieldsV1, FluidStepV1,
+    FluidV1Box, HostV1, MeshV1, ModelSetupV1, PluginError, SnapshotV1, StatisticsV1Box, TableV1, Vec3Mut, Vec3Ref,
 };
 use rayon::prelude::*;
 
@@ -1352,11 +1352,11 @@ impl Simulation {
         }))
     }
 
-    /// Hand the statistics model the current state.
-    pub fn sample_statistics(&mut self) -> Result<()> {
+    /// The state as the statistics model sees it.
+    fn snapshot(&self) -> Result<SnapshotV1<'_>> {
         let fluid = validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?;
         let p = &self.particles;
-        let snap = SnapshotV1 {
+        Ok(SnapshotV1 {
             time: self.time,
             step: self.step,
             id: p.id.as_slice().into(),
@@ -1369,11 +1369,41 @@ impl Simulation {
             },
             alpha_p: self.coupling.alpha_p.as_slice().into(),
             fluid,
+        })
+    }
+
+    /// Hand the statistics model the current state.
+    pub fn sample_statistics(&mut self) -> Result<()> {
+        let Some(mut st) = self.statistics.take() else {
+            return Ok(());
         };
-        if let Some(st) = &mut self.statistics {
-            rerr(st.sample(snap), "statistics")?;
+        let r = self.snapshot().and_then(|snap| rerr(st.sample(snap), "statistics"));
+        self.statistics = Some(st);
+        r
+    }
+
+    /// The Eulerian fields the statistics model derives from the current
+    /// state (none without a model), each checked to hold one value per
+    /// component and cell.
+    pub fn statistics_fields(&self) -> Result<Vec<FieldV1>> {
+        let Some(st) = &self.statistics else {
+            return Ok(Vec::new());
+        };
+        let fields: Vec<FieldV1> = rerr(st.fields(self.snapshot()?), "statistics")?.into_iter().collect();
+        let n = self.mesh.n_cells();
+        for f in &fields {
+            let plain = !f.name.is_empty() && f.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+            if !plain || !(f.components == 1 || f.components == 3) || f.values.len() != f.components as usize * n {
+                bail!(
+                    "statistics model '{}': field '{}' is malformed ({} components, {} values for {n} cells; names must be plain, components 1 or 3)",
+                    self.case.statistics.as_ref().map(|s| s.model.as_str()).unwrap_or("?"),
+                    f.name,
+                    f.components,
+                    f.values.len()
+                );
+            }
         }
-        Ok(())
+        Ok(fields)
     }
 
     /// The statistics model's tables so far (none without a model).

@@ -1,65 +1,82 @@
 //! The adaptive filter of CDF 2014 eq. 3.4 on the Lagrangian data.
 //!
-//! At each particle p: αp is first filtered with a Gaussian of FWHM δf0,
-//! then the width is set to δf = (Np dp³/αp)^(1/3) (bounded to
-//! [dp, `max_width` δf0], a stated bound that keeps the neighbour search
-//! finite in nearly empty regions) and αp recomputed with it — the single
-//! iteration the paper found sufficient. With that width, the filtered
-//! particle velocity ũ(x_p) is the kernel-weighted least-squares linear fit
-//! of the neighbours' velocities evaluated at x_p (so ũ is exact for any
-//! linear field, e.g. a rigid-body motion), and ∇·ũ its trace. Then
-//! Θ_p = |u_p − ũ(x_p)|²/3. The kernel is truncated at 1.5 δf (where it
-//! has fallen to 2e-3 of its peak).
+//! At each evaluation point x (a particle or a cell centre): αp is first
+//! filtered with a Gaussian of FWHM δf0, then the width is set to
+//! δf = (Np dp³/αp)^(1/3) (bounded to [dp, `max_width` δf0], a stated bound
+//! that keeps the neighbour search finite in nearly empty regions) and αp
+//! recomputed with it — the single iteration the paper found sufficient.
+//! With that width, the filtered particle velocity ũ(x) is the
+//! kernel-weighted least-squares linear fit of the neighbours' velocities
+//! evaluated at x (so ũ is exact for any linear field, e.g. a rigid-body
+//! motion), and ∇·ũ its trace. The granular temperature at x (eq. 3.3,
+//! Θ = ⅓ of the filtered |u_p − ũ(x_p)|², with ũ near x taken from the same
+//! local fit) is the fit's kernel-weighted residual, made unbiased for
+//! uncorrelated velocities: E[Σ k e²] = σ² (Σ k − tr(M₁⁻¹M₂)) with
+//! M₁ = Σ k X Xᵀ, M₂ = Σ k² X Xᵀ, X = (1, r). The kernel is truncated at
+//! 1.5 δf (where it has fallen to 2e-3 of its peak).
 
-/// Per-particle results.
+/// Results per evaluation point.
 pub struct Filtered {
-    /// αp at the particle (adaptive width).
+    /// αp at the point (adaptive width).
     pub alpha: Vec<f64>,
-    /// ũ at the particle.
+    /// ũ at the point.
     pub u: Vec<[f64; 3]>,
-    /// ∇·ũ at the particle.
+    /// ∇·ũ at the point.
     pub div: Vec<f64>,
+    /// Θ at the point: the unbiased weighted residual of the fit, per
+    /// component (NaN where the fit is degenerate).
+    pub theta: Vec<f64>,
     /// The adaptive width used.
     pub width: Vec<f64>,
 }
 
-/// Filter `x`, `u` (particles of diameter `dp` in the periodic box at
-/// `origin` of `lengths`) at every `stride`-th particle (results in that
-/// order); every particle is a neighbour.
-#[allow(clippy::too_many_arguments)]
-pub fn filter(
-    x: [&[f64]; 3],
-    u: [&[f64]; 3],
-    dp: f64,
-    width0: f64,
-    n_p: f64,
-    max_width: f64,
-    origin: [f64; 3],
-    lengths: [f64; 3],
-    stride: usize,
-) -> Filtered {
+/// The filter's parameters.
+#[derive(Debug, Clone, Copy)]
+pub struct Params {
+    /// Particle diameter.
+    pub dp: f64,
+    /// δf0.
+    pub width0: f64,
+    /// Np of eq. 3.4.
+    pub n_p: f64,
+    /// Bound on δf/δf0.
+    pub max_width: f64,
+    /// The periodic box.
+    pub origin: [f64; 3],
+    pub lengths: [f64; 3],
+}
+
+/// Filter the particles `x`, `u` at the evaluation points `at`.
+pub fn filter(x: [&[f64]; 3], u: [&[f64]; 3], at: &[[f64; 3]], prm: Params) -> Filtered {
+    let Params {
+        dp,
+        width0,
+        n_p,
+        max_width,
+        origin,
+        lengths,
+    } = prm;
     let n = x[0].len();
     let vp = std::f64::consts::PI * dp * dp * dp / 6.0;
     let wmax = max_width * width0;
     let cut = 1.5 * wmax;
     // Cell list with cells at least the largest cut-off wide.
     let g = lengths.map(|l| ((l / cut).floor() as usize).max(1));
-    let cell = |i: usize| {
-        let c = [0, 1, 2].map(|d| {
-            let f = (x[d][i] - origin[d]) / lengths[d];
+    let cell_of = |p: [f64; 3]| {
+        [0, 1, 2].map(|d| {
+            let f = (p[d] - origin[d]) / lengths[d];
             ((f * g[d] as f64).floor().max(0.0) as usize).min(g[d] - 1)
-        });
-        c[0] + g[0] * (c[1] + g[1] * c[2])
+        })
     };
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); g[0] * g[1] * g[2]];
     for i in 0..n {
-        members[cell(i)].push(i as u32);
+        let c = cell_of([x[0][i], x[1][i], x[2][i]]);
+        members[c[0] + g[0] * (c[1] + g[1] * c[2])].push(i as u32);
     }
     let offs: Vec<Vec<usize>> = (0..3).map(|d| crate::stencil(g[d])).collect();
-    // Visit the neighbours of p within `radius`: f(q, r) with r = x_q − x_p.
-    let neighbours = |p: usize, radius: f64, f: &mut dyn FnMut(usize, [f64; 3])| {
-        let c = cell(p);
-        let ci = [c % g[0], (c / g[0]) % g[1], c / (g[0] * g[1])];
+    // Visit the particles within `radius` of p: f(q, r) with r = x_q − p.
+    let neighbours = |p: [f64; 3], radius: f64, f: &mut dyn FnMut(usize, [f64; 3])| {
+        let ci = cell_of(p);
         let r2max = radius * radius;
         for &oz in &offs[2] {
             for &oy in &offs[1] {
@@ -67,7 +84,7 @@ pub fn filter(
                     let q = [(ci[0] + ox) % g[0], (ci[1] + oy) % g[1], (ci[2] + oz) % g[2]];
                     for &j in &members[q[0] + g[0] * (q[1] + g[1] * q[2])] {
                         let j = j as usize;
-                        let r = [0, 1, 2].map(|d| crate::min_image(x[d][j] - x[d][p], lengths[d]));
+                        let r = [0, 1, 2].map(|d| crate::min_image(x[d][j] - p[d], lengths[d]));
                         if r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < r2max {
                             f(j, r);
                         }
@@ -81,62 +98,122 @@ pub fn filter(
         let s2 = w * w / (8.0 * std::f64::consts::LN_2);
         (-0.5 * r2 / s2).exp() / (2.0 * std::f64::consts::PI * s2).powf(1.5)
     };
-    let m = n.div_ceil(stride.max(1));
+    let m = at.len();
     let mut out = Filtered {
         alpha: vec![0.0; m],
         u: vec![[0.0; 3]; m],
         div: vec![0.0; m],
+        theta: vec![f64::NAN; m],
         width: vec![0.0; m],
     };
-    for (slot, p) in (0..n).step_by(stride.max(1)).enumerate() {
+    for (slot, &p) in at.iter().enumerate() {
         let mut a0 = 0.0;
         neighbours(p, 1.5 * width0, &mut |_, r| {
             a0 += vp * kernel(r[0] * r[0] + r[1] * r[1] + r[2] * r[2], width0)
         });
-        let w = (n_p * dp * dp * dp / a0).cbrt().clamp(dp, wmax);
-        // Weighted sums about x_p.
-        let (mut sw, mut sx, mut sxx, mut su, mut sxu) = (0.0, [0.0; 3], [[0.0; 3]; 3], [0.0; 3], [[0.0; 3]; 3]);
+        let w = if a0 > 0.0 {
+            (n_p * dp * dp * dp / a0).cbrt().clamp(dp, wmax)
+        } else {
+            wmax
+        };
+        // Weighted moments about p: M₁ = Σ k X Xᵀ and M₂ = Σ k² X Xᵀ with
+        // X = (1, r); Σ k X uᵀ; Σ k |u|².
+        let (mut m1, mut m2) = ([[0.0; 4]; 4], [[0.0; 4]; 4]);
+        let (mut mxu, mut suu) = ([[0.0; 3]; 4], 0.0);
         neighbours(p, 1.5 * w, &mut |q, r| {
             let k = kernel(r[0] * r[0] + r[1] * r[1] + r[2] * r[2], w);
-            sw += k;
-            for i in 0..3 {
-                sx[i] += k * r[i];
-                su[i] += k * u[i][q];
-                for j in 0..3 {
-                    sxx[i][j] += k * r[i] * r[j];
-                    sxu[i][j] += k * r[i] * u[j][q];
+            let xv = [1.0, r[0], r[1], r[2]];
+            let uq = [u[0][q], u[1][q], u[2][q]];
+            for a in 0..4 {
+                for b in 0..4 {
+                    m1[a][b] += k * xv[a] * xv[b];
+                    m2[a][b] += k * k * xv[a] * xv[b];
+                }
+                for c in 0..3 {
+                    mxu[a][c] += k * xv[a] * uq[c];
                 }
             }
+            suu += k * (uq[0] * uq[0] + uq[1] * uq[1] + uq[2] * uq[2]);
         });
-        let xb = sx.map(|v| v / sw);
-        let ub = su.map(|v| v / sw);
-        let mut cxx = [[0.0; 3]; 3];
-        let mut cxu = [[0.0; 3]; 3];
-        for i in 0..3 {
-            for j in 0..3 {
-                cxx[i][j] = sxx[i][j] / sw - xb[i] * xb[j];
-                cxu[i][j] = sxu[i][j] / sw - xb[i] * ub[j];
-            }
+        let sw = m1[0][0];
+        out.alpha[slot] = vp * sw;
+        out.width[slot] = w;
+        if sw <= 0.0 {
+            out.u[slot] = [f64::NAN; 3];
+            out.div[slot] = f64::NAN;
+            continue;
         }
-        let mut ut = ub;
-        let mut div = 0.0;
-        if let Some(inv) = crate::inverse3(cxx) {
-            // B = Cxx⁻¹ Cxu; ũ(x_p) = ū − Bᵀ x̄ (x measured from x_p).
-            let mut b = [[0.0; 3]; 3];
-            for i in 0..3 {
-                for j in 0..3 {
-                    b[i][j] = (0..3).map(|k| inv[i][k] * cxu[k][j]).sum();
+        match solve4(m1, &mxu) {
+            Some(beta) => {
+                // ũ(p) = β₀; ∇·ũ = Σ_d β_{d+1, d}; residual Σk|u|² − Σ βᵀ(Σ k X u).
+                out.u[slot] = beta[0];
+                out.div[slot] = beta[1][0] + beta[2][1] + beta[3][2];
+                let explained: f64 = (0..4)
+                    .map(|a| (0..3).map(|c| beta[a][c] * mxu[a][c]).sum::<f64>())
+                    .sum();
+                let dof = sw - trace_solve4(m1, m2).unwrap_or(f64::NAN);
+                let res = (suu - explained).max(0.0);
+                if dof > 0.0 {
+                    out.theta[slot] = res / (3.0 * dof);
                 }
             }
-            for j in 0..3 {
-                ut[j] = ub[j] - (0..3).map(|i| b[i][j] * xb[i]).sum::<f64>();
+            None => {
+                // Degenerate positions: the kernel-weighted mean alone.
+                out.u[slot] = [0, 1, 2].map(|c| mxu[0][c] / sw);
+                out.div[slot] = f64::NAN;
             }
-            div = b[0][0] + b[1][1] + b[2][2];
         }
-        out.alpha[slot] = vp * sw;
-        out.u[slot] = ut;
-        out.div[slot] = div;
-        out.width[slot] = w;
     }
     out
+}
+
+/// Solve the symmetric 4×4 system A Y = B (3 right-hand sides) by Gaussian
+/// elimination with partial pivoting; None when (nearly) singular.
+fn solve4(a: [[f64; 4]; 4], b: &[[f64; 3]; 4]) -> Option<[[f64; 3]; 4]> {
+    let mut m = [[0.0; 7]; 4];
+    for i in 0..4 {
+        m[i][..4].copy_from_slice(&a[i]);
+        m[i][4..].copy_from_slice(&b[i]);
+    }
+    eliminate(&mut m)?;
+    Some(std::array::from_fn(|i| [m[i][4], m[i][5], m[i][6]]))
+}
+
+/// tr(A⁻¹ B) for 4×4 A and B.
+fn trace_solve4(a: [[f64; 4]; 4], b: [[f64; 4]; 4]) -> Option<f64> {
+    let mut m = [[0.0; 8]; 4];
+    for i in 0..4 {
+        m[i][..4].copy_from_slice(&a[i]);
+        m[i][4..].copy_from_slice(&b[i]);
+    }
+    eliminate(&mut m)?;
+    Some((0..4).map(|i| m[i][4 + i]).sum())
+}
+
+/// Gauss–Jordan elimination of the augmented rows [A | B] to [I | A⁻¹B].
+fn eliminate<const W: usize>(m: &mut [[f64; W]; 4]) -> Option<()> {
+    let scale = (0..4).map(|i| m[i][i].abs()).fold(0.0, f64::max);
+    for col in 0..4 {
+        let piv = (col..4).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;
+        let p = m[piv][col].abs();
+        if p.is_nan() || p <= 1e-12 * scale {
+            return None;
+        }
+        m.swap(col, piv);
+        let d = m[col][col];
+        for v in m[col].iter_mut() {
+            *v /= d;
+        }
+        for i in 0..4 {
+            if i != col {
+                let f = m[i][col];
+                if f != 0.0 {
+                    for k in 0..W {
+                        m[i][k] -= f * m[col][k];
+                    }
+                }
+            }
+        }
+    }
+    Some(())
 }

@@ -41,6 +41,7 @@
 //! | `adaptive_max` | bound on δf / δf0 | `1.5` |
 //! | `adaptive_particles` | particles evaluated per sample (0: off) | `2000` |
 //! | `adaptive_every` | every this many samples | `5` |
+//! | `euler_stride` | lattice stride of the Eulerian fields, cells (0: off) | `2` |
 //!
 //! * **Two-point statistics** (eqs. 3.5–3.7, module `twopoint`): the
 //!   Lagrangian r.d.f. g0(r eᵢ) and velocity correlation R(r eᵢ) from pairs
@@ -53,11 +54,17 @@
 //!   (`cit_adaptive`), Θ conditioned on the filtered αp and the sign of
 //!   ∇·ũp (`cit_adaptive_theta`).
 //!
-//! Not here yet (issue 5): the Eulerian velocity correlation (eq. 3.8), the
-//! Θ and ∇·ũp fields in HDF5.
+//! * **Eulerian fields of the adaptive filter**: at the adaptive samples,
+//!   on the lattice of every `euler_stride`-th cell centre: kp (eq. 3.2)
+//!   and ⟨Θ⟩p as phase averages of the fields (`cit_adaptive`,
+//!   `k_p_field`, `theta_p_field`), Θ per cell conditioned on αp and the
+//!   sign of ∇·ũp (`cit_field_theta`), and the Eulerian r.d.f. and velocity
+//!   correlation of eqs. 3.7–3.8 (`cit_rdf_field`). With the field output
+//!   the fields αp, ũp, ∇·ũp and Θ at every cell centre go to HDF5 beside
+//!   the fluid's (`alpha_p_adaptive`, `up_filtered`, `div_up`, `theta`).
 
 use abi_stable::std_types::{RString, RVec};
-use mesoflow_abi::{PluginError, Registration, Setup, SnapshotV1, StatisticsModel, TableV1};
+use mesoflow_abi::{FieldV1, PluginError, Registration, Setup, SnapshotV1, StatisticsModel, TableV1};
 use serde::{Deserialize, Serialize};
 
 mod adaptive;
@@ -76,6 +83,7 @@ struct RawConfig {
     adaptive_max: Option<f64>,
     adaptive_particles: Option<i64>,
     adaptive_every: Option<i64>,
+    euler_stride: Option<i64>,
 }
 
 #[derive(Serialize, Debug, Clone)]
@@ -93,10 +101,13 @@ struct Config {
     adaptive_max: f64,
     adaptive_particles: usize,
     adaptive_every: usize,
+    /// Cell stride of the lattice the adaptive filter's Eulerian fields
+    /// are evaluated on at the adaptive samples (0: off).
+    euler_stride: usize,
 }
 
 /// One sample's scalars.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 struct Sample {
     time: f64,
     var_alpha: f64,
@@ -117,6 +128,15 @@ pub struct CitStatistics {
     /// Unit vector along gravity and |g| τp (the slip scale).
     g_hat: [f64; 3],
     slip_scale: f64,
+    dp: f64,
+    spacing: [f64; 3],
+    /// Everything accumulated over the samples (the checkpointed state).
+    acc: Acc,
+}
+
+/// The accumulators.
+#[derive(Serialize, Deserialize, Debug, Clone)]
+struct Acc {
     /// Histogram of particle counts per block over all samples.
     counts: Vec<u64>,
     slip_sum: Vec<f64>,
@@ -126,12 +146,18 @@ pub struct CitStatistics {
     theta_n: [Vec<u64>; 3],
     samples: Vec<Sample>,
     two: twopoint::TwoPoint,
-    dp: f64,
     /// Adaptive-filter Θ per particle binned by αp/⟨αp⟩: all, ∇·ũ < 0, ≥ 0.
     ad_theta_sum: [Vec<f64>; 3],
     ad_theta_n: [Vec<u64>; 3],
-    /// Per adaptive sample: time, κp, kp, ⟨Θ⟩p, mean δf/dp (over the subset).
-    ad_rows: Vec<[f64; 5]>,
+    /// Per adaptive sample: time, κp, kp, ⟨Θ⟩p, mean δf/dp (over the
+    /// particle subset), then kp and ⟨Θ⟩p from the Eulerian fields.
+    ad_rows: Vec<[f64; 7]>,
+    /// The adaptive filter's Eulerian Θ per lattice cell binned by
+    /// αp/⟨αp⟩: all, ∇·ũ < 0, ≥ 0.
+    field_theta_sum: [Vec<f64>; 3],
+    field_theta_n: [Vec<u64>; 3],
+    /// Eqs. 3.7–3.8 from the adaptive filter's fields on the lattice.
+    field_two: Option<twopoint::FieldCorrelation>,
 }
 
 fn config_error(key: &str, v: impl std::fmt::Display, what: &str) -> PluginError {
@@ -193,6 +219,10 @@ impl StatisticsModel for CitStatistics {
         if adaptive_every < 1 {
             return Err(config_error("adaptive_every", adaptive_every, "an integer >= 1"));
         }
+        let euler_stride = r.euler_stride.unwrap_or(2);
+        if euler_stride < 0 {
+            return Err(config_error("euler_stride", euler_stride, "an integer >= 0 (0: off)"));
+        }
         let mesh = setup.scene.mesh;
         let nb = mesh.cells.map(|n| (n / block as usize).max(1));
         let g = setup.scene.gravity;
@@ -211,29 +241,36 @@ impl StatisticsModel for CitStatistics {
                 adaptive_max,
                 adaptive_particles: adaptive_particles as usize,
                 adaptive_every: adaptive_every as usize,
+                euler_stride: euler_stride as usize,
             },
+            spacing: mesh.spacing,
             dp: setup.scene.d_p,
-            ad_theta_sum: std::array::from_fn(|_| vec![0.0; slip_bins as usize]),
-            ad_theta_n: std::array::from_fn(|_| vec![0; slip_bins as usize]),
-            ad_rows: Vec::new(),
-            two: twopoint::TwoPoint::new(
-                rdf_radius * setup.scene.d_p,
-                rdf_bins as usize,
-                [0, 1, 2].map(|d| mesh.cells[d] as f64 * mesh.spacing[d]),
-                mesh.cells,
-            ),
             cells: mesh.cells,
             nb,
             origin: mesh.origin,
             lengths: [0, 1, 2].map(|d| mesh.cells[d] as f64 * mesh.spacing[d]),
             g_hat,
             slip_scale: scale,
-            counts: Vec::new(),
-            slip_sum: vec![0.0; slip_bins as usize],
-            slip_n: vec![0; slip_bins as usize],
-            theta_sum: std::array::from_fn(|_| vec![0.0; slip_bins as usize]),
-            theta_n: std::array::from_fn(|_| vec![0; slip_bins as usize]),
-            samples: Vec::new(),
+            acc: Acc {
+                field_theta_sum: std::array::from_fn(|_| vec![0.0; slip_bins as usize]),
+                field_theta_n: std::array::from_fn(|_| vec![0; slip_bins as usize]),
+                field_two: None,
+                ad_theta_sum: std::array::from_fn(|_| vec![0.0; slip_bins as usize]),
+                ad_theta_n: std::array::from_fn(|_| vec![0; slip_bins as usize]),
+                ad_rows: Vec::new(),
+                two: twopoint::TwoPoint::new(
+                    rdf_radius * setup.scene.d_p,
+                    rdf_bins as usize,
+                    [0, 1, 2].map(|d| mesh.cells[d] as f64 * mesh.spacing[d]),
+                    mesh.cells,
+                ),
+                counts: Vec::new(),
+                slip_sum: vec![0.0; slip_bins as usize],
+                slip_n: vec![0; slip_bins as usize],
+                theta_sum: std::array::from_fn(|_| vec![0.0; slip_bins as usize]),
+                theta_n: std::array::from_fn(|_| vec![0; slip_bins as usize]),
+                samples: Vec::new(),
+            },
         })
     }
 
@@ -284,8 +321,8 @@ impl StatisticsModel for CitStatistics {
                 if bin < self.c.slip_bins {
                     let side = if fit.divergence < 0.0 { 1 } else { 2 };
                     for k in [0, side] {
-                        self.theta_sum[k][bin] += th;
-                        self.theta_n[k][bin] += 1;
+                        self.acc.theta_sum[k][bin] += th;
+                        self.acc.theta_n[k][bin] += 1;
                     }
                 }
             }
@@ -301,11 +338,11 @@ impl StatisticsModel for CitStatistics {
         for &c in &cnt {
             hist[c as usize] += 1;
         }
-        if self.counts.len() < hist.len() {
-            self.counts.resize(hist.len(), 0);
+        if self.acc.counts.len() < hist.len() {
+            self.acc.counts.resize(hist.len(), 0);
         }
         for (k, h) in hist.iter().enumerate() {
-            self.counts[k] += h;
+            self.acc.counts[k] += h;
         }
         let (ks_p, ks_l) = ks_distances(&hist, lam, var);
         // Slip along gravity, per block, binned by αp/⟨αp⟩ = count/λ: the
@@ -327,24 +364,24 @@ impl StatisticsModel for CitStatistics {
                 let x = m / lam;
                 let bin = (x / self.c.slip_max * self.c.slip_bins as f64).floor() as usize;
                 if bin < self.c.slip_bins {
-                    self.slip_sum[bin] += sw[b] / m / self.slip_scale;
-                    self.slip_n[bin] += 1;
+                    self.acc.slip_sum[bin] += sw[b] / m / self.slip_scale;
+                    self.acc.slip_n[bin] += 1;
                 }
             }
         }
         // Two-point statistics: the velocity about its mean.
         let uprime: [Vec<f64>; 3] = [(ux, 0), (uy, 1), (uz, 2)].map(|(v, c)| v.iter().map(|w| w - mean[c]).collect());
-        self.two.sample_particles(
+        self.acc.two.sample_particles(
             [px, py, pz],
             [&uprime[0], &uprime[1], &uprime[2]],
             self.origin,
             self.lengths,
         );
-        self.two.sample_field(s.alpha_p.as_slice(), self.cells);
-        if self.c.adaptive_particles > 0 && self.samples.len().is_multiple_of(self.c.adaptive_every) && n > 0 {
+        self.acc.two.sample_field(s.alpha_p.as_slice(), self.cells);
+        if self.c.adaptive_particles > 0 && self.acc.samples.len().is_multiple_of(self.c.adaptive_every) && n > 0 {
             self.sample_adaptive([px, py, pz], [ux, uy, uz], mean, s.time);
         }
-        self.samples.push(Sample {
+        self.acc.samples.push(Sample {
             time: s.time,
             var_alpha: var / (lam * lam).max(f64::MIN_POSITIVE),
             ks_poisson: ks_p,
@@ -356,6 +393,46 @@ impl StatisticsModel for CitStatistics {
         Ok(())
     }
 
+    /// The adaptive filter's Eulerian fields at every cell centre: αp,
+    /// ũp, ∇·ũp and Θ (Fig. 4a/4b).
+    fn fields(&self, s: &SnapshotV1<'_>) -> Result<Vec<FieldV1>, PluginError> {
+        if self.c.adaptive_particles == 0 || s.id.is_empty() {
+            return Ok(Vec::new());
+        }
+        let f = self.cell_fields(s.position.slices(), s.velocity.slices());
+        let field = |name: &str, components: u32, values: Vec<f64>| FieldV1 {
+            name: RString::from(name),
+            components,
+            values: values.into(),
+        };
+        Ok(vec![
+            field("alpha_p_adaptive", 1, f.alpha),
+            field("up_filtered", 3, f.u.into_iter().flatten().collect()),
+            field("div_up", 1, f.div),
+            field("theta", 1, f.theta),
+        ])
+    }
+
+    fn save_state(&self) -> Result<Vec<u8>, PluginError> {
+        postcard::to_allocvec(&self.acc).map_err(|e| PluginError::new(format!("cannot encode the accumulators: {e}")))
+    }
+
+    fn restore_state(&mut self, state: &[u8]) -> Result<(), PluginError> {
+        let acc: Acc = postcard::from_bytes(state)
+            .map_err(|e| PluginError::new(format!("checkpointed accumulators are unreadable: {e}")))?;
+        let bins = self.c.slip_bins;
+        if acc.slip_sum.len() != bins || acc.two.bins != self.c.rdf_bins {
+            return Err(PluginError::new(format!(
+                "checkpointed accumulators have {} slip bins and {} r.d.f. bins; this configuration has {bins} and {}",
+                acc.slip_sum.len(),
+                acc.two.bins,
+                self.c.rdf_bins
+            )));
+        }
+        self.acc = acc;
+        Ok(())
+    }
+
     fn tables(&self) -> Result<Vec<TableV1>, PluginError> {
         let mut out = Vec::new();
         let table = |name: &str, cols: &[&str], values: Vec<f64>| TableV1 {
@@ -364,7 +441,7 @@ impl StatisticsModel for CitStatistics {
             values: values.into_iter().collect(),
         };
         let mut v = Vec::new();
-        for s in &self.samples {
+        for s in &self.acc.samples {
             v.extend([
                 s.time,
                 s.var_alpha,
@@ -391,9 +468,10 @@ impl StatisticsModel for CitStatistics {
             v,
         ));
         // Pooled PDF of αp/⟨αp⟩ with its references.
-        let total: u64 = self.counts.iter().sum();
+        let total: u64 = self.acc.counts.iter().sum();
         if total > 0 {
             let mean = self
+                .acc
                 .counts
                 .iter()
                 .enumerate()
@@ -401,6 +479,7 @@ impl StatisticsModel for CitStatistics {
                 .sum::<f64>()
                 / total as f64;
             let var = self
+                .acc
                 .counts
                 .iter()
                 .enumerate()
@@ -409,7 +488,7 @@ impl StatisticsModel for CitStatistics {
                 / total as f64;
             let mut v = Vec::new();
             let (mut cp, mut cl) = (0.0, 0.0);
-            for (k, &h) in self.counts.iter().enumerate() {
+            for (k, &h) in self.acc.counts.iter().enumerate() {
                 let p_cdf = poisson_cdf(k, mean);
                 let l_cdf = lognormal_cdf(k as f64 + 0.5, mean, var);
                 v.extend([
@@ -430,37 +509,30 @@ impl StatisticsModel for CitStatistics {
         let mut v = Vec::new();
         for b in 0..self.c.slip_bins {
             let x = (b as f64 + 0.5) * self.c.slip_max / self.c.slip_bins as f64;
-            let n = self.slip_n[b];
-            v.extend([x, if n > 0 { self.slip_sum[b] / n as f64 } else { f64::NAN }, n as f64]);
+            let n = self.acc.slip_n[b];
+            v.extend([
+                x,
+                if n > 0 {
+                    self.acc.slip_sum[b] / n as f64
+                } else {
+                    f64::NAN
+                },
+                n as f64,
+            ]);
         }
         out.push(table("cit_slip", &["alpha_over_mean", "slip", "blocks"], v));
-        let mut v = Vec::new();
-        for b in 0..self.c.slip_bins {
-            let x = (b as f64 + 0.5) * self.c.slip_max / self.c.slip_bins as f64;
-            v.push(x);
-            for k in 0..3 {
-                let n = self.theta_n[k][b];
-                v.push(if n > 0 {
-                    self.theta_sum[k][b] / n as f64
-                } else {
-                    f64::NAN
-                });
-            }
-            v.push(self.theta_n[0][b] as f64);
-        }
-        let mut va = Vec::new();
-        for b in 0..self.c.slip_bins {
-            va.push((b as f64 + 0.5) * self.c.slip_max / self.c.slip_bins as f64);
-            for k in 0..3 {
-                let n = self.ad_theta_n[k][b];
-                va.push(if n > 0 {
-                    self.ad_theta_sum[k][b] / n as f64
-                } else {
-                    f64::NAN
-                });
-            }
-            va.push(self.ad_theta_n[0][b] as f64);
-        }
+        let v = conditioned(
+            &self.acc.theta_sum,
+            &self.acc.theta_n,
+            self.c.slip_bins,
+            self.c.slip_max,
+        );
+        let va = conditioned(
+            &self.acc.ad_theta_sum,
+            &self.acc.ad_theta_n,
+            self.c.slip_bins,
+            self.c.slip_max,
+        );
         out.push(table(
             "cit_adaptive_theta",
             &[
@@ -474,8 +546,37 @@ impl StatisticsModel for CitStatistics {
         ));
         out.push(table(
             "cit_adaptive",
-            &["time", "kappa_p", "k_p", "theta_p", "width_over_dp"],
-            self.ad_rows.iter().flatten().copied().collect(),
+            &[
+                "time",
+                "kappa_p",
+                "k_p",
+                "theta_p",
+                "width_over_dp",
+                "k_p_field",
+                "theta_p_field",
+            ],
+            self.acc.ad_rows.iter().flatten().copied().collect(),
+        ));
+        out.push(table(
+            "cit_field_theta",
+            &[
+                "alpha_over_mean",
+                "theta",
+                "theta_compressing",
+                "theta_expanding",
+                "cells",
+            ],
+            conditioned(
+                &self.acc.field_theta_sum,
+                &self.acc.field_theta_n,
+                self.c.slip_bins,
+                self.c.slip_max,
+            ),
+        ));
+        out.push(table(
+            "cit_rdf_field",
+            &["axis", "r", "g0", "R"],
+            self.acc.field_two.as_ref().map(|f| f.rows()).unwrap_or_default(),
         ));
         out.push(table(
             "cit_theta",
@@ -489,7 +590,7 @@ impl StatisticsModel for CitStatistics {
             v,
         ));
         // Two-point statistics, Lagrangian and Eulerian, per axis.
-        let t = &self.two;
+        let t = &self.acc.two;
         let mut v = Vec::new();
         for axis in 0..3 {
             for b in 0..t.bins {
@@ -527,7 +628,7 @@ impl StatisticsModel for CitStatistics {
             |s| s.theta_p,
         ];
         for (k, f) in series.iter().enumerate() {
-            let x: Vec<f64> = self.samples.iter().map(f).collect();
+            let x: Vec<f64> = self.acc.samples.iter().map(f).collect();
             let (m, ci) = batch_means(&x, 5);
             v.extend([k as f64, m, ci]);
         }
@@ -537,24 +638,55 @@ impl StatisticsModel for CitStatistics {
 }
 
 impl CitStatistics {
+    /// The adaptive filter's parameters.
+    fn adaptive_params(&self) -> adaptive::Params {
+        adaptive::Params {
+            dp: self.dp,
+            width0: self.c.adaptive_width0 * self.dp,
+            n_p: self.c.adaptive_np,
+            max_width: self.c.adaptive_max,
+            origin: self.origin,
+            lengths: self.lengths,
+        }
+    }
+
+    /// Cell centres every `stride` cells along each axis (x fastest) and
+    /// the lattice's dimensions.
+    fn lattice(&self, stride: usize) -> ([usize; 3], Vec<[f64; 3]>) {
+        let dims = self.cells.map(|n| n.div_ceil(stride));
+        let mut pts = Vec::with_capacity(dims[0] * dims[1] * dims[2]);
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let c = [i, j, k];
+                    pts.push([0, 1, 2].map(|d| self.origin[d] + ((c[d] * stride) as f64 + 0.5) * self.spacing[d]));
+                }
+            }
+        }
+        (dims, pts)
+    }
+
+    /// ⟨αp⟩ of `n` particles in the box.
+    fn alpha_mean(&self, n: usize) -> f64 {
+        let vp = std::f64::consts::PI * self.dp.powi(3) / 6.0;
+        n as f64 * vp / (self.lengths[0] * self.lengths[1] * self.lengths[2])
+    }
+
+    /// The bin of αp/⟨αp⟩ = `ratio` in the conditioned tables.
+    fn ratio_bin(&self, ratio: f64) -> Option<usize> {
+        let b = (ratio / self.c.slip_max * self.c.slip_bins as f64).floor();
+        (b >= 0.0 && b < self.c.slip_bins as f64).then_some(b as usize)
+    }
+
     /// The adaptive filter at every k-th particle (k = ⌈N / adaptive_particles⌉;
-    /// their neighbours are all particles).
+    /// their neighbours are all particles), and on the cell lattice of
+    /// stride `euler_stride`.
     fn sample_adaptive(&mut self, x: [&[f64]; 3], u: [&[f64]; 3], mean: [f64; 3], time: f64) {
         let n = x[0].len();
         let stride = n.div_ceil(self.c.adaptive_particles).max(1);
-        let f = adaptive::filter(
-            x,
-            u,
-            self.dp,
-            self.c.adaptive_width0 * self.dp,
-            self.c.adaptive_np,
-            self.c.adaptive_max,
-            self.origin,
-            self.lengths,
-            stride,
-        );
-        let vp = std::f64::consts::PI * self.dp.powi(3) / 6.0;
-        let alpha_mean = n as f64 * vp / (self.lengths[0] * self.lengths[1] * self.lengths[2]);
+        let at: Vec<[f64; 3]> = (0..n).step_by(stride).map(|p| [x[0][p], x[1][p], x[2][p]]).collect();
+        let f = adaptive::filter(x, u, &at, self.adaptive_params());
+        let alpha_mean = self.alpha_mean(n);
         let (mut kappa, mut kp, mut theta, mut width, mut m) = (0.0, 0.0, 0.0, 0.0, 0.0);
         for (k, p) in (0..n).step_by(stride).enumerate() {
             let ut = f.u[k];
@@ -567,18 +699,63 @@ impl CitStatistics {
             theta += th;
             width += f.width[k] / self.dp;
             m += 1.0;
-            let bin = (f.alpha[k] / alpha_mean / self.c.slip_max * self.c.slip_bins as f64).floor() as usize;
-            if bin < self.c.slip_bins {
+            if let Some(bin) = self.ratio_bin(f.alpha[k] / alpha_mean) {
                 let side = if f.div[k] < 0.0 { 1 } else { 2 };
                 for s in [0, side] {
-                    self.ad_theta_sum[s][bin] += th;
-                    self.ad_theta_n[s][bin] += 1;
+                    self.acc.ad_theta_sum[s][bin] += th;
+                    self.acc.ad_theta_n[s][bin] += 1;
                 }
             }
         }
-        if m > 0.0 {
-            self.ad_rows.push([time, kappa / m, kp / m, theta / m, width / m]);
+        let (mut kp_field, mut theta_field) = (f64::NAN, f64::NAN);
+        if self.c.euler_stride > 0 {
+            let (dims, pts) = self.lattice(self.c.euler_stride);
+            let g = adaptive::filter(x, u, &pts, self.adaptive_params());
+            // Phase averages ⟨αp ·⟩/⟨αp⟩ of the fields: kp (eq. 3.2) and ⟨Θ⟩p.
+            let (mut sa, mut ske, mut sat, mut st) = (0.0, 0.0, 0.0, 0.0);
+            for c in 0..pts.len() {
+                let (al, ut, th) = (g.alpha[c], g.u[c], g.theta[c]);
+                if ut[0].is_finite() {
+                    let e: [f64; 3] = [0, 1, 2].map(|d| ut[d] - mean[d]);
+                    sa += al;
+                    ske += 0.5 * al * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
+                }
+                if th.is_finite() {
+                    sat += al * th;
+                    st += al;
+                    if let Some(bin) = self.ratio_bin(al / alpha_mean) {
+                        let side = if g.div[c] < 0.0 { 1 } else { 2 };
+                        for s in [0, side] {
+                            self.acc.field_theta_sum[s][bin] += th;
+                            self.acc.field_theta_n[s][bin] += 1;
+                        }
+                    }
+                }
+            }
+            if sa > 0.0 {
+                kp_field = ske / sa;
+            }
+            if st > 0.0 {
+                theta_field = sat / st;
+            }
+            let uf: Vec<[f64; 3]> = g.u.iter().map(|v| [0, 1, 2].map(|d| v[d] - mean[d])).collect();
+            let spacing = self.spacing.map(|h| h * self.c.euler_stride as f64);
+            self.acc
+                .field_two
+                .get_or_insert_with(|| twopoint::FieldCorrelation::new(dims, spacing))
+                .sample(&g.alpha, &uf);
         }
+        if m > 0.0 {
+            self.acc
+                .ad_rows
+                .push([time, kappa / m, kp / m, theta / m, width / m, kp_field, theta_field]);
+        }
+    }
+
+    /// The adaptive filter's fields at every cell centre.
+    fn cell_fields(&self, x: [&[f64]; 3], u: [&[f64]; 3]) -> adaptive::Filtered {
+        let (_, pts) = self.lattice(1);
+        adaptive::filter(x, u, &pts, self.adaptive_params())
     }
 
     fn block_index(&self, cell: [usize; 3]) -> usize {
@@ -593,6 +770,24 @@ impl CitStatistics {
         });
         self.block_index(cell)
     }
+}
+
+/// Rows (αp/⟨αp⟩, mean of all, of ∇·ũ < 0, of ∇·ũ ≥ 0, count) of a
+/// quantity conditioned on αp and the sign of ∇·ũ.
+fn conditioned(sum: &[Vec<f64>; 3], n: &[Vec<u64>; 3], bins: usize, max: f64) -> Vec<f64> {
+    let mut v = Vec::new();
+    for b in 0..bins {
+        v.push((b as f64 + 0.5) * max / bins as f64);
+        for k in 0..3 {
+            v.push(if n[k][b] > 0 {
+                sum[k][b] / n[k][b] as f64
+            } else {
+                f64::NAN
+            });
+        }
+        v.push(n[0][b] as f64);
+    }
+    v
 }
 
 /// Sums over one block's particles.

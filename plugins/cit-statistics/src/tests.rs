@@ -116,14 +116,14 @@ fn uniform_random_particles_give_poisson_counts() {
         let p = uniform(512 * 16, &mut rng, |_, _| [0.0; 3]);
         sample(&mut m, &p, [&[], &[], &[]]);
     }
-    let total: u64 = m.counts.iter().sum();
+    let total: u64 = m.acc.counts.iter().sum();
     let (mut chi2, mut dof, mut lo) = (0.0, 0i64, 0.0);
-    for k in 0..m.counts.len() {
+    for k in 0..m.acc.counts.len() {
         let p = poisson_cdf(k, 16.0) - lo;
         lo += p;
         let e = p * total as f64;
         if e >= 5.0 {
-            chi2 += (m.counts[k] as f64 - e).powi(2) / e;
+            chi2 += (m.acc.counts[k] as f64 - e).powi(2) / e;
             dof += 1;
         }
     }
@@ -131,7 +131,7 @@ fn uniform_random_particles_give_poisson_counts() {
     assert!(dof > 15 && chi2 < 52.6, "chi2 = {chi2} over {dof} bins");
     // And each sample is closer to Poisson than to a log-normal... or at
     // least close to it: KS distance of 512 blocks, 99% point 1.63/√512.
-    for s in &m.samples {
+    for s in &m.acc.samples {
         assert!(s.ks_poisson < 1.63 / 512f64.sqrt(), "KS {}", s.ks_poisson);
     }
 }
@@ -153,7 +153,7 @@ fn rigid_body_motion_has_no_granular_temperature() {
         ]
     });
     sample(&mut m, &p, [&[], &[], &[]]);
-    let s = m.samples[0];
+    let s = m.acc.samples[0];
     eprintln!("rigid: kappa {} k {} theta {}", s.kappa_p, s.k_p, s.theta_p);
     assert!(s.theta_p.abs() < 1e-9 * s.kappa_p, "theta {}", s.theta_p);
     assert!((s.kappa_p - s.k_p).abs() < 1e-9 * s.kappa_p);
@@ -176,7 +176,7 @@ fn uncorrelated_gaussian_velocities_give_theta_equal_to_their_variance() {
         });
         sample(&mut m, &p, [&[], &[], &[]]);
     }
-    for s in &m.samples {
+    for s in &m.acc.samples {
         eprintln!("gauss: theta {} kappa {} k {}", s.theta_p, s.kappa_p, s.k_p);
         assert!((s.theta_p / s2 - 1.0).abs() < 0.04, "theta {}", s.theta_p);
     }
@@ -192,10 +192,10 @@ fn slip_is_the_fluid_velocity_at_the_particles_minus_theirs_along_minus_g() {
     let n = p.x[0].len();
     let (fx, zero) = (vec![0.3; n], vec![0.0; n]);
     sample(&mut m, &p, [&fx, &zero, &zero]);
-    let filled: Vec<usize> = (0..m.slip_n.len()).filter(|&b| m.slip_n[b] > 0).collect();
+    let filled: Vec<usize> = (0..m.acc.slip_n.len()).filter(|&b| m.acc.slip_n[b] > 0).collect();
     assert!(filled.len() >= 3);
     for b in filled {
-        let v = m.slip_sum[b] / m.slip_n[b] as f64;
+        let v = m.acc.slip_sum[b] / m.acc.slip_n[b] as f64;
         assert!((v - 1.0).abs() < 1e-12, "bin {b}: {v}");
     }
 }
@@ -229,14 +229,17 @@ fn theta_is_conditioned_on_the_sign_of_the_fitted_divergence() {
             ]
         });
         sample(&mut m, &p, [&[], &[], &[]]);
-        let (comp, exp) = (m.theta_n[1].iter().sum::<u64>(), m.theta_n[2].iter().sum::<u64>());
-        let all: u64 = m.theta_n[0].iter().sum();
+        let (comp, exp) = (
+            m.acc.theta_n[1].iter().sum::<u64>(),
+            m.acc.theta_n[2].iter().sum::<u64>(),
+        );
+        let all: u64 = m.acc.theta_n[0].iter().sum();
         if c < 0.0 {
             assert!(comp == all && exp == 0, "{comp} {exp} {all}");
         } else {
             assert!(exp == all && comp == 0, "{comp} {exp} {all}");
         }
-        let th = m.theta_sum[0].iter().sum::<f64>() / all as f64;
+        let th = m.acc.theta_sum[0].iter().sum::<f64>() / all as f64;
         assert!((th / s2 - 1.0).abs() < 0.05, "theta {th}");
     }
 }
@@ -252,7 +255,7 @@ fn uniform_random_particles_have_a_radial_distribution_function_of_one() {
         let p = uniform(8192, &mut rng, |_, r| [r.gauss(), r.gauss(), r.gauss()]);
         sample(&mut m, &p, [&[], &[], &[]]);
     }
-    let t = &m.two;
+    let t = &m.acc.two;
     for axis in 0..3 {
         for b in 0..t.bins {
             let (n, e) = (t.pairs[axis][b], t.expected[axis][b]);
@@ -301,16 +304,12 @@ fn the_adaptive_filter_reproduces_linear_fields_and_their_divergence() {
         [0, 1, 2].map(|j| 0.5 + (0..3).map(|i| gm[j][i] * (x[i] - 16.0)).sum::<f64>())
     });
     let dp = 0.5;
+    let at: Vec<[f64; 3]> = (0..p.x[0].len()).map(|k| [p.x[0][k], p.x[1][k], p.x[2][k]]).collect();
     let f = adaptive::filter(
         [&p.x[0], &p.x[1], &p.x[2]],
         [&p.u[0], &p.u[1], &p.u[2]],
-        dp,
-        8.0 * dp,
-        10.0,
-        1.5,
-        [0.0; 3],
-        [32.0; 3],
-        1,
+        &at,
+        params(dp),
     );
     let cut = 1.5 * 1.5 * 8.0 * dp;
     let mut checked = 0;
@@ -332,4 +331,173 @@ fn the_adaptive_filter_reproduces_linear_fields_and_their_divergence() {
         assert!(f.width[k] >= dp && f.width[k] <= 1.5 * 8.0 * dp);
     }
     assert!(checked > 1000, "{checked}");
+}
+
+/// The adaptive filter's parameters of CDF 2014 (δf0 = 8 dp, Np = 10) in
+/// the 32³ box.
+fn params(dp: f64) -> adaptive::Params {
+    adaptive::Params {
+        dp,
+        width0: 8.0 * dp,
+        n_p: 10.0,
+        max_width: 1.5,
+        origin: [0.0; 3],
+        lengths: [32.0; 3],
+    }
+}
+
+/// The cell centres of the 32³ box of unit cells.
+fn centres() -> Vec<[f64; 3]> {
+    let mut v = Vec::new();
+    for k in 0..32 {
+        for j in 0..32 {
+            for i in 0..32 {
+                v.push([i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5]);
+            }
+        }
+    }
+    v
+}
+
+#[test]
+fn the_adaptive_fields_at_cell_centres_reproduce_a_linear_field_with_zero_theta() {
+    // u = a + G x on uniform random particles: at the cell centres away
+    // from the periodic faces ũ = u(x), ∇·ũ = tr G and Θ = 0, to rounding.
+    let mut rng = Rng(23);
+    let gm = [[0.02, -0.3, 0.1], [0.3, -0.05, 0.2], [-0.1, -0.2, 0.01]];
+    let lin = |x: [f64; 3]| [0, 1, 2].map(|j| 0.5 + (0..3).map(|i| gm[j][i] * (x[i] - 16.0)).sum::<f64>());
+    let p = uniform(20000, &mut rng, |x, _| lin(x));
+    let at = centres();
+    let f = adaptive::filter(
+        [&p.x[0], &p.x[1], &p.x[2]],
+        [&p.u[0], &p.u[1], &p.u[2]],
+        &at,
+        params(0.5),
+    );
+    let cut = 1.5 * 1.5 * 8.0 * 0.5;
+    let mut checked = 0;
+    for (k, x) in at.iter().enumerate() {
+        if x.iter().any(|&v| v < cut || v > 32.0 - cut) {
+            continue;
+        }
+        checked += 1;
+        let want = lin(*x);
+        for c in 0..3 {
+            assert!((f.u[k][c] - want[c]).abs() < 1e-9, "cell {k}: {:?} vs {want:?}", f.u[k]);
+        }
+        assert!((f.div[k] - (0.02 - 0.05 + 0.01)).abs() < 1e-9, "div {}", f.div[k]);
+        assert!(f.theta[k].abs() < 1e-12, "theta {}", f.theta[k]);
+    }
+    assert!(checked > 1000, "{checked}");
+}
+
+#[test]
+fn the_adaptive_theta_field_of_uncorrelated_gaussian_velocities_is_their_variance() {
+    // Velocities N(0, s²) per component about a smooth periodic mean flow:
+    // the unbiased weighted residual gives Θ = s² at every cell centre (the
+    // mean flow's curvature adds ~1e-5 s² over a kernel). The mean over the
+    // 32 768 centres is within 3% of s²: one point averages ≈ 65 effective
+    // neighbours (noise ≈ 10%) and ~300 independent kernel volumes fit in
+    // the box, so the mean's standard error is ≈ 0.6%. The bias correction
+    // matters: without it the residual is low by the 4 fitted parameters
+    // out of ~65 (≈ 6%).
+    let s2: f64 = 0.04;
+    let mut rng = Rng(29);
+    let k = 2.0 * std::f64::consts::PI / 32.0;
+    let p = uniform(20000, &mut rng, |x, r| {
+        [
+            -1.0 + 0.1 * (k * x[1]).sin() + s2.sqrt() * r.gauss(),
+            s2.sqrt() * r.gauss(),
+            0.1 * (k * x[0]).cos() + s2.sqrt() * r.gauss(),
+        ]
+    });
+    let at = centres();
+    let f = adaptive::filter(
+        [&p.x[0], &p.x[1], &p.x[2]],
+        [&p.u[0], &p.u[1], &p.u[2]],
+        &at,
+        params(0.5),
+    );
+    let th: Vec<f64> = f.theta.iter().copied().filter(|t| t.is_finite()).collect();
+    let mean = th.iter().sum::<f64>() / th.len() as f64;
+    eprintln!("theta field: mean {mean} over {} cells (s2 = {s2})", th.len());
+    assert_eq!(th.len(), at.len());
+    assert!((mean / s2 - 1.0).abs() < 0.03, "mean theta {mean} vs {s2}");
+}
+
+#[test]
+fn the_eulerian_velocity_correlation_matches_its_closed_form() {
+    // αp = 1 + a cos θ, ũ″ = (b cos θ, 0, 0), θ = 2πx/L on a 32³ lattice:
+    // ⟨αα′⟩ = 1 + (a²/2) cos φ and ⟨αα′ u u′⟩ = b² [(1/2) cos φ +
+    // (a²/4)(1 + (1/2) cos 2φ)] at the shift φ = 2πs/L, so
+    // R̃ = ½ ⟨αα′uu′⟩/⟨αα′⟩ (eq. 3.8); along y and z, φ = 0 for the pair.
+    let (a, b) = (0.6, 0.8);
+    let mut alpha = Vec::new();
+    let mut u = Vec::new();
+    for _k in 0..32 {
+        for _j in 0..32 {
+            for i in 0..32 {
+                let c = (2.0 * std::f64::consts::PI * i as f64 / 32.0).cos();
+                alpha.push(1.0 + a * c);
+                u.push([b * c, 0.0, 0.0]);
+            }
+        }
+    }
+    let mut fc = twopoint::FieldCorrelation::new([32; 3], [1.0; 3]);
+    fc.sample(&alpha, &u);
+    let rows = fc.rows();
+    for r in rows.chunks(4) {
+        let (axis, s) = (r[0] as usize, r[1]);
+        let phi = if axis == 0 {
+            2.0 * std::f64::consts::PI * s / 32.0
+        } else {
+            0.0
+        };
+        // Along y, z the pair shares x: ⟨α² u²⟩/⟨α²⟩ with α, u at the same θ.
+        let den = 1.0 + 0.5 * a * a * phi.cos();
+        let num = b * b * (0.5 * phi.cos() + 0.25 * a * a * (1.0 + 0.5 * (2.0 * phi).cos()));
+        assert!((r[2] - den).abs() < 1e-12, "g0 axis {axis} r {s}: {} vs {den}", r[2]);
+        assert!(
+            (r[3] - 0.5 * num / den).abs() < 1e-12,
+            "R axis {axis} r {s}: {} vs {}",
+            r[3],
+            0.5 * num / den
+        );
+    }
+}
+
+#[test]
+fn restored_accumulators_continue_bitwise() {
+    // Sample three snapshots, save, restore into a fresh model, sample a
+    // fourth in both: identical tables, bit for bit.
+    let mut rng = Rng(31);
+    let snaps: Vec<Particles> = (0..4)
+        .map(|_| {
+            uniform(4000, &mut rng, |x, r| {
+                [-1.0 + 0.01 * x[1] + 0.2 * r.gauss(), 0.2 * r.gauss(), 0.0]
+            })
+        })
+        .collect();
+    let cfg = "adaptive_every = 1\nadaptive_particles = 200\neuler_stride = 4";
+    let mut a = model(cfg);
+    for p in &snaps[..3] {
+        sample(&mut a, p, [&[], &[], &[]]);
+    }
+    let state = a.save_state().unwrap();
+    let mut b = model(cfg);
+    b.restore_state(&state).unwrap();
+    for m in [&mut a, &mut b] {
+        sample(m, &snaps[3], [&[], &[], &[]]);
+    }
+    let (ta, tb) = (a.tables().unwrap(), b.tables().unwrap());
+    assert_eq!(ta.len(), tb.len());
+    for (x, y) in ta.iter().zip(&tb) {
+        let bits = |t: &TableV1| t.values.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(x), bits(y), "table {}", x.name);
+    }
+    // A model configured differently refuses the state.
+    let mut c = model("slip_bins = 7");
+    let e = c.restore_state(&state).unwrap_err();
+    assert!(e.to_string().contains("slip bins"), "{e}");
+    assert!(model("").restore_state(&state[..state.len() / 2]).is_err());
 }

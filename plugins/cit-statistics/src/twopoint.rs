@@ -10,7 +10,7 @@
 //!   on the mesh, at the mesh's own shifts.
 
 /// Accumulated two-point statistics for the three axes.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct TwoPoint {
     /// Cylinder radius.
     pub rho: f64,
@@ -131,5 +131,101 @@ impl TwoPoint {
             }
         }
         self.euler_samples += 1;
+    }
+}
+
+/// Eulerian two-point statistics of filtered fields on a periodic lattice
+/// (eqs. 3.7–3.8): g̃0(r eᵢ) = ⟨αp αp′⟩/⟨αp⟩² and
+/// R̃(r eᵢ) = ½ ⟨αp αp′ ũ″·ũ″′⟩/⟨αp αp′⟩ (primes: at x + r eᵢ), at the
+/// lattice's shifts up to half the box.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct FieldCorrelation {
+    pub dims: [usize; 3],
+    pub spacing: [f64; 3],
+    /// Σ over samples of ⟨αp αp′⟩/⟨αp⟩², per axis and shift.
+    pub g: [Vec<f64>; 3],
+    /// Σ over samples of ⟨αp αp′ ũ″·ũ″′⟩ and of ⟨αp αp′⟩ (over the points
+    /// where both velocities are defined), per axis and shift.
+    pub num: [Vec<f64>; 3],
+    pub den: [Vec<f64>; 3],
+    pub samples: u64,
+}
+
+impl FieldCorrelation {
+    /// Empty accumulators for a lattice of `dims` points `spacing` apart.
+    pub fn new(dims: [usize; 3], spacing: [f64; 3]) -> FieldCorrelation {
+        FieldCorrelation {
+            dims,
+            spacing,
+            g: std::array::from_fn(|d| vec![0.0; dims[d] / 2 + 1]),
+            num: std::array::from_fn(|d| vec![0.0; dims[d] / 2 + 1]),
+            den: std::array::from_fn(|d| vec![0.0; dims[d] / 2 + 1]),
+            samples: 0,
+        }
+    }
+
+    /// One sample of αp and ũ″ (velocity about the phase average; NaN where
+    /// undefined) on the lattice (x fastest).
+    pub fn sample(&mut self, alpha: &[f64], u: &[[f64; 3]]) {
+        let [nx, ny, nz] = self.dims;
+        let n = nx * ny * nz;
+        if alpha.len() != n || u.len() != n || n == 0 {
+            return;
+        }
+        let mean = alpha.iter().sum::<f64>() / n as f64;
+        if mean <= 0.0 {
+            return;
+        }
+        let ok: Vec<bool> = u.iter().map(|v| v.iter().all(|c| c.is_finite())).collect();
+        let idx = |c: [usize; 3]| c[0] + nx * (c[1] + ny * c[2]);
+        for axis in 0..3 {
+            for s in 0..self.g[axis].len() {
+                let (mut aa, mut num, mut den) = (0.0, 0.0, 0.0);
+                for k in 0..nz {
+                    for j in 0..ny {
+                        for i in 0..nx {
+                            let a = idx([i, j, k]);
+                            let mut c = [i, j, k];
+                            c[axis] = (c[axis] + s) % self.dims[axis];
+                            let b = idx(c);
+                            let w = alpha[a] * alpha[b];
+                            aa += w;
+                            if ok[a] && ok[b] {
+                                den += w;
+                                num += w * (u[a][0] * u[b][0] + u[a][1] * u[b][1] + u[a][2] * u[b][2]);
+                            }
+                        }
+                    }
+                }
+                self.g[axis][s] += aa / n as f64 / (mean * mean);
+                self.num[axis][s] += num / n as f64;
+                self.den[axis][s] += den / n as f64;
+            }
+        }
+        self.samples += 1;
+    }
+
+    /// Rows (axis, r, g̃0, R̃) averaged over the samples.
+    pub fn rows(&self) -> Vec<f64> {
+        let mut v = Vec::new();
+        if self.samples == 0 {
+            return v;
+        }
+        for axis in 0..3 {
+            for s in 0..self.g[axis].len() {
+                let den = self.den[axis][s];
+                v.extend([
+                    axis as f64,
+                    s as f64 * self.spacing[axis],
+                    self.g[axis][s] / self.samples as f64,
+                    if den > 0.0 {
+                        0.5 * self.num[axis][s] / den
+                    } else {
+                        f64::NAN
+                    },
+                ]);
+            }
+        }
+        v
     }
 }
