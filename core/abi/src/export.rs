@@ -32,17 +32,53 @@ fn panic_text(payload: &(dyn Any + Send)) -> String {
     }
 }
 
-/// Run `f`, turning a panic into a [`PluginError`] that names `who`, and
-/// prefixing `who` to ordinary errors. Every exported function goes
-/// through this: a panic must never cross `extern "C"`.
+thread_local! {
+    /// Guards active on this thread, and where the last guarded panic was.
+    static GUARDED: std::cell::Cell<u32> = const { std::cell::Cell::new(0) };
+    static PANIC_AT: std::cell::RefCell<Option<String>> = const { std::cell::RefCell::new(None) };
+}
+
+/// A panic inside [`guard`] becomes the error it returns: the plugin's
+/// panic hook (a plugin links its own standard library) records where it
+/// happened instead of printing to stderr; panics elsewhere print as
+/// before.
+fn install_quiet_hook() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if GUARDED.with(|g| g.get()) > 0 {
+                let at = info
+                    .location()
+                    .map(|l| format!("{}:{}:{}", l.file(), l.line(), l.column()));
+                PANIC_AT.with(|p| *p.borrow_mut() = at);
+            } else {
+                previous(info);
+            }
+        }));
+    });
+}
+
+/// Run `f`, turning a panic into a [`PluginError`] that names `who` and
+/// where it panicked, and prefixing `who` to ordinary errors. Every
+/// exported function goes through this: a panic must never cross
+/// `extern "C"`.
 pub fn guard<T>(who: &str, f: impl FnOnce() -> Result<T, PluginError>) -> RResult<T, PluginError> {
-    match catch_unwind(AssertUnwindSafe(f)) {
+    install_quiet_hook();
+    GUARDED.with(|g| g.set(g.get() + 1));
+    let r = catch_unwind(AssertUnwindSafe(f));
+    GUARDED.with(|g| g.set(g.get() - 1));
+    match r {
         Ok(Ok(v)) => RResult::ROk(v),
         Ok(Err(e)) => RResult::RErr(e),
-        Err(payload) => RResult::RErr(PluginError::new(format!(
-            "{who} panicked: {}",
-            panic_text(payload.as_ref())
-        ))),
+        Err(payload) => {
+            let at = PANIC_AT.with(|p| p.borrow_mut().take());
+            RResult::RErr(PluginError::new(format!(
+                "{who} panicked: {}{}",
+                panic_text(payload.as_ref()),
+                at.map(|a| format!(" (at {a})")).unwrap_or_default()
+            )))
+        }
     }
 }
 

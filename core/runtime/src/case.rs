@@ -291,6 +291,24 @@ pub struct OutputSpec {
     /// the window.
     #[serde(default = "five_percent")]
     pub stationarity_tolerance: f64,
+    /// Write a checkpoint every this many steps (0: not by step count).
+    #[serde(default)]
+    pub checkpoint_every: u64,
+    /// Write a checkpoint when this much wall time has passed since the
+    /// last one (0: not by wall time). SIGINT and SIGTERM always write one.
+    #[serde(default = "checkpoint_seconds")]
+    pub checkpoint_seconds: f64,
+    /// Checkpoints kept (the oldest are removed).
+    #[serde(default = "three")]
+    pub checkpoint_keep: u64,
+}
+
+fn checkpoint_seconds() -> f64 {
+    600.0
+}
+
+fn three() -> u64 {
+    3
 }
 
 fn five_percent() -> f64 {
@@ -321,6 +339,9 @@ impl Default for OutputSpec {
             fields_every: 0,
             particles_every: 0,
             progress_seconds: 10.0,
+            checkpoint_every: 0,
+            checkpoint_seconds: checkpoint_seconds(),
+            checkpoint_keep: 3,
         }
     }
 }
@@ -850,6 +871,16 @@ impl Resolver<'_> {
         }
         if o.statistics_every == 0 {
             return Err(self.err(&["output", "statistics_every"], Part::Value, "must be >= 1"));
+        }
+        if !(o.checkpoint_seconds.is_finite() && o.checkpoint_seconds >= 0.0) {
+            return Err(self.err(
+                &["output", "checkpoint_seconds"],
+                Part::Value,
+                "must be a finite number >= 0 (0: off)",
+            ));
+        }
+        if o.checkpoint_keep == 0 {
+            return Err(self.err(&["output", "checkpoint_keep"], Part::Value, "must be >= 1"));
         }
         if !(o.statistics_start.is_finite() && o.statistics_start >= 0.0) {
             return Err(self.err(

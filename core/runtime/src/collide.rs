@@ -25,7 +25,7 @@
 use std::collections::HashMap;
 
 use abi_stable::std_types::RResult;
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, bail, Result};
 use mesoflow_abi::{CollisionInputV1, CollisionOutputV1, CollisionScalesV1, CollisionV1Box, Vec3Mut, Vec3Ref};
 use rayon::prelude::*;
 
@@ -43,6 +43,12 @@ fn min_image(dx: f64, l: f64) -> f64 {
         dx
     }
 }
+
+/// The largest overlap a soft-sphere contact may reach, as a fraction of the
+/// smaller diameter: beyond it the spheres have all but passed through each
+/// other and the contact model no longer describes them (typical CIT
+/// contacts overlap by 1–3%); the run stops naming the pair.
+pub const MAX_OVERLAP: f64 = 0.5;
 
 /// Collision state owned by the runtime.
 pub struct Collider {
@@ -495,18 +501,29 @@ impl Collider {
                     }
                 },
             )?;
-        let (mut contacts, mut worst) = (0, 0.0f64);
+        let (mut contacts, mut worst, mut at) = (0, 0.0f64, 0);
         for k in 0..np {
             let (i, j) = (self.pi[k] as usize, self.pj[k] as usize);
             let s = [self.sep[0][k], self.sep[1][k], self.sep[2][k]];
             let ov = 0.5 * (p.d[i] + p.d[j]) - (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
             if ov > 0.0 {
                 contacts += 1;
-                worst = worst.max(ov / p.d[i].min(p.d[j]));
+                let rel = ov / p.d[i].min(p.d[j]);
+                if rel > worst {
+                    (worst, at) = (rel, k);
+                }
             }
         }
         self.n_contacts = contacts;
         self.max_overlap = worst;
+        if worst > MAX_OVERLAP {
+            let (i, j) = (self.pi[at] as usize, self.pj[at] as usize);
+            bail!(
+                "stage collide: particles id {} and id {} overlap by {worst:.3} of the smaller diameter (limit {MAX_OVERLAP}): the contacts are too soft for these approach speeds; lower collisions.tau_col",
+                p.id[i],
+                p.id[j]
+            );
+        }
         Ok(())
     }
 
@@ -573,6 +590,17 @@ impl Collider {
             }
         }
         (longest, fastest)
+    }
+
+    /// Replace the contact history (from a checkpoint) and rebuild the
+    /// neighbour list at the next step. The pairs evaluated do not depend
+    /// on when the list was built (every pair that can touch within the
+    /// step is in any valid list, and pairs run in index order), so a
+    /// restarted run follows the uninterrupted one bit for bit.
+    pub fn restore(&mut self, history: HashMap<(u64, u64), Vec<f64>>) {
+        self.history = history;
+        self.built_at = None;
+        self.moved = 0.0;
     }
 
     /// Keep the history of the end of the step.

@@ -9,6 +9,7 @@
 pub mod bench;
 pub mod case;
 pub mod check;
+pub mod checkpoint;
 pub mod collide;
 pub mod deposit;
 pub mod host;

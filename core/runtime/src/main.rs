@@ -39,6 +39,11 @@ enum Command {
         /// No progress output.
         #[arg(long, short)]
         quiet: bool,
+        /// Continue from a checkpoint file, or from the latest checkpoint of
+        /// a run directory (the case must be the one it was written by; only
+        /// [output] and the end time may change).
+        #[arg(long, value_name = "CHECKPOINT_OR_RUN_DIR")]
+        restart: Option<PathBuf>,
     },
     /// Validate a case and describe its scene.
     Check {
@@ -114,11 +119,19 @@ fn main() -> ExitCode {
                 return ExitCode::SUCCESS;
             }
             let text = e.to_string();
-            let first = text
-                .lines()
+            let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
+            let mut first = lines
                 .next()
                 .unwrap_or("invalid arguments")
-                .trim_start_matches("error: ");
+                .trim_start_matches("error: ")
+                .to_string();
+            // "the following required arguments were not provided:" names
+            // them on the next line.
+            if first.ends_with(':') {
+                if let Some(next) = lines.next() {
+                    first = format!("{first} {next}");
+                }
+            }
             eprintln!("error: {first} (see mesoflow --help)");
             return ExitCode::from(2);
         }
@@ -132,6 +145,7 @@ fn main() -> ExitCode {
             threads,
             overwrite,
             quiet,
+            restart,
         } => {
             set_thread_env(threads);
             run(&RunOptions {
@@ -143,6 +157,7 @@ fn main() -> ExitCode {
                 overwrite,
                 quiet,
                 search: None,
+                restart,
             })
             .map(|r| {
                 eprintln!(

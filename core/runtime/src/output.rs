@@ -58,7 +58,8 @@ pub fn prepare_dir(dir: &Path, overwrite: bool, case_file: &Path) -> Result<()> 
             }
             if !overwrite {
                 bail!(
-                    "run directory {} exists; pass --overwrite to replace it, or --out DIR",
+                    "run directory {} exists; pass --overwrite to replace it, --restart {} to continue it from its latest checkpoint, or --out DIR",
+                    dir.display(),
                     dir.display()
                 );
             }
@@ -213,6 +214,8 @@ pub struct Outputs {
     /// The run directory.
     pub dir: PathBuf,
     monitor: BufWriter<File>,
+    /// Bytes written to monitor.csv (a restart truncates it to this).
+    monitor_len: u64,
     fields: Vec<Snap>,
     particles: Vec<Snap>,
     last_row: Vec<(String, String)>,
@@ -223,6 +226,44 @@ pub struct Outputs {
     monitor_every: u64,
     fields_every: u64,
     particles_every: u64,
+}
+
+/// [`Outputs`] as checkpointed.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct OutputsState {
+    monitor_len: u64,
+    fields: Vec<SnapState>,
+    particles: Vec<SnapState>,
+    statistics_written: u64,
+    stationarity_rows: Vec<(u64, [u64; 4])>,
+    stationary_since: Option<u64>,
+    last_row: Vec<(String, String)>,
+}
+
+/// A [`Snap`] with its time as bits.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct SnapState {
+    time: u64,
+    file: String,
+    extra: Vec<(String, u32)>,
+}
+
+impl SnapState {
+    fn of(s: &Snap) -> SnapState {
+        SnapState {
+            time: s.time.to_bits(),
+            file: s.file.clone(),
+            extra: s.extra.clone(),
+        }
+    }
+
+    fn into_snap(self) -> Snap {
+        Snap {
+            time: f64::from_bits(self.time),
+            file: self.file,
+            extra: self.extra,
+        }
+    }
 }
 
 fn fmt_f(v: f64) -> String {
@@ -240,11 +281,13 @@ impl Outputs {
         let mut monitor = BufWriter::new(f);
         let mut header: Vec<String> = MONITOR_COLUMNS.iter().map(|s| s.to_string()).collect();
         header.extend(sim.fluid_monitor_names.iter().map(|n| format!("fluid_{n}")));
-        writeln!(monitor, "{}", header.join(","))?;
+        let head = format!("{}\n", header.join(","));
+        monitor.write_all(head.as_bytes())?;
         let o = &sim.case.spec.output;
         let mut out = Outputs {
             dir: dir.to_path_buf(),
             monitor,
+            monitor_len: head.len() as u64,
             fields: Vec::new(),
             particles: Vec::new(),
             last_row: Vec::new(),
@@ -259,6 +302,96 @@ impl Outputs {
         };
         out.sample(sim)?;
         Ok(out)
+    }
+
+    /// The outputs' state for a checkpoint (JSON; floats as their bits, so
+    /// that a restart continues them exactly).
+    pub fn save_state(&self) -> Vec<u8> {
+        let st = OutputsState {
+            monitor_len: self.monitor_len,
+            fields: self.fields.iter().map(SnapState::of).collect(),
+            particles: self.particles.iter().map(SnapState::of).collect(),
+            statistics_written: self.statistics_written,
+            stationarity_rows: self
+                .stationarity
+                .rows
+                .iter()
+                .map(|(t, q)| (t.to_bits(), q.map(f64::to_bits)))
+                .collect(),
+            stationary_since: self.stationarity.since.map(f64::to_bits),
+            last_row: self.last_row.clone(),
+        };
+        serde_json::to_vec(&st).unwrap_or_default()
+    }
+
+    /// Continue the outputs of the run in `dir` from a checkpoint's state:
+    /// monitor.csv is cut back to its length at the checkpoint (rows after
+    /// it are written again, identically), the snapshot lists and the
+    /// stationarity detector are restored.
+    pub fn resume(dir: &Path, sim: &Simulation, state: &[u8]) -> Result<Outputs> {
+        let st: OutputsState =
+            serde_json::from_slice(state).map_err(|e| anyhow!("checkpoint: outputs state unreadable: {e}"))?;
+        let path = dir.join("monitor.csv");
+        let f = fs::OpenOptions::new()
+            .write(true)
+            .open(&path)
+            .with_context(|| format!("cannot reopen {} to continue the run", path.display()))?;
+        let len = f.metadata()?.len();
+        if len < st.monitor_len {
+            bail!(
+                "{}: {len} bytes, shorter than the {} it had at the checkpoint (the run directory does not belong to this checkpoint)",
+                path.display(),
+                st.monitor_len
+            );
+        }
+        f.set_len(st.monitor_len)?;
+        // Snapshots the stopped run wrote after the checkpoint (and a final
+        // one at its step) are not in the restored lists: remove them, so
+        // the continued run directory is the uninterrupted one.
+        for kind in ["fields", "particles"] {
+            let Ok(entries) = fs::read_dir(dir.join(kind)) else {
+                continue;
+            };
+            for e in entries.flatten() {
+                let path = e.path();
+                let step = path
+                    .file_stem()
+                    .and_then(|s| s.to_str())
+                    .and_then(|s| s.parse::<u64>().ok());
+                let rel = format!("{kind}/{}", e.file_name().to_string_lossy());
+                let listed = st.fields.iter().chain(&st.particles).any(|s| s.file == rel);
+                if path.extension().is_some_and(|x| x == "h5")
+                    && step.is_some_and(|k| k > sim.step || (k == sim.step && !listed))
+                {
+                    fs::remove_file(&path).with_context(|| format!("cannot remove {}", path.display()))?;
+                }
+            }
+        }
+        let mut f = f;
+        use std::io::Seek;
+        f.seek(std::io::SeekFrom::End(0))?;
+        write_atomic(&dir.join("case.toml"), case_toml(sim)?.as_bytes())?;
+        let o = &sim.case.spec.output;
+        let mut stationarity = Stationarity::new(o.stationarity_window, o.stationarity_tolerance);
+        stationarity.rows = st
+            .stationarity_rows
+            .iter()
+            .map(|(t, q)| (f64::from_bits(*t), q.map(f64::from_bits)))
+            .collect();
+        stationarity.since = st.stationary_since.map(f64::from_bits);
+        Ok(Outputs {
+            dir: dir.to_path_buf(),
+            monitor: BufWriter::new(f),
+            monitor_len: st.monitor_len,
+            fields: st.fields.into_iter().map(SnapState::into_snap).collect(),
+            particles: st.particles.into_iter().map(SnapState::into_snap).collect(),
+            last_row: st.last_row,
+            statistics_written: st.statistics_written,
+            stationarity,
+            monitor_every: o.monitor_every,
+            fields_every: o.fields_every,
+            particles_every: o.particles_every,
+        })
     }
 
     fn monitor_row(&mut self, sim: &Simulation) -> Result<()> {
@@ -311,8 +444,10 @@ impl Outputs {
             row.push((format!("fluid_{n}"), fmt_f(*v)));
         }
         let line: Vec<&str> = row.iter().map(|(_, v)| v.as_str()).collect();
-        writeln!(self.monitor, "{}", line.join(","))?;
+        let line = format!("{}\n", line.join(","));
+        self.monitor.write_all(line.as_bytes())?;
         self.monitor.flush()?;
+        self.monitor_len += line.len() as u64;
         self.last_row = row;
         Ok(())
     }

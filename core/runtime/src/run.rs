@@ -3,11 +3,14 @@
 //! outputs.
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{anyhow, Context, Result};
 
 use crate::case::{Case, End};
+use crate::checkpoint;
 use crate::host::host;
 use crate::loader::{Registry, Search};
 use crate::output::{prepare_dir, Outputs};
@@ -33,6 +36,9 @@ pub struct RunOptions {
     pub quiet: bool,
     /// Where to find plugins (default: [`Search::standard`]).
     pub search: Option<Search>,
+    /// Continue from this checkpoint file or run directory (its latest
+    /// checkpoint).
+    pub restart: Option<PathBuf>,
 }
 
 /// What a finished run reports.
@@ -93,14 +99,56 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         .clone()
         .or_else(|| case.spec.output.dir.as_ref().map(PathBuf::from))
         .unwrap_or_else(|| PathBuf::from("runs").join(&case.name));
+    // SIGINT / SIGTERM: finish the step, write a checkpoint, stop.
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("cannot install the signal handlers")?;
+    }
     pool.install(|| {
         let start = Instant::now();
         let mut sim = Simulation::new(case, &registry, host(threads))?;
-        prepare_dir(&dir, opts.overwrite, &opts.case)?;
-        let mut out = Outputs::create(&dir, &sim)?;
+        let case_text = crate::output::case_toml(&sim)?;
+        let digest = checkpoint::case_digest(&case_text)?;
+        let mut out = match &opts.restart {
+            Some(from) => {
+                let path = checkpoint::resolve(from)?;
+                let ck = checkpoint::read(&path, Some((digest, sim.particles.len())))?;
+                sim.restore_checkpoint(ck.sim).map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
+                if !dir.join("monitor.csv").exists() {
+                    return Err(anyhow!(
+                        "{}: no run directory to continue (restart writes into the run directory of the case, here {}; give --out)",
+                        path.display(),
+                        dir.display()
+                    ));
+                }
+                if !opts.quiet {
+                    eprintln!(
+                        "mesoflow: restarting from {} at step {} (t = {})",
+                        path.display(),
+                        sim.step,
+                        sim.time
+                    );
+                }
+                Outputs::resume(&dir, &sim, &ck.outputs)?
+            }
+            None => {
+                prepare_dir(&dir, opts.overwrite, &opts.case)?;
+                Outputs::create(&dir, &sim)?
+            }
+        };
         let end = sim.case.end;
         let mut progress = Progress::new(end, sim.case.spec.output.progress_seconds, opts.quiet);
         let unit = sim.case.time_unit();
+        let o = sim.case.spec.output.clone();
+        let mut last_checkpoint = Instant::now();
+        let write_checkpoint = |sim: &Simulation, out: &Outputs| -> Result<PathBuf> {
+            let path = checkpoint::file_name(&dir, sim.step);
+            checkpoint::write(&path, &sim.checkpoint_state()?, &out.save_state(), digest, &sim.case.name)?;
+            checkpoint::prune(&dir, o.checkpoint_keep as usize)?;
+            Ok(path)
+        };
+        let mut interrupted = None;
+        let mut checkpointed_at = None;
         let result = (|| -> Result<()> {
             loop {
                 let max_dt = match end {
@@ -112,13 +160,29 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                 };
                 sim.step(max_dt, &mut out)?;
                 progress.update(sim.step, sim.time, unit);
+                let signalled = stop.load(Ordering::Relaxed);
+                let due = (o.checkpoint_every > 0 && sim.step.is_multiple_of(o.checkpoint_every))
+                    || (o.checkpoint_seconds > 0.0 && last_checkpoint.elapsed().as_secs_f64() >= o.checkpoint_seconds);
+                if due || signalled {
+                    let path = write_checkpoint(&sim, &out)?;
+                    last_checkpoint = Instant::now();
+                    checkpointed_at = Some(sim.step);
+                    if signalled {
+                        interrupted = Some(path);
+                        break;
+                    }
+                }
+            }
+            // The end state too, so that the run can be extended later.
+            if interrupted.is_none() && checkpointed_at != Some(sim.step) {
+                write_checkpoint(&sim, &out)?;
             }
             Ok(())
         })();
         progress.finish();
         let wall = start.elapsed();
-        match result {
-            Ok(()) => {
+        match (result, interrupted) {
+            (Ok(()), None) => {
                 out.finish(&sim, wall, threads, "completed")?;
                 Ok(RunReport {
                     dir: dir.clone(),
@@ -127,7 +191,18 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                     wall_s: wall.as_secs_f64(),
                 })
             }
-            Err(e) => {
+            (Ok(()), Some(path)) => {
+                out.finish(&sim, wall, threads, "interrupted")?;
+                Err(anyhow!(
+                    "interrupted at step {} (t = {}): checkpoint {}; continue with `mesoflow run {} --restart {}`",
+                    sim.step,
+                    sim.time,
+                    path.display(),
+                    opts.case.display(),
+                    dir.display()
+                ))
+            }
+            (Err(e), _) => {
                 let status = format!("failed: {e}");
                 // The run's outputs up to the failure stay; say where.
                 let e = match out.finish(&sim, wall, threads, &status) {

@@ -80,6 +80,8 @@ pub struct Prescribed {
     velocity: Faces,
     grad_p: Faces,
     div_sigma: Faces,
+    /// The time the fields were last evaluated at (the whole state).
+    t_eval: f64,
 }
 
 /// Position of the face of component `c` with index (i, j, k).
@@ -96,6 +98,7 @@ fn face_position(mesh: &MeshV1, c: usize, i: usize, j: usize, k: usize) -> [f64;
 impl Prescribed {
     /// Evaluate every field at time `t`.
     fn evaluate(&mut self, t: f64) {
+        self.t_eval = t;
         let mesh = self.scene.mesh;
         let n = mesh.n_cells();
         let s = &self.scene;
@@ -217,6 +220,7 @@ impl FluidModel for Prescribed {
             velocity: Faces::default(),
             grad_p: Faces::default(),
             div_sigma: Faces::default(),
+            t_eval: 0.0,
         };
         me.evaluate(0.0);
         Ok(me)
@@ -228,6 +232,18 @@ impl FluidModel for Prescribed {
 
     fn accepts_exchange(&self) -> bool {
         false
+    }
+
+    fn save_state(&self) -> Result<Vec<u8>, PluginError> {
+        Ok(self.t_eval.to_le_bytes().to_vec())
+    }
+
+    fn restore_state(&mut self, state: &[u8]) -> Result<(), PluginError> {
+        let t: [u8; 8] = state
+            .try_into()
+            .map_err(|_| PluginError::new(format!("the checkpointed state has {} bytes, expected 8", state.len())))?;
+        self.evaluate(f64::from_le_bytes(t));
+        Ok(())
     }
 
     fn advance(&mut self, step: &FluidStepV1<'_>) -> Result<(Vec<f64>, [f64; 3]), PluginError> {

@@ -150,6 +150,19 @@ pub struct Vfns {
     pub timing: Timing,
 }
 
+/// The checkpointed state (see `save_state`).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct State {
+    n: u64,
+    m: V3,
+    u: V3,
+    af: Vec<f64>,
+    face_af: V3,
+    grad_p: V3,
+    div_sigma: V3,
+    max_div: f64,
+}
+
 /// Accumulated wall times of the pressure projection.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct Timing {
@@ -474,6 +487,50 @@ impl FluidModel for Vfns {
 
     fn config(&self) -> String {
         toml::to_string(&self.config).unwrap_or_default()
+    }
+
+    /// Everything a step reads that the previous one left: the momentum,
+    /// the velocity and the face volume fractions it was formed with, αf,
+    /// the pressure gradient and viscous stress the particles see, and the
+    /// divergence monitor.
+    fn save_state(&self) -> Result<Vec<u8>, PluginError> {
+        let st = State {
+            n: self.g.len() as u64,
+            m: self.m.clone(),
+            u: self.u.clone(),
+            af: self.af.clone(),
+            face_af: self.face_af.clone(),
+            grad_p: self.grad_p.clone(),
+            div_sigma: self.div_sigma.clone(),
+            max_div: self.max_div,
+        };
+        postcard::to_allocvec(&st).map_err(|e| PluginError::new(format!("cannot encode the state: {e}")))
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), PluginError> {
+        let st: State = postcard::from_bytes(bytes)
+            .map_err(|e| PluginError::new(format!("the checkpointed state is unreadable: {e}")))?;
+        let n = self.g.len();
+        let fits = |v: &V3| v.iter().all(|c| c.len() == n);
+        if st.n != n as u64
+            || st.af.len() != n
+            || ![&st.m, &st.u, &st.face_af, &st.grad_p, &st.div_sigma]
+                .iter()
+                .all(|v| fits(v))
+        {
+            return Err(PluginError::new(format!(
+                "the checkpointed state is for {} cells; this mesh has {n}",
+                st.n
+            )));
+        }
+        self.m = st.m;
+        self.u = st.u;
+        self.af = st.af;
+        self.face_af = st.face_af;
+        self.grad_p = st.grad_p;
+        self.div_sigma = st.div_sigma;
+        self.max_div = st.max_div;
+        Ok(())
     }
 
     fn accepts_exchange(&self) -> bool {

@@ -1,0 +1,565 @@
+//! Checkpoints: the complete state of a run at a step boundary in one HDF5
+//! file, from which `mesoflow run CASE --restart PATH` continues bit for
+//! bit as if the run had not stopped.
+//!
+//! A checkpoint holds the particles (in their current order), the coupling
+//! fields, the contact history, the fluid solver's and the statistics
+//! model's own state (opaque bytes from their `save_state`), the step,
+//! time and step-size state, the stage timers, and the outputs' state (the
+//! snapshot lists, the stationarity detector, the monitor's length). It is
+//! written to a temporary name and renamed, so a run killed at any moment
+//! leaves the previous checkpoints intact; the oldest beyond
+//! `[output] checkpoint_keep` are then removed.
+//!
+//! On reading, every dataset is checked against a CRC-32 over all of them
+//! (a truncated or altered file is refused), and the file's format version,
+//! the case's digest (its physics: everything but `[output]` and the end
+//! of `[time]`, which a restart may change), and the particle count against
+//! the case being restarted.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context, Result};
+
+/// The checkpoint format this build writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// The `format` attribute of every checkpoint file.
+const FORMAT_TAG: &str = "mesoflow-checkpoint";
+
+/// The simulation's state at a step boundary.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SimState {
+    /// Steps done.
+    pub step: u64,
+    /// Time.
+    pub time: f64,
+    /// Step size of the last step, its particle sub-step and sub-step count.
+    pub dt: f64,
+    /// Particle sub-step of the last step.
+    pub dt_sub: f64,
+    /// Sub-steps of the last step.
+    pub n_sub: u64,
+    /// Statistics samples taken.
+    pub statistics_samples: u64,
+    /// The binding limit at the last step.
+    pub limit_dt: f64,
+    /// What set it.
+    pub limit_name: String,
+    /// What chose Δt.
+    pub dt_source: String,
+    /// The last sub-step's displacement bound and largest speed.
+    pub motion: [f64; 2],
+    /// Particles, in their current order.
+    pub id: Vec<u64>,
+    /// Positions.
+    pub x: [Vec<f64>; 3],
+    /// Velocities.
+    pub u: [Vec<f64>; 3],
+    /// Angular velocities.
+    pub w: [Vec<f64>; 3],
+    /// Diameters.
+    pub d: Vec<f64>,
+    /// Coupling: filtered αp, αf now and at the previous step.
+    pub alpha_p: Vec<f64>,
+    /// αf.
+    pub alpha_f: Vec<f64>,
+    /// αf of the previous step.
+    pub alpha_f_prev: Vec<f64>,
+    /// Mean pressure gradient of the last fluid step.
+    pub g_mean: [f64; 3],
+    /// The αf guard's monitors.
+    pub alpha_f_min_seen: f64,
+    /// Cells guarded at the last step.
+    pub guarded: u64,
+    /// Steps in which the guard acted.
+    pub guarded_steps: u64,
+    /// Contact pairs (id_i, id_j), flattened, sorted.
+    pub contacts: Vec<u64>,
+    /// History values per contact.
+    pub history_len: u64,
+    /// Their history, `history_len` per pair.
+    pub history: Vec<f64>,
+    /// The fluid solver's state.
+    pub fluid: Vec<u8>,
+    /// The statistics model's state (empty: no model).
+    pub statistics: Vec<u8>,
+    /// The fluid's monitors of the last step.
+    pub fluid_monitors: Vec<f64>,
+    /// Stage timers in seconds: stepping, then each stage.
+    pub timers: Vec<f64>,
+}
+
+/// A checkpoint read back: the simulation's state and the outputs' state.
+#[derive(Debug, Clone)]
+pub struct Checkpoint {
+    /// Where it was read from.
+    pub path: PathBuf,
+    /// The simulation's state.
+    pub sim: SimState,
+    /// The outputs' state (JSON, see `Outputs::save_state`).
+    pub outputs: Vec<u8>,
+}
+
+/// The case's digest: a CRC-32 of the case as run (`case.toml`) without
+/// `[output]`, `[derived]` and the end of `[time]`.
+pub fn case_digest(case_toml: &str) -> Result<u32> {
+    let mut t: toml::Table = toml::from_str(case_toml).map_err(|e| anyhow!("case as run: {}", e.message()))?;
+    t.remove("output");
+    t.remove("derived");
+    if let Some(time) = t.get_mut("time").and_then(|v| v.as_table_mut()) {
+        time.remove("end");
+        time.remove("steps");
+    }
+    Ok(crc32fast::hash(toml::to_string(&t)?.as_bytes()))
+}
+
+/// The name of the checkpoint of `step` in the run directory `dir`.
+pub fn file_name(dir: &Path, step: u64) -> PathBuf {
+    dir.join("checkpoints").join(format!("{step:09}.h5"))
+}
+
+/// The checkpoints in a run directory's `checkpoints/`, oldest first.
+pub fn list(dir: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(dir.join("checkpoints")) else {
+        return Vec::new();
+    };
+    let mut v: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension().is_some_and(|e| e == "h5")
+                && p.file_stem()
+                    .is_some_and(|s| !s.is_empty() && s.to_string_lossy().bytes().all(|b| b.is_ascii_digit()))
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// The checkpoint `path` names: the file itself, or the latest checkpoint
+/// of a run directory.
+pub fn resolve(path: &Path) -> Result<PathBuf> {
+    if path.is_file() {
+        return Ok(path.to_path_buf());
+    }
+    if path.is_dir() {
+        return list(path).pop().ok_or_else(|| {
+            anyhow!(
+                "{}: no checkpoint in {}/checkpoints (set [output] checkpoint_every or checkpoint_seconds)",
+                path.display(),
+                path.display()
+            )
+        });
+    }
+    bail!("{}: no such checkpoint file or run directory", path.display())
+}
+
+/// Everything hashed and written, in one order: named byte blobs.
+struct Blobs(Vec<(&'static str, Vec<u8>)>);
+
+fn f64_bytes(v: &[f64]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn u64_bytes(v: &[u64]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn f64s(b: &[u8]) -> Vec<f64> {
+    b.chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+        .collect()
+}
+
+fn u64s(b: &[u8]) -> Vec<u64> {
+    b.chunks_exact(8)
+        .map(|c| u64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+        .collect()
+}
+
+/// Dataset names, in the order they are hashed.
+const NAMES: [&str; 14] = [
+    "scalars",
+    "counters",
+    "strings",
+    "particles/id",
+    "particles/x",
+    "particles/u",
+    "particles/w",
+    "particles/d",
+    "coupling",
+    "contacts/pairs",
+    "contacts/history",
+    "fluid_state",
+    "statistics_state",
+    "outputs_state",
+];
+
+impl Blobs {
+    fn of(s: &SimState, outputs: &[u8]) -> Blobs {
+        let cat3 = |v: &[Vec<f64>; 3]| f64_bytes(&[v[0].as_slice(), &v[1], &v[2]].concat());
+        let mut scalars = vec![s.time, s.dt, s.dt_sub, s.limit_dt, s.motion[0], s.motion[1]];
+        scalars.extend(s.g_mean);
+        scalars.push(s.alpha_f_min_seen);
+        scalars.extend(&s.fluid_monitors);
+        let mut counters = vec![
+            s.step,
+            s.n_sub,
+            s.statistics_samples,
+            s.guarded,
+            s.guarded_steps,
+            s.history_len,
+            s.id.len() as u64,
+            s.alpha_p.len() as u64,
+            s.fluid_monitors.len() as u64,
+        ];
+        counters.extend(s.timers.iter().map(|t| t.to_bits()));
+        let strings = serde_json::to_vec(&[&s.limit_name, &s.dt_source]).unwrap_or_default();
+        let coupling = f64_bytes(&[s.alpha_p.as_slice(), &s.alpha_f, &s.alpha_f_prev].concat());
+        Blobs(vec![
+            (NAMES[0], f64_bytes(&scalars)),
+            (NAMES[1], u64_bytes(&counters)),
+            (NAMES[2], strings),
+            (NAMES[3], u64_bytes(&s.id)),
+            (NAMES[4], cat3(&s.x)),
+            (NAMES[5], cat3(&s.u)),
+            (NAMES[6], cat3(&s.w)),
+            (NAMES[7], f64_bytes(&s.d)),
+            (NAMES[8], coupling),
+            (NAMES[9], u64_bytes(&s.contacts)),
+            (NAMES[10], f64_bytes(&s.history)),
+            (NAMES[11], s.fluid.clone()),
+            (NAMES[12], s.statistics.clone()),
+            (NAMES[13], outputs.to_vec()),
+        ])
+    }
+
+    fn checksum(&self) -> u32 {
+        let mut h = crc32fast::Hasher::new();
+        for (name, b) in &self.0 {
+            h.update(name.as_bytes());
+            h.update(&(b.len() as u64).to_le_bytes());
+            h.update(b);
+        }
+        h.finalize()
+    }
+
+    fn get(&self, name: &str) -> &[u8] {
+        self.0
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map_or(&[], |(_, b)| b.as_slice())
+    }
+}
+
+fn h5(path: &Path) -> impl Fn(hdf5::Error) -> anyhow::Error + '_ {
+    move |e| anyhow!("{}: {e}", path.display())
+}
+
+/// Write the checkpoint of `state` (with the outputs' state) to `path`:
+/// to a temporary name, then renamed.
+pub fn write(path: &Path, state: &SimState, outputs: &[u8], case_digest: u32, case_name: &str) -> Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let tmp = dir.join(format!(
+        ".{}.tmp",
+        path.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    ));
+    let blobs = Blobs::of(state, outputs);
+    (|| -> Result<()> {
+        let e = h5(&tmp);
+        let f = hdf5::File::create(&tmp).map_err(&e)?;
+        let attr_str = |name: &str, v: &str| -> Result<()> {
+            let v: hdf5::types::VarLenUnicode = v.parse().map_err(|_| anyhow!("{name}: not storable as text"))?;
+            f.new_attr::<hdf5::types::VarLenUnicode>()
+                .create(name)
+                .and_then(|a| a.write_scalar(&v))
+                .map_err(&e)
+        };
+        attr_str("format", FORMAT_TAG)?;
+        attr_str("mesoflow_version", env!("CARGO_PKG_VERSION"))?;
+        attr_str("case_name", case_name)?;
+        for (name, v) in [
+            ("format_version", FORMAT_VERSION),
+            ("case_digest", case_digest),
+            ("checksum", blobs.checksum()),
+        ] {
+            f.new_attr::<u32>()
+                .create(name)
+                .and_then(|a| a.write_scalar(&v))
+                .map_err(&e)?;
+        }
+        for (name, v) in [("step", state.step), ("n_particles", state.id.len() as u64)] {
+            f.new_attr::<u64>()
+                .create(name)
+                .and_then(|a| a.write_scalar(&v))
+                .map_err(&e)?;
+        }
+        for (name, b) in &blobs.0 {
+            // Stored as bytes (one extra so that no dataset is empty).
+            let mut v = Vec::with_capacity(b.len() + 1);
+            v.extend_from_slice(b);
+            v.push(0);
+            f.new_dataset::<u8>()
+                .shape([v.len()])
+                .create(*name)
+                .and_then(|d| d.write_raw(&v))
+                .map_err(&e)?;
+        }
+        f.close().map_err(&e)?;
+        Ok(())
+    })()
+    .with_context(|| format!("cannot write checkpoint {}", path.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))?;
+    Ok(())
+}
+
+/// Keep the newest `keep` checkpoints of `dir`.
+pub fn prune(dir: &Path, keep: usize) -> Result<()> {
+    let all = list(dir);
+    for old in &all[..all.len().saturating_sub(keep)] {
+        std::fs::remove_file(old).with_context(|| format!("cannot remove old checkpoint {}", old.display()))?;
+    }
+    Ok(())
+}
+
+/// Read and verify a checkpoint; with `expect` = (case digest, particle
+/// count), also that it belongs to that case. Every failure is one line
+/// naming the file.
+pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
+    let p = path.display();
+    let f = hdf5::File::open(path).map_err(|e| {
+        anyhow!(
+            "{p}: not a readable checkpoint ({})",
+            e.to_string().lines().next().unwrap_or("HDF5 error")
+        )
+    })?;
+    let attr_str = |name: &str| -> Option<String> {
+        f.attr(name)
+            .and_then(|a| a.read_scalar::<hdf5::types::VarLenUnicode>())
+            .ok()
+            .map(|s| s.as_str().to_string())
+    };
+    let attr_u32 = |name: &str| f.attr(name).and_then(|a| a.read_scalar::<u32>()).ok();
+    if attr_str("format").as_deref() != Some(FORMAT_TAG) {
+        bail!("{p}: not a mesoflow checkpoint (no format = \"{FORMAT_TAG}\" attribute)");
+    }
+    let version = attr_str("mesoflow_version").unwrap_or_else(|| "?".into());
+    match attr_u32("format_version") {
+        Some(FORMAT_VERSION) => {}
+        Some(v) => bail!(
+            "{p}: checkpoint format {v} (written by mesoflow {version}); this mesoflow ({}) reads format {FORMAT_VERSION}",
+            env!("CARGO_PKG_VERSION")
+        ),
+        None => bail!("{p}: checkpoint has no format_version"),
+    }
+    let name = attr_str("case_name").unwrap_or_else(|| "?".into());
+    let (case_digest, n_particles) = match expect {
+        Some(e) => (Some(e.0), Some(e.1)),
+        None => (None, None),
+    };
+    if let Some(case_digest) = case_digest.filter(|d| attr_u32("case_digest") != Some(*d)) {
+        bail!(
+            "{p}: checkpoint of another case ('{name}', digest {:08x}; this case's is {case_digest:08x}): restart with the case it was written by (only [output] and the end time may change)",
+            attr_u32("case_digest").unwrap_or(0)
+        );
+    }
+    let mut blobs = Blobs(Vec::new());
+    for name in NAMES {
+        let mut v = f
+            .dataset(name)
+            .and_then(|d| d.read_raw::<u8>())
+            .map_err(|e| anyhow!("{p}: dataset {name}: {}", e.to_string().lines().next().unwrap_or("")))?;
+        if v.pop().is_none() {
+            bail!("{p}: dataset {name} is empty (truncated checkpoint)");
+        }
+        blobs.0.push((name, v));
+    }
+    let want = attr_u32("checksum").ok_or_else(|| anyhow!("{p}: checkpoint has no checksum"))?;
+    let got = blobs.checksum();
+    if got != want {
+        bail!("{p}: checksum mismatch (stored {want:08x}, computed {got:08x}): the checkpoint is corrupted");
+    }
+    let sim = decode(&blobs).map_err(|e| anyhow!("{p}: {e}"))?;
+    if let Some(n) = n_particles.filter(|n| *n != sim.id.len()) {
+        bail!("{p}: checkpoint holds {} particles; the case has {n}", sim.id.len());
+    }
+    Ok(Checkpoint {
+        path: path.to_path_buf(),
+        sim,
+        outputs: blobs.get(NAMES[13]).to_vec(),
+    })
+}
+
+/// The state from its (checksum-verified) blobs.
+fn decode(b: &Blobs) -> Result<SimState> {
+    let counters = u64s(b.get("counters"));
+    if counters.len() < 9 {
+        bail!("counters: {} values, expected at least 9", counters.len());
+    }
+    let (n, ncell, nmon) = (counters[6] as usize, counters[7] as usize, counters[8] as usize);
+    let scalars = f64s(b.get("scalars"));
+    if scalars.len() != 10 + nmon {
+        bail!("scalars: {} values, expected {}", scalars.len(), 10 + nmon);
+    }
+    let strings: Vec<String> = serde_json::from_slice(b.get("strings")).map_err(|e| anyhow!("strings: {e}"))?;
+    if strings.len() != 2 {
+        bail!("strings: {} values, expected 2", strings.len());
+    }
+    let split3 = |name: &str| -> Result<[Vec<f64>; 3]> {
+        let v = f64s(b.get(name));
+        if v.len() != 3 * n {
+            bail!("{name}: {} values for {n} particles", v.len());
+        }
+        Ok([v[..n].to_vec(), v[n..2 * n].to_vec(), v[2 * n..].to_vec()])
+    };
+    let id = u64s(b.get("particles/id"));
+    let d = f64s(b.get("particles/d"));
+    if id.len() != n || d.len() != n {
+        bail!(
+            "particles: {} ids and {} diameters for {n} particles",
+            id.len(),
+            d.len()
+        );
+    }
+    let coupling = f64s(b.get("coupling"));
+    if coupling.len() != 3 * ncell {
+        bail!("coupling: {} values for {ncell} cells", coupling.len());
+    }
+    let contacts = u64s(b.get("contacts/pairs"));
+    let history = f64s(b.get("contacts/history"));
+    let h = counters[5] as usize;
+    if !contacts.len().is_multiple_of(2) || history.len() != contacts.len() / 2 * h {
+        bail!(
+            "contacts: {} ids and {} history values ({h} per contact)",
+            contacts.len(),
+            history.len()
+        );
+    }
+    Ok(SimState {
+        step: counters[0],
+        n_sub: counters[1],
+        statistics_samples: counters[2],
+        guarded: counters[3],
+        guarded_steps: counters[4],
+        history_len: counters[5],
+        timers: counters[9..].iter().map(|&t| f64::from_bits(t)).collect(),
+        time: scalars[0],
+        dt: scalars[1],
+        dt_sub: scalars[2],
+        limit_dt: scalars[3],
+        motion: [scalars[4], scalars[5]],
+        g_mean: [scalars[6], scalars[7], scalars[8]],
+        alpha_f_min_seen: scalars[9],
+        fluid_monitors: scalars[10..].to_vec(),
+        limit_name: strings[0].clone(),
+        dt_source: strings[1].clone(),
+        x: split3("particles/x")?,
+        u: split3("particles/u")?,
+        w: split3("particles/w")?,
+        id,
+        d,
+        alpha_p: coupling[..ncell].to_vec(),
+        alpha_f: coupling[ncell..2 * ncell].to_vec(),
+        alpha_f_prev: coupling[2 * ncell..].to_vec(),
+        contacts,
+        history,
+        fluid: b.get("fluid_state").to_vec(),
+        statistics: b.get("statistics_state").to_vec(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state() -> SimState {
+        SimState {
+            step: 42,
+            time: 0.125,
+            dt: 1e-3,
+            dt_sub: 5e-4,
+            n_sub: 2,
+            statistics_samples: 3,
+            limit_dt: 2e-3,
+            limit_name: "cfl".into(),
+            dt_source: "cfl x fluid".into(),
+            motion: [0.1, 0.2],
+            id: vec![3, 1, 2],
+            x: [vec![0.1, 0.2, 0.3], vec![1.0, 2.0, 3.0], vec![-1.0, -2.0, -3.0]],
+            u: [vec![1.5; 3], vec![2.5; 3], vec![3.5; 3]],
+            w: [vec![0.0; 3], vec![0.0; 3], vec![f64::MIN_POSITIVE; 3]],
+            d: vec![0.01; 3],
+            alpha_p: vec![0.1, 0.2],
+            alpha_f: vec![0.9, 0.8],
+            alpha_f_prev: vec![0.95, 0.85],
+            g_mean: [1.0, 2.0, 3.0],
+            alpha_f_min_seen: 0.8,
+            guarded: 0,
+            guarded_steps: 1,
+            contacts: vec![1, 2],
+            history_len: 3,
+            history: vec![1e-9, 2e-9, 3e-9],
+            fluid: vec![1, 2, 3],
+            statistics: vec![],
+            fluid_monitors: vec![0.5, f64::NAN],
+            timers: vec![1.0, 2.0],
+        }
+    }
+
+    #[test]
+    fn a_checkpoint_reads_back_what_was_written_and_refuses_damage() {
+        let dir = tempfile_dir();
+        let path = dir.join("checkpoints/000000042.h5");
+        let s = state();
+        write(&path, &s, b"{}", 7, "c").unwrap();
+        let r = read(&path, Some((7, 3))).unwrap();
+        // Bitwise (NaN monitors included).
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&r.sim.fluid_monitors), bits(&s.fluid_monitors));
+        let mut a = r.sim.clone();
+        let mut b = s.clone();
+        a.fluid_monitors.clear();
+        b.fluid_monitors.clear();
+        assert_eq!(a, b);
+        assert_eq!(r.outputs, b"{}");
+        // Another case, another particle count.
+        assert!(read(&path, Some((8, 3)))
+            .unwrap_err()
+            .to_string()
+            .contains("another case"));
+        assert!(read(&path, Some((7, 4)))
+            .unwrap_err()
+            .to_string()
+            .contains("3 particles"));
+        // One flipped byte in the middle of the file: refused, one line.
+        let mut bytes = std::fs::read(&path).unwrap();
+        let bad = dir.join("bad.h5");
+        let len = bytes.len();
+        for k in (len / 2..len).step_by(97) {
+            bytes[k] ^= 0x55;
+        }
+        std::fs::write(&bad, &bytes).unwrap();
+        let e = read(&bad, Some((7, 3))).unwrap_err().to_string();
+        assert_eq!(e.lines().count(), 1, "{e}");
+        // Truncated.
+        std::fs::write(&bad, &std::fs::read(&path).unwrap()[..len / 3]).unwrap();
+        let e = read(&bad, Some((7, 3))).unwrap_err().to_string();
+        assert_eq!(e.lines().count(), 1, "{e}");
+        assert_eq!(resolve(&dir).unwrap(), path);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn tempfile_dir() -> PathBuf {
+        let d = std::env::temp_dir().join(format!(
+            "mesoflow-ckpt-{}-{:?}",
+            std::process::id(),
+            std::thread::current().id()
+        ));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+}
