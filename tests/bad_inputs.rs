@@ -31,19 +31,22 @@ model = "prescribed"
 model = "stokes"
 "#;
 
+/// Writes an input's files into the directory and returns the arguments.
+type Make = Box<dyn Fn(&Path) -> Vec<String>>;
+
 /// One bad input: a category, what is wrong, and how to make it (files
 /// written into the directory, then the arguments after `mesoflow`).
 struct Row {
     category: &'static str,
     what: &'static str,
-    make: Box<dyn Fn(&Path) -> Vec<String>>,
+    make: Make,
     /// Expected exit code and a part of the message.
     code: i32,
     want: &'static str,
 }
 
 /// A case text written as `case.toml`; `mesoflow run case.toml`.
-fn case(text: String) -> Box<dyn Fn(&Path) -> Vec<String>> {
+fn case(text: String) -> Make {
     Box::new(move |d: &Path| {
         let f = d.join("case.toml");
         std::fs::write(&f, &text).unwrap();
@@ -61,16 +64,16 @@ fn run_args(d: &Path, f: &Path) -> Vec<String> {
     ]
 }
 
-fn edit(from: &str, to: &str) -> Box<dyn Fn(&Path) -> Vec<String>> {
+fn edit(from: &str, to: &str) -> Make {
     assert!(GOOD.contains(from), "{from}");
     case(GOOD.replace(from, to))
 }
 
-fn with_plugin(lib: &str, body: &str) -> Box<dyn Fn(&Path) -> Vec<String>> {
+fn with_plugin(lib: &str, body: &str) -> Make {
     case(format!("plugins = [\"{lib}\"]\n{body}"))
 }
 
-fn args(a: &'static [&'static str]) -> Box<dyn Fn(&Path) -> Vec<String>> {
+fn args(a: &'static [&'static str]) -> Make {
     Box::new(move |_| a.iter().map(|s| s.to_string()).collect())
 }
 
