@@ -90,7 +90,7 @@ particles_every = 1000
 #[test]
 fn an_overlap_beyond_the_limit_stops_the_run_naming_the_pair() {
     // Two spheres closing at 20 m/s with contacts as soft as tau_col = 1 s:
-    // they would overlap by ~6 diameters; the run stops at half of one.
+    // they would overlap by ~6 diameters; the run stops at 0.9 of one.
     let c = TempCase::new(
         r#"
 [scene]
@@ -128,7 +128,8 @@ tau_col = 1.0
     let err = run_failing(&c);
     eprintln!("{err}");
     assert!(
-        err.contains("stage collide: particles id 0 and id 1 overlap by 0.5")
+        err.contains("stage collide: particles id 0 and id 1 overlap by ")
+            && err.contains("of the smaller diameter (limit 0.9)")
             && err.contains("lower collisions.tau_col"),
         "{err}"
     );

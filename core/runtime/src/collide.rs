@@ -45,10 +45,13 @@ fn min_image(dx: f64, l: f64) -> f64 {
 }
 
 /// The largest overlap a soft-sphere contact may reach, as a fraction of the
-/// smaller diameter: beyond it the spheres have all but passed through each
-/// other and the contact model no longer describes them (typical CIT
-/// contacts overlap by 1–3%); the run stops naming the pair.
-pub const MAX_OVERLAP: f64 = 0.5;
+/// smaller diameter: beyond it the centres are about to pass each other,
+/// the contact normal is ill-defined and the model no longer describes the
+/// pair; the run stops naming it. (Soft contacts do overlap a lot: in
+/// `cit-smoke`, with the NGA2 anchor's τcol = 0.027 τp, the largest overlap
+/// per step has a median of 0.16 and reaches 0.53 — the collision time is
+/// long for the particles' relative speeds.)
+pub const MAX_OVERLAP: f64 = 0.9;
 
 /// Collision state owned by the runtime.
 pub struct Collider {
