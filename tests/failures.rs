@@ -134,3 +134,39 @@ tau_col = 1.0
         "{err}"
     );
 }
+
+#[test]
+fn a_nan_in_the_fluid_is_caught_after_the_fluid_step_naming_the_cell() {
+    // Linear cell 37 of 4 x 4 x 4 is (1, 1, 2); the NaN appears at step 3.
+    let c = TempCase::new(&format!(
+        r#"plugins = ["{}"]
+[scene]
+units = "dimensionless"
+density_ratio = 1000.0
+reynolds = 1.0
+n_particles = 8
+domain = [1.0, 1.0, 1.0]
+[mesh]
+cells = [4, 4, 4]
+[time]
+dt = 0.1
+steps = 10
+[fluid]
+model = "nan-fluid"
+cell = 37
+at_step = 3
+[drag]
+model = "stokes"
+"#,
+        library("fixture-nan").display()
+    ));
+    let err = run_failing(&c);
+    eprintln!("{err}");
+    assert!(
+        err.contains(
+            "stage fluid: fluid model 'nan-fluid' produced a non-finite velocity after the step to t = 0.30000000000000004: u_x = NaN on the face of cell (1, 1, 2)"
+        ),
+        "{err}"
+    );
+    assert!(err.contains("run stopped at step 2"), "{err}");
+}

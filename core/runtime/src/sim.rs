@@ -1349,6 +1349,31 @@ impl Simulation {
             );
         }
         self.fluid_monitors = report.monitors.into_vec();
+        // A non-finite velocity stops the run here, naming the cell.
+        let f = self.fluid_fields()?;
+        for (c, v) in f.velocity.slices().iter().enumerate() {
+            let bad = (0..v.len().div_ceil(CHUNK))
+                .into_par_iter()
+                .find_first(|&k| {
+                    v[k * CHUNK..((k + 1) * CHUNK).min(v.len())]
+                        .iter()
+                        .any(|x| !x.is_finite())
+                })
+                .and_then(|k| (k * CHUNK..((k + 1) * CHUNK).min(v.len())).find(|&i| !v[i].is_finite()));
+            if let Some(i) = bad {
+                let [nx, ny, _] = self.mesh.cells;
+                bail!(
+                    "stage fluid: fluid model '{}' produced a non-finite velocity after the step to t = {}: {} = {} on the face of cell ({}, {}, {})",
+                    self.case.fluid.model,
+                    self.time + self.dt,
+                    ["u_x", "u_y", "u_z"][c],
+                    v[i],
+                    i % nx,
+                    (i / nx) % ny,
+                    i / (nx * ny)
+                );
+            }
+        }
         // The applied body acceleration −G/ρf gives G.
         let rf = self.case.scene.rho_f;
         self.coupling.g_mean = report.body_force.map(|b| -rf * b);
