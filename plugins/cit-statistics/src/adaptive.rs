@@ -60,44 +60,76 @@ pub fn filter(x: [&[f64]; 3], u: [&[f64]; 3], at: &[[f64; 3]], prm: Params) -> F
     let vp = std::f64::consts::PI * dp * dp * dp / 6.0;
     let wmax = max_width * width0;
     let cut = 1.5 * wmax;
-    // Cell list with cells at least the largest cut-off wide.
-    let g = lengths.map(|l| ((l / cut).floor() as usize).max(1));
+    // Cell list with cells about a third of the largest cut-off wide: a
+    // query visits the cells its sphere overlaps (~27% of the visited
+    // volume is inside it, against ~5% for cut-off-wide cells and a
+    // 27-cell stencil). Particles are stored in cell order.
+    let g = lengths.map(|l| ((3.0 * l / cut).floor() as usize).max(1));
+    let h = [0, 1, 2].map(|d| lengths[d] / g[d] as f64);
     let cell_of = |p: [f64; 3]| {
         [0, 1, 2].map(|d| {
             let f = (p[d] - origin[d]) / lengths[d];
             ((f * g[d] as f64).floor().max(0.0) as usize).min(g[d] - 1)
         })
     };
-    let mut members: Vec<Vec<u32>> = vec![Vec::new(); g[0] * g[1] * g[2]];
-    for i in 0..n {
-        let c = cell_of([x[0][i], x[1][i], x[2][i]]);
-        members[c[0] + g[0] * (c[1] + g[1] * c[2])].push(i as u32);
+    let nc = g[0] * g[1] * g[2];
+    let cells: Vec<usize> = (0..n)
+        .map(|i| {
+            let c = cell_of([x[0][i], x[1][i], x[2][i]]);
+            c[0] + g[0] * (c[1] + g[1] * c[2])
+        })
+        .collect();
+    let mut start = vec![0usize; nc + 1];
+    for &c in &cells {
+        start[c + 1] += 1;
     }
-    let offs: Vec<Vec<usize>> = (0..3).map(|d| crate::stencil(g[d])).collect();
-    // Visit the particles within `radius` of p: f(q, r) with r = x_q − p.
+    for c in 0..nc {
+        start[c + 1] += start[c];
+    }
+    let mut next = start.clone();
+    let mut order = vec![0u32; n];
+    for (i, &c) in cells.iter().enumerate() {
+        order[next[c]] = i as u32;
+        next[c] += 1;
+    }
+    let xs: [Vec<f64>; 3] = std::array::from_fn(|d| order.iter().map(|&i| x[d][i as usize]).collect());
+    let us: [Vec<f64>; 3] = std::array::from_fn(|d| order.iter().map(|&i| u[d][i as usize]).collect());
+    // Visit the particles within `radius` of p: f(k, r) with k the
+    // particle's place in cell order and r = x_k − p.
     let neighbours = |p: [f64; 3], radius: f64, f: &mut dyn FnMut(usize, [f64; 3])| {
-        let ci = cell_of(p);
         let r2max = radius * radius;
-        for &oz in &offs[2] {
-            for &oy in &offs[1] {
-                for &ox in &offs[0] {
-                    let q = [(ci[0] + ox) % g[0], (ci[1] + oy) % g[1], (ci[2] + oz) % g[2]];
-                    for &j in &members[q[0] + g[0] * (q[1] + g[1] * q[2])] {
-                        let j = j as usize;
-                        let r = [0, 1, 2].map(|d| crate::min_image(x[d][j] - p[d], lengths[d]));
+        // Cell ranges along each axis, periodic, each cell once.
+        let range = |d: usize| -> Vec<usize> {
+            let lo = ((p[d] - radius - origin[d]) / h[d]).floor() as i64;
+            let hi = ((p[d] + radius - origin[d]) / h[d]).floor() as i64;
+            let k = g[d] as i64;
+            if hi - lo + 1 >= k {
+                (0..g[d]).collect()
+            } else {
+                (lo..=hi).map(|c| c.rem_euclid(k) as usize).collect()
+            }
+        };
+        let (rx, ry, rz) = (range(0), range(1), range(2));
+        for &cz in &rz {
+            for &cy in &ry {
+                for &cx in &rx {
+                    let c = cx + g[0] * (cy + g[1] * cz);
+                    for k in start[c]..start[c + 1] {
+                        let r = [0, 1, 2].map(|d| crate::min_image(xs[d][k] - p[d], lengths[d]));
                         if r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < r2max {
-                            f(j, r);
+                            f(k, r);
                         }
                     }
                 }
             }
         }
     };
-    // Gaussian of FWHM w, normalised in 3-D.
-    let kernel = |r2: f64, w: f64| {
+    // Gaussian of FWHM w, normalised in 3-D: (norm, −1/(2σ²)).
+    let kernel = |w: f64| {
         let s2 = w * w / (8.0 * std::f64::consts::LN_2);
-        (-0.5 * r2 / s2).exp() / (2.0 * std::f64::consts::PI * s2).powf(1.5)
+        ((2.0 * std::f64::consts::PI * s2).powf(-1.5), -0.5 / s2)
     };
+    let (norm0, e0) = kernel(width0);
     let m = at.len();
     let mut out = Filtered {
         alpha: vec![0.0; m],
@@ -109,8 +141,9 @@ pub fn filter(x: [&[f64]; 3], u: [&[f64]; 3], at: &[[f64; 3]], prm: Params) -> F
     for (slot, &p) in at.iter().enumerate() {
         let mut a0 = 0.0;
         neighbours(p, 1.5 * width0, &mut |_, r| {
-            a0 += vp * kernel(r[0] * r[0] + r[1] * r[1] + r[2] * r[2], width0)
+            a0 += (e0 * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])).exp()
         });
+        a0 *= vp * norm0;
         let w = if a0 > 0.0 {
             (n_p * dp * dp * dp / a0).cbrt().clamp(dp, wmax)
         } else {
@@ -120,12 +153,14 @@ pub fn filter(x: [&[f64]; 3], u: [&[f64]; 3], at: &[[f64; 3]], prm: Params) -> F
         // X = (1, r); Σ k X uᵀ; Σ k |u|².
         let (mut m1, mut m2) = ([[0.0; 4]; 4], [[0.0; 4]; 4]);
         let (mut mxu, mut suu) = ([[0.0; 3]; 4], 0.0);
+        let (norm, e) = kernel(w);
         neighbours(p, 1.5 * w, &mut |q, r| {
-            let k = kernel(r[0] * r[0] + r[1] * r[1] + r[2] * r[2], w);
+            let k = norm * (e * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])).exp();
             let xv = [1.0, r[0], r[1], r[2]];
-            let uq = [u[0][q], u[1][q], u[2][q]];
+            let uq = [us[0][q], us[1][q], us[2][q]];
             for a in 0..4 {
-                for b in 0..4 {
+                // The upper triangle; mirrored below.
+                for b in a..4 {
                     m1[a][b] += k * xv[a] * xv[b];
                     m2[a][b] += k * k * xv[a] * xv[b];
                 }
@@ -135,6 +170,12 @@ pub fn filter(x: [&[f64]; 3], u: [&[f64]; 3], at: &[[f64; 3]], prm: Params) -> F
             }
             suu += k * (uq[0] * uq[0] + uq[1] * uq[1] + uq[2] * uq[2]);
         });
+        for a in 0..4 {
+            for b in 0..a {
+                m1[a][b] = m1[b][a];
+                m2[a][b] = m2[b][a];
+            }
+        }
         let sw = m1[0][0];
         out.alpha[slot] = vp * sw;
         out.width[slot] = w;

@@ -106,6 +106,26 @@ impl Grid {
         self.n[0] * self.n[1] * self.n[2]
     }
 
+    /// Index offsets from cell (i, j, k) to its periodic neighbours along
+    /// each axis, (up, down). Offsets along different axes add (the axes
+    /// wrap independently): id + up[d] + down[c] is the cell one up along d
+    /// and one down along c.
+    #[inline]
+    fn deltas(&self, i: usize, j: usize, k: usize) -> ([isize; 3], [isize; 3]) {
+        let n = self.n;
+        let s = [1, n[0] as isize, (n[0] * n[1]) as isize];
+        let v = [i, j, k];
+        let up = |d: usize| {
+            if v[d] + 1 == n[d] {
+                -(s[d] * (n[d] as isize - 1))
+            } else {
+                s[d]
+            }
+        };
+        let dn = |d: usize| if v[d] == 0 { s[d] * (n[d] as isize - 1) } else { -s[d] };
+        ([up(0), up(1), up(2)], [dn(0), dn(1), dn(2)])
+    }
+
     /// Index of the neighbour of (i, j, k) shifted by ±1 along d.
     #[inline]
     fn shift(&self, ijk: [usize; 3], d: usize, up: bool) -> usize {
@@ -211,9 +231,10 @@ impl Vfns {
             for j in 0..g.n[1] {
                 for i in 0..g.n[0] {
                     let id = g.idx(i, j, k);
+                    let (p, _) = g.deltas(i, j, k);
                     let mut d = 0.0;
                     for c in 0..3 {
-                        let up = g.shift([i, j, k], c, true);
+                        let up = id.wrapping_add_signed(p[c]);
                         d += (f[c][up] - f[c][id]) / g.h[c];
                     }
                     unsafe { *o.at(id) = d };
@@ -236,14 +257,14 @@ impl Vfns {
             planes(&self.host, &g, &|k| {
                 for j in 0..g.n[1] {
                     for i in 0..g.n[0] {
-                        let ijk = [i, j, k];
                         let id = g.idx(i, j, k);
+                        let (dp, dm) = g.deltas(i, j, k);
                         let mut lap = 0.0;
                         for d in 0..3 {
-                            let (p, m) = (g.shift(ijk, d, true), g.shift(ijk, d, false));
+                            let (p, m) = (id.wrapping_add_signed(dp[d]), id.wrapping_add_signed(dm[d]));
                             lap += (uc[p] - 2.0 * uc[id] + uc[m]) / (g.h[d] * g.h[d]);
                         }
-                        let lo = g.shift(ijk, c, false);
+                        let lo = id.wrapping_add_signed(dm[c]);
                         let grad_div = (div[id] - div[lo]) / g.h[c];
                         unsafe { *o.at(id) += scale * nu * (lap + grad_div / 3.0) };
                     }
@@ -266,28 +287,25 @@ impl Vfns {
                 planes(&self.host, &g, &|k| {
                     for j in 0..g.n[1] {
                         for i in 0..g.n[0] {
-                            let ijk = [i, j, k];
                             let id = g.idx(i, j, k);
+                            let (dp, dm) = g.deltas(i, j, k);
+                            let at = |delta: isize| id.wrapping_add_signed(delta);
                             let mut conv = 0.0;
                             for d in 0..3 {
                                 if d == c {
                                     // Fluxes at the centres on either side of the face.
-                                    let (up, lo) = (g.shift(ijk, c, true), g.shift(ijk, c, false));
+                                    let (up, lo) = (at(dp[c]), at(dm[c]));
                                     let f_hi = 0.25 * (m[c][id] + m[c][up]) * (u[c][id] + u[c][up]);
                                     let f_lo = 0.25 * (m[c][lo] + m[c][id]) * (u[c][lo] + u[c][id]);
                                     conv += (f_hi - f_lo) / g.h[c];
                                 } else {
-                                    // Fluxes at the edges below and above along d.
-                                    // Edge flux at the lower-d edge of face q.
-                                    let edge = |q: [usize; 3]| {
-                                        let e = g.idx(q[0], q[1], q[2]);
-                                        let em_c = g.shift(q, c, false);
-                                        let em_d = g.shift(q, d, false);
-                                        0.25 * (m[d][e] + m[d][em_c]) * (u[c][e] + u[c][em_d])
-                                    };
-                                    let mut up = ijk;
-                                    up[d] = g.next[d][ijk[d]];
-                                    conv += (edge(up) - edge(ijk)) / g.h[d];
+                                    // Fluxes at the lower-d edges of this face and of
+                                    // the face one up along d: 0.25 (m_d[e] + m_d[e − c])
+                                    // (u_c[e] + u_c[e − d]).
+                                    let e = at(dp[d]);
+                                    let hi = 0.25 * (m[d][e] + m[d][at(dp[d] + dm[c])]) * (u[c][e] + u[c][id]);
+                                    let lo = 0.25 * (m[d][id] + m[d][at(dm[c])]) * (u[c][id] + u[c][at(dm[d])]);
+                                    conv += (hi - lo) / g.h[d];
                                 }
                             }
                             unsafe {
