@@ -31,32 +31,92 @@ impl Stagger {
 /// Interpolate `field` (on `mesh`, sampled at `stagger`) at the points
 /// `(x, y, z)` into `out`, scaled by `scale`.
 pub fn interpolate(mesh: &MeshV1, field: &[f64], stagger: Stagger, pos: [&[f64]; 3], out: &mut [f64], scale: f64) {
-    let n = mesh.cells;
     out.par_chunks_mut(CHUNK).enumerate().for_each(|(k, chunk)| {
         let base = k * CHUNK;
         for (m, o) in chunk.iter_mut().enumerate() {
-            let i = base + m;
-            let mut lo = [0usize; 3];
-            let mut hi = [0usize; 3];
-            let mut w = [0.0f64; 3];
-            for c in 0..3 {
-                let s = (pos[c][i] - mesh.origin[c]) / mesh.spacing[c] - stagger.0[c];
-                let f = s.floor();
-                w[c] = s - f;
-                let i0 = (f as i64).rem_euclid(n[c] as i64) as usize;
-                lo[c] = i0;
-                hi[c] = if i0 + 1 == n[c] { 0 } else { i0 + 1 };
-            }
-            let at = |a: usize, b: usize, c: usize| field[a + n[0] * (b + n[1] * c)];
-            let (wx, wy, wz) = (w[0], w[1], w[2]);
-            let v = (1.0 - wz)
-                * ((1.0 - wy) * ((1.0 - wx) * at(lo[0], lo[1], lo[2]) + wx * at(hi[0], lo[1], lo[2]))
-                    + wy * ((1.0 - wx) * at(lo[0], hi[1], lo[2]) + wx * at(hi[0], hi[1], lo[2])))
-                + wz * ((1.0 - wy) * ((1.0 - wx) * at(lo[0], lo[1], hi[2]) + wx * at(hi[0], lo[1], hi[2]))
-                    + wy * ((1.0 - wx) * at(lo[0], hi[1], hi[2]) + wx * at(hi[0], hi[1], hi[2])));
-            *o = scale * v;
+            let st = Stencil::at(mesh, stagger, pos, base + m);
+            *o = scale * st.apply(mesh, field);
         }
     });
+}
+
+/// The trilinear stencil of one point: lower and upper sample indices
+/// (periodic) and the weights of the upper ones.
+struct Stencil {
+    lo: [usize; 3],
+    hi: [usize; 3],
+    w: [f64; 3],
+}
+
+impl Stencil {
+    #[inline]
+    fn at(mesh: &MeshV1, stagger: Stagger, pos: [&[f64]; 3], i: usize) -> Stencil {
+        let n = mesh.cells;
+        let mut st = Stencil {
+            lo: [0; 3],
+            hi: [0; 3],
+            w: [0.0; 3],
+        };
+        for c in 0..3 {
+            let s = (pos[c][i] - mesh.origin[c]) / mesh.spacing[c] - stagger.0[c];
+            let f = s.floor();
+            st.w[c] = s - f;
+            let i0 = (f as i64).rem_euclid(n[c] as i64) as usize;
+            st.lo[c] = i0;
+            st.hi[c] = if i0 + 1 == n[c] { 0 } else { i0 + 1 };
+        }
+        st
+    }
+
+    #[inline]
+    fn apply(&self, mesh: &MeshV1, field: &[f64]) -> f64 {
+        let n = mesh.cells;
+        let (lo, hi) = (self.lo, self.hi);
+        let at = |a: usize, b: usize, c: usize| field[a + n[0] * (b + n[1] * c)];
+        let [wx, wy, wz] = self.w;
+        (1.0 - wz)
+            * ((1.0 - wy) * ((1.0 - wx) * at(lo[0], lo[1], lo[2]) + wx * at(hi[0], lo[1], lo[2]))
+                + wy * ((1.0 - wx) * at(lo[0], hi[1], lo[2]) + wx * at(hi[0], hi[1], lo[2])))
+            + wz * ((1.0 - wy) * ((1.0 - wx) * at(lo[0], lo[1], hi[2]) + wx * at(hi[0], lo[1], hi[2]))
+                + wy * ((1.0 - wx) * at(lo[0], hi[1], hi[2]) + wx * at(hi[0], hi[1], hi[2])))
+    }
+}
+
+/// One velocity component and the particle-stress terms on the same faces
+/// in one pass (one stencil per particle): `uf = interp(vel)` and
+/// `stress = base + Σ scale_f · interp(f)` over `terms` in order (empty
+/// fields skipped) — the same sums, in the same order, as separate
+/// [`interpolate`] calls.
+#[allow(clippy::too_many_arguments)]
+pub fn interpolate_velocity_and_stress(
+    mesh: &MeshV1,
+    stagger: Stagger,
+    pos: [&[f64]; 3],
+    vel: &[f64],
+    uf: &mut [f64],
+    base: f64,
+    terms: [(&[f64], f64); 2],
+    stress: &mut [f64],
+) {
+    uf.par_chunks_mut(CHUNK)
+        .zip(stress.par_chunks_mut(CHUNK))
+        .enumerate()
+        .for_each(|(k, (u, s))| {
+            let b = k * CHUNK;
+            for m in 0..u.len() {
+                let st = Stencil::at(mesh, stagger, pos, b + m);
+                if !vel.is_empty() {
+                    u[m] = st.apply(mesh, vel);
+                }
+                let mut v = base;
+                for (f, scale) in terms {
+                    if !f.is_empty() {
+                        v += scale * st.apply(mesh, f);
+                    }
+                }
+                s[m] = v;
+            }
+        });
 }
 
 #[cfg(test)]

@@ -831,10 +831,27 @@ impl Simulation {
                 if s.uf_nonzero {
                     s.uf[c].fill(0.0);
                 }
-            } else {
+            } else if !fields_stress {
                 interpolate(&mesh, vel, Stagger::face(c), pos, &mut s.uf[c], 1.0);
             }
             if !fields_stress {
+                continue;
+            }
+            if !vel.is_empty() {
+                // The velocity and the stresses share the faces: one pass.
+                crate::interp::interpolate_velocity_and_stress(
+                    &mesh,
+                    Stagger::face(c),
+                    pos,
+                    vel,
+                    &mut s.uf[c],
+                    g_mean[c],
+                    [
+                        (fields.grad_p.slices()[c], -1.0 / rho_p),
+                        (fields.div_sigma.slices()[c], 1.0 / rho_p),
+                    ],
+                    &mut s.stress[c],
+                );
                 continue;
             }
             s.stress[c].fill(g_mean[c]);
