@@ -15,6 +15,8 @@ pub struct Progress {
     last_line: Instant,
     every: Duration,
     quiet: bool,
+    /// The fraction done when this process started (a restart).
+    frac0: f64,
 }
 
 impl Progress {
@@ -39,6 +41,16 @@ impl Progress {
             last_line: Instant::now(),
             every: Duration::from_secs_f64(every_seconds),
             quiet,
+            frac0: 0.0,
+        }
+    }
+
+    /// A restarted run: the ETA counts from the state it continues.
+    pub fn resume(&mut self, step: u64, time: f64) {
+        self.frac0 = self.fraction(step, time).clamp(0.0, 1.0);
+        if let Some(b) = &self.bar {
+            b.set_position((self.frac0 * b.length().unwrap_or(1) as f64) as u64);
+            b.reset_eta();
         }
     }
 
@@ -61,7 +73,8 @@ impl Progress {
         } else if self.last_line.elapsed() >= self.every {
             self.last_line = Instant::now();
             let el = self.start.elapsed().as_secs_f64();
-            let eta = if frac > 0.0 { el * (1.0 - frac) / frac } else { f64::NAN };
+            let done = frac - self.frac0;
+            let eta = if done > 0.0 { el * (1.0 - frac) / done } else { f64::NAN };
             eprintln!(
                 "mesoflow: step {step}, t = {time:.4} {unit} ({:.1}%), elapsed {el:.1} s, ETA {eta:.1} s",
                 100.0 * frac

@@ -138,6 +138,9 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         };
         let end = sim.case.end;
         let mut progress = Progress::new(end, sim.case.spec.output.progress_seconds, opts.quiet);
+        if opts.restart.is_some() {
+            progress.resume(sim.step, sim.time);
+        }
         let unit = sim.case.time_unit();
         let o = sim.case.spec.output.clone();
         let mut last_checkpoint = Instant::now();
