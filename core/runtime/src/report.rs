@@ -427,16 +427,17 @@ fn plane_figures(
         if theta.len() != n || div.len() != n {
             bail!("{}: theta / div_up do not match the mesh {cells:?}", f.display());
         }
-        // Θ is skewed: scale it by its 99th percentile, ∇·ũ by its 99th of |·|.
-        let (tmax, dmax) = (percentile(&theta, 0.99), percentile(&div, 0.99));
+        // Θ ≥ 0 and skewed: white to red up to its 95th percentile; ∇·ũ
+        // blue-white-red within its 99th percentile of |·|.
+        let (tmax, dmax) = (percentile(&theta, 0.95), percentile(&div, 0.99));
         plane_figure(
             &out.join("fig4_planes.png"),
             cells,
             &alpha,
             &[
                 (
-                    format!("(a) granular temperature Theta (0 to {tmax:.2e}, the 99th percentile; grey: undefined)"),
-                    plane(cells, &theta).iter().map(|t| t / tmax).collect(),
+                    format!("(a) Theta (white 0 to red {tmax:.2e}, its 95th percentile; grey: undefined)"),
+                    plane(cells, &theta).iter().map(|t| 0.5 + 0.5 * (t / tmax).min(1.0)).collect(),
                 ),
                 (
                     format!("(b) div of the filtered particle velocity (+-{dmax:.2e}; blue: compressing)"),
