@@ -437,7 +437,10 @@ fn plane_figures(
             &[
                 (
                     format!("(a) Theta (white 0 to red {tmax:.2e}, its 95th percentile; grey: undefined)"),
-                    plane(cells, &theta).iter().map(|t| 0.5 + 0.5 * (t / tmax).min(1.0)).collect(),
+                    plane(cells, &theta)
+                        .iter()
+                        .map(|t| 0.5 + 0.5 * (t / tmax).min(1.0))
+                        .collect(),
                 ),
                 (
                     format!("(b) div of the filtered particle velocity (+-{dmax:.2e}; blue: compressing)"),

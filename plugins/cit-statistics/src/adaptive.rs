@@ -15,6 +15,8 @@
 //! M₁ = Σ k X Xᵀ, M₂ = Σ k² X Xᵀ, X = (1, r). The kernel is truncated at
 //! 1.5 δf (where it has fallen to 2e-3 of its peak).
 
+use mesoflow_abi::{HostV1, PluginError};
+
 /// Results per evaluation point.
 pub struct Filtered {
     /// αp at the point (adaptive width).
@@ -46,8 +48,15 @@ pub struct Params {
     pub lengths: [f64; 3],
 }
 
-/// Filter the particles `x`, `u` at the evaluation points `at`.
-pub fn filter(x: [&[f64]; 3], u: [&[f64]; 3], at: &[[f64; 3]], prm: Params) -> Filtered {
+/// Filter the particles `x`, `u` at the evaluation points `at`, on the
+/// runtime's pool when `host` is given.
+pub fn filter(
+    x: [&[f64]; 3],
+    u: [&[f64]; 3],
+    at: &[[f64; 3]],
+    prm: Params,
+    host: Option<&HostV1>,
+) -> Result<Filtered, PluginError> {
     let Params {
         dp,
         width0,
@@ -130,15 +139,8 @@ pub fn filter(x: [&[f64]; 3], u: [&[f64]; 3], at: &[[f64; 3]], prm: Params) -> F
         ((2.0 * std::f64::consts::PI * s2).powf(-1.5), -0.5 / s2)
     };
     let (norm0, e0) = kernel(width0);
-    let m = at.len();
-    let mut out = Filtered {
-        alpha: vec![0.0; m],
-        u: vec![[0.0; 3]; m],
-        div: vec![0.0; m],
-        theta: vec![f64::NAN; m],
-        width: vec![0.0; m],
-    };
-    for (slot, &p) in at.iter().enumerate() {
+    // One evaluation point: (αp, ũ, ∇·ũ, Θ, δf).
+    let eval = |p: [f64; 3]| -> (f64, [f64; 3], f64, f64, f64) {
         let mut a0 = 0.0;
         neighbours(p, 1.5 * width0, &mut |_, r| {
             a0 += (e0 * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])).exp()
@@ -177,35 +179,67 @@ pub fn filter(x: [&[f64]; 3], u: [&[f64]; 3], at: &[[f64; 3]], prm: Params) -> F
             }
         }
         let sw = m1[0][0];
-        out.alpha[slot] = vp * sw;
-        out.width[slot] = w;
         if sw <= 0.0 {
-            out.u[slot] = [f64::NAN; 3];
-            out.div[slot] = f64::NAN;
-            continue;
+            return (0.0, [f64::NAN; 3], f64::NAN, f64::NAN, w);
         }
         match solve4(m1, &mxu) {
             Some(beta) => {
                 // ũ(p) = β₀; ∇·ũ = Σ_d β_{d+1, d}; residual Σk|u|² − Σ βᵀ(Σ k X u).
-                out.u[slot] = beta[0];
-                out.div[slot] = beta[1][0] + beta[2][1] + beta[3][2];
                 let explained: f64 = (0..4)
                     .map(|a| (0..3).map(|c| beta[a][c] * mxu[a][c]).sum::<f64>())
                     .sum();
                 let dof = sw - trace_solve4(m1, m2).unwrap_or(f64::NAN);
                 let res = (suu - explained).max(0.0);
-                if dof > 0.0 {
-                    out.theta[slot] = res / (3.0 * dof);
-                }
+                let theta = if dof > 0.0 { res / (3.0 * dof) } else { f64::NAN };
+                (vp * sw, beta[0], beta[1][0] + beta[2][1] + beta[3][2], theta, w)
             }
-            None => {
-                // Degenerate positions: the kernel-weighted mean alone.
-                out.u[slot] = [0, 1, 2].map(|c| mxu[0][c] / sw);
-                out.div[slot] = f64::NAN;
-            }
+            // Degenerate positions: the kernel-weighted mean alone.
+            None => (vp * sw, [0, 1, 2].map(|c| mxu[0][c] / sw), f64::NAN, f64::NAN, w),
+        }
+    };
+    // Points in chunks on the runtime's pool (each point is independent:
+    // the result does not depend on the thread count).
+    const CHUNK: usize = 256;
+    let chunks = at.len().div_ceil(CHUNK);
+    type Point = (f64, [f64; 3], f64, f64, f64);
+    let results: Vec<std::sync::Mutex<Vec<Point>>> = (0..chunks).map(|_| Default::default()).collect();
+    let run = |k: usize| {
+        let v: Vec<Point> = at[k * CHUNK..((k + 1) * CHUNK).min(at.len())]
+            .iter()
+            .map(|&p| eval(p))
+            .collect();
+        if let Ok(mut slot) = results[k].lock() {
+            *slot = v;
+        }
+    };
+    match host {
+        Some(h) => h.par_for(chunks, run)?,
+        None => (0..chunks).for_each(run),
+    }
+    let m = at.len();
+    let mut out = Filtered {
+        alpha: Vec::with_capacity(m),
+        u: Vec::with_capacity(m),
+        div: Vec::with_capacity(m),
+        theta: Vec::with_capacity(m),
+        width: Vec::with_capacity(m),
+    };
+    for r in results {
+        for (a, u, d, t, w) in r
+            .into_inner()
+            .map_err(|_| PluginError::new("adaptive filter: a task failed"))?
+        {
+            out.alpha.push(a);
+            out.u.push(u);
+            out.div.push(d);
+            out.theta.push(t);
+            out.width.push(w);
         }
     }
-    out
+    if out.alpha.len() != m {
+        return Err(PluginError::new("adaptive filter: a task produced no result"));
+    }
+    Ok(out)
 }
 
 /// Solve the symmetric 4×4 system A Y = B (3 right-hand sides) by Gaussian

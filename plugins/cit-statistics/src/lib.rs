@@ -130,6 +130,8 @@ pub struct CitStatistics {
     slip_scale: f64,
     dp: f64,
     spacing: [f64; 3],
+    /// The runtime's pool (the adaptive filter's evaluation points).
+    host: mesoflow_abi::HostV1,
     /// Everything accumulated over the samples (the checkpointed state).
     acc: Acc,
 }
@@ -244,6 +246,7 @@ impl StatisticsModel for CitStatistics {
                 euler_stride: euler_stride as usize,
             },
             spacing: mesh.spacing,
+            host: setup.host,
             dp: setup.scene.d_p,
             cells: mesh.cells,
             nb,
@@ -379,7 +382,7 @@ impl StatisticsModel for CitStatistics {
         );
         self.acc.two.sample_field(s.alpha_p.as_slice(), self.cells);
         if self.c.adaptive_particles > 0 && self.acc.samples.len().is_multiple_of(self.c.adaptive_every) && n > 0 {
-            self.sample_adaptive([px, py, pz], [ux, uy, uz], mean, s.time);
+            self.sample_adaptive([px, py, pz], [ux, uy, uz], mean, s.time)?;
         }
         self.acc.samples.push(Sample {
             time: s.time,
@@ -399,7 +402,7 @@ impl StatisticsModel for CitStatistics {
         if self.c.adaptive_particles == 0 || s.id.is_empty() {
             return Ok(Vec::new());
         }
-        let f = self.cell_fields(s.position.slices(), s.velocity.slices());
+        let f = self.cell_fields(s.position.slices(), s.velocity.slices())?;
         let field = |name: &str, components: u32, values: Vec<f64>| FieldV1 {
             name: RString::from(name),
             components,
@@ -681,11 +684,17 @@ impl CitStatistics {
     /// The adaptive filter at every k-th particle (k = ⌈N / adaptive_particles⌉;
     /// their neighbours are all particles), and on the cell lattice of
     /// stride `euler_stride`.
-    fn sample_adaptive(&mut self, x: [&[f64]; 3], u: [&[f64]; 3], mean: [f64; 3], time: f64) {
+    fn sample_adaptive(
+        &mut self,
+        x: [&[f64]; 3],
+        u: [&[f64]; 3],
+        mean: [f64; 3],
+        time: f64,
+    ) -> Result<(), PluginError> {
         let n = x[0].len();
         let stride = n.div_ceil(self.c.adaptive_particles).max(1);
         let at: Vec<[f64; 3]> = (0..n).step_by(stride).map(|p| [x[0][p], x[1][p], x[2][p]]).collect();
-        let f = adaptive::filter(x, u, &at, self.adaptive_params());
+        let f = adaptive::filter(x, u, &at, self.adaptive_params(), Some(&self.host))?;
         let alpha_mean = self.alpha_mean(n);
         let (mut kappa, mut kp, mut theta, mut width, mut m) = (0.0, 0.0, 0.0, 0.0, 0.0);
         for (k, p) in (0..n).step_by(stride).enumerate() {
@@ -710,7 +719,7 @@ impl CitStatistics {
         let (mut kp_field, mut theta_field) = (f64::NAN, f64::NAN);
         if self.c.euler_stride > 0 {
             let (dims, pts) = self.lattice(self.c.euler_stride);
-            let g = adaptive::filter(x, u, &pts, self.adaptive_params());
+            let g = adaptive::filter(x, u, &pts, self.adaptive_params(), Some(&self.host))?;
             // Phase averages ⟨αp ·⟩/⟨αp⟩ of the fields: kp (eq. 3.2) and ⟨Θ⟩p.
             let (mut sa, mut ske, mut sat, mut st) = (0.0, 0.0, 0.0, 0.0);
             for c in 0..pts.len() {
@@ -750,12 +759,13 @@ impl CitStatistics {
                 .ad_rows
                 .push([time, kappa / m, kp / m, theta / m, width / m, kp_field, theta_field]);
         }
+        Ok(())
     }
 
     /// The adaptive filter's fields at every cell centre.
-    fn cell_fields(&self, x: [&[f64]; 3], u: [&[f64]; 3]) -> adaptive::Filtered {
+    fn cell_fields(&self, x: [&[f64]; 3], u: [&[f64]; 3]) -> Result<adaptive::Filtered, PluginError> {
         let (_, pts) = self.lattice(1);
-        adaptive::filter(x, u, &pts, self.adaptive_params())
+        adaptive::filter(x, u, &pts, self.adaptive_params(), Some(&self.host))
     }
 
     fn block_index(&self, cell: [usize; 3]) -> usize {

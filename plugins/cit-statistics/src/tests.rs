@@ -310,7 +310,9 @@ fn the_adaptive_filter_reproduces_linear_fields_and_their_divergence() {
         [&p.u[0], &p.u[1], &p.u[2]],
         &at,
         params(dp),
-    );
+        None,
+    )
+    .unwrap();
     let cut = 1.5 * 1.5 * 8.0 * dp;
     let mut checked = 0;
     for k in 0..p.x[0].len() {
@@ -373,7 +375,9 @@ fn the_adaptive_fields_at_cell_centres_reproduce_a_linear_field_with_zero_theta(
         [&p.u[0], &p.u[1], &p.u[2]],
         &at,
         params(0.5),
-    );
+        None,
+    )
+    .unwrap();
     let cut = 1.5 * 1.5 * 8.0 * 0.5;
     let mut checked = 0;
     for (k, x) in at.iter().enumerate() {
@@ -417,7 +421,9 @@ fn the_adaptive_theta_field_of_uncorrelated_gaussian_velocities_is_their_varianc
         [&p.u[0], &p.u[1], &p.u[2]],
         &at,
         params(0.5),
-    );
+        None,
+    )
+    .unwrap();
     let th: Vec<f64> = f.theta.iter().copied().filter(|t| t.is_finite()).collect();
     let mean = th.iter().sum::<f64>() / th.len() as f64;
     eprintln!("theta field: mean {mean} over {} cells (s2 = {s2})", th.len());
