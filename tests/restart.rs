@@ -342,17 +342,18 @@ fn sigterm_writes_a_checkpoint_and_stops_and_the_run_continues() {
     assert!(at.step > 0 && at.step < 40, "step {}", at.step);
     let summary = std::fs::read_to_string(out.join("summary.json")).unwrap();
     assert!(summary.contains("\"interrupted\""), "{summary}");
-    d.run(
-        "t",
-        &[
-            "--steps",
-            "40",
-            "--threads",
-            "1",
-            "--restart",
-            &out.display().to_string(),
-        ],
-    );
+    // Continued without naming the case: the run directory's case.toml.
+    let o = cli(&[
+        "run",
+        "--restart",
+        &out.display().to_string(),
+        "--steps",
+        "40",
+        "--threads",
+        "1",
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     same_state(&reference, &state(&checkpoint::resolve(&out).unwrap()), "after SIGTERM");
 }
 

@@ -19,8 +19,10 @@ struct Cli {
 enum Command {
     /// Run a case.
     Run {
-        /// The case file.
-        case: PathBuf,
+        /// The case file (with --restart it may be omitted: the run
+        /// directory's case.toml, the case as run, is used).
+        #[arg(required_unless_present = "restart")]
+        case: Option<PathBuf>,
         /// Run directory (default: runs/<case name>).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -148,6 +150,23 @@ fn main() -> ExitCode {
             restart,
         } => {
             set_thread_env(threads);
+            let (case, out) = match (case, &restart) {
+                (Some(c), _) => (c, out),
+                (None, Some(r)) => {
+                    // The run directory: the given one, or the one holding
+                    // the checkpoint (RUN/checkpoints/FILE).
+                    let dir = if r.is_dir() {
+                        r.clone()
+                    } else {
+                        r.parent()
+                            .and_then(|p| p.parent())
+                            .map(PathBuf::from)
+                            .unwrap_or_default()
+                    };
+                    (dir.join("case.toml"), out.or(Some(dir)))
+                }
+                (None, None) => unreachable!("clap requires CASE without --restart"),
+            };
             run(&RunOptions {
                 case,
                 out,
