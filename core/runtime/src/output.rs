@@ -75,7 +75,7 @@ pub fn prepare_dir(dir: &Path, overwrite: bool, case_file: &Path) -> Result<()> 
 }
 
 /// The monitor columns (before the fluid solver's own).
-pub const MONITOR_COLUMNS: [&str; 31] = [
+pub const MONITOR_COLUMNS: [&str; 32] = [
     "step",
     "time",
     "dt",
@@ -103,6 +103,7 @@ pub const MONITOR_COLUMNS: [&str; 31] = [
     "stationarity_drift",
     "stationary",
     "theta_p",
+    "kappa_p",
     "n_contacts",
     "max_overlap",
     "n_substeps",
@@ -431,7 +432,10 @@ impl Outputs {
         let (drift, stationary) = self.stationarity.update(sim, var);
         row.push(("stationarity_drift".into(), fmt_f(drift)));
         row.push(("stationary".into(), u8::from(stationary).to_string()));
-        row.push(("theta_p".into(), fmt_f(sim.theta_p())));
+        let theta = sim.theta_p();
+        row.push(("theta_p".into(), fmt_f(theta)));
+        // κp = ½⟨|u_p − ⟨u_p⟩|²⟩ (CDF 2014 eq. 3.1) = (3/2) of the above.
+        row.push(("kappa_p".into(), fmt_f(1.5 * theta)));
         let (nc, ov) = sim
             .collider
             .as_ref()
