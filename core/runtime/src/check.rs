@@ -18,12 +18,14 @@ use crate::sim::Simulation;
 pub const BYTES_PER_PARTICLE: usize = 256;
 
 /// Per-core throughput used for the time estimate, measured on this
-/// project's 2-core machine with `cases/cit-smoke.toml` (2026-12-13, two
-/// threads, BENCHMARKS.md): a two-way fluid step (vfns, filter, deposition)
-/// at 318 ns per cell, the particle stages (interpolation, drag, colliding
-/// sub-steps) at 790 ns per particle and fluid step.
-const CELL_STEPS_PER_S: f64 = 0.5 / 318e-9;
-const PARTICLE_STEPS_PER_S: f64 = 0.5 / 790e-9;
+/// project's 2-core machine with `cases/cit-smoke.toml` (2026-12-13,
+/// session 3, two threads, `scripts/bench-cit`, BENCHMARKS.md): a two-way
+/// fluid step (vfns, filter, deposition) at 136 ns per cell, the particle
+/// stages (interpolation, drag, colliding sub-steps) at 441 ns per particle
+/// and fluid step. Statistics sampling is not included (it depends on the
+/// model and its interval; `cit` at its defaults adds ~25% to cit-smoke).
+const CELL_STEPS_PER_S: f64 = 0.5 / 136e-9;
+const PARTICLE_STEPS_PER_S: f64 = 0.5 / 441e-9;
 
 /// Wall-time estimate of `steps` steps on `threads` threads.
 fn estimate(case: &crate::case::Case, steps: f64, threads: usize) -> f64 {
