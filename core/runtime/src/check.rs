@@ -22,18 +22,20 @@ pub const BYTES_PER_PARTICLE: usize = 256;
 /// session 3, two threads, `scripts/bench-cit`, BENCHMARKS.md): a two-way
 /// fluid step (vfns, filter, deposition) at 136 ns per cell, the particle
 /// stages (interpolation, drag, colliding sub-steps) at 441 ns per particle
-/// and fluid step. Statistics sampling is not included (it depends on the
-/// model and its interval; `cit` at its defaults adds ~25% to cit-smoke).
+/// and fluid step of 2 sub-steps, i.e. 220 ns per particle sub-step.
+/// Statistics sampling is not included (it depends on the model and its
+/// interval; `cit` at its defaults adds ~25% to cit-smoke).
 const CELL_STEPS_PER_S: f64 = 0.5 / 136e-9;
-const PARTICLE_STEPS_PER_S: f64 = 0.5 / 441e-9;
+const PARTICLE_SUBSTEPS_PER_S: f64 = 0.5 / 220e-9;
 
-/// Wall-time estimate of `steps` steps on `threads` threads.
-fn estimate(case: &crate::case::Case, steps: f64, threads: usize) -> f64 {
+/// Wall-time estimate of `steps` steps of `substeps` particle sub-steps
+/// each on `threads` threads.
+fn estimate(case: &crate::case::Case, steps: f64, substeps: f64, threads: usize) -> f64 {
     let s = case.scene;
     let per_step = match case.spec.coupling.mode {
         CouplingMode::TwoWay => s.mesh.n_cells() as f64 / CELL_STEPS_PER_S,
         CouplingMode::OneWay => 0.0,
-    } + s.n_particles as f64 / PARTICLE_STEPS_PER_S;
+    } + substeps * s.n_particles as f64 / PARTICLE_SUBSTEPS_PER_S;
     steps * per_step / threads as f64
 }
 
@@ -149,10 +151,24 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
             End::Steps(n) => n as f64,
             End::Time(t) => (t / dt).ceil(),
         };
-        let wall = estimate(&case, steps, threads);
+        // Sub-steps as the collision model would ask, if it is the default
+        // soft-sphere (tau_col / steps_per_collision); else one.
+        let sub = case
+            .collisions
+            .as_ref()
+            .and_then(|c| toml::from_str::<toml::Table>(&c.config_text).ok())
+            .and_then(|t| {
+                let tau = t.get("tau_col")?.as_float()? * s.tau_p;
+                let n = t
+                    .get("steps_per_collision")
+                    .and_then(|v| v.as_float().or(v.as_integer().map(|i| i as f64)))?;
+                Some((dt / (tau / n)).ceil().max(1.0))
+            })
+            .unwrap_or(1.0);
+        let wall = estimate(&case, steps, sub, threads);
         writeln!(
             o,
-            "time estimate: {steps} steps (dt = {dt:.3e} {unit} from the viscous limit), about {wall:.3e} s ({:.1} days) of wall time on {threads} thread(s) at this machine's measured throughput, if it fitted",
+            "time estimate: {steps} steps (dt = {dt:.3e} {unit} from the viscous limit, {sub} particle sub-steps each), about {wall:.3e} s ({:.1} days) of wall time on {threads} thread(s) at this machine's measured throughput, if it fitted",
             wall / 86400.0
         )?;
         return Ok(o);
@@ -179,7 +195,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
     writeln!(
         o,
         "time estimate: {steps} steps, about {:.3e} s of wall time on {threads} thread(s) (at this machine's measured throughput for CIT)",
-        estimate(&case, steps, threads)
+        estimate(&case, steps, sim.substeps()? as f64, threads)
     )?;
     writeln!(o, "advice:")?;
     let phi = case.mass_loading();
@@ -209,6 +225,27 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
             "  - integrator rk2 at dt/tau_p = {z:.3}: relative drag-response error ~ (dt/tau_p)^2/6 = {:.2e}; \"exponential\" is exact for linear drag",
             z * z / 6.0
         )?;
+    }
+    // Soft contacts: a head-on contact at relative speed v overlaps by up
+    // to ~v τcol/π; with gravity, relative speeds of the settling speed τp g
+    // are common (falling clusters meet slower particles).
+    let tau_col = case
+        .collisions
+        .as_ref()
+        .and_then(|c| toml::from_str::<toml::Table>(&c.config_text).ok())
+        .and_then(|t| t.get("tau_col").and_then(|v| v.as_float()));
+    if let Some(tc) = tau_col.filter(|_| case.g > 0.0) {
+        let v = s.tau_p * case.g;
+        let ov = v * tc / (std::f64::consts::PI * s.d_p);
+        if ov > 0.1 {
+            advised = true;
+            writeln!(
+                o,
+                "  - collisions.tau_col = {tc}: contacts at the settling speed tau_p g overlap by ~{ov:.2} d_p (the run stops at {} d_p); tau_col <= {:.2e} keeps that under 0.1 d_p",
+                crate::collide::MAX_OVERLAP,
+                0.1 * std::f64::consts::PI * s.d_p / v
+            )?;
+        }
     }
     if !advised {
         writeln!(o, "  - nothing to add")?;

@@ -749,7 +749,7 @@ impl Simulation {
     }
 
     /// Number of particle sub-steps for the fluid step `self.dt`.
-    fn substeps(&self) -> Result<u64> {
+    pub fn substeps(&self) -> Result<u64> {
         let Some(col) = &self.collider else {
             return Ok(1);
         };
