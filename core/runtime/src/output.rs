@@ -909,6 +909,8 @@ fn write_summary(
         "stationarity_tolerance": sim.case.spec.output.stationarity_tolerance,
         "neighbour_list_builds": sim.collider.as_ref().map(|c| c.builds),
         "neighbour_list_build_s": sim.collider.as_ref().map(|c| c.build_time.as_secs_f64()),
+        "checkpoints": sim.timers.checkpoints,
+        "checkpoint_s": sim.timers.checkpoint.as_secs_f64(),
         "stages": stages,
         "final": final_monitors,
     });

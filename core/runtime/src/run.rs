@@ -167,7 +167,10 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                 let due = (o.checkpoint_every > 0 && sim.step.is_multiple_of(o.checkpoint_every))
                     || (o.checkpoint_seconds > 0.0 && last_checkpoint.elapsed().as_secs_f64() >= o.checkpoint_seconds);
                 if due || signalled {
+                    let t0 = Instant::now();
                     let path = write_checkpoint(&sim, &out)?;
+                    sim.timers.checkpoint += t0.elapsed();
+                    sim.timers.checkpoints += 1;
                     last_checkpoint = Instant::now();
                     checkpointed_at = Some(sim.step);
                     if signalled {
@@ -178,7 +181,10 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
             }
             // The end state too, so that the run can be extended later.
             if interrupted.is_none() && checkpointed_at != Some(sim.step) {
+                let t0 = Instant::now();
                 write_checkpoint(&sim, &out)?;
+                sim.timers.checkpoint += t0.elapsed();
+                sim.timers.checkpoints += 1;
             }
             Ok(())
         })();

@@ -119,6 +119,10 @@ pub struct Timers {
     pub stepping: Duration,
     /// Total per stage, indexed like [`Stage::ALL`].
     pub total: [Duration; 8],
+    /// Checkpoints written by this process, and their wall time.
+    pub checkpoints: u64,
+    /// Wall time spent writing them.
+    pub checkpoint: Duration,
 }
 
 /// Whatever samples the state after each step (outputs, tests).
