@@ -1,23 +1,27 @@
-//! A third-party plugin (issue 6): the template in `templates/drag-plugin`
-//! (the Tenneti, Garg & Subramaniam 2011 drag law) is copied to a temporary
-//! directory outside the workspace, built there against the interface crate
-//! alone, and loaded by path from a case run by the already built runtime,
-//! which is not rebuilt. Physics check: one particle settling through gas
-//! at rest, where αf = 1 and the law is Schiller & Naumann's, reaches the
-//! terminal velocity w with w (1 + 0.15 (w dp/ν)^0.687) = τp g.
+//! Third-party plugins (issue 6): the templates in `templates/` — the
+//! Tenneti, Garg & Subramaniam (2011) drag law and a Hertz–Mindlin contact
+//! model — are copied to a temporary directory outside the workspace, built
+//! there against the interface crate alone, and loaded by path from cases
+//! run by the already built runtime, which is not rebuilt. Physics checks:
+//! one particle settling through gas at rest, where αf = 1 and the Tenneti
+//! law is Schiller & Naumann's, reaches the terminal velocity w with
+//! w (1 + 0.15 (w dp/ν)^0.687) = τp g; an elastic Hertzian head-on
+//! collision keeps the relative speed and lasts
+//! t_c = 2 (δmax/v) ∫₀¹ dx/√(1 − x^{5/2}), δmax = (15 m* v²/(16 E* √R*))^{2/5}.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use mesoflow_suite::{bin, cli, column};
 
-#[test]
-fn the_template_plugin_builds_outside_the_workspace_and_runs_in_the_built_runtime() {
+/// Copy `templates/NAME` to `tmp/NAME` with its interface dependency made
+/// absolute and the workspace's lock file (same versions, already
+/// downloaded), build it into `target`, and return the library.
+fn build_template(name: &str, lib_stem: &str, tmp: &Path, target: &Path) -> PathBuf {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("tenneti-drag");
+    let dir = tmp.join(name);
     std::fs::create_dir_all(dir.join("src")).unwrap();
-    let manifest = std::fs::read_to_string(root.join("templates/drag-plugin/Cargo.toml")).unwrap();
+    let manifest = std::fs::read_to_string(root.join(format!("templates/{name}/Cargo.toml"))).unwrap();
     assert!(manifest.contains("path = \"../../core/abi\""));
     let abi = root.join("core/abi").display().to_string();
     std::fs::write(
@@ -25,25 +29,36 @@ fn the_template_plugin_builds_outside_the_workspace_and_runs_in_the_built_runtim
         manifest.replace("path = \"../../core/abi\"", &format!("path = \"{abi}\"")),
     )
     .unwrap();
-    std::fs::copy(root.join("templates/drag-plugin/src/lib.rs"), dir.join("src/lib.rs")).unwrap();
-    // The workspace's lock file: the same versions, already downloaded.
+    std::fs::copy(
+        root.join(format!("templates/{name}/src/lib.rs")),
+        dir.join("src/lib.rs"),
+    )
+    .unwrap();
     std::fs::copy(root.join("Cargo.lock"), dir.join("Cargo.lock")).unwrap();
-    let runtime = bin();
-    let built_at = std::fs::metadata(&runtime).unwrap().modified().unwrap();
-    let target = tmp.path().join("target");
     let o = Command::new(env!("CARGO"))
         .args(["build", "--release", "--offline", "--manifest-path"])
         .arg(dir.join("Cargo.toml"))
-        .env("CARGO_TARGET_DIR", &target)
+        .env("CARGO_TARGET_DIR", target)
         .output()
         .expect("cargo");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let lib = target.join(format!(
-        "release/{}tenneti_drag{}",
+        "release/{}{lib_stem}{}",
         std::env::consts::DLL_PREFIX,
         std::env::consts::DLL_SUFFIX
     ));
     assert!(lib.exists(), "{}", lib.display());
+    lib
+}
+
+#[test]
+fn the_template_plugins_build_outside_the_workspace_and_run_in_the_built_runtime() {
+    let tmp = tempfile::tempdir().unwrap();
+    let runtime = bin();
+    let built_at = std::fs::metadata(&runtime).unwrap().modified().unwrap();
+    let target = tmp.path().join("target");
+    let lib = build_template("drag-plugin", "tenneti_drag", tmp.path(), &target);
+    let hertz = build_template("hertz-mindlin", "hertz_mindlin", tmp.path(), &target);
 
     // One particle, dimensionless: τp = g = 1, Re = τp g dp/ν = 1, so
     // Re_m = w (in units of τp g) and w (1 + 0.15 w^0.687) = 1.
@@ -99,6 +114,118 @@ monitor_every = 10
     let got = -up[up.len() - 1];
     eprintln!("tenneti (out of tree): terminal velocity {got:.12} vs {want:.12} (Stokes: 1)");
     assert!((got / want - 1.0).abs() < 1e-9, "{got} vs {want}");
+    hertz_head_on(tmp.path(), &hertz);
     // The runtime was not rebuilt.
     assert_eq!(std::fs::metadata(&runtime).unwrap().modified().unwrap(), built_at);
+}
+
+/// Two unit spheres (d = 1, m = 1) closing at v = 2, elastic Hertz contact
+/// (E = 5668, ν = 0.3: t_c ≈ 0.1), Δt = t_c/50: the relative speed after
+/// the contact and its duration against the closed form.
+fn hertz_head_on(tmp: &Path, lib: &Path) {
+    let dir = tmp.join("hertz-case");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("pair.csv"),
+        "x,y,z,u,v,w\n4.3,5.0,5.0,1.0,0.0,0.0\n5.7,5.0,5.0,-1.0,0.0,0.0\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("case.toml"),
+        format!(
+            r#"plugins = ["{}"]
+[scene]
+units = "si"
+rho_p = 1.909859317102744
+rho_f = 1.0
+d_p = 1.0
+nu = 1.0
+g = 0.0
+n_particles = 2
+domain = [10.0, 10.0, 10.0]
+gravity_direction = [0.0, 0.0, 0.0]
+[mesh]
+cells = [5, 5, 5]
+[time]
+dt = 0.002
+steps = 200
+[particles]
+arrangement = "file"
+file = "pair.csv"
+integrator = "exponential"
+[fluid]
+model = "prescribed"
+[collisions]
+model = "hertz-mindlin"
+youngs_modulus = 5668.0
+poisson_ratio = 0.3
+restitution = 1.0
+impact_velocity = 2.0
+steps_per_collision = 15
+[output]
+particles_every = 1
+"#,
+            lib.display()
+        ),
+    )
+    .unwrap();
+    let out = dir.join("run");
+    let o = cli(&[
+        "run",
+        &dir.join("case.toml").display().to_string(),
+        "--out",
+        &out.display().to_string(),
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Gap d − |x_j − x_i| per snapshot (overlap > 0 in contact).
+    let mut files: Vec<_> = std::fs::read_dir(out.join("particles"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "h5"))
+        .collect();
+    files.sort();
+    let (mut ts, mut ov, mut vrel) = (Vec::new(), Vec::new(), Vec::new());
+    for f in &files {
+        let h = hdf5::File::open(f).unwrap();
+        let t: f64 = h.attr("time").unwrap().read_scalar().unwrap();
+        let ids = h.dataset("id").unwrap().read_raw::<u64>().unwrap();
+        let x = h.dataset("position").unwrap().read_raw::<f64>().unwrap();
+        let v = h.dataset("velocity").unwrap().read_raw::<f64>().unwrap();
+        let (a, b) = if ids[0] == 0 { (0, 1) } else { (1, 0) };
+        ts.push(t);
+        ov.push(1.0 - (x[3 * b] - x[3 * a]).abs());
+        vrel.push(v[3 * b] - v[3 * a]);
+    }
+    let crossing = |k: usize| ts[k] + (ts[k + 1] - ts[k]) * (0.0 - ov[k]) / (ov[k + 1] - ov[k]);
+    let start = (0..ov.len() - 1)
+        .find(|&k| ov[k] <= 0.0 && ov[k + 1] > 0.0)
+        .expect("contact starts");
+    let end = (start + 1..ov.len() - 1)
+        .find(|&k| ov[k] > 0.0 && ov[k + 1] <= 0.0)
+        .expect("contact ends");
+    let duration = crossing(end) - crossing(start);
+    // Closed form: E* = E/(2(1 − ν²)), m* = 1/2, R* = 1/4, v = 2.
+    let e_star = 5668.0 / (2.0 * (1.0 - 0.09));
+    let (m, r, v) = (0.5f64, 0.25f64, 2.0f64);
+    let dmax = (15.0 * m * v * v / (16.0 * e_star * r.sqrt())).powf(0.4);
+    // ∫₀¹ dx/√(1 − x^{5/2}): substitute x = 1 − u² to remove the endpoint
+    // singularity, then the midpoint rule.
+    let nq = 200_000;
+    let integral: f64 = (0..nq)
+        .map(|k| {
+            let u = (k as f64 + 0.5) / nq as f64;
+            let x: f64 = 1.0 - u * u;
+            2.0 * u / (1.0 - x.powf(2.5)).sqrt() / nq as f64
+        })
+        .sum();
+    let want = 2.0 * dmax / v * integral;
+    // Approaching at v_j − v_i = −2, receding at +2 e.
+    let e = vrel[vrel.len() - 1] / v;
+    eprintln!(
+        "hertz-mindlin (out of tree): duration {duration:.6} vs {want:.6} ({:+.2e}), restitution at e = 1: {e:.8}",
+        duration / want - 1.0
+    );
+    assert!((duration / want - 1.0).abs() < 2e-3, "duration {duration} vs {want}");
+    assert!((e - 1.0).abs() < 1e-4, "elastic restitution {e}");
 }
