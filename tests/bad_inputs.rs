@@ -9,27 +9,7 @@ use std::path::Path;
 
 use mesoflow_suite::{bin, library, target_dir};
 
-/// The smallest case that runs (3 steps, 8 particles, gas at rest).
-const GOOD: &str = r#"[scene]
-units = "dimensionless"
-density_ratio = 1000.0
-reynolds = 1.0
-n_particles = 8
-domain = [1.0, 1.0, 1.0]
-
-[mesh]
-cells = [4, 4, 4]
-
-[time]
-dt = 0.1
-steps = 3
-
-[fluid]
-model = "prescribed"
-
-[drag]
-model = "stokes"
-"#;
+const GOOD: &str = mesoflow_suite::TINY_CASE;
 
 /// Writes an input's files into the directory and returns the arguments.
 type Make = Box<dyn Fn(&Path) -> Vec<String>>;

@@ -9,19 +9,7 @@ use mesoflow_suite::{column, TempCase};
 fn pair_case(rows: &str, integrator: &str, collisions: &str, steps: u64, dt: f64) -> TempCase {
     let c = TempCase::new(&format!(
         r#"
-[scene]
-units = "si"
-rho_p = 1.909859317102744   # 6/π: m = 1 for d = 1
-rho_f = 1.0
-d_p = 1.0
-nu = 1.0
-g = 0.0
-n_particles = 2
-domain = [10.0, 10.0, 10.0]
-gravity_direction = [0.0, 0.0, 0.0]
-[mesh]
-cells = [5, 5, 5]
-[time]
+{scene}[time]
 dt = {dt}
 steps = {steps}
 [particles]
@@ -35,7 +23,8 @@ model = "soft-sphere"
 {collisions}
 [output]
 particles_every = 1
-"#
+"#,
+        scene = mesoflow_suite::UNIT_PAIR_SCENE
     ));
     std::fs::write(c.dir.path().join("pair.csv"), format!("x,y,z,u,v,w\n{rows}")).unwrap();
     c

@@ -91,21 +91,8 @@ particles_every = 1000
 fn an_overlap_beyond_the_limit_stops_the_run_naming_the_pair() {
     // Two spheres closing at 20 m/s with contacts as soft as tau_col = 1 s:
     // they would overlap by ~6 diameters; the run stops at 0.9 of one.
-    let c = TempCase::new(
-        r#"
-[scene]
-units = "si"
-rho_p = 1.909859317102744
-rho_f = 1.0
-d_p = 1.0
-nu = 1.0
-g = 0.0
-n_particles = 2
-domain = [10.0, 10.0, 10.0]
-gravity_direction = [0.0, 0.0, 0.0]
-[mesh]
-cells = [5, 5, 5]
-[time]
+    let c = TempCase::new(&format!(
+        r#"{}[time]
 dt = 0.01
 steps = 100
 [particles]
@@ -119,7 +106,8 @@ model = "soft-sphere"
 restitution = 0.9
 tau_col = 1.0
 "#,
-    );
+        mesoflow_suite::UNIT_PAIR_SCENE
+    ));
     std::fs::write(
         c.dir.path().join("pair.csv"),
         "x,y,z,u,v,w\n3.0,5.0,5.0,10.0,0.0,0.0\n7.0,5.0,5.0,-10.0,0.0,0.0\n",

@@ -134,19 +134,7 @@ fn hertz_head_on(tmp: &Path, lib: &Path) {
         dir.join("case.toml"),
         format!(
             r#"plugins = ["{}"]
-[scene]
-units = "si"
-rho_p = 1.909859317102744
-rho_f = 1.0
-d_p = 1.0
-nu = 1.0
-g = 0.0
-n_particles = 2
-domain = [10.0, 10.0, 10.0]
-gravity_direction = [0.0, 0.0, 0.0]
-[mesh]
-cells = [5, 5, 5]
-[time]
+{}[time]
 dt = 0.002
 steps = 200
 [particles]
@@ -165,7 +153,8 @@ steps_per_collision = 15
 [output]
 particles_every = 1
 "#,
-            lib.display()
+            lib.display(),
+            mesoflow_suite::UNIT_PAIR_SCENE
         ),
     )
     .unwrap();

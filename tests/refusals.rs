@@ -5,26 +5,7 @@
 
 use mesoflow_suite::{cli, library, TempCase};
 
-const GOOD: &str = r#"[scene]
-units = "dimensionless"
-density_ratio = 1000.0
-reynolds = 1.0
-n_particles = 8
-domain = [1.0, 1.0, 1.0]
-
-[mesh]
-cells = [4, 4, 4]
-
-[time]
-dt = 0.1
-steps = 3
-
-[fluid]
-model = "prescribed"
-
-[drag]
-model = "stokes"
-"#;
+const GOOD: &str = mesoflow_suite::TINY_CASE;
 
 /// Run `text` (in-process) and return the one-line error.
 fn error_of(text: &str) -> String {

@@ -207,3 +207,43 @@ pub fn apply(f: &mesoflow_abi::FilterV1Box, field: &mut [f64]) {
         abi_stable::std_types::RResult::RErr(e) => panic!("filter failed: {}", e.message),
     }
 }
+
+/// The smallest case that runs: 8 particles in gas at rest, 3 steps (the
+/// base the refusal and bad-input tests edit).
+pub const TINY_CASE: &str = r#"[scene]
+units = "dimensionless"
+density_ratio = 1000.0
+reynolds = 1.0
+n_particles = 8
+domain = [1.0, 1.0, 1.0]
+
+[mesh]
+cells = [4, 4, 4]
+
+[time]
+dt = 0.1
+steps = 3
+
+[fluid]
+model = "prescribed"
+
+[drag]
+model = "stokes"
+"#;
+
+/// `[scene]` and `[mesh]` of two unit spheres (d = 1, m = 1, SI) in a 10³
+/// box of 5³ cells, no gravity: the binary-collision cases (particles from
+/// a file, a prescribed fluid, no drag).
+pub const UNIT_PAIR_SCENE: &str = r#"[scene]
+units = "si"
+rho_p = 1.909859317102744   # 6/π: m = 1 for d = 1
+rho_f = 1.0
+d_p = 1.0
+nu = 1.0
+g = 0.0
+n_particles = 2
+domain = [10.0, 10.0, 10.0]
+gravity_direction = [0.0, 0.0, 0.0]
+[mesh]
+cells = [5, 5, 5]
+"#;

@@ -44,6 +44,7 @@
 //! * `rk2` — explicit midpoint: forces recomputed at the half step.
 //!   Second order; stable for β Δt ≤ 2, which is checked every stage.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use abi_stable::std_types::RResult;
@@ -352,6 +353,13 @@ fn validated_fields<'a>(fluid: &'a FluidV1Box, n: usize, model: &str) -> Result<
     Ok(f)
 }
 
+/// Per-particle deposition weights Vp/Vcell.
+fn deposition_weights(d: &[f64], vcell: f64) -> Vec<f64> {
+    d.iter()
+        .map(|d| std::f64::consts::PI * d * d * d / 6.0 / vcell)
+        .collect()
+}
+
 /// A position put back into [o, o + l) (one period at most away).
 #[inline]
 pub(crate) fn wrap(x: f64, o: f64, l: f64) -> f64 {
@@ -540,12 +548,7 @@ impl Simulation {
             g_mean: [0.0; 3],
             body: [0.0; 3],
         };
-        let vcell: f64 = mesh.spacing.iter().product();
-        let weight: Vec<f64> = particles
-            .d
-            .iter()
-            .map(|d| std::f64::consts::PI * d * d * d / 6.0 / vcell)
-            .collect();
+        let weight = deposition_weights(&particles.d, mesh.spacing.iter().product());
         let d_min = particles.d.iter().cloned().fold(f64::INFINITY, f64::min);
         let mut sim = Simulation {
             mesh,
@@ -895,6 +898,7 @@ impl Simulation {
         let sc = &self.case.scene;
         let [rx, ry, rz] = &mut s.rest;
         let (uf, af) = (&s.uf, &s.alpha_f);
+        let first_bad = AtomicUsize::new(usize::MAX);
         s.beta
             .par_chunks_mut(CHUNK)
             .zip(rx.par_chunks_mut(CHUNK))
@@ -914,42 +918,38 @@ impl Simulation {
                     nu: sc.nu,
                 };
                 let output = DragOutputV1 {
-                    beta: beta.into(),
-                    rest: Vec3Mut::new(rx, ry, rz),
+                    beta: (&mut *beta).into(),
+                    rest: Vec3Mut::new(&mut *rx, &mut *ry, &mut *rz),
                 };
-                match drag.compute(input, output) {
-                    RResult::ROk(()) => Ok(()),
-                    RResult::RErr(e) => Err(anyhow!("stage forces: drag model: {}", e.message)),
+                if let RResult::RErr(e) = drag.compute(input, output) {
+                    bail!("stage forces: drag model: {}", e.message);
                 }
+                // A NaN or inf is caught here, in the chunk just written,
+                // rather than in the particle update it would poison; the
+                // first bad particle is reported (whatever the scheduling).
+                let ok = |m: usize| {
+                    beta[m].is_finite() && beta[m] >= 0.0 && rx[m].is_finite() && ry[m].is_finite() && rz[m].is_finite()
+                };
+                if let Some(m) = (0..beta.len()).find(|&m| !ok(m)) {
+                    first_bad.fetch_min(k * CHUNK + m, Ordering::Relaxed);
+                }
+                Ok(())
             })?;
-        if let Some(i) = s.beta.iter().position(|b| !(b.is_finite() && *b >= 0.0)) {
+        let i = first_bad.into_inner();
+        if i < p.len() {
+            let model = self.case.drag.as_ref().map_or("?", |d| d.model.as_str());
+            let (b, rest) = (s.beta[i], [s.rest[0][i], s.rest[1][i], s.rest[2][i]]);
+            let (id, t) = (p.id[i], self.time);
+            let what = match (0..3).find(|&c| !rest[c].is_finite()) {
+                Some(c) => format!(
+                    "a non-finite force for particle id {id} at t = {t}: component {} = {}",
+                    ["x", "y", "z"][c],
+                    rest[c]
+                ),
+                None => format!("beta = {b} for particle id {id} at t = {t} (must be finite and >= 0)"),
+            };
             bail!(
-                "stage forces: drag model '{}' returned beta = {} for particle id {} at t = {} (must be finite and >= 0)",
-                self.case.drag.as_ref().map_or("?", |d| d.model.as_str()),
-                s.beta[i],
-                p.id[i],
-                self.time
-            );
-        }
-        // The explicit part: a NaN or inf is stopped here, where it appears,
-        // rather than in the particle update it would poison.
-        let bad = (0..p.len().div_ceil(CHUNK))
-            .into_par_iter()
-            .find_first(|&k| {
-                (k * CHUNK..((k + 1) * CHUNK).min(p.len())).any(|i| (0..3).any(|c| !s.rest[c][i].is_finite()))
-            })
-            .and_then(|k| {
-                (k * CHUNK..((k + 1) * CHUNK).min(p.len()))
-                    .find_map(|i| (0..3).find(|&c| !s.rest[c][i].is_finite()).map(|c| (i, c)))
-            });
-        if let Some((i, c)) = bad {
-            bail!(
-                "stage forces: drag model '{}' returned a non-finite force for particle id {} at t = {}: component {} = {} (fluid velocity there: [{}, {}, {}])",
-                self.case.drag.as_ref().map_or("?", |d| d.model.as_str()),
-                p.id[i],
-                self.time,
-                ["x", "y", "z"][c],
-                s.rest[c][i],
+                "stage forces: drag model '{model}' returned {what} (fluid velocity there: [{}, {}, {}])",
                 s.uf[0][i],
                 s.uf[1][i],
                 s.uf[2][i]
@@ -1513,11 +1513,7 @@ impl Simulation {
         p.u = st.u;
         p.w = st.w;
         p.d = st.d;
-        let vcell = self.mesh.spacing.iter().product::<f64>();
-        self.scratch.weight =
-            p.d.iter()
-                .map(|d| std::f64::consts::PI * d * d * d / 6.0 / vcell)
-                .collect();
+        self.scratch.weight = deposition_weights(&p.d, self.mesh.spacing.iter().product());
         self.scratch.mass.clear();
         self.scratch.motion = (st.motion[0], st.motion[1]);
         if self.coupling.two_way {

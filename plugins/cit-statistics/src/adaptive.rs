@@ -32,6 +32,19 @@ pub struct Filtered {
     pub width: Vec<f64>,
 }
 
+impl Filtered {
+    /// The results from point `k` on (these keep the first `k`).
+    pub fn split_off(&mut self, k: usize) -> Filtered {
+        Filtered {
+            alpha: self.alpha.split_off(k),
+            u: self.u.split_off(k),
+            div: self.div.split_off(k),
+            theta: self.theta.split_off(k),
+            width: self.width.split_off(k),
+        }
+    }
+}
+
 /// The filter's parameters.
 #[derive(Debug, Clone, Copy)]
 pub struct Params {

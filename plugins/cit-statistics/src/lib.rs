@@ -694,7 +694,15 @@ impl CitStatistics {
         let n = x[0].len();
         let stride = n.div_ceil(self.c.adaptive_particles).max(1);
         let at: Vec<[f64; 3]> = (0..n).step_by(stride).map(|p| [x[0][p], x[1][p], x[2][p]]).collect();
-        let f = adaptive::filter(x, u, &at, self.adaptive_params(), Some(&self.host))?;
+        // One evaluation (one neighbour structure) for the particle subset
+        // and the lattice of the Eulerian fields.
+        let lattice = (self.c.euler_stride > 0).then(|| self.lattice(self.c.euler_stride));
+        let mut points = at.clone();
+        if let Some((_, pts)) = &lattice {
+            points.extend_from_slice(pts);
+        }
+        let mut f = adaptive::filter(x, u, &points, self.adaptive_params(), Some(&self.host))?;
+        let g = f.split_off(at.len());
         let alpha_mean = self.alpha_mean(n);
         let (mut kappa, mut kp, mut theta, mut width, mut m) = (0.0, 0.0, 0.0, 0.0, 0.0);
         for (k, p) in (0..n).step_by(stride).enumerate() {
@@ -717,9 +725,7 @@ impl CitStatistics {
             }
         }
         let (mut kp_field, mut theta_field) = (f64::NAN, f64::NAN);
-        if self.c.euler_stride > 0 {
-            let (dims, pts) = self.lattice(self.c.euler_stride);
-            let g = adaptive::filter(x, u, &pts, self.adaptive_params(), Some(&self.host))?;
+        if let Some((dims, pts)) = lattice {
             // Phase averages ⟨αp ·⟩/⟨αp⟩ of the fields: kp (eq. 3.2) and ⟨Θ⟩p.
             let (mut sa, mut ske, mut sat, mut st) = (0.0, 0.0, 0.0, 0.0);
             for c in 0..pts.len() {
