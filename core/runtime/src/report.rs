@@ -33,13 +33,13 @@ const FONT_PATHS: [&str; 2] = [
 ];
 
 /// A CSV table: header and rows of numbers (non-numbers as NaN).
-struct Table {
-    columns: Vec<String>,
-    rows: Vec<Vec<f64>>,
+pub(crate) struct Table {
+    pub(crate) columns: Vec<String>,
+    pub(crate) rows: Vec<Vec<f64>>,
 }
 
 impl Table {
-    fn read(path: &Path) -> Result<Table> {
+    pub(crate) fn read(path: &Path) -> Result<Table> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let mut lines = text.lines();
         let columns: Vec<String> = lines
@@ -55,7 +55,7 @@ impl Table {
         Ok(Table { columns, rows })
     }
 
-    fn col(&self, name: &str) -> Option<Vec<f64>> {
+    pub(crate) fn col(&self, name: &str) -> Option<Vec<f64>> {
         let k = self.columns.iter().position(|c| c == name)?;
         Some(
             self.rows
@@ -66,21 +66,31 @@ impl Table {
     }
 }
 
-fn load_font() -> Result<()> {
-    let path = FONT_PATHS.iter().find(|p| Path::new(p).exists()).ok_or_else(|| {
-        anyhow!(
-            "no DejaVu Sans font found (looked in {}); install the Debian package fonts-dejavu-core",
-            FONT_PATHS.join(", ")
-        )
-    })?;
-    let bytes: &'static [u8] = Box::leak(std::fs::read(path)?.into_boxed_slice());
-    plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-        .map_err(|_| anyhow!("{path}: not a usable font"))?;
-    Ok(())
+pub(crate) fn load_font() -> Result<()> {
+    // Registered once per process (the font bytes live as long as it).
+    static LOADED: std::sync::OnceLock<std::result::Result<(), String>> = std::sync::OnceLock::new();
+    LOADED
+        .get_or_init(|| {
+            let path = FONT_PATHS.iter().find(|p| Path::new(p).exists()).ok_or_else(|| {
+                format!(
+                    "no DejaVu Sans font found (looked in {}); install the Debian package fonts-dejavu-core",
+                    FONT_PATHS.join(", ")
+                )
+            })?;
+            let bytes: &'static [u8] = Box::leak(
+                std::fs::read(path)
+                    .map_err(|e| format!("{path}: {e}"))?
+                    .into_boxed_slice(),
+            );
+            plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+                .map_err(|_| format!("{path}: not a usable font"))
+        })
+        .clone()
+        .map_err(|e| anyhow!(e))
 }
 
 /// Render into a temporary PNG and rename it into place.
-fn png(
+pub(crate) fn png(
     path: &Path,
     size: (u32, u32),
     draw: impl FnOnce(DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
@@ -117,7 +127,7 @@ fn range(v: &[f64]) -> (f64, f64) {
 }
 
 /// One line chart in `area`.
-fn line_chart<DB: DrawingBackend>(
+pub(crate) fn line_chart<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     title: &str,
     xlabel: &str,
@@ -200,6 +210,93 @@ where
     Ok(())
 }
 
+/// Error against cost on log–log axes, each point labelled, the Pareto
+/// front (`points[i].3`) joined; errors of exactly 0 are drawn at the
+/// axis floor, as the caption says.
+pub(crate) fn pareto_figure(
+    path: &Path,
+    title: &str,
+    xlabel: &str,
+    ylabel: &str,
+    points: &[(String, f64, f64, bool)],
+) -> Result<()> {
+    load_font()?;
+    let positive: Vec<f64> = points
+        .iter()
+        .map(|p| p.2)
+        .filter(|e| *e > 0.0 && e.is_finite())
+        .collect();
+    let floor = positive.iter().copied().fold(f64::INFINITY, f64::min).min(1.0) * 0.1;
+    let floor = if floor.is_finite() { floor.max(1e-300) } else { 1e-16 };
+    let zero_drawn = points.iter().any(|p| p.2 == 0.0);
+    let pts: Vec<(String, f64, f64, bool)> = points
+        .iter()
+        .filter(|p| p.1 > 0.0 && p.1.is_finite() && p.2.is_finite())
+        .map(|p| (p.0.clone(), p.1.log10(), p.2.max(floor).log10(), p.3))
+        .collect();
+    let xs: Vec<f64> = pts.iter().map(|p| p.1).collect();
+    let ys: Vec<f64> = pts.iter().map(|p| p.2).collect();
+    let pad = |(a, b): (f64, f64)| {
+        let w = (b - a).max(0.5);
+        (a - 0.15 * w, b + 0.35 * w)
+    };
+    let ((x0, x1), (y0, y1)) = (pad(range(&xs)), pad(range(&ys)));
+    png(path, (900, 650), |root| {
+        let caption = if zero_drawn {
+            format!("{title} (error 0 drawn at {floor:.0e})")
+        } else {
+            title.to_string()
+        };
+        let mut c = ChartBuilder::on(&root)
+            .caption(caption, ("sans-serif", 20))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(75)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(|e| anyhow!("{e}"))?;
+        let fmt = |v: &f64| format!("{:.1e}", 10f64.powf(*v));
+        c.configure_mesh()
+            .x_desc(xlabel)
+            .y_desc(ylabel)
+            .x_label_formatter(&fmt)
+            .y_label_formatter(&fmt)
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        let mut front: Vec<(f64, f64)> = pts.iter().filter(|p| p.3).map(|p| (p.1, p.2)).collect();
+        front.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let red = RGBColor(200, 30, 30);
+        c.draw_series(LineSeries::new(front, red.stroke_width(2)))
+            .map_err(|e| anyhow!("{e}"))?
+            .label("Pareto front")
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], red.stroke_width(2)));
+        for (label, x, y, on) in &pts {
+            let col = if *on { red } else { RGBColor(60, 60, 60) };
+            c.draw_series(std::iter::once(Circle::new((*x, *y), 5, col.filled())))
+                .map_err(|e| anyhow!("{e}"))?;
+            c.draw_series(std::iter::once(Text::new(
+                label.clone(),
+                (*x, *y),
+                ("sans-serif", 13)
+                    .into_font()
+                    .color(&col)
+                    .pos(plotters::style::text_anchor::Pos::new(
+                        plotters::style::text_anchor::HPos::Left,
+                        plotters::style::text_anchor::VPos::Bottom,
+                    )),
+            )))
+            .map_err(|e| anyhow!("{e}"))?;
+        }
+        c.configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|e| anyhow!("{e}"))?;
+        Ok(())
+    })
+}
+
 /// One figure from a statistics table: the columns `ys` (label, column,
 /// colour) against `x`, added to `figures`; nothing when the table is
 /// absent.
@@ -244,7 +341,7 @@ fn colour(t: f64) -> RGBColor {
 }
 
 /// The last field snapshot: its cells [nx, ny, nz] and the HDF5 file.
-fn last_fields(run: &Path) -> Result<Option<([usize; 3], hdf5::File, PathBuf)>> {
+pub(crate) fn last_fields(run: &Path) -> Result<Option<([usize; 3], hdf5::File, PathBuf)>> {
     let dir = run.join("fields");
     let Ok(entries) = std::fs::read_dir(&dir) else {
         return Ok(None);
@@ -269,7 +366,7 @@ fn last_fields(run: &Path) -> Result<Option<([usize; 3], hdf5::File, PathBuf)>> 
 }
 
 /// A dataset of the snapshot (None when absent).
-fn dataset(h: &hdf5::File, f: &Path, name: &str) -> Result<Option<Vec<f64>>> {
+pub(crate) fn dataset(h: &hdf5::File, f: &Path, name: &str) -> Result<Option<Vec<f64>>> {
     if !h.link_exists(name) {
         return Ok(None);
     }

@@ -22,6 +22,10 @@ use crate::sim::Simulation;
 pub struct RunOptions {
     /// The case file.
     pub case: PathBuf,
+    /// The case's text instead of the file's, with the label its errors
+    /// carry (relative paths in it still resolve against `case`'s
+    /// directory). `mesoflow study` runs its variants this way.
+    pub case_text: Option<(String, String)>,
     /// Run directory (default: `[output] dir` or `runs/<name>`).
     pub out: Option<PathBuf>,
     /// Stop after this many steps (overrides the case).
@@ -61,7 +65,26 @@ pub fn thread_count(requested: Option<usize>) -> usize {
 
 /// Load the case and its plugins.
 pub fn load(case_path: &std::path::Path, search: Option<Search>) -> Result<(Case, Registry)> {
-    let case = Case::from_file(case_path)?;
+    load_case(case_path, None, search)
+}
+
+/// Load a case, from `text` (label, source) when given, and its plugins.
+fn load_case(
+    case_path: &std::path::Path,
+    text: Option<&(String, String)>,
+    search: Option<Search>,
+) -> Result<(Case, Registry)> {
+    let case = match text {
+        None => Case::from_file(case_path)?,
+        Some((label, src)) => {
+            let dir = case_path.parent().map(std::path::Path::to_path_buf).unwrap_or_default();
+            let stem = case_path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "case".into());
+            Case::from_source(label, &dir, &stem, src)?
+        }
+    };
     let files: Vec<PathBuf> = case.spec.plugins.iter().map(|p| case.dir.join(p)).collect();
     let search = match search {
         Some(mut s) => {
@@ -76,7 +99,7 @@ pub fn load(case_path: &std::path::Path, search: Option<Search>) -> Result<(Case
 
 /// Run a case to its end.
 pub fn run(opts: &RunOptions) -> Result<RunReport> {
-    let (mut case, registry) = load(&opts.case, opts.search.clone())?;
+    let (mut case, registry) = load_case(&opts.case, opts.case_text.as_ref(), opts.search.clone())?;
     if let Some(n) = opts.steps {
         case.end = End::Steps(n);
     }

@@ -30,20 +30,36 @@ pub fn span_of(src: &str, path: &[&str], part: Part) -> Option<Range<usize>> {
     let doc = DeTable::parse(src).ok()?;
     let mut table: &DeTable<'_> = doc.get_ref();
     let mut best: Option<Range<usize>> = None;
-    for (depth, name) in path.iter().enumerate() {
-        let Some((k, v)) = table.iter().find(|(k, _)| k.get_ref().as_ref() == *name) else {
+    let mut depth = 0;
+    while depth < path.len() {
+        let name = path[depth];
+        let Some((k, v)) = table.iter().find(|(k, _)| k.get_ref().as_ref() == name) else {
             return best;
         };
-        let last = depth + 1 == path.len();
+        let mut last = depth + 1 == path.len();
         best = Some(if last && part == Part::Value {
             v.span()
         } else {
             k.span()
         });
+        let mut v = v;
+        // An array of tables (`[[variant]]`): the next element is an index.
+        if let (DeValue::Array(a), Some(i)) = (v.get_ref(), path.get(depth + 1).and_then(|s| s.parse::<usize>().ok())) {
+            let Some(item) = a.get(i) else {
+                return best;
+            };
+            v = item;
+            depth += 1;
+            last = depth + 1 == path.len();
+            if last {
+                return Some(v.span());
+            }
+        }
         match v.get_ref() {
             DeValue::Table(t) => table = t,
             _ => return best,
         }
+        depth += 1;
     }
     best
 }
