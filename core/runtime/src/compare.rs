@@ -1,0 +1,731 @@
+//! `mesoflow compare A B`: which statistics of two runs really differ.
+//!
+//! A and B are case files (run here first, into `OUT/runs/`) or finished
+//! run directories. Over the averaging window (t ≥ `from`; default the
+//! later of the two runs' `statistics_start`) every statistic both runs
+//! have — from `monitor.csv` (mean fall velocity and slip along gravity,
+//! fluid kinetic energy, Var[αp], κp, ⟨Θ⟩, the mean pressure gradient,
+//! contacts) and, with the `cit` statistics, from `stats/cit_samples.csv`
+//! (Var[αp]/⟨αp⟩² on blocks, the KS distances, κp, kp, ⟨Θ⟩p) — is
+//! time-averaged by the method of batch means: the window's samples cut
+//! into (up to) 10 consecutive batches, the batch means treated as
+//! independent, the 95% interval Student-t on them. A and B differ in a
+//! statistic when Welch's t-test on the two sets of batch means rejects
+//! equal means after Holm's correction for testing all the statistics at
+//! once (family-wise error 5%). The batch-mean assumption is checked: a
+//! lag-1 autocorrelation of the batch means above 0.5, or a run the
+//! stationarity test never passed, is reported with the verdict.
+//!
+//! Outputs in OUT (default `runs/compare-<A>-vs-<B>/`): `compare.md` (the
+//! verdict and the table), `compare.csv`, and overlay plots
+//! `monitors.png` and, with the `cit` statistics, `pdf.png`, `slip.png`,
+//! `theta.png`, `rdf.png`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use plotters::prelude::*;
+use statrs::distribution::{ContinuousCDF, StudentsT};
+
+use crate::output::write_atomic;
+use crate::report::{self, Table};
+use crate::run::{run, RunOptions};
+use crate::rundir::RunData;
+
+/// What `mesoflow compare` was asked to do.
+#[derive(Debug, Clone, Default)]
+pub struct CompareOptions {
+    /// Case file or run directory A.
+    pub a: PathBuf,
+    /// Case file or run directory B.
+    pub b: PathBuf,
+    /// Output directory (default `runs/compare-<A>-vs-<B>`).
+    pub out: Option<PathBuf>,
+    /// Start of the averaging window (case time units).
+    pub from: Option<f64>,
+    /// Threads for runs made here.
+    pub threads: Option<usize>,
+    /// Replace an existing output directory.
+    pub overwrite: bool,
+    /// No progress output from runs made here.
+    pub quiet: bool,
+    /// Where to find plugins.
+    pub search: Option<crate::loader::Search>,
+}
+
+/// A time average with its 95% interval, from batch means.
+#[derive(Debug, Clone)]
+pub struct Estimate {
+    /// The mean.
+    pub mean: f64,
+    /// Half-width of the 95% interval.
+    pub ci95: f64,
+    /// The batch means.
+    pub batches: Vec<f64>,
+    /// Samples in the window.
+    pub samples: usize,
+    /// Lag-1 autocorrelation of the batch means (NaN for < 3 batches).
+    pub lag1: f64,
+}
+
+/// One statistic of both runs.
+#[derive(Debug, Clone)]
+pub struct Quantity {
+    /// Its name.
+    pub name: String,
+    /// Run A's estimate.
+    pub a: Estimate,
+    /// Run B's estimate.
+    pub b: Estimate,
+    /// Welch's two-sided p-value for equal means.
+    pub p: f64,
+    /// Holm-adjusted p-value.
+    pub p_holm: f64,
+    /// The means differ (Holm-adjusted p < 0.05).
+    pub significant: bool,
+}
+
+/// The comparison.
+#[derive(Debug, Clone)]
+pub struct Comparison {
+    /// The output directory.
+    pub dir: PathBuf,
+    /// Every statistic compared.
+    pub quantities: Vec<Quantity>,
+    /// Warnings about the assumptions.
+    pub notes: Vec<String>,
+}
+
+/// Batches of the method of batch means.
+const BATCHES: usize = 10;
+/// Fewest samples per batch.
+const MIN_PER_BATCH: usize = 2;
+
+/// Mean and 95% interval of `x` by batch means; None when too short.
+pub fn batch_means(x: &[f64]) -> Option<Estimate> {
+    let nb = BATCHES.min(x.len() / MIN_PER_BATCH);
+    if nb < 3 {
+        return None;
+    }
+    let per = x.len() / nb;
+    // The first samples that do not fill a batch are dropped (the window's
+    // start, farthest from stationarity).
+    let skip = x.len() - per * nb;
+    let batches: Vec<f64> = x[skip..]
+        .chunks(per)
+        .map(|c| c.iter().sum::<f64>() / c.len() as f64)
+        .collect();
+    let m = batches.iter().sum::<f64>() / nb as f64;
+    let var = batches.iter().map(|b| (b - m).powi(2)).sum::<f64>() / (nb - 1) as f64;
+    let t = StudentsT::new(0.0, 1.0, (nb - 1) as f64).ok()?.inverse_cdf(0.975);
+    let lag1 = if var > 0.0 {
+        batches.windows(2).map(|w| (w[0] - m) * (w[1] - m)).sum::<f64>() / ((nb - 1) as f64 * var)
+    } else {
+        f64::NAN
+    };
+    Some(Estimate {
+        mean: m,
+        ci95: t * (var / nb as f64).sqrt(),
+        batches,
+        samples: x.len(),
+        lag1,
+    })
+}
+
+/// Welch's two-sided p-value for equal means of two sets of batch means.
+pub fn welch_p(a: &Estimate, b: &Estimate) -> f64 {
+    let (na, nb) = (a.batches.len() as f64, b.batches.len() as f64);
+    let var = |e: &Estimate| {
+        let n = e.batches.len() as f64;
+        e.batches.iter().map(|x| (x - e.mean).powi(2)).sum::<f64>() / (n - 1.0)
+    };
+    let (va, vb) = (var(a) / na, var(b) / nb);
+    let d = a.mean - b.mean;
+    if va + vb == 0.0 {
+        return if d == 0.0 { 1.0 } else { 0.0 };
+    }
+    let t = d.abs() / (va + vb).sqrt();
+    let dof = (va + vb).powi(2) / (va * va / (na - 1.0) + vb * vb / (nb - 1.0));
+    match StudentsT::new(0.0, 1.0, dof) {
+        Ok(dist) => (2.0 * (1.0 - dist.cdf(t))).clamp(0.0, 1.0),
+        Err(_) => f64::NAN,
+    }
+}
+
+/// Holm's step-down adjustment of `p` (same order).
+pub fn holm(p: &[f64]) -> Vec<f64> {
+    let m = p.len();
+    let mut idx: Vec<usize> = (0..m).collect();
+    idx.sort_by(|&i, &j| p[i].total_cmp(&p[j]));
+    let mut out = vec![0.0; m];
+    let mut running: f64 = 0.0;
+    for (rank, &i) in idx.iter().enumerate() {
+        running = running.max(((m - rank) as f64 * p[i]).min(1.0));
+        out[i] = running;
+    }
+    out
+}
+
+/// A run taking part: its label and directory.
+struct Side {
+    label: String,
+    data: RunData,
+}
+
+fn is_run_dir(p: &Path) -> bool {
+    p.is_dir() && p.join("monitor.csv").exists()
+}
+
+fn name_of(p: &Path) -> String {
+    if is_run_dir(p) {
+        // The case name the run recorded.
+        std::fs::read_to_string(p.join("case.toml"))
+            .ok()
+            .and_then(|t| t.parse::<toml::Table>().ok())
+            .and_then(|t| t.get("name").and_then(|n| n.as_str()).map(str::to_string))
+            .unwrap_or_else(|| {
+                p.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            })
+    } else {
+        crate::Case::from_file(p).map(|c| c.name).unwrap_or_else(|_| {
+            p.file_stem()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        })
+    }
+}
+
+/// Gravity's unit vector from a run's [derived] table.
+fn gravity(r: &RunData) -> Result<Vec<f64>> {
+    r.derived_vec("gravity_direction")
+}
+
+/// The window's finite samples of a monitor quantity (the fluid's
+/// monitors are NaN before its first step).
+fn monitor_series(r: &RunData, name: &str, from: f64) -> Option<Vec<f64>> {
+    let t = r.monitor.col("time")?;
+    let v = monitor_values(r, name)?;
+    let sel: Vec<f64> = t
+        .iter()
+        .zip(&v)
+        .filter(|(t, v)| **t >= from && v.is_finite())
+        .map(|(_, v)| *v)
+        .collect();
+    (!sel.is_empty()).then_some(sel)
+}
+
+/// A monitor quantity at every row.
+fn monitor_values(r: &RunData, name: &str) -> Option<Vec<f64>> {
+    let t = r.monitor.col("time")?;
+    let along = |prefix: &str| -> Option<Vec<f64>> {
+        let g = gravity(r).ok()?;
+        let c: Vec<Vec<f64>> = ["x", "y", "z"]
+            .iter()
+            .map(|x| r.monitor.col(&format!("{prefix}_{x}")))
+            .collect::<Option<_>>()?;
+        Some((0..t.len()).map(|i| (0..3).map(|k| c[k][i] * g[k]).sum()).collect())
+    };
+    let v: Vec<f64> = match name {
+        "up_along_g" => along("up_mean")?,
+        "slip_along_g" => {
+            let up = along("up_mean")?;
+            let uf = along("uf_at_p_mean")?;
+            uf.iter().zip(&up).map(|(f, p)| p - f).collect()
+        }
+        "body_force_along_g" => along("body_force")?,
+        c => r.monitor.col(c)?,
+    };
+    Some(v)
+}
+
+fn stats_series(dir: &Path, column: &str, from: f64) -> Option<Vec<f64>> {
+    let t = Table::read(&dir.join("stats/cit_samples.csv")).ok()?;
+    let time = t.col("time")?;
+    let v = t.col(column)?;
+    let sel: Vec<f64> = time
+        .iter()
+        .zip(&v)
+        .filter(|(t, _)| **t >= from)
+        .map(|(_, v)| *v)
+        .collect();
+    (sel.iter().all(|x| x.is_finite()) && !sel.is_empty()).then_some(sel)
+}
+
+/// The statistics compared: (column, description); the `cit` ones are
+/// columns of `stats/cit_samples.csv` after the `cit.` prefix.
+const MONITOR_QUANTITIES: [(&str, &str); 8] = [
+    ("up_along_g", "mean particle velocity along gravity"),
+    ("slip_along_g", "mean slip up − uf@p along gravity"),
+    ("fluid_ke", "fluid kinetic energy"),
+    ("alpha_p_var", "Var[αp] (coupling filter)"),
+    ("kappa_p", "particle velocity variance κp"),
+    ("theta_p", "granular temperature (monitor)"),
+    ("body_force_along_g", "mean pressure gradient G along gravity"),
+    ("n_contacts", "contacts"),
+];
+const CIT_QUANTITIES: [(&str, &str); 6] = [
+    ("cit.var_alpha_over_mean2", "cit: Var[αp]/⟨αp⟩² on blocks"),
+    ("cit.ks_poisson", "cit: KS distance to Poisson"),
+    ("cit.ks_lognormal", "cit: KS distance to log-normal"),
+    ("cit.kappa_p", "cit: κp"),
+    ("cit.k_p", "cit: kp (correlated)"),
+    ("cit.theta_p", "cit: ⟨Θ⟩p (uncorrelated)"),
+];
+
+fn prepare(dir: &Path, overwrite: bool) -> Result<()> {
+    if !dir.exists() || std::fs::read_dir(dir).map(|mut d| d.next().is_none()).unwrap_or(false) {
+        return Ok(());
+    }
+    if !dir.join("compare.md").exists() {
+        bail!(
+            "output directory {} exists and is not a comparison; choose another with --out",
+            dir.display()
+        );
+    }
+    if !overwrite {
+        bail!(
+            "comparison {} exists; pass --overwrite to replace it, or --out DIR",
+            dir.display()
+        );
+    }
+    std::fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))
+}
+
+fn side(input: &Path, label: String, dir: &Path, opts: &CompareOptions) -> Result<Side> {
+    let run_dir = if is_run_dir(input) {
+        input.to_path_buf()
+    } else if input.is_file() {
+        let out = dir.join("runs").join(&label);
+        run(&RunOptions {
+            case: input.to_path_buf(),
+            out: Some(out.clone()),
+            threads: opts.threads,
+            overwrite: true,
+            quiet: opts.quiet,
+            search: opts.search.clone(),
+            ..Default::default()
+        })
+        .with_context(|| format!("run {}", input.display()))?;
+        out
+    } else {
+        bail!(
+            "{}: neither a case file nor a run directory (one with monitor.csv)",
+            input.display()
+        );
+    };
+    let data = RunData::read(&run_dir)?;
+    if let Some(s) = data.summary.get("status").and_then(|s| s.as_str()) {
+        if s != "completed" {
+            bail!("{}: the run did not complete (status: {s})", run_dir.display());
+        }
+    }
+    Ok(Side { label, data })
+}
+
+fn statistics_start(r: &RunData) -> f64 {
+    r.case
+        .get("output")
+        .and_then(|o| o.get("statistics_start"))
+        .and_then(|v| v.as_float().or(v.as_integer().map(|i| i as f64)))
+        .unwrap_or(0.0)
+}
+
+/// Compare two runs (running the cases given as files first).
+pub fn compare(opts: &CompareOptions) -> Result<Comparison> {
+    for p in [&opts.a, &opts.b] {
+        if !is_run_dir(p) && !p.is_file() {
+            bail!(
+                "{}: neither a case file nor a run directory (one with monitor.csv)",
+                p.display()
+            );
+        }
+    }
+    let (na, nb) = (name_of(&opts.a), name_of(&opts.b));
+    let (la, lb) = if na == nb {
+        (format!("A-{na}"), format!("B-{nb}"))
+    } else {
+        (na, nb)
+    };
+    let dir = opts
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(format!("compare-{la}-vs-{lb}")));
+    prepare(&dir, opts.overwrite)?;
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let a = side(&opts.a, la, &dir, opts)?;
+    let b = side(&opts.b, lb, &dir, opts)?;
+    let unit = |s: &Side| {
+        s.data
+            .derived("time_unit")
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_string))
+    };
+    if unit(&a) != unit(&b) {
+        bail!(
+            "{} is in {:?} and {} in {:?}: compare runs in the same units",
+            a.label,
+            unit(&a),
+            b.label,
+            unit(&b)
+        );
+    }
+    let from = opts
+        .from
+        .unwrap_or_else(|| statistics_start(&a.data).max(statistics_start(&b.data)));
+    let mut notes = Vec::new();
+    let mut quantities = Vec::new();
+    let mut skipped = Vec::new();
+    let mut add = |name: &str, sa: Option<Vec<f64>>, sb: Option<Vec<f64>>| match (sa, sb) {
+        (Some(x), Some(y)) => match (batch_means(&x), batch_means(&y)) {
+            (Some(ea), Some(eb)) => {
+                // A statistic that is exactly zero in both runs (no
+                // contacts, no fluid) says nothing.
+                if ea.batches.iter().chain(&eb.batches).all(|v| *v == 0.0) {
+                    return;
+                }
+                let p = welch_p(&ea, &eb);
+                quantities.push(Quantity {
+                    name: name.to_string(),
+                    a: ea,
+                    b: eb,
+                    p,
+                    p_holm: f64::NAN,
+                    significant: false,
+                });
+            }
+            _ => skipped.push(format!(
+                "{name} (fewer than {} samples in the window)",
+                3 * MIN_PER_BATCH
+            )),
+        },
+        (Some(_), None) | (None, Some(_)) => skipped.push(format!("{name} (only one run has it)")),
+        (None, None) => {}
+    };
+    for (q, desc) in MONITOR_QUANTITIES {
+        add(
+            &format!("{desc} [{q}]"),
+            monitor_series(&a.data, q, from),
+            monitor_series(&b.data, q, from),
+        );
+    }
+    for (q, desc) in CIT_QUANTITIES {
+        add(
+            &format!("{desc} [{q}]"),
+            stats_series(&a.data.dir, &q[4..], from),
+            stats_series(&b.data.dir, &q[4..], from),
+        );
+    }
+    if quantities.is_empty() {
+        bail!(
+            "no statistic to compare over t >= {from} (each needs at least {} samples in both runs)",
+            3 * MIN_PER_BATCH
+        );
+    }
+    let ps: Vec<f64> = quantities.iter().map(|q| q.p).collect();
+    for (q, ph) in quantities.iter_mut().zip(holm(&ps)) {
+        q.p_holm = ph;
+        q.significant = ph < 0.05;
+    }
+    for s in [&a, &b] {
+        if s.data.summary.get("stationary").and_then(|v| v.as_bool()) == Some(false) {
+            notes.push(format!(
+                "{}: the stationarity test never passed (summary.json): the averages are over a transient, and batch means assume a stationary series",
+                s.label
+            ));
+        }
+    }
+    for (k, l) in [&a.label, &b.label].into_iter().enumerate() {
+        let corr: Vec<String> = quantities
+            .iter()
+            .map(|q| (q, if k == 0 { &q.a } else { &q.b }))
+            .filter(|(_, e)| e.lag1 > 0.5)
+            .map(|(q, e)| format!("{} ({:.2})", short(&q.name), e.lag1))
+            .collect();
+        if !corr.is_empty() {
+            notes.push(format!(
+                "{l}: batch means correlated (lag-1 autocorrelation > 0.5), so these intervals are too narrow and their p-values too small; a longer window helps: {}",
+                corr.join(", ")
+            ));
+        }
+    }
+    if !skipped.is_empty() {
+        notes.push(format!("not compared: {}", skipped.join("; ")));
+    }
+    let cmp = Comparison {
+        dir: dir.clone(),
+        quantities,
+        notes,
+    };
+    write_atomic(&dir.join("compare.csv"), csv(&cmp, &a, &b).as_bytes())?;
+    plots(&dir, &a, &b, from)?;
+    write_atomic(&dir.join("compare.md"), markdown(&cmp, &a, &b, from).as_bytes())?;
+    Ok(cmp)
+}
+
+/// The bracketed column name of a quantity's label.
+fn short(name: &str) -> &str {
+    name.rsplit_once('[').map_or(name, |(_, r)| r.trim_end_matches(']'))
+}
+
+fn csv(c: &Comparison, a: &Side, b: &Side) -> String {
+    let mut s = format!(
+        "quantity,mean_{0},ci95_{0},batches_{0},mean_{1},ci95_{1},batches_{1},difference,p,p_holm,significant\n",
+        a.label, b.label
+    );
+    for q in &c.quantities {
+        s += &format!(
+            "\"{}\",{:e},{:e},{},{:e},{:e},{},{:e},{:e},{:e},{}\n",
+            q.name,
+            q.a.mean,
+            q.a.ci95,
+            q.a.batches.len(),
+            q.b.mean,
+            q.b.ci95,
+            q.b.batches.len(),
+            q.b.mean - q.a.mean,
+            q.p,
+            q.p_holm,
+            q.significant as u8
+        );
+    }
+    s
+}
+
+fn markdown(c: &Comparison, a: &Side, b: &Side, from: f64) -> String {
+    let differ: Vec<&str> = c
+        .quantities
+        .iter()
+        .filter(|q| q.significant)
+        .map(|q| q.name.as_str())
+        .collect();
+    let mut s = format!(
+        "# {} (A) against {} (B)\n\nA: `{}`; B: `{}`. Time averages over t ≥ {from} by batch means, 95% intervals; Welch's t-test on the batch means, Holm-adjusted over the {} statistics (family-wise 5%).\n\n",
+        a.label,
+        b.label,
+        a.data.dir.display(),
+        b.data.dir.display(),
+        c.quantities.len()
+    );
+    s += &format!(
+        "**Verdict: {} of {} statistics differ**{}\n\n",
+        differ.len(),
+        c.quantities.len(),
+        if differ.is_empty() {
+            ": no difference is resolved by these runs.".to_string()
+        } else {
+            format!(": {}.", differ.join("; "))
+        }
+    );
+    s += &format!(
+        "| statistic | {} (A) | {} (B) | B − A | (B − A)/A | p | Holm p | differ |\n|---|---:|---:|---:|---:|---:|---:|:---:|\n",
+        a.label, b.label
+    );
+    for q in &c.quantities {
+        let rel = if q.a.mean != 0.0 {
+            format!("{:+.1}%", 100.0 * (q.b.mean - q.a.mean) / q.a.mean.abs())
+        } else {
+            "—".into()
+        };
+        s += &format!(
+            "| {} | {:.4e} ± {:.2e} | {:.4e} ± {:.2e} | {:+.3e} | {} | {:.2e} | {:.2e} | {} |\n",
+            q.name,
+            q.a.mean,
+            q.a.ci95,
+            q.b.mean,
+            q.b.ci95,
+            q.b.mean - q.a.mean,
+            rel,
+            q.p,
+            q.p_holm,
+            if q.significant { "**yes**" } else { "no" }
+        );
+    }
+    if !c.notes.is_empty() {
+        s += "\nNotes:\n\n";
+        for n in &c.notes {
+            s += &format!("- {n}\n");
+        }
+    }
+    s += "\nFigures: `monitors.png` (monitor time series, A and B, the window's start marked by where the averages begin)";
+    for f in ["pdf.png", "slip.png", "theta.png", "rdf.png"] {
+        if c.dir.join(f).exists() {
+            s += &format!(", `{f}`");
+        }
+    }
+    s += ".\n";
+    s
+}
+
+fn plots(dir: &Path, a: &Side, b: &Side, from: f64) -> Result<()> {
+    report::load_font()?;
+    let (ca, cb) = (RGBColor(30, 90, 200), RGBColor(210, 60, 30));
+    let la = format!("A: {}", a.label);
+    let lb = format!("B: {}", b.label);
+    let series = |s: &Side, q: &str| -> (Vec<f64>, Vec<f64>) {
+        let t = s.data.monitor.col("time").unwrap_or_default();
+        let v = monitor_values(&s.data, q).unwrap_or_else(|| vec![f64::NAN; t.len()]);
+        (t, v)
+    };
+    let panels = [
+        ("mean velocity along gravity", "up_along_g"),
+        ("fluid kinetic energy", "fluid_ke"),
+        ("Var[alpha_p]", "alpha_p_var"),
+        ("kappa_p", "kappa_p"),
+    ];
+    report::png(&dir.join("monitors.png"), (1200, 900), |root| {
+        let areas = root.split_evenly((2, 2));
+        for ((title, q), area) in panels.iter().zip(areas.iter()) {
+            let (ta, va) = series(a, q);
+            let (tb, vb) = series(b, q);
+            report::line_chart(
+                area,
+                &format!("{title} (averaged from t = {from})"),
+                "t",
+                &[
+                    (la.as_str(), ta.as_slice(), va.as_slice(), ca),
+                    (lb.as_str(), tb.as_slice(), vb.as_slice(), cb),
+                ],
+                false,
+            )?;
+        }
+        Ok(())
+    })?;
+    let tables = [
+        (
+            "pdf.png",
+            "cit_alpha_pdf.csv",
+            "alpha_over_mean",
+            "pdf",
+            "PDF of alpha_p/<alpha_p>",
+            true,
+        ),
+        (
+            "slip.png",
+            "cit_slip.csv",
+            "alpha_over_mean",
+            "slip",
+            "slip along gravity | alpha_p",
+            false,
+        ),
+        (
+            "theta.png",
+            "cit_theta.csv",
+            "alpha_over_mean",
+            "theta",
+            "Theta | alpha_p",
+            false,
+        ),
+    ];
+    for (png, file, x, y, title, log_y) in tables {
+        let (Ok(ta), Ok(tb)) = (
+            Table::read(&a.data.dir.join("stats").join(file)),
+            Table::read(&b.data.dir.join("stats").join(file)),
+        ) else {
+            continue;
+        };
+        let (xa, ya, xb, yb) = (
+            ta.col(x).unwrap_or_default(),
+            ta.col(y).unwrap_or_default(),
+            tb.col(x).unwrap_or_default(),
+            tb.col(y).unwrap_or_default(),
+        );
+        report::png(&dir.join(png), (800, 600), |root| {
+            report::line_chart(
+                &root,
+                title,
+                x,
+                &[
+                    (la.as_str(), xa.as_slice(), ya.as_slice(), ca),
+                    (lb.as_str(), xb.as_slice(), yb.as_slice(), cb),
+                ],
+                log_y,
+            )
+        })?;
+    }
+    let (Ok(ra), Ok(rb)) = (
+        Table::read(&a.data.dir.join("stats/cit_rdf.csv")),
+        Table::read(&b.data.dir.join("stats/cit_rdf.csv")),
+    ) else {
+        return Ok(());
+    };
+    report::png(&dir.join("rdf.png"), (1200, 500), |root| {
+        let areas = root.split_evenly((1, 2));
+        for (k, (area, title)) in areas
+            .iter()
+            .zip(["velocity correlation R, streamwise", "velocity correlation R, spanwise"])
+            .enumerate()
+        {
+            let pick = |t: &Table| -> (Vec<f64>, Vec<f64>) {
+                let axis = t.col("axis").unwrap_or_default();
+                let r = t.col("r").unwrap_or_default();
+                let v = t.col("R").unwrap_or_default();
+                let want = if k == 0 { 0.0 } else { 1.0 };
+                axis.iter()
+                    .zip(r.iter().zip(&v))
+                    .filter(|(ax, _)| **ax == want)
+                    .map(|(_, (r, v))| (*r, *v))
+                    .unzip()
+            };
+            let (xa, ya) = pick(&ra);
+            let (xb, yb) = pick(&rb);
+            report::line_chart(
+                area,
+                title,
+                "r",
+                &[
+                    (la.as_str(), xa.as_slice(), ya.as_slice(), ca),
+                    (lb.as_str(), xb.as_slice(), yb.as_slice(), cb),
+                ],
+                false,
+            )?;
+        }
+        Ok(())
+    })?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn holm_is_step_down_and_monotone() {
+        // m = 4: sorted p 0.01, 0.02, 0.03, 0.5 → 0.04, 0.06, 0.06, 0.5.
+        let h = holm(&[0.03, 0.5, 0.01, 0.02]);
+        let want = [0.06, 0.5, 0.04, 0.06];
+        for (x, y) in h.iter().zip(want) {
+            assert!((x - y).abs() < 1e-15, "{h:?}");
+        }
+    }
+
+    #[test]
+    fn batch_means_of_a_constant_and_of_a_line() {
+        let e = batch_means(&[2.0; 40]).unwrap();
+        assert_eq!((e.mean, e.ci95, e.batches.len()), (2.0, 0.0, 10));
+        // 0..40: batches of 4, means 1.5, 5.5, ..., 37.5; their sd is
+        // 4 sqrt(55/6) (= 4 × the sd of 0..9 ... ), t(9, 0.975) = 2.2622.
+        let x: Vec<f64> = (0..40).map(f64::from).collect();
+        let e = batch_means(&x).unwrap();
+        assert!((e.mean - 19.5).abs() < 1e-12);
+        let sd = 4.0 * (55.0f64 / 6.0).sqrt();
+        assert!((e.ci95 - 2.262_157_163 * sd / 10f64.sqrt()).abs() < 1e-6, "{}", e.ci95);
+        assert!(batch_means(&[1.0; 5]).is_none());
+    }
+
+    #[test]
+    fn welch_matches_a_hand_computation() {
+        // Batches a = 1..=5 (mean 3, s² 2.5), b = 3..=7 (mean 5, s² 2.5):
+        // t = 2/√(2.5/5 + 2.5/5) = 2, dof 8, two-sided p = 0.080516.
+        let est = |v: Vec<f64>| Estimate {
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+            ci95: 0.0,
+            samples: v.len(),
+            lag1: 0.0,
+            batches: v,
+        };
+        let p = welch_p(&est(vec![1.0, 2.0, 3.0, 4.0, 5.0]), &est(vec![3.0, 4.0, 5.0, 6.0, 7.0]));
+        assert!((p - 0.080516).abs() < 1e-5, "{p}");
+    }
+}
