@@ -179,6 +179,13 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
     for lim in sim.limits()? {
         writeln!(o, "  {:.6e} {unit}: {}", lim.dt, lim.name)?;
     }
+    if let Some((_, a)) = sim.coupling_limits() {
+        writeln!(
+            o,
+            "  {:.6e} {unit}: {} (a bound on dt itself, not scaled by cfl)",
+            a.dt, a.name
+        )?;
+    }
     writeln!(o, "  dt = {:.6e} {unit} ({})", sim.dt, sim.dt_source)?;
     if let Some(col) = &sim.collider {
         let (lim, name) = col.limit(sim.collision_scales())?;

@@ -135,7 +135,7 @@ impl Particles {
         }
         if spec.arrangement == Arrangement::File {
             let path = case.dir.join(spec.file.as_deref().unwrap_or_default());
-            read_csv(&path, n, &mut x, &mut u)?;
+            read_csv(&path, n, (o, l), &mut x, &mut u)?;
         }
         Ok(Particles {
             id: (0..n as u64).collect(),
@@ -281,7 +281,16 @@ pub fn view3(a: &[Vec<f64>; 3], r: std::ops::Range<usize>) -> mesoflow_abi::Vec3
 }
 
 /// Read `n` particles (`x,y,z,u,v,w` per row, header first) from `path`.
-fn read_csv(path: &std::path::Path, n: usize, x: &mut [Vec<f64>; 3], u: &mut [Vec<f64>; 3]) -> Result<(), String> {
+/// Read `n` particles from a CSV file; positions must lie in the box
+/// [o, o + L] (a position on the far face is the periodic image of the
+/// near one and is wrapped like every other position).
+fn read_csv(
+    path: &std::path::Path,
+    n: usize,
+    (o, l): ([f64; 3], [f64; 3]),
+    x: &mut [Vec<f64>; 3],
+    u: &mut [Vec<f64>; 3],
+) -> Result<(), String> {
     let f = path.display();
     let text = std::fs::read_to_string(path).map_err(|e| format!("{f}: cannot read: {e}"))?;
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
@@ -304,6 +313,18 @@ fn read_csv(path: &std::path::Path, n: usize, x: &mut [Vec<f64>; 3], u: &mut [Ve
         let vals = vals.map_err(|e| format!("{f}:{}: {e}", ln + 1))?;
         if vals.len() != 6 || vals.iter().any(|v| !v.is_finite()) {
             return Err(format!("{f}:{}: expected 6 finite numbers", ln + 1));
+        }
+        for c in 0..3 {
+            if !(o[c]..=o[c] + l[c]).contains(&vals[c]) {
+                return Err(format!(
+                    "{f}:{}: {} = {} is outside the domain [{}, {}]",
+                    ln + 1,
+                    ["x", "y", "z"][c],
+                    vals[c],
+                    o[c],
+                    o[c] + l[c]
+                ));
+            }
         }
         for c in 0..3 {
             x[c][count] = vals[c];

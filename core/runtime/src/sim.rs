@@ -629,21 +629,8 @@ impl Simulation {
                 name: "explicit drag (rk2: beta dt <= 2)".to_string(),
             });
         }
-        if self.coupling.two_way && bmax > 0.0 {
-            // The fluid feels the drag explicitly: φ_loc β Δt ≲ 2.
-            let s = &self.case.scene;
-            let phi = self
-                .coupling
-                .alpha_f
-                .iter()
-                .map(|af| s.rho_p * (1.0 - af) / (s.rho_f * af))
-                .fold(0.0, f64::max);
-            if phi > 0.0 {
-                v.push(Limit {
-                    dt: 2.0 / (phi * bmax),
-                    name: "explicit two-way coupling (phi_loc beta dt <= 2)".to_string(),
-                });
-            }
+        if let Some((stable, _)) = self.coupling_limits() {
+            v.push(stable);
         }
         if let Some(bad) = v.iter().find(|l| l.dt.is_nan() || l.dt <= 0.0) {
             bail!(
@@ -656,6 +643,53 @@ impl Simulation {
         Ok(v)
     }
 
+    /// The explicit two-way coupling's two bounds on Δt, from the densest
+    /// cell's mass loading φ_loc = ρp αp/(ρf αf) and the largest drag
+    /// coefficient β. Over a step the particles relax toward the fluid
+    /// exactly (exponential integrator) but the fluid takes the reaction
+    /// explicitly, so the slip w = uf − up of a uniform suspension is
+    /// multiplied per step by A = 1 − x, x = (1 + φ_loc)(1 − e^(−βΔt)),
+    /// where the exact factor is e^(−(1+φ_loc)βΔt). Stable for x ≤ 2
+    /// (|A| ≤ 1); without overshoot — the slip relaxing monotonically as it
+    /// does physically — only for x ≤ 1 (A ≥ 0). At x near 2 the run is
+    /// stable but the slip flips sign every step, decaying as |A|^n: not an
+    /// answer. Returns (stability limit, accuracy bound); None without
+    /// two-way coupling or drag.
+    pub fn coupling_limits(&self) -> Option<(Limit, Limit)> {
+        let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
+        if !self.coupling.two_way || bmax.is_nan() || bmax <= 0.0 {
+            return None;
+        }
+        let s = &self.case.scene;
+        let phi = self
+            .coupling
+            .alpha_f
+            .iter()
+            .map(|af| s.rho_p * (1.0 - af) / (s.rho_f * af))
+            .fold(0.0, f64::max);
+        if phi.is_nan() || phi <= 0.0 {
+            return None;
+        }
+        // x(Δt) = c for Δt = −ln(1 − c/(1 + φ))/β; never reached when 1 + φ ≤ c.
+        let at = |c: f64| {
+            if 1.0 + phi <= c {
+                f64::INFINITY
+            } else {
+                -(-c / (1.0 + phi)).ln_1p() / bmax
+            }
+        };
+        Some((
+            Limit {
+                dt: at(2.0),
+                name: "explicit two-way coupling ((1+phi_loc)(1-exp(-beta dt)) <= 2)".to_string(),
+            },
+            Limit {
+                dt: at(1.0),
+                name: "two-way coupling without overshoot ((1+phi_loc)(1-exp(-beta dt)) <= 1)".to_string(),
+            },
+        ))
+    }
+
     /// Choose Δt for the next step: the fixed `time.dt` (checked against
     /// every limit) or `cfl` times the tightest limit; never more than `max_dt`.
     pub fn choose_dt(&mut self, max_dt: f64) -> Result<()> {
@@ -664,6 +698,8 @@ impl Simulation {
             dt: f64::INFINITY,
             name: "none".into(),
         });
+        let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
+        let accuracy = self.coupling_limits().map(|(_, a)| a);
         match self.case.dt {
             Some(dt) => {
                 if dt > tight.dt {
@@ -680,6 +716,22 @@ impl Simulation {
                         }
                     )));
                 }
+                if let Some(a) = accuracy.as_ref().filter(|a| dt > a.dt) {
+                    // x = 1 at a.dt fixes 1 + φ_loc = 1/(1 − e^(−β a.dt)).
+                    let one_plus_phi = 1.0 / -(-bmax * a.dt).exp_m1();
+                    let x = one_plus_phi * -(-bmax * dt).exp_m1();
+                    let exact = (-one_plus_phi * bmax * dt).exp();
+                    bail!(CaseError(format!(
+                        "{}: time.dt: {dt} exceeds {} set by {} at t = {}: the slip between gas and particles would overshoot, flipping sign every step (amplification {:.3} per step where the exact one is {:.3}); use dt <= {} or drop dt for the cfl rule",
+                        self.case.locate(&["time", "dt"], Part::Value),
+                        a.dt,
+                        a.name,
+                        self.time,
+                        1.0 - x,
+                        exact,
+                        a.dt
+                    )));
+                }
                 self.dt = dt;
                 self.dt_source = "time.dt (fixed)".into();
             }
@@ -693,6 +745,10 @@ impl Simulation {
                 }
                 self.dt = self.case.spec.time.cfl * tight.dt;
                 self.dt_source = format!("cfl x {}", tight.name);
+                if let Some(a) = accuracy.filter(|a| a.dt < self.dt) {
+                    self.dt = a.dt;
+                    self.dt_source = a.name;
+                }
             }
         }
         self.dt = self.dt.min(max_dt);
