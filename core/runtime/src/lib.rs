@@ -11,6 +11,7 @@ pub mod case;
 pub mod check;
 pub mod checkpoint;
 pub mod collide;
+pub mod compare;
 pub mod deposit;
 pub mod host;
 pub mod interp;
@@ -20,8 +21,10 @@ pub mod particles;
 pub mod progress;
 pub mod report;
 pub mod run;
+pub(crate) mod rundir;
 pub mod sim;
 pub mod spans;
+pub mod study;
 
 pub use case::Case;
 pub use loader::Registry;

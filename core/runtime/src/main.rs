@@ -60,6 +60,45 @@ enum Command {
         /// The run directory.
         run: PathBuf,
     },
+    /// Speed against error: run a study's variants of one case, write the
+    /// cost–error table (CSV, markdown) and the Pareto plot.
+    Study {
+        /// The study file.
+        study: PathBuf,
+        /// Output directory (default: runs/study-<name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Threads per run (default: the study's, else all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Replace an existing study directory.
+        #[arg(long)]
+        overwrite: bool,
+    },
+    /// A/B comparison: time-averaged statistics of two runs with 95%
+    /// intervals, which differences are significant, overlay plots.
+    Compare {
+        /// Case file (run here first) or run directory A.
+        a: PathBuf,
+        /// Case file (run here first) or run directory B.
+        b: PathBuf,
+        /// Output directory (default: runs/compare-<A>-vs-<B>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Start of the averaging window (default: the later
+        /// statistics_start of the two).
+        #[arg(long)]
+        from: Option<f64>,
+        /// Threads for the runs made here.
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Replace an existing comparison directory.
+        #[arg(long)]
+        overwrite: bool,
+        /// No progress output.
+        #[arg(long, short)]
+        quiet: bool,
+    },
     /// List every plugin found, and every library refused.
     Plugins,
     /// Benchmarks that write a markdown table.
@@ -169,6 +208,7 @@ fn main() -> ExitCode {
             };
             run(&RunOptions {
                 case,
+                case_text: None,
                 out,
                 steps,
                 until,
@@ -191,6 +231,58 @@ fn main() -> ExitCode {
         Command::Check { case, threads } => {
             set_thread_env(threads);
             mesoflow::check::check(&case, threads, None).and_then(|s| print_out(&s))
+        }
+        Command::Study {
+            study,
+            out,
+            threads,
+            overwrite,
+        } => {
+            set_thread_env(threads);
+            mesoflow::study::study(&mesoflow::study::StudyOptions {
+                study,
+                out,
+                threads,
+                overwrite,
+                search: None,
+            })
+            .map(|r| {
+                eprintln!(
+                    "mesoflow: {} variants; table in {}, plot {}",
+                    r.rows.len(),
+                    r.dir.join("study.md").display(),
+                    r.dir.join("pareto.png").display()
+                );
+            })
+        }
+        Command::Compare {
+            a,
+            b,
+            out,
+            from,
+            threads,
+            overwrite,
+            quiet,
+        } => {
+            set_thread_env(threads);
+            mesoflow::compare::compare(&mesoflow::compare::CompareOptions {
+                a,
+                b,
+                out,
+                from,
+                threads,
+                overwrite,
+                quiet,
+                search: None,
+            })
+            .map(|c| {
+                let n = c.quantities.iter().filter(|q| q.significant).count();
+                eprintln!(
+                    "mesoflow: {n} of {} statistics differ; {}",
+                    c.quantities.len(),
+                    c.dir.join("compare.md").display()
+                );
+            })
         }
         Command::Report { run } => mesoflow::report::report(&run).map(|dir| {
             eprintln!("mesoflow: report in {}", dir.join("index.html").display());
