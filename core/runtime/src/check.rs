@@ -208,6 +208,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
     let phi = case.mass_loading();
     let mut advised = false;
     match case.spec.coupling.mode {
+        _ if s.n_particles == 0 || case.drag.is_none() => {}
         CouplingMode::OneWay if phi > 0.1 => {
             advised = true;
             writeln!(
@@ -241,7 +242,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
         .as_ref()
         .and_then(|c| toml::from_str::<toml::Table>(&c.config_text).ok())
         .and_then(|t| t.get("tau_col").and_then(|v| v.as_float()));
-    if let Some(tc) = tau_col.filter(|_| case.g > 0.0) {
+    if let Some(tc) = tau_col.filter(|_| case.g > 0.0 && s.n_particles > 1) {
         let v = s.tau_p * case.g;
         let ov = v * tc / (std::f64::consts::PI * s.d_p);
         if ov > 0.1 {
@@ -254,8 +255,180 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
             )?;
         }
     }
+    for line in scene_advice(&case, &sim)? {
+        advised = true;
+        writeln!(o, "  - {line}")?;
+    }
     if !advised {
         writeln!(o, "  - nothing to add")?;
     }
     Ok(o)
+}
+
+/// Carnahan–Starling contact value of the pair distribution.
+fn g0(alpha: f64) -> f64 {
+    (1.0 - alpha / 2.0) / (1.0 - alpha).powi(3)
+}
+
+/// Advice from the scene's dimensionless groups and the initial state:
+/// models that will do nothing, the Δt limit that binds and the one that
+/// will once clusters form.
+fn scene_advice(case: &crate::case::Case, sim: &Simulation) -> Result<Vec<String>> {
+    let s = case.scene;
+    let n = s.n_particles;
+    let mut out = Vec::new();
+    let run_time = match case.end {
+        End::Time(t) => t,
+        End::Steps(k) => k as f64 * sim.dt,
+    };
+    // Models with nothing to act on.
+    if n == 0 {
+        let idle: Vec<&str> = [
+            case.drag.as_ref().map(|_| "[drag]"),
+            case.collisions.as_ref().map(|_| "[collisions]"),
+            case.statistics.as_ref().map(|_| "[statistics]"),
+            case.filter.as_ref().map(|_| "[filter]"),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        if !idle.is_empty() {
+            out.push(format!("no particles: {} act on nothing", idle.join(", ")));
+        }
+    }
+    if let Some(c) = &case.collisions {
+        let sub = sim.substeps()?;
+        let cost = if sub > 1 {
+            format!(" (it costs {sub} particle sub-steps per fluid step)")
+        } else {
+            String::new()
+        };
+        // Can particles ever approach each other? Not when they all start
+        // with one velocity and feel one and the same force: one-way
+        // coupling in a uniform prescribed flow.
+        let fl = sim.collision_scales().max_fluctuation;
+        let uniform_flow = case.fluid.model == "prescribed"
+            && toml::from_str::<toml::Table>(&case.fluid.config_text)
+                .ok()
+                .and_then(|t| t.get("flow").and_then(|v| v.as_str()).map(str::to_string))
+                .is_none_or(|f| f == "rest" || f == "uniform");
+        let one_way = case.spec.coupling.mode == CouplingMode::OneWay;
+        if n == 1 {
+            out.push(format!(
+                "[collisions] \"{}\": one particle has nobody to collide with{cost}",
+                c.model
+            ));
+        } else if n > 1 && one_way && uniform_flow && fl == 0.0 {
+            out.push(format!(
+                "[collisions] \"{}\": every particle starts with the same velocity in a uniform flow without two-way coupling, so no two ever approach: the model is unnecessary{cost}",
+                c.model
+            ));
+        } else if n > 1 && one_way && uniform_flow && fl > 0.0 {
+            // Every particle feels the same forces, so each pair moves
+            // apart or together on a straight line at its initial relative
+            // velocity — decaying as e^(−t/τp) with drag, over a path of
+            // |Δu| τp (1 − e^(−T/τp)), or |Δu| T without.
+            let reach = |du: f64| {
+                if case.drag.is_some() {
+                    du * s.tau_p * (1.0 - (-run_time / s.tau_p).exp())
+                } else {
+                    du * run_time
+                }
+            };
+            let p = &sim.particles;
+            let l = s.mesh.lengths();
+            let verdict = if n <= 2000 {
+                // Closest approach of every pair (nearest periodic image).
+                let mut meet = false;
+                let mut far = false;
+                'pairs: for i in 0..n {
+                    for j in i + 1..n {
+                        let mut r = [0.0; 3];
+                        let mut v = [0.0; 3];
+                        for k in 0..3 {
+                            let d = p.x[k][j] - p.x[k][i];
+                            r[k] = d - l[k] * (d / l[k]).round();
+                            v[k] = p.u[k][j] - p.u[k][i];
+                        }
+                        let vn = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+                        let path = reach(vn);
+                        if path > 0.5 * l.iter().cloned().fold(f64::INFINITY, f64::min) {
+                            far = true;
+                            break 'pairs;
+                        }
+                        let rv: f64 = (0..3).map(|k| r[k] * v[k]).sum();
+                        // Along the unit direction of v, the approach over
+                        // [0, path].
+                        let t = if vn > 0.0 { (-rv / vn).clamp(0.0, path) } else { 0.0 };
+                        let dmin = (0..3)
+                            .map(|k| (r[k] + if vn > 0.0 { v[k] / vn * t } else { 0.0 }).powi(2))
+                            .sum::<f64>()
+                            .sqrt();
+                        if dmin <= 0.5 * (p.d[i] + p.d[j]) {
+                            meet = true;
+                            break 'pairs;
+                        }
+                    }
+                }
+                (!meet && !far).then(|| "no pair's straight path brings it into contact".to_string())
+            } else {
+                // Kinetic theory: collision frequency per particle
+                // f = (24/√π) αp g0 √Θ/dp, integrated over the decaying
+                // fluctuations.
+                let m = sim.up_mean();
+                let theta = (0..n)
+                    .map(|i| (0..3).map(|k| (p.u[k][i] - m[k]).powi(2)).sum::<f64>())
+                    .sum::<f64>()
+                    / (3.0 * n as f64);
+                let a = s.volume_fraction;
+                let f0 = 24.0 / std::f64::consts::PI.sqrt() * a * g0(a) * theta.sqrt() / s.d_p;
+                let per = reach(f0);
+                (per < 0.01).then(|| {
+                    format!("by kinetic theory (Theta = {theta:.3e}, alpha_p = {a:.3e}) a particle collides {per:.2e} times in the run")
+                })
+            };
+            if let Some(why) = verdict {
+                out.push(format!(
+                    "[collisions] \"{}\": one-way coupling in a uniform flow, so particles move apart or together in straight lines, and {why}: the model is unnecessary{cost}",
+                    c.model
+                ));
+            }
+        }
+    }
+    // The Δt limit that binds, and the next one.
+    let limits = sim.limits()?;
+    if limits.len() > 1 && limits[1].dt.is_finite() {
+        out.push(format!(
+            "dt is set by {}; the next limit, {}, is {:.2}x larger",
+            sim.dt_source,
+            limits[1].name,
+            limits[1].dt / limits[0].dt
+        ));
+    } else if let Some(l) = limits.first().filter(|l| l.dt.is_finite()) {
+        out.push(format!("dt is set by {} (the only limit: {})", sim.dt_source, l.name));
+    }
+    // Clusters raise the local mass loading: CIT's densest cells reach
+    // ~5⟨αp⟩ after the coupling filter (cit-smoke: 0.045 at ⟨αp⟩ = 0.01).
+    if sim.coupling.two_way && case.g > 0.0 && n > 1 && case.drag.is_some() {
+        let a5 = (5.0 * s.volume_fraction).min(0.5);
+        let phi5 = s.rho_p * a5 / (s.rho_f * (1.0 - a5));
+        let beta = 1.0 / s.tau_p;
+        let bound = -(-1.0 / (1.0 + phi5)).ln_1p() / beta;
+        let fluid = limits
+            .iter()
+            .filter(|l| l.name.starts_with("fluid"))
+            .map(|l| l.dt * case.spec.time.cfl)
+            .fold(f64::INFINITY, f64::min);
+        if case.dt.is_none() && bound < fluid {
+            out.push(format!(
+                "once clusters reach alpha_p = {a5:.3} (5 <alpha_p>, as in CIT) the two-way coupling bound, {bound:.3e} {}, binds below the fluid's {fluid:.3e}: expect smaller steps then",
+                case.time_unit()
+            ));
+        } else if let Some(dt) = case.dt.filter(|dt| *dt > bound) {
+            out.push(format!(
+                "time.dt = {dt} will be refused once clusters reach alpha_p = {a5:.3} (5 <alpha_p>, as in CIT): the two-way coupling bound is then {bound:.3e}"
+            ));
+        }
+    }
+    Ok(out)
 }

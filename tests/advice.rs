@@ -1,0 +1,95 @@
+//! `mesoflow check`'s scene advice: models the case selects that will do
+//! nothing, and the Δt limit that binds now and once clusters form.
+
+use mesoflow_suite::{cli, TempCase};
+
+fn advice(text: &str) -> String {
+    let c = TempCase::new(text);
+    advice_of(&c.file)
+}
+
+fn advice_of(file: &std::path::Path) -> String {
+    let o = cli(&["check", &file.display().to_string()]);
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    out[out.find("advice:").expect("an advice section")..].to_string()
+}
+
+fn root(p: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+}
+
+fn settling() -> String {
+    std::fs::read_to_string(root("cases/settling.toml")).unwrap()
+}
+
+const COLLISIONS: &str = "\n[collisions]\nmodel = \"soft-sphere\"\ntau_col = 0.05\n";
+
+#[test]
+fn collisions_that_cannot_happen_are_called_unnecessary() {
+    // One-way, gas at rest, all particles start at rest: identical paths.
+    let a = advice(&(settling() + COLLISIONS));
+    assert!(
+        a.contains("every particle starts with the same velocity") && a.contains("unnecessary"),
+        "{a}"
+    );
+    // Two particles flying apart (the head-on pair's velocities reversed).
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(
+        tmp.path().join("pair.csv"),
+        "x,y,z,u,v,w\n0.08,0.1,0.1,-0.5,0,0\n0.12,0.1,0.1,0.5,0,0\n",
+    )
+    .unwrap();
+    let case = std::fs::read_to_string(root("cases/hard/stiff-springs.toml"))
+        .unwrap()
+        .replace("head-on-pair.csv", "pair.csv");
+    std::fs::write(tmp.path().join("c.toml"), case).unwrap();
+    let a = advice_of(&tmp.path().join("c.toml"));
+    assert!(a.contains("no pair's straight path brings it into contact"), "{a}");
+    // The same pair approaching: no such advice.
+    let a = advice_of(&root("cases/hard/stiff-springs.toml"));
+    assert!(!a.contains("unnecessary"), "{a}");
+    // A dilute gas of 10,000 slowly moving particles: kinetic theory.
+    let dilute = settling()
+        .replace("n_particles = 100", "n_particles = 10000")
+        .replace("seed = 1", "seed = 1\nfluctuation = 1e-4")
+        .replace("end = 5.0", "end = 0.5")
+        + COLLISIONS;
+    let a = advice(&dilute);
+    assert!(a.contains("by kinetic theory") && a.contains("unnecessary"), "{a}");
+    // HCS (fluctuations 1e4 particles at alpha_p = 0.1): they collide.
+    let a = advice_of(&root("cases/hcs.toml"));
+    assert!(!a.contains("unnecessary"), "{a}");
+    // One particle, and none.
+    let a = advice_of(&root("cases/hard/single-particle.toml"));
+    assert!(a.contains("one particle has nobody to collide with"), "{a}");
+    let a = advice_of(&root("cases/hard/zero-particles.toml"));
+    assert!(
+        a.contains("no particles: [drag], [collisions], [statistics], [filter] act on nothing"),
+        "{a}"
+    );
+}
+
+#[test]
+fn two_way_coupling_at_negligible_mass_loading_and_the_binding_limits() {
+    let two_way = settling()
+        .replace("mode = \"one-way\"", "mode = \"two-way\"")
+        .replace("model = \"prescribed\"\nflow = \"rest\"", "model = \"vfns\"")
+        .replace("dt = 0.05", "cfl = 0.5")
+        .replace("n_particles = 100", "n_particles = 1");
+    let a = advice(&two_way);
+    assert!(a.contains("one-way coupling would do"), "{a}");
+    assert!(a.contains("dt is set by cfl x fluid viscous limit"), "{a}");
+    let a = advice_of(&root("cases/hard/dense-cluster.toml"));
+    assert!(a.contains("dt is set by two-way coupling without overshoot"), "{a}");
+    // cit-smoke, coarse, with a fixed step the clusters will not allow.
+    let cit = std::fs::read_to_string(root("cases/cit-smoke.toml"))
+        .unwrap()
+        .replace("cells = [96, 24, 24]", "cells = [48, 12, 12]")
+        .replace("cfl = 0.5", "dt = 0.03");
+    let a = advice(&cit);
+    assert!(
+        a.contains("time.dt = 0.03 will be refused once clusters reach alpha_p = 0.050"),
+        "{a}"
+    );
+}
