@@ -447,6 +447,73 @@ fn rows() -> Vec<Row> {
             "exists; pass --overwrite to replace it, --restart",
         ),
         row(
+            "case",
+            "particle file: a position outside the box",
+            Box::new(|d: &Path| {
+                std::fs::write(d.join("p.csv"), "x,y,z,u,v,w\n0.5,0.5,0.5,0,0,0\n2.5,0.5,0.5,0,0,0\n").unwrap();
+                let text = format!(
+                    "{}\n[particles]\narrangement = \"file\"\nfile = \"p.csv\"\n",
+                    GOOD.replace("n_particles = 8", "n_particles = 2")
+                );
+                (case(text))(d)
+            }),
+            1,
+            "p.csv:3: x = 2.5 is outside the domain",
+        ),
+        row(
+            "study",
+            "unknown metric kind",
+            Box::new(|d: &Path| {
+                let f = d.join("s.toml");
+                std::fs::write(
+                    &f,
+                    "base = \"c.toml\"\n[metric]\nkind = \"l2\"\n[[variant]]\nlabel = \"a\"\n",
+                )
+                .unwrap();
+                vec![
+                    "study".into(),
+                    f.display().to_string(),
+                    "--out".into(),
+                    d.join("o").display().to_string(),
+                ]
+            }),
+            1,
+            "unknown variant `l2`, expected one of `settling`, `taylor-green`, `ke-ratio`, `field`, `monitor`",
+        ),
+        row(
+            "study",
+            "reference variant that does not exist",
+            Box::new(|d: &Path| {
+                let f = d.join("s.toml");
+                std::fs::write(
+                    &f,
+                    "base = \"c.toml\"\n[metric]\nkind = \"monitor\"\ncolumn = \"ke_p\"\nreference = \"fine\"\n[[variant]]\nlabel = \"coarse\"\n",
+                )
+                .unwrap();
+                vec![
+                    "study".into(),
+                    f.display().to_string(),
+                    "--out".into(),
+                    d.join("o").display().to_string(),
+                ]
+            }),
+            1,
+            "metric.reference: no variant is labelled 'fine' (labels: coarse)",
+        ),
+        row(
+            "cli",
+            "compare: an input that is neither a case nor a run",
+            Box::new(|d: &Path| {
+                vec![
+                    "compare".into(),
+                    d.join("nothing").display().to_string(),
+                    d.join("nothing").display().to_string(),
+                ]
+            }),
+            1,
+            "neither a case file nor a run directory",
+        ),
+        row(
             "cli",
             "report of a directory that is not a run",
             Box::new(|d: &Path| vec!["report".into(), d.display().to_string()]),

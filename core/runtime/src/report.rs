@@ -243,7 +243,7 @@ pub(crate) fn pareto_figure(
     let ((x0, x1), (y0, y1)) = (pad(range(&xs)), pad(range(&ys)));
     png(path, (900, 650), |root| {
         let caption = if zero_drawn {
-            format!("{title} (error 0 drawn at {floor:.0e})")
+            format!("{title} (error 0 drawn at {floor:.2e})")
         } else {
             title.to_string()
         };
