@@ -53,6 +53,20 @@ fn with_plugin(lib: &str, body: &str) -> Make {
     case(format!("plugins = [\"{lib}\"]\n{body}"))
 }
 
+/// A study file written as `s.toml`; `mesoflow study s.toml --out o`.
+fn study(text: &'static str) -> Make {
+    Box::new(move |d: &Path| {
+        let f = d.join("s.toml");
+        std::fs::write(&f, text).unwrap();
+        vec![
+            "study".into(),
+            f.display().to_string(),
+            "--out".into(),
+            d.join("o").display().to_string(),
+        ]
+    })
+}
+
 fn args(a: &'static [&'static str]) -> Make {
     Box::new(move |_| a.iter().map(|s| s.to_string()).collect())
 }
@@ -463,40 +477,16 @@ fn rows() -> Vec<Row> {
         row(
             "study",
             "unknown metric kind",
-            Box::new(|d: &Path| {
-                let f = d.join("s.toml");
-                std::fs::write(
-                    &f,
-                    "base = \"c.toml\"\n[metric]\nkind = \"l2\"\n[[variant]]\nlabel = \"a\"\n",
-                )
-                .unwrap();
-                vec![
-                    "study".into(),
-                    f.display().to_string(),
-                    "--out".into(),
-                    d.join("o").display().to_string(),
-                ]
-            }),
+            study("base = \"c.toml\"\n[metric]\nkind = \"l2\"\n[[variant]]\nlabel = \"a\"\n"),
             1,
             "unknown variant `l2`, expected one of `settling`, `taylor-green`, `ke-ratio`, `field`, `monitor`",
         ),
         row(
             "study",
             "reference variant that does not exist",
-            Box::new(|d: &Path| {
-                let f = d.join("s.toml");
-                std::fs::write(
-                    &f,
-                    "base = \"c.toml\"\n[metric]\nkind = \"monitor\"\ncolumn = \"ke_p\"\nreference = \"fine\"\n[[variant]]\nlabel = \"coarse\"\n",
-                )
-                .unwrap();
-                vec![
-                    "study".into(),
-                    f.display().to_string(),
-                    "--out".into(),
-                    d.join("o").display().to_string(),
-                ]
-            }),
+            study(
+                "base = \"c.toml\"\n[metric]\nkind = \"monitor\"\ncolumn = \"ke_p\"\nreference = \"fine\"\n[[variant]]\nlabel = \"coarse\"\n",
+            ),
             1,
             "metric.reference: no variant is labelled 'fine' (labels: coarse)",
         ),

@@ -104,6 +104,56 @@ fn settling_study_errors_are_exact_for_the_exponential_integrator_and_second_ord
 }
 
 #[test]
+fn seeds_run_every_variant_per_seed_and_pair_the_differences() {
+    no_hdf5_file_locks();
+    let tmp = tempfile::tempdir().unwrap();
+    let study = tmp.path().join("s.toml");
+    // Random positions differ by seed, the one-way velocities do not: the
+    // paired differences are equal, so their interval is exactly 0.
+    std::fs::write(
+        &study,
+        format!(
+            r#"base = "{}"
+seeds = [1, 2, 3]
+[set]
+"output.fields_every" = 0
+[metric]
+kind = "monitor"
+column = "up_mean_x"
+from = 1.0
+reference = "exp"
+[[variant]]
+label = "rk2"
+set = {{ "particles.integrator" = "rk2", "time.dt" = 0.25 }}
+[[variant]]
+label = "exp"
+set = {{ "time.dt" = 0.25 }}
+"#,
+            root().join("cases/settling.toml").display()
+        ),
+    )
+    .unwrap();
+    let out = tmp.path().join("out");
+    run_ok(&[
+        "study",
+        &study.display().to_string(),
+        "--out",
+        &out.display().to_string(),
+    ]);
+    for k in [1, 2, 3] {
+        assert!(out.join(format!("variants/00-rk2/seed-{k}/monitor.csv")).exists());
+    }
+    let (h, rows) = csv(&out.join("study.csv"));
+    let e: f64 = get(&h, &rows[0], "error").parse().unwrap();
+    let ci: f64 = get(&h, &rows[0], "error_ci95").parse().unwrap();
+    eprintln!("seeds: rk2 against exponential: {e:e} ± {ci:e}");
+    assert!(e > 1e-4 && ci == 0.0, "{e} {ci}");
+    assert_eq!(get(&h, &rows[0], "resolved"), "1");
+    let md = std::fs::read_to_string(out.join("study.md")).unwrap();
+    assert!(md.contains("3 random initial conditions (seeds 1, 2, 3)"), "{md}");
+}
+
+#[test]
 fn filter_study_against_the_spectral_reference_orders_the_realizations() {
     no_hdf5_file_locks();
     let tmp = tempfile::tempdir().unwrap();
@@ -217,17 +267,20 @@ fn compare_finds_the_buoyancy_difference_and_nothing_between_a_run_and_itself() 
     let (a, b) = (tmp.path().join("a.toml"), tmp.path().join("b.toml"));
     std::fs::write(&a, a_text).unwrap();
     std::fs::write(&b, b_text).unwrap();
+    let compare = |a: &Path, b: &Path, out: &Path| {
+        run_ok(&[
+            "compare",
+            &a.display().to_string(),
+            &b.display().to_string(),
+            "--from",
+            "20",
+            "--out",
+            &out.display().to_string(),
+            "-q",
+        ])
+    };
     let out = tmp.path().join("cmp");
-    run_ok(&[
-        "compare",
-        &a.display().to_string(),
-        &b.display().to_string(),
-        "--from",
-        "20",
-        "--out",
-        &out.display().to_string(),
-        "-q",
-    ]);
+    compare(&a, &b, &out);
     let (h, rows) = csv(&out.join("compare.csv"));
     let row = |q: &str| {
         rows.iter()
@@ -254,15 +307,7 @@ fn compare_finds_the_buoyancy_difference_and_nothing_between_a_run_and_itself() 
     // A run against itself (two run directories): nothing differs, p = 1.
     let run_a = out.join("runs/settling");
     let out2 = tmp.path().join("self");
-    run_ok(&[
-        "compare",
-        &run_a.display().to_string(),
-        &run_a.display().to_string(),
-        "--from",
-        "20",
-        "--out",
-        &out2.display().to_string(),
-    ]);
+    compare(&run_a, &run_a, &out2);
     let (h2, rows2) = csv(&out2.join("compare.csv"));
     for r in &rows2 {
         assert_eq!(get(&h2, r, "significant"), "0", "{r:?}");

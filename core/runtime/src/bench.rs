@@ -16,7 +16,8 @@ use crate::host::host;
 use crate::loader::Registry;
 use crate::particles::{view3, CHUNK};
 
-fn median(v: &mut [f64]) -> f64 {
+/// The median (sorts `v`).
+pub(crate) fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
     if n % 2 == 1 {

@@ -27,7 +27,7 @@ use anyhow::{bail, Context, Result};
 use plotters::prelude::*;
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
-use crate::output::write_atomic;
+use crate::output::{prepare_output_dir, write_atomic};
 use crate::report::{self, Table};
 use crate::run::{run, RunOptions};
 use crate::rundir::RunData;
@@ -43,6 +43,8 @@ pub struct CompareOptions {
     pub out: Option<PathBuf>,
     /// Start of the averaging window (case time units).
     pub from: Option<f64>,
+    /// End time of the runs made here (default: the cases' own).
+    pub until: Option<f64>,
     /// Threads for runs made here.
     pub threads: Option<usize>,
     /// Replace an existing output directory.
@@ -274,25 +276,6 @@ const CIT_QUANTITIES: [(&str, &str); 6] = [
     ("cit.theta_p", "cit: ⟨Θ⟩p (uncorrelated)"),
 ];
 
-fn prepare(dir: &Path, overwrite: bool) -> Result<()> {
-    if !dir.exists() || std::fs::read_dir(dir).map(|mut d| d.next().is_none()).unwrap_or(false) {
-        return Ok(());
-    }
-    if !dir.join("compare.md").exists() {
-        bail!(
-            "output directory {} exists and is not a comparison; choose another with --out",
-            dir.display()
-        );
-    }
-    if !overwrite {
-        bail!(
-            "comparison {} exists; pass --overwrite to replace it, or --out DIR",
-            dir.display()
-        );
-    }
-    std::fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))
-}
-
 fn side(input: &Path, label: String, dir: &Path, opts: &CompareOptions) -> Result<Side> {
     let run_dir = if is_run_dir(input) {
         input.to_path_buf()
@@ -301,6 +284,7 @@ fn side(input: &Path, label: String, dir: &Path, opts: &CompareOptions) -> Resul
         run(&RunOptions {
             case: input.to_path_buf(),
             out: Some(out.clone()),
+            until: opts.until,
             threads: opts.threads,
             overwrite: true,
             quiet: opts.quiet,
@@ -352,7 +336,7 @@ pub fn compare(opts: &CompareOptions) -> Result<Comparison> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("compare-{la}-vs-{lb}")));
-    prepare(&dir, opts.overwrite)?;
+    prepare_output_dir(&dir, opts.overwrite, "compare.md", "comparison")?;
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let a = side(&opts.a, la, &dir, opts)?;
     let b = side(&opts.b, lb, &dir, opts)?;
@@ -429,9 +413,15 @@ pub fn compare(opts: &CompareOptions) -> Result<Comparison> {
         q.significant = ph < 0.05;
     }
     for s in [&a, &b] {
+        let since = s.data.summary.get("stationary_since").and_then(|v| v.as_f64());
         if s.data.summary.get("stationary").and_then(|v| v.as_bool()) == Some(false) {
             notes.push(format!(
-                "{}: the stationarity test never passed (summary.json): the averages are over a transient, and batch means assume a stationary series",
+                "{}: the stationarity test does not pass at the end (summary.json): the averages may be over a transient, and batch means assume a stationary series",
+                s.label
+            ));
+        } else if let Some(t) = since.filter(|t| *t > from) {
+            notes.push(format!(
+                "{}: stationary (summary.json) only since t = {t:.4}, after the window's start t = {from}: consider --from {t:.4}",
                 s.label
             ));
         }
@@ -548,7 +538,7 @@ fn markdown(c: &Comparison, a: &Side, b: &Side, from: f64) -> String {
             s += &format!("- {n}\n");
         }
     }
-    s += "\nFigures: `monitors.png` (monitor time series, A and B, the window's start marked by where the averages begin)";
+    s += "\nFigures: `monitors.png` (the monitor time series of A and B)";
     for f in ["pdf.png", "slip.png", "theta.png", "rdf.png"] {
         if c.dir.join(f).exists() {
             s += &format!(", `{f}`");

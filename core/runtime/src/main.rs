@@ -89,6 +89,9 @@ enum Command {
         /// statistics_start of the two).
         #[arg(long)]
         from: Option<f64>,
+        /// End time of the runs made here (default: each case's).
+        #[arg(long)]
+        until: Option<f64>,
         /// Threads for the runs made here.
         #[arg(long)]
         threads: Option<usize>,
@@ -260,6 +263,7 @@ fn main() -> ExitCode {
             b,
             out,
             from,
+            until,
             threads,
             overwrite,
             quiet,
@@ -270,6 +274,7 @@ fn main() -> ExitCode {
                 b,
                 out,
                 from,
+                until,
                 threads,
                 overwrite,
                 quiet,

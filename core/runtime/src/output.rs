@@ -36,6 +36,30 @@ fn tmp_name(path: &Path) -> PathBuf {
 /// `--overwrite` may remove).
 pub const MARKER: &str = ".mesoflow-run";
 
+/// Make way for a `what` (a study, a comparison) in `dir`: a missing or
+/// empty directory is fine; one holding `marker` is replaced only with
+/// `overwrite`; any other is refused.
+pub fn prepare_output_dir(dir: &Path, overwrite: bool, marker: &str, what: &str) -> Result<()> {
+    if !dir.exists() || fs::read_dir(dir).map(|mut d| d.next().is_none()).unwrap_or(false) {
+        return Ok(());
+    }
+    if !dir.join(marker).exists() {
+        bail!(
+            "output directory {} exists and is not a {what} directory; choose another with --out",
+            dir.display()
+        );
+    }
+    if !overwrite {
+        bail!(
+            "{what} directory {} exists; pass --overwrite to replace it, or --out DIR",
+            dir.display()
+        );
+    }
+    fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))
+}
+
+/// Prepare a run directory: refuse one holding the case file or one that
+/// is not a run; replace an existing run only with `overwrite`.
 pub fn prepare_dir(dir: &Path, overwrite: bool, case_file: &Path) -> Result<()> {
     if dir.exists() {
         if let (Ok(d), Ok(c)) = (dir.canonicalize(), case_file.canonicalize()) {

@@ -22,12 +22,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Deserialize;
 
-use crate::output::write_atomic;
+use crate::bench::median;
+use crate::output::{prepare_output_dir, write_atomic};
 use crate::report;
 use crate::run::{run, RunOptions};
 use crate::rundir::RunData;
 use crate::sim::Stage;
 use crate::spans::{line_col, locate, Part};
+use statrs::distribution::{ContinuousCDF, StudentsT};
 
 /// How a variant's error is measured.
 #[derive(Debug, Clone, Deserialize)]
@@ -126,6 +128,9 @@ struct StudySpec {
     repeats: usize,
     steps: Option<u64>,
     until: Option<f64>,
+    /// Run every variant once per seed (`particles.seed`): errors become
+    /// means over the seeds with 95% intervals.
+    seeds: Option<Vec<u64>>,
     /// Applied to every variant before its own changes.
     #[serde(default)]
     set: toml::Table,
@@ -160,8 +165,11 @@ pub struct StudyOptions {
 pub struct Row {
     /// The variant's label.
     pub label: String,
-    /// Its error (0 for the reference variant).
+    /// Its error (0 for the reference variant); with seeds, the mean.
     pub error: f64,
+    /// Half-width of the error's 95% interval over the seeds (NaN with one
+    /// seed).
+    pub error_ci: f64,
     /// Whether it is the reference.
     pub reference: bool,
     /// Median wall time stepping per simulated τp.
@@ -174,6 +182,13 @@ pub struct Row {
     pub wall_s: f64,
     /// Not dominated by another variant in (cost, error).
     pub pareto: bool,
+}
+
+impl Row {
+    /// With seeds, whether the error exceeds its 95% half-width.
+    pub fn resolved(&self) -> Option<bool> {
+        (!self.error_ci.is_nan() && !self.reference).then_some(self.error > self.error_ci)
+    }
 }
 
 /// The result of a study.
@@ -195,6 +210,14 @@ fn read_spec(path: &Path) -> Result<(StudySpec, String)> {
     let at = |p: &[&str]| locate(&file, &src, p, Part::Value);
     if spec.variant.is_empty() {
         bail!("{file}: no [[variant]]: a study needs at least one");
+    }
+    if let Some(seeds) = &spec.seeds {
+        if seeds.len() < 2 {
+            bail!("{}: seeds: give at least two (or none)", at(&["seeds"]));
+        }
+        if seeds.iter().enumerate().any(|(i, x)| seeds[..i].contains(x)) {
+            bail!("{}: seeds: a seed is repeated", at(&["seeds"]));
+        }
     }
     if spec.repeats == 0 {
         bail!("{}: repeats: must be >= 1", at(&["repeats"]));
@@ -421,14 +444,58 @@ fn relative_error(metric: &Metric, r: &RunData, reference: &RunData) -> Result<f
     }
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
+/// Mean and 95% half-width (Student t over the seeds; NaN for one).
+fn mean_ci(x: &[f64]) -> (f64, f64) {
+    let n = x.len();
+    let m = x.iter().sum::<f64>() / n as f64;
+    if n < 2 {
+        return (m, f64::NAN);
     }
+    let sd = (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+    let t = StudentsT::new(0.0, 1.0, (n - 1) as f64)
+        .map(|d| d.inverse_cdf(0.975))
+        .unwrap_or(f64::NAN);
+    (m, t * sd / (n as f64).sqrt())
+}
+
+/// A variant's error over its seeds' runs, and the 95% half-width: the
+/// mean of the per-seed analytic errors, or against the reference's runs
+/// of the same seeds — the mean of the paired field errors, or for a
+/// monitor the mean paired difference relative to the reference's mean.
+/// None when the metric needs a reference and none is given.
+fn errors(metric: &Metric, runs: &[RunData], reference: Option<&[RunData]>) -> Result<Option<(f64, f64)>> {
+    if let Some(e) = runs
+        .iter()
+        .map(|r| analytic_error(metric, r))
+        .collect::<Result<Option<Vec<f64>>>>()?
+    {
+        return Ok(Some(mean_ci(&e)));
+    }
+    let Some(refs) = reference else {
+        return Ok(None);
+    };
+    Ok(Some(match metric {
+        Metric::Monitor { column, from, .. } => {
+            let mut d = Vec::new();
+            let mut r = Vec::new();
+            for (a, b) in runs.iter().zip(refs) {
+                let (x, y) = (window_mean(a, column, *from)?, window_mean(b, column, *from)?);
+                d.push(x - y);
+                r.push(y);
+            }
+            let (md, ci) = mean_ci(&d);
+            let mr = (r.iter().sum::<f64>() / r.len() as f64).abs();
+            (md.abs() / mr, ci / mr)
+        }
+        _ => {
+            let e: Vec<f64> = runs
+                .iter()
+                .zip(refs)
+                .map(|(a, b)| relative_error(metric, a, b))
+                .collect::<Result<_>>()?;
+            mean_ci(&e)
+        }
+    }))
 }
 
 /// Mark the rows no other row beats in both cost and error (the
@@ -453,16 +520,21 @@ fn used_stages(rows: &[Row]) -> Vec<usize> {
 
 fn csv(rows: &[Row]) -> String {
     let stages = used_stages(rows);
-    let mut s = String::from("variant,error,reference,pareto,s_per_tau_p,steps,wall_s");
+    let mut s = String::from("variant,error,error_ci95,resolved,reference,pareto,s_per_tau_p,steps,wall_s");
     for &k in &stages {
         s += &format!(",{}_s_per_tau_p", Stage::ALL[k].name());
     }
     s.push('\n');
     for r in rows {
         s += &format!(
-            "\"{}\",{:e},{},{},{:e},{},{:e}",
+            "\"{}\",{:e},{:e},{},{},{},{:e},{},{:e}",
             r.label.replace('"', "'"),
             r.error,
+            r.error_ci,
+            match r.resolved() {
+                Some(b) => (b as u8).to_string(),
+                None => String::new(),
+            },
             r.reference as u8,
             r.pareto as u8,
             r.s_per_tau_p,
@@ -477,11 +549,20 @@ fn csv(rows: &[Row]) -> String {
     s
 }
 
-fn markdown(name: &str, metric: &Metric, threads: usize, repeats: usize, rows: &[Row]) -> String {
+fn markdown(name: &str, spec: &StudySpec, threads: usize, rows: &[Row]) -> String {
     let stages = used_stages(rows);
+    let seeds = match &spec.seeds {
+        Some(k) => format!(
+            "; every variant run from {} random initial conditions (seeds {}), error = mean over them ± 95% interval, unresolved when the interval holds 0",
+            k.len(),
+            k.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
+        ),
+        None => String::new(),
+    };
     let mut s = format!(
-        "Study `{name}`: error = {}; cost = median over {repeats} run(s) of the wall time stepping, per simulated τp, {threads} thread(s); ★ = Pareto-optimal.\n\n",
-        metric.describe()
+        "Study `{name}`: error = {}{seeds}; cost = median over {} run(s) of the wall time stepping, per simulated τp, {threads} thread(s); ★ = Pareto-optimal.\n\n",
+        spec.metric.describe(),
+        spec.repeats * spec.seeds.as_ref().map_or(1, Vec::len)
     );
     s += "| variant | error | s per τp | steps |";
     for &k in &stages {
@@ -495,8 +576,19 @@ fn markdown(name: &str, metric: &Metric, threads: usize, repeats: usize, rows: &
     for r in rows {
         let err = if r.reference {
             "reference".to_string()
-        } else {
+        } else if r.error_ci.is_nan() {
             format!("{:.2e}", r.error)
+        } else {
+            format!(
+                "{:.2e} ± {:.1e}{}",
+                r.error,
+                r.error_ci,
+                if r.resolved() == Some(false) {
+                    " (unresolved)"
+                } else {
+                    ""
+                }
+            )
         };
         s += &format!(
             "| {}{} | {} | {:.3e} | {} |",
@@ -516,10 +608,7 @@ fn markdown(name: &str, metric: &Metric, threads: usize, repeats: usize, rows: &
 
 fn write_outputs(dir: &Path, name: &str, spec: &StudySpec, threads: usize, rows: &[Row]) -> Result<()> {
     write_atomic(&dir.join("study.csv"), csv(rows).as_bytes())?;
-    write_atomic(
-        &dir.join("study.md"),
-        markdown(name, &spec.metric, threads, spec.repeats, rows).as_bytes(),
-    )?;
+    write_atomic(&dir.join("study.md"), markdown(name, spec, threads, rows).as_bytes())?;
     let pts: Vec<(String, f64, f64, bool)> = rows
         .iter()
         .map(|r| {
@@ -541,6 +630,45 @@ fn write_outputs(dir: &Path, name: &str, spec: &StudySpec, threads: usize, rows:
         )?;
     }
     Ok(())
+}
+
+/// The rows from the runs so far (`runs[variant][seed]`).
+fn table(
+    spec: &StudySpec,
+    runs: &[Vec<RunData>],
+    stepping: &[Vec<f64>],
+    stage_runs: &[Vec<Vec<f64>>],
+    wall: &[f64],
+) -> Result<Vec<Row>> {
+    let ri = spec
+        .metric
+        .reference()
+        .and_then(|r| spec.variant.iter().position(|v| v.label == r));
+    let mut rows = Vec::new();
+    for (i, v) in spec.variant.iter().enumerate() {
+        let reference = ri == Some(i);
+        let (error, error_ci) = if reference {
+            (0.0, f64::NAN)
+        } else {
+            errors(&spec.metric, &runs[i], ri.map(|r| runs[r].as_slice()))?.unwrap_or((f64::NAN, f64::NAN))
+        };
+        let stages: Vec<f64> = (0..Stage::ALL.len())
+            .map(|s| median(&mut stage_runs[i].iter().map(|r| r[s]).collect::<Vec<_>>()))
+            .collect();
+        rows.push(Row {
+            label: v.label.clone(),
+            error,
+            error_ci,
+            reference,
+            s_per_tau_p: median(&mut stepping[i].clone()),
+            stages,
+            steps: runs[i][0].summary_f(&["steps"])? as u64,
+            wall_s: wall[i],
+            pareto: false,
+        });
+    }
+    mark_pareto(&mut rows);
+    Ok(rows)
 }
 
 /// Run a study; the table and the plot are in the returned directory.
@@ -565,24 +693,23 @@ pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("study-{name}")));
-    prepare_study_dir(&dir, opts.overwrite)?;
+    prepare_output_dir(&dir, opts.overwrite, STUDY_MARKER, "study")?;
     std::fs::create_dir_all(dir.join("variants")).with_context(|| format!("cannot create {}", dir.display()))?;
     write_atomic(&dir.join(STUDY_MARKER), std::fs::read(&opts.study)?.as_slice())?;
     if let Some(d) = &spec.description {
         write_atomic(&dir.join("description.txt"), format!("{d}\n").as_bytes())?;
     }
 
-    let mut rows: Vec<Row> = Vec::new();
-    let mut runs: Vec<RunData> = Vec::new();
-    let n = spec.variant.len();
+    let seeds: Vec<Option<u64>> = match &spec.seeds {
+        Some(k) => k.iter().map(|x| Some(*x)).collect(),
+        None => vec![None],
+    };
+    let study_src = std::fs::read_to_string(&opts.study)?;
+    // Every variant's case, per seed: (place in the study file, text, run
+    // directory).
+    let mut plans: Vec<Vec<(String, String, PathBuf)>> = Vec::new();
     for (i, v) in spec.variant.iter().enumerate() {
-        let idx = i.to_string();
-        let here = locate(
-            &file,
-            &std::fs::read_to_string(&opts.study)?,
-            &["variant", &idx],
-            Part::Key,
-        );
+        let here = locate(&file, &study_src, &["variant", &i.to_string()], Part::Key);
         let mut case = base.clone();
         for (k, val) in spec.set.iter().chain(v.set.iter()) {
             set_key(&mut case, k, val.clone()).map_err(|e| anyhow!("{here}: variant '{}': set {e}", v.label))?;
@@ -590,135 +717,114 @@ pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
         for k in spec.unset.iter().chain(&v.unset) {
             unset_key(&mut case, k).map_err(|e| anyhow!("{here}: variant '{}': unset {e}", v.label))?;
         }
-        let text = toml::to_string(&case)?;
         let vdir = dir.join("variants").join(format!("{i:02}-{}", slug(&v.label)));
-        let mut stepping = Vec::new();
-        let mut stage_runs: Vec<Vec<f64>> = Vec::new();
-        let mut wall = 0.0;
-        let mut first_monitor: Option<Vec<u8>> = None;
-        for rep in 0..spec.repeats {
-            // Errors in the variant's case carry a line and column of the
-            // generated text, which the user never sees: they are named by
-            // the variant's place in the study file instead.
-            let label = format!("{file} [variant '{}']", v.label);
-            let r = run(&RunOptions {
-                case: base_path.clone(),
-                case_text: Some((label.clone(), text.clone())),
-                out: Some(vdir.clone()),
-                steps: spec.steps,
-                until: spec.until,
-                threads: Some(threads),
-                overwrite: true,
-                quiet: true,
-                search: opts.search.clone(),
-                restart: None,
-            })
-            .map_err(|e| {
-                let msg = format!("{e:#}");
-                let msg = match msg.strip_prefix(label.as_str()) {
-                    Some(rest) => rest
-                        .trim_start_matches(|c: char| c == ':' || c.is_ascii_digit())
-                        .trim_start()
-                        .to_string(),
-                    None => msg,
-                };
-                anyhow!("{here}: variant '{}': {msg}", v.label)
-            })?;
-            wall += r.wall_s;
-            let data = RunData::read(&vdir)?;
-            let tau = data.tau_p_simulated()?;
-            stepping.push(data.summary_f(&["stepping_s"])? / tau);
-            stage_runs.push(
-                Stage::ALL
-                    .iter()
-                    .map(|s| data.summary_f(&["stages", s.name(), "total_s"]).map(|x| x / tau))
-                    .collect::<Result<_>>()?,
-            );
-            // Repeats must be the same computation: results do not depend
-            // on timing or threads.
-            let m = std::fs::read(vdir.join("monitor.csv"))?;
-            match &first_monitor {
-                None => first_monitor = Some(m),
-                Some(f) if *f != m => bail!(
-                    "variant '{}': repeat {} gave a different monitor.csv from the first: the run is not reproducible",
-                    v.label,
-                    rep + 1
-                ),
-                _ => {}
-            }
-        }
-        let data = RunData::read(&vdir)?;
-        let stages: Vec<f64> = (0..Stage::ALL.len())
-            .map(|s| median(&mut stage_runs.iter().map(|r| r[s]).collect::<Vec<_>>()))
-            .collect();
-        let error = analytic_error(&spec.metric, &data)?.unwrap_or(f64::NAN);
-        let reference = spec.metric.reference() == Some(v.label.as_str());
-        rows.push(Row {
-            label: v.label.clone(),
-            error: if reference { 0.0 } else { error },
-            reference,
-            s_per_tau_p: median(&mut stepping),
-            stages,
-            steps: data.summary_f(&["steps"])? as u64,
-            wall_s: wall,
-            pareto: false,
-        });
-        runs.push(data);
-        // Errors against the reference once it has run.
-        if let Some(rl) = spec.metric.reference() {
-            if let Some(ri) = rows.iter().position(|r| r.label == rl) {
-                for j in 0..rows.len() {
-                    if j != ri && rows[j].error.is_nan() {
-                        rows[j].error = relative_error(&spec.metric, &runs[j], &runs[ri])?;
-                    }
+        let mut per_seed = Vec::new();
+        for seed in &seeds {
+            let mut case = case.clone();
+            let sdir = match seed {
+                Some(k) => {
+                    set_key(&mut case, "particles.seed", toml::Value::Integer(*k as i64))
+                        .map_err(|e| anyhow!("{here}: variant '{}': seed: {e}", v.label))?;
+                    vdir.join(format!("seed-{k}"))
                 }
-            }
+                None => vdir.clone(),
+            };
+            per_seed.push((here.clone(), toml::to_string(&case)?, sdir));
         }
-        mark_pareto(&mut rows);
-        write_outputs(&dir, &name, &spec, threads, &rows)?;
-        let r = rows.last().expect("pushed");
-        eprintln!(
-            "study {name}: [{}/{n}] {}: error {}, {:.4} s per tau_p",
-            i + 1,
-            r.label,
-            if r.reference {
-                "(reference)".to_string()
-            } else if r.error.is_nan() {
-                "(after the reference)".to_string()
-            } else {
-                format!("{:.3e}", r.error)
-            },
-            r.s_per_tau_p
-        );
+        plans.push(per_seed);
+    }
+
+    // The runs interleave — every variant once, then again for the next
+    // seed or repeat — so that the machine's slow spells spread over all
+    // variants instead of falling on a few.
+    let nv = spec.variant.len();
+    let mut stepping: Vec<Vec<f64>> = vec![Vec::new(); nv];
+    let mut stage_runs: Vec<Vec<Vec<f64>>> = vec![Vec::new(); nv];
+    let mut wall = vec![0.0; nv];
+    let mut runs: Vec<Vec<RunData>> = (0..nv).map(|_| Vec::new()).collect();
+    let mut first_monitor: Vec<Vec<Option<Vec<u8>>>> = vec![vec![None; seeds.len()]; nv];
+    let mut rows: Vec<Row> = Vec::new();
+    let total = spec.repeats * seeds.len() * nv;
+    let started = std::time::Instant::now();
+    let mut done = 0;
+    for rep in 0..spec.repeats {
+        for si in 0..seeds.len() {
+            for (i, v) in spec.variant.iter().enumerate() {
+                let (here, text, sdir) = &plans[i][si];
+                // Errors in the variant's case carry a line and column of
+                // the generated text, which the user never sees: they are
+                // named by the variant's place in the study file instead.
+                let label = format!("{file} [variant '{}']", v.label);
+                let r = run(&RunOptions {
+                    case: base_path.clone(),
+                    case_text: Some((label.clone(), text.clone())),
+                    out: Some(sdir.clone()),
+                    steps: spec.steps,
+                    until: spec.until,
+                    threads: Some(threads),
+                    overwrite: true,
+                    quiet: true,
+                    search: opts.search.clone(),
+                    restart: None,
+                })
+                .map_err(|e| {
+                    let msg = format!("{e:#}");
+                    let msg = match msg.strip_prefix(label.as_str()) {
+                        Some(rest) => rest
+                            .trim_start_matches(|c: char| c == ':' || c.is_ascii_digit())
+                            .trim_start()
+                            .to_string(),
+                        None => msg,
+                    };
+                    anyhow!("{here}: variant '{}': {msg}", v.label)
+                })?;
+                wall[i] += r.wall_s;
+                let data = RunData::read(sdir)?;
+                let tau = data.tau_p_simulated()?;
+                stepping[i].push(data.summary_f(&["stepping_s"])? / tau);
+                stage_runs[i].push(
+                    Stage::ALL
+                        .iter()
+                        .map(|s| data.summary_f(&["stages", s.name(), "total_s"]).map(|x| x / tau))
+                        .collect::<Result<_>>()?,
+                );
+                // Repeats must be the same computation: results do not
+                // depend on timing or threads.
+                let m = std::fs::read(sdir.join("monitor.csv"))?;
+                match &first_monitor[i][si] {
+                    None => first_monitor[i][si] = Some(m),
+                    Some(f) if *f != m => bail!(
+                        "variant '{}': repeat {} gave a different monitor.csv from the first: the run is not reproducible",
+                        v.label,
+                        rep + 1
+                    ),
+                    _ => {}
+                }
+                if rep == 0 {
+                    runs[i].push(data);
+                }
+                done += 1;
+                let el = started.elapsed().as_secs_f64();
+                eprintln!(
+                    "study {name}: [{done}/{total}] {}{}: {:.4} s per tau_p; {:.0} s so far, about {:.0} s to go",
+                    v.label,
+                    seeds[si].map_or(String::new(), |k| format!(", seed {k}")),
+                    stepping[i].last().copied().unwrap_or(f64::NAN),
+                    el,
+                    el / done as f64 * (total - done) as f64
+                );
+            }
+            // After every pass the table so far (nothing lost if the study
+            // dies): errors over the seeds run, costs over the runs made.
+            rows = table(&spec, &runs, &stepping, &stage_runs, &wall)?;
+            write_outputs(&dir, &name, &spec, threads, &rows)?;
+        }
     }
     Ok(StudyReport { dir, rows })
 }
 
 /// Written first into a study directory: the study file as run.
 const STUDY_MARKER: &str = "study.toml";
-
-fn prepare_study_dir(dir: &Path, overwrite: bool) -> Result<()> {
-    if !dir.exists() {
-        return Ok(());
-    }
-    let empty = std::fs::read_dir(dir).map(|mut d| d.next().is_none()).unwrap_or(false);
-    if empty {
-        return Ok(());
-    }
-    if !dir.join(STUDY_MARKER).exists() {
-        bail!(
-            "output directory {} exists and is not a study directory; choose another with --out",
-            dir.display()
-        );
-    }
-    if !overwrite {
-        bail!(
-            "study directory {} exists; pass --overwrite to replace it, or --out DIR",
-            dir.display()
-        );
-    }
-    std::fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))
-}
 
 #[cfg(test)]
 mod tests {
@@ -741,6 +847,7 @@ mod tests {
         let row = |c: f64, e: f64| Row {
             label: String::new(),
             error: e,
+            error_ci: f64::NAN,
             reference: false,
             s_per_tau_p: c,
             stages: vec![],
@@ -759,6 +866,15 @@ mod tests {
         let p: Vec<bool> = rows.iter().map(|r| r.pareto).collect();
         // (3, 0.7) is beaten by (2, 0.5); two equal points both stay.
         assert_eq!(p, vec![true, true, false, true, true]);
+    }
+
+    #[test]
+    fn intervals_over_seeds() {
+        // n = 4: s = √(5/3), t(3, 0.975) = 3.182446.
+        let (m, ci) = mean_ci(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(m, 2.5);
+        assert!((ci - 3.182446 * (5.0f64 / 3.0).sqrt() / 2.0).abs() < 1e-5, "{ci}");
+        assert!(mean_ci(&[1.0]).1.is_nan());
     }
 
     #[test]
