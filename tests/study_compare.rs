@@ -101,6 +101,33 @@ fn settling_study_errors_are_exact_for_the_exponential_integrator_and_second_ord
     ]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("pass --overwrite"));
+    // ... or --resume, which reuses the completed runs of unchanged
+    // variants and runs the changed one.
+    let monitor = out.join("variants/01-rk2-0.2/monitor.csv");
+    let before = std::fs::metadata(&monitor).unwrap().modified().unwrap();
+    let text = std::fs::read_to_string(&study)
+        .unwrap()
+        .replace("\"time.dt\" = 0.05", "\"time.dt\" = 0.025");
+    std::fs::write(&study, text).unwrap();
+    run_ok(&[
+        "study",
+        &study.display().to_string(),
+        "--out",
+        &out.display().to_string(),
+        "--resume",
+    ]);
+    assert_eq!(
+        std::fs::metadata(&monitor).unwrap().modified().unwrap(),
+        before,
+        "an unchanged variant ran again"
+    );
+    let (h2, rows2) = csv(&out.join("study.csv"));
+    assert_eq!(get(&h2, &rows2[1], "error"), get(&h, &rows[1], "error"));
+    let e3: f64 = get(&h2, &rows2[3], "error").parse().unwrap();
+    assert!(
+        (3.5..4.5).contains(&(err[3] / e3)),
+        "the changed variant (dt 0.05 -> 0.025) ran: {e3}"
+    );
 }
 
 #[test]

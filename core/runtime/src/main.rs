@@ -74,6 +74,11 @@ enum Command {
         /// Replace an existing study directory.
         #[arg(long)]
         overwrite: bool,
+        /// Reuse the completed runs of an earlier study in the output
+        /// directory whose variant case is unchanged (their recorded cost);
+        /// run the rest.
+        #[arg(long, conflicts_with = "overwrite")]
+        resume: bool,
     },
     /// A/B comparison: time-averaged statistics of two runs with 95%
     /// intervals, which differences are significant, overlay plots.
@@ -240,6 +245,7 @@ fn main() -> ExitCode {
             out,
             threads,
             overwrite,
+            resume,
         } => {
             set_thread_env(threads);
             mesoflow::study::study(&mesoflow::study::StudyOptions {
@@ -247,6 +253,7 @@ fn main() -> ExitCode {
                 out,
                 threads,
                 overwrite,
+                resume,
                 search: None,
             })
             .map(|r| {

@@ -210,15 +210,16 @@ where
     Ok(())
 }
 
-/// Error against cost on log–log axes, each point labelled, the Pareto
-/// front (`points[i].3`) joined; errors of exactly 0 are drawn at the
-/// axis floor, as the caption says.
+/// Error against cost on log–log axes, each point labelled (label, cost,
+/// error, 95% half-width or NaN, on the front), its interval drawn, the
+/// Pareto front joined; errors of exactly 0 are drawn at the axis floor,
+/// as the caption says.
 pub(crate) fn pareto_figure(
     path: &Path,
     title: &str,
     xlabel: &str,
     ylabel: &str,
-    points: &[(String, f64, f64, bool)],
+    points: &[(String, f64, f64, f64, bool)],
 ) -> Result<()> {
     load_font()?;
     let positive: Vec<f64> = points
@@ -232,10 +233,16 @@ pub(crate) fn pareto_figure(
     let pts: Vec<(String, f64, f64, bool)> = points
         .iter()
         .filter(|p| p.1 > 0.0 && p.1.is_finite() && p.2.is_finite())
-        .map(|p| (p.0.clone(), p.1.log10(), p.2.max(floor).log10(), p.3))
+        .map(|p| (p.0.clone(), p.1.log10(), p.2.max(floor).log10(), p.4))
+        .collect();
+    // Intervals in log10: (x, low, high).
+    let bars: Vec<(f64, f64, f64)> = points
+        .iter()
+        .filter(|p| p.1 > 0.0 && p.1.is_finite() && p.2.is_finite() && p.3.is_finite() && p.3 > 0.0)
+        .map(|p| (p.1.log10(), (p.2 - p.3).max(floor).log10(), (p.2 + p.3).log10()))
         .collect();
     let xs: Vec<f64> = pts.iter().map(|p| p.1).collect();
-    let ys: Vec<f64> = pts.iter().map(|p| p.2).collect();
+    let ys: Vec<f64> = pts.iter().map(|p| p.2).chain(bars.iter().map(|b| b.2)).collect();
     let pad = |(a, b): (f64, f64)| {
         let w = (b - a).max(0.5);
         (a - 0.15 * w, b + 0.35 * w)
@@ -270,6 +277,13 @@ pub(crate) fn pareto_figure(
             .map_err(|e| anyhow!("{e}"))?
             .label("Pareto front")
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], red.stroke_width(2)));
+        for (x, lo, hi) in &bars {
+            c.draw_series(LineSeries::new(
+                vec![(*x, *lo), (*x, *hi)],
+                RGBColor(120, 120, 120).stroke_width(2),
+            ))
+            .map_err(|e| anyhow!("{e}"))?;
+        }
         for (label, x, y, on) in &pts {
             let col = if *on { red } else { RGBColor(60, 60, 60) };
             c.draw_series(std::iter::once(Circle::new((*x, *y), 5, col.filled())))

@@ -156,6 +156,9 @@ pub struct StudyOptions {
     pub threads: Option<usize>,
     /// Replace an existing output directory.
     pub overwrite: bool,
+    /// Reuse the completed runs of an earlier study in the output
+    /// directory whose variant case is unchanged (their recorded cost).
+    pub resume: bool,
     /// Where to find plugins.
     pub search: Option<crate::loader::Search>,
 }
@@ -609,7 +612,7 @@ fn markdown(name: &str, spec: &StudySpec, threads: usize, rows: &[Row]) -> Strin
 fn write_outputs(dir: &Path, name: &str, spec: &StudySpec, threads: usize, rows: &[Row]) -> Result<()> {
     write_atomic(&dir.join("study.csv"), csv(rows).as_bytes())?;
     write_atomic(&dir.join("study.md"), markdown(name, spec, threads, rows).as_bytes())?;
-    let pts: Vec<(String, f64, f64, bool)> = rows
+    let pts: Vec<(String, f64, f64, f64, bool)> = rows
         .iter()
         .map(|r| {
             let label = if r.reference {
@@ -617,13 +620,16 @@ fn write_outputs(dir: &Path, name: &str, spec: &StudySpec, threads: usize, rows:
             } else {
                 r.label.clone()
             };
-            (label, r.s_per_tau_p, r.error, r.pareto)
+            (label, r.s_per_tau_p, r.error, r.error_ci, r.pareto)
         })
         .collect();
     if !pts.is_empty() {
         report::pareto_figure(
             &dir.join("pareto.png"),
-            &format!("study {name}: error against cost"),
+            &format!(
+                "study {name}: error against cost{}",
+                if spec.seeds.is_some() { ", 95% intervals" } else { "" }
+            ),
             "wall s per simulated tau_p",
             "error",
             &pts,
@@ -693,7 +699,9 @@ pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("study-{name}")));
-    prepare_output_dir(&dir, opts.overwrite, STUDY_MARKER, "study")?;
+    if !(opts.resume && dir.join(STUDY_MARKER).exists()) {
+        prepare_output_dir(&dir, opts.overwrite, STUDY_MARKER, "study")?;
+    }
     std::fs::create_dir_all(dir.join("variants")).with_context(|| format!("cannot create {}", dir.display()))?;
     write_atomic(&dir.join(STUDY_MARKER), std::fs::read(&opts.study)?.as_slice())?;
     if let Some(d) = &spec.description {
@@ -755,31 +763,49 @@ pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
                 // the generated text, which the user never sees: they are
                 // named by the variant's place in the study file instead.
                 let label = format!("{file} [variant '{}']", v.label);
-                let r = run(&RunOptions {
-                    case: base_path.clone(),
-                    case_text: Some((label.clone(), text.clone())),
-                    out: Some(sdir.clone()),
-                    steps: spec.steps,
-                    until: spec.until,
-                    threads: Some(threads),
-                    overwrite: true,
-                    quiet: true,
-                    search: opts.search.clone(),
-                    restart: None,
-                })
-                .map_err(|e| {
-                    let msg = format!("{e:#}");
-                    let msg = match msg.strip_prefix(label.as_str()) {
-                        Some(rest) => rest
-                            .trim_start_matches(|c: char| c == ':' || c.is_ascii_digit())
-                            .trim_start()
-                            .to_string(),
-                        None => msg,
-                    };
-                    anyhow!("{here}: variant '{}': {msg}", v.label)
-                })?;
-                wall[i] += r.wall_s;
+                // What the run directory is a run of: with --resume a
+                // completed run of the same variant case is reused.
+                let stamp = format!("# steps = {:?}, until = {:?}\n{text}", spec.steps, spec.until);
+                let reusable = opts.resume
+                    && std::fs::read_to_string(sdir.join(VARIANT_STAMP)).is_ok_and(|t| t == stamp)
+                    && RunData::read(sdir).is_ok_and(|d| d.summary["status"].as_str() == Some("completed"));
+                let r = if reusable {
+                    None
+                } else {
+                    Some(
+                        run(&RunOptions {
+                            case: base_path.clone(),
+                            case_text: Some((label.clone(), text.clone())),
+                            out: Some(sdir.clone()),
+                            steps: spec.steps,
+                            until: spec.until,
+                            threads: Some(threads),
+                            overwrite: true,
+                            quiet: true,
+                            search: opts.search.clone(),
+                            restart: None,
+                        })
+                        .map_err(|e| {
+                            let msg = format!("{e:#}");
+                            let msg = match msg.strip_prefix(label.as_str()) {
+                                Some(rest) => rest
+                                    .trim_start_matches(|c: char| c == ':' || c.is_ascii_digit())
+                                    .trim_start()
+                                    .to_string(),
+                                None => msg,
+                            };
+                            anyhow!("{here}: variant '{}': {msg}", v.label)
+                        })?,
+                    )
+                };
+                if let Some(r) = &r {
+                    wall[i] += r.wall_s;
+                    write_atomic(&sdir.join(VARIANT_STAMP), stamp.as_bytes())?;
+                }
                 let data = RunData::read(sdir)?;
+                if r.is_none() {
+                    wall[i] += data.summary_f(&["wall_time_s"])?;
+                }
                 let tau = data.tau_p_simulated()?;
                 stepping[i].push(data.summary_f(&["stepping_s"])? / tau);
                 stage_runs[i].push(
@@ -822,6 +848,9 @@ pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
     }
     Ok(StudyReport { dir, rows })
 }
+
+/// In each variant's run directory: the variant's case as run.
+const VARIANT_STAMP: &str = "study-variant.toml";
 
 /// Written first into a study directory: the study file as run.
 const STUDY_MARKER: &str = "study.toml";
