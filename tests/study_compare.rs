@@ -341,6 +341,41 @@ fn compare_finds_the_buoyancy_difference_and_nothing_between_a_run_and_itself() 
         assert_eq!(get(&h2, r, "p").parse::<f64>().unwrap(), 1.0);
     }
     assert!(out.join("monitors.png").exists());
+    // --seeds: each case from three initial conditions, compared as
+    // ensembles of the runs' window means (the positions differ by seed,
+    // the one-way velocities do not: the same verdict, 3 samples a side).
+    let out3 = tmp.path().join("seeds");
+    run_ok(&[
+        "compare",
+        &a.display().to_string(),
+        &b.display().to_string(),
+        "--from",
+        "20",
+        "--seeds",
+        "1,2,3",
+        "--out",
+        &out3.display().to_string(),
+        "-q",
+    ]);
+    for k in [1, 2, 3] {
+        assert!(out3.join(format!("runs/buoyant/seed-{k}/monitor.csv")).exists());
+    }
+    let (h3, rows3) = csv(&out3.join("compare.csv"));
+    let up3 = rows3.iter().find(|r| r[0].contains("[up_along_g]")).unwrap();
+    assert_eq!(get(&h3, up3, "batches_settling"), "3");
+    assert_eq!(get(&h3, up3, "significant"), "1");
+    let md3 = std::fs::read_to_string(out3.join("compare.md")).unwrap();
+    assert!(md3.contains("of each of 3 runs per case"), "{md3}");
+    // Seeds need case files.
+    let o = cli(&[
+        "compare",
+        &run_a.display().to_string(),
+        &run_a.display().to_string(),
+        "--seeds",
+        "1,2",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("give case files, not run directories"));
     // Neither a case nor a run directory.
     let o = cli(&["compare", "nothing-here", &a.display().to_string()]);
     assert!(!o.status.success());

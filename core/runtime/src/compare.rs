@@ -16,6 +16,11 @@
 //! lag-1 autocorrelation of the batch means above 0.5, or a run the
 //! stationarity test never passed, is reported with the verdict.
 //!
+//! With `--seeds k1,k2,…` each case is run once per seed (its
+//! `particles.seed`), and every statistic is the ensemble of the runs'
+//! window means: independent draws, valid without stationarity, at the
+//! cost of a run per seed.
+//!
 //! Outputs in OUT (default `runs/compare-<A>-vs-<B>/`): `compare.md` (the
 //! verdict and the table), `compare.csv`, and overlay plots
 //! `monitors.png` and, with the `cit` statistics, `pdf.png`, `slip.png`,
@@ -23,7 +28,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use plotters::prelude::*;
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
@@ -45,6 +50,9 @@ pub struct CompareOptions {
     pub from: Option<f64>,
     /// End time of the runs made here (default: the cases' own).
     pub until: Option<f64>,
+    /// Run each case once per seed (`particles.seed`) and compare the
+    /// ensembles of the runs' time averages instead of batch means of one.
+    pub seeds: Option<Vec<u64>>,
     /// Threads for runs made here.
     pub threads: Option<usize>,
     /// Replace an existing output directory.
@@ -171,7 +179,10 @@ pub fn holm(p: &[f64]) -> Vec<f64> {
 /// A run taking part: its label and directory.
 struct Side {
     label: String,
+    /// The run (with seeds: the first seed's), for plots and units.
     data: RunData,
+    /// With seeds: every seed's run.
+    replicas: Vec<RunData>,
 }
 
 fn is_run_dir(p: &Path) -> bool {
@@ -277,13 +288,33 @@ const CIT_QUANTITIES: [(&str, &str); 6] = [
 ];
 
 fn side(input: &Path, label: String, dir: &Path, opts: &CompareOptions) -> Result<Side> {
-    let run_dir = if is_run_dir(input) {
-        input.to_path_buf()
-    } else if input.is_file() {
-        let out = dir.join("runs").join(&label);
+    let completed = |d: &Path| -> Result<RunData> {
+        let data = RunData::read(d)?;
+        if let Some(s) = data.summary.get("status").and_then(|s| s.as_str()) {
+            if s != "completed" {
+                bail!("{}: the run did not complete (status: {s})", d.display());
+            }
+        }
+        Ok(data)
+    };
+    if is_run_dir(input) {
+        if opts.seeds.is_some() {
+            bail!(
+                "{}: --seeds runs cases from several initial conditions; give case files, not run directories",
+                input.display()
+            );
+        }
+        return Ok(Side {
+            label,
+            data: completed(input)?,
+            replicas: Vec::new(),
+        });
+    }
+    let one = |out: &Path, text: Option<(String, String)>| -> Result<RunData> {
         run(&RunOptions {
             case: input.to_path_buf(),
-            out: Some(out.clone()),
+            case_text: text,
+            out: Some(out.to_path_buf()),
             until: opts.until,
             threads: opts.threads,
             overwrite: true,
@@ -292,20 +323,77 @@ fn side(input: &Path, label: String, dir: &Path, opts: &CompareOptions) -> Resul
             ..Default::default()
         })
         .with_context(|| format!("run {}", input.display()))?;
-        out
-    } else {
-        bail!(
-            "{}: neither a case file nor a run directory (one with monitor.csv)",
-            input.display()
-        );
+        completed(out)
     };
-    let data = RunData::read(&run_dir)?;
-    if let Some(s) = data.summary.get("status").and_then(|s| s.as_str()) {
-        if s != "completed" {
-            bail!("{}: the run did not complete (status: {s})", run_dir.display());
+    let out = dir.join("runs").join(&label);
+    match &opts.seeds {
+        None => Ok(Side {
+            label,
+            data: one(&out, None)?,
+            replicas: Vec::new(),
+        }),
+        Some(seeds) => {
+            let src = std::fs::read_to_string(input).with_context(|| format!("cannot read {}", input.display()))?;
+            let base: toml::Table = src
+                .parse()
+                .map_err(|e: toml::de::Error| anyhow!("{}: {}", input.display(), e.message().trim()))?;
+            let mut replicas = Vec::new();
+            for k in seeds {
+                let mut case = base.clone();
+                crate::study::set_key(&mut case, "particles.seed", toml::Value::Integer(*k as i64))?;
+                let text = toml::to_string(&case)?;
+                replicas.push(one(
+                    &out.join(format!("seed-{k}")),
+                    Some((format!("{} [seed {k}]", input.display()), text)),
+                )?);
+            }
+            Ok(Side {
+                label,
+                data: RunData::read(&replicas[0].dir)?,
+                replicas,
+            })
         }
     }
-    Ok(Side { label, data })
+}
+
+/// A statistic of one side: batch means of its run's window, or with
+/// seeds the ensemble of the runs' window means.
+enum Est {
+    Missing,
+    TooShort,
+    Ok(Estimate),
+}
+
+fn estimate(side: &Side, series: impl Fn(&RunData) -> Option<Vec<f64>>) -> Est {
+    if side.replicas.is_empty() {
+        return match series(&side.data) {
+            None => Est::Missing,
+            Some(x) => batch_means(&x).map_or(Est::TooShort, Est::Ok),
+        };
+    }
+    let means: Option<Vec<f64>> = side
+        .replicas
+        .iter()
+        .map(|r| series(r).map(|x| x.iter().sum::<f64>() / x.len() as f64))
+        .collect();
+    match means {
+        None => Est::Missing,
+        Some(m) => {
+            let n = m.len();
+            let mean = m.iter().sum::<f64>() / n as f64;
+            let sd = (m.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+            let t = StudentsT::new(0.0, 1.0, (n - 1) as f64)
+                .map(|d| d.inverse_cdf(0.975))
+                .unwrap_or(f64::NAN);
+            Est::Ok(Estimate {
+                mean,
+                ci95: t * sd / (n as f64).sqrt(),
+                batches: m,
+                samples: n,
+                lag1: f64::NAN,
+            })
+        }
+    }
 }
 
 fn statistics_start(r: &RunData) -> f64 {
@@ -318,7 +406,18 @@ fn statistics_start(r: &RunData) -> f64 {
 
 /// Compare two runs (running the cases given as files first).
 pub fn compare(opts: &CompareOptions) -> Result<Comparison> {
+    if let Some(k) = &opts.seeds {
+        if k.len() < 2 || k.iter().enumerate().any(|(i, x)| k[..i].contains(x)) {
+            bail!("--seeds: give at least two different seeds");
+        }
+    }
     for p in [&opts.a, &opts.b] {
+        if opts.seeds.is_some() && is_run_dir(p) {
+            bail!(
+                "{}: --seeds runs cases from several initial conditions; give case files, not run directories",
+                p.display()
+            );
+        }
         if !is_run_dir(p) && !p.is_file() {
             bail!(
                 "{}: neither a case file nor a run directory (one with monitor.csv)",
@@ -361,44 +460,42 @@ pub fn compare(opts: &CompareOptions) -> Result<Comparison> {
     let mut notes = Vec::new();
     let mut quantities = Vec::new();
     let mut skipped = Vec::new();
-    let mut add = |name: &str, sa: Option<Vec<f64>>, sb: Option<Vec<f64>>| match (sa, sb) {
-        (Some(x), Some(y)) => match (batch_means(&x), batch_means(&y)) {
-            (Some(ea), Some(eb)) => {
-                // A statistic that is exactly zero in both runs (no
-                // contacts, no fluid) says nothing.
-                if ea.batches.iter().chain(&eb.batches).all(|v| *v == 0.0) {
-                    return;
-                }
-                let p = welch_p(&ea, &eb);
-                quantities.push(Quantity {
-                    name: name.to_string(),
-                    a: ea,
-                    b: eb,
-                    p,
-                    p_holm: f64::NAN,
-                    significant: false,
-                });
+    let mut add = |name: &str, ea: Est, eb: Est| match (ea, eb) {
+        (Est::Ok(ea), Est::Ok(eb)) => {
+            // A statistic that is exactly zero in both runs (no contacts,
+            // no fluid) says nothing.
+            if ea.batches.iter().chain(&eb.batches).all(|v| *v == 0.0) {
+                return;
             }
-            _ => skipped.push(format!(
-                "{name} (fewer than {} samples in the window)",
-                3 * MIN_PER_BATCH
-            )),
-        },
-        (Some(_), None) | (None, Some(_)) => skipped.push(format!("{name} (only one run has it)")),
-        (None, None) => {}
+            let p = welch_p(&ea, &eb);
+            quantities.push(Quantity {
+                name: name.to_string(),
+                a: ea,
+                b: eb,
+                p,
+                p_holm: f64::NAN,
+                significant: false,
+            });
+        }
+        (Est::Missing, Est::Missing) => {}
+        (Est::Missing, _) | (_, Est::Missing) => skipped.push(format!("{name} (only one run has it)")),
+        _ => skipped.push(format!(
+            "{name} (fewer than {} samples in the window)",
+            3 * MIN_PER_BATCH
+        )),
     };
     for (q, desc) in MONITOR_QUANTITIES {
         add(
             &format!("{desc} [{q}]"),
-            monitor_series(&a.data, q, from),
-            monitor_series(&b.data, q, from),
+            estimate(&a, |r| monitor_series(r, q, from)),
+            estimate(&b, |r| monitor_series(r, q, from)),
         );
     }
     for (q, desc) in CIT_QUANTITIES {
         add(
             &format!("{desc} [{q}]"),
-            stats_series(&a.data.dir, &q[4..], from),
-            stats_series(&b.data.dir, &q[4..], from),
+            estimate(&a, |r| stats_series(&r.dir, &q[4..], from)),
+            estimate(&b, |r| stats_series(&r.dir, &q[4..], from)),
         );
     }
     if quantities.is_empty() {
@@ -412,7 +509,9 @@ pub fn compare(opts: &CompareOptions) -> Result<Comparison> {
         q.p_holm = ph;
         q.significant = ph < 0.05;
     }
-    for s in [&a, &b] {
+    // An ensemble of independent runs needs no stationarity: each seed's
+    // window mean is one draw of the same random variable.
+    for s in [&a, &b].into_iter().filter(|s| s.replicas.is_empty()) {
         let since = s.data.summary.get("stationary_since").and_then(|v| v.as_f64());
         if s.data.summary.get("stationary").and_then(|v| v.as_bool()) == Some(false) {
             notes.push(format!(
@@ -490,12 +589,29 @@ fn markdown(c: &Comparison, a: &Side, b: &Side, from: f64) -> String {
         .filter(|q| q.significant)
         .map(|q| q.name.as_str())
         .collect();
+    let method = match a.replicas.len() {
+        0 => "by batch means, 95% intervals; Welch's t-test on the batch means".to_string(),
+        n => format!(
+            "of each of {n} runs per case from other random initial conditions (seeds), the {n} run means treated as independent, 95% intervals; Welch's t-test on the run means"
+        ),
+    };
+    let dirs = |s: &Side| match s.replicas.len() {
+        0 => format!("`{}`", s.data.dir.display()),
+        n => format!(
+            "`{}` ({n} seeds)",
+            s.data
+                .dir
+                .parent()
+                .map_or(s.data.dir.clone(), Path::to_path_buf)
+                .display()
+        ),
+    };
     let mut s = format!(
-        "# {} (A) against {} (B)\n\nA: `{}`; B: `{}`. Time averages over t ≥ {from} by batch means, 95% intervals; Welch's t-test on the batch means, Holm-adjusted over the {} statistics (family-wise 5%).\n\n",
+        "# {} (A) against {} (B)\n\nA: {}; B: {}. Time averages over t ≥ {from} {method}, Holm-adjusted over the {} statistics (family-wise 5%).\n\n",
         a.label,
         b.label,
-        a.data.dir.display(),
-        b.data.dir.display(),
+        dirs(a),
+        dirs(b),
         c.quantities.len()
     );
     s += &format!(

@@ -97,6 +97,10 @@ enum Command {
         /// End time of the runs made here (default: each case's).
         #[arg(long)]
         until: Option<f64>,
+        /// Run each case once per seed and compare ensembles of the runs'
+        /// time averages (case files only).
+        #[arg(long, value_delimiter = ',')]
+        seeds: Option<Vec<u64>>,
         /// Threads for the runs made here.
         #[arg(long)]
         threads: Option<usize>,
@@ -271,6 +275,7 @@ fn main() -> ExitCode {
             out,
             from,
             until,
+            seeds,
             threads,
             overwrite,
             quiet,
@@ -282,6 +287,7 @@ fn main() -> ExitCode {
                 out,
                 from,
                 until,
+                seeds,
                 threads,
                 overwrite,
                 quiet,

@@ -282,7 +282,7 @@ fn read_spec(path: &Path) -> Result<(StudySpec, String)> {
 }
 
 /// Set `value` at the dotted `key` of `table`, creating tables on the way.
-fn set_key(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<()> {
+pub(crate) fn set_key(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<()> {
     let parts: Vec<&str> = key.split('.').collect();
     let mut t = table;
     for (i, p) in parts.iter().enumerate() {
