@@ -29,6 +29,16 @@ fn get<'a>(h: &[String], row: &'a [String], name: &str) -> &'a str {
         .unwrap_or_else(|| panic!("no column {name}"))]
 }
 
+/// `mesoflow study STUDY --out OUT`, which must succeed.
+fn study_into(study: &Path, out: &Path) {
+    run_ok(&[
+        "study",
+        &study.display().to_string(),
+        "--out",
+        &out.display().to_string(),
+    ]);
+}
+
 fn run_ok(args: &[&str]) -> String {
     let o = cli(args);
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
@@ -161,12 +171,7 @@ set = {{ "time.dt" = 0.25 }}
     )
     .unwrap();
     let out = tmp.path().join("out");
-    run_ok(&[
-        "study",
-        &study.display().to_string(),
-        "--out",
-        &out.display().to_string(),
-    ]);
+    study_into(&study, &out);
     for k in [1, 2, 3] {
         assert!(out.join(format!("variants/00-rk2/seed-{k}/monitor.csv")).exists());
     }
@@ -212,12 +217,7 @@ set = {{ "filter.realization" = "spectral" }}
     )
     .unwrap();
     let out = tmp.path().join("out");
-    run_ok(&[
-        "study",
-        &study.display().to_string(),
-        "--out",
-        &out.display().to_string(),
-    ]);
+    study_into(&study, &out);
     let (h, rows) = csv(&out.join("study.csv"));
     let err: Vec<f64> = rows.iter().map(|r| get(&h, r, "error").parse().unwrap()).collect();
     eprintln!("filter study errors: {err:?}");

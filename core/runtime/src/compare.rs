@@ -379,17 +379,12 @@ fn estimate(side: &Side, series: impl Fn(&RunData) -> Option<Vec<f64>>) -> Est {
     match means {
         None => Est::Missing,
         Some(m) => {
-            let n = m.len();
-            let mean = m.iter().sum::<f64>() / n as f64;
-            let sd = (m.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
-            let t = StudentsT::new(0.0, 1.0, (n - 1) as f64)
-                .map(|d| d.inverse_cdf(0.975))
-                .unwrap_or(f64::NAN);
+            let (mean, ci95) = crate::study::mean_ci(&m);
             Est::Ok(Estimate {
                 mean,
-                ci95: t * sd / (n as f64).sqrt(),
+                ci95,
+                samples: m.len(),
                 batches: m,
-                samples: n,
                 lag1: f64::NAN,
             })
         }

@@ -448,7 +448,7 @@ fn relative_error(metric: &Metric, r: &RunData, reference: &RunData) -> Result<f
 }
 
 /// Mean and 95% half-width (Student t over the seeds; NaN for one).
-fn mean_ci(x: &[f64]) -> (f64, f64) {
+pub(crate) fn mean_ci(x: &[f64]) -> (f64, f64) {
     let n = x.len();
     let m = x.iter().sum::<f64>() / n as f64;
     if n < 2 {
