@@ -115,6 +115,7 @@ monitor_every = 10
     eprintln!("tenneti (out of tree): terminal velocity {got:.12} vs {want:.12} (Stokes: 1)");
     assert!((got / want - 1.0).abs() < 1e-9, "{got} vs {want}");
     hertz_head_on(tmp.path(), &hertz);
+    hertz_damped_and_sliding(tmp.path(), &hertz);
     // The runtime was not rebuilt.
     assert_eq!(std::fs::metadata(&runtime).unwrap().modified().unwrap(), built_at);
 }
@@ -217,4 +218,120 @@ particles_every = 1
     );
     assert!((duration / want - 1.0).abs() < 2e-3, "duration {duration} vs {want}");
     assert!((e - 1.0).abs() < 1e-4, "elastic restitution {e}");
+}
+
+/// Run the unit pair from `pair` (CSV rows) with the Hertz–Mindlin plugin
+/// and extra `[collisions]` keys; returns the final (velocities, angular
+/// velocities) of particles 0 and 1, each [x, y, z].
+fn hertz_pair(tmp: &Path, lib: &Path, name: &str, pair: &str, keys: &str, dt: f64) -> [[[f64; 3]; 2]; 2] {
+    let dir = tmp.join(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("pair.csv"), pair).unwrap();
+    std::fs::write(
+        dir.join("case.toml"),
+        format!(
+            "plugins = [\"{}\"]\n{}[time]\ndt = {dt}\nsteps = 200\n[particles]\narrangement = \"file\"\nfile = \"pair.csv\"\n[fluid]\nmodel = \"prescribed\"\n[collisions]\nmodel = \"hertz-mindlin\"\npoisson_ratio = 0.3\n{keys}",
+            lib.display(),
+            mesoflow_suite::UNIT_PAIR_SCENE
+        ),
+    )
+    .unwrap();
+    let out = dir.join("run");
+    let o = cli(&[
+        "run",
+        &dir.join("case.toml").display().to_string(),
+        "--out",
+        &out.display().to_string(),
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut files: Vec<_> = std::fs::read_dir(out.join("particles"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "h5"))
+        .collect();
+    files.sort();
+    let h = hdf5::File::open(files.last().unwrap()).unwrap();
+    let ids = h.dataset("id").unwrap().read_raw::<u64>().unwrap();
+    let v = h.dataset("velocity").unwrap().read_raw::<f64>().unwrap();
+    let w = h.dataset("angular_velocity").unwrap().read_raw::<f64>().unwrap();
+    let mut res = [[[0.0; 3]; 2]; 2];
+    for (row, id) in ids.iter().enumerate() {
+        for c in 0..3 {
+            res[0][*id as usize][c] = v[3 * row + c];
+            res[1][*id as usize][c] = w[3 * row + c];
+        }
+    }
+    res
+}
+
+/// Damping and friction of the Hertz–Mindlin template, against
+/// computations of our own: (1) a head-on contact at e = 0.7 against the
+/// same force law — F = (4/3) E* √R* δ^{3/2} + 2√(5/6) |β| √(S_n m*) δ̇,
+/// never attractive — integrated by RK4 at 10⁵ steps per contact (the
+/// Tsuji form's actual restitution is not the e it is given, which is why
+/// it is computed, not assumed); (2) an impact sliding throughout
+/// (tangential speed 3 against 2 normal, μ = 0.1): Coulomb's law makes the
+/// tangential impulse μ times the normal one, and each sphere's spin
+/// R J_t / I.
+fn hertz_damped_and_sliding(tmp: &Path, lib: &Path) {
+    // (1) Unit spheres closing at 2, E = 5668 (t_c ≈ 0.1), e = 0.7.
+    let [v, _] = hertz_pair(
+        tmp,
+        lib,
+        "hertz-damped",
+        "x,y,z,u,v,w\n4.3,5.0,5.0,1.0,0.0,0.0\n5.7,5.0,5.0,-1.0,0.0,0.0\n",
+        "youngs_modulus = 5668.0\nrestitution = 0.7\nimpact_velocity = 2.0\nsteps_per_collision = 15\n",
+        0.002,
+    );
+    let e_run = (v[1][0] - v[0][0]) / 2.0;
+    let e_star = 5668.0 / (2.0 * (1.0 - 0.09));
+    let (m, r) = (0.5f64, 0.25f64);
+    let ln_e = 0.7f64.ln();
+    let beta = ln_e / (ln_e * ln_e + std::f64::consts::PI.powi(2)).sqrt();
+    let damp = -2.0 * (5.0f64 / 6.0).sqrt() * beta;
+    let acc = |d: f64, dd: f64| -> f64 {
+        if d <= 0.0 {
+            return 0.0;
+        }
+        let sn = 2.0 * e_star * (r * d).sqrt();
+        -((4.0 / 3.0) * e_star * r.sqrt() * d.powf(1.5) + damp * (sn * m).sqrt() * dd).max(0.0) / m
+    };
+    let (mut d, mut dd, h) = (0.0f64, 2.0f64, 1e-6);
+    loop {
+        let k1 = (dd, acc(d, dd));
+        let k2 = (dd + 0.5 * h * k1.1, acc(d + 0.5 * h * k1.0, dd + 0.5 * h * k1.1));
+        let k3 = (dd + 0.5 * h * k2.1, acc(d + 0.5 * h * k2.0, dd + 0.5 * h * k2.1));
+        let k4 = (dd + h * k3.1, acc(d + h * k3.0, dd + h * k3.1));
+        d += h / 6.0 * (k1.0 + 2.0 * k2.0 + 2.0 * k3.0 + k4.0);
+        dd += h / 6.0 * (k1.1 + 2.0 * k2.1 + 2.0 * k3.1 + k4.1);
+        if d <= 0.0 && dd < 0.0 {
+            break;
+        }
+    }
+    let e_ode = -dd / 2.0;
+    eprintln!("hertz-mindlin (out of tree): restitution at e = 0.7: run {e_run:.6}, same force law by RK4 {e_ode:.6}");
+    assert!((e_run - e_ode).abs() < 1e-3, "{e_run} vs {e_ode}");
+    // (2) Stiff (E × 10⁶: t_c ≈ 4e-4, so the line of centres turns by
+    // ~1e-3 rad while they touch), placed so that it is along x at the
+    // middle of the contact (t ≈ 0.0102), sliding throughout:
+    // v_t = 3 > (7/2) μ (1 + e) v_n = 1.4.
+    let [v, w] = hertz_pair(
+        tmp,
+        lib,
+        "hertz-sliding",
+        "x,y,z,u,v,w\n4.49,5.0153,5.0,1.0,-1.5,0.0\n5.51,4.9847,5.0,-1.0,1.5,0.0\n",
+        "youngs_modulus = 5668000000.0\nrestitution = 1.0\nfriction = 0.1\nimpact_velocity = 2.0\nsteps_per_collision = 20\n",
+        0.0002,
+    );
+    // Impulses on particle 1 (m = 1): normal −Δu, tangential −Δv.
+    let (jn, jt) = (v[1][0] - (-1.0), 1.5 - v[1][1]);
+    let spin = (w[1][0].powi(2) + w[1][1].powi(2) + w[1][2].powi(2)).sqrt();
+    eprintln!(
+        "hertz-mindlin (out of tree): sliding impact: J_t/J_n = {:.6} (mu = 0.1), spin {spin:.6} vs R J_t/I = {:.6}",
+        jt / jn,
+        0.5 * jt / 0.1
+    );
+    assert!((jt / jn - 0.1).abs() < 1e-3, "J_t/J_n = {}", jt / jn);
+    assert!((spin / (0.5 * jt / 0.1) - 1.0).abs() < 1e-3, "spin {spin}");
 }
