@@ -794,6 +794,17 @@ pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
                                     .to_string(),
                                 None => msg,
                             };
+                            // A signal stops the run, and with it the
+                            // study: it continues with --resume, not with
+                            // the run's own restart command.
+                            if msg.starts_with("interrupted at step") {
+                                return anyhow!(
+                                    "study interrupted during variant '{}'; its completed runs are kept in {}; continue with `mesoflow study {file} --out {} --resume`",
+                                    v.label,
+                                    dir.join("variants").display(),
+                                    dir.display()
+                                );
+                            }
                             anyhow!("{here}: variant '{}': {msg}", v.label)
                         })?,
                     )
