@@ -126,27 +126,15 @@ tau_col = 1.0
 #[test]
 fn a_nan_in_the_fluid_is_caught_after_the_fluid_step_naming_the_cell() {
     // Linear cell 37 of 4 x 4 x 4 is (1, 1, 2); the NaN appears at step 3.
+    let tiny = mesoflow_suite::TINY_CASE;
+    assert!(tiny.contains("steps = 3") && tiny.contains("model = \"prescribed\""));
     let c = TempCase::new(&format!(
-        r#"plugins = ["{}"]
-[scene]
-units = "dimensionless"
-density_ratio = 1000.0
-reynolds = 1.0
-n_particles = 8
-domain = [1.0, 1.0, 1.0]
-[mesh]
-cells = [4, 4, 4]
-[time]
-dt = 0.1
-steps = 10
-[fluid]
-model = "nan-fluid"
-cell = 37
-at_step = 3
-[drag]
-model = "stokes"
-"#,
-        library("fixture-nan").display()
+        "plugins = [\"{}\"]\n{}",
+        library("fixture-nan").display(),
+        tiny.replace("steps = 3", "steps = 10").replace(
+            "model = \"prescribed\"",
+            "model = \"nan-fluid\"\ncell = 37\nat_step = 3"
+        )
     ));
     let err = run_failing(&c);
     eprintln!("{err}");

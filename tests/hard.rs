@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use mesoflow_suite::{cli, column, last_fields, monitor, TempCase};
+use mesoflow_suite::{cli, column, last_fields, monitor, snapshots, TempCase};
 
 const RHO: f64 = 1000.0; // ρp/ρf; τp = g = ρf = 1
 
@@ -231,12 +231,7 @@ fn particles_on_faces_on_the_boundary_and_at_one_point() {
     let dp: f64 = 18.0 / RHO;
     let (l, n) = (0.5f64, 9.0);
     let want = n * std::f64::consts::PI / 6.0 * dp.powi(3);
-    let mut files: Vec<_> = std::fs::read_dir(out.join("fields"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "h5"))
-        .collect();
-    files.sort();
+    let files = snapshots(out, "fields");
     assert!(files.len() >= 3);
     for f in &files {
         let h = hdf5::File::open(f).unwrap();
@@ -244,12 +239,7 @@ fn particles_on_faces_on_the_boundary_and_at_one_point() {
         let got = a.iter().sum::<f64>() * l.powi(3) / a.len() as f64;
         assert!(((got - want) / want).abs() < 1e-12, "{}: {got} vs {want}", f.display());
     }
-    let mut pfiles: Vec<_> = std::fs::read_dir(out.join("particles"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "h5"))
-        .collect();
-    pfiles.sort();
+    let pfiles = snapshots(out, "particles");
     for f in &pfiles {
         let h = hdf5::File::open(f).unwrap();
         let x = h.dataset("position").unwrap().read_raw::<f64>().unwrap();

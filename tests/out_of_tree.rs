@@ -12,7 +12,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use mesoflow_suite::{bin, cli, column};
+use mesoflow_suite::{bin, cli, column, snapshots};
 
 /// Copy `templates/NAME` to `tmp/NAME` with its interface dependency made
 /// absolute and the workspace's lock file (same versions, already
@@ -124,69 +124,18 @@ monitor_every = 10
 /// (E = 5668, ν = 0.3: t_c ≈ 0.1), Δt = t_c/50: the relative speed after
 /// the contact and its duration against the closed form.
 fn hertz_head_on(tmp: &Path, lib: &Path) {
-    let dir = tmp.join("hertz-case");
-    std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(
-        dir.join("pair.csv"),
+    let snaps = hertz_pair(
+        tmp,
+        lib,
+        "hertz-case",
         "x,y,z,u,v,w\n4.3,5.0,5.0,1.0,0.0,0.0\n5.7,5.0,5.0,-1.0,0.0,0.0\n",
-    )
-    .unwrap();
-    std::fs::write(
-        dir.join("case.toml"),
-        format!(
-            r#"plugins = ["{}"]
-{}[time]
-dt = 0.002
-steps = 200
-[particles]
-arrangement = "file"
-file = "pair.csv"
-integrator = "exponential"
-[fluid]
-model = "prescribed"
-[collisions]
-model = "hertz-mindlin"
-youngs_modulus = 5668.0
-poisson_ratio = 0.3
-restitution = 1.0
-impact_velocity = 2.0
-steps_per_collision = 15
-[output]
-particles_every = 1
-"#,
-            lib.display(),
-            mesoflow_suite::UNIT_PAIR_SCENE
-        ),
-    )
-    .unwrap();
-    let out = dir.join("run");
-    let o = cli(&[
-        "run",
-        &dir.join("case.toml").display().to_string(),
-        "--out",
-        &out.display().to_string(),
-        "-q",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        "youngs_modulus = 5668.0\nrestitution = 1.0\nimpact_velocity = 2.0\nsteps_per_collision = 15\n[output]\nparticles_every = 1\n",
+        0.002,
+    );
     // Gap d − |x_j − x_i| per snapshot (overlap > 0 in contact).
-    let mut files: Vec<_> = std::fs::read_dir(out.join("particles"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "h5"))
-        .collect();
-    files.sort();
-    let (mut ts, mut ov, mut vrel) = (Vec::new(), Vec::new(), Vec::new());
-    for f in &files {
-        let h = hdf5::File::open(f).unwrap();
-        let t: f64 = h.attr("time").unwrap().read_scalar().unwrap();
-        let ids = h.dataset("id").unwrap().read_raw::<u64>().unwrap();
-        let x = h.dataset("position").unwrap().read_raw::<f64>().unwrap();
-        let v = h.dataset("velocity").unwrap().read_raw::<f64>().unwrap();
-        let (a, b) = if ids[0] == 0 { (0, 1) } else { (1, 0) };
-        ts.push(t);
-        ov.push(1.0 - (x[3 * b] - x[3 * a]).abs());
-        vrel.push(v[3 * b] - v[3 * a]);
-    }
+    let ts: Vec<f64> = snaps.iter().map(|s| s.t).collect();
+    let ov: Vec<f64> = snaps.iter().map(|s| 1.0 - (s.x[1][0] - s.x[0][0]).abs()).collect();
+    let vrel: Vec<f64> = snaps.iter().map(|s| s.v[1][0] - s.v[0][0]).collect();
     let crossing = |k: usize| ts[k] + (ts[k + 1] - ts[k]) * (0.0 - ov[k]) / (ov[k + 1] - ov[k]);
     let start = (0..ov.len() - 1)
         .find(|&k| ov[k] <= 0.0 && ov[k + 1] > 0.0)
@@ -220,10 +169,19 @@ particles_every = 1
     assert!((e - 1.0).abs() < 1e-4, "elastic restitution {e}");
 }
 
-/// Run the unit pair from `pair` (CSV rows) with the Hertz–Mindlin plugin
-/// and extra `[collisions]` keys; returns the final (velocities, angular
-/// velocities) of particles 0 and 1, each [x, y, z].
-fn hertz_pair(tmp: &Path, lib: &Path, name: &str, pair: &str, keys: &str, dt: f64) -> [[[f64; 3]; 2]; 2] {
+/// A particle snapshot of the unit pair: time and, per particle id,
+/// position, velocity and angular velocity.
+struct PairSnap {
+    t: f64,
+    x: [[f64; 3]; 2],
+    v: [[f64; 3]; 2],
+    w: [[f64; 3]; 2],
+}
+
+/// Run the unit pair from `pair` (CSV rows) with the Hertz–Mindlin plugin,
+/// `keys` appended to its `[collisions]` table (and any table after it),
+/// 200 steps of `dt`; returns every particle snapshot.
+fn hertz_pair(tmp: &Path, lib: &Path, name: &str, pair: &str, keys: &str, dt: f64) -> Vec<PairSnap> {
     let dir = tmp.join(name);
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("pair.csv"), pair).unwrap();
@@ -245,24 +203,27 @@ fn hertz_pair(tmp: &Path, lib: &Path, name: &str, pair: &str, keys: &str, dt: f6
         "-q",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let mut files: Vec<_> = std::fs::read_dir(out.join("particles"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "h5"))
-        .collect();
-    files.sort();
-    let h = hdf5::File::open(files.last().unwrap()).unwrap();
-    let ids = h.dataset("id").unwrap().read_raw::<u64>().unwrap();
-    let v = h.dataset("velocity").unwrap().read_raw::<f64>().unwrap();
-    let w = h.dataset("angular_velocity").unwrap().read_raw::<f64>().unwrap();
-    let mut res = [[[0.0; 3]; 2]; 2];
-    for (row, id) in ids.iter().enumerate() {
-        for c in 0..3 {
-            res[0][*id as usize][c] = v[3 * row + c];
-            res[1][*id as usize][c] = w[3 * row + c];
-        }
-    }
-    res
+    snapshots(&out, "particles")
+        .iter()
+        .map(|f| {
+            let h = hdf5::File::open(f).unwrap();
+            let ids = h.dataset("id").unwrap().read_raw::<u64>().unwrap();
+            let read = |name: &str| {
+                let raw = h.dataset(name).unwrap().read_raw::<f64>().unwrap();
+                let mut by_id = [[0.0; 3]; 2];
+                for (row, id) in ids.iter().enumerate() {
+                    by_id[*id as usize].copy_from_slice(&raw[3 * row..3 * row + 3]);
+                }
+                by_id
+            };
+            PairSnap {
+                t: h.attr("time").unwrap().read_scalar().unwrap(),
+                x: read("position"),
+                v: read("velocity"),
+                w: read("angular_velocity"),
+            }
+        })
+        .collect()
 }
 
 /// Damping and friction of the Hertz–Mindlin template, against
@@ -276,14 +237,17 @@ fn hertz_pair(tmp: &Path, lib: &Path, name: &str, pair: &str, keys: &str, dt: f6
 /// R J_t / I.
 fn hertz_damped_and_sliding(tmp: &Path, lib: &Path) {
     // (1) Unit spheres closing at 2, E = 5668 (t_c ≈ 0.1), e = 0.7.
-    let [v, _] = hertz_pair(
+    let end = hertz_pair(
         tmp,
         lib,
         "hertz-damped",
         "x,y,z,u,v,w\n4.3,5.0,5.0,1.0,0.0,0.0\n5.7,5.0,5.0,-1.0,0.0,0.0\n",
         "youngs_modulus = 5668.0\nrestitution = 0.7\nimpact_velocity = 2.0\nsteps_per_collision = 15\n",
         0.002,
-    );
+    )
+    .pop()
+    .unwrap();
+    let v = end.v;
     let e_run = (v[1][0] - v[0][0]) / 2.0;
     let e_star = 5668.0 / (2.0 * (1.0 - 0.09));
     let (m, r) = (0.5f64, 0.25f64);
@@ -316,14 +280,17 @@ fn hertz_damped_and_sliding(tmp: &Path, lib: &Path) {
     // ~1e-3 rad while they touch), placed so that it is along x at the
     // middle of the contact (t ≈ 0.0102), sliding throughout:
     // v_t = 3 > (7/2) μ (1 + e) v_n = 1.4.
-    let [v, w] = hertz_pair(
+    let end = hertz_pair(
         tmp,
         lib,
         "hertz-sliding",
         "x,y,z,u,v,w\n4.49,5.0153,5.0,1.0,-1.5,0.0\n5.51,4.9847,5.0,-1.0,1.5,0.0\n",
         "youngs_modulus = 5668000000.0\nrestitution = 1.0\nfriction = 0.1\nimpact_velocity = 2.0\nsteps_per_collision = 20\n",
         0.0002,
-    );
+    )
+    .pop()
+    .unwrap();
+    let (v, w) = (end.v, end.w);
     // Impulses on particle 1 (m = 1): normal −Δu, tangential −Δv.
     let (jn, jt) = (v[1][0] - (-1.0), 1.5 - v[1][1]);
     let spin = (w[1][0].powi(2) + w[1][1].powi(2) + w[1][2].powi(2)).sqrt();

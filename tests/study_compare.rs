@@ -294,20 +294,18 @@ fn compare_finds_the_buoyancy_difference_and_nothing_between_a_run_and_itself() 
     let (a, b) = (tmp.path().join("a.toml"), tmp.path().join("b.toml"));
     std::fs::write(&a, a_text).unwrap();
     std::fs::write(&b, b_text).unwrap();
-    let compare = |a: &Path, b: &Path, out: &Path| {
-        run_ok(&[
-            "compare",
-            &a.display().to_string(),
-            &b.display().to_string(),
-            "--from",
-            "20",
-            "--out",
-            &out.display().to_string(),
-            "-q",
-        ])
+    let compare = |a: &Path, b: &Path, out: &Path, extra: &[&str]| {
+        let (a, b, out) = (
+            a.display().to_string(),
+            b.display().to_string(),
+            out.display().to_string(),
+        );
+        let mut args = vec!["compare", &a, &b, "--from", "20", "--out", &out, "-q"];
+        args.extend_from_slice(extra);
+        run_ok(&args)
     };
     let out = tmp.path().join("cmp");
-    compare(&a, &b, &out);
+    compare(&a, &b, &out, &[]);
     let (h, rows) = csv(&out.join("compare.csv"));
     let row = |q: &str| {
         rows.iter()
@@ -334,7 +332,7 @@ fn compare_finds_the_buoyancy_difference_and_nothing_between_a_run_and_itself() 
     // A run against itself (two run directories): nothing differs, p = 1.
     let run_a = out.join("runs/settling");
     let out2 = tmp.path().join("self");
-    compare(&run_a, &run_a, &out2);
+    compare(&run_a, &run_a, &out2, &[]);
     let (h2, rows2) = csv(&out2.join("compare.csv"));
     for r in &rows2 {
         assert_eq!(get(&h2, r, "significant"), "0", "{r:?}");
@@ -345,18 +343,7 @@ fn compare_finds_the_buoyancy_difference_and_nothing_between_a_run_and_itself() 
     // ensembles of the runs' window means (the positions differ by seed,
     // the one-way velocities do not: the same verdict, 3 samples a side).
     let out3 = tmp.path().join("seeds");
-    run_ok(&[
-        "compare",
-        &a.display().to_string(),
-        &b.display().to_string(),
-        "--from",
-        "20",
-        "--seeds",
-        "1,2,3",
-        "--out",
-        &out3.display().to_string(),
-        "-q",
-    ]);
+    compare(&a, &b, &out3, &["--seeds", "1,2,3"]);
     for k in [1, 2, 3] {
         assert!(out3.join(format!("runs/buoyant/seed-{k}/monitor.csv")).exists());
     }

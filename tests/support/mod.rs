@@ -149,14 +149,21 @@ pub fn column(dir: &Path, name: &str) -> Vec<f64> {
     rows.iter().map(|r| r[i].parse::<f64>().expect("number")).collect()
 }
 
-/// The fields of the last `fields/NNNNNN.h5` of a run: (name → values, shape).
-pub fn last_fields(dir: &Path, name: &str) -> (Vec<f64>, Vec<usize>) {
-    let mut files: Vec<_> = std::fs::read_dir(dir.join("fields"))
-        .expect("fields/")
+/// The snapshot files `RUN/SUB/NNNNNN.h5` of a run (`SUB`: `fields` or
+/// `particles`), in order.
+pub fn snapshots(dir: &Path, sub: &str) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join(sub))
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.join(sub).display()))
         .map(|e| e.expect("entry").path())
         .filter(|p| p.extension().is_some_and(|e| e == "h5"))
         .collect();
     files.sort();
+    files
+}
+
+/// The fields of the last `fields/NNNNNN.h5` of a run: (name → values, shape).
+pub fn last_fields(dir: &Path, name: &str) -> (Vec<f64>, Vec<usize>) {
+    let files = snapshots(dir, "fields");
     let f = hdf5::File::open(files.last().expect("a snapshot")).expect("open");
     let ds = f.dataset(name).expect("dataset");
     (ds.read_raw::<f64>().expect("read"), ds.shape())

@@ -125,9 +125,8 @@ pub fn batch_means(x: &[f64]) -> Option<Estimate> {
         .chunks(per)
         .map(|c| c.iter().sum::<f64>() / c.len() as f64)
         .collect();
-    let m = batches.iter().sum::<f64>() / nb as f64;
+    let (m, ci95) = mean_ci(&batches);
     let var = batches.iter().map(|b| (b - m).powi(2)).sum::<f64>() / (nb - 1) as f64;
-    let t = StudentsT::new(0.0, 1.0, (nb - 1) as f64).ok()?.inverse_cdf(0.975);
     let lag1 = if var > 0.0 {
         batches.windows(2).map(|w| (w[0] - m) * (w[1] - m)).sum::<f64>() / ((nb - 1) as f64 * var)
     } else {
@@ -135,11 +134,26 @@ pub fn batch_means(x: &[f64]) -> Option<Estimate> {
     };
     Some(Estimate {
         mean: m,
-        ci95: t * (var / nb as f64).sqrt(),
+        ci95,
         batches,
         samples: x.len(),
         lag1,
     })
+}
+
+/// Mean and 95% half-width of independent samples (Student t; NaN for
+/// one sample).
+pub(crate) fn mean_ci(x: &[f64]) -> (f64, f64) {
+    let n = x.len();
+    let m = x.iter().sum::<f64>() / n as f64;
+    if n < 2 {
+        return (m, f64::NAN);
+    }
+    let sd = (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+    let t = StudentsT::new(0.0, 1.0, (n - 1) as f64)
+        .map(|d| d.inverse_cdf(0.975))
+        .unwrap_or(f64::NAN);
+    (m, t * sd / (n as f64).sqrt())
 }
 
 /// Welch's two-sided p-value for equal means of two sets of batch means.
@@ -379,7 +393,7 @@ fn estimate(side: &Side, series: impl Fn(&RunData) -> Option<Vec<f64>>) -> Est {
     match means {
         None => Est::Missing,
         Some(m) => {
-            let (mean, ci95) = crate::study::mean_ci(&m);
+            let (mean, ci95) = mean_ci(&m);
             Est::Ok(Estimate {
                 mean,
                 ci95,

@@ -617,6 +617,12 @@ impl Simulation {
     /// first. A limit that is not a positive number (NaN, 0, negative) is an
     /// error naming its source.
     pub fn limits(&self) -> Result<Vec<Limit>> {
+        Ok(self.limits_and_bound()?.0)
+    }
+
+    /// The limits and the coupling's no-overshoot bound, from one pass
+    /// over β and one over the cells (`choose_dt` runs this every step).
+    fn limits_and_bound(&self) -> Result<(Vec<Limit>, Option<Limit>)> {
         let f = rerr(self.fluid.time_step_limit(1.0), "fluid")?;
         let mut v = vec![Limit {
             dt: f.dt,
@@ -629,8 +635,9 @@ impl Simulation {
                 name: "explicit drag (rk2: beta dt <= 2)".to_string(),
             });
         }
-        if let Some((stable, _)) = self.coupling_limits() {
-            v.push(stable);
+        let coupling = self.coupling_limits_for(bmax);
+        if let Some((stable, _)) = &coupling {
+            v.push(stable.clone());
         }
         if let Some(bad) = v.iter().find(|l| l.dt.is_nan() || l.dt <= 0.0) {
             bail!(
@@ -640,7 +647,7 @@ impl Simulation {
             );
         }
         v.sort_by(|a, b| a.dt.total_cmp(&b.dt));
-        Ok(v)
+        Ok((v, coupling.map(|(_, bound)| bound)))
     }
 
     /// The explicit two-way coupling's two bounds on Δt, from the densest
@@ -656,7 +663,10 @@ impl Simulation {
     /// answer. Returns (stability limit, accuracy bound); None without
     /// two-way coupling or drag.
     pub fn coupling_limits(&self) -> Option<(Limit, Limit)> {
-        let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
+        self.coupling_limits_for(self.scratch.beta.iter().cloned().fold(0.0, f64::max))
+    }
+
+    fn coupling_limits_for(&self, bmax: f64) -> Option<(Limit, Limit)> {
         if !self.coupling.two_way || bmax.is_nan() || bmax <= 0.0 {
             return None;
         }
@@ -693,13 +703,11 @@ impl Simulation {
     /// Choose Δt for the next step: the fixed `time.dt` (checked against
     /// every limit) or `cfl` times the tightest limit; never more than `max_dt`.
     pub fn choose_dt(&mut self, max_dt: f64) -> Result<()> {
-        let limits = self.limits()?;
+        let (limits, accuracy) = self.limits_and_bound()?;
         let tight = limits.first().cloned().unwrap_or(Limit {
             dt: f64::INFINITY,
             name: "none".into(),
         });
-        let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
-        let accuracy = self.coupling_limits().map(|(_, a)| a);
         match self.case.dt {
             Some(dt) => {
                 if dt > tight.dt {
@@ -718,6 +726,7 @@ impl Simulation {
                 }
                 if let Some(a) = accuracy.as_ref().filter(|a| dt > a.dt) {
                     // x = 1 at a.dt fixes 1 + φ_loc = 1/(1 − e^(−β a.dt)).
+                    let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
                     let one_plus_phi = 1.0 / -(-bmax * a.dt).exp_m1();
                     let x = one_plus_phi * -(-bmax * dt).exp_m1();
                     let exact = (-one_plus_phi * bmax * dt).exp();

@@ -23,13 +23,13 @@ use anyhow::{anyhow, bail, Context, Result};
 use serde::Deserialize;
 
 use crate::bench::median;
+use crate::compare::mean_ci;
 use crate::output::{prepare_output_dir, write_atomic};
 use crate::report;
 use crate::run::{run, RunOptions};
 use crate::rundir::RunData;
 use crate::sim::Stage;
 use crate::spans::{line_col, locate, Part};
-use statrs::distribution::{ContinuousCDF, StudentsT};
 
 /// How a variant's error is measured.
 #[derive(Debug, Clone, Deserialize)]
@@ -447,20 +447,6 @@ fn relative_error(metric: &Metric, r: &RunData, reference: &RunData) -> Result<f
     }
 }
 
-/// Mean and 95% half-width (Student t over the seeds; NaN for one).
-pub(crate) fn mean_ci(x: &[f64]) -> (f64, f64) {
-    let n = x.len();
-    let m = x.iter().sum::<f64>() / n as f64;
-    if n < 2 {
-        return (m, f64::NAN);
-    }
-    let sd = (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
-    let t = StudentsT::new(0.0, 1.0, (n - 1) as f64)
-        .map(|d| d.inverse_cdf(0.975))
-        .unwrap_or(f64::NAN);
-    (m, t * sd / (n as f64).sqrt())
-}
-
 /// A variant's error over its seeds' runs, and the 95% half-width: the
 /// mean of the per-seed analytic errors, or against the reference's runs
 /// of the same seeds — the mean of the paired field errors, or for a
@@ -679,7 +665,7 @@ fn table(
 
 /// Run a study; the table and the plot are in the returned directory.
 pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
-    let (spec, _) = read_spec(&opts.study)?;
+    let (spec, study_src) = read_spec(&opts.study)?;
     let file = opts.study.display().to_string();
     let sdir = opts.study.parent().map(Path::to_path_buf).unwrap_or_default();
     let name = spec.name.clone().unwrap_or_else(|| {
@@ -703,7 +689,7 @@ pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
         prepare_output_dir(&dir, opts.overwrite, STUDY_MARKER, "study")?;
     }
     std::fs::create_dir_all(dir.join("variants")).with_context(|| format!("cannot create {}", dir.display()))?;
-    write_atomic(&dir.join(STUDY_MARKER), std::fs::read(&opts.study)?.as_slice())?;
+    write_atomic(&dir.join(STUDY_MARKER), study_src.as_bytes())?;
     if let Some(d) = &spec.description {
         write_atomic(&dir.join("description.txt"), format!("{d}\n").as_bytes())?;
     }
@@ -712,7 +698,6 @@ pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
         Some(k) => k.iter().map(|x| Some(*x)).collect(),
         None => vec![None],
     };
-    let study_src = std::fs::read_to_string(&opts.study)?;
     // Every variant's case, per seed: (place in the study file, text, run
     // directory).
     let mut plans: Vec<Vec<(String, String, PathBuf)>> = Vec::new();
