@@ -254,3 +254,53 @@ gravity_direction = [0.0, 0.0, 0.0]
 [mesh]
 cells = [5, 5, 5]
 "#;
+
+/// Two unit spheres (d = 1, m = 1) in a 10³ box, no gas forces, no
+/// gravity, from the rows `x,y,z,u,v,w` given; a particle snapshot every step.
+pub fn pair_case(rows: &str, integrator: &str, collisions: &str, steps: u64, dt: f64) -> TempCase {
+    let c = TempCase::new(&format!(
+        r#"
+{scene}[time]
+dt = {dt}
+steps = {steps}
+[particles]
+arrangement = "file"
+file = "pair.csv"
+integrator = "{integrator}"
+[fluid]
+model = "prescribed"
+[collisions]
+model = "soft-sphere"
+{collisions}
+[output]
+particles_every = 1
+"#,
+        scene = UNIT_PAIR_SCENE
+    ));
+    std::fs::write(c.dir.path().join("pair.csv"), format!("x,y,z,u,v,w\n{rows}")).unwrap();
+    c
+}
+
+/// Positions and velocities of particle `id` in every snapshot.
+pub fn track(c: &TempCase, id: u64) -> Vec<([f64; 3], [f64; 3])> {
+    let mut files: Vec<_> = std::fs::read_dir(c.out().join("particles"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "h5"))
+        .collect();
+    files.sort();
+    files
+        .iter()
+        .map(|f| {
+            let h = hdf5::File::open(f).unwrap();
+            let ids = h.dataset("id").unwrap().read_raw::<u64>().unwrap();
+            let k = ids.iter().position(|&i| i == id).unwrap();
+            let x = h.dataset("position").unwrap().read_raw::<f64>().unwrap();
+            let v = h.dataset("velocity").unwrap().read_raw::<f64>().unwrap();
+            (
+                [x[3 * k], x[3 * k + 1], x[3 * k + 2]],
+                [v[3 * k], v[3 * k + 1], v[3 * k + 2]],
+            )
+        })
+        .collect()
+}
