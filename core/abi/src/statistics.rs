@@ -31,8 +31,11 @@ pub struct SnapshotV1<'a> {
     pub velocity: Vec3Ref<'a>,
     /// Particle diameters.
     pub diameter: RSlice<'a, f64>,
-    /// The fluid velocity interpolated at the particles (the one their
-    /// drag sees; empty when the fluid has no velocity field).
+    /// The fluid velocity interpolated at each particle's position, both
+    /// at the snapshot's time (the fluid after the step at the particles'
+    /// final positions, in the order of the other particle arrays; the one
+    /// the next step's first drag evaluation sees; zero when the fluid has
+    /// no velocity field).
     pub fluid_velocity_at_particles: Vec3Ref<'a>,
     /// Particle volume fraction at cell centres (filtered; may be empty).
     pub alpha_p: RSlice<'a, f64>,

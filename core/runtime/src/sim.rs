@@ -775,7 +775,9 @@ impl Simulation {
 
     fn step_inner(&mut self, max_dt: f64, sampler: &mut dyn Sampler) -> Result<()> {
         let stages = self.integrator.stages();
-        self.timed(Stage::Interpolate, Self::interpolate)?;
+        // The fluid at the particles is already interpolated for the state
+        // the step starts from (at the end of the last step, or by `new`
+        // and `restore_checkpoint`).
         self.timed(Stage::Forces, Self::forces)?;
         self.choose_dt(max_dt)?;
         // Particle sub-steps when the collision limit is tighter than Δt.
@@ -802,6 +804,11 @@ impl Simulation {
         self.timed(Stage::Project, Self::project)?;
         self.timed(Stage::BodyForce, Self::body_force)?;
         self.timed(Stage::Fluid, Self::fluid_step)?;
+        // The fluid at the particles for the state at the end of the step
+        // (the particles' final positions and order, the new fluid, αf and
+        // G): what the statistics and outputs see, and what the next step's
+        // first forces stage uses.
+        self.timed(Stage::Interpolate, Self::interpolate)?;
         self.step += 1;
         // With a fixed Δt, t = n Δt exactly (no drift from summing), except
         // for a last step shortened to land on the end time.
@@ -1466,7 +1473,7 @@ impl Simulation {
         Ok(())
     }
 
-    /// Mean fluid velocity interpolated at the particles (last interpolation).
+    /// Mean fluid velocity at the particles (the current fluid at their current positions).
     pub fn uf_at_p_mean(&self) -> [f64; 3] {
         let n = self.particles.len().max(1) as f64;
         [0, 1, 2].map(|c| det_sum(&self.scratch.uf[c]) / n)
@@ -1635,7 +1642,9 @@ impl Simulation {
                 *t = Duration::from_secs_f64(*v);
             }
         }
-        Ok(())
+        // The fluid at the particles of the restored state (derived, not
+        // stored): as the uninterrupted run has it after its step.
+        self.interpolate()
     }
 
     /// The state as the statistics model sees it.
@@ -1750,7 +1759,8 @@ impl Simulation {
         0.5 * det_sum_by(n, |i| u[0][i] * u[0][i] + u[1][i] * u[1][i] + u[2][i] * u[2][i]) / n.max(1) as f64
     }
 
-    /// Fluid velocity interpolated at the particles (last interpolation).
+    /// Fluid velocity at the particles: the current fluid at their current
+    /// positions (between steps; within a step, that of the last stage).
     pub fn uf_at_particles(&self) -> [&[f64]; 3] {
         [&self.scratch.uf[0], &self.scratch.uf[1], &self.scratch.uf[2]]
     }
