@@ -393,11 +393,13 @@ impl NormalContact {
         let (mut delta, mut v) = (delta, v);
         if delta <= 0.0 {
             // Apart: the contact starts when free flight closes the gap,
-            // δ + v t + a_c t²/2 = 0 (the smaller root, written stably).
+            // δ + v t + a_c t²/2 = 0, discriminant v² − 2 a_c δ (≤ v², as
+            // a_c ≤ 0 and δ ≤ 0; negative: the pair passes without
+            // touching). The smaller positive root, written stably.
             if v <= 0.0 {
                 return free(delta, v, dt);
             }
-            let disc = v * v + 2.0 * a_c * delta;
+            let disc = v * v - 2.0 * a_c * delta;
             if disc < 0.0 {
                 return free(delta, v, dt);
             }
