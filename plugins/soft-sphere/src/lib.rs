@@ -144,6 +144,18 @@ impl CollisionModel for SoftSphere {
             ));
         }
         let ln_e = e.ln();
+        if mu > 0.0 {
+            let min = min_steps_tangential(kt, etat, e);
+            if steps < min {
+                return Err(PluginError::at_key(
+                    "steps_per_collision",
+                    format!(
+                        "{steps} is below {min:.4}, where the tangential spring's update (symplectic Euler, kt/kn = {kt}, etat/etan = {etat}) becomes unstable with friction > 0; give steps_per_collision >= {:.2}",
+                        (min * 100.0).ceil() / 100.0
+                    ),
+                ));
+            }
+        }
         Ok(SoftSphere {
             c: Config {
                 restitution: e,
@@ -277,6 +289,21 @@ impl CollisionModel for SoftSphere {
         }
         Ok(())
     }
+}
+
+/// The fewest steps per collision at which the tangential spring is
+/// stable. Over a step h the contact point's tangential motion under the
+/// spring is ξ' = ξ + h v, v' = v + h (−kt ξ' − ηt v)/mt with the
+/// effective mass mt = (2/7) m12 of two solid spheres' contact point
+/// (translation and rotation): with ω² = kt/mt and c = ηt/mt the update
+/// has determinant 1 − hc and trace 2 − h²ω² − hc, stable (Jury) for
+/// h²ω² + 2hc ≤ 4. With h = τcol/s, ω² τcol² = 3.5 (kt/kn)(π² + ln² e) and
+/// c τcol = −7 (ηt/ηn) ln e, the smallest s solves 4s² − 2cτ s − ω²τ² = 0.
+fn min_steps_tangential(kt_ratio: f64, etat_ratio: f64, e: f64) -> f64 {
+    let ln = e.ln();
+    let w2 = 3.5 * kt_ratio * (PI * PI + ln * ln);
+    let c = -7.0 * etat_ratio * ln;
+    (2.0 * c + (4.0 * c * c + 16.0 * w2).sqrt()) / 8.0
 }
 
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -512,6 +539,49 @@ mod tests {
             }
         }
     }
+}
+
+/// The tangential spring's update through [`SoftSphere::tangential`]
+/// (sticking: μ large) with the runtime's kick on the contact point's
+/// effective mass (2/7) m12: bounded just above the smallest stable steps
+/// per collision, growing just below it.
+#[cfg(test)]
+#[test]
+fn the_tangential_spring_is_stable_exactly_down_to_the_bound() {
+    let (e, tau, kt, etat) = (0.9f64, 1.0, 2.0 / 7.0, 0.5);
+    let min = min_steps_tangential(kt, etat, e);
+    let ln = e.ln();
+    let model = |steps: f64| SoftSphere {
+        c: Config {
+            restitution: e,
+            tau_col: tau,
+            tau_col_over_dt: None,
+            steps_per_collision: steps,
+            friction: 1e12,
+            tangential_stiffness: kt,
+            tangential_damping: etat,
+        },
+        k_per_m: (PI * PI + ln * ln) / (tau * tau),
+        eta_per_m: -2.0 * ln / tau,
+    };
+    let amplitude = |steps: f64| {
+        let m = model(steps);
+        let (m12, h) = (0.5, tau / steps);
+        let n = [0.0, 0.0, 1.0];
+        let mut hs = [0.0; 3];
+        let mut v = 1.0;
+        let mut peak: f64 = 0.0;
+        for k in 0..400 {
+            let ft = m.tangential(&mut hs, n, [v, 0.0, 0.0], 0.0, 1.0, h, true, m12);
+            v += h * ft[0] / (2.0 / 7.0 * m12);
+            if k >= 200 {
+                peak = peak.max(v.abs() + hs[0].abs());
+            }
+        }
+        peak
+    };
+    assert!(amplitude(min * 1.01) < 10.0, "unstable above the bound {min}");
+    assert!(amplitude(min * 0.99) > 1e3, "stable below the bound {min}");
 }
 
 mesoflow_abi::export_plugin! {
