@@ -452,3 +452,71 @@ velocity = [0.5, 0.0, 0.0]
     };
     assert!(err.contains("coupling.body_force") && err.contains("mean"), "{err}");
 }
+
+/// The αf guard raises dense cells to `alpha_f_min`; the volume it adds is
+/// taken evenly from the other cells, so that Σαf is kept and the
+/// projection's target ∇·m = −∂αf/∂t has zero mean (the periodic Poisson
+/// solve cannot impose a mean): the fluid's divergence error stays at
+/// rounding while the guard acts.
+#[test]
+fn the_alpha_f_guard_keeps_the_fluid_volume_and_the_projection_exact() {
+    let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/hard/dense-cluster.toml")).unwrap();
+    let text = src
+        .replace(
+            "body_force = \"mixture\"",
+            "body_force = \"mixture\"\nalpha_f_min = 0.6",
+        )
+        .replace("end = 0.2", "end = 0.02")
+        .replace("monitor_every = 5", "monitor_every = 1");
+    let c = TempCase::new(&text);
+    std::fs::copy(
+        concat!(env!("CARGO_MANIFEST_DIR"), "/cases/hard/dense-cluster.csv"),
+        c.dir.path().join("dense-cluster.csv"),
+    )
+    .unwrap();
+    c.run(2).expect("run");
+    let guarded = column(&c.out(), "alpha_f_guarded");
+    assert!(
+        guarded.iter().skip(1).all(|g| *g > 0.0),
+        "the guard must act in every step: {guarded:?}"
+    );
+    let div = column(&c.out(), "fluid_max_div_error");
+    let worst = div.iter().skip(1).cloned().fold(0.0, f64::max);
+    assert!(worst < 1e-9, "divergence error {worst:e} while the guard acts: {div:?}");
+}
+
+/// The suspension's slip relaxation (mixture momentum held at zero)
+/// against the exact w∞ (1 − e^(−(1+φ) t/τp)) at three Δt: the explicit
+/// coupling is first order in Δt (stated in cases/README.md), and this
+/// measures it.
+#[test]
+fn the_coupling_is_first_order_in_dt() {
+    let (rho, ap) = (1000.0, 0.01);
+    let af = 1.0 - ap;
+    let phi = rho * ap / af;
+    let w_inf = (rho * ap + af) * (1.0 - 1.0 / rho) / (1.0 + phi);
+    let end = 3.0 / (1.0 + phi);
+    let error = |dt: f64| {
+        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/suspension.toml"))
+            .unwrap()
+            .replace("dt = 2e-4", &format!("dt = {dt}"))
+            .replace("end = 0.3", &format!("end = {end}"))
+            .replace("monitor_every = 10", "monitor_every = 1");
+        let c = TempCase::new(&text);
+        c.run(2).expect("run");
+        let (t, up, uf) = (
+            column(&c.out(), "time"),
+            column(&c.out(), "up_mean_x"),
+            column(&c.out(), "uf_mean_x"),
+        );
+        (1..t.len())
+            .map(|i| ((uf[i] - up[i]) - w_inf * (1.0 - (-(1.0 + phi) * t[i]).exp())).abs() / w_inf)
+            .fold(0.0, f64::max)
+    };
+    let e: Vec<f64> = [4e-3, 2e-3, 1e-3].into_iter().map(error).collect();
+    let orders = [(e[0] / e[1]).log2(), (e[1] / e[2]).log2()];
+    eprintln!("coupling: max slip error / w_inf at dt = 4e-3, 2e-3, 1e-3: {e:?}; measured orders {orders:.3?}");
+    for p in orders {
+        assert!((p - 1.0).abs() < 0.1, "measured order {p} (errors {e:?})");
+    }
+}

@@ -605,11 +605,52 @@ impl Simulation {
         if two_way {
             sim.project()?;
             sim.coupling.alpha_f_prev.clone_from(&sim.coupling.alpha_f);
+            sim.initial_body_force()?;
         }
         sim.interpolate()?;
         sim.forces()?;
         sim.choose_dt(f64::INFINITY)?;
         Ok(sim)
+    }
+
+    /// Before the first step of a two-way run: with `mixture`, G = ρmix g
+    /// is known now, so the particles feel −G/ρp from the first step as the
+    /// fluid feels −G/ρf; with `fluid`, a gas that starts with a mean
+    /// momentum (which the first step would remove) is refused.
+    fn initial_body_force(&mut self) -> Result<()> {
+        match self.case.body_force {
+            BodyForce::Mixture => {
+                self.body_force()?;
+                let rf = self.case.scene.rho_f;
+                self.coupling.g_mean = self.coupling.body.map(|b| -rf * b);
+            }
+            BodyForce::Fluid => {
+                let f = self.fluid_fields()?;
+                let m = if f.momentum.is_empty() { f.velocity } else { f.momentum };
+                if m.is_empty() {
+                    return Ok(());
+                }
+                let n = self.mesh.n_cells() as f64;
+                let mean = m.slices().map(|v| det_sum(v) / n);
+                let scale = m
+                    .slices()
+                    .iter()
+                    .flat_map(|v| v.iter())
+                    .fold(0.0f64, |a, v| a.max(v.abs()));
+                if mean.iter().any(|v| v.abs() > 1e-12 * scale) {
+                    bail!(CaseError(format!(
+                        "{}: coupling.body_force: \"fluid\" holds the mean fluid momentum at zero, but the initial gas of fluid model '{}' has mean momentum [{:e}, {:e}, {:e}], which the first step would remove; start the gas with zero mean, or use body_force = \"mixture\" or \"none\"",
+                        self.case.locate(&["coupling", "body_force"], Part::Value),
+                        self.case.fluid.model,
+                        mean[0],
+                        mean[1],
+                        mean[2]
+                    )));
+                }
+            }
+            BodyForce::None => {}
+        }
+        Ok(())
     }
 
     /// The stability limits that apply now (the fluid's, the explicit
@@ -638,6 +679,24 @@ impl Simulation {
         let coupling = self.coupling_limits_for(bmax);
         if let Some((stable, _)) = &coupling {
             v.push(stable.clone());
+        }
+        if self.coupling.two_way {
+            // The particles are deposited at the end of the step only: none
+            // may cross more than one cell per step in any direction.
+            let h = self.mesh.spacing;
+            let u = &self.particles.u;
+            let rate = (0..self.particles.len().div_ceil(CHUNK))
+                .into_par_iter()
+                .map(|k| {
+                    (k * CHUNK..((k + 1) * CHUNK).min(self.particles.len()))
+                        .map(|i| (0..3).map(|c| u[c][i].abs() / h[c]).fold(0.0, f64::max))
+                        .fold(0.0, f64::max)
+                })
+                .reduce(|| 0.0, f64::max);
+            v.push(Limit {
+                dt: if rate > 0.0 { 1.0 / rate } else { f64::INFINITY },
+                name: "particle CFL (|up| dt/dx <= 1)".to_string(),
+            });
         }
         if let Some(bad) = v.iter().find(|l| l.dt.is_nan() || l.dt <= 0.0) {
             bail!(
@@ -1363,19 +1422,37 @@ impl Simulation {
         c.alpha_p.copy_from_slice(&c.dep[..nc]);
         let mut guarded = 0;
         let mut seen = f64::INFINITY;
+        let mut added = 0.0;
         for (af, ap) in c.alpha_f.iter_mut().zip(&c.alpha_p) {
             let v = 1.0 - ap;
             seen = seen.min(v);
             if v < amin {
                 guarded += 1;
+                added += amin - v;
                 *af = amin;
             } else {
                 *af = v;
             }
         }
+        if guarded > 0 {
+            // The volume the guard adds comes evenly out of the other
+            // cells: Σαf is kept, so the target ∇·m = −∂αf/∂t has zero mean
+            // (a periodic projection cannot impose a mean divergence).
+            let others = c.alpha_f.iter().filter(|af| **af > amin).count();
+            let share = added / others.max(1) as f64;
+            for af in c.alpha_f.iter_mut().filter(|af| **af > amin) {
+                *af -= share;
+                if *af < amin {
+                    bail!(
+                        "stage project: the alpha_f guard at t = {} raised {guarded} cells to coupling.alpha_f_min = {amin} and cannot take the volume it added from the other cells without pushing one below the bound; lower coupling.alpha_f_min or refine the filter",
+                        self.time
+                    );
+                }
+            }
+        }
         if guarded > 0 && c.guarded_steps == 0 {
             eprintln!(
-                "warning: alpha_f fell to {seen:.4} at t = {}: {guarded} cells raised to coupling.alpha_f_min = {amin} (counted every step in monitor column alpha_f_guarded)",
+                "warning: alpha_f fell to {seen:.4} at t = {}: {guarded} cells raised to coupling.alpha_f_min = {amin}, the volume added taken evenly from the other cells (counted every step in monitor column alpha_f_guarded)",
                 self.time
             );
         }
