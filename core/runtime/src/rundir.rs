@@ -1,5 +1,5 @@
 //! Reading a finished run directory back: `monitor.csv`, `summary.json`,
-//! `case.toml` (with its `[derived]` table) and field snapshots.
+//! `case.toml` (with its `[derived]` table), field and particle snapshots.
 
 use std::path::{Path, PathBuf};
 
@@ -83,6 +83,41 @@ impl RunData {
     /// Simulated time in τp.
     pub(crate) fn tau_p_simulated(&self) -> Result<f64> {
         Ok(self.summary_f(&["time"])? / self.derived_f("tau_p")?)
+    }
+
+    /// The velocities of the last particle snapshot, by particle id.
+    pub(crate) fn last_velocities(&self) -> Result<std::collections::BTreeMap<u64, [f64; 3]>> {
+        let dir = self.dir.join("particles");
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .with_context(|| format!("{}: no particle snapshots", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|e| e == "h5"))
+            .collect();
+        files.sort();
+        let f = files
+            .last()
+            .ok_or_else(|| anyhow!("{}: no particle snapshot", dir.display()))?;
+        let h = hdf5::File::open(f).map_err(|e| anyhow!("{}: {e}", f.display()))?;
+        let read = |name: &str| h.dataset(name).map_err(|e| anyhow!("{}: {name}: {e}", f.display()));
+        let ids = read("id")?
+            .read_raw::<u64>()
+            .map_err(|e| anyhow!("{}: id: {e}", f.display()))?;
+        let v = read("velocity")?
+            .read_raw::<f64>()
+            .map_err(|e| anyhow!("{}: velocity: {e}", f.display()))?;
+        if v.len() != 3 * ids.len() {
+            return Err(anyhow!(
+                "{}: {} velocities for {} ids",
+                f.display(),
+                v.len() / 3,
+                ids.len()
+            ));
+        }
+        Ok(ids
+            .iter()
+            .enumerate()
+            .map(|(k, id)| (*id, [v[3 * k], v[3 * k + 1], v[3 * k + 2]]))
+            .collect())
     }
 
     pub(crate) fn last_field(&self, name: &str) -> Result<Vec<f64>> {

@@ -57,6 +57,13 @@ pub enum Metric {
         /// Label of the reference variant.
         reference: String,
     },
+    /// ‖u − u_ref‖₂ / ‖u_ref‖₂ of the particle velocities of the last
+    /// particle snapshot, particle by particle (matched by id), against
+    /// the reference variant's.
+    Particles {
+        /// Label of the reference variant.
+        reference: String,
+    },
     /// |m − m_ref| / |m_ref| of a monitor column's mean over t ≥ `from`,
     /// against the reference variant's or an exact value.
     Monitor {
@@ -75,7 +82,7 @@ pub enum Metric {
 impl Metric {
     fn reference(&self) -> Option<&str> {
         match self {
-            Metric::Field { reference, .. } => Some(reference),
+            Metric::Field { reference, .. } | Metric::Particles { reference } => Some(reference),
             Metric::Monitor { reference, .. } => reference.as_deref(),
             _ => None,
         }
@@ -91,6 +98,11 @@ impl Metric {
             Metric::Field { field, reference } => {
                 format!(
                     "‖{field} − {field}_ref‖₂ / ‖{field}_ref − mean‖₂ at the last snapshot, reference '{reference}'"
+                )
+            }
+            Metric::Particles { reference } => {
+                format!(
+                    "‖u − u_ref‖₂ / ‖u_ref‖₂ of the particle velocities at the last snapshot, reference '{reference}'"
                 )
             }
             Metric::Monitor {
@@ -409,7 +421,7 @@ fn analytic_error(metric: &Metric, r: &RunData) -> Result<Option<f64>> {
             expected: Some(x),
             ..
         } => (window_mean(r, column, *from)? - x).abs() / x.abs(),
-        Metric::Field { .. } | Metric::Monitor { .. } => return Ok(None),
+        Metric::Field { .. } | Metric::Particles { .. } | Metric::Monitor { .. } => return Ok(None),
     }))
 }
 
@@ -434,6 +446,31 @@ fn relative_error(metric: &Metric, r: &RunData, reference: &RunData) -> Result<f
                 bail!(
                     "field '{field}' of the reference {} is uniform",
                     reference.dir.display()
+                );
+            }
+            Ok((num / den).sqrt())
+        }
+        Metric::Particles { .. } => {
+            let (a, b) = (r.last_velocities()?, reference.last_velocities()?);
+            let (mut num, mut den) = (0.0, 0.0);
+            for (id, u) in &a {
+                let Some(v) = b.get(id) else {
+                    bail!(
+                        "particle id {id} of {} is not in the reference {}: a particles metric needs the same particles",
+                        r.dir.display(),
+                        reference.dir.display()
+                    );
+                };
+                num += (0..3).map(|c| (u[c] - v[c]).powi(2)).sum::<f64>();
+                den += (0..3).map(|c| v[c] * v[c]).sum::<f64>();
+            }
+            if a.len() != b.len() || den.is_nan() || den <= 0.0 {
+                bail!(
+                    "the last particle snapshots of {} and the reference {} hold {} and {} particles (or the reference's are at rest)",
+                    r.dir.display(),
+                    reference.dir.display(),
+                    a.len(),
+                    b.len()
                 );
             }
             Ok((num / den).sqrt())
