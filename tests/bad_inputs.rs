@@ -479,7 +479,7 @@ fn rows() -> Vec<Row> {
             "unknown metric kind",
             study("base = \"c.toml\"\n[metric]\nkind = \"l2\"\n[[variant]]\nlabel = \"a\"\n"),
             1,
-            "unknown variant `l2`, expected one of `settling`, `taylor-green`, `ke-ratio`, `field`, `monitor`",
+            "unknown variant `l2`, expected one of `settling`, `taylor-green`, `ke-ratio`, `field`, `particles`, `monitor`",
         ),
         row(
             "study",

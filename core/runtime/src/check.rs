@@ -407,6 +407,35 @@ fn scene_advice(case: &crate::case::Case, sim: &Simulation) -> Result<Vec<String
     } else if let Some(l) = limits.first().filter(|l| l.dt.is_finite()) {
         out.push(format!("dt is set by {} (the only limit: {})", sim.dt_source, l.name));
     }
+    // The explicit coupling is first order: the per-step slip factor
+    // 1 − (1 + φ)(1 − e^(−z)) against the exact e^(−(1+φ)z), z = βΔt, as a
+    // relative error of the relaxation rate.
+    let bmax = sim.beta().iter().cloned().fold(0.0, f64::max);
+    if sim.coupling.two_way && bmax > 0.0 && n > 0 {
+        let z = bmax * sim.dt;
+        let rate_error = |phi: f64| {
+            let a = 1.0 - (1.0 + phi) * -(-z).exp_m1();
+            (a > 0.0).then(|| a.ln() / (-(1.0 + phi) * z) - 1.0)
+        };
+        let phi_now = sim
+            .coupling
+            .alpha_f
+            .iter()
+            .map(|af| s.rho_p * (1.0 - af) / (s.rho_f * af))
+            .fold(0.0, f64::max);
+        let a5 = (5.0 * s.volume_fraction).min(0.5);
+        let phi5 = s.rho_p * a5 / (s.rho_f * (1.0 - a5));
+        if let Some(now) = rate_error(phi_now) {
+            let later = rate_error(phi5).map_or(String::new(), |e| {
+                format!("; at 5 <alpha_p> (phi_loc = {phi5:.1}) {:.1}%", 100.0 * e)
+            });
+            out.push(format!(
+                "two-way coupling is first order in dt (cases/README.md, \"Order in Δt\"): at dt = {:.3e} the slip in the densest cell now (phi_loc = {phi_now:.2}) relaxes {:.1}% too fast per step{later}",
+                sim.dt,
+                100.0 * now
+            ));
+        }
+    }
     // Clusters raise the local mass loading: CIT's densest cells reach
     // ~5⟨αp⟩ after the coupling filter (cit-smoke: 0.045 at ⟨αp⟩ = 0.01).
     if sim.coupling.two_way && case.g > 0.0 && n > 1 && case.drag.is_some() {

@@ -4,15 +4,19 @@
 //! line:
 //!
 //! ```text
-//! for each integrator stage:
-//!     interpolate   fluid → particles: u_f, αf, ∇p*, ∇·σ at x_p (trilinear, staggered-aware)
+//! for each particle sub-step and integrator stage:
+//!     interpolate   fluid → particles: u_f, αf, ∇p*, ∇·σ at x_p (trilinear, staggered-aware;
+//!                   for the first stage, done at the end of the previous step)
 //!     forces        drag law (batched) → β, rest; 𝒜 = β (u_f − u_p) + rest + (−∇p* + ∇·σ)/ρp
-//!     collide       (collision models arrive with their plugin kind)
-//!     advance       particle velocities and positions; periodic wrap; sort by cell
+//!     collide       contacts over the sub-step (the model integrates each pair)
+//!     advance       particle velocities and positions; periodic wrap
+//! finish            the exchange Ã of each particle; sort by cell
 //! project           particles → mesh: deposit αp and αp Ã (trilinear), filter, αf = 1 − αp
 //! body force        the mean pressure gradient G in ∇p*
 //! fluid             advance the fluid solver with the exchange −(ρp/ρf) αp Ã
-//! sample            monitors, snapshots
+//! interpolate       the new fluid at the particles' final positions (what statistics,
+//!                   outputs and the next step's first stage see)
+//! sample            statistics, monitors, snapshots
 //! ```
 //!
 //! ## Exact momentum exchange
@@ -32,7 +36,8 @@
 //! * `fluid` — the mean fluid momentum is held at zero (the fluid solver
 //!   removes its mean after each step and reports the equivalent G).
 //!
-//! The fluid feels −G/ρf, the particles −G/ρp (from the previous step's G).
+//! The fluid feels −G/ρf, the particles −G/ρp (the G of the previous step;
+//! before the first, ρmix g with `mixture`).
 //!
 //! Particle integrators (`[particles] integrator`):
 //!
