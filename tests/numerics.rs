@@ -520,3 +520,73 @@ fn the_coupling_is_first_order_in_dt() {
         assert!((p - 1.0).abs() < 0.1, "measured order {p} (errors {e:?})");
     }
 }
+
+/// The multi-contact study's reference: the three-sphere cradle of
+/// cases/studies/three-spheres.toml (e = 1) at 200 steps per collision
+/// against RK4 of the three-body linear-spring system along the line; and
+/// at 5 steps per collision the pairwise splitting's error, as the study
+/// tabulates it.
+#[test]
+fn the_three_sphere_cradle_converges_to_rk4_of_the_three_body_springs() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/cases/studies");
+    let base = std::fs::read_to_string(format!("{dir}/three-spheres.toml")).unwrap();
+    let csv = std::fs::read_to_string(format!("{dir}/three-spheres.csv")).unwrap();
+    let x0: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    // RK4 in 1-D: equal masses m = 1, kn = m12 π²/τcol² with m12 = 1/2.
+    let (tau, d, end) = (0.005, 0.018, 0.05);
+    let k = 0.5 * std::f64::consts::PI.powi(2) / (tau * tau);
+    let acc = |x: &[f64; 3]| {
+        let mut a = [0.0; 3];
+        for (i, j) in [(0, 1), (1, 2)] {
+            let overlap = d - (x[j] - x[i]);
+            if overlap > 0.0 {
+                a[i] -= k * overlap;
+                a[j] += k * overlap;
+            }
+        }
+        a
+    };
+    let (mut x, mut v) = ([x0[0], x0[1], x0[2]], [1.0, 0.0, 0.0]);
+    let h = tau / 20000.0;
+    for _ in 0..(end / h).round() as usize {
+        let add = |a: [f64; 3], b: [f64; 3], s: f64| -> [f64; 3] { std::array::from_fn(|i| a[i] + s * b[i]) };
+        let (k1x, k1v) = (v, acc(&x));
+        let (k2x, k2v) = (add(v, k1v, h / 2.0), acc(&add(x, k1x, h / 2.0)));
+        let (k3x, k3v) = (add(v, k2v, h / 2.0), acc(&add(x, k2x, h / 2.0)));
+        let (k4x, k4v) = (add(v, k3v, h), acc(&add(x, k3x, h)));
+        x = std::array::from_fn(|i| x[i] + h / 6.0 * (k1x[i] + 2.0 * k2x[i] + 2.0 * k3x[i] + k4x[i]));
+        v = std::array::from_fn(|i| v[i] + h / 6.0 * (k1v[i] + 2.0 * k2v[i] + 2.0 * k3v[i] + k4v[i]));
+    }
+    let run = |steps: u32| {
+        let c = TempCase::new(&base.replace("steps_per_collision = 20", &format!("steps_per_collision = {steps}")));
+        std::fs::write(c.dir.path().join("three-spheres.csv"), &csv).unwrap();
+        c.run(1).expect("run");
+        (0..3u64).map(|id| track(&c, id).last().unwrap().1).collect::<Vec<_>>()
+    };
+    let error = |u: &[[f64; 3]]| {
+        let num: f64 = (0..3)
+            .map(|i| (u[i][0] - v[i]).powi(2) + u[i][1].powi(2) + u[i][2].powi(2))
+            .sum();
+        (num / v.iter().map(|x| x * x).sum::<f64>()).sqrt()
+    };
+    let (fine, five) = (run(200), run(5));
+    eprintln!(
+        "three-sphere cradle: RK4 {v:.4?}; 200 steps per collision {:.4?} (error {:.2e}); 5 steps {:.4?} (error {:.2e})",
+        fine.iter().map(|u| u[0]).collect::<Vec<_>>(),
+        error(&fine),
+        five.iter().map(|u| u[0]).collect::<Vec<_>>(),
+        error(&five)
+    );
+    assert!(error(&fine) < 1e-4, "200 steps per collision: {:.3e}", error(&fine));
+    // The pairwise splitting's error at 5 steps per collision, as
+    // cases/README.md and `mesoflow check` state it (3.8%).
+    assert!(
+        (error(&five) - 0.038).abs() < 0.002,
+        "5 steps per collision: {:.3e}",
+        error(&five)
+    );
+}

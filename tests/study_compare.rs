@@ -225,6 +225,47 @@ set = {{ "filter.realization" = "spectral" }}
     assert_eq!((err[3], get(&h, &rows[3], "reference")), (0.0, "1"));
 }
 
+/// The `particles` metric on a known answer: three spheres of the
+/// three-sphere case moving together (no relative motion: no contact, no
+/// gas) at 1.1 against 1.0 along x: ‖u − u_ref‖/‖u_ref‖ = 0.1.
+#[test]
+fn the_particles_metric_measures_a_known_velocity_difference() {
+    no_hdf5_file_locks();
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        root().join("cases/studies/three-spheres.toml"),
+        tmp.path().join("base.toml"),
+    )
+    .unwrap();
+    for (file, u) in [("three-spheres.csv", 1.0), ("fast.csv", 1.1)] {
+        let rows: String = [0.03, 0.09, 0.15]
+            .iter()
+            .map(|x| format!("{x},0.1,0.1,{u},0,0\n"))
+            .collect();
+        std::fs::write(tmp.path().join(file), format!("x,y,z,u,v,w\n{rows}")).unwrap();
+    }
+    let study = tmp.path().join("p.toml");
+    std::fs::write(
+        &study,
+        r#"base = "base.toml"
+[metric]
+kind = "particles"
+reference = "slow"
+[[variant]]
+label = "fast"
+set = { "particles.file" = "fast.csv" }
+[[variant]]
+label = "slow"
+"#,
+    )
+    .unwrap();
+    let out = tmp.path().join("out");
+    study_into(&study, &out);
+    let (h, rows) = csv(&out.join("study.csv"));
+    let err: f64 = get(&h, &rows[0], "error").parse().unwrap();
+    assert!((err - 0.1).abs() < 1e-12, "particles metric {err} against 0.1");
+}
+
 #[test]
 fn bad_study_files_are_one_line_errors_naming_the_place() {
     let tmp = tempfile::tempdir().unwrap();

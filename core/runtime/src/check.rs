@@ -313,6 +313,11 @@ fn scene_advice(case: &crate::case::Case, sim: &Simulation) -> Result<Vec<String
                 .and_then(|t| t.get("flow").and_then(|v| v.as_str()).map(str::to_string))
                 .is_none_or(|f| f == "rest" || f == "uniform");
         let one_way = case.spec.coupling.mode == CouplingMode::OneWay;
+        if c.model == "soft-sphere" && n > 2 {
+            out.push(format!(
+                "[collisions] \"soft-sphere\" splits simultaneous contacts pairwise (each pair integrated as if alone over the particle step): where a particle touches several others at once, as in dense clusters, the outgoing velocities err by 17% at 2 steps per collision, 3.8% at 5, 1.0% at 10 and 0.25% at 20 (three-sphere cradle, cases/studies/multi-contact.toml), at a cost that grows with the steps{cost}"
+            ));
+        }
         if n == 1 {
             out.push(format!(
                 "[collisions] \"{}\": one particle has nobody to collide with{cost}",
