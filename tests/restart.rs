@@ -427,3 +427,135 @@ fn truncated_corrupted_foreign_and_future_checkpoints_get_one_line_errors() {
     // The good one still restarts.
     d.run("src", &["--steps", "12", "--restart", &good.display().to_string()]);
 }
+
+/// A copy of a run directory (files and sub-directories).
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let target = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), target).unwrap();
+        }
+    }
+}
+
+/// Run `case` for its 8,000 steps with a checkpoint every 2,000, then
+/// continue a copy of the run directory from every checkpoint but the last
+/// (on the other thread count): monitor and last snapshots bitwise equal.
+fn restarts_from_every_checkpoint(name: &str, case: &str) {
+    let d = Dir::new(case);
+    d.run("full", &["--threads", "1"]);
+    let full = d.run_dir("full");
+    let last = |dir: &Path, kind: &str| {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join(kind))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        v.sort();
+        v.pop().unwrap()
+    };
+    let mut checkpoints: Vec<PathBuf> = std::fs::read_dir(full.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    checkpoints.sort();
+    assert_eq!(checkpoints.len(), 4, "{name}: checkpoints {checkpoints:?}");
+    for ck in &checkpoints[..3] {
+        let step = ck.file_stem().unwrap().to_string_lossy().into_owned();
+        let dir = d.run_dir(&format!("from-{step}"));
+        copy_dir(&full, &dir);
+        let ck_copy = dir.join("checkpoints").join(ck.file_name().unwrap());
+        let o = cli(&[
+            "run",
+            "--restart",
+            &ck_copy.display().to_string(),
+            "--out",
+            &dir.display().to_string(),
+            "-q",
+            "--threads",
+            "2",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let (a, b) = (
+            std::fs::read(full.join("monitor.csv")).unwrap(),
+            std::fs::read(dir.join("monitor.csv")).unwrap(),
+        );
+        assert!(a == b, "{name}: the monitor differs after a restart from step {step}");
+        let p = ["position", "velocity", "angular_velocity"];
+        let (pa, pb) = (
+            datasets(&last(&full, "particles"), &p),
+            datasets(&last(&dir, "particles"), &p),
+        );
+        assert!(
+            bits(&pa) == bits(&pb),
+            "{name}: the last particles differ after a restart from step {step}"
+        );
+    }
+}
+
+/// The cooling granular gas of cases/hcs.toml over 8,000 steps (the
+/// neighbour list rebuilt many times): a restart used to rebuild the list
+/// at another step than the uninterrupted run and sum the pair forces in
+/// another order (monitors differing in the last digit from step 3,100 on).
+#[test]
+fn restarts_of_the_cooling_gas_from_every_checkpoint_are_bitwise() {
+    let case = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/hcs.toml"))
+        .unwrap()
+        .replace("end = 35.8                  # 2 t0", "end = 8.0")
+        .replace(
+            "monitor_every = 100",
+            "monitor_every = 100\nparticles_every = 0\ncheckpoint_every = 2000\ncheckpoint_seconds = 0.0\ncheckpoint_keep = 10",
+        );
+    assert!(case.contains("end = 8.0"));
+    restarts_from_every_checkpoint("hcs", &case);
+}
+
+/// 8,000 steps of a two-way coupled, filtered suspension that collides
+/// with friction (~420 particles at alpha_p = 0.02 on 8³ cells).
+#[test]
+fn restarts_of_a_long_coupled_colliding_run_from_every_checkpoint_are_bitwise() {
+    let case = r#"
+[scene]
+units = "dimensionless"
+density_ratio = 1000.0
+reynolds = 1.0
+volume_fraction = 0.02
+domain = [0.4, 0.4, 0.4]
+gravity_direction = [-1.0, 0.0, 0.0]
+[mesh]
+cells = [8, 8, 8]
+[time]
+cfl = 0.5
+steps = 8000
+[particles]
+arrangement = "random"
+seed = 9
+fluctuation = 0.5
+[coupling]
+mode = "two-way"
+body_force = "fluid"
+[fluid]
+model = "vfns"
+[drag]
+model = "stokes"
+[filter]
+model = "gaussian"
+width = 4.0
+[collisions]
+model = "soft-sphere"
+restitution = 0.9
+friction = 0.1
+tau_col = 0.02
+steps_per_collision = 5
+[output]
+monitor_every = 50
+particles_every = 0
+checkpoint_every = 2000
+checkpoint_seconds = 0.0
+checkpoint_keep = 10
+"#;
+    restarts_from_every_checkpoint("coupled", case);
+}

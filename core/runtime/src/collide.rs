@@ -9,9 +9,12 @@
 //!   looks at the deduplicated 27 neighbouring cells). Separations use the
 //!   minimum periodic image, so pairs across the periodic boundary are
 //!   found like any other.
-//! * **Pairs** are found per block of cells in parallel and concatenated
-//!   in cell order; each pair is oriented so that id(i) < id(j). The list,
-//!   and so every result, does not depend on the number of threads.
+//! * **Pairs** are found per block of cells in parallel, each oriented so
+//!   that id(i) < id(j), and kept sorted by (index i, index j), also after
+//!   a reorder: the pairs handed to the model and the order their forces
+//!   are summed in depend only on the current state — not on the number of
+//!   threads, nor on when the list was built (so a restart, which rebuilds
+//!   it, continues the run bitwise).
 //! * **Contact history** (`history_len` values per contact) is kept in a
 //!   map keyed by the ids of the pair, carried from step to step, and
 //!   dropped when the contact ends.
@@ -164,6 +167,7 @@ impl Collider {
             for v in self.cand_a.iter_mut().chain(self.cand_b.iter_mut()) {
                 *v = inv[*v as usize];
             }
+            self.resort_candidates();
             self.built_at = Some(p.reorders);
         }
         // Otherwise a reorder invalidates the index-based list. A pair not
@@ -373,27 +377,22 @@ impl Collider {
                 out
             })
             .collect();
-        // Ordered by the first particle's index (a counting sort: stable,
-        // deterministic), so that the per-step filter walks the particle
-        // arrays roughly in memory order.
-        let total: usize = per_block.iter().map(Vec::len).sum();
-        let mut first = vec![0usize; n + 1];
-        for &(a, _) in per_block.iter().flatten() {
-            first[a as usize + 1] += 1;
-        }
-        for i in 0..n {
-            first[i + 1] += first[i];
-        }
-        self.cand_a.clear();
-        self.cand_a.resize(total, 0);
-        self.cand_b.clear();
-        self.cand_b.resize(total, 0);
-        for &(a, b) in per_block.iter().flatten() {
-            let k = &mut first[a as usize];
-            self.cand_a[*k] = a;
-            self.cand_b[*k] = b;
-            *k += 1;
-        }
+        // In the canonical order of (first, second) particle index: the
+        // pairs handed to the model, and so the order in which their
+        // forces are summed, depend only on the particles' current order
+        // and positions — not on when the list was built (a restart
+        // rebuilds it at another step than the uninterrupted run did).
+        let mut pairs: Vec<(u32, u32)> = per_block.into_iter().flatten().collect();
+        pairs.par_sort_unstable();
+        (self.cand_a, self.cand_b) = pairs.into_iter().unzip();
+    }
+
+    /// Put the candidates carried through a reorder back into the
+    /// canonical (first, second) index order.
+    fn resort_candidates(&mut self) {
+        let mut pairs: Vec<(u32, u32)> = self.cand_a.iter().copied().zip(self.cand_b.iter().copied()).collect();
+        pairs.par_sort_unstable();
+        (self.cand_a, self.cand_b) = pairs.into_iter().unzip();
     }
 
     /// A bound on the particles' largest speed now.
