@@ -229,7 +229,7 @@ fn a_dense_packing_relaxes_without_blow_up() {
     let c = gas(1000, 0.5, "lattice", 400);
     c.run(2).expect("run");
     let ov = column(&c.out(), "max_overlap");
-    let theta = column(&c.out(), "theta_p");
+    let theta = column(&c.out(), "up_var");
     let worst = ov.iter().cloned().fold(0.0, f64::max);
     eprintln!(
         "dense packing: largest overlap {worst:.4} d_p, Theta {} -> {}",
@@ -268,7 +268,7 @@ fn cooling_run(phi: f64, tau_col: f64, seed: u64, t0_multiple: f64, threads: usi
         );
     let c = TempCase::new(&text);
     c.run(threads).expect("run");
-    let (t, theta) = (column(&c.out(), "time"), column(&c.out(), "theta_p"));
+    let (t, theta) = (column(&c.out(), "time"), column(&c.out(), "up_var"));
     let t0 = t0_nominal / theta[0].sqrt();
     t.iter()
         .zip(&theta)

@@ -288,7 +288,7 @@ const MONITOR_QUANTITIES: [(&str, &str); 8] = [
     ("fluid_ke", "fluid kinetic energy"),
     ("alpha_p_var", "Var[αp] (coupling filter)"),
     ("kappa_p", "particle velocity variance κp"),
-    ("theta_p", "granular temperature (monitor)"),
+    ("up_var", "particle velocity variance per component ⅔κp (monitor)"),
     ("body_force_along_g", "mean pressure gradient G along gravity"),
     ("n_contacts", "contacts"),
 ];

@@ -126,7 +126,7 @@ pub const MONITOR_COLUMNS: [&str; 32] = [
     "alpha_p_var",
     "stationarity_drift",
     "stationary",
-    "theta_p",
+    "up_var",
     "kappa_p",
     "n_contacts",
     "max_overlap",
@@ -456,10 +456,10 @@ impl Outputs {
         let (drift, stationary) = self.stationarity.update(sim, var);
         row.push(("stationarity_drift".into(), fmt_f(drift)));
         row.push(("stationary".into(), u8::from(stationary).to_string()));
-        let theta = sim.theta_p();
-        row.push(("theta_p".into(), fmt_f(theta)));
+        let var = sim.up_var();
+        row.push(("up_var".into(), fmt_f(var)));
         // κp = ½⟨|u_p − ⟨u_p⟩|²⟩ (CDF 2014 eq. 3.1) = (3/2) of the above.
-        row.push(("kappa_p".into(), fmt_f(1.5 * theta)));
+        row.push(("kappa_p".into(), fmt_f(1.5 * var)));
         let (nc, ov) = sim
             .collider
             .as_ref()

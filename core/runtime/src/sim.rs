@@ -1823,8 +1823,11 @@ impl Simulation {
         }))
     }
 
-    /// Granular temperature Θ = ⅓⟨|u_p − ⟨u_p⟩|²⟩.
-    pub fn theta_p(&self) -> f64 {
+    /// The particle velocity's variance per component, ⅓⟨|u_p − ⟨u_p⟩|²⟩
+    /// = ⅔ κp. It holds the correlated (cluster) motion as well as the
+    /// uncorrelated one, so it is not the granular temperature Θ except in
+    /// a homogeneous gas without mean-flow structure (the cooling gas).
+    pub fn up_var(&self) -> f64 {
         let u = &self.particles.u;
         let n = self.particles.len();
         let m = self.up_mean();
