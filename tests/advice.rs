@@ -93,3 +93,70 @@ fn two_way_coupling_at_negligible_mass_loading_and_the_binding_limits() {
         "{a}"
     );
 }
+
+/// For every shipped case with collisions, the particle sub-steps per
+/// fluid step that `mesoflow check` reports are those the run takes in
+/// its first step (monitor column `n_substeps`); the paper's case, too big
+/// to run here, gets its count from the collision model as well.
+#[test]
+fn check_reports_the_runs_collision_sub_steps_for_every_shipped_case() {
+    let mut files: Vec<std::path::PathBuf> = ["cases", "cases/hard", "cases/studies"]
+        .iter()
+        .flat_map(|d| std::fs::read_dir(root(d)).unwrap().map(|e| e.unwrap().path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .filter(|p| std::fs::read_to_string(p).unwrap().contains("\n[collisions]"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 5, "{files:?}");
+    let tmp = tempfile::tempdir().unwrap();
+    for f in &files {
+        let o = cli(&["check", &f.display().to_string()]);
+        let out = String::from_utf8_lossy(&o.stdout).into_owned();
+        assert!(
+            o.status.success(),
+            "{}: {}",
+            f.display(),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        if out.contains("needs a distributed run") {
+            assert!(
+                out.contains("particle sub-steps each as the collision model asks"),
+                "{out}"
+            );
+            continue;
+        }
+        let line = out
+            .lines()
+            .find(|l| l.contains("particle sub-steps:"))
+            .unwrap_or_else(|| panic!("{}: no sub-step line in\n{out}", f.display()));
+        let checked: u64 = line
+            .rsplit(": ")
+            .next()
+            .and_then(|t| t.split_whitespace().next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("{line}"));
+        let run = tmp.path().join(f.file_stem().unwrap());
+        let o = cli(&[
+            "run",
+            &f.display().to_string(),
+            "--out",
+            &run.display().to_string(),
+            "--steps",
+            "1",
+            "-q",
+        ]);
+        assert!(
+            o.status.success(),
+            "{}: {}",
+            f.display(),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let sub = mesoflow_suite::column(&run, "n_substeps");
+        assert_eq!(
+            sub.last().copied(),
+            Some(checked as f64),
+            "{}: check says {checked}",
+            f.display()
+        );
+    }
+}

@@ -151,24 +151,48 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
             End::Steps(n) => n as f64,
             End::Time(t) => (t / dt).ceil(),
         };
-        // Sub-steps as the collision model would ask, if it is the default
-        // soft-sphere (tau_col / steps_per_collision); else one.
-        let sub = case
-            .collisions
-            .as_ref()
-            .and_then(|c| toml::from_str::<toml::Table>(&c.config_text).ok())
-            .and_then(|t| {
-                let tau = t.get("tau_col")?.as_float()? * s.tau_p;
-                let n = t
-                    .get("steps_per_collision")
-                    .and_then(|v| v.as_float().or(v.as_integer().map(|i| i as f64)))?;
-                Some((dt / (tau / n)).ceil().max(1.0))
-            })
-            .unwrap_or(1.0);
+        // Sub-steps as the collision model asks for them: the model alone
+        // is created (no particles or mesh are allocated) and asked for its
+        // step limit, at the scales the run would start from (the initial
+        // fluctuation's 5σ, or the settling speed τp g if larger).
+        let sub = match &case.collisions {
+            Some(t) => {
+                let setup = mesoflow_abi::ModelSetupV1 {
+                    config: t.config_text.as_str().into(),
+                    scene: case.scene,
+                    host: host(threads),
+                };
+                let (model, _) = registry.new_collision(&t.model, &setup).map_err(|e| match e {
+                    crate::loader::CreateError::Unknown(m) => anyhow::anyhow!("[collisions] model: {m}"),
+                    crate::loader::CreateError::Plugin { plugin, error, .. } => {
+                        anyhow::anyhow!("[collisions] \"{}\" (plugin '{plugin}'): {}", t.model, error.message)
+                    }
+                })?;
+                let min_mass = s.rho_p * std::f64::consts::PI * s.d_p.powi(3) / 6.0;
+                let scales = mesoflow_abi::CollisionScalesV1 {
+                    min_diameter: s.d_p,
+                    min_mass,
+                    max_fluctuation: (5.0 * case.spec.particles.fluctuation).max(s.tau_p * case.g),
+                    fluid_dt: dt,
+                };
+                match model.time_step_limit(scales) {
+                    abi_stable::std_types::RResult::ROk(l) if l.dt > 0.0 => {
+                        ((dt / l.dt) * (1.0 - 1e-12)).ceil().max(1.0)
+                    }
+                    abi_stable::std_types::RResult::ROk(l) => {
+                        anyhow::bail!("[collisions] \"{}\": step limit {} (must be > 0)", t.model, l.dt)
+                    }
+                    abi_stable::std_types::RResult::RErr(e) => {
+                        anyhow::bail!("[collisions] \"{}\": {}", t.model, e.message)
+                    }
+                }
+            }
+            None => 1.0,
+        };
         let wall = estimate(&case, steps, sub, threads);
         writeln!(
             o,
-            "time estimate: {steps} steps (dt = {dt:.3e} {unit} from the viscous limit, {sub} particle sub-steps each), about {wall:.3e} s ({:.1} days) of wall time on {threads} thread(s) at this machine's measured throughput, if it fitted",
+            "time estimate: {steps} steps (dt = {dt:.3e} {unit} from the viscous limit at alpha_f = 1, {sub} particle sub-steps each as the collision model asks), about {wall:.3e} s ({:.1} days) of wall time on {threads} thread(s) at this machine's measured throughput, if it fitted",
             wall / 86400.0
         )?;
         return Ok(o);
@@ -192,7 +216,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
         writeln!(
             o,
             "  particle sub-steps: {lim:.6e} {unit} ({name}): {} per fluid step",
-            ((sim.dt / lim) * (1.0 - 1e-12)).ceil().max(1.0)
+            sim.substeps()?
         )?;
     }
     let steps = match case.end {
