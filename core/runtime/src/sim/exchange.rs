@@ -1,0 +1,152 @@
+//! Particles → mesh and the fluid: deposition, filter, αf and its guard, the mean pressure gradient, the fluid step.
+
+use super::*;
+
+impl Simulation {
+    pub(super) fn project(&mut self) -> Result<()> {
+        if !self.coupling.two_way {
+            // One-way coupling: the fluid does not see the particles.
+            return Ok(());
+        }
+        let s = &self.scratch;
+        let c = &mut self.coupling;
+        let [e0, e1, e2] = &s.exch;
+        deposit(&self.mesh, &self.particles, &s.weight, &[e0, e1, e2], &mut c.dep)
+            .map_err(|e| anyhow!("stage project: {e}"))?;
+        if let Some(f) = &self.filter {
+            rerr(f.apply(c.dep.as_mut_slice().into(), 4), "stage project: filter")?;
+        }
+        let nc = self.mesh.n_cells();
+        let amin = self.case.spec.coupling.alpha_f_min;
+        std::mem::swap(&mut c.alpha_f_prev, &mut c.alpha_f);
+        c.alpha_p.copy_from_slice(&c.dep[..nc]);
+        let mut guarded = 0;
+        let mut seen = f64::INFINITY;
+        let mut added = 0.0;
+        for (af, ap) in c.alpha_f.iter_mut().zip(&c.alpha_p) {
+            let v = 1.0 - ap;
+            seen = seen.min(v);
+            if v < amin {
+                guarded += 1;
+                added += amin - v;
+                *af = amin;
+            } else {
+                *af = v;
+            }
+        }
+        if guarded > 0 {
+            // The volume the guard adds comes evenly out of the other
+            // cells: Σαf is kept, so the target ∇·m = −∂αf/∂t has zero mean
+            // (a periodic projection cannot impose a mean divergence).
+            let others = c.alpha_f.iter().filter(|af| **af > amin).count();
+            let share = added / others.max(1) as f64;
+            for af in c.alpha_f.iter_mut().filter(|af| **af > amin) {
+                *af -= share;
+                if *af < amin {
+                    bail!(
+                        "stage project: the alpha_f guard at t = {} raised {guarded} cells to coupling.alpha_f_min = {amin} and cannot take the volume it added from the other cells without pushing one below the bound; lower coupling.alpha_f_min or refine the filter",
+                        self.time
+                    );
+                }
+            }
+        }
+        if guarded > 0 && c.guarded_steps == 0 {
+            eprintln!(
+                "warning: alpha_f fell to {seen:.4} at t = {}: {guarded} cells raised to coupling.alpha_f_min = {amin}, the volume added taken evenly from the other cells (counted every step in monitor column alpha_f_guarded)",
+                self.time
+            );
+        }
+        if guarded > 0 {
+            c.guarded_steps += 1;
+        }
+        c.guarded = guarded;
+        c.alpha_f_min_seen = seen;
+        let ratio = -self.case.scene.rho_p / self.case.scene.rho_f;
+        for k in 0..3 {
+            let src = &c.dep[(k + 1) * nc..(k + 2) * nc];
+            for (e, v) in c.exchange[k].iter_mut().zip(src) {
+                *e = ratio * v;
+            }
+        }
+        Ok(())
+    }
+
+    pub(super) fn body_force(&mut self) -> Result<()> {
+        let s = &self.case.scene;
+        self.coupling.body = match self.case.body_force {
+            BodyForce::None | BodyForce::Fluid => [0.0; 3],
+            BodyForce::Mixture => {
+                // ⟨αp⟩ of the particles present (the filter conserves it).
+                let vol: f64 = self.mesh.lengths().iter().product();
+                let ap = det_sum(&self.scratch.weight) * self.mesh.spacing.iter().product::<f64>() / vol;
+                let rho_mix = s.rho_p * ap + s.rho_f * (1.0 - ap);
+                s.gravity.map(|g| -rho_mix * g / s.rho_f)
+            }
+        };
+        Ok(())
+    }
+
+    pub(super) fn fluid_step(&mut self) -> Result<()> {
+        let c = &self.coupling;
+        let empty: &[f64] = &[];
+        let step = if c.two_way {
+            FluidStepV1 {
+                time: self.time,
+                dt: self.dt,
+                alpha_f_old: c.alpha_f_prev.as_slice().into(),
+                alpha_f_new: c.alpha_f.as_slice().into(),
+                exchange: Vec3Ref::new(&c.exchange[0], &c.exchange[1], &c.exchange[2]),
+                body_force: c.body,
+                remove_mean_momentum: self.case.body_force == BodyForce::Fluid,
+            }
+        } else {
+            FluidStepV1 {
+                time: self.time,
+                dt: self.dt,
+                alpha_f_old: empty.into(),
+                alpha_f_new: empty.into(),
+                exchange: Vec3Ref::empty(),
+                body_force: [0.0; 3],
+                remove_mean_momentum: false,
+            }
+        };
+        let report = rerr(self.fluid.advance(step), "stage fluid")?;
+        if report.monitors.len() != self.fluid_monitor_names.len() {
+            bail!(
+                "stage fluid: the fluid solver reported {} monitor values for {} names",
+                report.monitors.len(),
+                self.fluid_monitor_names.len()
+            );
+        }
+        self.fluid_monitors = report.monitors.into_vec();
+        // A non-finite velocity stops the run here, naming the cell.
+        let f = self.fluid_fields()?;
+        for (c, v) in f.velocity.slices().iter().enumerate() {
+            let bad = (0..v.len().div_ceil(CHUNK))
+                .into_par_iter()
+                .find_first(|&k| {
+                    v[k * CHUNK..((k + 1) * CHUNK).min(v.len())]
+                        .iter()
+                        .any(|x| !x.is_finite())
+                })
+                .and_then(|k| (k * CHUNK..((k + 1) * CHUNK).min(v.len())).find(|&i| !v[i].is_finite()));
+            if let Some(i) = bad {
+                let [nx, ny, _] = self.mesh.cells;
+                bail!(
+                    "stage fluid: fluid model '{}' produced a non-finite velocity after the step to t = {}: {} = {} on the face of cell ({}, {}, {})",
+                    self.case.fluid.model,
+                    self.time + self.dt,
+                    ["u_x", "u_y", "u_z"][c],
+                    v[i],
+                    i % nx,
+                    (i / nx) % ny,
+                    i / (nx * ny)
+                );
+            }
+        }
+        // The applied body acceleration −G/ρf gives G.
+        let rf = self.case.scene.rho_f;
+        self.coupling.g_mean = report.body_force.map(|b| -rf * b);
+        Ok(())
+    }
+}

@@ -1,0 +1,226 @@
+//! The time-step limits and the choice of Δt and of the particle sub-steps.
+
+use super::*;
+
+impl Simulation {
+    /// The stability limits that apply now (the fluid's, the explicit
+    /// drag limit of `rk2`, the explicit two-way coupling limit), tightest
+    /// first. A limit that is not a positive number (NaN, 0, negative) is an
+    /// error naming its source.
+    pub fn limits(&self) -> Result<Vec<Limit>> {
+        Ok(self.limits_and_bound()?.0)
+    }
+
+    /// The limits and the coupling's no-overshoot bound, from one pass
+    /// over β and one over the cells (`choose_dt` runs this every step).
+    pub(super) fn limits_and_bound(&self) -> Result<(Vec<Limit>, Option<Limit>)> {
+        let f = rerr(self.fluid.time_step_limit(1.0), "fluid")?;
+        let mut v = vec![Limit {
+            dt: f.dt,
+            name: f.name.into_string(),
+        }];
+        let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
+        if self.integrator == Integrator::Rk2 && self.drag.is_some() {
+            v.push(Limit {
+                dt: if bmax > 0.0 { 2.0 / bmax } else { f64::INFINITY },
+                name: "explicit drag (rk2: beta dt <= 2)".to_string(),
+            });
+        }
+        let coupling = self.coupling_limits_for(bmax);
+        if let Some((stable, _)) = &coupling {
+            v.push(stable.clone());
+        }
+        if self.coupling.two_way {
+            // The particles are deposited at the end of the step only: none
+            // may cross more than one cell per step in any direction.
+            let h = self.mesh.spacing;
+            let u = &self.particles.u;
+            let rate = (0..self.particles.len().div_ceil(CHUNK))
+                .into_par_iter()
+                .map(|k| {
+                    (k * CHUNK..((k + 1) * CHUNK).min(self.particles.len()))
+                        .map(|i| (0..3).map(|c| u[c][i].abs() / h[c]).fold(0.0, f64::max))
+                        .fold(0.0, f64::max)
+                })
+                .reduce(|| 0.0, f64::max);
+            v.push(Limit {
+                dt: if rate > 0.0 { 1.0 / rate } else { f64::INFINITY },
+                name: "particle CFL (|up| dt/dx <= 1)".to_string(),
+            });
+        }
+        if let Some(bad) = v.iter().find(|l| l.dt.is_nan() || l.dt <= 0.0) {
+            bail!(
+                "time-step limit of {} is {} (must be a positive number)",
+                bad.name,
+                bad.dt
+            );
+        }
+        v.sort_by(|a, b| a.dt.total_cmp(&b.dt));
+        Ok((v, coupling.map(|(_, bound)| bound)))
+    }
+
+    /// The explicit two-way coupling's two bounds on Δt, from the densest
+    /// cell's mass loading φ_loc = ρp αp/(ρf αf) and the largest drag
+    /// coefficient β. Over a step the particles relax toward the fluid
+    /// exactly (exponential integrator) but the fluid takes the reaction
+    /// explicitly, so the slip w = uf − up of a uniform suspension is
+    /// multiplied per step by A = 1 − x, x = (1 + φ_loc)(1 − e^(−βΔt)),
+    /// where the exact factor is e^(−(1+φ_loc)βΔt). Stable for x ≤ 2
+    /// (|A| ≤ 1); without overshoot — the slip relaxing monotonically as it
+    /// does physically — only for x ≤ 1 (A ≥ 0). At x near 2 the run is
+    /// stable but the slip flips sign every step, decaying as |A|^n: not an
+    /// answer. Returns (stability limit, accuracy bound); None without
+    /// two-way coupling or drag.
+    pub fn coupling_limits(&self) -> Option<(Limit, Limit)> {
+        self.coupling_limits_for(self.scratch.beta.iter().cloned().fold(0.0, f64::max))
+    }
+
+    pub(super) fn coupling_limits_for(&self, bmax: f64) -> Option<(Limit, Limit)> {
+        if !self.coupling.two_way || bmax.is_nan() || bmax <= 0.0 {
+            return None;
+        }
+        let s = &self.case.scene;
+        let phi = self
+            .coupling
+            .alpha_f
+            .iter()
+            .map(|af| s.rho_p * (1.0 - af) / (s.rho_f * af))
+            .fold(0.0, f64::max);
+        if phi.is_nan() || phi <= 0.0 {
+            return None;
+        }
+        // x(Δt) = c for Δt = −ln(1 − c/(1 + φ))/β; never reached when 1 + φ ≤ c.
+        let at = |c: f64| {
+            if 1.0 + phi <= c {
+                f64::INFINITY
+            } else {
+                -(-c / (1.0 + phi)).ln_1p() / bmax
+            }
+        };
+        Some((
+            Limit {
+                dt: at(2.0),
+                name: "explicit two-way coupling ((1+phi_loc)(1-exp(-beta dt)) <= 2)".to_string(),
+            },
+            Limit {
+                dt: at(1.0),
+                name: "two-way coupling without overshoot ((1+phi_loc)(1-exp(-beta dt)) <= 1)".to_string(),
+            },
+        ))
+    }
+
+    /// Choose Δt for the next step: the fixed `time.dt` (checked against
+    /// every limit) or `cfl` times the tightest limit; never more than `max_dt`.
+    pub fn choose_dt(&mut self, max_dt: f64) -> Result<()> {
+        let (limits, accuracy) = self.limits_and_bound()?;
+        let tight = limits.first().cloned().unwrap_or(Limit {
+            dt: f64::INFINITY,
+            name: "none".into(),
+        });
+        match self.case.dt {
+            Some(dt) => {
+                if dt > tight.dt {
+                    bail!(CaseError(format!(
+                        "{}: time.dt: {dt} exceeds the stability limit {} set by {} at t = {}{}",
+                        self.case.locate(&["time", "dt"], Part::Value),
+                        tight.dt,
+                        tight.name,
+                        self.time,
+                        if self.integrator == Integrator::Rk2 {
+                            "; use integrator = \"exponential\" or a smaller dt"
+                        } else {
+                            ""
+                        }
+                    )));
+                }
+                if let Some(a) = accuracy.as_ref().filter(|a| dt > a.dt) {
+                    // x = 1 at a.dt fixes 1 + φ_loc = 1/(1 − e^(−β a.dt)).
+                    let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
+                    let one_plus_phi = 1.0 / -(-bmax * a.dt).exp_m1();
+                    let x = one_plus_phi * -(-bmax * dt).exp_m1();
+                    let exact = (-one_plus_phi * bmax * dt).exp();
+                    bail!(CaseError(format!(
+                        "{}: time.dt: {dt} exceeds {} set by {} at t = {}: the slip between gas and particles would overshoot, flipping sign every step (amplification {:.3} per step where the exact one is {:.3}); use dt <= {} or drop dt for the cfl rule",
+                        self.case.locate(&["time", "dt"], Part::Value),
+                        a.dt,
+                        a.name,
+                        self.time,
+                        1.0 - x,
+                        exact,
+                        a.dt
+                    )));
+                }
+                self.dt = dt;
+                self.dt_source = "time.dt (fixed)".into();
+            }
+            None => {
+                if !tight.dt.is_finite() {
+                    bail!(CaseError(format!(
+                        "{}: time: no stability limit bounds this scene (fluid: {}); give `dt`",
+                        self.case.locate(&["time"], Part::Key),
+                        limits.first().map_or("none", |l| l.name.as_str())
+                    )));
+                }
+                self.dt = self.case.spec.time.cfl * tight.dt;
+                self.dt_source = format!("cfl x {}", tight.name);
+                if let Some(a) = accuracy.filter(|a| a.dt < self.dt) {
+                    self.dt = a.dt;
+                    self.dt_source = a.name;
+                }
+            }
+        }
+        self.dt = self.dt.min(max_dt);
+        self.limit = tight;
+        Ok(())
+    }
+
+    /// Number of particle sub-steps for the fluid step `self.dt`.
+    pub fn substeps(&self) -> Result<u64> {
+        let Some(col) = &self.collider else {
+            return Ok(1);
+        };
+        let (lim, name) = col.limit(self.collision_scales())?;
+        if lim.is_nan() || lim <= 0.0 {
+            bail!("time-step limit of {name} is {lim} (must be a positive number)");
+        }
+        // Within a rounding error of a whole number of limits: that number.
+        Ok(((self.dt / lim) * (1.0 - 1e-12)).ceil().max(1.0) as u64)
+    }
+
+    /// What the collision model's step limit may depend on.
+    pub fn collision_scales(&self) -> CollisionScalesV1 {
+        let p = &self.particles;
+        let mean = self.up_mean();
+        let fl2 = (0..p.len().div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|k| {
+                (k * CHUNK..((k + 1) * CHUNK).min(p.len()))
+                    .map(|i| {
+                        let v = [p.u[0][i] - mean[0], p.u[1][i] - mean[1], p.u[2][i] - mean[2]];
+                        v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+                    })
+                    .fold(0.0, f64::max)
+            })
+            .reduce(|| 0.0, f64::max);
+        let dmin = self.d_min;
+        CollisionScalesV1 {
+            min_diameter: dmin,
+            min_mass: self.case.scene.rho_p * std::f64::consts::PI * dmin.powi(3) / 6.0,
+            max_fluctuation: fl2.sqrt(),
+            fluid_dt: self.dt,
+        }
+    }
+
+    /// β may change within a step (nonlinear drag): re-check β Δt ≤ 2.
+    pub(super) fn check_rk2_stage(&self) -> Result<()> {
+        let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
+        if self.integrator == Integrator::Rk2 && bmax * self.dt_sub > 2.0 {
+            bail!(
+                "stage forces: beta dt = {} > 2 at the midpoint of the step at t = {}: the rk2 integrator is unstable; use integrator = \"exponential\" or a smaller dt",
+                bmax * self.dt_sub,
+                self.time
+            );
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,157 @@
+//! The state a checkpoint holds, written and restored whole.
+
+use super::setup::deposition_weights;
+use super::*;
+
+impl Simulation {
+    /// The complete state at a step boundary, for a checkpoint.
+    pub fn checkpoint_state(&self) -> Result<crate::checkpoint::SimState> {
+        let p = &self.particles;
+        let c = &self.coupling;
+        let mut contacts = Vec::new();
+        let mut history = Vec::new();
+        let mut history_len = 0;
+        if let Some(col) = &self.collider {
+            history_len = col.history_len;
+            let mut keys: Vec<&(u64, u64)> = col.history.keys().collect();
+            keys.sort_unstable();
+            for k in keys {
+                contacts.extend([k.0, k.1]);
+                history.extend_from_slice(&col.history[k]);
+            }
+        }
+        let statistics = match &self.statistics {
+            Some(st) => rerr(st.save_state(), "checkpoint: statistics")?.into_vec(),
+            None => Vec::new(),
+        };
+        Ok(crate::checkpoint::SimState {
+            step: self.step,
+            time: self.time,
+            dt: self.dt,
+            dt_sub: self.dt_sub,
+            n_sub: self.n_sub,
+            statistics_samples: self.statistics_samples,
+            limit_dt: self.limit.dt,
+            limit_name: self.limit.name.clone(),
+            dt_source: self.dt_source.clone(),
+            motion: [self.scratch.motion.0, self.scratch.motion.1],
+            id: p.id.clone(),
+            x: p.x.clone(),
+            u: p.u.clone(),
+            w: p.w.clone(),
+            d: p.d.clone(),
+            alpha_p: c.alpha_p.clone(),
+            alpha_f: c.alpha_f.clone(),
+            alpha_f_prev: c.alpha_f_prev.clone(),
+            g_mean: c.g_mean,
+            alpha_f_min_seen: c.alpha_f_min_seen,
+            guarded: c.guarded as u64,
+            guarded_steps: c.guarded_steps,
+            contacts,
+            history_len: history_len as u64,
+            history,
+            fluid: rerr(self.fluid.save_state(), "checkpoint: fluid")?.into_vec(),
+            statistics,
+            fluid_monitors: self.fluid_monitors.clone(),
+            timers: std::iter::once(self.timers.stepping)
+                .chain(self.timers.total)
+                .map(|d| d.as_secs_f64())
+                .collect(),
+        })
+    }
+
+    /// Continue from a checkpoint's state (already checked against this
+    /// case by [`crate::checkpoint::read`]).
+    pub fn restore_checkpoint(&mut self, st: crate::checkpoint::SimState) -> Result<()> {
+        let n = self.particles.len();
+        if st.id.len() != n {
+            bail!("the checkpoint holds {} particles; this case has {n}", st.id.len());
+        }
+        if st.alpha_p.len() != self.coupling.alpha_p.len() {
+            bail!(
+                "the checkpoint's coupling fields have {} cells; this case has {}",
+                st.alpha_p.len(),
+                self.coupling.alpha_p.len()
+            );
+        }
+        rerr(self.fluid.restore_state(st.fluid.as_slice().into()), "restart: fluid")?;
+        match &mut self.statistics {
+            Some(m) if !st.statistics.is_empty() => {
+                rerr(m.restore_state(st.statistics.as_slice().into()), "restart: statistics")?
+            }
+            Some(_) if st.statistics_samples > 0 => {
+                bail!(
+                    "the checkpoint has no statistics state, but {} samples were taken",
+                    st.statistics_samples
+                )
+            }
+            _ => {}
+        }
+        let p = &mut self.particles;
+        p.id = st.id;
+        p.x = st.x;
+        p.u = st.u;
+        p.w = st.w;
+        p.d = st.d;
+        self.scratch.weight = deposition_weights(&p.d, self.mesh.spacing.iter().product());
+        self.scratch.mass.clear();
+        self.scratch.motion = (st.motion[0], st.motion[1]);
+        if self.coupling.two_way {
+            // Sorted by cell at every step: this sort keeps the order (it is
+            // stable) and rebuilds the cell ranges the deposition reads.
+            let s = &mut self.scratch;
+            p.sort_by_cell_with(&self.mesh, &mut [&mut s.weight]);
+        }
+        let c = &mut self.coupling;
+        c.alpha_p = st.alpha_p;
+        c.alpha_f = st.alpha_f;
+        c.alpha_f_prev = st.alpha_f_prev;
+        c.g_mean = st.g_mean;
+        c.alpha_f_min_seen = st.alpha_f_min_seen;
+        c.guarded = st.guarded as usize;
+        c.guarded_steps = st.guarded_steps;
+        match &mut self.collider {
+            Some(col) => {
+                let h = st.history_len as usize;
+                if h != col.history_len && !st.contacts.is_empty() {
+                    bail!(
+                        "the checkpoint's contacts carry {h} history values each; the collision model keeps {}",
+                        col.history_len
+                    );
+                }
+                let map = st
+                    .contacts
+                    .chunks_exact(2)
+                    .enumerate()
+                    .map(|(k, ij)| ((ij[0], ij[1]), st.history[k * h..(k + 1) * h].to_vec()))
+                    .collect();
+                col.restore(map);
+            }
+            None if !st.contacts.is_empty() => bail!("the checkpoint has contacts, but this case has no collisions"),
+            None => {}
+        }
+        self.step = st.step;
+        self.time = st.time;
+        self.dt = st.dt;
+        self.dt_sub = st.dt_sub;
+        self.n_sub = st.n_sub;
+        self.statistics_samples = st.statistics_samples;
+        self.limit = Limit {
+            dt: st.limit_dt,
+            name: st.limit_name,
+        };
+        self.dt_source = st.dt_source;
+        if st.fluid_monitors.len() == self.fluid_monitors.len() {
+            self.fluid_monitors = st.fluid_monitors;
+        }
+        if let Some((first, rest)) = st.timers.split_first() {
+            self.timers.stepping = Duration::from_secs_f64(*first);
+            for (t, v) in self.timers.total.iter_mut().zip(rest) {
+                *t = Duration::from_secs_f64(*v);
+            }
+        }
+        // The fluid at the particles of the restored state (derived, not
+        // stored): as the uninterrupted run has it after its step.
+        self.interpolate()
+    }
+}
