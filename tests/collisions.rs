@@ -1,4 +1,5 @@
-//! Soft-sphere collisions (VALIDATION.md, "Binary collision"): the
+//! Soft-sphere collisions (docs/validation.md, "Binary collision"
+//! and "Cooling granular gas (Haff's law)"): the
 //! restitution and contact duration of a head-on collision resolved by 15
 //! steps, energy at e = 1, Coulomb friction in the sliding and sticking
 //! regimes, pairs across the periodic boundary, refusals.

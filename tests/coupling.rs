@@ -1,4 +1,5 @@
-//! Two-way coupling in a homogeneous suspension (VALIDATION.md):
+//! Two-way coupling in a homogeneous suspension (docs/validation.md,
+//! "Homogeneous suspension (two-way coupling)"):
 //! particles on a lattice at the cell centres, gas at rest, gravity on at
 //! t = 0. The analytic transients of both body-force modes, the exact
 //! momentum bookkeeping, the gas at rest to round-off when its mean

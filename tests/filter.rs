@@ -1,7 +1,7 @@
-//! The Gaussian projection filter (VALIDATION.md, "Filter"): conservation
+//! The Gaussian projection filter (docs/validation.md, "Filter"): conservation
 //! to round-off, the exact per-direction variance of the implicit
 //! diffusion (with the trilinear deposition's share), and the kernel
-//! shape against VALIDATION.md's independent FWHM figures.
+//! shape against the independent FWHM figures of docs/validation.md.
 
 use mesoflow::deposit::deposit;
 use mesoflow::particles::Particles;
@@ -125,7 +125,7 @@ fn fwhm(k: &[f64], c: usize) -> f64 {
 
 #[test]
 fn kernel_width_matches_the_independent_figures() {
-    // VALIDATION.md: per-direction FWHM of N implicit sub-steps at the
+    // docs/validation.md, "Filter": per-direction FWHM of N implicit sub-steps at the
     // paper's numbers (δf = 8 dp, Δx = 1.75 dp), about
     // 3.42 / 5.26 / 6.30 / 6.88 / 7.44 dp for N = 1 / 2 / 4 / 8 / 32.
     // Those figures diffuse the whole σ² (they leave out the deposition's
@@ -149,7 +149,7 @@ fn kernel_width_matches_the_independent_figures() {
     for (n, w, want) in &widths {
         assert!(
             (w - want).abs() < 0.03,
-            "N = {n}: FWHM {w:.3} dp, VALIDATION.md says about {want}: {widths:?}"
+            "N = {n}: FWHM {w:.3} dp, docs/validation.md says about {want}: {widths:?}"
         );
     }
     // The reference, a sampled Gaussian of variance σd² (its discrete

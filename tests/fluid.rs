@@ -1,5 +1,5 @@
 //! The vfns fluid solver on the decaying Taylor–Green vortex
-//! (VALIDATION.md): u = U sin x cos y F, v = −U cos x sin y F,
+//! (docs/validation.md, "Taylor–Green vortex"): u = U sin x cos y F, v = −U cos x sin y F,
 //! F = e^(−2νt), in a 2π-periodic box.
 
 use std::f64::consts::PI;

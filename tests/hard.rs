@@ -1,4 +1,4 @@
-//! The hard cases of `cases/hard/` (VALIDATION.md, "Hard cases"): each is
+//! The hard cases of `cases/hard/` (docs/validation.md, "Hard cases"): each is
 //! stable and accurate, or refused with a message naming the limit.
 
 use std::path::PathBuf;

@@ -1,8 +1,11 @@
-//! The coupled step's numerics against independent answers (issue 18):
-//! the fluid velocity each particle is handed, the contact-start root,
-//! the fluid solver's stability limit with αf and with convection, the
-//! first-order coupling, the tangential spring's stability, the first
-//! step's mean pressure gradient and a moving gas held at zero momentum.
+//! The coupled step's numerics against independent answers
+//! (docs/validation.md, "Time-step limits and stability", "Coupling order
+//! in Δt", "Binary collision", "Simultaneous contacts"): the fluid velocity
+//! each particle is handed, the contact-start root, the fluid solver's
+//! stability limit with αf and with convection, the first-order coupling,
+//! the αf guard, the three-sphere cradle, the first step's mean pressure
+//! gradient and a moving gas held at zero momentum. (The tangential
+//! spring's stability bound is tested in plugins/soft-sphere.)
 
 use abi_stable::std_types::RResult;
 use mesoflow::sim::{Sampler, Simulation};

@@ -1,4 +1,4 @@
-//! Stokes settling, one way, in a gas at rest (VALIDATION.md):
+//! Stokes settling, one way, in a gas at rest (docs/validation.md, "Stokes settling"):
 //! v(t) = τp g (1 − e^(−t/τp)). With τp = g = 1 every particle follows it.
 
 use mesoflow_suite::{column, TempCase};

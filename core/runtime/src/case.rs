@@ -1007,7 +1007,7 @@ model = "prescribed"
         assert!((s.tau_p - 1.0).abs() < 1e-14);
         assert!((s.tau_p * c.g * s.d_p / s.nu - 1.0).abs() < 1e-14);
         assert!((c.length_scale / s.d_p - 1000.0 / 18.0).abs() < 1e-10);
-        // ⟨αp⟩ V / Vp = 5.37e7 particles (VALIDATION.md).
+        // ⟨αp⟩ V / Vp = 5.37e7 particles (docs/validation.md, "Scales of the paper's case").
         assert!((s.n_particles as f64 / 5.37e7 - 1.0).abs() < 2e-3, "{}", s.n_particles);
         assert!((c.mass_loading() - 10.10).abs() < 5e-3);
         assert!((s.mesh.spacing[0] / s.d_p - 1.736).abs() < 1e-3);
