@@ -75,17 +75,22 @@ impl Simulation {
         self.coupling_limits_for(self.scratch.beta.iter().cloned().fold(0.0, f64::max))
     }
 
+    /// The densest cell's mass loading φ_loc = ρp αp/(ρf αf) (0 without
+    /// two-way coupling).
+    pub fn local_mass_loading_max(&self) -> f64 {
+        let s = &self.case.scene;
+        self.coupling
+            .alpha_f
+            .iter()
+            .map(|af| s.rho_p * (1.0 - af) / (s.rho_f * af))
+            .fold(0.0, f64::max)
+    }
+
     pub(super) fn coupling_limits_for(&self, bmax: f64) -> Option<(Limit, Limit)> {
         if !self.coupling.two_way || bmax.is_nan() || bmax <= 0.0 {
             return None;
         }
-        let s = &self.case.scene;
-        let phi = self
-            .coupling
-            .alpha_f
-            .iter()
-            .map(|af| s.rho_p * (1.0 - af) / (s.rho_f * af))
-            .fold(0.0, f64::max);
+        let phi = self.local_mass_loading_max();
         if phi.is_nan() || phi <= 0.0 {
             return None;
         }

@@ -242,7 +242,7 @@ fn main() -> ExitCode {
         }
         Command::Check { case, threads } => {
             set_thread_env(threads);
-            mesoflow::check::check(&case, threads, None).and_then(|s| print_out(&s))
+            mesoflow_tools::check::check(&case, threads, None).and_then(|s| print_out(&s))
         }
         Command::Study {
             study,
@@ -252,7 +252,7 @@ fn main() -> ExitCode {
             resume,
         } => {
             set_thread_env(threads);
-            mesoflow::study::study(&mesoflow::study::StudyOptions {
+            mesoflow_tools::study::study(&mesoflow_tools::study::StudyOptions {
                 study,
                 out,
                 threads,
@@ -281,7 +281,7 @@ fn main() -> ExitCode {
             quiet,
         } => {
             set_thread_env(threads);
-            mesoflow::compare::compare(&mesoflow::compare::CompareOptions {
+            mesoflow_tools::compare::compare(&mesoflow_tools::compare::CompareOptions {
                 a,
                 b,
                 out,
@@ -302,7 +302,7 @@ fn main() -> ExitCode {
                 );
             })
         }
-        Command::Report { run } => mesoflow::report::report(&run).map(|dir| {
+        Command::Report { run } => mesoflow_tools::report::report(&run).map(|dir| {
             eprintln!("mesoflow: report in {}", dir.join("index.html").display());
         }),
         Command::Plugins => (|| -> anyhow::Result<()> {
@@ -344,7 +344,7 @@ fn main() -> ExitCode {
                 },
         } => Registry::load(Search::standard(Vec::new()))
             .map_err(anyhow::Error::msg)
-            .and_then(|reg| mesoflow::bench::bench_drag(&reg, particles, repeats, &threads))
+            .and_then(|reg| mesoflow_tools::bench::bench_drag(&reg, particles, repeats, &threads))
             .and_then(|t| print_out(&t)),
     };
     match result {

@@ -24,12 +24,12 @@ use serde::Deserialize;
 
 use crate::bench::median;
 use crate::compare::mean_ci;
-use crate::output::{prepare_output_dir, write_atomic};
 use crate::report;
-use crate::run::{run, RunOptions};
 use crate::rundir::RunData;
-use crate::sim::Stage;
-use crate::spans::{line_col, locate, Part};
+use mesoflow::output::{prepare_output_dir, write_atomic};
+use mesoflow::run::{run, RunOptions};
+use mesoflow::sim::Stage;
+use mesoflow::spans::{line_col, locate, Part};
 
 /// How a variant's error is measured.
 #[derive(Debug, Clone, Deserialize)]
@@ -172,7 +172,7 @@ pub struct StudyOptions {
     /// directory whose variant case is unchanged (their recorded cost).
     pub resume: bool,
     /// Where to find plugins.
-    pub search: Option<crate::loader::Search>,
+    pub search: Option<mesoflow::loader::Search>,
 }
 
 /// One measured variant.
@@ -717,7 +717,7 @@ pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
     let base: toml::Table = base_src
         .parse()
         .map_err(|e: toml::de::Error| anyhow!("{}: {}", base_path.display(), e.message().trim()))?;
-    let threads = crate::run::thread_count(opts.threads.or(spec.threads));
+    let threads = mesoflow::run::thread_count(opts.threads.or(spec.threads));
     let dir = opts
         .out
         .clone()

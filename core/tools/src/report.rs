@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context, Result};
 use plotters::prelude::*;
 
-use crate::output::write_atomic;
+use mesoflow::output::write_atomic;
 
 const FONT_PATHS: [&str; 2] = [
     "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
@@ -616,7 +616,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
     // Fig. 2 analogues from the cit statistics.
     let stats = run.join("stats");
     table_figure(
-        &stats.join("cit_slip.csv"),
+        &stats.join(crate::cit_names::SLIP),
         &out.join("fig2a_slip.png"),
         "slip along gravity / (tau_p g) vs alpha_p/<alpha_p>",
         "alpha_over_mean",
@@ -626,7 +626,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         &mut figures,
     )?;
     table_figure(
-        &stats.join("cit_alpha_pdf.csv"),
+        &stats.join(crate::cit_names::ALPHA_PDF),
         &out.join("fig2b_pdf.png"),
         "PDF of alpha_p/<alpha_p> (block counts)",
         "alpha_over_mean",
@@ -640,8 +640,8 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         &mut figures,
     )?;
     if let (Ok(lag), Ok(eul)) = (
-        Table::read(&stats.join("cit_rdf.csv")),
-        Table::read(&stats.join("cit_rdf_euler.csv")),
+        Table::read(&stats.join(crate::cit_names::RDF)),
+        Table::read(&stats.join(crate::cit_names::RDF_EULER)),
     ) {
         // Streamwise (along gravity) and one spanwise axis.
         let span = (g_axis + 1) % 3;
@@ -663,7 +663,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         let (_, rrs) = pick(&lag, g_axis, "R");
         let (_, rrp) = pick(&lag, span, "R");
         // The adaptive filter's Eulerian statistics (eqs. 3.7–3.8), if sampled.
-        let field = Table::read(&stats.join("cit_rdf_field.csv")).ok();
+        let field = Table::read(&stats.join(crate::cit_names::RDF_FIELD)).ok();
         let empty = || (Vec::new(), Vec::new());
         let (fs, fgs) = field.as_ref().map(|t| pick(t, g_axis, "g0")).unwrap_or_else(empty);
         let (fp, fgp) = field.as_ref().map(|t| pick(t, span, "g0")).unwrap_or_else(empty);
@@ -704,10 +704,10 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         ));
     }
     // The adaptive filter's Θ when present (the paper's), else the blocks'.
-    let (theta_file, theta_how) = if stats.join("cit_adaptive_theta.csv").exists() {
-        ("cit_adaptive_theta.csv", "adaptive filter, eq. 3.4")
+    let (theta_file, theta_how) = if stats.join(crate::cit_names::ADAPTIVE_THETA).exists() {
+        (crate::cit_names::ADAPTIVE_THETA, "adaptive filter, eq. 3.4")
     } else {
-        ("cit_theta.csv", "blocks")
+        (crate::cit_names::THETA, "blocks")
     };
     table_figure(
         &stats.join(theta_file),
@@ -740,7 +740,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         m.col(&format!("up_mean_{axis}")),
         m.col(&format!("body_force_{axis}")),
     ];
-    let mut st = crate::output::Stationarity::new(window, tol);
+    let mut st = mesoflow::output::Stationarity::new(window, tol);
     for (k, &tt) in t.iter().enumerate() {
         let q = [0, 1, 2, 3].map(|c| {
             let v = cols[c].as_ref().and_then(|v| v.get(k)).copied().unwrap_or(0.0);
@@ -778,7 +778,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         }
     }
     html.push_str(&format!("<p><b>stationarity</b>: {}</p>\n", esc(&stationarity)));
-    if let Ok(s) = Table::read(&stats.join("cit_summary.csv")) {
+    if let Ok(s) = Table::read(&stats.join(crate::cit_names::SUMMARY)) {
         let names = [
             "Var[alpha_p]/mean^2 (blocks)",
             "KS to Poisson",

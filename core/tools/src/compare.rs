@@ -32,10 +32,10 @@ use anyhow::{anyhow, bail, Context, Result};
 use plotters::prelude::*;
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
-use crate::output::{prepare_output_dir, write_atomic};
 use crate::report::{self, Table};
-use crate::run::{run, RunOptions};
 use crate::rundir::RunData;
+use mesoflow::output::{prepare_output_dir, write_atomic};
+use mesoflow::run::{run, RunOptions};
 
 /// What `mesoflow compare` was asked to do.
 #[derive(Debug, Clone, Default)]
@@ -60,7 +60,7 @@ pub struct CompareOptions {
     /// No progress output from runs made here.
     pub quiet: bool,
     /// Where to find plugins.
-    pub search: Option<crate::loader::Search>,
+    pub search: Option<mesoflow::loader::Search>,
 }
 
 /// A time average with its 95% interval, from batch means.
@@ -216,7 +216,7 @@ fn name_of(p: &Path) -> String {
                     .unwrap_or_default()
             })
     } else {
-        crate::Case::from_file(p).map(|c| c.name).unwrap_or_else(|_| {
+        mesoflow::Case::from_file(p).map(|c| c.name).unwrap_or_else(|_| {
             p.file_stem()
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default()
@@ -268,7 +268,7 @@ fn monitor_values(r: &RunData, name: &str) -> Option<Vec<f64>> {
 }
 
 fn stats_series(dir: &Path, column: &str, from: f64) -> Option<Vec<f64>> {
-    let t = Table::read(&dir.join("stats/cit_samples.csv")).ok()?;
+    let t = Table::read(&dir.join("stats").join(crate::cit_names::SAMPLES)).ok()?;
     let time = t.col("time")?;
     let v = t.col(column)?;
     let sel: Vec<f64> = time
@@ -280,8 +280,8 @@ fn stats_series(dir: &Path, column: &str, from: f64) -> Option<Vec<f64>> {
     (sel.iter().all(|x| x.is_finite()) && !sel.is_empty()).then_some(sel)
 }
 
-/// The statistics compared: (column, description); the `cit` ones are
-/// columns of `stats/cit_samples.csv` after the `cit.` prefix.
+/// The monitor statistics compared: (column, description); the `cit`
+/// ones are [`crate::cit_names::SAMPLE_COLUMNS`].
 const MONITOR_QUANTITIES: [(&str, &str); 8] = [
     ("up_along_g", "mean particle velocity along gravity"),
     ("slip_along_g", "mean slip up − uf@p along gravity"),
@@ -291,14 +291,6 @@ const MONITOR_QUANTITIES: [(&str, &str); 8] = [
     ("up_var", "particle velocity variance per component ⅔κp (monitor)"),
     ("body_force_along_g", "mean pressure gradient G along gravity"),
     ("n_contacts", "contacts"),
-];
-const CIT_QUANTITIES: [(&str, &str); 6] = [
-    ("cit.var_alpha_over_mean2", "cit: Var[αp]/⟨αp⟩² on blocks"),
-    ("cit.ks_poisson", "cit: KS distance to Poisson"),
-    ("cit.ks_lognormal", "cit: KS distance to log-normal"),
-    ("cit.kappa_p", "cit: κp"),
-    ("cit.k_p", "cit: kp (correlated)"),
-    ("cit.theta_p", "cit: ⟨Θ⟩p (uncorrelated)"),
 ];
 
 fn side(input: &Path, label: String, dir: &Path, opts: &CompareOptions) -> Result<Side> {
@@ -500,7 +492,7 @@ pub fn compare(opts: &CompareOptions) -> Result<Comparison> {
             estimate(&b, |r| monitor_series(r, q, from)),
         );
     }
-    for (q, desc) in CIT_QUANTITIES {
+    for (q, desc) in crate::cit_names::SAMPLE_COLUMNS {
         add(
             &format!("{desc} [{q}]"),
             estimate(&a, |r| stats_series(&r.dir, &q[4..], from)),
@@ -710,7 +702,7 @@ fn plots(dir: &Path, a: &Side, b: &Side, from: f64) -> Result<()> {
     let tables = [
         (
             "pdf.png",
-            "cit_alpha_pdf.csv",
+            crate::cit_names::ALPHA_PDF,
             "alpha_over_mean",
             "pdf",
             "PDF of alpha_p/<alpha_p>",
@@ -718,7 +710,7 @@ fn plots(dir: &Path, a: &Side, b: &Side, from: f64) -> Result<()> {
         ),
         (
             "slip.png",
-            "cit_slip.csv",
+            crate::cit_names::SLIP,
             "alpha_over_mean",
             "slip",
             "slip along gravity | alpha_p",
@@ -726,7 +718,7 @@ fn plots(dir: &Path, a: &Side, b: &Side, from: f64) -> Result<()> {
         ),
         (
             "theta.png",
-            "cit_theta.csv",
+            crate::cit_names::THETA,
             "alpha_over_mean",
             "theta",
             "Theta | alpha_p",
@@ -760,8 +752,8 @@ fn plots(dir: &Path, a: &Side, b: &Side, from: f64) -> Result<()> {
         })?;
     }
     let (Ok(ra), Ok(rb)) = (
-        Table::read(&a.data.dir.join("stats/cit_rdf.csv")),
-        Table::read(&b.data.dir.join("stats/cit_rdf.csv")),
+        Table::read(&a.data.dir.join("stats").join(crate::cit_names::RDF)),
+        Table::read(&b.data.dir.join("stats").join(crate::cit_names::RDF)),
     ) else {
         return Ok(());
     };

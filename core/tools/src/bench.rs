@@ -12,9 +12,9 @@ use mesoflow_abi::{DragInputV1, DragOutputV1, MeshV1, ModelSetupV1, SceneV1, Vec
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
-use crate::host::host;
-use crate::loader::Registry;
-use crate::particles::{view3, CHUNK};
+use mesoflow::host::host;
+use mesoflow::loader::Registry;
+use mesoflow::particles::{view3, CHUNK};
 
 /// The median (sorts `v`).
 pub(crate) fn median(v: &mut [f64]) -> f64 {

@@ -7,11 +7,11 @@ use std::path::Path;
 
 use anyhow::Result;
 
-use crate::case::{CouplingMode, End, Integrator, Units};
-use crate::host::host;
-use crate::loader::Search;
-use crate::run::{load, thread_count};
-use crate::sim::Simulation;
+use mesoflow::case::{CouplingMode, End, Integrator, Units};
+use mesoflow::host::host;
+use mesoflow::loader::Search;
+use mesoflow::run::{load, thread_count};
+use mesoflow::sim::Simulation;
 
 /// Bytes per particle held by the runtime (state, per-stage work arrays,
 /// the sort's buffers).
@@ -30,7 +30,7 @@ const PARTICLE_SUBSTEPS_PER_S: f64 = 0.5 / 220e-9;
 
 /// Wall-time estimate of `steps` steps of `substeps` particle sub-steps
 /// each on `threads` threads.
-fn estimate(case: &crate::case::Case, steps: f64, substeps: f64, threads: usize) -> f64 {
+fn estimate(case: &mesoflow::case::Case, steps: f64, substeps: f64, threads: usize) -> f64 {
     let s = case.scene;
     let per_step = match case.spec.coupling.mode {
         CouplingMode::TwoWay => s.mesh.n_cells() as f64 / CELL_STEPS_PER_S,
@@ -163,8 +163,8 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
                     host: host(threads),
                 };
                 let (model, _) = registry.new_collision(&t.model, &setup).map_err(|e| match e {
-                    crate::loader::CreateError::Unknown(m) => anyhow::anyhow!("[collisions] model: {m}"),
-                    crate::loader::CreateError::Plugin { plugin, error, .. } => {
+                    mesoflow::loader::CreateError::Unknown(m) => anyhow::anyhow!("[collisions] model: {m}"),
+                    mesoflow::loader::CreateError::Plugin { plugin, error, .. } => {
                         anyhow::anyhow!("[collisions] \"{}\" (plugin '{plugin}'): {}", t.model, error.message)
                     }
                 })?;
@@ -274,7 +274,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
             writeln!(
                 o,
                 "  - collisions.tau_col = {tc}: contacts at the settling speed tau_p g overlap by ~{ov:.2} d_p (the run stops at {} d_p); tau_col <= {:.2e} keeps that under 0.1 d_p",
-                crate::collide::MAX_OVERLAP,
+                mesoflow::collide::MAX_OVERLAP,
                 0.1 * std::f64::consts::PI * s.d_p / v
             )?;
         }
@@ -297,7 +297,7 @@ fn g0(alpha: f64) -> f64 {
 /// Advice from the scene's dimensionless groups and the initial state:
 /// models that will do nothing, the Δt limit that binds and the one that
 /// will once clusters form.
-fn scene_advice(case: &crate::case::Case, sim: &Simulation) -> Result<Vec<String>> {
+fn scene_advice(case: &mesoflow::case::Case, sim: &Simulation) -> Result<Vec<String>> {
     let s = case.scene;
     let n = s.n_particles;
     let mut out = Vec::new();
@@ -446,12 +446,7 @@ fn scene_advice(case: &crate::case::Case, sim: &Simulation) -> Result<Vec<String
             let a = 1.0 - (1.0 + phi) * -(-z).exp_m1();
             (a > 0.0).then(|| a.ln() / (-(1.0 + phi) * z) - 1.0)
         };
-        let phi_now = sim
-            .coupling
-            .alpha_f
-            .iter()
-            .map(|af| s.rho_p * (1.0 - af) / (s.rho_f * af))
-            .fold(0.0, f64::max);
+        let phi_now = sim.local_mass_loading_max();
         let a5 = (5.0 * s.volume_fraction).min(0.5);
         let phi5 = s.rho_p * a5 / (s.rho_f * (1.0 - a5));
         if let Some(now) = rate_error(phi_now) {
