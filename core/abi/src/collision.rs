@@ -38,7 +38,7 @@ use abi_stable::{
     StableAbi,
 };
 
-use crate::export::{check_len, guard};
+use crate::guard::{check_len, guard};
 use crate::types::{PluginError, TimeLimitV1, Vec3Mut, Vec3Ref};
 
 /// Inputs of one batched collision call.

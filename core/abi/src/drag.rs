@@ -17,7 +17,7 @@ use abi_stable::{
     StableAbi,
 };
 
-use crate::export::{check_len, guard};
+use crate::guard::{check_len, guard};
 use crate::types::{PluginError, Vec3Mut, Vec3Ref};
 
 /// Inputs of one batched drag call (all arrays have one entry per

@@ -1,14 +1,15 @@
-//! The plugin side of the boundary: panic guards, strict configuration
-//! parsing, model registrations and the [`export_plugin!`](crate::export_plugin)
-//! macro that builds the root module.
-
-use std::any::Any;
-use std::panic::{catch_unwind, AssertUnwindSafe};
+//! The plugin side of the boundary: model registrations and the
+//! [`export_plugin!`](crate::export_plugin) macro that builds the root
+//! module. The panic guard and the strict configuration parser live in
+//! the leaf module `guard`, which the trait files use too (re-exported
+//! here under their old paths).
 
 use abi_stable::{
     sabi_trait::TD_Opaque,
-    std_types::{RResult, RStr, RString, RVec},
+    std_types::{RResult, RStr, RVec},
 };
+
+pub use crate::guard::{guard, parse_config};
 
 use crate::collision::{CollisionAdapter, CollisionModel, CollisionV1Box, CollisionV1_TO};
 use crate::drag::{DragAdapter, DragModel, DragV1Box, DragV1_TO};
@@ -20,99 +21,6 @@ use crate::{PluginMod, PluginModRef, INTERFACE_VERSION};
 
 /// What a model's constructor receives (an alias of [`ModelSetupV1`]).
 pub type Setup<'a> = ModelSetupV1<'a>;
-
-/// Text of a panic payload.
-fn panic_text(payload: &(dyn Any + Send)) -> String {
-    if let Some(s) = payload.downcast_ref::<&str>() {
-        (*s).to_string()
-    } else if let Some(s) = payload.downcast_ref::<String>() {
-        s.clone()
-    } else {
-        "(non-string panic payload)".to_string()
-    }
-}
-
-thread_local! {
-    /// Guards active on this thread, and where the last guarded panic was.
-    static GUARDED: std::cell::Cell<u32> = const { std::cell::Cell::new(0) };
-    static PANIC_AT: std::cell::RefCell<Option<String>> = const { std::cell::RefCell::new(None) };
-}
-
-/// A panic inside [`guard`] becomes the error it returns: the plugin's
-/// panic hook (a plugin links its own standard library) records where it
-/// happened instead of printing to stderr; panics elsewhere print as
-/// before.
-fn install_quiet_hook() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        let previous = std::panic::take_hook();
-        std::panic::set_hook(Box::new(move |info| {
-            if GUARDED.with(|g| g.get()) > 0 {
-                let at = info
-                    .location()
-                    .map(|l| format!("{}:{}:{}", l.file(), l.line(), l.column()));
-                PANIC_AT.with(|p| *p.borrow_mut() = at);
-            } else {
-                previous(info);
-            }
-        }));
-    });
-}
-
-/// Run `f`, turning a panic into a [`PluginError`] that names `who` and
-/// where it panicked, and prefixing `who` to ordinary errors. Every
-/// exported function goes through this: a panic must never cross
-/// `extern "C"`.
-pub fn guard<T>(who: &str, f: impl FnOnce() -> Result<T, PluginError>) -> RResult<T, PluginError> {
-    install_quiet_hook();
-    GUARDED.with(|g| g.set(g.get() + 1));
-    let r = catch_unwind(AssertUnwindSafe(f));
-    GUARDED.with(|g| g.set(g.get() - 1));
-    match r {
-        Ok(Ok(v)) => RResult::ROk(v),
-        Ok(Err(e)) => RResult::RErr(e),
-        Err(payload) => {
-            let at = PANIC_AT.with(|p| p.borrow_mut().take());
-            RResult::RErr(PluginError::new(format!(
-                "{who} panicked: {}{}",
-                panic_text(payload.as_ref()),
-                at.map(|a| format!(" (at {a})")).unwrap_or_default()
-            )))
-        }
-    }
-}
-
-/// Error unless `got == Some(want)`.
-pub(crate) fn check_len(what: &str, got: Option<usize>, want: usize) -> Result<(), PluginError> {
-    match got {
-        Some(n) if n == want => Ok(()),
-        Some(n) => Err(PluginError::new(format!(
-            "array `{what}` has {n} entries, expected {want}"
-        ))),
-        None => Err(PluginError::new(format!(
-            "the components of `{what}` have different lengths"
-        ))),
-    }
-}
-
-/// Parse a model's configuration text strictly. On error, find the key the
-/// error points at (the text the runtime sends has one `key = value` per
-/// line) so that the runtime can report the case file's line.
-pub fn parse_config<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, PluginError> {
-    toml::from_str(text).map_err(|e| {
-        let key = e.span().and_then(|span| {
-            let line_start = text[..span.start.min(text.len())].rfind('\n').map_or(0, |p| p + 1);
-            let line = text[line_start..].lines().next().unwrap_or("");
-            line.split_once('=')
-                .map(|(k, _)| k.trim().trim_matches('"').to_string())
-                .filter(|k| !k.is_empty())
-        });
-        PluginError {
-            message: RString::from(e.message().trim().to_string()),
-            key: key.map(RString::from).into(),
-        }
-    })
-}
 
 type Maker<T> = fn(&ModelSetupV1<'_>, String) -> Result<T, PluginError>;
 

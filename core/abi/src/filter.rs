@@ -11,7 +11,7 @@ use abi_stable::{
     std_types::{RResult, RSliceMut, RString},
 };
 
-use crate::export::guard;
+use crate::guard::guard;
 use crate::types::PluginError;
 
 /// The ABI-stable filter trait object, version 1.
@@ -61,7 +61,7 @@ pub struct FilterAdapter<M> {
 impl<M: FilterModel> FilterV1 for FilterAdapter<M> {
     fn apply(&self, mut fields: RSliceMut<'_, f64>, n_fields: usize) -> RResult<(), PluginError> {
         guard(&self.who, || {
-            crate::export::check_len("fields", Some(fields.len()), n_fields * self.n_cells)?;
+            crate::guard::check_len("fields", Some(fields.len()), n_fields * self.n_cells)?;
             self.model.apply(fields.as_mut_slice(), n_fields)
         })
     }

@@ -13,7 +13,7 @@ use abi_stable::{
     StableAbi,
 };
 
-use crate::export::guard;
+use crate::guard::guard;
 use crate::types::{PluginError, TimeLimitV1, Vec3Ref};
 
 /// What the runtime hands the fluid solver for one step.

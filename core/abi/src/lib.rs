@@ -53,6 +53,7 @@ mod drag;
 pub mod export;
 mod filter;
 mod fluid;
+mod guard;
 mod statistics;
 mod types;
 

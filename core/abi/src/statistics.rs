@@ -11,8 +11,8 @@ use abi_stable::{
     StableAbi,
 };
 
-use crate::export::guard;
 use crate::fluid::FluidFieldsV1;
+use crate::guard::guard;
 use crate::types::{PluginError, Vec3Ref};
 
 /// A read-only view of the simulation state at one sampling time.

@@ -355,15 +355,6 @@ pub struct ModelSetupV1<'a> {
     pub host: HostV1,
 }
 
-impl ModelSetupV1<'_> {
-    /// Parse the model's configuration table strictly (use
-    /// `#[serde(deny_unknown_fields)]` on `T`). Errors name the offending
-    /// key, so the runtime can point at its line in the case file.
-    pub fn parse_config<T: serde::de::DeserializeOwned>(&self) -> Result<T, PluginError> {
-        crate::export::parse_config(self.config.as_str())
-    }
-}
-
 /// A time-step limit reported by a model.
 #[repr(C)]
 #[derive(StableAbi, Debug, Clone, PartialEq)]
