@@ -54,6 +54,7 @@ pub mod export;
 mod filter;
 mod fluid;
 mod guard;
+pub mod periodic;
 mod statistics;
 mod types;
 

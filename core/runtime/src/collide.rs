@@ -34,18 +34,7 @@ use rayon::prelude::*;
 
 use crate::particles::{Particles, CHUNK};
 
-/// The minimum periodic image of a separation between two positions in
-/// the box (so |dx| < L): no division or rounding call on the hot path.
-#[inline]
-fn min_image(dx: f64, l: f64) -> f64 {
-    if dx > 0.5 * l {
-        dx - l
-    } else if dx < -0.5 * l {
-        dx + l
-    } else {
-        dx
-    }
-}
+use mesoflow_abi::periodic::min_image;
 
 /// The largest overlap a soft-sphere contact may reach, as a fraction of the
 /// smaller diameter: beyond it the centres are about to pass each other,

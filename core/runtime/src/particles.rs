@@ -166,14 +166,7 @@ impl Particles {
             let (o, lc) = (mesh.origin[c], l[c]);
             self.x[c].par_chunks_mut(CHUNK).for_each(|chunk| {
                 for x in chunk {
-                    if *x < o || *x >= o + lc {
-                        let mut r = o + (*x - o).rem_euclid(lc);
-                        // rem_euclid can round up to exactly lc.
-                        if r >= o + lc {
-                            r -= lc;
-                        }
-                        *x = r;
-                    }
+                    *x = mesoflow_abi::periodic::wrap(*x, o, lc);
                 }
             });
         }

@@ -901,16 +901,7 @@ fn inverse3(a: [[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
     Some(inv)
 }
 
-/// The minimum periodic image of a separation `v` in a box side `l`.
-pub(crate) fn min_image(v: f64, l: f64) -> f64 {
-    if v > 0.5 * l {
-        v - l
-    } else if v < -0.5 * l {
-        v + l
-    } else {
-        v
-    }
-}
+pub(crate) use mesoflow_abi::periodic::min_image;
 
 /// Neighbour cell offsets (−1, 0, +1 as wrapped indices) on a periodic
 /// axis of `k` cells, without repeats when k < 3.

@@ -27,19 +27,7 @@ pub(super) fn phi12_closed(z: f64) -> (f64, f64) {
     (-em / z, (z + em) / (z * z))
 }
 
-/// A position put back into [o, o + l) (one period at most away).
-#[inline]
-pub(crate) fn wrap(x: f64, o: f64, l: f64) -> f64 {
-    if x >= o && x < o + l {
-        return x;
-    }
-    let mut r = o + (x - o).rem_euclid(l);
-    // rem_euclid can round up to exactly l.
-    if r >= o + l {
-        r -= l;
-    }
-    r
-}
+pub(crate) use mesoflow_abi::periodic::wrap;
 
 /// Three arrays shared by parallel tasks that each own a chunk.
 struct SharedMut {
