@@ -12,20 +12,10 @@ use mesoflow_abi::{DragInputV1, DragOutputV1, MeshV1, ModelSetupV1, SceneV1, Vec
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
+use crate::stats::median;
 use mesoflow::host::host;
 use mesoflow::loader::Registry;
 use mesoflow::particles::{view3, CHUNK};
-
-/// The median (sorts `v`).
-pub(crate) fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
 
 /// Run the drag benchmark and return a markdown table.
 pub fn bench_drag(registry: &Registry, n: usize, repeats: usize, threads: &[usize]) -> Result<String> {

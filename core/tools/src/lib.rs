@@ -16,4 +16,5 @@ pub mod cit_names;
 pub mod compare;
 pub mod report;
 pub(crate) mod rundir;
+pub mod stats;
 pub mod study;

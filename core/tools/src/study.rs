@@ -22,10 +22,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Deserialize;
 
-use crate::bench::median;
-use crate::compare::mean_ci;
 use crate::report;
 use crate::rundir::RunData;
+use crate::stats::{mean_ci, median};
 use mesoflow::output::{prepare_output_dir, write_atomic};
 use mesoflow::run::{run, RunOptions};
 use mesoflow::sim::Stage;
@@ -928,15 +927,6 @@ mod tests {
         let p: Vec<bool> = rows.iter().map(|r| r.pareto).collect();
         // (3, 0.7) is beaten by (2, 0.5); two equal points both stay.
         assert_eq!(p, vec![true, true, false, true, true]);
-    }
-
-    #[test]
-    fn intervals_over_seeds() {
-        // n = 4: s = √(5/3), t(3, 0.975) = 3.182446.
-        let (m, ci) = mean_ci(&[1.0, 2.0, 3.0, 4.0]);
-        assert_eq!(m, 2.5);
-        assert!((ci - 3.182446 * (5.0f64 / 3.0).sqrt() / 2.0).abs() < 1e-5, "{ci}");
-        assert!(mean_ci(&[1.0]).1.is_nan());
     }
 
     #[test]

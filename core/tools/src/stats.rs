@@ -1,0 +1,169 @@
+//! The statistics the tools share: the median of repeated timings, the
+//! mean with its 95% Student-t interval, the method of batch means,
+//! Welch's test and Holm's step-down correction (`study`, `compare`,
+//! `bench`).
+
+use statrs::distribution::{ContinuousCDF, StudentsT};
+
+/// The median (sorts `v`).
+pub(crate) fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// A time average with its 95% interval, from batch means.
+#[derive(Debug, Clone)]
+pub struct Estimate {
+    /// The mean.
+    pub mean: f64,
+    /// Half-width of the 95% interval.
+    pub ci95: f64,
+    /// The batch means.
+    pub batches: Vec<f64>,
+    /// Samples in the window.
+    pub samples: usize,
+    /// Lag-1 autocorrelation of the batch means (NaN for < 3 batches).
+    pub lag1: f64,
+}
+
+/// Batches of the method of batch means.
+pub(crate) const BATCHES: usize = 10;
+/// Fewest samples per batch.
+pub(crate) const MIN_PER_BATCH: usize = 2;
+
+/// Mean and 95% interval of `x` by batch means; None when too short.
+pub fn batch_means(x: &[f64]) -> Option<Estimate> {
+    let nb = BATCHES.min(x.len() / MIN_PER_BATCH);
+    if nb < 3 {
+        return None;
+    }
+    let per = x.len() / nb;
+    // The first samples that do not fill a batch are dropped (the window's
+    // start, farthest from stationarity).
+    let skip = x.len() - per * nb;
+    let batches: Vec<f64> = x[skip..]
+        .chunks(per)
+        .map(|c| c.iter().sum::<f64>() / c.len() as f64)
+        .collect();
+    let (m, ci95) = mean_ci(&batches);
+    let var = batches.iter().map(|b| (b - m).powi(2)).sum::<f64>() / (nb - 1) as f64;
+    let lag1 = if var > 0.0 {
+        batches.windows(2).map(|w| (w[0] - m) * (w[1] - m)).sum::<f64>() / ((nb - 1) as f64 * var)
+    } else {
+        f64::NAN
+    };
+    Some(Estimate {
+        mean: m,
+        ci95,
+        batches,
+        samples: x.len(),
+        lag1,
+    })
+}
+
+/// Mean and 95% half-width of independent samples (Student t; NaN for
+/// one sample).
+pub(crate) fn mean_ci(x: &[f64]) -> (f64, f64) {
+    let n = x.len();
+    let m = x.iter().sum::<f64>() / n as f64;
+    if n < 2 {
+        return (m, f64::NAN);
+    }
+    let sd = (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+    let t = StudentsT::new(0.0, 1.0, (n - 1) as f64)
+        .map(|d| d.inverse_cdf(0.975))
+        .unwrap_or(f64::NAN);
+    (m, t * sd / (n as f64).sqrt())
+}
+
+/// Welch's two-sided p-value for equal means of two sets of batch means.
+pub fn welch_p(a: &Estimate, b: &Estimate) -> f64 {
+    let (na, nb) = (a.batches.len() as f64, b.batches.len() as f64);
+    let var = |e: &Estimate| {
+        let n = e.batches.len() as f64;
+        e.batches.iter().map(|x| (x - e.mean).powi(2)).sum::<f64>() / (n - 1.0)
+    };
+    let (va, vb) = (var(a) / na, var(b) / nb);
+    let d = a.mean - b.mean;
+    if va + vb == 0.0 {
+        return if d == 0.0 { 1.0 } else { 0.0 };
+    }
+    let t = d.abs() / (va + vb).sqrt();
+    let dof = (va + vb).powi(2) / (va * va / (na - 1.0) + vb * vb / (nb - 1.0));
+    match StudentsT::new(0.0, 1.0, dof) {
+        Ok(dist) => (2.0 * (1.0 - dist.cdf(t))).clamp(0.0, 1.0),
+        Err(_) => f64::NAN,
+    }
+}
+
+/// Holm's step-down adjustment of `p` (same order).
+pub fn holm(p: &[f64]) -> Vec<f64> {
+    let m = p.len();
+    let mut idx: Vec<usize> = (0..m).collect();
+    idx.sort_by(|&i, &j| p[i].total_cmp(&p[j]));
+    let mut out = vec![0.0; m];
+    let mut running: f64 = 0.0;
+    for (rank, &i) in idx.iter().enumerate() {
+        running = running.max(((m - rank) as f64 * p[i]).min(1.0));
+        out[i] = running;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn holm_is_step_down_and_monotone() {
+        // m = 4: sorted p 0.01, 0.02, 0.03, 0.5 → 0.04, 0.06, 0.06, 0.5.
+        let h = holm(&[0.03, 0.5, 0.01, 0.02]);
+        let want = [0.06, 0.5, 0.04, 0.06];
+        for (x, y) in h.iter().zip(want) {
+            assert!((x - y).abs() < 1e-15, "{h:?}");
+        }
+    }
+
+    #[test]
+    fn batch_means_of_a_constant_and_of_a_line() {
+        let e = batch_means(&[2.0; 40]).unwrap();
+        assert_eq!((e.mean, e.ci95, e.batches.len()), (2.0, 0.0, 10));
+        // 0..40: batches of 4, means 1.5, 5.5, ..., 37.5; their sd is
+        // 4 sqrt(55/6) (= 4 × the sd of 0..9 ... ), t(9, 0.975) = 2.2622.
+        let x: Vec<f64> = (0..40).map(f64::from).collect();
+        let e = batch_means(&x).unwrap();
+        assert!((e.mean - 19.5).abs() < 1e-12);
+        let sd = 4.0 * (55.0f64 / 6.0).sqrt();
+        assert!((e.ci95 - 2.262_157_163 * sd / 10f64.sqrt()).abs() < 1e-6, "{}", e.ci95);
+        assert!(batch_means(&[1.0; 5]).is_none());
+    }
+
+    #[test]
+    fn welch_matches_a_hand_computation() {
+        // Batches a = 1..=5 (mean 3, s² 2.5), b = 3..=7 (mean 5, s² 2.5):
+        // t = 2/√(2.5/5 + 2.5/5) = 2, dof 8, two-sided p = 0.080516.
+        let est = |v: Vec<f64>| Estimate {
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+            ci95: 0.0,
+            samples: v.len(),
+            lag1: 0.0,
+            batches: v,
+        };
+        let p = welch_p(&est(vec![1.0, 2.0, 3.0, 4.0, 5.0]), &est(vec![3.0, 4.0, 5.0, 6.0, 7.0]));
+        assert!((p - 0.080516).abs() < 1e-5, "{p}");
+    }
+
+    #[test]
+    fn intervals_over_seeds() {
+        // n = 4: s = √(5/3), t(3, 0.975) = 3.182446.
+        let (m, ci) = mean_ci(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(m, 2.5);
+        assert!((ci - 3.182446 * (5.0f64 / 3.0).sqrt() / 2.0).abs() < 1e-5, "{ci}");
+        assert!(mean_ci(&[1.0]).1.is_nan());
+    }
+}
