@@ -844,7 +844,7 @@ pub fn case_toml(sim: &Simulation) -> Result<String> {
     t.insert("particles".into(), val(&spec.particles)?);
     t.insert("coupling".into(), val(&spec.coupling)?);
     t.insert("output".into(), val(&spec.output)?);
-    for (section, model, config) in &sim.model_configs {
+    for crate::sim::ModelConfig { section, model, config } in &sim.model_configs {
         let resolved: toml::Table = toml::from_str(config).map_err(|e| {
             anyhow!(
                 "the {section} model's resolved configuration is not TOML: {}",

@@ -151,11 +151,11 @@ impl Simulation {
             _ => dt,
         };
         let exp = matches!(integ, Integrator::Exponential | Integrator::ExponentialMidpoint);
-        let mx = SharedMut::new3(&mut p.x);
-        let mu = SharedMut::new3(&mut p.u);
-        let mx0 = SharedMut::new3(&mut s.x0);
-        let mu0 = SharedMut::new3(&mut s.u0);
-        let mus = SharedMut::new3(&mut s.u_start);
+        let pos_shared = SharedMut::new3(&mut p.x);
+        let vel_shared = SharedMut::new3(&mut p.u);
+        let pos0_shared = SharedMut::new3(&mut s.x0);
+        let vel0_shared = SharedMut::new3(&mut s.u0);
+        let vel_start_shared = SharedMut::new3(&mut s.u_start);
         let (beta, uf, rest) = (&s.beta, &s.uf, &s.rest);
         let stress: [Option<&[f64]>; 3] = std::array::from_fn(|c| {
             if s.stress_uniform.is_some() {
@@ -177,14 +177,14 @@ impl Simulation {
             .map(|k| {
                 let r = k * CHUNK..((k + 1) * CHUNK).min(n);
                 // SAFETY: chunk k is this task's in every array.
-                let (x, u) = unsafe { (mx.chunk(r.clone()), mu.chunk(r.clone())) };
+                let (x, u) = unsafe { (pos_shared.chunk(r.clone()), vel_shared.chunk(r.clone())) };
                 let (x0, u0) = if stages == 2 {
-                    unsafe { (mx0.chunk(r.clone()), mu0.chunk(r.clone())) }
+                    unsafe { (pos0_shared.chunk(r.clone()), vel0_shared.chunk(r.clone())) }
                 } else {
                     Default::default()
                 };
                 let us = if two_way {
-                    unsafe { mus.chunk(r.clone()) }
+                    unsafe { vel_start_shared.chunk(r.clone()) }
                 } else {
                     Default::default()
                 };
@@ -220,14 +220,14 @@ impl Simulation {
                     if start_two_way {
                         us[c].copy_from_slice(uc);
                     }
-                    let sc = stress[c].map(|a| &a[r.clone()]);
+                    let stress_c = stress[c].map(|a| &a[r.clone()]);
                     let b0 = g[c] + stress_u[c];
                     if no_drag {
                         // Constant acceleration: exact for every integrator,
                         // a tight loop per case.
                         let t = if stages == 2 && stage == 0 { 0.5 * dt } else { dt };
-                        let acc = |m: usize| b0 + sc.map_or(0.0, |a| a[m]);
-                        if stages == 1 && sc.is_none() && !track {
+                        let acc = |m: usize| b0 + stress_c.map_or(0.0, |a| a[m]);
+                        if stages == 1 && stress_c.is_none() && !track {
                             // The common case (a gas-free or collision-only
                             // run): one tight loop.
                             let (o, l) = (origin[c], lengths[c]);
@@ -268,7 +268,7 @@ impl Simulation {
                         let (bc, ufc, rc) = (&beta[r.clone()], &uf[c][r.clone()], &rest[c][r.clone()]);
                         for m in 0..len {
                             let (p1, p2) = if exp { phi[m] } else { (1.0, 0.5) };
-                            let b = b0 + sc.map_or(0.0, |a| a[m]) + rc[m];
+                            let b = b0 + stress_c.map_or(0.0, |a| a[m]) + rc[m];
                             let (xn, un) = match (integ, stage) {
                                 (Integrator::Exponential, _) => {
                                     let a = bc[m] * (ufc[m] - uc[m]) + b;

@@ -105,7 +105,7 @@ impl Simulation {
         };
         let p = &self.particles;
         let s = &mut self.scratch;
-        let sc = &self.case.scene;
+        let scene = &self.case.scene;
         let [rx, ry, rz] = &mut s.rest;
         let (uf, af) = (&s.uf, &s.alpha_f);
         let first_bad = AtomicUsize::new(usize::MAX);
@@ -123,9 +123,9 @@ impl Simulation {
                     fluid_velocity: v3(uf),
                     alpha_f: af[r.clone()].into(),
                     diameter: p.d[r.clone()].into(),
-                    rho_p: sc.rho_p,
-                    rho_f: sc.rho_f,
-                    nu: sc.nu,
+                    rho_p: scene.rho_p,
+                    rho_f: scene.rho_f,
+                    nu: scene.nu,
                 };
                 let output = DragOutputV1 {
                     beta: (&mut *beta).into(),

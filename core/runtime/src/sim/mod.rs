@@ -214,6 +214,17 @@ pub struct Coupling {
     body: [f64; 3],
 }
 
+/// A model's resolved configuration, as its plugin reports it.
+#[derive(Debug, Clone)]
+pub struct ModelConfig {
+    /// The case section (`fluid`, `drag`, …).
+    pub section: String,
+    /// The model's name.
+    pub model: String,
+    /// Its configuration with every default filled in (TOML).
+    pub config: String,
+}
+
 /// A time-step limit and what sets it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Limit {
@@ -249,8 +260,8 @@ pub struct Simulation {
     pub n_sub: u64,
     /// Particle step of the last fluid step.
     pub dt_sub: f64,
-    /// Resolved configurations of the models (TOML), by case section.
-    pub model_configs: Vec<(String, String, String)>,
+    /// Resolved configurations of the models, by case section.
+    pub model_configs: Vec<ModelConfig>,
     /// The fluid solver's own monitor names.
     pub fluid_monitor_names: Vec<String>,
     /// Their latest values.

@@ -69,13 +69,17 @@ impl Simulation {
             case: &Case,
             t: &ModelTable,
             host: HostV1,
-            configs: &mut Vec<(String, String, String)>,
+            configs: &mut Vec<ModelConfig>,
             create: impl FnOnce(&str, &ModelSetupV1<'_>) -> Result<(T, &'r Plugin), CreateError>,
             config: impl FnOnce(&T) -> RResult<abi_stable::std_types::RString, PluginError>,
         ) -> Result<T> {
             let (m, plugin) = create(&t.model, &setup(case, t, host)).map_err(|e| creation_error(case, t, e))?;
             let text = rerr(config(&m), &format!("plugin '{}'", plugin.name))?;
-            configs.push((t.section.clone(), t.model.clone(), text.into_string()));
+            configs.push(ModelConfig {
+                section: t.section.clone(),
+                model: t.model.clone(),
+                config: text.into_string(),
+            });
             Ok(m)
         }
         let fluid = make(
