@@ -3,8 +3,11 @@
 //! A filter smooths cell-centred fields on the scene's mesh in place (the
 //! particle volume fraction and the exchange source after trilinear
 //! deposition). It must conserve the sum of each field exactly (to
-//! round-off) and report the per-direction variance it applies, so the
-//! runtime can account for the variance deposition already adds.
+//! round-off) and report the per-direction variance it applies. The
+//! runtime does not read that variance today: a filter that wants to count
+//! the variance trilinear deposition already adds (Δx²/6 per direction, as
+//! `gaussian` does) accounts for it itself; the report is for tools and
+//! tests that check the kernel's width.
 
 use abi_stable::{
     sabi_trait,

@@ -194,7 +194,8 @@ pub struct Coupling {
     pub two_way: bool,
     /// Filtered particle volume fraction at cell centres.
     pub alpha_p: Vec<f64>,
-    /// Fluid volume fraction, this step and the previous one.
+    /// Fluid volume fraction at cell centres, 1 − αp (raised to
+    /// `alpha_f_min` where the guard acts), after the last projection.
     pub alpha_f: Vec<f64>,
     /// Fluid volume fraction of the previous step.
     pub alpha_f_prev: Vec<f64>,
