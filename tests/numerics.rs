@@ -457,7 +457,7 @@ velocity = [0.5, 0.0, 0.0]
 }
 
 /// The αf guard raises dense cells to `alpha_f_min`; the volume it adds is
-/// taken evenly from the other cells, so that Σαf is kept and the
+/// taken from the other cells (in proportion to their headroom), so that Σαf is kept and the
 /// projection's target ∇·m = −∂αf/∂t has zero mean (the periodic Poisson
 /// solve cannot impose a mean): the fluid's divergence error stays at
 /// rounding while the guard acts.

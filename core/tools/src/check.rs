@@ -142,7 +142,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
     if total > 0.5 * available {
         writeln!(
             o,
-            "  exceeds half of this machine's 24 GiB: it needs a distributed run; models were not instantiated"
+            "  exceeds half of this machine's 24 GiB: it needs a distributed run; the mesh, particles and fluid were not allocated (only the collision model is created, for its step limit)"
         )?;
         // Δt from the explicit viscous limit, 1/(2ν Σ 1/Δx²), times the CFL factor.
         let inv: f64 = s.mesh.spacing.iter().map(|h| 1.0 / (h * h)).sum();
@@ -192,7 +192,12 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
         let wall = estimate(&case, steps, sub, threads);
         writeln!(
             o,
-            "time estimate: {steps} steps (dt = {dt:.3e} {unit} from the viscous limit at alpha_f = 1, {sub} particle sub-steps each as the collision model asks), about {wall:.3e} s ({:.1} days) of wall time on {threads} thread(s) at this machine's measured throughput, if it fitted",
+            "time estimate: {steps} steps (dt = {dt:.3e} {unit} {}, {sub} particle sub-steps each as the collision model asks), about {wall:.3e} s ({:.1} days) of wall time on {threads} thread(s) at this machine's measured throughput, if it fitted",
+            if case.dt.is_some() {
+                "fixed by time.dt"
+            } else {
+                "from the viscous limit at alpha_f = 1"
+            },
             wall / 86400.0
         )?;
         return Ok(o);
@@ -442,8 +447,15 @@ fn scene_advice(case: &mesoflow::case::Case, sim: &Simulation) -> Result<Vec<Str
     let bmax = sim.beta().iter().cloned().fold(0.0, f64::max);
     if sim.coupling.two_way && bmax > 0.0 && n > 0 {
         let z = bmax * sim.dt;
+        // The fraction of the slip a particle gives up over a step: exact
+        // (1 − e^(−z)) for the exponential integrators, z − z²/2 for rk2.
+        let given = if case.spec.particles.integrator == Integrator::Rk2 {
+            z - 0.5 * z * z
+        } else {
+            -(-z).exp_m1()
+        };
         let rate_error = |phi: f64| {
-            let a = 1.0 - (1.0 + phi) * -(-z).exp_m1();
+            let a = 1.0 - (1.0 + phi) * given;
             (a > 0.0).then(|| a.ln() / (-(1.0 + phi) * z) - 1.0)
         };
         let phi_now = sim.local_mass_loading_max();

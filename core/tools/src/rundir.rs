@@ -85,19 +85,27 @@ impl RunData {
         Ok(self.summary_f(&["time"])? / self.derived_f("tau_p")?)
     }
 
-    /// The velocities of the last particle snapshot, by particle id.
-    pub(crate) fn last_velocities(&self) -> Result<std::collections::BTreeMap<u64, [f64; 3]>> {
+    /// The time and the velocities (by particle id) of the last particle
+    /// snapshot (the highest step number).
+    pub(crate) fn last_velocities(&self) -> Result<(f64, std::collections::BTreeMap<u64, [f64; 3]>)> {
         let dir = self.dir.join("particles");
-        let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        let f = std::fs::read_dir(&dir)
             .with_context(|| format!("{}: no particle snapshots", dir.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.extension().is_some_and(|e| e == "h5"))
-            .collect();
-        files.sort();
-        let f = files
-            .last()
+            .filter_map(|p| {
+                let step: u64 = p.file_stem()?.to_str()?.parse().ok()?;
+                Some((step, p))
+            })
+            .max_by_key(|(step, _)| *step)
+            .map(|(_, p)| p)
             .ok_or_else(|| anyhow!("{}: no particle snapshot", dir.display()))?;
+        let f = &f;
         let h = hdf5::File::open(f).map_err(|e| anyhow!("{}: {e}", f.display()))?;
+        let time = h
+            .attr("time")
+            .and_then(|a| a.read_scalar::<f64>())
+            .map_err(|e| anyhow!("{}: time: {e}", f.display()))?;
         let read = |name: &str| h.dataset(name).map_err(|e| anyhow!("{}: {name}: {e}", f.display()));
         let ids = read("id")?
             .read_raw::<u64>()
@@ -113,11 +121,13 @@ impl RunData {
                 ids.len()
             ));
         }
-        Ok(ids
-            .iter()
-            .enumerate()
-            .map(|(k, id)| (*id, [v[3 * k], v[3 * k + 1], v[3 * k + 2]]))
-            .collect())
+        Ok((
+            time,
+            ids.iter()
+                .enumerate()
+                .map(|(k, id)| (*id, [v[3 * k], v[3 * k + 1], v[3 * k + 2]]))
+                .collect(),
+        ))
     }
 
     pub(crate) fn last_field(&self, name: &str) -> Result<Vec<f64>> {

@@ -450,7 +450,14 @@ fn relative_error(metric: &Metric, r: &RunData, reference: &RunData) -> Result<f
             Ok((num / den).sqrt())
         }
         Metric::Particles { .. } => {
-            let (a, b) = (r.last_velocities()?, reference.last_velocities()?);
+            let ((ta, a), (tb, b)) = (r.last_velocities()?, reference.last_velocities()?);
+            if (ta - tb).abs() > 1e-9 * ta.abs().max(tb.abs()) {
+                bail!(
+                    "the last particle snapshots of {} (t = {ta}) and the reference {} (t = {tb}) are not at the same time: a particles metric compares runs that end together",
+                    r.dir.display(),
+                    reference.dir.display()
+                );
+            }
             let (mut num, mut den) = (0.0, 0.0);
             for (id, u) in &a {
                 let Some(v) = b.get(id) else {

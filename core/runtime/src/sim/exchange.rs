@@ -35,24 +35,27 @@ impl Simulation {
             }
         }
         if guarded > 0 {
-            // The volume the guard adds comes evenly out of the other
-            // cells: Σαf is kept, so the target ∇·m = −∂αf/∂t has zero mean
-            // (a periodic projection cannot impose a mean divergence).
-            let others = c.alpha_f.iter().filter(|af| **af > amin).count();
-            let share = added / others.max(1) as f64;
+            // The volume the guard adds comes out of the other cells: Σαf
+            // is kept, so the target ∇·m = −∂αf/∂t has zero mean (a
+            // periodic projection cannot impose a mean divergence).
+            // In proportion to each other cell's headroom above the bound,
+            // so that none is pushed below it: possible while the headroom
+            // covers the volume added.
+            let headroom: f64 = c.alpha_f.iter().filter(|af| **af > amin).map(|af| af - amin).sum();
+            if headroom.is_nan() || headroom < added {
+                bail!(
+                    "stage project: the alpha_f guard at t = {} raised {guarded} cells to coupling.alpha_f_min = {amin}, adding a fluid volume fraction of {added:e} (summed over cells) that the other cells' headroom above the bound, {headroom:e}, cannot give back; lower coupling.alpha_f_min or widen the filter",
+                    self.time
+                );
+            }
+            let keep = 1.0 - added / headroom;
             for af in c.alpha_f.iter_mut().filter(|af| **af > amin) {
-                *af -= share;
-                if *af < amin {
-                    bail!(
-                        "stage project: the alpha_f guard at t = {} raised {guarded} cells to coupling.alpha_f_min = {amin} and cannot take the volume it added from the other cells without pushing one below the bound; lower coupling.alpha_f_min or refine the filter",
-                        self.time
-                    );
-                }
+                *af = amin + (*af - amin) * keep;
             }
         }
         if guarded > 0 && c.guarded_steps == 0 {
             eprintln!(
-                "warning: alpha_f fell to {seen:.4} at t = {}: {guarded} cells raised to coupling.alpha_f_min = {amin}, the volume added taken evenly from the other cells (counted every step in monitor column alpha_f_guarded)",
+                "warning: alpha_f fell to {seen:.4} at t = {}: {guarded} cells raised to coupling.alpha_f_min = {amin}, the volume added taken from the other cells in proportion to their headroom (counted every step in monitor column alpha_f_guarded)",
                 self.time
             );
         }

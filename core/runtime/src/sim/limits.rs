@@ -3,9 +3,9 @@
 use super::*;
 
 impl Simulation {
-    /// The stability limits that apply now (the fluid's, the explicit
-    /// drag limit of `rk2`, the explicit two-way coupling limit), tightest
-    /// first. A limit that is not a positive number (NaN, 0, negative) is an
+    /// The step limits that apply now (the fluid's, the explicit drag
+    /// limit of `rk2`, the explicit two-way coupling limit, the particle
+    /// CFL of two-way coupling), tightest first. A limit that is not a positive number (NaN, 0, negative) is an
     /// error naming its source.
     pub fn limits(&self) -> Result<Vec<Limit>> {
         Ok(self.limits_and_bound()?.0)
@@ -131,7 +131,7 @@ impl Simulation {
                         tight.dt,
                         tight.name,
                         self.time,
-                        if self.integrator == Integrator::Rk2 {
+                        if self.integrator == Integrator::Rk2 && tight.name.starts_with("explicit drag") {
                             "; use integrator = \"exponential\" or a smaller dt"
                         } else {
                             ""
