@@ -68,7 +68,12 @@ use mesoflow_abi::{FieldV1, PluginError, Registration, Setup, SnapshotV1, Statis
 use serde::{Deserialize, Serialize};
 
 mod adaptive;
+mod blocks;
+mod pdf;
 mod twopoint;
+
+use blocks::*;
+use pdf::*;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -788,119 +793,6 @@ impl CitStatistics {
     }
 }
 
-/// Rows (αp/⟨αp⟩, mean of all, of ∇·ũ < 0, of ∇·ũ ≥ 0, count) of a
-/// quantity conditioned on αp and the sign of ∇·ũ.
-fn conditioned(sum: &[Vec<f64>; 3], n: &[Vec<u64>; 3], bins: usize, max: f64) -> Vec<f64> {
-    let mut v = Vec::new();
-    for b in 0..bins {
-        v.push((b as f64 + 0.5) * max / bins as f64);
-        for k in 0..3 {
-            v.push(if n[k][b] > 0 {
-                sum[k][b] / n[k][b] as f64
-            } else {
-                f64::NAN
-            });
-        }
-        v.push(n[0][b] as f64);
-    }
-    v
-}
-
-/// Sums over one block's particles.
-#[derive(Debug, Clone, Copy, Default)]
-struct BlockSums {
-    n: f64,
-    x: [f64; 3],
-    xx: [[f64; 3]; 3],
-    u: [f64; 3],
-    xu: [[f64; 3]; 3],
-    uu: f64,
-}
-
-/// A block's velocity decomposition: Σ|u − ū|² = explained + residual,
-/// and the divergence of the fitted field, ∇·ũ = tr B.
-struct Fit {
-    mean: [f64; 3],
-    explained: f64,
-    residual: f64,
-    divergence: f64,
-}
-
-impl BlockSums {
-    fn add(&mut self, x: [f64; 3], u: [f64; 3]) {
-        self.n += 1.0;
-        for i in 0..3 {
-            self.x[i] += x[i];
-            self.u[i] += u[i];
-            self.uu += u[i] * u[i];
-            for j in 0..3 {
-                self.xx[i][j] += x[i] * x[j];
-                self.xu[i][j] += x[i] * u[j];
-            }
-        }
-    }
-
-    /// The least-squares linear fit (or the mean alone when `linear` is
-    /// false or the positions are degenerate).
-    fn fit(&self, linear: bool) -> Fit {
-        let m = self.n;
-        let xb = self.x.map(|v| v / m);
-        let ub = self.u.map(|v| v / m);
-        let total = (self.uu - m * (ub[0] * ub[0] + ub[1] * ub[1] + ub[2] * ub[2])).max(0.0);
-        let mut explained = 0.0;
-        let mut divergence = 0.0;
-        if linear {
-            let mut sxx = [[0.0; 3]; 3];
-            let mut sxu = [[0.0; 3]; 3];
-            for i in 0..3 {
-                for j in 0..3 {
-                    sxx[i][j] = self.xx[i][j] - m * xb[i] * xb[j];
-                    sxu[i][j] = self.xu[i][j] - m * xb[i] * ub[j];
-                }
-            }
-            if let Some(inv) = inverse3(sxx) {
-                // B = Sxx⁻¹ Sxu; explained = tr(Sxuᵀ B).
-                for j in 0..3 {
-                    for i in 0..3 {
-                        let bij: f64 = (0..3).map(|k| inv[i][k] * sxu[k][j]).sum();
-                        explained += sxu[i][j] * bij;
-                        if i == j {
-                            divergence += bij;
-                        }
-                    }
-                }
-                explained = explained.clamp(0.0, total);
-            }
-        }
-        Fit {
-            mean: ub,
-            explained,
-            residual: total - explained,
-            divergence,
-        }
-    }
-}
-
-/// Inverse of a symmetric 3×3 matrix, None when (nearly) singular.
-fn inverse3(a: [[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
-    let c = |i: usize, j: usize| {
-        let (i1, i2, j1, j2) = ((i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3);
-        a[i1][j1] * a[i2][j2] - a[i1][j2] * a[i2][j1]
-    };
-    let det = a[0][0] * c(0, 0) + a[0][1] * c(0, 1) + a[0][2] * c(0, 2);
-    let scale = a[0][0] * a[1][1] * a[2][2];
-    if !(det.is_finite() && det.abs() > 1e-12 * scale.abs() && scale != 0.0) {
-        return None;
-    }
-    let mut inv = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            inv[i][j] = c(j, i) / det;
-        }
-    }
-    Some(inv)
-}
-
 pub(crate) use mesoflow_abi::periodic::min_image;
 
 /// Neighbour cell offsets (−1, 0, +1 as wrapped indices) on a periodic
@@ -910,75 +802,6 @@ pub(crate) fn stencil(k: usize) -> Vec<usize> {
     v.sort_unstable();
     v.dedup();
     v
-}
-
-/// Poisson CDF P(K ≤ k) for mean λ.
-fn poisson_cdf(k: usize, lam: f64) -> f64 {
-    if lam <= 0.0 {
-        return 1.0;
-    }
-    let mut p = (-lam).exp();
-    let mut sum = p;
-    for i in 1..=k {
-        p *= lam / i as f64;
-        sum += p;
-    }
-    sum.min(1.0)
-}
-
-/// CDF at `x` of the log-normal with mean `mu` and variance `var`.
-fn lognormal_cdf(x: f64, mu: f64, var: f64) -> f64 {
-    if x <= 0.0 || mu <= 0.0 {
-        return 0.0;
-    }
-    let s2 = (1.0 + var / (mu * mu)).ln();
-    if s2 <= 0.0 {
-        return if x >= mu { 1.0 } else { 0.0 };
-    }
-    let m = mu.ln() - 0.5 * s2;
-    0.5 * libm::erfc(-(x.ln() - m) / (2.0 * s2).sqrt())
-}
-
-/// Kolmogorov–Smirnov distances of a count histogram to Poisson(λ) and
-/// to the log-normal of mean λ and variance `var`, on the integers (the
-/// log-normal's CDF taken at k + ½).
-fn ks_distances(hist: &[u64], lam: f64, var: f64) -> (f64, f64) {
-    let total: u64 = hist.iter().sum();
-    let (mut f, mut dp, mut dl) = (0.0, 0.0f64, 0.0f64);
-    for (k, &h) in hist.iter().enumerate() {
-        f += h as f64 / total as f64;
-        dp = dp.max((f - poisson_cdf(k, lam)).abs());
-        dl = dl.max((f - lognormal_cdf(k as f64 + 0.5, lam, var)).abs());
-    }
-    (dp, dl)
-}
-
-/// Mean and 95% half-interval from `b` batch means (Student t, b − 1
-/// degrees of freedom); NaN interval when there are fewer samples.
-fn batch_means(x: &[f64], b: usize) -> (f64, f64) {
-    let n = x.len();
-    if n == 0 {
-        return (f64::NAN, f64::NAN);
-    }
-    let mean = x.iter().sum::<f64>() / n as f64;
-    if n < b || b < 2 {
-        return (mean, f64::NAN);
-    }
-    let len = n / b;
-    let means: Vec<f64> = (0..b)
-        .map(|k| x[k * len..(k + 1) * len].iter().sum::<f64>() / len as f64)
-        .collect();
-    let mb = means.iter().sum::<f64>() / b as f64;
-    let sd = (means.iter().map(|m| (m - mb).powi(2)).sum::<f64>() / (b - 1) as f64).sqrt();
-    // t(0.975) for 1..=9 degrees of freedom.
-    const T: [f64; 9] = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262];
-    let t = T[(b - 2).min(8)];
-    (mean, t * sd / (b as f64).sqrt())
-}
-
-mesoflow_abi::export_plugin! {
-    name = "cit-statistics",
-    models = [Registration::statistics::<CitStatistics>()],
 }
 
 #[cfg(test)]
