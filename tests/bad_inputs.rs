@@ -310,7 +310,7 @@ fn rows() -> Vec<Row> {
             "built against another interface version",
             with_plugin(&lib("fixture-other-version"), GOOD),
             1,
-            "built against plugin interface version 999, this mesoflow has version 1",
+            "built against plugin interface version 999, this mesoflow has version 2",
         ),
         row(
             "plugin",

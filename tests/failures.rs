@@ -117,8 +117,8 @@ tau_col = 1.0
     eprintln!("{err}");
     assert!(
         err.contains("stage collide: particles id 0 and id 1 overlap by ")
-            && err.contains("of the smaller diameter (limit 0.9)")
-            && err.contains("lower collisions.tau_col"),
+            && err.contains("of the smaller diameter (limit 0.9) at relative speed ")
+            && err.contains("the collision model advises: tau_col = 1.0000e0"),
         "{err}"
     );
 }

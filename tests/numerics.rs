@@ -10,7 +10,7 @@
 use abi_stable::std_types::RResult;
 use mesoflow::sim::{Sampler, Simulation};
 use mesoflow::Case;
-use mesoflow_abi::{FluidStepV1, FluidV1Box, MeshV1, ModelSetupV1, Vec3Ref};
+use mesoflow_abi::{FluidStepV1, FluidV2Box, MeshV1, ModelSetupV2, Vec3Ref};
 use mesoflow_suite::{column, pair_case, registry, scene, track, TempCase};
 
 fn case(text: &str) -> Case {
@@ -275,13 +275,9 @@ fn grazing_impacts_and_near_misses_match_rk4_of_the_contact_law() {
 }
 
 /// A vfns solver on a 16³ periodic mesh of unit cells with ν = 1.
-fn vfns(initial: &str) -> FluidV1Box {
+fn vfns(initial: &str) -> FluidV2Box {
     let reg = registry();
-    let setup = ModelSetupV1 {
-        config: initial.into(),
-        scene: scene([16, 16, 16], [1.0; 3], 1.0),
-        host: mesoflow::host::host(2),
-    };
+    let setup = ModelSetupV2::new(initial, scene([16, 16, 16], [1.0; 3], 1.0), mesoflow::host::host(2));
     match reg.new_fluid("vfns", &setup) {
         Ok((f, _)) => f,
         Err(e) => panic!("vfns: {e:?}"),
@@ -289,7 +285,7 @@ fn vfns(initial: &str) -> FluidV1Box {
 }
 
 /// Fluctuation energy of the solver's velocity about its mean.
-fn fluctuation(f: &FluidV1Box) -> f64 {
+fn fluctuation(f: &FluidV2Box) -> f64 {
     let RResult::ROk(fields) = f.fields() else {
         panic!("fields")
     };
@@ -304,7 +300,7 @@ fn fluctuation(f: &FluidV1Box) -> f64 {
         .sum()
 }
 
-fn advance(f: &mut FluidV1Box, dt: f64, af: &[f64], exchange: Option<&[Vec<f64>; 3]>) {
+fn advance(f: &mut FluidV2Box, dt: f64, af: &[f64], exchange: Option<&[Vec<f64>; 3]>) {
     let empty: &[f64] = &[];
     let ex = match exchange {
         Some(e) => Vec3Ref::new(&e[0], &e[1], &e[2]),
@@ -324,6 +320,26 @@ fn advance(f: &mut FluidV1Box, dt: f64, af: &[f64], exchange: Option<&[Vec<f64>;
     }
 }
 
+/// The viscous limit at rest is 1/Σ(2ν/(αf h²)): halved when the solver is
+/// told αf = 1/2, before any step has shown it αf (interface version 2);
+/// an empty αf (one-way coupling) is αf = 1.
+#[test]
+fn the_fluid_limit_takes_the_alpha_f_it_is_given() {
+    let f = vfns("");
+    let n = 16 * 16 * 16;
+    let limit = |af: &[f64]| {
+        let RResult::ROk(l) = f.time_step_limit(1.0, af.into()) else {
+            panic!("limit")
+        };
+        l.dt
+    };
+    let (one, empty, half) = (limit(&vec![1.0; n]), limit(&[]), limit(&vec![0.5; n]));
+    let exact = 1.0 / (3.0 * 2.0 * 1.0 / 1.0);
+    assert!((one - exact).abs() < 1e-14 * exact, "{one} vs {exact}");
+    assert_eq!(one.to_bits(), empty.to_bits());
+    assert!((half - 0.5 * exact).abs() < 1e-14 * exact, "{half} vs {}", 0.5 * exact);
+}
+
 /// A random field put in by one step of a random exchange source, then
 /// `steps` steps at `cfl` times the solver's own limit: the fluctuation
 /// energy at the end over the one after the kick.
@@ -339,7 +355,7 @@ fn growth(initial: &str, af: f64, cfl: f64, steps: usize) -> (f64, f64, String) 
     let kick: [Vec<f64>; 3] = std::array::from_fn(|_| (0..n).map(|_| 1e-3 * rnd()).collect());
     advance(&mut f, 1e-3, &a, Some(&kick));
     let e0 = fluctuation(&f);
-    let RResult::ROk(lim) = f.time_step_limit(1.0) else {
+    let RResult::ROk(lim) = f.time_step_limit(1.0, a.as_slice().into()) else {
         panic!("limit")
     };
     for _ in 0..steps {

@@ -1,4 +1,4 @@
-//! Collision models: `CollisionV1`.
+//! Collision models: `CollisionV2`.
 //!
 //! The runtime does the broad phase (cell list over particles sorted by
 //! cell) and hands the model the **pair list** of one batch in one call. It
@@ -34,12 +34,12 @@
 
 use abi_stable::{
     sabi_trait,
-    std_types::{RResult, RSlice, RSliceMut, RString},
+    std_types::{RResult, RSlice, RSliceMut, RString, RVec},
     StableAbi,
 };
 
 use crate::guard::{check_len, guard};
-use crate::types::{PluginError, TimeLimitV1, Vec3Mut, Vec3Ref};
+use crate::types::{FootprintV1, PluginError, TimeLimitV1, Vec3Mut, Vec3Ref};
 
 /// Inputs of one batched collision call.
 #[repr(C)]
@@ -101,7 +101,7 @@ pub struct CollisionScalesV1 {
 
 /// The ABI-stable collision-model trait object, version 1.
 #[sabi_trait]
-pub trait CollisionV1: Send + Sync {
+pub trait CollisionV2: Send + Sync {
     /// Number of history values kept per contact.
     fn history_len(&self) -> RResult<usize, PluginError>;
 
@@ -112,13 +112,18 @@ pub trait CollisionV1: Send + Sync {
     /// module documentation).
     fn compute(&self, input: CollisionInputV1<'_>, output: CollisionOutputV1<'_>) -> RResult<(), PluginError>;
 
+    /// Advice on the model's settings for a scene, one line each (e.g.
+    /// how far contacts at `approach_speed` overlap): what `mesoflow
+    /// check` prints, so that the runtime never reads the model's keys.
+    fn advice(&self, scales: CollisionScalesV1, approach_speed: f64) -> RResult<RVec<RString>, PluginError>;
+
     /// The model's configuration with every default filled in, as TOML.
     #[sabi(last_prefix_field)]
     fn config(&self) -> RResult<RString, PluginError>;
 }
 
 /// An owned collision model behind the interface.
-pub type CollisionV1Box = CollisionV1_TO<'static, abi_stable::std_types::RBox<()>>;
+pub type CollisionV2Box = CollisionV2_TO<'static, abi_stable::std_types::RBox<()>>;
 
 /// Implement this in a plugin to provide a collision model; export it with
 /// [`Registration::collision`](crate::Registration::collision).
@@ -133,21 +138,31 @@ pub trait CollisionModel: Sized + Send + Sync + 'static {
     fn new(setup: &crate::Setup<'_>) -> Result<Self, PluginError>;
     /// The configuration with defaults filled in, as TOML text.
     fn config(&self) -> String;
-    /// See [`CollisionV1::history_len`].
+    /// See [`CollisionV2::history_len`].
     fn history_len(&self) -> usize;
-    /// See [`CollisionV1::time_step_limit`]: (Δt, name).
+    /// See [`CollisionV2::time_step_limit`]: (Δt, name).
     fn time_step_limit(&self, scales: &CollisionScalesV1) -> (f64, String);
-    /// See [`CollisionV1::compute`] (lengths are checked before).
+    /// See [`CollisionV2::compute`] (lengths are checked before).
     fn compute(&self, input: &CollisionInputV1<'_>, output: &mut CollisionOutputV1<'_>) -> Result<(), PluginError>;
+    /// See [`CollisionV2::advice`] (none by default).
+    fn advice(&self, _scales: &CollisionScalesV1, _approach_speed: f64) -> Vec<String> {
+        Vec::new()
+    }
+    /// The memory the model will hold for `setup`, computed without
+    /// building it. By default none: the runtime keeps the pair list and
+    /// the contact history; a model that keeps arrays of its own must say.
+    fn footprint(_setup: &crate::Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
+        Ok(Some(FootprintV1::default()))
+    }
 }
 
-/// Wraps a [`CollisionModel`] as a [`CollisionV1`], catching panics.
+/// Wraps a [`CollisionModel`] as a [`CollisionV2`], catching panics.
 pub struct CollisionAdapter<M> {
     pub(crate) model: M,
     pub(crate) who: String,
 }
 
-impl<M: CollisionModel> CollisionV1 for CollisionAdapter<M> {
+impl<M: CollisionModel> CollisionV2 for CollisionAdapter<M> {
     fn history_len(&self) -> RResult<usize, PluginError> {
         guard(&self.who, || Ok(self.model.history_len()))
     }
@@ -184,6 +199,17 @@ impl<M: CollisionModel> CollisionV1 for CollisionAdapter<M> {
                 )));
             }
             self.model.compute(&input, &mut output)
+        })
+    }
+
+    fn advice(&self, scales: CollisionScalesV1, approach_speed: f64) -> RResult<RVec<RString>, PluginError> {
+        guard(&self.who, || {
+            Ok(self
+                .model
+                .advice(&scales, approach_speed)
+                .into_iter()
+                .map(RString::from)
+                .collect())
         })
     }
 

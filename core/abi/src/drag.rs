@@ -78,7 +78,7 @@ pub trait DragModel: Sized + Send + Sync + 'static {
     const DESCRIPTION: &'static str;
 
     /// Build the model from its setup (parse the configuration with
-    /// [`ModelSetupV1::parse_config`](crate::ModelSetupV1::parse_config)).
+    /// [`ModelSetupV2::parse_config`](crate::ModelSetupV2::parse_config)).
     fn new(setup: &crate::Setup<'_>) -> Result<Self, PluginError>;
 
     /// The configuration with defaults filled in, as TOML text.
@@ -87,6 +87,13 @@ pub trait DragModel: Sized + Send + Sync + 'static {
     /// Fill `output` for the batch in `input` (equal lengths are checked
     /// before this is called).
     fn compute(&self, input: &DragInputV1<'_>, output: &mut DragOutputV1<'_>) -> Result<(), PluginError>;
+
+    /// The memory the law will hold for `setup`, computed without building
+    /// it. By default none: a drag law is called on batches whose arrays
+    /// the runtime owns; one that keeps arrays of its own must say.
+    fn footprint(_setup: &crate::Setup<'_>) -> Result<Option<crate::FootprintV1>, PluginError> {
+        Ok(Some(crate::FootprintV1::default()))
+    }
 }
 
 /// Wraps a [`DragModel`] as a [`DragV1`], catching panics.

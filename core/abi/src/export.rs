@@ -6,38 +6,42 @@
 
 use abi_stable::{
     sabi_trait::TD_Opaque,
-    std_types::{RResult, RStr, RVec},
+    std_types::{ROption, RResult, RStr, RVec},
 };
 
 pub use crate::guard::{guard, parse_config};
 
-use crate::collision::{CollisionAdapter, CollisionModel, CollisionV1Box, CollisionV1_TO};
+use crate::collision::{CollisionAdapter, CollisionModel, CollisionV2Box, CollisionV2_TO};
 use crate::drag::{DragAdapter, DragModel, DragV1Box, DragV1_TO};
 use crate::filter::{FilterAdapter, FilterModel, FilterV1Box, FilterV1_TO};
-use crate::fluid::{FluidAdapter, FluidModel, FluidV1Box, FluidV1_TO};
+use crate::fluid::{FluidAdapter, FluidModel, FluidV2Box, FluidV2_TO};
 use crate::statistics::{StatisticsAdapter, StatisticsModel, StatisticsV1Box, StatisticsV1_TO};
-use crate::types::{ModelInfo, ModelKind, ModelSetupV1, PluginError};
+use crate::types::{FootprintV1, ModelInfo, ModelKind, ModelSetupV2, PluginError};
 use crate::{PluginMod, PluginModRef, INTERFACE_VERSION};
 
-/// What a model's constructor receives (an alias of [`ModelSetupV1`]).
-pub type Setup<'a> = ModelSetupV1<'a>;
+/// What a model's constructor receives (an alias of [`ModelSetupV2`]).
+pub type Setup<'a> = ModelSetupV2<'a>;
 
-type Maker<T> = fn(&ModelSetupV1<'_>, String) -> Result<T, PluginError>;
+type Maker<T> = fn(&ModelSetupV2<'_>, String) -> Result<T, PluginError>;
 
 enum Make {
-    Fluid(Maker<FluidV1Box>),
+    Fluid(Maker<FluidV2Box>),
     Drag(Maker<DragV1Box>),
-    Collision(Maker<CollisionV1Box>),
+    Collision(Maker<CollisionV2Box>),
     Filter(Maker<FilterV1Box>),
     Statistics(Maker<StatisticsV1Box>),
 }
 
-/// One model a plugin exports: its metadata and its constructor.
+type Footprint = fn(&ModelSetupV2<'_>) -> Result<Option<FootprintV1>, PluginError>;
+
+/// One model a plugin exports: its metadata, its constructor and its
+/// memory footprint.
 pub struct Registration {
     name: &'static str,
     version: &'static str,
     description: &'static str,
     make: Make,
+    footprint: Footprint,
 }
 
 impl Registration {
@@ -47,9 +51,10 @@ impl Registration {
             name: M::NAME,
             version: M::VERSION,
             description: M::DESCRIPTION,
+            footprint: M::footprint,
             make: Make::Fluid(|setup, who| {
                 let model = M::new(setup)?;
-                Ok(FluidV1_TO::from_value(FluidAdapter { model, who }, TD_Opaque))
+                Ok(FluidV2_TO::from_value(FluidAdapter { model, who }, TD_Opaque))
             }),
         }
     }
@@ -60,6 +65,7 @@ impl Registration {
             name: M::NAME,
             version: M::VERSION,
             description: M::DESCRIPTION,
+            footprint: M::footprint,
             make: Make::Drag(|setup, who| {
                 let model = M::new(setup)?;
                 Ok(DragV1_TO::from_value(DragAdapter { model, who }, TD_Opaque))
@@ -73,9 +79,10 @@ impl Registration {
             name: M::NAME,
             version: M::VERSION,
             description: M::DESCRIPTION,
+            footprint: M::footprint,
             make: Make::Collision(|setup, who| {
                 let model = M::new(setup)?;
-                Ok(CollisionV1_TO::from_value(CollisionAdapter { model, who }, TD_Opaque))
+                Ok(CollisionV2_TO::from_value(CollisionAdapter { model, who }, TD_Opaque))
             }),
         }
     }
@@ -86,6 +93,7 @@ impl Registration {
             name: M::NAME,
             version: M::VERSION,
             description: M::DESCRIPTION,
+            footprint: M::footprint,
             make: Make::Filter(|setup, who| {
                 let model = M::new(setup)?;
                 let n_cells = setup.scene.mesh.n_cells();
@@ -103,6 +111,7 @@ impl Registration {
             name: M::NAME,
             version: M::VERSION,
             description: M::DESCRIPTION,
+            footprint: M::footprint,
             make: Make::Statistics(|setup, who| {
                 let model = M::new(setup)?;
                 Ok(StatisticsV1_TO::from_value(StatisticsAdapter { model, who }, TD_Opaque))
@@ -146,7 +155,7 @@ extern "C" fn manifest<P: PluginDef>() -> RResult<RVec<ModelInfo>, PluginError> 
 fn create<P: PluginDef, T>(
     kind: ModelKind,
     name: RStr<'_>,
-    setup: &ModelSetupV1<'_>,
+    setup: &ModelSetupV2<'_>,
     pick: fn(&Make) -> Option<Maker<T>>,
 ) -> RResult<T, PluginError> {
     let who = format!("plugin '{}', {} model '{}'", P::NAME, kind, name.as_str());
@@ -161,14 +170,14 @@ fn create<P: PluginDef, T>(
     })
 }
 
-extern "C" fn new_fluid<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV1<'_>) -> RResult<FluidV1Box, PluginError> {
+extern "C" fn new_fluid<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV2<'_>) -> RResult<FluidV2Box, PluginError> {
     create::<P, _>(ModelKind::Fluid, name, setup, |m| match m {
         Make::Fluid(f) => Some(*f),
         _ => None,
     })
 }
 
-extern "C" fn new_drag<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV1<'_>) -> RResult<DragV1Box, PluginError> {
+extern "C" fn new_drag<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV2<'_>) -> RResult<DragV1Box, PluginError> {
     create::<P, _>(ModelKind::Drag, name, setup, |m| match m {
         Make::Drag(f) => Some(*f),
         _ => None,
@@ -177,15 +186,15 @@ extern "C" fn new_drag<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV1<'_>) -
 
 extern "C" fn new_collision<P: PluginDef>(
     name: RStr<'_>,
-    setup: &ModelSetupV1<'_>,
-) -> RResult<CollisionV1Box, PluginError> {
+    setup: &ModelSetupV2<'_>,
+) -> RResult<CollisionV2Box, PluginError> {
     create::<P, _>(ModelKind::Collision, name, setup, |m| match m {
         Make::Collision(f) => Some(*f),
         _ => None,
     })
 }
 
-extern "C" fn new_filter<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV1<'_>) -> RResult<FilterV1Box, PluginError> {
+extern "C" fn new_filter<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV2<'_>) -> RResult<FilterV1Box, PluginError> {
     create::<P, _>(ModelKind::Filter, name, setup, |m| match m {
         Make::Filter(f) => Some(*f),
         _ => None,
@@ -194,11 +203,27 @@ extern "C" fn new_filter<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV1<'_>)
 
 extern "C" fn new_statistics<P: PluginDef>(
     name: RStr<'_>,
-    setup: &ModelSetupV1<'_>,
+    setup: &ModelSetupV2<'_>,
 ) -> RResult<StatisticsV1Box, PluginError> {
     create::<P, _>(ModelKind::Statistics, name, setup, |m| match m {
         Make::Statistics(f) => Some(*f),
         _ => None,
+    })
+}
+
+extern "C" fn footprint<P: PluginDef>(
+    kind: ModelKind,
+    name: RStr<'_>,
+    setup: &ModelSetupV2<'_>,
+) -> RResult<ROption<FootprintV1>, PluginError> {
+    let who = format!("plugin '{}', {} model '{}'", P::NAME, kind, name.as_str());
+    guard(&who.clone(), || {
+        let models = P::models();
+        let r = models
+            .iter()
+            .find(|r| r.name == name.as_str() && r.kind() == kind)
+            .ok_or_else(|| PluginError::new(format!("{who}: no such model in this plugin")))?;
+        Ok((r.footprint)(setup)?.into())
     })
 }
 
@@ -210,11 +235,12 @@ pub fn root_module<P: PluginDef>() -> PluginModRef {
         interface_version: INTERFACE_VERSION,
         plugin_name: RStr::from_str(P::NAME),
         manifest: manifest::<P>,
-        new_fluid_v1: new_fluid::<P>,
+        new_fluid_v2: new_fluid::<P>,
         new_drag_v1: new_drag::<P>,
-        new_collision_v1: new_collision::<P>,
+        new_collision_v2: new_collision::<P>,
         new_filter_v1: new_filter::<P>,
         new_statistics_v1: new_statistics::<P>,
+        footprint_v2: footprint::<P>,
     }
     .leak_into_prefix()
 }

@@ -52,6 +52,12 @@ pub trait FilterModel: Sized + Send + Sync + 'static {
     fn apply(&self, fields: &mut [f64], n_fields: usize) -> Result<(), PluginError>;
     /// See [`FilterV1::variance`].
     fn variance(&self) -> [f64; 3];
+    /// The memory the model will hold for `setup`, computed without
+    /// building it (see [`FootprintV1`](crate::FootprintV1)); `None` (the
+    /// default) when the model does not say, which `mesoflow check` reports.
+    fn footprint(_setup: &crate::Setup<'_>) -> Result<Option<crate::FootprintV1>, PluginError> {
+        Ok(None)
+    }
 }
 
 /// Wraps a [`FilterModel`] as a [`FilterV1`], catching panics.

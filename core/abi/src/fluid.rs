@@ -1,9 +1,11 @@
-//! Fluid solvers: `FluidV1`.
+//! Fluid solvers: `FluidV2` (interface version 2: the time-step limit
+//! takes the fluid volume fraction, and the monitors of the current state
+//! can be read before the first step).
 //!
 //! A fluid solver owns the Eulerian state on the mesh of the scene
-//! ([`MeshV1`](crate::MeshV1)). The runtime calls [`FluidV1::advance`] once
+//! ([`MeshV1`](crate::MeshV1)). The runtime calls [`FluidV2::advance`] once
 //! per fluid step with the exchange source, and reads the fields it
-//! interpolates to the particles through [`FluidV1::fields`]. Velocities
+//! interpolates to the particles through [`FluidV2::fields`]. Velocities
 //! are staggered (MAC): `u` on x-faces, `v` on y-faces, `w` on z-faces; an
 //! empty view means "identically zero", so a gas at rest costs no memory.
 
@@ -14,7 +16,7 @@ use abi_stable::{
 };
 
 use crate::guard::guard;
-use crate::types::{PluginError, TimeLimitV1, Vec3Ref};
+use crate::types::{FootprintV1, PluginError, TimeLimitV1, Vec3Ref};
 
 /// What the runtime hands the fluid solver for one step.
 #[repr(C)]
@@ -63,7 +65,7 @@ pub struct FluidFieldsV1<'a> {
 #[derive(StableAbi, Debug, Clone)]
 pub struct FluidReportV1 {
     /// Values of the solver's own monitors, in the order of
-    /// [`FluidV1::monitor_names`].
+    /// [`FluidV2::monitor_names`].
     pub monitors: RVec<f64>,
     /// The uniform body acceleration actually applied over the step
     /// (`body_force` plus what holding the mean momentum added).
@@ -72,7 +74,7 @@ pub struct FluidReportV1 {
 
 /// The ABI-stable fluid-solver trait object, version 1.
 #[sabi_trait]
-pub trait FluidV1: Send + Sync {
+pub trait FluidV2: Send + Sync {
     /// Whether the solver takes the exchange source (two-way coupling).
     fn accepts_exchange(&self) -> RResult<bool, PluginError>;
 
@@ -86,14 +88,20 @@ pub trait FluidV1: Send + Sync {
     fn fields(&self) -> RResult<FluidFieldsV1<'_>, PluginError>;
 
     /// The solver's stable step (CFL and viscous limits) for the given CFL
-    /// number.
-    fn time_step_limit(&self, cfl: f64) -> RResult<TimeLimitV1, PluginError>;
+    /// number, at the fluid volume fraction `alpha_f` the next step starts
+    /// from (cell centres; empty in one-way coupling: αf = 1).
+    fn time_step_limit(&self, cfl: f64, alpha_f: RSlice<'_, f64>) -> RResult<TimeLimitV1, PluginError>;
+
+    /// The solver's monitors (the columns of [`FluidV2::monitor_names`])
+    /// of the current state, as if a step of size `dt` were about to be
+    /// taken: what the monitor's row of step 0 shows.
+    fn monitors(&self, dt: f64) -> RResult<RVec<f64>, PluginError>;
 
     /// The solver's complete state (everything the next step and
-    /// [`FluidV1::fields`] depend on) as bytes, for a checkpoint.
+    /// [`FluidV2::fields`] depend on) as bytes, for a checkpoint.
     fn save_state(&self) -> RResult<RVec<u8>, PluginError>;
 
-    /// Restore the state from [`FluidV1::save_state`]'s bytes; afterwards the
+    /// Restore the state from [`FluidV2::save_state`]'s bytes; afterwards the
     /// solver must behave bitwise as the one that saved it.
     fn restore_state(&mut self, state: RSlice<'_, u8>) -> RResult<(), PluginError>;
 
@@ -103,7 +111,7 @@ pub trait FluidV1: Send + Sync {
 }
 
 /// An owned fluid solver behind the interface.
-pub type FluidV1Box = FluidV1_TO<'static, abi_stable::std_types::RBox<()>>;
+pub type FluidV2Box = FluidV2_TO<'static, abi_stable::std_types::RBox<()>>;
 
 /// Implement this in a plugin to provide a fluid solver; export it with
 /// [`Registration::fluid`](crate::Registration::fluid).
@@ -118,19 +126,30 @@ pub trait FluidModel: Sized + Send + Sync + 'static {
     fn new(setup: &crate::Setup<'_>) -> Result<Self, PluginError>;
     /// The configuration with defaults filled in, as TOML text.
     fn config(&self) -> String;
-    /// See [`FluidV1::accepts_exchange`].
+    /// See [`FluidV2::accepts_exchange`].
     fn accepts_exchange(&self) -> bool;
-    /// See [`FluidV1::monitor_names`].
+    /// See [`FluidV2::monitor_names`].
     fn monitor_names(&self) -> Vec<String> {
         Vec::new()
     }
-    /// See [`FluidV1::advance`]: the monitor values and the body force applied.
+    /// See [`FluidV2::advance`]: the monitor values and the body force applied.
     fn advance(&mut self, step: &FluidStepV1<'_>) -> Result<(Vec<f64>, [f64; 3]), PluginError>;
-    /// See [`FluidV1::fields`].
+    /// See [`FluidV2::fields`].
     fn fields(&self) -> FluidFieldsV1<'_>;
-    /// See [`FluidV1::time_step_limit`]: (Δt, name).
-    fn time_step_limit(&self, cfl: f64) -> (f64, String);
-    /// See [`FluidV1::save_state`]; by default the solver cannot be
+    /// See [`FluidV2::time_step_limit`]: (Δt, name).
+    fn time_step_limit(&self, cfl: f64, alpha_f: &[f64]) -> (f64, String);
+    /// See [`FluidV2::monitors`]; one value per name of
+    /// [`FluidModel::monitor_names`] (none by default).
+    fn monitors(&self, _dt: f64) -> Vec<f64> {
+        Vec::new()
+    }
+    /// The memory the solver will hold for `setup`, computed without
+    /// building it (see [`FootprintV1`]); `None` (the default) when the
+    /// model does not say, which `mesoflow check` reports.
+    fn footprint(_setup: &crate::Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
+        Ok(None)
+    }
+    /// See [`FluidV2::save_state`]; by default the solver cannot be
     /// checkpointed.
     fn save_state(&self) -> Result<Vec<u8>, PluginError> {
         Err(PluginError::new(format!(
@@ -138,7 +157,7 @@ pub trait FluidModel: Sized + Send + Sync + 'static {
             Self::NAME
         )))
     }
-    /// See [`FluidV1::restore_state`].
+    /// See [`FluidV2::restore_state`].
     fn restore_state(&mut self, _state: &[u8]) -> Result<(), PluginError> {
         Err(PluginError::new(format!(
             "fluid model '{}' cannot be restored (no restore_state)",
@@ -147,13 +166,13 @@ pub trait FluidModel: Sized + Send + Sync + 'static {
     }
 }
 
-/// Wraps a [`FluidModel`] as a [`FluidV1`], catching panics.
+/// Wraps a [`FluidModel`] as a [`FluidV2`], catching panics.
 pub struct FluidAdapter<M> {
     pub(crate) model: M,
     pub(crate) who: String,
 }
 
-impl<M: FluidModel> FluidV1 for FluidAdapter<M> {
+impl<M: FluidModel> FluidV2 for FluidAdapter<M> {
     fn accepts_exchange(&self) -> RResult<bool, PluginError> {
         guard(&self.who, || Ok(self.model.accepts_exchange()))
     }
@@ -179,10 +198,24 @@ impl<M: FluidModel> FluidV1 for FluidAdapter<M> {
         guard(&self.who, || Ok(self.model.fields()))
     }
 
-    fn time_step_limit(&self, cfl: f64) -> RResult<TimeLimitV1, PluginError> {
+    fn time_step_limit(&self, cfl: f64, alpha_f: RSlice<'_, f64>) -> RResult<TimeLimitV1, PluginError> {
         guard(&self.who, || {
-            let (dt, name) = self.model.time_step_limit(cfl);
+            let (dt, name) = self.model.time_step_limit(cfl, alpha_f.as_slice());
             Ok(TimeLimitV1 { dt, name: name.into() })
+        })
+    }
+
+    fn monitors(&self, dt: f64) -> RResult<RVec<f64>, PluginError> {
+        guard(&self.who, || {
+            let m = self.model.monitors(dt);
+            let names = self.model.monitor_names().len();
+            if m.len() != names {
+                return Err(PluginError::new(format!(
+                    "monitors: {} values for {names} monitor names",
+                    m.len()
+                )));
+            }
+            Ok(m.into())
         })
     }
 

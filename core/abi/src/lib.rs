@@ -72,13 +72,13 @@ use abi_stable::{
     library::RootModule,
     package_version_strings,
     sabi_types::VersionStrings,
-    std_types::{RResult, RStr, RVec},
+    std_types::{ROption, RResult, RStr, RVec},
     StableAbi,
 };
 
 /// The version of the plugin interface. A plugin built against another
 /// version is refused before its root module is touched.
-pub const INTERFACE_VERSION: u32 = 1;
+pub const INTERFACE_VERSION: u32 = 2;
 
 /// Name of the C-ABI symbol holding the plugin's [`Declaration`].
 pub const DECLARATION_SYMBOL: &str = "MESOFLOW_PLUGIN_DECLARATION";
@@ -132,7 +132,7 @@ impl Declaration {
 
 /// Factory signature shared by every model kind: the model's name and its
 /// setup (configuration text, scene, host services).
-pub type Factory<T> = extern "C" fn(RStr<'_>, &ModelSetupV1<'_>) -> RResult<T, PluginError>;
+pub type Factory<T> = extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<T, PluginError>;
 
 /// The root module of a plugin library. Frozen: see the crate docs.
 #[repr(C)]
@@ -147,16 +147,20 @@ pub struct PluginMod {
     /// Every model the plugin provides.
     pub manifest: extern "C" fn() -> RResult<RVec<ModelInfo>, PluginError>,
     /// Creates a fluid solver by name.
-    pub new_fluid_v1: extern "C" fn(RStr<'_>, &ModelSetupV1<'_>) -> RResult<FluidV1Box, PluginError>,
+    pub new_fluid_v2: extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<FluidV2Box, PluginError>,
     /// Creates a drag law by name.
-    pub new_drag_v1: extern "C" fn(RStr<'_>, &ModelSetupV1<'_>) -> RResult<DragV1Box, PluginError>,
+    pub new_drag_v1: extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<DragV1Box, PluginError>,
     /// Creates a collision model by name.
-    pub new_collision_v1: extern "C" fn(RStr<'_>, &ModelSetupV1<'_>) -> RResult<CollisionV1Box, PluginError>,
+    pub new_collision_v2: extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<CollisionV2Box, PluginError>,
     /// Creates a filter kernel by name.
-    pub new_filter_v1: extern "C" fn(RStr<'_>, &ModelSetupV1<'_>) -> RResult<FilterV1Box, PluginError>,
+    pub new_filter_v1: extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<FilterV1Box, PluginError>,
     /// Creates a statistics model by name.
+    pub new_statistics_v1: extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<StatisticsV1Box, PluginError>,
+    /// The memory a model of this kind and name would hold for a setup,
+    /// computed without building it (`RNone`: the model does not say).
     #[sabi(last_prefix_field)]
-    pub new_statistics_v1: extern "C" fn(RStr<'_>, &ModelSetupV1<'_>) -> RResult<StatisticsV1Box, PluginError>,
+    pub footprint_v2:
+        extern "C" fn(ModelKind, RStr<'_>, &ModelSetupV2<'_>) -> RResult<ROption<FootprintV1>, PluginError>,
 }
 
 impl RootModule for PluginModRef {

@@ -132,6 +132,12 @@ pub trait StatisticsModel: Sized + Send + Sync + 'static {
             Self::NAME
         )))
     }
+    /// The memory the model will hold at most (work arrays of a sample included) for `setup`, computed without
+    /// building it (see [`FootprintV1`](crate::FootprintV1)); `None` (the
+    /// default) when the model does not say, which `mesoflow check` reports.
+    fn footprint(_setup: &crate::Setup<'_>) -> Result<Option<crate::FootprintV1>, PluginError> {
+        Ok(None)
+    }
 }
 
 /// Wraps a [`StatisticsModel`] as a [`StatisticsV1`], catching panics.

@@ -50,11 +50,11 @@ impl std::error::Error for PluginError {}
 #[repr(u8)]
 #[derive(StableAbi, Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum ModelKind {
-    /// Fluid solver ([`FluidV1`](crate::FluidV1)).
+    /// Fluid solver ([`FluidV2`](crate::FluidV2)).
     Fluid,
     /// Drag law ([`DragV1`](crate::DragV1)).
     Drag,
-    /// Collision model ([`CollisionV1`](crate::CollisionV1)).
+    /// Collision model ([`CollisionV2`](crate::CollisionV2)).
     Collision,
     /// Filter kernel ([`FilterV1`](crate::FilterV1)).
     Filter,
@@ -342,17 +342,99 @@ impl HostV1 {
     }
 }
 
+/// The periodic box and the block of it this process holds.
+///
+/// `SceneV1::mesh` is the block: its cells, spacing and lower corner; the
+/// arrays a model is handed or keeps are the block's. With one process
+/// the block is the whole box (`offset` zero, `cells` equal to the
+/// mesh's, `halo` zero). A model that needs the whole box in memory (an
+/// FFT pressure solver, a spectral filter) checks [`DomainV1::is_whole`]
+/// and refuses otherwise; drag and contact laws need not look.
+#[repr(C)]
+#[derive(StableAbi, Debug, Clone, Copy, PartialEq)]
+pub struct DomainV1 {
+    /// Cells of the whole periodic box per direction.
+    pub cells: [usize; 3],
+    /// Lower corner of the whole box.
+    pub origin: [f64; 3],
+    /// Global index of the block's first cell per direction.
+    pub offset: [usize; 3],
+    /// Layers of ghost cells the runtime keeps around the block (0 with
+    /// one process).
+    pub halo: usize,
+}
+
+impl DomainV1 {
+    /// The domain of one process: the block is the whole box `mesh`.
+    pub fn whole(mesh: &MeshV1) -> Self {
+        DomainV1 {
+            cells: mesh.cells,
+            origin: mesh.origin,
+            offset: [0; 3],
+            halo: 0,
+        }
+    }
+
+    /// Whether `block` (the scene's mesh) is the whole box.
+    pub fn is_whole(&self, block: &MeshV1) -> bool {
+        self.offset == [0; 3] && self.cells == block.cells && self.origin == block.origin
+    }
+
+    /// The box lengths per direction, for cells of size `spacing`.
+    pub fn lengths(&self, spacing: [f64; 3]) -> [f64; 3] {
+        [0, 1, 2].map(|k| self.cells[k] as f64 * spacing[k])
+    }
+}
+
+/// The memory a model will hold for a run, reported before the model is
+/// built (so that `mesoflow check` can estimate a case too large to
+/// allocate).
+#[repr(C)]
+#[derive(StableAbi, Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FootprintV1 {
+    /// Bytes the model keeps allocated from construction on (its state
+    /// and work arrays).
+    pub bytes: u64,
+    /// Bytes it allocates for the moment of a checkpoint on top (the
+    /// buffer `save_state` returns).
+    pub checkpoint_bytes: u64,
+}
+
+impl FootprintV1 {
+    /// `n` arrays of `len` `f64`s, kept.
+    pub fn f64_arrays(n: usize, len: usize) -> Self {
+        FootprintV1 {
+            bytes: (n * len * 8) as u64,
+            checkpoint_bytes: 0,
+        }
+    }
+}
+
 /// Everything a factory receives to build a model.
 #[repr(C)]
 #[derive(StableAbi, Debug, Clone, Copy)]
-pub struct ModelSetupV1<'a> {
+pub struct ModelSetupV2<'a> {
     /// The model's table from the case file as TOML text, without the
-    /// `model` key. Parse it with [`ModelSetupV1::parse_config`].
+    /// `model` key. Parse it with [`ModelSetupV2::parse_config`].
     pub config: RStr<'a>,
-    /// The resolved scene.
+    /// The resolved scene (its mesh is this process's block).
     pub scene: SceneV1,
+    /// The periodic box and where the block sits in it.
+    pub domain: DomainV1,
     /// Runtime services.
     pub host: HostV1,
+}
+
+impl<'a> ModelSetupV2<'a> {
+    /// The setup of a model on one process: the block is the whole box.
+    pub fn new(config: &'a str, scene: SceneV1, host: HostV1) -> Self {
+        ModelSetupV2 {
+            config: config.into(),
+            scene,
+            domain: DomainV1::whole(&scene.mesh),
+            host,
+        }
+    }
 }
 
 /// A time-step limit reported by a model.

@@ -111,6 +111,13 @@ impl Case {
         locate(&self.file, &self.src, path, part)
     }
 
+    /// The periodic box and the block of it this process holds: with one
+    /// process, the whole box (a distributed run will give each process
+    /// its block).
+    pub fn domain(&self) -> mesoflow_abi::DomainV1 {
+        mesoflow_abi::DomainV1::whole(&self.scene.mesh)
+    }
+
     /// Time unit name for outputs.
     pub fn time_unit(&self) -> &'static str {
         match self.spec.scene.units {

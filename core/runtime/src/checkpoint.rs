@@ -17,6 +17,7 @@
 //! of `[time]`, which a restart may change), and the particle count against
 //! the case being restarted.
 
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
@@ -81,9 +82,9 @@ pub struct SimState {
     /// Their history, `history_len` per pair.
     pub history: Vec<f64>,
     /// The fluid solver's state.
-    pub fluid: Vec<u8>,
+    pub fluid: abi_stable::std_types::RVec<u8>,
     /// The statistics model's state (empty: no model).
-    pub statistics: Vec<u8>,
+    pub statistics: abi_stable::std_types::RVec<u8>,
     /// The fluid's monitors of the last step.
     pub fluid_monitors: Vec<f64>,
     /// Stage timers in seconds: stepping, then each stage.
@@ -154,11 +155,22 @@ pub fn resolve(path: &Path) -> Result<PathBuf> {
     bail!("{}: no such checkpoint file or run directory", path.display())
 }
 
-/// Everything hashed and written, in one order: named byte blobs.
-struct Blobs(Vec<(&'static str, Vec<u8>)>);
+/// Everything hashed and written, in one order: named byte blobs (the
+/// models' and outputs' states borrowed, not copied).
+struct Blobs<'a>(Vec<(&'static str, Cow<'a, [u8]>)>);
 
 fn f64_bytes(v: &[f64]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// The bytes of several arrays one after the other, without joining them
+/// first.
+fn f64_bytes_of(parts: &[&[f64]]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(8 * parts.iter().map(|p| p.len()).sum::<usize>());
+    for p in parts {
+        out.extend(p.iter().flat_map(|x| x.to_le_bytes()));
+    }
+    out
 }
 
 fn u64_bytes(v: &[u64]) -> Vec<u8> {
@@ -195,9 +207,10 @@ const NAMES: [&str; 14] = [
     "outputs_state",
 ];
 
-impl Blobs {
-    fn of(s: &SimState, outputs: &[u8]) -> Blobs {
-        let cat3 = |v: &[Vec<f64>; 3]| f64_bytes(&[v[0].as_slice(), &v[1], &v[2]].concat());
+impl<'a> Blobs<'a> {
+    fn of(s: &'a SimState, outputs: &'a [u8]) -> Blobs<'a> {
+        let cat3 = |v: &[Vec<f64>; 3]| Cow::Owned(f64_bytes_of(&[&v[0], &v[1], &v[2]]));
+        let own = Cow::Owned;
         let mut scalars = vec![s.time, s.dt, s.dt_sub, s.limit_dt, s.motion[0], s.motion[1]];
         scalars.extend(s.g_mean);
         scalars.push(s.alpha_f_min_seen);
@@ -215,22 +228,22 @@ impl Blobs {
         ];
         counters.extend(s.timers.iter().map(|t| t.to_bits()));
         let strings = serde_json::to_vec(&[&s.limit_name, &s.dt_source]).unwrap_or_default();
-        let coupling = f64_bytes(&[s.alpha_p.as_slice(), &s.alpha_f, &s.alpha_f_prev].concat());
+        let coupling = f64_bytes_of(&[&s.alpha_p, &s.alpha_f, &s.alpha_f_prev]);
         Blobs(vec![
-            (NAMES[0], f64_bytes(&scalars)),
-            (NAMES[1], u64_bytes(&counters)),
-            (NAMES[2], strings),
-            (NAMES[3], u64_bytes(&s.id)),
+            (NAMES[0], own(f64_bytes(&scalars))),
+            (NAMES[1], own(u64_bytes(&counters))),
+            (NAMES[2], own(strings)),
+            (NAMES[3], own(u64_bytes(&s.id))),
             (NAMES[4], cat3(&s.x)),
             (NAMES[5], cat3(&s.u)),
             (NAMES[6], cat3(&s.w)),
-            (NAMES[7], f64_bytes(&s.d)),
-            (NAMES[8], coupling),
-            (NAMES[9], u64_bytes(&s.contacts)),
-            (NAMES[10], f64_bytes(&s.history)),
-            (NAMES[11], s.fluid.clone()),
-            (NAMES[12], s.statistics.clone()),
-            (NAMES[13], outputs.to_vec()),
+            (NAMES[7], own(f64_bytes(&s.d))),
+            (NAMES[8], own(coupling)),
+            (NAMES[9], own(u64_bytes(&s.contacts))),
+            (NAMES[10], own(f64_bytes(&s.history))),
+            (NAMES[11], Cow::Borrowed(s.fluid.as_slice())),
+            (NAMES[12], Cow::Borrowed(s.statistics.as_slice())),
+            (NAMES[13], Cow::Borrowed(outputs)),
         ])
     }
 
@@ -245,10 +258,7 @@ impl Blobs {
     }
 
     fn get(&self, name: &str) -> &[u8] {
-        self.0
-            .iter()
-            .find(|(n, _)| *n == name)
-            .map_or(&[], |(_, b)| b.as_slice())
+        self.0.iter().find(|(n, _)| *n == name).map_or(&[], |(_, b)| b.as_ref())
     }
 }
 
@@ -298,15 +308,14 @@ pub fn write(path: &Path, state: &SimState, outputs: &[u8], case_digest: u32, ca
                 .map_err(&e)?;
         }
         for (name, b) in &blobs.0 {
-            // Stored as bytes (one extra so that no dataset is empty).
-            let mut v = Vec::with_capacity(b.len() + 1);
-            v.extend_from_slice(b);
-            v.push(0);
-            f.new_dataset::<u8>()
-                .shape([v.len()])
-                .create(*name)
-                .and_then(|d| d.write_raw(&v))
-                .map_err(&e)?;
+            // Stored as bytes, one extra so that no dataset is empty,
+            // written in place (no copy of a large blob).
+            let b: &[u8] = b.as_ref();
+            let d = f.new_dataset::<u8>().shape([b.len() + 1]).create(*name).map_err(&e)?;
+            if !b.is_empty() {
+                d.write_slice(b, 0..b.len()).map_err(&e)?;
+            }
+            d.write_slice(&[0u8][..], b.len()..b.len() + 1).map_err(&e)?;
         }
         f.close().map_err(&e)?;
         Ok(())
@@ -375,7 +384,7 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
         if v.pop().is_none() {
             bail!("{p}: dataset {name} is empty (truncated checkpoint)");
         }
-        blobs.0.push((name, v));
+        blobs.0.push((name, Cow::Owned(v)));
     }
     let want = attr_u32("checksum").ok_or_else(|| anyhow!("{p}: checkpoint has no checksum"))?;
     let got = blobs.checksum();
@@ -466,8 +475,8 @@ fn decode(b: &Blobs) -> Result<SimState> {
         alpha_f_prev: coupling[2 * ncell..].to_vec(),
         contacts,
         history,
-        fluid: b.get("fluid_state").to_vec(),
-        statistics: b.get("statistics_state").to_vec(),
+        fluid: b.get("fluid_state").to_vec().into(),
+        statistics: b.get("statistics_state").to_vec().into(),
     })
 }
 
@@ -502,8 +511,8 @@ mod tests {
             contacts: vec![1, 2],
             history_len: 3,
             history: vec![1e-9, 2e-9, 3e-9],
-            fluid: vec![1, 2, 3],
-            statistics: vec![],
+            fluid: vec![1, 2, 3].into(),
+            statistics: vec![].into(),
             fluid_monitors: vec![0.5, f64::NAN],
             timers: vec![1.0, 2.0],
         }

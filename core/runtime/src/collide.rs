@@ -29,7 +29,7 @@ use std::collections::HashMap;
 
 use abi_stable::std_types::RResult;
 use anyhow::{anyhow, bail, Result};
-use mesoflow_abi::{CollisionInputV1, CollisionOutputV1, CollisionScalesV1, CollisionV1Box, Vec3Mut, Vec3Ref};
+use mesoflow_abi::{CollisionInputV1, CollisionOutputV1, CollisionScalesV1, CollisionV2Box, Vec3Mut, Vec3Ref};
 use rayon::prelude::*;
 
 use crate::particles::{Particles, CHUNK};
@@ -48,7 +48,7 @@ pub const MAX_OVERLAP: f64 = 0.9;
 /// Collision state owned by the runtime.
 pub struct Collider {
     /// The model.
-    pub model: CollisionV1Box,
+    pub model: CollisionV2Box,
     /// History values per contact.
     pub history_len: usize,
     /// History at the start of the current step, keyed by (id_i, id_j).
@@ -93,7 +93,7 @@ pub struct Collider {
 impl Collider {
     /// A collider for `model` in the box at `origin` of `lengths` with
     /// particles no larger than `d_max`.
-    pub fn new(model: CollisionV1Box, origin: [f64; 3], lengths: [f64; 3], d_max: f64) -> Result<Collider> {
+    pub fn new(model: CollisionV2Box, origin: [f64; 3], lengths: [f64; 3], d_max: f64) -> Result<Collider> {
         let history_len = match model.history_len() {
             RResult::ROk(h) => h,
             RResult::RErr(e) => return Err(anyhow!("collision model: {}", e.message)),
@@ -136,6 +136,15 @@ impl Collider {
     pub fn limit(&self, scales: CollisionScalesV1) -> Result<(f64, String)> {
         match self.model.time_step_limit(scales) {
             RResult::ROk(l) => Ok((l.dt, l.name.into_string())),
+            RResult::RErr(e) => Err(anyhow!("collision model: {}", e.message)),
+        }
+    }
+
+    /// The model's advice for contacts at `approach_speed` (see
+    /// [`mesoflow_abi::CollisionV2::advice`]).
+    pub fn advice(&self, scales: CollisionScalesV1, approach_speed: f64) -> Result<Vec<String>> {
+        match self.model.advice(scales, approach_speed) {
+            RResult::ROk(v) => Ok(v.into_iter().map(|s| s.into_string()).collect()),
             RResult::RErr(e) => Err(anyhow!("collision model: {}", e.message)),
         }
     }
@@ -509,10 +518,24 @@ impl Collider {
         self.max_overlap = worst;
         if worst > MAX_OVERLAP {
             let (i, j) = (self.pi[at] as usize, self.pj[at] as usize);
+            let v = (0..3).map(|k| (p.u[k][i] - p.u[k][j]).powi(2)).sum::<f64>().sqrt();
+            let dmin = p.d[i].min(p.d[j]);
+            let scales = CollisionScalesV1 {
+                min_diameter: dmin,
+                min_mass: mass[i].min(mass[j]),
+                max_fluctuation: v,
+                fluid_dt: dt,
+            };
+            let said = self.advice(scales, v).unwrap_or_default();
             bail!(
-                "stage collide: particles id {} and id {} overlap by {worst:.3} of the smaller diameter (limit {MAX_OVERLAP}): the contacts are too soft for these approach speeds; lower collisions.tau_col",
+                "stage collide: particles id {} and id {} overlap by {worst:.3} of the smaller diameter (limit {MAX_OVERLAP}) at relative speed {v:.3e}: the contacts are too soft for these approach speeds; {}",
                 p.id[i],
-                p.id[j]
+                p.id[j],
+                if said.is_empty() {
+                    "make the collision model stiffer (`mesoflow check` prints its advice)".to_string()
+                } else {
+                    format!("the collision model advises: {}", said.join("; "))
+                }
             );
         }
         Ok(())

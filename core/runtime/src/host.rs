@@ -47,3 +47,13 @@ pub fn host(n_threads: usize) -> HostV1 {
         parallel_for,
     }
 }
+
+/// A size line of this process's `/proc/self/status` (`VmRSS`: resident
+/// now, `VmHWM`: the peak resident set), in bytes; `None` where the file
+/// or the line is missing (not Linux).
+pub fn resident_bytes(key: &str) -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.split(':').next() == Some(key))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}

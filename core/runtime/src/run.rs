@@ -56,6 +56,8 @@ pub struct RunReport {
     pub time: f64,
     /// Wall time in seconds.
     pub wall_s: f64,
+    /// The process's peak resident set (Linux `VmHWM`) at the end, if known.
+    pub peak_resident_bytes: Option<u64>,
 }
 
 /// The number of threads to use.
@@ -221,6 +223,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                     steps: sim.step,
                     time: sim.time,
                     wall_s: wall.as_secs_f64(),
+                    peak_resident_bytes: crate::host::resident_bytes("VmHWM"),
                 })
             }
             (Ok(()), Some(path)) => {

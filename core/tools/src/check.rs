@@ -13,10 +13,6 @@ use mesoflow::loader::Search;
 use mesoflow::run::{load, thread_count};
 use mesoflow::sim::Simulation;
 
-/// Bytes per particle held by the runtime (state, per-stage work arrays,
-/// the sort's buffers).
-pub const BYTES_PER_PARTICLE: usize = 256;
-
 /// Per-core throughput used for the time estimate, measured on this
 /// project's 2-core machine with `cases/cit-smoke.toml` (2026-12-13,
 /// session 3, two threads, `scripts/bench-cit`, BENCHMARKS.md): a two-way
@@ -120,25 +116,38 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
             None => writeln!(o, "{section}: \"{name}\" (not found)")?,
         }
     }
-    let particle_bytes = s.n_particles * BYTES_PER_PARTICLE;
-    let per_cell = match case.spec.coupling.mode {
-        CouplingMode::OneWay => 9 * 8,
-        CouplingMode::TwoWay => 40 * 8,
-    };
-    let cell_bytes = s.mesh.n_cells() * per_cell;
-    let total = (particle_bytes + cell_bytes) as f64;
+    // The memory: the runtime's arrays and each model's, as the models
+    // report them (nothing is allocated yet), and this process as it
+    // stands (the binary, its libraries and the plugins loaded).
+    let threads = thread_count(threads);
+    let fp = mesoflow::sim::footprint::footprint(&case, &registry, host(threads))?;
+    let base = mesoflow::host::resident_bytes("VmRSS").unwrap_or(0);
+    let total = (fp.peak() + base) as f64;
+    let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
     writeln!(
         o,
-        "memory estimate: {:.3} GiB ({} B/particle, ~{per_cell} B/cell for {} coupling)",
-        total / (1u64 << 30) as f64,
-        BYTES_PER_PARTICLE,
-        match case.spec.coupling.mode {
-            CouplingMode::OneWay => "one-way",
-            CouplingMode::TwoWay => "two-way",
-        }
+        "memory estimate: {:.3} GiB at its peak (a checkpoint), {:.3} GiB while stepping, of which:",
+        gib(fp.peak() + base),
+        gib(fp.shares.iter().map(|s| s.bytes).sum::<u64>() + base)
     )?;
+    for sh in &fp.shares {
+        writeln!(
+            o,
+            "  {:.3} GiB (+{:.3} GiB at a checkpoint): {}",
+            gib(sh.bytes),
+            gib(sh.checkpoint_bytes),
+            sh.what
+        )?;
+    }
+    writeln!(o, "  {:.3} GiB: this process (binary, libraries, plugins)", gib(base))?;
+    if !fp.unreported.is_empty() {
+        writeln!(
+            o,
+            "  not included: {} (the model does not report its memory)",
+            fp.unreported.join(", ")
+        )?;
+    }
     let available = 24.0 * (1u64 << 30) as f64;
-    let threads = thread_count(threads);
     if total > 0.5 * available {
         writeln!(
             o,
@@ -157,11 +166,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
         // fluctuation's 5σ, or the settling speed τp g if larger).
         let sub = match &case.collisions {
             Some(t) => {
-                let setup = mesoflow_abi::ModelSetupV1 {
-                    config: t.config_text.as_str().into(),
-                    scene: case.scene,
-                    host: host(threads),
-                };
+                let setup = mesoflow::sim::model_setup(&case, t, host(threads));
                 let (model, _) = registry.new_collision(&t.model, &setup).map_err(|e| match e {
                     mesoflow::loader::CreateError::Unknown(m) => anyhow::anyhow!("[collisions] model: {m}"),
                     mesoflow::loader::CreateError::Plugin { plugin, error, .. } => {
@@ -263,24 +268,16 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
             z * z / 6.0
         )?;
     }
-    // Soft contacts: a head-on contact at relative speed v overlaps by up
-    // to ~v τcol/π; with gravity, relative speeds of the settling speed τp g
-    // are common (falling clusters meet slower particles).
-    let tau_col = case
-        .collisions
-        .as_ref()
-        .and_then(|c| toml::from_str::<toml::Table>(&c.config_text).ok())
-        .and_then(|t| t.get("tau_col").and_then(|v| v.as_float()));
-    if let Some(tc) = tau_col.filter(|_| case.g > 0.0 && s.n_particles > 1) {
-        let v = s.tau_p * case.g;
-        let ov = v * tc / (std::f64::consts::PI * s.d_p);
-        if ov > 0.1 {
+    // The collision model's own advice at the settling speed τp g: falling
+    // clusters meet slower particles at about that speed.
+    if let (Some(col), true) = (&sim.collider, case.g > 0.0 && s.n_particles > 1) {
+        for line in col.advice(sim.collision_scales(), s.tau_p * case.g)? {
             advised = true;
             writeln!(
                 o,
-                "  - collisions.tau_col = {tc}: contacts at the settling speed tau_p g overlap by ~{ov:.2} d_p (the run stops at {} d_p); tau_col <= {:.2e} keeps that under 0.1 d_p",
-                mesoflow::collide::MAX_OVERLAP,
-                0.1 * std::f64::consts::PI * s.d_p / v
+                "  - [collisions] \"{}\" at the settling speed tau_p g: {line} (the run stops at an overlap of {} d_p)",
+                case.collisions.as_ref().map_or("", |c| c.model.as_str()),
+                mesoflow::collide::MAX_OVERLAP
             )?;
         }
     }
@@ -336,11 +333,10 @@ fn scene_advice(case: &mesoflow::case::Case, sim: &Simulation) -> Result<Vec<Str
         // with one velocity and feel one and the same force: one-way
         // coupling in a uniform prescribed flow.
         let fl = sim.collision_scales().max_fluctuation;
-        let uniform_flow = case.fluid.model == "prescribed"
-            && toml::from_str::<toml::Table>(&case.fluid.config_text)
-                .ok()
-                .and_then(|t| t.get("flow").and_then(|v| v.as_str()).map(str::to_string))
-                .is_none_or(|f| f == "rest" || f == "uniform");
+        // A fluid whose velocity is uniform and that the particles do not
+        // act on stays uniform in a periodic box: read from its fields,
+        // not from its keys.
+        let uniform_flow = sim.fluid_is_uniform()?;
         let one_way = case.spec.coupling.mode == CouplingMode::OneWay;
         if c.model == "soft-sphere" && n > 2 {
             out.push(format!(

@@ -232,10 +232,14 @@ fn main() -> ExitCode {
             })
             .map(|r| {
                 eprintln!(
-                    "mesoflow: {} steps to t = {} in {:.2} s; outputs in {}",
+                    "mesoflow: {} steps to t = {} in {:.2} s{}; outputs in {}",
                     r.steps,
                     r.time,
                     r.wall_s,
+                    r.peak_resident_bytes.map_or(String::new(), |b| format!(
+                        ", peak resident memory {:.1} MiB",
+                        b as f64 / (1u64 << 20) as f64
+                    )),
                     r.dir.display()
                 );
             })

@@ -64,7 +64,7 @@
 //!   the fluid's (`alpha_p_adaptive`, `up_filtered`, `div_up`, `theta`).
 
 use abi_stable::std_types::{RString, RVec};
-use mesoflow_abi::{FieldV1, PluginError, Registration, Setup, SnapshotV1, StatisticsModel, TableV1};
+use mesoflow_abi::{FieldV1, FootprintV1, PluginError, Registration, Setup, SnapshotV1, StatisticsModel, TableV1};
 use serde::{Deserialize, Serialize};
 
 mod adaptive;
@@ -177,8 +177,38 @@ impl StatisticsModel for CitStatistics {
     const DESCRIPTION: &'static str =
         "CIT statistics on blocks of cells: alpha_p PDF vs Poisson and log-normal, slip vs alpha_p, kappa_p = k_p + 3/2 <Theta>_p (Capecelatro, Desjardins & Fox 2014)";
 
+    /// The model's memory at its peak, in a sample: per particle, its
+    /// block index, its fluctuation (3 `f64`) and a cell-sorted copy of
+    /// its position and velocity with the sort order (~96 B); per block,
+    /// the sums of the linear fit and the counts (~192 B); per point of
+    /// the Eulerian lattice (one cell in `euler_stride`³), its position,
+    /// the kernel estimates and the fluctuation (~128 B). The accumulated
+    /// histograms and series are small beside these.
+    fn footprint(setup: &Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
+        let r: RawConfig = setup.parse_config()?;
+        let block = r.block.unwrap_or(4).max(1) as usize;
+        let stride = r.euler_stride.unwrap_or(2).max(0) as usize;
+        let c = setup.scene.mesh.cells;
+        let blocks: usize = c.iter().map(|n| (n / block).max(1)).product();
+        let lattice: usize = if stride > 0 {
+            c.iter().map(|n| n.div_ceil(stride)).product()
+        } else {
+            0
+        };
+        let bytes = 96 * setup.scene.n_particles + 192 * blocks + 128 * lattice;
+        Ok(Some(FootprintV1 {
+            bytes: bytes as u64,
+            checkpoint_bytes: 0,
+        }))
+    }
+
     fn new(setup: &Setup<'_>) -> Result<Self, PluginError> {
         let r: RawConfig = setup.parse_config()?;
+        if !setup.domain.is_whole(&setup.scene.mesh) {
+            return Err(PluginError::new(
+                "cit statistics need every particle and the whole box in one process: a distributed block is not supported",
+            ));
+        }
         let block = r.block.unwrap_or(4);
         if block < 1 {
             return Err(config_error("block", block, "an integer >= 1"));

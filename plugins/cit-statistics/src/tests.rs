@@ -1,7 +1,7 @@
 //! The statistics on synthetic inputs with known answers.
 
 use super::*;
-use mesoflow_abi::{FluidFieldsV1, HostV1, LogLevel, MeshV1, ModelSetupV1, SceneV1, TaskFn, Vec3Ref};
+use mesoflow_abi::{FluidFieldsV1, HostV1, LogLevel, MeshV1, ModelSetupV2, SceneV1, TaskFn, Vec3Ref};
 use std::ffi::c_void;
 
 extern "C" fn log(_: LogLevel, _: abi_stable::std_types::RStr<'_>) {}
@@ -18,7 +18,7 @@ fn model(config: &str) -> CitStatistics {
         spacing: [1.0; 3],
         origin: [0.0; 3],
     };
-    let setup = ModelSetupV1 {
+    let setup = ModelSetupV2 {
         config: config.into(),
         scene: SceneV1 {
             rho_p: 1000.0,
@@ -32,6 +32,7 @@ fn model(config: &str) -> CitStatistics {
             time_step: 0.0,
             mesh,
         },
+        domain: mesoflow_abi::DomainV1::whole(&mesh),
         host: HostV1 {
             n_threads: 1,
             log,

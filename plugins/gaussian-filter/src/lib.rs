@@ -37,7 +37,7 @@ use std::f64::consts::PI;
 use faer::linalg::solvers::Solve;
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Mat, Side};
-use mesoflow_abi::{FilterModel, HostV1, PluginError, Registration, Setup};
+use mesoflow_abi::{FilterModel, FootprintV1, HostV1, PluginError, Registration, Setup};
 use mesoflow_fft::{signed, Complex64, Fft3, Shared};
 use serde::{Deserialize, Serialize};
 
@@ -388,6 +388,11 @@ impl FilterModel for Gaussian {
 
     fn new(setup: &Setup<'_>) -> Result<Self, PluginError> {
         let raw: RawConfig = setup.parse_config()?;
+        if !setup.domain.is_whole(&setup.scene.mesh) {
+            return Err(PluginError::new(
+                "the gaussian filter sweeps whole periodic lines: a distributed block is not supported",
+            ));
+        }
         let realization = raw.realization.unwrap_or(Realization::ImplicitDiffusion);
         let implicit = realization == Realization::ImplicitDiffusion;
         if !implicit && raw.pseudo_steps.is_some() {
@@ -517,6 +522,32 @@ impl FilterModel for Gaussian {
 
     fn variance(&self) -> [f64; 3] {
         self.var
+    }
+
+    /// The filter's memory at its peak, in a call (fields are filtered one
+    /// at a time): implicit diffusion keeps three coefficient arrays per
+    /// direction and a row buffer per thread (a faer Cholesky factor of a
+    /// periodic tridiagonal has under 4n entries); the spectral
+    /// realisation its kernel (8 B per spectral point) and one field's
+    /// spectrum per call (16 B); the direct convolution its weights and one
+    /// field's copy per sweep.
+    fn footprint(setup: &Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
+        let raw: RawConfig = setup.parse_config()?;
+        let c = setup.scene.mesh.cells;
+        let n = c[0] * c[1] * c[2];
+        let line = c[0] + c[1] + c[2];
+        let bytes = match raw.realization.unwrap_or(Realization::ImplicitDiffusion) {
+            Realization::ImplicitDiffusion => {
+                let faer = 8 * 12 * line * usize::from(raw.solver == Some(SolverKind::Faer));
+                3 * 8 * line + faer + setup.host.n_threads.max(1) * 8 * (c[0] + 1) * BLOCK
+            }
+            Realization::Spectral => 24 * (c[0] / 2 + 1) * c[1] * c[2],
+            Realization::Direct => 8 * (line + n),
+        };
+        Ok(Some(FootprintV1 {
+            bytes: bytes as u64,
+            checkpoint_bytes: 0,
+        }))
     }
 }
 

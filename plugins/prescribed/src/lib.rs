@@ -30,7 +30,7 @@
 use std::f64::consts::PI;
 
 use mesoflow_abi::{
-    FluidFieldsV1, FluidModel, FluidStepV1, MeshV1, PluginError, Registration, SceneV1, Setup, Vec3Ref,
+    FluidFieldsV1, FluidModel, FluidStepV1, FootprintV1, MeshV1, PluginError, Registration, SceneV1, Setup, Vec3Ref,
 };
 use serde::{Deserialize, Serialize};
 
@@ -263,8 +263,22 @@ impl FluidModel for Prescribed {
         }
     }
 
-    fn time_step_limit(&self, _cfl: f64) -> (f64, String) {
+    fn time_step_limit(&self, _cfl: f64, _alpha_f: &[f64]) -> (f64, String) {
         (f64::INFINITY, "prescribed fluid (no limit)".to_string())
+    }
+
+    /// The fields it holds, one `f64` per face: the velocity (uniform: 3
+    /// arrays, Taylor–Green: 3 with the pressure gradient and viscous
+    /// stress, 9), the hydrostatic pressure gradient (3); twice that while
+    /// a new time is evaluated beside the old fields.
+    fn footprint(setup: &Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
+        let raw: RawConfig = setup.parse_config()?;
+        let arrays = match raw.flow.unwrap_or(Flow::Rest) {
+            Flow::Rest => 0,
+            Flow::Uniform => 3,
+            Flow::TaylorGreen => 9,
+        } + if raw.hydrostatic.unwrap_or(false) { 3 } else { 0 };
+        Ok(Some(FootprintV1::f64_arrays(2 * arrays, setup.scene.mesh.n_cells())))
     }
 }
 

@@ -190,6 +190,22 @@ impl CollisionModel for SoftSphere {
         )
     }
 
+    /// How far contacts at `approach_speed` overlap: a head-on contact of
+    /// the linear spring compresses by at most v τcol/π (undamped; damping
+    /// only lessens it), advised against above a tenth of a diameter.
+    fn advice(&self, scales: &CollisionScalesV1, approach_speed: f64) -> Vec<String> {
+        let (d, v, tc) = (scales.min_diameter, approach_speed, self.c.tau_col);
+        let overlap = v * tc / (PI * d);
+        if v > 0.0 && overlap > 0.1 {
+            vec![format!(
+                "tau_col = {tc:.4e} (the case's time unit): contacts at {v:.3e} overlap by up to ~{overlap:.2} d_p (v tau_col/pi); tau_col <= {:.2e} keeps that under 0.1 d_p",
+                0.1 * PI * d / v
+            )]
+        } else {
+            Vec::new()
+        }
+    }
+
     fn compute(&self, inp: &CollisionInputV1<'_>, out: &mut CollisionOutputV1<'_>) -> Result<(), PluginError> {
         let h = self.history_len();
         let dt = inp.dt;

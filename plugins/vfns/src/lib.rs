@@ -45,7 +45,8 @@
 use std::f64::consts::PI;
 
 use mesoflow_abi::{
-    FluidFieldsV1, FluidModel, FluidStepV1, HostV1, MeshV1, PluginError, Registration, SceneV1, Setup, Vec3Ref,
+    FluidFieldsV1, FluidModel, FluidStepV1, FootprintV1, HostV1, MeshV1, PluginError, Registration, SceneV1, Setup,
+    Vec3Ref,
 };
 use mesoflow_fft::{Complex64, Fft3, Shared};
 use serde::{Deserialize, Serialize};
@@ -175,8 +176,8 @@ pub struct Vfns {
     pub timing: Timing,
 }
 
-/// The checkpointed state (see `save_state`).
-#[derive(serde::Serialize, serde::Deserialize)]
+/// The checkpointed state (see `save_state`), read back.
+#[derive(serde::Deserialize)]
 struct State {
     n: u64,
     m: V3,
@@ -186,6 +187,25 @@ struct State {
     grad_p: V3,
     div_sigma: V3,
     max_div: f64,
+}
+
+/// The checkpointed state as written: the same fields in the same order as
+/// [`State`] (so the same bytes), borrowed, so that saving holds one
+/// encoded copy and not a clone besides.
+#[derive(serde::Serialize)]
+struct StateRef<'a> {
+    n: u64,
+    m: [&'a [f64]; 3],
+    u: [&'a [f64]; 3],
+    af: &'a [f64],
+    face_af: [&'a [f64]; 3],
+    grad_p: [&'a [f64]; 3],
+    div_sigma: [&'a [f64]; 3],
+    max_div: f64,
+}
+
+fn r3(v: &V3) -> [&[f64]; 3] {
+    [&v[0], &v[1], &v[2]]
 }
 
 /// Accumulated wall times of the pressure projection.
@@ -391,6 +411,19 @@ impl Vfns {
         Ok(())
     }
 
+    /// The mean kinetic energy ½⟨m·u⟩ and the largest |u|/h.
+    fn ke_and_rate(&self) -> (f64, f64) {
+        let mut ke = 0.0;
+        let mut umax: f64 = 0.0;
+        for c in 0..3 {
+            for (m, u) in self.m[c].iter().zip(&self.u[c]) {
+                ke += 0.5 * m * u;
+                umax = umax.max(u.abs() / self.g.h[c]);
+            }
+        }
+        (ke / self.g.len() as f64, umax)
+    }
+
     fn max_divergence_error(&mut self, d_target: &[f64]) -> Result<f64, PluginError> {
         let g = self.g.clone();
         Self::divergence(&self.host, &g, &self.m, &mut self.scal)?;
@@ -410,6 +443,11 @@ impl FluidModel for Vfns {
 
     fn new(setup: &Setup<'_>) -> Result<Self, PluginError> {
         let raw: RawConfig = setup.parse_config()?;
+        if !setup.domain.is_whole(&setup.scene.mesh) {
+            return Err(PluginError::new(
+                "vfns solves the pressure by FFT over the whole box: a distributed block is not supported",
+            ));
+        }
         let initial = raw.initial.unwrap_or(Initial::Rest);
         if raw.velocity.is_some() && initial != Initial::Uniform {
             return Err(PluginError::at_key(
@@ -501,6 +539,9 @@ impl FluidModel for Vfns {
             me.u[c].clone_from(&me.m[c]);
         }
         me.add_viscous(false, 1.0)?;
+        // The initial field's divergence error (target zero), for the
+        // monitor's row of step 0.
+        me.max_div = me.max_divergence_error(&vec![0.0; n])?;
         let rf = me.scene.rho_f;
         for c in 0..3 {
             me.div_sigma[c].iter_mut().for_each(|v| *v *= rf);
@@ -517,17 +558,21 @@ impl FluidModel for Vfns {
     /// the pressure gradient and viscous stress the particles see, and the
     /// divergence monitor.
     fn save_state(&self) -> Result<Vec<u8>, PluginError> {
-        let st = State {
+        let st = StateRef {
             n: self.g.len() as u64,
-            m: self.m.clone(),
-            u: self.u.clone(),
-            af: self.af.clone(),
-            face_af: self.face_af.clone(),
-            grad_p: self.grad_p.clone(),
-            div_sigma: self.div_sigma.clone(),
+            m: r3(&self.m),
+            u: r3(&self.u),
+            af: &self.af,
+            face_af: r3(&self.face_af),
+            grad_p: r3(&self.grad_p),
+            div_sigma: r3(&self.div_sigma),
             max_div: self.max_div,
         };
-        postcard::to_allocvec(&st).map_err(|e| PluginError::new(format!("cannot encode the state: {e}")))
+        // Sized up front (16 arrays and a few words) so the buffer never
+        // doubles past the state.
+        let cap = 16 * 8 * self.g.len() + 256;
+        postcard::to_extend(&st, Vec::with_capacity(cap))
+            .map_err(|e| PluginError::new(format!("cannot encode the state: {e}")))
     }
 
     fn restore_state(&mut self, bytes: &[u8]) -> Result<(), PluginError> {
@@ -562,6 +607,28 @@ impl FluidModel for Vfns {
 
     fn monitor_names(&self) -> Vec<String> {
         vec!["ke".into(), "max_div_error".into(), "cfl".into()]
+    }
+
+    fn monitors(&self, dt: f64) -> Vec<f64> {
+        let (ke, umax) = self.ke_and_rate();
+        vec![ke, self.max_div, umax * dt]
+    }
+
+    /// The solver's memory at its peak, in a step: 31 arrays of one `f64`
+    /// per cell kept (momentum, velocity, its two stage copies, right-hand
+    /// side, face αf, source, pressure gradient, viscous stress: nine
+    /// 3-vectors; αf and three scalars) and 3 made by each step (αf old
+    /// and new, the target divergence), the half-spectrum of one scalar
+    /// (16 B per complex value), the eigenvalues and neighbour tables; a
+    /// checkpoint encodes 16 of the arrays.
+    fn footprint(setup: &Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
+        let c = setup.scene.mesh.cells;
+        let n = c[0] * c[1] * c[2];
+        let spectral = (c[0] / 2 + 1) * c[1] * c[2];
+        Ok(Some(FootprintV1 {
+            bytes: (34 * 8 * n + 16 * spectral + 24 * (c[0] + c[1] + c[2])) as u64,
+            checkpoint_bytes: (16 * 8 * n) as u64,
+        }))
     }
 
     fn advance(&mut self, step: &FluidStepV1<'_>) -> Result<(Vec<f64>, [f64; 3]), PluginError> {
@@ -677,15 +744,8 @@ impl FluidModel for Vfns {
         }
         self.add_viscous(false, rf)?;
         self.max_div = self.max_divergence_error(&d_target)?;
-        let mut ke = 0.0;
-        let mut umax: f64 = 0.0;
-        for c in 0..3 {
-            for (m, u) in self.m[c].iter().zip(&self.u[c]) {
-                ke += 0.5 * m * u;
-                umax = umax.max(u.abs() / g.h[c]);
-            }
-        }
-        Ok((vec![ke / n as f64, self.max_div, umax * dt], applied))
+        let (ke, umax) = self.ke_and_rate();
+        Ok((vec![ke, self.max_div, umax * dt], applied))
     }
 
     fn fields(&self) -> FluidFieldsV1<'_> {
@@ -704,16 +764,30 @@ impl FluidModel for Vfns {
     /// the linearised scheme from growing (see [`heun_limit`]), with the
     /// largest face velocity per direction and the diffusivity ν/αf,min
     /// that the momentum m = αf u sees; times `cfl`.
-    fn time_step_limit(&self, cfl: f64) -> (f64, String) {
+    fn time_step_limit(&self, cfl: f64, alpha_f: &[f64]) -> (f64, String) {
         let h = self.g.h;
+        let g = &self.g;
         let mut umax = [0.0f64; 3];
         let mut af_min = f64::INFINITY;
         for c in 0..3 {
             for u in &self.u[c] {
                 umax[c] = umax[c].max(u.abs());
             }
-            for a in &self.face_af[c] {
-                af_min = af_min.min(*a);
+            if alpha_f.len() == g.len() {
+                // The face values the next step will form from αf.
+                for k in 0..g.n[2] {
+                    for j in 0..g.n[1] {
+                        for i in 0..g.n[0] {
+                            let id = g.idx(i, j, k);
+                            let lo = g.shift([i, j, k], c, false);
+                            af_min = af_min.min(0.5 * (alpha_f[id] + alpha_f[lo]));
+                        }
+                    }
+                }
+            } else {
+                for a in &self.face_af[c] {
+                    af_min = af_min.min(*a);
+                }
             }
         }
         let nu_eff = self.scene.nu / af_min;

@@ -3,7 +3,7 @@
 use super::*;
 
 /// The fluid's fields, each component empty or one value per cell.
-pub(super) fn validated_fields<'a>(fluid: &'a FluidV1Box, n: usize, model: &str) -> Result<FluidFieldsV1<'a>> {
+pub(super) fn validated_fields<'a>(fluid: &'a FluidV2Box, n: usize, model: &str) -> Result<FluidFieldsV1<'a>> {
     let f = rerr(fluid.fields(), "fluid")?;
     for (name, v) in [
         ("velocity", f.velocity),

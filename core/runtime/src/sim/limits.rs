@@ -14,7 +14,14 @@ impl Simulation {
     /// The limits and the coupling's no-overshoot bound, from one pass
     /// over β and one over the cells (`choose_dt` runs this every step).
     pub(super) fn limits_and_bound(&self) -> Result<(Vec<Limit>, Option<Limit>)> {
-        let f = rerr(self.fluid.time_step_limit(1.0), "fluid")?;
+        // The αf the next step starts from (two-way; the fluid takes an
+        // empty view as αf = 1).
+        let alpha_f: &[f64] = if self.coupling.two_way {
+            &self.coupling.alpha_f
+        } else {
+            &[]
+        };
+        let f = rerr(self.fluid.time_step_limit(1.0, alpha_f.into()), "fluid")?;
         let mut v = vec![Limit {
             dt: f.dt,
             name: f.name.into_string(),

@@ -55,8 +55,9 @@ use std::time::{Duration, Instant};
 use abi_stable::std_types::RResult;
 use anyhow::{anyhow, bail, Result};
 use mesoflow_abi::{
-    CollisionScalesV1, DragInputV1, DragOutputV1, DragV1Box, FieldV1, FilterV1Box, FluidFieldsV1, FluidStepV1,
-    FluidV1Box, HostV1, MeshV1, ModelSetupV1, PluginError, SnapshotV1, StatisticsV1Box, TableV1, Vec3Mut, Vec3Ref,
+    CollisionScalesV1, DomainV1, DragInputV1, DragOutputV1, DragV1Box, FieldV1, FilterV1Box, FluidFieldsV1,
+    FluidStepV1, FluidV2Box, HostV1, MeshV1, ModelSetupV2, PluginError, SnapshotV1, StatisticsV1Box, TableV1, Vec3Mut,
+    Vec3Ref,
 };
 use rayon::prelude::*;
 
@@ -70,6 +71,7 @@ use crate::spans::Part;
 
 mod advance;
 mod exchange;
+pub mod footprint;
 mod forces;
 mod limits;
 mod observe;
@@ -78,6 +80,7 @@ mod state;
 
 pub use advance::phi12;
 pub(crate) use advance::wrap;
+pub use setup::model_setup;
 
 /// The named stages of a step, in order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -239,12 +242,15 @@ pub struct Limit {
 pub struct Simulation {
     /// The case.
     pub case: Case,
-    /// The mesh.
+    /// The periodic box and the block of it this process holds (with one
+    /// process, the whole box: [`Case::domain`]).
+    pub domain: DomainV1,
+    /// The mesh of the block.
     pub mesh: MeshV1,
     /// The particles.
     pub particles: Particles,
     /// The fluid solver.
-    pub fluid: FluidV1Box,
+    pub fluid: FluidV2Box,
     /// The drag law (none: no drag).
     pub drag: Option<DragV1Box>,
     /// The projection filter (none: trilinear deposition only).

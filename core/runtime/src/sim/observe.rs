@@ -4,6 +4,20 @@ use super::forces::validated_fields;
 use super::*;
 
 impl Simulation {
+    /// Whether the fluid's fields are uniform in space now (velocity,
+    /// pressure gradient and viscous stress each empty or constant): a
+    /// fluid the particles do not act on then stays uniform in the
+    /// periodic box, and every particle feels the same forces.
+    pub fn fluid_is_uniform(&self) -> Result<bool> {
+        let f = self.fluid_fields()?;
+        let constant = |v: &Vec3Ref<'_>| {
+            v.slices()
+                .iter()
+                .all(|c| c.first().is_none_or(|a| c.iter().all(|b| b == a)))
+        };
+        Ok(constant(&f.velocity) && constant(&f.grad_p) && constant(&f.div_sigma))
+    }
+
     /// Mean fluid velocity at the particles (the current fluid at their current positions).
     pub fn uf_at_p_mean(&self) -> [f64; 3] {
         let n = self.particles.len().max(1) as f64;

@@ -44,6 +44,17 @@ pub(super) fn plugin_error(
     )))
 }
 
+/// What the model of table `t` is built from: its configuration text, the
+/// scene, the case's domain and the host.
+pub fn model_setup<'a>(case: &Case, t: &'a ModelTable, host: HostV1) -> ModelSetupV2<'a> {
+    ModelSetupV2 {
+        config: t.config_text.as_str().into(),
+        scene: case.scene,
+        domain: case.domain(),
+        host,
+    }
+}
+
 /// Per-particle deposition weights Vp/Vcell.
 pub(super) fn deposition_weights(d: &[f64], vcell: f64) -> Vec<f64> {
     d.iter()
@@ -55,13 +66,6 @@ impl Simulation {
     /// Build a simulation: create the models through `registry`, place the
     /// particles, evaluate the initial forces and choose Δt.
     pub fn new(case: Case, registry: &Registry, host: HostV1) -> Result<Simulation> {
-        fn setup<'a>(case: &Case, t: &'a ModelTable, host: HostV1) -> ModelSetupV1<'a> {
-            ModelSetupV1 {
-                config: t.config_text.as_str().into(),
-                scene: case.scene,
-                host,
-            }
-        }
         let mut model_configs = Vec::new();
         // Create a model through the registry, with errors located in the
         // case, and record its resolved configuration.
@@ -70,10 +74,10 @@ impl Simulation {
             t: &ModelTable,
             host: HostV1,
             configs: &mut Vec<ModelConfig>,
-            create: impl FnOnce(&str, &ModelSetupV1<'_>) -> Result<(T, &'r Plugin), CreateError>,
+            create: impl FnOnce(&str, &ModelSetupV2<'_>) -> Result<(T, &'r Plugin), CreateError>,
             config: impl FnOnce(&T) -> RResult<abi_stable::std_types::RString, PluginError>,
         ) -> Result<T> {
-            let (m, plugin) = create(&t.model, &setup(case, t, host)).map_err(|e| creation_error(case, t, e))?;
+            let (m, plugin) = create(&t.model, &model_setup(case, t, host)).map_err(|e| creation_error(case, t, e))?;
             let text = rerr(config(&m), &format!("plugin '{}'", plugin.name))?;
             configs.push(ModelConfig {
                 section: t.section.clone(),
@@ -194,6 +198,7 @@ impl Simulation {
         let weight = deposition_weights(&particles.d, mesh.spacing.iter().product());
         let d_min = particles.d.iter().cloned().fold(f64::INFINITY, f64::min);
         let mut sim = Simulation {
+            domain: case.domain(),
             mesh,
             particles,
             fluid,

@@ -21,8 +21,9 @@ impl Simulation {
             }
         }
         let statistics = match &self.statistics {
-            Some(st) => rerr(st.save_state(), "checkpoint: statistics")?.into_vec(),
-            None => Vec::new(),
+            // Kept as the plugin's vector: converting it would copy it.
+            Some(st) => rerr(st.save_state(), "checkpoint: statistics")?,
+            None => Default::default(),
         };
         Ok(crate::checkpoint::SimState {
             step: self.step,
@@ -50,7 +51,7 @@ impl Simulation {
             contacts,
             history_len: history_len as u64,
             history,
-            fluid: rerr(self.fluid.save_state(), "checkpoint: fluid")?.into_vec(),
+            fluid: rerr(self.fluid.save_state(), "checkpoint: fluid")?,
             statistics,
             fluid_monitors: self.fluid_monitors.clone(),
             timers: std::iter::once(self.timers.stepping)

@@ -1,0 +1,132 @@
+//! The memory a case will hold, before anything is allocated: the
+//! runtime's own arrays counted from the case, each model's as it reports
+//! it ([`mesoflow_abi::FootprintV1`]). `mesoflow check` prints it for cases
+//! too large to build; `tests/memory.rs` holds it against the measured
+//! maximum resident set of runs.
+
+use anyhow::{anyhow, Result};
+use mesoflow_abi::{HostV1, ModelKind};
+
+use crate::case::{Case, CouplingMode, Integrator};
+use crate::loader::{CreateError, Registry};
+
+use super::setup::model_setup;
+
+/// One holder of memory.
+#[derive(Debug, Clone)]
+pub struct Share {
+    /// What holds it.
+    pub what: String,
+    /// Bytes held while the run steps.
+    pub bytes: u64,
+    /// Bytes added for the moment of a checkpoint.
+    pub checkpoint_bytes: u64,
+}
+
+/// The case's memory, share by share.
+#[derive(Debug, Clone, Default)]
+pub struct Footprint {
+    /// The runtime's and the models' shares.
+    pub shares: Vec<Share>,
+    /// Models that do not report theirs (`[section] "model"`).
+    pub unreported: Vec<String>,
+}
+
+impl Footprint {
+    /// The peak: everything held, plus everything a checkpoint adds (the
+    /// run writes one at its end at least).
+    pub fn peak(&self) -> u64 {
+        self.shares.iter().map(|s| s.bytes + s.checkpoint_bytes).sum()
+    }
+}
+
+/// Bytes per particle of the runtime's particle arrays: the state (id,
+/// position, velocity, angular velocity, diameter: 11 words) and the
+/// sort's work arrays (cell and permutation as u32, the chain, a spare
+/// value and id: 4 words).
+pub const PARTICLE_STATE_BYTES: u64 = 8 * 11 + 4 * 8;
+
+/// The runtime's own shares for `case`.
+pub fn runtime_shares(case: &Case) -> Vec<Share> {
+    let n = case.scene.n_particles as u64;
+    let nc = case.scene.mesh.n_cells() as u64;
+    let two_way = case.spec.coupling.mode == CouplingMode::TwoWay;
+    let colliding = case.collisions.is_some();
+    let rk2 = case.spec.particles.integrator == Integrator::Rk2;
+    let mut out = Vec::new();
+    let mut push = |what: &str, bytes: u64, checkpoint_bytes: u64| {
+        out.push(Share {
+            what: what.to_string(),
+            bytes,
+            checkpoint_bytes,
+        })
+    };
+    // A checkpoint copies the state and encodes the copy: twice the
+    // particle state (10 words) and, two-way, the three αp/αf fields.
+    let ck_cells = if two_way { 2 * 3 * 8 * nc } else { 0 };
+    push(
+        "runtime: particles (state, sort work) and the mesh's cell index",
+        n * PARTICLE_STATE_BYTES + 8 * nc,
+        2 * 88 * n + ck_cells,
+    );
+    // Per particle stage arrays: fluid velocity, αf, resolved stress, β,
+    // the rest of the drag, a scalar work array and the deposition weight
+    // (13 words); two-way, the start velocity, exchange and the implicit
+    // coupling force (9); rk2's start state (6); colliding, mass and
+    // moment of inertia (2).
+    let words = 13 + if two_way { 9 } else { 0 } + if rk2 { 6 } else { 0 } + if colliding { 2 } else { 0 };
+    push("runtime: particle stage arrays", 8 * words * n, 0);
+    if two_way {
+        // αp, αf, αf of the step before, the exchange (3) and the
+        // deposition buffer of 4 fields.
+        push("runtime: coupling fields (10 per cell)", 8 * 10 * nc, 0);
+    }
+    if colliding {
+        // Cell of each particle and the cell order (u32), the cell starts
+        // and their running copy (at most two cells per particle), the
+        // kick lengths; pairs within the reach (diameter + 0.3 d skin) at
+        // 5 <alpha_p> (clusters), each with its candidate entry, indices,
+        // separation, four force/torque 3-vectors and three history words.
+        let reach = 1.3f64;
+        let neighbours = case.scene.volume_fraction.min(0.2) * 5.0 * (2.0 * reach).powi(3);
+        let pairs = (0.5 * neighbours * n as f64).ceil() as u64;
+        push(
+            "runtime: collision lists",
+            n * (4 + 4 + 2 * 2 * 8 + 8) + pairs * (8 + 8 + 8 * 15 + 8 * 3),
+            0,
+        );
+    }
+    out
+}
+
+/// The case's footprint: the runtime's shares and each model's.
+pub fn footprint(case: &Case, registry: &Registry, host: HostV1) -> Result<Footprint> {
+    let mut f = Footprint {
+        shares: runtime_shares(case),
+        unreported: Vec::new(),
+    };
+    let tables = [
+        (ModelKind::Fluid, Some(&case.fluid)),
+        (ModelKind::Drag, case.drag.as_ref()),
+        (ModelKind::Filter, case.filter.as_ref()),
+        (ModelKind::Collision, case.collisions.as_ref()),
+        (ModelKind::Statistics, case.statistics.as_ref()),
+    ];
+    for (kind, t) in tables {
+        let Some(t) = t else { continue };
+        let who = format!("[{}] \"{}\"", t.section, t.model);
+        match registry.footprint(kind, &t.model, &model_setup(case, t, host)) {
+            Ok((Some(fp), _)) => f.shares.push(Share {
+                what: who,
+                bytes: fp.bytes,
+                checkpoint_bytes: fp.checkpoint_bytes,
+            }),
+            Ok((None, _)) => f.unreported.push(who),
+            Err(CreateError::Unknown(m)) => return Err(anyhow!("[{}] model: {m}", t.section)),
+            Err(CreateError::Plugin { plugin, error, .. }) => {
+                return Err(anyhow!("{who} (plugin '{plugin}'): footprint: {}", error.message))
+            }
+        }
+    }
+    Ok(f)
+}
