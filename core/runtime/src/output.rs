@@ -134,7 +134,11 @@ pub const MONITOR_COLUMNS: [&str; 32] = [
     "dt_source",
 ];
 
+mod hdf5_files;
 mod stationarity;
+
+pub use hdf5_files::deposit_volume_fraction;
+use hdf5_files::{fields_xdmf, particles_xdmf, write_fields_h5, write_particles_h5};
 pub use stationarity::Stationarity;
 
 /// One snapshot written: (step, time, file name relative to the run dir).
@@ -298,7 +302,7 @@ impl Outputs {
                 let rel = format!("{kind}/{}", e.file_name().to_string_lossy());
                 let listed = st.fields.iter().chain(&st.particles).any(|s| s.file == rel);
                 if path.extension().is_some_and(|x| x == "h5")
-                    && step.is_some_and(|k| k > sim.step || (k == sim.step && !listed))
+                    && step.is_some_and(|k| k > sim.clock.step || (k == sim.clock.step && !listed))
                 {
                     fs::remove_file(&path).with_context(|| format!("cannot remove {}", path.display()))?;
                 }
@@ -335,10 +339,10 @@ impl Outputs {
         let up = sim.up_mean();
         let uf = sim.uf_mean()?;
         let mut row: Vec<(String, String)> = vec![
-            ("step".into(), sim.step.to_string()),
-            ("time".into(), fmt_f(sim.time)),
-            ("dt".into(), fmt_f(sim.dt)),
-            ("dt_limit".into(), fmt_f(sim.limit.dt)),
+            ("step".into(), sim.clock.step.to_string()),
+            ("time".into(), fmt_f(sim.clock.time)),
+            ("dt".into(), fmt_f(sim.clock.dt)),
+            ("dt_limit".into(), fmt_f(sim.clock.limit.dt)),
         ];
         for (c, v) in ["x", "y", "z"].iter().zip(up) {
             row.push((format!("up_mean_{c}"), fmt_f(v)));
@@ -378,8 +382,11 @@ impl Outputs {
             .map_or((0, 0.0), |c| (c.n_contacts, c.max_overlap));
         row.push(("n_contacts".into(), nc.to_string()));
         row.push(("max_overlap".into(), fmt_f(ov)));
-        row.push(("n_substeps".into(), sim.n_sub.to_string()));
-        row.push(("dt_source".into(), format!("\"{}\"", sim.dt_source.replace('"', "'"))));
+        row.push(("n_substeps".into(), sim.clock.n_sub.to_string()));
+        row.push((
+            "dt_source".into(),
+            format!("\"{}\"", sim.clock.dt_source.replace('"', "'")),
+        ));
         for (n, v) in sim.fluid_monitor_names.iter().zip(&sim.fluid_monitors) {
             row.push((format!("fluid_{n}"), fmt_f(*v)));
         }
@@ -427,13 +434,13 @@ impl Outputs {
     /// Write the final state's snapshots if the last step did not, and
     /// `summary.json`.
     pub fn finish(&mut self, sim: &Simulation, wall: Duration, threads: usize, status: &str) -> Result<()> {
-        if self.last_row.first().map(|(_, v)| v.as_str()) != Some(sim.step.to_string().as_str()) {
+        if self.last_row.first().map(|(_, v)| v.as_str()) != Some(sim.clock.step.to_string().as_str()) {
             self.monitor_row(sim)?;
         }
-        if self.fields.last().map(|s| s.time) != Some(sim.time) {
+        if self.fields.last().map(|s| s.time) != Some(sim.clock.time) {
             self.write_fields(sim)?;
         }
-        if self.particles.last().map(|s| s.time) != Some(sim.time) {
+        if self.particles.last().map(|s| s.time) != Some(sim.clock.time) {
             self.write_particles(sim)?;
         }
         write_summary(
@@ -452,14 +459,14 @@ impl Outputs {
     }
 
     fn write_fields(&mut self, sim: &Simulation) -> Result<()> {
-        let rel = Self::snap_name("fields", sim.step);
+        let rel = Self::snap_name("fields", sim.clock.step);
         let path = self.dir.join(&rel);
         let tmp = tmp_name(&path);
         let extra = sim.statistics_fields()?;
         write_fields_h5(&tmp, sim, &extra).with_context(|| format!("cannot write {}", path.display()))?;
         fs::rename(&tmp, &path)?;
         self.fields.push(Snap {
-            time: sim.time,
+            time: sim.clock.time,
             file: rel,
             extra: extra.iter().map(|f| (f.name.to_string(), f.components)).collect(),
         });
@@ -467,13 +474,13 @@ impl Outputs {
     }
 
     fn write_particles(&mut self, sim: &Simulation) -> Result<()> {
-        let rel = Self::snap_name("particles", sim.step);
+        let rel = Self::snap_name("particles", sim.clock.step);
         let path = self.dir.join(&rel);
         let tmp = tmp_name(&path);
         write_particles_h5(&tmp, sim).with_context(|| format!("cannot write {}", path.display()))?;
         fs::rename(&tmp, &path)?;
         self.particles.push(Snap {
-            time: sim.time,
+            time: sim.clock.time,
             file: rel,
             extra: Vec::new(),
         });
@@ -486,13 +493,13 @@ impl Outputs {
 
 impl Sampler for Outputs {
     fn sample(&mut self, sim: &Simulation) -> Result<()> {
-        if Self::due(self.monitor_every, sim.step) {
+        if Self::due(self.monitor_every, sim.clock.step) {
             self.monitor_row(sim)?;
         }
-        if Self::due(self.fields_every, sim.step) {
+        if Self::due(self.fields_every, sim.clock.step) {
             self.write_fields(sim)?;
         }
-        if Self::due(self.particles_every, sim.step) {
+        if Self::due(self.particles_every, sim.clock.step) {
             self.write_particles(sim)?;
         }
         if sim.statistics_samples > self.statistics_written {
@@ -500,238 +507,6 @@ impl Sampler for Outputs {
         }
         Ok(())
     }
-}
-
-fn h5err(e: hdf5::Error) -> anyhow::Error {
-    anyhow!("HDF5: {e}")
-}
-
-fn attrs(file: &hdf5::File, sim: &Simulation) -> Result<()> {
-    file.new_attr::<f64>()
-        .create("time")
-        .and_then(|a| a.write_scalar(&sim.time))
-        .map_err(h5err)?;
-    file.new_attr::<u64>()
-        .create("step")
-        .and_then(|a| a.write_scalar(&sim.step))
-        .map_err(h5err)?;
-    Ok(())
-}
-
-/// Cell-centred fluid velocity (mean of the two faces), the particle
-/// volume fraction by trilinear (cloud-in-cell) deposition to cell centres,
-/// and the statistics model's fields.
-fn write_fields_h5(path: &Path, sim: &Simulation, extra: &[mesoflow_abi::FieldV1]) -> Result<()> {
-    let mesh = sim.mesh;
-    let [nx, ny, nz] = mesh.cells;
-    let n = mesh.n_cells();
-    let f = sim.fluid_fields()?;
-    let mut vel = vec![0.0; 3 * n];
-    for c in 0..3 {
-        let v = f.velocity.slices()[c];
-        if v.is_empty() {
-            continue;
-        }
-        for k in 0..nz {
-            for j in 0..ny {
-                for i in 0..nx {
-                    let mut up = [i, j, k];
-                    up[c] = (up[c] + 1) % mesh.cells[c];
-                    let a = mesh.index(i, j, k);
-                    let b = mesh.index(up[0], up[1], up[2]);
-                    vel[3 * a + c] = 0.5 * (v[a] + v[b]);
-                }
-            }
-        }
-    }
-    let (alpha_p, alpha_f) = if sim.coupling.two_way {
-        (sim.coupling.alpha_p.clone(), sim.coupling.alpha_f.clone())
-    } else {
-        let a = deposit_volume_fraction(sim);
-        let f = a.iter().map(|v| 1.0 - v).collect();
-        (a, f)
-    };
-    let file = hdf5::File::create(path).map_err(h5err)?;
-    attrs(&file, sim)?;
-    file.new_dataset::<f64>()
-        .shape([nz, ny, nx, 3])
-        .create("fluid_velocity")
-        .and_then(|d| d.write_raw(&vel))
-        .map_err(h5err)?;
-    file.new_dataset::<f64>()
-        .shape([nz, ny, nx])
-        .create("alpha_p")
-        .and_then(|d| d.write_raw(&alpha_p))
-        .map_err(h5err)?;
-    file.new_dataset::<f64>()
-        .shape([nz, ny, nx])
-        .create("alpha_f")
-        .and_then(|d| d.write_raw(&alpha_f))
-        .map_err(h5err)?;
-    for f in extra {
-        let ds = if f.components == 1 {
-            file.new_dataset::<f64>().shape([nz, ny, nx])
-        } else {
-            file.new_dataset::<f64>().shape([nz, ny, nx, f.components as usize])
-        };
-        ds.create(f.name.as_str())
-            .and_then(|d| d.write_raw(f.values.as_slice()))
-            .map_err(h5err)?;
-    }
-    Ok(())
-}
-
-/// αp at cell centres by trilinear deposition (serial, in particle order:
-/// deterministic). For output; the coupling's projection is its own stage.
-pub fn deposit_volume_fraction(sim: &Simulation) -> Vec<f64> {
-    let mesh = sim.mesh;
-    let mut a = vec![0.0; mesh.n_cells()];
-    let vcell = mesh.spacing.iter().product::<f64>();
-    let p = &sim.particles;
-    for i in 0..p.len() {
-        let vol = std::f64::consts::PI * p.d[i].powi(3) / 6.0 / vcell;
-        let (lo, hi, w) = crate::deposit::centre_stencil(&mesh, [p.x[0][i], p.x[1][i], p.x[2][i]]);
-        for (kk, wz) in [(lo[2], 1.0 - w[2]), (hi[2], w[2])] {
-            for (jj, wy) in [(lo[1], 1.0 - w[1]), (hi[1], w[1])] {
-                for (ii, wx) in [(lo[0], 1.0 - w[0]), (hi[0], w[0])] {
-                    a[mesh.index(ii, jj, kk)] += vol * wx * wy * wz;
-                }
-            }
-        }
-    }
-    a
-}
-
-fn write_particles_h5(path: &Path, sim: &Simulation) -> Result<()> {
-    let p = &sim.particles;
-    let n = p.len();
-    let mut pos = vec![0.0; 3 * n];
-    let mut vel = vec![0.0; 3 * n];
-    let mut omega = vec![0.0; 3 * n];
-    for i in 0..n {
-        for c in 0..3 {
-            pos[3 * i + c] = p.x[c][i];
-            vel[3 * i + c] = p.u[c][i];
-            omega[3 * i + c] = p.w[c][i];
-        }
-    }
-    let file = hdf5::File::create(path).map_err(h5err)?;
-    attrs(&file, sim)?;
-    file.new_dataset::<f64>()
-        .shape([n, 3])
-        .create("position")
-        .and_then(|d| d.write_raw(&pos))
-        .map_err(h5err)?;
-    file.new_dataset::<f64>()
-        .shape([n, 3])
-        .create("velocity")
-        .and_then(|d| d.write_raw(&vel))
-        .map_err(h5err)?;
-    file.new_dataset::<f64>()
-        .shape([n, 3])
-        .create("angular_velocity")
-        .and_then(|d| d.write_raw(&omega))
-        .map_err(h5err)?;
-    file.new_dataset::<u64>()
-        .shape([n])
-        .create("id")
-        .and_then(|d| d.write_raw(&p.id))
-        .map_err(h5err)?;
-    file.new_dataset::<f64>()
-        .shape([n])
-        .create("diameter")
-        .and_then(|d| d.write_raw(&p.d))
-        .map_err(h5err)?;
-    Ok(())
-}
-
-fn fields_xdmf(sim: &Simulation, snaps: &[Snap]) -> String {
-    let m = sim.mesh;
-    let [nx, ny, nz] = m.cells;
-    let mut s = String::from(
-        "<?xml version=\"1.0\" ?>\n<Xdmf Version=\"3.0\">\n <Domain>\n  <Grid Name=\"fields\" GridType=\"Collection\" CollectionType=\"Temporal\">\n",
-    );
-    for snap in snaps {
-        s += &format!(
-            r#"   <Grid Name="mesh" GridType="Uniform">
-    <Time Value="{t:e}"/>
-    <Topology TopologyType="3DCoRectMesh" Dimensions="{n2} {n1} {n0}"/>
-    <Geometry GeometryType="ORIGIN_DXDYDZ">
-     <DataItem Name="Origin" Dimensions="3" NumberType="Float" Precision="8" Format="XML">{o2:e} {o1:e} {o0:e}</DataItem>
-     <DataItem Name="Spacing" Dimensions="3" NumberType="Float" Precision="8" Format="XML">{d2:e} {d1:e} {d0:e}</DataItem>
-    </Geometry>
-    <Attribute Name="alpha_p" AttributeType="Scalar" Center="Cell">
-     <DataItem Dimensions="{nz} {ny} {nx}" NumberType="Float" Precision="8" Format="HDF">{f}:/alpha_p</DataItem>
-    </Attribute>
-    <Attribute Name="alpha_f" AttributeType="Scalar" Center="Cell">
-     <DataItem Dimensions="{nz} {ny} {nx}" NumberType="Float" Precision="8" Format="HDF">{f}:/alpha_f</DataItem>
-    </Attribute>
-    <Attribute Name="fluid_velocity" AttributeType="Vector" Center="Cell">
-     <DataItem Dimensions="{nz} {ny} {nx} 3" NumberType="Float" Precision="8" Format="HDF">{f}:/fluid_velocity</DataItem>
-    </Attribute>
-{extra}   </Grid>
-"#,
-            extra = snap
-                .extra
-                .iter()
-                .map(|(name, c)| {
-                    let (kind, dims) = if *c == 1 {
-                        ("Scalar", format!("{nz} {ny} {nx}"))
-                    } else {
-                        ("Vector", format!("{nz} {ny} {nx} {c}"))
-                    };
-                    format!(
-                        "    <Attribute Name=\"{name}\" AttributeType=\"{kind}\" Center=\"Cell\">\n     <DataItem Dimensions=\"{dims}\" NumberType=\"Float\" Precision=\"8\" Format=\"HDF\">{f}:/{name}</DataItem>\n    </Attribute>\n",
-                        f = snap.file
-                    )
-                })
-                .collect::<String>(),
-            t = snap.time,
-            n2 = nz + 1,
-            n1 = ny + 1,
-            n0 = nx + 1,
-            o2 = m.origin[2],
-            o1 = m.origin[1],
-            o0 = m.origin[0],
-            d2 = m.spacing[2],
-            d1 = m.spacing[1],
-            d0 = m.spacing[0],
-            f = snap.file,
-        );
-    }
-    s += "  </Grid>\n </Domain>\n</Xdmf>\n";
-    s
-}
-
-fn particles_xdmf(n: usize, snaps: &[Snap]) -> String {
-    let mut s = String::from(
-        "<?xml version=\"1.0\" ?>\n<Xdmf Version=\"3.0\">\n <Domain>\n  <Grid Name=\"particles\" GridType=\"Collection\" CollectionType=\"Temporal\">\n",
-    );
-    for snap in snaps {
-        s += &format!(
-            r#"   <Grid Name="particles" GridType="Uniform">
-    <Time Value="{t:e}"/>
-    <Topology TopologyType="Polyvertex" NumberOfElements="{n}" NodesPerElement="1"/>
-    <Geometry GeometryType="XYZ">
-     <DataItem Dimensions="{n} 3" NumberType="Float" Precision="8" Format="HDF">{f}:/position</DataItem>
-    </Geometry>
-    <Attribute Name="velocity" AttributeType="Vector" Center="Node">
-     <DataItem Dimensions="{n} 3" NumberType="Float" Precision="8" Format="HDF">{f}:/velocity</DataItem>
-    </Attribute>
-    <Attribute Name="id" AttributeType="Scalar" Center="Node">
-     <DataItem Dimensions="{n}" NumberType="UInt" Precision="8" Format="HDF">{f}:/id</DataItem>
-    </Attribute>
-    <Attribute Name="diameter" AttributeType="Scalar" Center="Node">
-     <DataItem Dimensions="{n}" NumberType="Float" Precision="8" Format="HDF">{f}:/diameter</DataItem>
-    </Attribute>
-   </Grid>
-"#,
-            t = snap.time,
-            f = snap.file,
-        );
-    }
-    s += "  </Grid>\n </Domain>\n</Xdmf>\n";
-    s
 }
 
 /// The case as run: every section with defaults filled, the models'
@@ -769,8 +544,8 @@ pub fn case_toml(sim: &Simulation) -> Result<String> {
         t.insert(section.clone(), m.into());
     }
     let mut derived = case.derived();
-    derived.insert("dt_initial".into(), sim.dt.into());
-    derived.insert("dt_source".into(), sim.dt_source.clone().into());
+    derived.insert("dt_initial".into(), sim.clock.dt.into());
+    derived.insert("dt_source".into(), sim.clock.dt_source.clone().into());
     t.insert("derived".into(), derived.into());
     let head = format!(
         "# The case as run by mesoflow {} from {}: every default filled in.\n# [derived] is written for reference and ignored on input.\n",
@@ -793,7 +568,7 @@ fn write_summary(
     last_row: &[(String, String)],
     stationary_since: Option<f64>,
 ) -> Result<()> {
-    let steps = sim.step.max(1) as f64;
+    let steps = sim.clock.step.max(1) as f64;
     let total: f64 = sim.timers.total.iter().map(Duration::as_secs_f64).sum();
     let stages: serde_json::Map<String, serde_json::Value> = Stage::ALL
         .iter()
@@ -830,8 +605,8 @@ fn write_summary(
         "case_file": sim.case.file,
         "mesoflow_version": env!("CARGO_PKG_VERSION"),
         "threads": threads,
-        "steps": sim.step,
-        "time": sim.time,
+        "steps": sim.clock.step,
+        "time": sim.clock.time,
         "time_unit": sim.case.time_unit(),
         "n_particles": sim.particles.len(),
         "cells": sim.mesh.cells,

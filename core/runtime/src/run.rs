@@ -150,8 +150,8 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                     eprintln!(
                         "mesoflow: restarting from {} at step {} (t = {})",
                         path.display(),
-                        sim.step,
-                        sim.time
+                        sim.clock.step,
+                        sim.clock.time
                     );
                 }
                 Outputs::resume(&dir, &sim, &ck.outputs)?
@@ -164,13 +164,13 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         let end = sim.case.end;
         let mut progress = Progress::new(end, sim.case.spec.output.progress_seconds, opts.quiet);
         if opts.restart.is_some() {
-            progress.resume(sim.step, sim.time);
+            progress.resume(sim.clock.step, sim.clock.time);
         }
         let unit = sim.case.time_unit();
         let o = sim.case.spec.output.clone();
         let mut last_checkpoint = Instant::now();
         let write_checkpoint = |sim: &Simulation, out: &Outputs| -> Result<PathBuf> {
-            let path = checkpoint::file_name(&dir, sim.step);
+            let path = checkpoint::file_name(&dir, sim.clock.step);
             checkpoint::write(&path, &sim.checkpoint_state()?, &out.save_state(), digest, &sim.case.name)?;
             checkpoint::prune(&dir, o.checkpoint_keep as usize)?;
             Ok(path)
@@ -180,16 +180,16 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         let result = (|| -> Result<()> {
             loop {
                 let max_dt = match end {
-                    End::Steps(n) if sim.step >= n => break,
+                    End::Steps(n) if sim.clock.step >= n => break,
                     End::Steps(_) => f64::INFINITY,
                     // Stop when within a rounding error of the end time.
-                    End::Time(t) if sim.time >= t * (1.0 - 1e-12) => break,
-                    End::Time(t) => t - sim.time,
+                    End::Time(t) if sim.clock.time >= t * (1.0 - 1e-12) => break,
+                    End::Time(t) => t - sim.clock.time,
                 };
                 sim.step(max_dt, &mut out)?;
-                progress.update(sim.step, sim.time, unit);
+                progress.update(sim.clock.step, sim.clock.time, unit);
                 let signalled = stop.load(Ordering::Relaxed);
-                let due = (o.checkpoint_every > 0 && sim.step.is_multiple_of(o.checkpoint_every))
+                let due = (o.checkpoint_every > 0 && sim.clock.step.is_multiple_of(o.checkpoint_every))
                     || (o.checkpoint_seconds > 0.0 && last_checkpoint.elapsed().as_secs_f64() >= o.checkpoint_seconds);
                 if due || signalled {
                     let t0 = Instant::now();
@@ -197,7 +197,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                     sim.timers.checkpoint += t0.elapsed();
                     sim.timers.checkpoints += 1;
                     last_checkpoint = Instant::now();
-                    checkpointed_at = Some(sim.step);
+                    checkpointed_at = Some(sim.clock.step);
                     if signalled {
                         interrupted = Some(path);
                         break;
@@ -205,7 +205,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                 }
             }
             // The end state too, so that the run can be extended later.
-            if interrupted.is_none() && checkpointed_at != Some(sim.step) {
+            if interrupted.is_none() && checkpointed_at != Some(sim.clock.step) {
                 let t0 = Instant::now();
                 write_checkpoint(&sim, &out)?;
                 sim.timers.checkpoint += t0.elapsed();
@@ -220,8 +220,8 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                 out.finish(&sim, wall, threads, "completed")?;
                 Ok(RunReport {
                     dir: dir.clone(),
-                    steps: sim.step,
-                    time: sim.time,
+                    steps: sim.clock.step,
+                    time: sim.clock.time,
                     wall_s: wall.as_secs_f64(),
                     peak_resident_bytes: crate::host::resident_bytes("VmHWM"),
                 })
@@ -230,8 +230,8 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                 out.finish(&sim, wall, threads, "interrupted")?;
                 Err(anyhow!(
                     "interrupted at step {} (t = {}): checkpoint {}; continue with `mesoflow run {} --restart {}`",
-                    sim.step,
-                    sim.time,
+                    sim.clock.step,
+                    sim.clock.time,
                     path.display(),
                     opts.case.display(),
                     dir.display()
@@ -246,8 +246,8 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                 };
                 Err(e.context(format!(
                     "run stopped at step {} (t = {}); outputs so far in {}",
-                    sim.step,
-                    sim.time,
+                    sim.clock.step,
+                    sim.clock.time,
                     dir.display()
                 )))
             }

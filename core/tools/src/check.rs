@@ -220,7 +220,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
             a.dt, a.name
         )?;
     }
-    writeln!(o, "  dt = {:.6e} {unit} ({})", sim.dt, sim.dt_source)?;
+    writeln!(o, "  dt = {:.6e} {unit} ({})", sim.clock.dt, sim.clock.dt_source)?;
     if let Some(col) = &sim.collider {
         let (lim, name) = col.limit(sim.collision_scales())?;
         writeln!(
@@ -231,7 +231,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
     }
     let steps = match case.end {
         End::Steps(n) => n as f64,
-        End::Time(t) => (t / sim.dt).ceil(),
+        End::Time(t) => (t / sim.clock.dt).ceil(),
     };
     writeln!(
         o,
@@ -260,7 +260,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
         _ => {}
     }
     if case.spec.particles.integrator == Integrator::Rk2 {
-        let z = sim.dt / s.tau_p;
+        let z = sim.clock.dt / s.tau_p;
         advised = true;
         writeln!(
             o,
@@ -305,7 +305,7 @@ fn scene_advice(case: &mesoflow::case::Case, sim: &Simulation) -> Result<Vec<Str
     let mut out = Vec::new();
     let run_time = match case.end {
         End::Time(t) => t,
-        End::Steps(k) => k as f64 * sim.dt,
+        End::Steps(k) => k as f64 * sim.clock.dt,
     };
     // Models with nothing to act on.
     if n == 0 {
@@ -430,19 +430,22 @@ fn scene_advice(case: &mesoflow::case::Case, sim: &Simulation) -> Result<Vec<Str
     if limits.len() > 1 && limits[1].dt.is_finite() {
         out.push(format!(
             "dt is set by {}; the next limit, {}, is {:.2}x larger",
-            sim.dt_source,
+            sim.clock.dt_source,
             limits[1].name,
             limits[1].dt / limits[0].dt
         ));
     } else if let Some(l) = limits.first().filter(|l| l.dt.is_finite()) {
-        out.push(format!("dt is set by {} (the only limit: {})", sim.dt_source, l.name));
+        out.push(format!(
+            "dt is set by {} (the only limit: {})",
+            sim.clock.dt_source, l.name
+        ));
     }
     // The explicit coupling is first order: the per-step slip factor
     // 1 − (1 + φ)(1 − e^(−z)) against the exact e^(−(1+φ)z), z = βΔt, as a
     // relative error of the relaxation rate.
     let bmax = sim.beta().iter().cloned().fold(0.0, f64::max);
     if sim.coupling.two_way && bmax > 0.0 && n > 0 {
-        let z = bmax * sim.dt;
+        let z = bmax * sim.clock.dt;
         // The fraction of the slip a particle gives up over a step: exact
         // (1 − e^(−z)) for the exponential integrators, z − z²/2 for rk2.
         let given = if case.spec.particles.integrator == Integrator::Rk2 {
@@ -463,7 +466,7 @@ fn scene_advice(case: &mesoflow::case::Case, sim: &Simulation) -> Result<Vec<Str
             });
             out.push(format!(
                 "two-way coupling is first order in dt (cases/README.md, \"Order in Δt\"): at dt = {:.3e} the slip in the densest cell now (phi_loc = {phi_now:.2}) relaxes {:.1}% too fast per step{later}",
-                sim.dt,
+                sim.clock.dt,
                 100.0 * now
             ));
         }

@@ -42,7 +42,7 @@ impl Stationarity {
             .position(|n| n == "ke")
             .map_or(0.0, |k| sim.fluid_monitors.get(k).copied().unwrap_or(0.0));
         self.push(
-            sim.time,
+            sim.clock.time,
             [var_alpha, ke, along(sim.up_mean()), along(sim.coupling.g_mean)],
         )
     }

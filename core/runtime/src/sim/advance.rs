@@ -88,7 +88,7 @@ impl Simulation {
         let (Some(col), p, s) = (&mut self.collider, &self.particles, &self.scratch) else {
             return Ok(());
         };
-        col.compute(p, self.mesh.lengths(), &s.mass, self.dt_sub)?;
+        col.compute(p, self.mesh.lengths(), &s.mass, self.clock.dt_sub)?;
         col.commit_history(p);
         Ok(())
     }
@@ -109,12 +109,12 @@ impl Simulation {
             p,
             &s.mass,
             &s.inertia,
-            self.dt_sub,
+            self.clock.dt_sub,
             self.mesh.origin,
             self.mesh.lengths(),
             two_way.then_some(&mut s.fc_imp),
         );
-        col.note_motion(s.motion.0 + kick, s.motion.1.max(fastest));
+        col.note_motion(self.clock.motion.0 + kick, self.clock.motion.1.max(fastest));
         Ok(())
     }
 
@@ -124,7 +124,7 @@ impl Simulation {
     /// wrap, the finite check, and the motion bounds the neighbour list
     /// needs).
     pub(super) fn advance(&mut self, sub: usize, stage: usize) -> Result<()> {
-        let dt = self.dt_sub;
+        let dt = self.clock.dt_sub;
         let g = self.case.scene.gravity;
         let integ = self.integrator;
         let stages = integ.stages();
@@ -333,17 +333,17 @@ impl Simulation {
             bail!(
                 "stage advance: non-finite state for particle id {} at t = {}: x = {x}, u = {u} (component {c})",
                 p.id[i],
-                self.time
+                self.clock.time
             );
         }
         if last_stage && uniform {
-            s.motion = (v_start * dt + 0.5 * b_uniform * dt * dt, v_start + b_uniform * dt);
+            self.clock.motion = (v_start * dt + 0.5 * b_uniform * dt * dt, v_start + b_uniform * dt);
         } else if last_stage {
             // The largest displacement and speed of any particle.
             let (d2, v2) = chunks
                 .iter()
                 .fold((0.0f64, 0.0f64), |a, c| (a.0.max(c.1), a.1.max(c.2)));
-            s.motion = (d2.sqrt(), v2.sqrt());
+            self.clock.motion = (d2.sqrt(), v2.sqrt());
         }
         Ok(())
     }
@@ -351,7 +351,7 @@ impl Simulation {
     /// The end of the particles' part of a step: the exchange of two-way
     /// coupling and the sort by cell.
     pub(super) fn finish_particles(&mut self) -> Result<()> {
-        let fluid_dt = self.dt;
+        let fluid_dt = self.clock.dt;
         let g = self.case.scene.gravity;
         let two_way = self.coupling.two_way;
         let s = &mut self.scratch;
@@ -372,7 +372,7 @@ impl Simulation {
             }
             let [e0, e1, e2] = &mut s.exch;
             p.sort_by_cell_with(&self.mesh, &mut [e0, e1, e2, &mut s.weight]);
-        } else if self.step.is_multiple_of(20) {
+        } else if self.clock.step.is_multiple_of(20) {
             p.sort_by_cell_with(&self.mesh, &mut [&mut s.weight]);
         }
         Ok(())

@@ -45,7 +45,7 @@ impl Simulation {
             if headroom.is_nan() || headroom < added {
                 bail!(
                     "stage project: the alpha_f guard at t = {} raised {guarded} cells to coupling.alpha_f_min = {amin}, adding a fluid volume fraction of {added:e} (summed over cells) that the other cells' headroom above the bound, {headroom:e}, cannot give back; lower coupling.alpha_f_min or widen the filter",
-                    self.time
+                    self.clock.time
                 );
             }
             let keep = 1.0 - added / headroom;
@@ -56,7 +56,7 @@ impl Simulation {
         if guarded > 0 && c.guarded_steps == 0 {
             eprintln!(
                 "warning: alpha_f fell to {seen:.4} at t = {}: {guarded} cells raised to coupling.alpha_f_min = {amin}, the volume added taken from the other cells in proportion to their headroom (counted every step in monitor column alpha_f_guarded)",
-                self.time
+                self.clock.time
             );
         }
         if guarded > 0 {
@@ -94,8 +94,8 @@ impl Simulation {
         let empty: &[f64] = &[];
         let step = if c.two_way {
             FluidStepV1 {
-                time: self.time,
-                dt: self.dt,
+                time: self.clock.time,
+                dt: self.clock.dt,
                 alpha_f_old: c.alpha_f_prev.as_slice().into(),
                 alpha_f_new: c.alpha_f.as_slice().into(),
                 exchange: Vec3Ref::new(&c.exchange[0], &c.exchange[1], &c.exchange[2]),
@@ -104,8 +104,8 @@ impl Simulation {
             }
         } else {
             FluidStepV1 {
-                time: self.time,
-                dt: self.dt,
+                time: self.clock.time,
+                dt: self.clock.dt,
                 alpha_f_old: empty.into(),
                 alpha_f_new: empty.into(),
                 exchange: Vec3Ref::empty(),
@@ -138,7 +138,7 @@ impl Simulation {
                 bail!(
                     "stage fluid: fluid model '{}' produced a non-finite velocity after the step to t = {}: {} = {} on the face of cell ({}, {}, {})",
                     self.case.fluid.model,
-                    self.time + self.dt,
+                    self.clock.time + self.clock.dt,
                     ["u_x", "u_y", "u_z"][c],
                     v[i],
                     i % nx,

@@ -149,7 +149,7 @@ impl Simulation {
         if i < p.len() {
             let model = self.case.drag.as_ref().map_or("?", |d| d.model.as_str());
             let (b, rest) = (s.beta[i], [s.rest[0][i], s.rest[1][i], s.rest[2][i]]);
-            let (id, t) = (p.id[i], self.time);
+            let (id, t) = (p.id[i], self.clock.time);
             let what = match (0..3).find(|&c| !rest[c].is_finite()) {
                 Some(c) => format!(
                     "a non-finite force for particle id {id} at t = {t}: component {} = {}",

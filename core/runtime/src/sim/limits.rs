@@ -137,7 +137,7 @@ impl Simulation {
                         self.case.locate(&["time", "dt"], Part::Value),
                         tight.dt,
                         tight.name,
-                        self.time,
+                        self.clock.time,
                         if self.integrator == Integrator::Rk2 && tight.name.starts_with("explicit drag") {
                             "; use integrator = \"exponential\" or a smaller dt"
                         } else {
@@ -156,14 +156,14 @@ impl Simulation {
                         self.case.locate(&["time", "dt"], Part::Value),
                         a.dt,
                         a.name,
-                        self.time,
+                        self.clock.time,
                         1.0 - x,
                         exact,
                         a.dt
                     )));
                 }
-                self.dt = dt;
-                self.dt_source = "time.dt (fixed)".into();
+                self.clock.dt = dt;
+                self.clock.dt_source = "time.dt (fixed)".into();
             }
             None => {
                 if !tight.dt.is_finite() {
@@ -173,20 +173,20 @@ impl Simulation {
                         limits.first().map_or("none", |l| l.name.as_str())
                     )));
                 }
-                self.dt = self.case.spec.time.cfl * tight.dt;
-                self.dt_source = format!("cfl x {}", tight.name);
-                if let Some(a) = accuracy.filter(|a| a.dt < self.dt) {
-                    self.dt = a.dt;
-                    self.dt_source = a.name;
+                self.clock.dt = self.case.spec.time.cfl * tight.dt;
+                self.clock.dt_source = format!("cfl x {}", tight.name);
+                if let Some(a) = accuracy.filter(|a| a.dt < self.clock.dt) {
+                    self.clock.dt = a.dt;
+                    self.clock.dt_source = a.name;
                 }
             }
         }
-        self.dt = self.dt.min(max_dt);
-        self.limit = tight;
+        self.clock.dt = self.clock.dt.min(max_dt);
+        self.clock.limit = tight;
         Ok(())
     }
 
-    /// Number of particle sub-steps for the fluid step `self.dt`.
+    /// Number of particle sub-steps for the fluid step `self.clock.dt`.
     pub fn substeps(&self) -> Result<u64> {
         let Some(col) = &self.collider else {
             return Ok(1);
@@ -196,7 +196,7 @@ impl Simulation {
             bail!("time-step limit of {name} is {lim} (must be a positive number)");
         }
         // Within a rounding error of a whole number of limits: that number.
-        Ok(((self.dt / lim) * (1.0 - 1e-12)).ceil().max(1.0) as u64)
+        Ok(((self.clock.dt / lim) * (1.0 - 1e-12)).ceil().max(1.0) as u64)
     }
 
     /// What the collision model's step limit may depend on.
@@ -219,18 +219,18 @@ impl Simulation {
             min_diameter: dmin,
             min_mass: self.case.scene.rho_p * std::f64::consts::PI * dmin.powi(3) / 6.0,
             max_fluctuation: fl2.sqrt(),
-            fluid_dt: self.dt,
+            fluid_dt: self.clock.dt,
         }
     }
 
     /// β may change within a step (nonlinear drag): re-check β Δt ≤ 2.
     pub(super) fn check_rk2_stage(&self) -> Result<()> {
         let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
-        if self.integrator == Integrator::Rk2 && bmax * self.dt_sub > 2.0 {
+        if self.integrator == Integrator::Rk2 && bmax * self.clock.dt_sub > 2.0 {
             bail!(
                 "stage forces: beta dt = {} > 2 at the midpoint of the step at t = {}: the rk2 integrator is unstable; use integrator = \"exponential\" or a smaller dt",
-                bmax * self.dt_sub,
-                self.time
+                bmax * self.clock.dt_sub,
+                self.clock.time
             );
         }
         Ok(())

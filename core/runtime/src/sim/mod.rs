@@ -186,8 +186,29 @@ struct Scratch {
     inertia: Vec<f64>,
     /// `Particles::reorders` when `mass` was computed.
     mass_at: u64,
+}
+
+/// The step's clock: where the run is, the step it takes and why, and the
+/// motion bound the neighbour list continues from. All of it survives a
+/// step and is checkpointed (unlike [`Scratch`], which any step rebuilds).
+#[derive(Debug, Clone)]
+pub struct Clock {
+    /// Current time.
+    pub time: f64,
+    /// Steps done.
+    pub step: u64,
+    /// Step size of the last (or next) step.
+    pub dt: f64,
+    /// Particle sub-steps in the last fluid step.
+    pub n_sub: u64,
+    /// Particle step of the last fluid step.
+    pub dt_sub: f64,
+    /// The tightest stability limit at the last step.
+    pub limit: Limit,
+    /// What chose Δt ("time.dt (fixed)" or the binding limit).
+    pub dt_source: String,
     /// The last sub-step's displacement bound and largest speed.
-    motion: (f64, f64),
+    pub motion: (f64, f64),
 }
 
 /// The Eulerian side of two-way coupling.
@@ -263,26 +284,14 @@ pub struct Simulation {
     pub coupling: Coupling,
     /// Collisions (none: particles pass through each other).
     pub collider: Option<Collider>,
-    /// Particle sub-steps in the last fluid step.
-    pub n_sub: u64,
-    /// Particle step of the last fluid step.
-    pub dt_sub: f64,
     /// Resolved configurations of the models, by case section.
     pub model_configs: Vec<ModelConfig>,
     /// The fluid solver's own monitor names.
     pub fluid_monitor_names: Vec<String>,
     /// Their latest values.
     pub fluid_monitors: Vec<f64>,
-    /// Current time.
-    pub time: f64,
-    /// Steps done.
-    pub step: u64,
-    /// Step size of the last (or next) step.
-    pub dt: f64,
-    /// The tightest stability limit at the last step.
-    pub limit: Limit,
-    /// What chose Δt ("time.dt (fixed)" or the binding limit).
-    pub dt_source: String,
+    /// Time, step, Δt and what chose it.
+    pub clock: Clock,
     /// Stage timers.
     pub timers: Timers,
     /// Runtime services passed to plugins.
@@ -321,9 +330,9 @@ impl Simulation {
         self.timed(Stage::Forces, Self::forces)?;
         self.choose_dt(max_dt)?;
         // Particle sub-steps when the collision limit is tighter than Δt.
-        self.n_sub = self.substeps()?;
-        self.dt_sub = self.dt / self.n_sub as f64;
-        for sub in 0..self.n_sub {
+        self.clock.n_sub = self.substeps()?;
+        self.clock.dt_sub = self.clock.dt / self.clock.n_sub as f64;
+        for sub in 0..self.clock.n_sub {
             for stage in 0..stages {
                 if sub > 0 || stage > 0 {
                     self.timed(Stage::Interpolate, Self::interpolate)?;
@@ -349,17 +358,17 @@ impl Simulation {
         // G): what the statistics and outputs see, and what the next step's
         // first forces stage uses.
         self.timed(Stage::Interpolate, Self::interpolate)?;
-        self.step += 1;
+        self.clock.step += 1;
         // With a fixed Δt, t = n Δt exactly (no drift from summing), except
         // for a last step shortened to land on the end time.
-        self.time = match self.case.dt {
-            Some(dt) if self.dt == dt => self.step as f64 * dt,
-            _ => self.time + self.dt,
+        self.clock.time = match self.case.dt {
+            Some(dt) if self.clock.dt == dt => self.clock.step as f64 * dt,
+            _ => self.clock.time + self.clock.dt,
         };
         let o = &self.case.spec.output;
         if self.statistics.is_some()
-            && self.time >= o.statistics_start * (1.0 - 1e-12)
-            && self.step.is_multiple_of(o.statistics_every)
+            && self.clock.time >= o.statistics_start * (1.0 - 1e-12)
+            && self.clock.step.is_multiple_of(o.statistics_every)
         {
             self.timed(Stage::Sample, Self::sample_statistics)?;
             self.statistics_samples += 1;

@@ -46,8 +46,8 @@ impl Simulation {
         let fluid = validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?;
         let p = &self.particles;
         Ok(SnapshotV1 {
-            time: self.time,
-            step: self.step,
+            time: self.clock.time,
+            step: self.clock.step,
             id: p.id.as_slice().into(),
             position: Vec3Ref::new(&p.x[0], &p.x[1], &p.x[2]),
             velocity: Vec3Ref::new(&p.u[0], &p.u[1], &p.u[2]),

@@ -211,14 +211,19 @@ impl Simulation {
             // No fluid step has run yet: its monitors are not available.
             fluid_monitors: vec![f64::NAN; fluid_monitor_names.len()],
             fluid_monitor_names,
-            time: 0.0,
-            step: 0,
-            dt: 0.0,
-            limit: Limit {
-                dt: f64::INFINITY,
-                name: String::new(),
+            clock: Clock {
+                time: 0.0,
+                step: 0,
+                dt: 0.0,
+                n_sub: 1,
+                dt_sub: 0.0,
+                limit: Limit {
+                    dt: f64::INFINITY,
+                    name: String::new(),
+                },
+                dt_source: String::new(),
+                motion: (0.0, f64::INFINITY),
             },
-            dt_source: String::new(),
             timers: Timers::default(),
             host,
             integrator,
@@ -240,12 +245,9 @@ impl Simulation {
                 mass: Vec::new(),
                 inertia: Vec::new(),
                 mass_at: 0,
-                motion: (0.0, f64::INFINITY),
             },
             d_min,
             collider,
-            n_sub: 1,
-            dt_sub: 0.0,
             case,
         };
         // The initial volume fraction (no exchange yet), then the initial

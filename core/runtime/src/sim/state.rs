@@ -26,16 +26,16 @@ impl Simulation {
             None => Default::default(),
         };
         Ok(crate::checkpoint::SimState {
-            step: self.step,
-            time: self.time,
-            dt: self.dt,
-            dt_sub: self.dt_sub,
-            n_sub: self.n_sub,
+            step: self.clock.step,
+            time: self.clock.time,
+            dt: self.clock.dt,
+            dt_sub: self.clock.dt_sub,
+            n_sub: self.clock.n_sub,
             statistics_samples: self.statistics_samples,
-            limit_dt: self.limit.dt,
-            limit_name: self.limit.name.clone(),
-            dt_source: self.dt_source.clone(),
-            motion: [self.scratch.motion.0, self.scratch.motion.1],
+            limit_dt: self.clock.limit.dt,
+            limit_name: self.clock.limit.name.clone(),
+            dt_source: self.clock.dt_source.clone(),
+            motion: [self.clock.motion.0, self.clock.motion.1],
             id: p.id.clone(),
             x: p.x.clone(),
             u: p.u.clone(),
@@ -96,7 +96,7 @@ impl Simulation {
         p.d = st.d;
         self.scratch.weight = deposition_weights(&p.d, self.mesh.spacing.iter().product());
         self.scratch.mass.clear();
-        self.scratch.motion = (st.motion[0], st.motion[1]);
+        self.clock.motion = (st.motion[0], st.motion[1]);
         if self.coupling.two_way {
             // Sorted by cell at every step: this sort keeps the order (it is
             // stable) and rebuilds the cell ranges the deposition reads.
@@ -131,17 +131,17 @@ impl Simulation {
             None if !st.contacts.is_empty() => bail!("the checkpoint has contacts, but this case has no collisions"),
             None => {}
         }
-        self.step = st.step;
-        self.time = st.time;
-        self.dt = st.dt;
-        self.dt_sub = st.dt_sub;
-        self.n_sub = st.n_sub;
+        self.clock.step = st.step;
+        self.clock.time = st.time;
+        self.clock.dt = st.dt;
+        self.clock.dt_sub = st.dt_sub;
+        self.clock.n_sub = st.n_sub;
         self.statistics_samples = st.statistics_samples;
-        self.limit = Limit {
+        self.clock.limit = Limit {
             dt: st.limit_dt,
             name: st.limit_name,
         };
-        self.dt_source = st.dt_source;
+        self.clock.dt_source = st.dt_source;
         if st.fluid_monitors.len() == self.fluid_monitors.len() {
             self.fluid_monitors = st.fluid_monitors;
         }
