@@ -271,3 +271,58 @@ fn stationarity_is_declared_where_the_windowed_means_stop_drifting() {
     assert_eq!(st[st.len() - 1], 1.0);
     assert_eq!(st[0], 0.0);
 }
+
+/// The monitor's row of step 0 holds the fluid's own columns too, from the
+/// initial state: a Taylor–Green vortex u = U sin(ax) cos(by), v = −U
+/// cos(ax) sin(by) on a square box has the mean kinetic energy U²/4
+/// exactly on the staggered mesh (sums of sin² over whole periods), no
+/// divergence, and a CFL of U Δt/h.
+#[test]
+fn the_monitors_first_row_holds_the_fluids_initial_state() {
+    let c = TempCase::new(
+        r#"name = "tg-row0"
+[scene]
+units = "dimensionless"
+density_ratio = 1000.0
+reynolds = 1.0
+n_particles = 100
+domain = [1.0, 1.0, 1.0]
+[mesh]
+cells = [16, 16, 4]
+[time]
+dt = 0.001
+steps = 2
+[coupling]
+mode = "two-way"
+[fluid]
+model = "vfns"
+initial = "taylor-green"
+amplitude = 2.0
+[drag]
+model = "stokes"
+"#,
+    );
+    c.run(1).expect("run");
+    let (h, rows) = monitor(&c.out());
+    let row0 = &rows[0];
+    for (name, v) in h.iter().zip(row0) {
+        // Text, and the drift of windowed means, which has no window yet.
+        if name == "dt_source" || name == "stationarity_drift" {
+            continue;
+        }
+        let x: f64 = v.parse().unwrap_or_else(|_| panic!("{name} = {v}"));
+        assert!(x.is_finite(), "row 0: {name} = {v}");
+    }
+    let at = |name: &str| -> f64 { row0[h.iter().position(|c| c == name).unwrap()].parse().unwrap() };
+    let (u, dt, h_cell) = (2.0, 0.001, 1.0 / 16.0);
+    assert!((at("fluid_ke") - u * u / 4.0).abs() < 1e-12, "ke {}", at("fluid_ke"));
+    assert!(at("fluid_max_div_error") < 1e-10, "div {}", at("fluid_max_div_error"));
+    // The largest face velocity is U times the largest |sin(ax) cos(by)| on
+    // the mesh (at x = h·4, y = (j + ½) h: cos(π/16) for 16 cells).
+    let peak = u * (std::f64::consts::PI / 16.0).cos();
+    assert!(
+        (at("fluid_cfl") - peak * dt / h_cell).abs() < 1e-12,
+        "cfl {}",
+        at("fluid_cfl")
+    );
+}

@@ -208,8 +208,8 @@ impl Simulation {
             statistics_samples: 0,
             coupling,
             model_configs,
-            // No fluid step has run yet: its monitors are not available.
-            fluid_monitors: vec![f64::NAN; fluid_monitor_names.len()],
+            // Filled in from the initial state below.
+            fluid_monitors: Vec::new(),
             fluid_monitor_names,
             clock: Clock {
                 time: 0.0,
@@ -260,6 +260,17 @@ impl Simulation {
         sim.interpolate()?;
         sim.forces()?;
         sim.choose_dt(f64::INFINITY)?;
+        // The fluid's monitors of the initial state: the monitor's row 0.
+        let m = rerr(sim.fluid.monitors(sim.clock.dt), "fluid: monitors")?.into_vec();
+        if m.len() != sim.fluid_monitor_names.len() {
+            bail!(
+                "fluid model '{}': {} initial monitor values for {} monitor names",
+                sim.case.fluid.model,
+                m.len(),
+                sim.fluid_monitor_names.len()
+            );
+        }
+        sim.fluid_monitors = m;
         Ok(sim)
     }
 
