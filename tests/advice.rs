@@ -160,3 +160,30 @@ fn check_reports_the_runs_collision_sub_steps_for_every_shipped_case() {
         );
     }
 }
+
+/// The collision model gives its own advice (the runtime reads none of its
+/// keys): a linear spring of duration τcol met head-on at the settling
+/// speed τp g compresses by up to τp g τcol/π; soft-sphere advises
+/// τcol ≤ 0.1 π dp/(τp g) to keep that under a tenth of a diameter. In the
+/// paper's scene dp = L·18/1000 with L = τp² g = 1: τcol ≤ 5.655e-3.
+#[test]
+fn the_collision_model_advises_on_its_own_overlap_at_the_settling_speed() {
+    let text = advice_of(&root("cases/cit-smoke.toml"));
+    let line = text
+        .lines()
+        .find(|l| l.contains("keeps that under 0.1 d_p"))
+        .unwrap_or_else(|| panic!("no overlap advice in:\n{text}"));
+    let bound: f64 = line
+        .split("tau_col <= ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|w| w.parse().ok())
+        .unwrap_or_else(|| panic!("no bound in: {line}"));
+    let exact = 0.1 * std::f64::consts::PI * 18.0 / 1000.0;
+    // Printed with three significant digits.
+    assert!((bound / exact - 1.0).abs() < 1e-3, "{bound} against {exact}: {line}");
+    assert!(
+        text.contains("asked at approach speed 1.000e0, the settling speed tau_p g"),
+        "{text}"
+    );
+}

@@ -268,17 +268,28 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
             z * z / 6.0
         )?;
     }
-    // The collision model's own advice at the settling speed τp g: falling
-    // clusters meet slower particles at about that speed.
-    if let (Some(col), true) = (&sim.collider, case.g > 0.0 && s.n_particles > 1) {
-        for line in col.advice(sim.collision_scales(), s.tau_p * case.g)? {
+    // The collision model's own advice, at the settling speed τp g with
+    // gravity (falling clusters meet slower particles at about that
+    // speed), else at the largest initial fluctuation.
+    if let (Some(col), true) = (&sim.collider, s.n_particles > 1) {
+        let scales = sim.collision_scales();
+        let (speed, which) = if case.g > 0.0 {
+            (s.tau_p * case.g, "the settling speed tau_p g")
+        } else {
+            (scales.max_fluctuation, "the largest initial fluctuation")
+        };
+        let lines = col.advice(scales, speed)?;
+        if !lines.is_empty() {
             advised = true;
             writeln!(
                 o,
-                "  - [collisions] \"{}\" at the settling speed tau_p g: {line} (the run stops at an overlap of {} d_p)",
+                "  - [collisions] \"{}\" advises (asked at approach speed {speed:.3e}, {which}; a run stops at an overlap of {} d_p):",
                 case.collisions.as_ref().map_or("", |c| c.model.as_str()),
                 mesoflow::collide::MAX_OVERLAP
             )?;
+            for line in lines {
+                writeln!(o, "    - {line}")?;
+            }
         }
     }
     for line in scene_advice(&case, &sim)? {
@@ -338,11 +349,6 @@ fn scene_advice(case: &mesoflow::case::Case, sim: &Simulation) -> Result<Vec<Str
         // not from its keys.
         let uniform_flow = sim.fluid_is_uniform()?;
         let one_way = case.spec.coupling.mode == CouplingMode::OneWay;
-        if c.model == "soft-sphere" && n > 2 {
-            out.push(format!(
-                "[collisions] \"soft-sphere\" splits simultaneous contacts pairwise (each pair integrated as if alone over the particle step): where a particle touches several others at once, as in dense clusters, the outgoing velocities err by 17% at 2 steps per collision, 3.8% at 5, 1.0% at 10 and 0.25% at 20 (three-sphere cradle, cases/studies/multi-contact.toml), at a cost that grows with the steps{cost}"
-            ));
-        }
         if n == 1 {
             out.push(format!(
                 "[collisions] \"{}\": one particle has nobody to collide with{cost}",

@@ -82,6 +82,8 @@ pub struct SoftSphere {
     /// (π² + ln² e)/τcol² and −2 ln e/τcol: kn and ηn per unit m12.
     k_per_m: f64,
     eta_per_m: f64,
+    /// Particles of the scene (the multi-contact advice needs three).
+    n_particles: usize,
 }
 
 fn positive(key: &str, v: f64) -> Result<f64, PluginError> {
@@ -168,6 +170,7 @@ impl CollisionModel for SoftSphere {
             },
             k_per_m: (PI * PI + ln_e * ln_e) / (tau_col * tau_col),
             eta_per_m: -2.0 * ln_e / tau_col,
+            n_particles: setup.scene.n_particles,
         })
     }
 
@@ -196,14 +199,20 @@ impl CollisionModel for SoftSphere {
     fn advice(&self, scales: &CollisionScalesV1, approach_speed: f64) -> Vec<String> {
         let (d, v, tc) = (scales.min_diameter, approach_speed, self.c.tau_col);
         let overlap = v * tc / (PI * d);
+        let mut out = Vec::new();
         if v > 0.0 && overlap > 0.1 {
-            vec![format!(
+            out.push(format!(
                 "tau_col = {tc:.4e} (the case's time unit): contacts at {v:.3e} overlap by up to ~{overlap:.2} d_p (v tau_col/pi); tau_col <= {:.2e} keeps that under 0.1 d_p",
                 0.1 * PI * d / v
-            )]
-        } else {
-            Vec::new()
+            ));
         }
+        if self.n_particles > 2 {
+            out.push(format!(
+                "simultaneous contacts are split pairwise (each pair integrated as if alone over the particle step): where a particle touches several others at once, as in dense clusters, the outgoing velocities err by 17% at 2 steps per collision, 3.8% at 5, 1.0% at 10 and 0.25% at 20 (three-sphere cradle, cases/studies/multi-contact.toml); steps_per_collision = {} here, at a cost that grows with it",
+                self.c.steps_per_collision
+            ));
+        }
+        out
     }
 
     fn compute(&self, inp: &CollisionInputV1<'_>, out: &mut CollisionOutputV1<'_>) -> Result<(), PluginError> {
@@ -579,6 +588,7 @@ fn the_tangential_spring_is_stable_exactly_down_to_the_bound() {
         },
         k_per_m: (PI * PI + ln * ln) / (tau * tau),
         eta_per_m: -2.0 * ln / tau,
+        n_particles: 2,
     };
     let amplitude = |steps: f64| {
         let m = model(steps);
