@@ -40,7 +40,7 @@ pub fn centre_stencil(mesh: &MeshV1, x: [f64; 3]) -> ([usize; 3], [usize; 3], [f
         let s = (x[c] - mesh.origin[c]) / mesh.spacing[c] - 0.5;
         let fl = s.floor();
         w[c] = s - fl;
-        lo[c] = (fl as i64).rem_euclid(n[c] as i64) as usize;
+        lo[c] = crate::interp::periodic_index(fl, n[c]);
         hi[c] = if lo[c] + 1 == n[c] { 0 } else { lo[c] + 1 };
     }
     (lo, hi, w)

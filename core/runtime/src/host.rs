@@ -48,6 +48,16 @@ pub fn host(n_threads: usize) -> HostV1 {
     }
 }
 
+/// Minor page faults of this process so far (`/proc/self/stat` field 10):
+/// each is a fresh page the kernel maps and zeroes, the cost of memory
+/// allocated and returned within a step.
+pub fn minor_faults() -> Option<u64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name, which is in parentheses.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    rest.split_whitespace().nth(7)?.parse().ok()
+}
+
 /// A size line of this process's `/proc/self/status` (`VmRSS`: resident
 /// now, `VmHWM`: the peak resident set), in bytes; `None` where the file
 /// or the line is missing (not Linux).

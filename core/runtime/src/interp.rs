@@ -40,6 +40,22 @@ pub fn interpolate(mesh: &MeshV1, field: &[f64], stagger: Stagger, pos: [&[f64];
     });
 }
 
+/// The periodic index of sample `f` (an integer-valued float) on `n`
+/// samples: a comparison for the indices of points in the box (−1 to n),
+/// the integer remainder, a division, only for points outside it.
+#[inline]
+pub fn periodic_index(f: f64, n: usize) -> usize {
+    let i = f as i64;
+    let n = n as i64;
+    if i >= 0 && i < n {
+        i as usize
+    } else if i == -1 {
+        (n - 1) as usize
+    } else {
+        i.rem_euclid(n) as usize
+    }
+}
+
 /// The trilinear stencil of one point: lower and upper sample indices
 /// (periodic) and the weights of the upper ones.
 struct Stencil {
@@ -61,7 +77,7 @@ impl Stencil {
             let s = (pos[c][i] - mesh.origin[c]) / mesh.spacing[c] - stagger.0[c];
             let f = s.floor();
             st.w[c] = s - f;
-            let i0 = (f as i64).rem_euclid(n[c] as i64) as usize;
+            let i0 = periodic_index(f, n[c]);
             st.lo[c] = i0;
             st.hi[c] = if i0 + 1 == n[c] { 0 } else { i0 + 1 };
         }

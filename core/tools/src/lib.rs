@@ -15,6 +15,7 @@ pub mod check;
 pub mod cit_names;
 pub mod compare;
 pub mod report;
+pub mod roofline;
 pub(crate) mod rundir;
 pub mod stats;
 pub mod study;

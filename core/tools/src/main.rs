@@ -134,6 +134,19 @@ enum Bench {
         #[arg(long, value_delimiter = ',', default_values_t = vec![1, 2])]
         threads: Vec<usize>,
     },
+    /// Every stage of the coupled step against the memory-bandwidth bound:
+    /// the STREAM triad measured in the same process, a traffic model per
+    /// stage, and the peak resident set against the memory model.
+    Roofline {
+        /// The case file.
+        case: PathBuf,
+        /// Timed steps (after one untimed step).
+        #[arg(long, default_value_t = 20)]
+        steps: u64,
+        /// Threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+    },
 }
 
 fn set_thread_env(threads: Option<usize>) {
@@ -350,6 +363,12 @@ fn main() -> ExitCode {
             .map_err(anyhow::Error::msg)
             .and_then(|reg| mesoflow_tools::bench::bench_drag(&reg, particles, repeats, &threads))
             .and_then(|t| print_out(&t)),
+        Command::Bench {
+            what: Bench::Roofline { case, steps, threads },
+        } => {
+            set_thread_env(Some(threads));
+            mesoflow_tools::roofline::roofline(&case, steps, threads, None).and_then(|t| print_out(&t))
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
