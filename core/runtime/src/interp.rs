@@ -84,17 +84,37 @@ impl Stencil {
         st
     }
 
+    /// The linear indices of the 8 samples, in the order [`Stencil::apply`]
+    /// reads them.
     #[inline]
-    fn apply(&self, mesh: &MeshV1, field: &[f64]) -> f64 {
+    fn offsets(&self, mesh: &MeshV1) -> [usize; 8] {
         let n = mesh.cells;
         let (lo, hi) = (self.lo, self.hi);
-        let at = |a: usize, b: usize, c: usize| field[a + n[0] * (b + n[1] * c)];
+        let at = |a: usize, b: usize, c: usize| a + n[0] * (b + n[1] * c);
+        [
+            at(lo[0], lo[1], lo[2]),
+            at(hi[0], lo[1], lo[2]),
+            at(lo[0], hi[1], lo[2]),
+            at(hi[0], hi[1], lo[2]),
+            at(lo[0], lo[1], hi[2]),
+            at(hi[0], lo[1], hi[2]),
+            at(lo[0], hi[1], hi[2]),
+            at(hi[0], hi[1], hi[2]),
+        ]
+    }
+
+    #[inline]
+    fn apply(&self, mesh: &MeshV1, field: &[f64]) -> f64 {
+        self.apply_at(&self.offsets(mesh), field)
+    }
+
+    /// The trilinear sum at the samples `o` (from [`Stencil::offsets`]).
+    #[inline]
+    fn apply_at(&self, o: &[usize; 8], field: &[f64]) -> f64 {
+        let f = |k: usize| field[o[k]];
         let [wx, wy, wz] = self.w;
-        (1.0 - wz)
-            * ((1.0 - wy) * ((1.0 - wx) * at(lo[0], lo[1], lo[2]) + wx * at(hi[0], lo[1], lo[2]))
-                + wy * ((1.0 - wx) * at(lo[0], hi[1], lo[2]) + wx * at(hi[0], hi[1], lo[2])))
-            + wz * ((1.0 - wy) * ((1.0 - wx) * at(lo[0], lo[1], hi[2]) + wx * at(hi[0], lo[1], hi[2]))
-                + wy * ((1.0 - wx) * at(lo[0], hi[1], hi[2]) + wx * at(hi[0], hi[1], hi[2])))
+        (1.0 - wz) * ((1.0 - wy) * ((1.0 - wx) * f(0) + wx * f(1)) + wy * ((1.0 - wx) * f(2) + wx * f(3)))
+            + wz * ((1.0 - wy) * ((1.0 - wx) * f(4) + wx * f(5)) + wy * ((1.0 - wx) * f(6) + wx * f(7)))
     }
 }
 
@@ -121,13 +141,14 @@ pub fn interpolate_velocity_and_stress(
             let b = k * CHUNK;
             for m in 0..u.len() {
                 let st = Stencil::at(mesh, stagger, pos, b + m);
+                let o = st.offsets(mesh);
                 if !vel.is_empty() {
-                    u[m] = st.apply(mesh, vel);
+                    u[m] = st.apply_at(&o, vel);
                 }
                 let mut v = base;
                 for (f, scale) in terms {
                     if !f.is_empty() {
-                        v += scale * st.apply(mesh, f);
+                        v += scale * st.apply_at(&o, f);
                     }
                 }
                 s[m] = v;

@@ -25,7 +25,7 @@
 //! | collide (per sub-step) | list: x, u, ω, d, m (11 w); kick: x, u, ω read and written (18 w) | – |
 //! | advance (per stage and sub-step; the sort once) | read x, u, uf, β, rest, stress; write x, u: 22 w; sort: 11 state words read and written, key and permutation: 24 w | – |
 //! | project (two-way, once) | read x, weight, start and end velocity, β: 11 w | deposit 4 fields (4 w), filter them (3 sweeps × read + write × 4 fields: 24 w), αp, αf, αf_prev, exchange from them (read 4, write 6): 38 w |
-//! | body force (two-way, once) | – | read αp and the exchange: 4 w |
+//! | body force (two-way with `body_force = "mixture"`, once; nothing to move with `"fluid"`, where the fluid reports G) | – | read αp: 1 w |
 //! | fluid (once) | – | in: m, αf old and new, source (8 w); Heun's intermediate written and read (6 w); two projections, each a divergence and an FFT Poisson solve (~8 w); out: m, u, ∇p, ∇·σ (12 w): 42 w |
 //!
 //! The total is the bound of the coupled step.
@@ -37,7 +37,7 @@ use std::time::Instant;
 use anyhow::Result;
 use rayon::prelude::*;
 
-use mesoflow::case::CouplingMode;
+use mesoflow::case::{BodyForce, CouplingMode};
 use mesoflow::host::host;
 use mesoflow::loader::Search;
 use mesoflow::run::load;
@@ -113,10 +113,12 @@ fn traffic(sim: &Simulation, calls: f64, subs: f64) -> Vec<Traffic> {
             stage: Stage::Project,
             bytes: w * (11.0 * np + 38.0 * nc),
         });
-        v.push(Traffic {
-            stage: Stage::BodyForce,
-            bytes: w * 4.0 * nc,
-        });
+        if sim.case.body_force == BodyForce::Mixture {
+            v.push(Traffic {
+                stage: Stage::BodyForce,
+                bytes: w * nc,
+            });
+        }
         v.push(Traffic {
             stage: Stage::Fluid,
             bytes: w * 42.0 * nc,
