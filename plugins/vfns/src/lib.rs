@@ -82,24 +82,18 @@ fn zeros3(n: usize) -> V3 {
     [vec![0.0; n], vec![0.0; n], vec![0.0; n]]
 }
 
-/// Periodic neighbour tables and spacing.
+/// The periodic mesh: cells and spacing; neighbours by index offsets.
 #[derive(Clone)]
 struct Grid {
     n: [usize; 3],
     h: [f64; 3],
-    /// next[d][i] = i + 1 (periodic), prev[d][i] = i − 1 along direction d.
-    next: [Vec<usize>; 3],
-    prev: [Vec<usize>; 3],
 }
 
 impl Grid {
     fn new(m: &MeshV1) -> Grid {
-        let mk = |n: usize, s: i64| (0..n).map(|i| ((i as i64 + s).rem_euclid(n as i64)) as usize).collect();
         Grid {
             n: m.cells,
             h: m.spacing,
-            next: [mk(m.cells[0], 1), mk(m.cells[1], 1), mk(m.cells[2], 1)],
-            prev: [mk(m.cells[0], -1), mk(m.cells[1], -1), mk(m.cells[2], -1)],
         }
     }
 
@@ -132,12 +126,15 @@ impl Grid {
         ([up(0), up(1), up(2)], [dn(0), dn(1), dn(2)])
     }
 
-    /// Index of the neighbour of (i, j, k) shifted by ±1 along d.
+    /// [`Grid::deltas`] of cell (i, j, k) from `row`, those of the row's
+    /// first cell (0, j, k): along a row only the x offsets change.
     #[inline]
-    fn shift(&self, ijk: [usize; 3], d: usize, up: bool) -> usize {
-        let mut q = ijk;
-        q[d] = if up { self.next[d][q[d]] } else { self.prev[d][q[d]] };
-        self.idx(q[0], q[1], q[2])
+    fn deltas_along(&self, i: usize, row: ([isize; 3], [isize; 3])) -> ([isize; 3], [isize; 3]) {
+        let n0 = self.n[0] as isize;
+        let (mut p, mut m) = row;
+        p[0] = if i as isize + 1 == n0 { -(n0 - 1) } else { 1 };
+        m[0] = if i == 0 { n0 - 1 } else { -1 };
+        (p, m)
     }
 }
 
@@ -227,9 +224,10 @@ impl Vfns {
             let o = Shared::new(&mut out[c]);
             planes(&self.host, g, &|k| {
                 for j in 0..g.n[1] {
+                    let row = g.deltas(0, j, k);
                     for i in 0..g.n[0] {
                         let id = g.idx(i, j, k);
-                        let lo = g.shift([i, j, k], c, false);
+                        let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
                         // SAFETY: plane k is this task's.
                         unsafe { *o.at(id) = 0.5 * (af[id] + af[lo]) };
                     }
@@ -254,9 +252,10 @@ impl Vfns {
         let o = Shared::new(out);
         planes(host, g, &|k| {
             for j in 0..g.n[1] {
+                let row = g.deltas(0, j, k);
                 for i in 0..g.n[0] {
                     let id = g.idx(i, j, k);
-                    let (p, _) = g.deltas(i, j, k);
+                    let (p, _) = g.deltas_along(i, row);
                     let mut d = 0.0;
                     for c in 0..3 {
                         let up = id.wrapping_add_signed(p[c]);
@@ -281,9 +280,10 @@ impl Vfns {
             let uc = &u[c];
             planes(&self.host, &g, &|k| {
                 for j in 0..g.n[1] {
+                    let row = g.deltas(0, j, k);
                     for i in 0..g.n[0] {
                         let id = g.idx(i, j, k);
-                        let (dp, dm) = g.deltas(i, j, k);
+                        let (dp, dm) = g.deltas_along(i, row);
                         let mut lap = 0.0;
                         for d in 0..3 {
                             let (p, m) = (id.wrapping_add_signed(dp[d]), id.wrapping_add_signed(dm[d]));
@@ -311,9 +311,10 @@ impl Vfns {
                 let o = Shared::new(&mut self.rhs[c]);
                 planes(&self.host, &g, &|k| {
                     for j in 0..g.n[1] {
+                        let row = g.deltas(0, j, k);
                         for i in 0..g.n[0] {
                             let id = g.idx(i, j, k);
-                            let (dp, dm) = g.deltas(i, j, k);
+                            let (dp, dm) = g.deltas_along(i, row);
                             let at = |delta: isize| id.wrapping_add_signed(delta);
                             let mut conv = 0.0;
                             for d in 0..3 {
@@ -397,9 +398,10 @@ impl Vfns {
             let o = Shared::new(&mut target[c]);
             planes(&self.host, &g, &|k| {
                 for j in 0..g.n[1] {
+                    let row = g.deltas(0, j, k);
                     for i in 0..g.n[0] {
                         let id = g.idx(i, j, k);
-                        let lo = g.shift([i, j, k], c, false);
+                        let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
                         unsafe { *o.at(id) -= dt * (phi[id] - phi[lo]) / g.h[c] };
                     }
                 }
@@ -619,14 +621,14 @@ impl FluidModel for Vfns {
     /// side, face αf, source, pressure gradient, viscous stress: nine
     /// 3-vectors; αf and three scalars) and 3 made by each step (αf old
     /// and new, the target divergence), the half-spectrum of one scalar
-    /// (16 B per complex value), the eigenvalues and neighbour tables; a
+    /// (16 B per complex value) and the eigenvalues; a
     /// checkpoint encodes 16 of the arrays.
     fn footprint(setup: &Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
         let c = setup.scene.mesh.cells;
         let n = c[0] * c[1] * c[2];
         let spectral = (c[0] / 2 + 1) * c[1] * c[2];
         Ok(Some(FootprintV1 {
-            bytes: (34 * 8 * n + 16 * spectral + 24 * (c[0] + c[1] + c[2])) as u64,
+            bytes: (34 * 8 * n + 16 * spectral + 8 * (c[0] + c[1] + c[2])) as u64,
             checkpoint_bytes: (16 * 8 * n) as u64,
         }))
     }
@@ -664,9 +666,10 @@ impl FluidModel for Vfns {
                     let o = Shared::new(&mut self.src[c]);
                     planes(&self.host, &g, &|k| {
                         for j in 0..g.n[1] {
+                            let row = g.deltas(0, j, k);
                             for i in 0..g.n[0] {
                                 let id = g.idx(i, j, k);
-                                let lo = g.shift([i, j, k], c, false);
+                                let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
                                 unsafe { *o.at(id) = 0.5 * (ex[c][id] + ex[c][lo]) };
                             }
                         }
@@ -729,9 +732,10 @@ impl FluidModel for Vfns {
                 let o = Shared::new(&mut self.grad_p[c]);
                 planes(&self.host, &g, &|k| {
                     for j in 0..g.n[1] {
+                        let row = g.deltas(0, j, k);
                         for i in 0..g.n[0] {
                             let id = g.idx(i, j, k);
-                            let lo = g.shift([i, j, k], c, false);
+                            let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
                             let gp = 0.5 * (p1[id] - p1[lo]) + (psi[id] - psi[lo]) / dt;
                             unsafe { *o.at(id) = rf * gp / g.h[c] };
                         }
@@ -777,9 +781,10 @@ impl FluidModel for Vfns {
                 // The face values the next step will form from αf.
                 for k in 0..g.n[2] {
                     for j in 0..g.n[1] {
+                        let row = g.deltas(0, j, k);
                         for i in 0..g.n[0] {
                             let id = g.idx(i, j, k);
-                            let lo = g.shift([i, j, k], c, false);
+                            let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
                             af_min = af_min.min(0.5 * (alpha_f[id] + alpha_f[lo]));
                         }
                     }
