@@ -270,8 +270,11 @@ fn kill_dash_nine_at_ten_moments_always_leaves_a_checkpoint_to_continue_from() {
         let out = d.run_dir(&format!("k{trial}"));
         let mut child = spawn(&d.case(), &out, steps);
         wait_for_checkpoint(&mut child, &out);
-        // A moment within the rest of the run.
-        std::thread::sleep(Duration::from_secs_f64(lcg(&mut seed) * 0.8 * run_time));
+        // A moment within the rest of the run: within the first half of the
+        // reference's time, so that a run that happens to go faster than
+        // the reference (the other tests of this file share the cores) is
+        // still running.
+        std::thread::sleep(Duration::from_secs_f64(lcg(&mut seed) * 0.5 * run_time));
         if child.try_wait().unwrap().is_none() {
             child.kill().unwrap(); // SIGKILL
             killed += 1;

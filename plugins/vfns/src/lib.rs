@@ -158,11 +158,9 @@ pub struct Vfns {
     grad_p: V3,
     div_sigma: V3,
     // Work arrays.
-    m0: V3,
     m1: V3,
     rhs: V3,
     face_af: V3,
-    src: V3,
     scal: Vec<f64>,
     scal2: Vec<f64>,
     phi1: Vec<f64>,
@@ -178,9 +176,7 @@ pub struct Vfns {
 struct State {
     n: u64,
     m: V3,
-    u: V3,
     af: Vec<f64>,
-    face_af: V3,
     grad_p: V3,
     div_sigma: V3,
     max_div: f64,
@@ -188,17 +184,44 @@ struct State {
 
 /// The checkpointed state as written: the same fields in the same order as
 /// [`State`] (so the same bytes), borrowed, so that saving holds one
-/// encoded copy and not a clone besides.
+/// encoded copy and not a clone besides. The face αf and the velocity are
+/// not stored: they are αf's face means and m over them at the end of
+/// every step, recomputed on restore to the same bits.
 #[derive(serde::Serialize)]
 struct StateRef<'a> {
     n: u64,
     m: [&'a [f64]; 3],
-    u: [&'a [f64]; 3],
     af: &'a [f64],
-    face_af: [&'a [f64]; 3],
     grad_p: [&'a [f64]; 3],
     div_sigma: [&'a [f64]; 3],
     max_div: f64,
+}
+
+/// The divergence the projection aims at, −∂αf/∂t = −(αf_new − αf_old)/Δt
+/// per cell, computed where it is used (no array of its own); empty
+/// slices: zero.
+#[derive(Clone, Copy)]
+struct Target<'a> {
+    new: &'a [f64],
+    old: &'a [f64],
+    dt: f64,
+}
+
+impl Target<'_> {
+    const ZERO: Target<'static> = Target {
+        new: &[],
+        old: &[],
+        dt: 1.0,
+    };
+
+    #[inline]
+    fn at(&self, i: usize) -> f64 {
+        if self.new.is_empty() {
+            0.0
+        } else {
+            -(self.new[i] - self.old[i]) / self.dt
+        }
+    }
 }
 
 fn r3(v: &V3) -> [&[f64]; 3] {
@@ -301,12 +324,12 @@ impl Vfns {
 
     /// rhs = −∇·(m ⊗ u) + viscous + S + αf g + b, for the state in
     /// (m_or_m1, self.u, self.face_af).
-    fn rhs(&mut self, use_m1: bool, body: [f64; 3]) -> Result<(), PluginError> {
+    fn rhs(&mut self, use_m1: bool, body: [f64; 3], ex: [&[f64]; 3]) -> Result<(), PluginError> {
         let g = self.g.clone();
         let grav = self.scene.gravity;
         {
             let m = if use_m1 { &self.m1 } else { &self.m };
-            let (u, faf, src) = (&self.u, &self.face_af, &self.src);
+            let (u, faf) = (&self.u, &self.face_af);
             for c in 0..3 {
                 let o = Shared::new(&mut self.rhs[c]);
                 planes(&self.host, &g, &|k| {
@@ -334,8 +357,15 @@ impl Vfns {
                                     conv += (hi - lo) / g.h[d];
                                 }
                             }
+                            // The exchange source on the face: the mean of the
+                            // cells on either side (zero without one).
+                            let src = if ex[c].is_empty() {
+                                0.0
+                            } else {
+                                0.5 * (ex[c][id] + ex[c][at(dm[c])])
+                            };
                             unsafe {
-                                *o.at(id) = -conv + src[c][id] + faf[c][id] * grav[c] + body[c];
+                                *o.at(id) = -conv + src + faf[c][id] * grav[c] + body[c];
                             }
                         }
                     }
@@ -347,15 +377,15 @@ impl Vfns {
 
     /// Project `target` (m̂ on input) onto ∇·m = D with `scale` = Δt':
     /// solves ∇²φ = (∇·m̂ − D)/Δt', m = m̂ − Δt' ∇φ; φ left in `self.scal2`.
-    fn project(&mut self, into_m1: bool, d_target: &[f64], dt: f64) -> Result<(), PluginError> {
+    fn project(&mut self, into_m1: bool, d_target: Target<'_>, dt: f64) -> Result<(), PluginError> {
         let t0 = std::time::Instant::now();
         let g = self.g.clone();
         {
             let m = if into_m1 { &self.m1 } else { &self.m };
             Self::divergence(&self.host, &g, m, &mut self.scal)?;
         }
-        for (s, d) in self.scal.iter_mut().zip(d_target) {
-            *s = (*s - d) / dt;
+        for (i, s) in self.scal.iter_mut().enumerate() {
+            *s = (*s - d_target.at(i)) / dt;
         }
         // A failed task (a panic caught by par_for) is reported, not lost.
         let failed = std::sync::atomic::AtomicBool::new(false);
@@ -413,6 +443,87 @@ impl Vfns {
         Ok(())
     }
 
+    /// The step from αf_old to αf_new: Heun's two stages with a projection
+    /// each, the mean momentum held if asked, the fields the particles
+    /// read and the monitors.
+    #[allow(clippy::too_many_arguments)]
+    fn step_with(
+        &mut self,
+        af_old: &[f64],
+        af_new: &[f64],
+        ex: [&[f64]; 3],
+        d_target: Target<'_>,
+        body: [f64; 3],
+        dt: f64,
+        remove_mean_momentum: bool,
+    ) -> Result<(Vec<f64>, [f64; 3]), PluginError> {
+        let n = self.g.len();
+        // Stage 1 at αf^n.
+        let mut tmp = std::mem::take(&mut self.face_af);
+        self.faces_of(af_old, &mut tmp)?;
+        self.face_af = tmp;
+        self.velocity_from(false);
+        self.rhs(false, body, ex)?;
+        for c in 0..3 {
+            for ((m1, m), r) in self.m1[c].iter_mut().zip(&self.m[c]).zip(&self.rhs[c]) {
+                *m1 = m + dt * r;
+            }
+        }
+        self.project(true, d_target, dt)?;
+        self.phi1.clone_from(&self.scal2);
+
+        // Stage 2 at αf^{n+1}; m still holds m^n (stage 1 wrote m1 only).
+        let mut tmp = std::mem::take(&mut self.face_af);
+        self.faces_of(af_new, &mut tmp)?;
+        self.face_af = tmp;
+        self.velocity_from(true);
+        self.rhs(true, body, ex)?;
+        for c in 0..3 {
+            for ((m, m1), r) in self.m[c].iter_mut().zip(&self.m1[c]).zip(&self.rhs[c]) {
+                *m = 0.5 * (*m + m1 + dt * r);
+            }
+        }
+        self.project(false, d_target, 1.0)?;
+        // Hold the mean momentum at zero if asked.
+        let mut applied = body;
+        if remove_mean_momentum {
+            for c in 0..3 {
+                let mean = self.m[c].iter().sum::<f64>() / n as f64;
+                self.m[c].iter_mut().for_each(|v| *v -= mean);
+                applied[c] -= mean / dt;
+            }
+        }
+        self.velocity_from(false);
+
+        // Effective pressure gradient over the step: ρf (½ ∇φ1 + ∇ψ/Δt).
+        let g = self.g.clone();
+        let rf = self.scene.rho_f;
+        {
+            let (p1, psi) = (&self.phi1, &self.scal2);
+            for c in 0..3 {
+                let o = Shared::new(&mut self.grad_p[c]);
+                planes(&self.host, &g, &|k| {
+                    for j in 0..g.n[1] {
+                        let row = g.deltas(0, j, k);
+                        for i in 0..g.n[0] {
+                            let id = g.idx(i, j, k);
+                            let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
+                            let gp = 0.5 * (p1[id] - p1[lo]) + (psi[id] - psi[lo]) / dt;
+                            unsafe { *o.at(id) = rf * gp / g.h[c] };
+                        }
+                    }
+                })?;
+            }
+        }
+        for c in 0..3 {
+            self.div_sigma[c].fill(0.0);
+        }
+        self.add_viscous(false, rf)?;
+        self.max_div = self.max_divergence_error(d_target)?;
+        let (ke, umax) = self.ke_and_rate();
+        Ok((vec![ke, self.max_div, umax * dt], applied))
+    }
+
     /// The mean kinetic energy ½⟨m·u⟩ and the largest |u|/h.
     fn ke_and_rate(&self) -> (f64, f64) {
         let mut ke = 0.0;
@@ -426,14 +537,14 @@ impl Vfns {
         (ke / self.g.len() as f64, umax)
     }
 
-    fn max_divergence_error(&mut self, d_target: &[f64]) -> Result<f64, PluginError> {
+    fn max_divergence_error(&mut self, d_target: Target<'_>) -> Result<f64, PluginError> {
         let g = self.g.clone();
         Self::divergence(&self.host, &g, &self.m, &mut self.scal)?;
         Ok(self
             .scal
             .iter()
-            .zip(d_target)
-            .map(|(a, b)| (a - b).abs())
+            .enumerate()
+            .map(|(i, a)| (a - d_target.at(i)).abs())
             .fold(0.0, f64::max))
     }
 }
@@ -500,11 +611,9 @@ impl FluidModel for Vfns {
             af: vec![1.0; n],
             grad_p: zeros3(n),
             div_sigma: zeros3(n),
-            m0: zeros3(n),
             m1: zeros3(n),
             rhs: zeros3(n),
             face_af: [vec![1.0; n], vec![1.0; n], vec![1.0; n]],
-            src: zeros3(n),
             scal: vec![0.0; n],
             scal2: vec![0.0; n],
             phi1: vec![0.0; n],
@@ -543,7 +652,7 @@ impl FluidModel for Vfns {
         me.add_viscous(false, 1.0)?;
         // The initial field's divergence error (target zero), for the
         // monitor's row of step 0.
-        me.max_div = me.max_divergence_error(&vec![0.0; n])?;
+        me.max_div = me.max_divergence_error(Target::ZERO)?;
         let rf = me.scene.rho_f;
         for c in 0..3 {
             me.div_sigma[c].iter_mut().for_each(|v| *v *= rf);
@@ -556,23 +665,21 @@ impl FluidModel for Vfns {
     }
 
     /// Everything a step reads that the previous one left: the momentum,
-    /// the velocity and the face volume fractions it was formed with, αf,
-    /// the pressure gradient and viscous stress the particles see, and the
-    /// divergence monitor.
+    /// αf, the pressure gradient and viscous stress the particles see, and
+    /// the divergence monitor (the velocity and the face αf follow from m
+    /// and αf, and are recomputed on restore).
     fn save_state(&self) -> Result<Vec<u8>, PluginError> {
         let st = StateRef {
             n: self.g.len() as u64,
             m: r3(&self.m),
-            u: r3(&self.u),
             af: &self.af,
-            face_af: r3(&self.face_af),
             grad_p: r3(&self.grad_p),
             div_sigma: r3(&self.div_sigma),
             max_div: self.max_div,
         };
         // Sized up front (16 arrays and a few words) so the buffer never
         // doubles past the state.
-        let cap = 16 * 8 * self.g.len() + 256;
+        let cap = 10 * 8 * self.g.len() + 256;
         postcard::to_extend(&st, Vec::with_capacity(cap))
             .map_err(|e| PluginError::new(format!("cannot encode the state: {e}")))
     }
@@ -582,24 +689,21 @@ impl FluidModel for Vfns {
             .map_err(|e| PluginError::new(format!("the checkpointed state is unreadable: {e}")))?;
         let n = self.g.len();
         let fits = |v: &V3| v.iter().all(|c| c.len() == n);
-        if st.n != n as u64
-            || st.af.len() != n
-            || ![&st.m, &st.u, &st.face_af, &st.grad_p, &st.div_sigma]
-                .iter()
-                .all(|v| fits(v))
-        {
+        if st.n != n as u64 || st.af.len() != n || ![&st.m, &st.grad_p, &st.div_sigma].iter().all(|v| fits(v)) {
             return Err(PluginError::new(format!(
                 "the checkpointed state is for {} cells; this mesh has {n}",
                 st.n
             )));
         }
         self.m = st.m;
-        self.u = st.u;
         self.af = st.af;
-        self.face_af = st.face_af;
         self.grad_p = st.grad_p;
         self.div_sigma = st.div_sigma;
         self.max_div = st.max_div;
+        let mut faces = std::mem::take(&mut self.face_af);
+        self.faces_of(&self.af, &mut faces)?;
+        self.face_af = faces;
+        self.velocity_from(false);
         Ok(())
     }
 
@@ -616,20 +720,19 @@ impl FluidModel for Vfns {
         vec![ke, self.max_div, umax * dt]
     }
 
-    /// The solver's memory at its peak, in a step: 31 arrays of one `f64`
-    /// per cell kept (momentum, velocity, its two stage copies, right-hand
-    /// side, face αf, source, pressure gradient, viscous stress: nine
-    /// 3-vectors; αf and three scalars) and 3 made by each step (αf old
-    /// and new, the target divergence), the half-spectrum of one scalar
-    /// (16 B per complex value) and the eigenvalues; a
-    /// checkpoint encodes 16 of the arrays.
+    /// The solver's memory: 25 arrays of one `f64` per cell (momentum,
+    /// velocity, pressure gradient, viscous stress, the stage momentum, the
+    /// right-hand side and the face αf: seven 3-vectors; αf and three
+    /// scalars), the half-spectrum of one scalar (16 B per complex value)
+    /// and the eigenvalues; nothing is allocated per step. A checkpoint
+    /// encodes 10 of the arrays.
     fn footprint(setup: &Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
         let c = setup.scene.mesh.cells;
         let n = c[0] * c[1] * c[2];
         let spectral = (c[0] / 2 + 1) * c[1] * c[2];
         Ok(Some(FootprintV1 {
-            bytes: (34 * 8 * n + 16 * spectral + 8 * (c[0] + c[1] + c[2])) as u64,
-            checkpoint_bytes: (16 * 8 * n) as u64,
+            bytes: (25 * 8 * n + 16 * spectral + 8 * (c[0] + c[1] + c[2])) as u64,
+            checkpoint_bytes: (10 * 8 * n) as u64,
         }))
     }
 
@@ -639,117 +742,59 @@ impl FluidModel for Vfns {
         if !(dt.is_finite() && dt > 0.0) {
             return Err(PluginError::new(format!("step size {dt} is not a positive number")));
         }
-        let af_old: Vec<f64> = if step.alpha_f_old.is_empty() {
-            self.af.clone()
+        // αf at the start and the end of the step, without copies: this
+        // solver's own (taken out for the step) when none is given.
+        let own = std::mem::take(&mut self.af);
+        let af_old: &[f64] = if step.alpha_f_old.is_empty() {
+            &own
         } else {
-            step.alpha_f_old.to_vec()
+            step.alpha_f_old.as_slice()
         };
-        let af_new: Vec<f64> = if step.alpha_f_new.is_empty() {
-            af_old.clone()
+        let af_new: &[f64] = if step.alpha_f_new.is_empty() {
+            af_old
         } else {
-            step.alpha_f_new.to_vec()
+            step.alpha_f_new.as_slice()
         };
         if af_old.len() != n || af_new.len() != n {
+            self.af = own;
             return Err(PluginError::new("alpha_f arrays do not match the mesh"));
         }
-        // Source on the faces (held over the step).
-        match step.exchange.len() {
-            Some(0) => {
-                for c in 0..3 {
-                    self.src[c].fill(0.0);
-                }
+        // The exchange source, averaged onto the faces where it is used.
+        let ex: [&[f64]; 3] = match step.exchange.len() {
+            Some(0) => [&[], &[], &[]],
+            Some(len) if len == n => step.exchange.slices(),
+            _ => {
+                self.af = own;
+                return Err(PluginError::new("exchange source does not match the mesh"));
             }
-            Some(len) if len == n => {
-                let g = self.g.clone();
-                let ex = step.exchange.slices();
-                for c in 0..3 {
-                    let o = Shared::new(&mut self.src[c]);
-                    planes(&self.host, &g, &|k| {
-                        for j in 0..g.n[1] {
-                            let row = g.deltas(0, j, k);
-                            for i in 0..g.n[0] {
-                                let id = g.idx(i, j, k);
-                                let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
-                                unsafe { *o.at(id) = 0.5 * (ex[c][id] + ex[c][lo]) };
-                            }
-                        }
-                    })?;
-                }
-            }
-            _ => return Err(PluginError::new("exchange source does not match the mesh")),
-        }
+        };
         // Target divergence of m^{n+1}: −∂αf/∂t.
-        let d_target: Vec<f64> = af_new.iter().zip(&af_old).map(|(a, b)| -(a - b) / dt).collect();
-        let body = step.body_force;
-
-        // Stage 1 at αf^n.
-        let mut tmp = std::mem::take(&mut self.face_af);
-        self.faces_of(&af_old, &mut tmp)?;
-        self.face_af = tmp;
-        self.velocity_from(false);
-        for c in 0..3 {
-            self.m0[c].clone_from(&self.m[c]);
+        let d_target = Target {
+            new: af_new,
+            old: af_old,
+            dt,
+        };
+        let r = self.step_with(
+            af_old,
+            af_new,
+            ex,
+            d_target,
+            step.body_force,
+            dt,
+            step.remove_mean_momentum,
+        );
+        // αf^{n+1} into the solver's own array (its buffer reused; nothing
+        // to copy when the step gave no αf).
+        let given = [step.alpha_f_new.as_slice(), step.alpha_f_old.as_slice()]
+            .into_iter()
+            .find(|a| !a.is_empty());
+        let mut own = own;
+        if let Some(a) = given {
+            own.clear();
+            own.extend_from_slice(a);
         }
-        self.rhs(false, body)?;
-        for c in 0..3 {
-            for ((m1, m), r) in self.m1[c].iter_mut().zip(&self.m[c]).zip(&self.rhs[c]) {
-                *m1 = m + dt * r;
-            }
-        }
-        self.project(true, &d_target, dt)?;
-        self.phi1.clone_from(&self.scal2);
-
-        // Stage 2 at αf^{n+1}.
-        let mut tmp = std::mem::take(&mut self.face_af);
-        self.faces_of(&af_new, &mut tmp)?;
-        self.face_af = tmp;
-        self.velocity_from(true);
-        self.rhs(true, body)?;
-        for c in 0..3 {
-            for (((m, m0), m1), r) in self.m[c].iter_mut().zip(&self.m0[c]).zip(&self.m1[c]).zip(&self.rhs[c]) {
-                *m = 0.5 * (m0 + m1 + dt * r);
-            }
-        }
-        self.project(false, &d_target, 1.0)?;
-        // Hold the mean momentum at zero if asked.
-        let mut applied = body;
-        if step.remove_mean_momentum {
-            for c in 0..3 {
-                let mean = self.m[c].iter().sum::<f64>() / n as f64;
-                self.m[c].iter_mut().for_each(|v| *v -= mean);
-                applied[c] -= mean / dt;
-            }
-        }
-        self.af = af_new;
-        self.velocity_from(false);
-
-        // Effective pressure gradient over the step: ρf (½ ∇φ1 + ∇ψ/Δt).
-        let g = self.g.clone();
-        let rf = self.scene.rho_f;
-        {
-            let (p1, psi) = (&self.phi1, &self.scal2);
-            for c in 0..3 {
-                let o = Shared::new(&mut self.grad_p[c]);
-                planes(&self.host, &g, &|k| {
-                    for j in 0..g.n[1] {
-                        let row = g.deltas(0, j, k);
-                        for i in 0..g.n[0] {
-                            let id = g.idx(i, j, k);
-                            let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
-                            let gp = 0.5 * (p1[id] - p1[lo]) + (psi[id] - psi[lo]) / dt;
-                            unsafe { *o.at(id) = rf * gp / g.h[c] };
-                        }
-                    }
-                })?;
-            }
-        }
-        for c in 0..3 {
-            self.div_sigma[c].fill(0.0);
-        }
-        self.add_viscous(false, rf)?;
-        self.max_div = self.max_divergence_error(&d_target)?;
-        let (ke, umax) = self.ke_and_rate();
-        Ok((vec![ke, self.max_div, umax * dt], applied))
+        self.af = own;
+        r
     }
 
     fn fields(&self) -> FluidFieldsV1<'_> {
