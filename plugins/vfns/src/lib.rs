@@ -159,7 +159,6 @@ pub struct Vfns {
     div_sigma: V3,
     // Work arrays.
     m1: V3,
-    rhs: V3,
     face_af: V3,
     scal: Vec<f64>,
     scal2: Vec<f64>,
@@ -292,12 +291,12 @@ impl Vfns {
 
     /// ν (∇²u + ⅓ ∇(∇·u)) on the faces, added to `out` times `scale`.
     /// Uses `self.scal` for ∇·u.
-    fn add_viscous(&mut self, out_rhs: bool, scale: f64) -> Result<(), PluginError> {
+    fn add_viscous(&mut self, scale: f64) -> Result<(), PluginError> {
         let g = self.g.clone();
         Self::divergence(&self.host, &g, &self.u, &mut self.scal)?;
         let nu = self.scene.nu;
         let (u, div) = (&self.u, &self.scal);
-        let target = if out_rhs { &mut self.rhs } else { &mut self.div_sigma };
+        let target = &mut self.div_sigma;
         for c in 0..3 {
             let o = Shared::new(&mut target[c]);
             let uc = &u[c];
@@ -322,57 +321,83 @@ impl Vfns {
         Ok(())
     }
 
-    /// rhs = −∇·(m ⊗ u) + viscous + S + αf g + b, for the state in
-    /// (m_or_m1, self.u, self.face_af).
-    fn rhs(&mut self, use_m1: bool, body: [f64; 3], ex: [&[f64]; 3]) -> Result<(), PluginError> {
+    /// One Heun stage in one pass per component: the right-hand side
+    /// r = −∇·(m ⊗ u) + S + αf g + b + ν (∇²u + ⅓ ∇(∇·u)) of the state
+    /// (m, or m1 in the second stage; self.u; self.face_af), and at once
+    /// the update: m1 = m + Δt r in the first stage, m = ½ (m + m1 + Δt r)
+    /// in the second. The stage reads m (first) or m1 (second) and writes
+    /// the other, so no right-hand-side array is kept. The sums are those
+    /// of the right-hand side formed in full, then the viscous term added.
+    fn stage(&mut self, second: bool, body: [f64; 3], ex: [&[f64]; 3], dt: f64) -> Result<(), PluginError> {
         let g = self.g.clone();
         let grav = self.scene.gravity;
-        {
-            let m = if use_m1 { &self.m1 } else { &self.m };
-            let (u, faf) = (&self.u, &self.face_af);
-            for c in 0..3 {
-                let o = Shared::new(&mut self.rhs[c]);
-                planes(&self.host, &g, &|k| {
-                    for j in 0..g.n[1] {
-                        let row = g.deltas(0, j, k);
-                        for i in 0..g.n[0] {
-                            let id = g.idx(i, j, k);
-                            let (dp, dm) = g.deltas_along(i, row);
-                            let at = |delta: isize| id.wrapping_add_signed(delta);
-                            let mut conv = 0.0;
-                            for d in 0..3 {
-                                if d == c {
-                                    // Fluxes at the centres on either side of the face.
-                                    let (up, lo) = (at(dp[c]), at(dm[c]));
-                                    let f_hi = 0.25 * (m[c][id] + m[c][up]) * (u[c][id] + u[c][up]);
-                                    let f_lo = 0.25 * (m[c][lo] + m[c][id]) * (u[c][lo] + u[c][id]);
-                                    conv += (f_hi - f_lo) / g.h[c];
-                                } else {
-                                    // Fluxes at the lower-d edges of this face and of
-                                    // the face one up along d: 0.25 (m_d[e] + m_d[e − c])
-                                    // (u_c[e] + u_c[e − d]).
-                                    let e = at(dp[d]);
-                                    let hi = 0.25 * (m[d][e] + m[d][at(dp[d] + dm[c])]) * (u[c][e] + u[c][id]);
-                                    let lo = 0.25 * (m[d][id] + m[d][at(dm[c])]) * (u[c][id] + u[c][at(dm[d])]);
-                                    conv += (hi - lo) / g.h[d];
-                                }
-                            }
-                            // The exchange source on the face: the mean of the
-                            // cells on either side (zero without one).
-                            let src = if ex[c].is_empty() {
-                                0.0
+        let nu = self.scene.nu;
+        Self::divergence(&self.host, &g, &self.u, &mut self.scal)?;
+        let (u, faf, div) = (&self.u, &self.face_af, &self.scal);
+        let (read, write) = if second {
+            (&self.m1, &mut self.m)
+        } else {
+            (&self.m, &mut self.m1)
+        };
+        let m = read;
+        for c in 0..3 {
+            let o = Shared::new(&mut write[c]);
+            let uc = &u[c];
+            planes(&self.host, &g, &|k| {
+                for j in 0..g.n[1] {
+                    let row = g.deltas(0, j, k);
+                    for i in 0..g.n[0] {
+                        let id = g.idx(i, j, k);
+                        let (dp, dm) = g.deltas_along(i, row);
+                        let at = |delta: isize| id.wrapping_add_signed(delta);
+                        let mut conv = 0.0;
+                        for d in 0..3 {
+                            if d == c {
+                                // Fluxes at the centres on either side of the face.
+                                let (up, lo) = (at(dp[c]), at(dm[c]));
+                                let f_hi = 0.25 * (m[c][id] + m[c][up]) * (u[c][id] + u[c][up]);
+                                let f_lo = 0.25 * (m[c][lo] + m[c][id]) * (u[c][lo] + u[c][id]);
+                                conv += (f_hi - f_lo) / g.h[c];
                             } else {
-                                0.5 * (ex[c][id] + ex[c][at(dm[c])])
-                            };
-                            unsafe {
-                                *o.at(id) = -conv + src + faf[c][id] * grav[c] + body[c];
+                                // Fluxes at the lower-d edges of this face and of
+                                // the face one up along d: 0.25 (m_d[e] + m_d[e − c])
+                                // (u_c[e] + u_c[e − d]).
+                                let e = at(dp[d]);
+                                let hi = 0.25 * (m[d][e] + m[d][at(dp[d] + dm[c])]) * (u[c][e] + u[c][id]);
+                                let lo = 0.25 * (m[d][id] + m[d][at(dm[c])]) * (u[c][id] + u[c][at(dm[d])]);
+                                conv += (hi - lo) / g.h[d];
                             }
                         }
+                        // The exchange source on the face: the mean of the
+                        // cells on either side (zero without one).
+                        let src = if ex[c].is_empty() {
+                            0.0
+                        } else {
+                            0.5 * (ex[c][id] + ex[c][at(dm[c])])
+                        };
+                        let mut r = -conv + src + faf[c][id] * grav[c] + body[c];
+                        let mut lap = 0.0;
+                        for d in 0..3 {
+                            let (p, q) = (at(dp[d]), at(dm[d]));
+                            lap += (uc[p] - 2.0 * uc[id] + uc[q]) / (g.h[d] * g.h[d]);
+                        }
+                        let grad_div = (div[id] - div[at(dm[c])]) / g.h[c];
+                        r += 1.0 * nu * (lap + grad_div / 3.0);
+                        // SAFETY: plane k is this task's; the stage writes
+                        // the array it does not read.
+                        unsafe {
+                            let w = o.at(id);
+                            *w = if second {
+                                0.5 * (*w + m[c][id] + dt * r)
+                            } else {
+                                m[c][id] + dt * r
+                            };
+                        }
                     }
-                })?;
-            }
+                }
+            })?;
         }
-        self.add_viscous(true, 1.0)
+        Ok(())
     }
 
     /// Project `target` (m̂ on input) onto ∇·m = D with `scale` = Δt':
@@ -463,12 +488,7 @@ impl Vfns {
         self.faces_of(af_old, &mut tmp)?;
         self.face_af = tmp;
         self.velocity_from(false);
-        self.rhs(false, body, ex)?;
-        for c in 0..3 {
-            for ((m1, m), r) in self.m1[c].iter_mut().zip(&self.m[c]).zip(&self.rhs[c]) {
-                *m1 = m + dt * r;
-            }
-        }
+        self.stage(false, body, ex, dt)?;
         self.project(true, d_target, dt)?;
         self.phi1.clone_from(&self.scal2);
 
@@ -477,12 +497,7 @@ impl Vfns {
         self.faces_of(af_new, &mut tmp)?;
         self.face_af = tmp;
         self.velocity_from(true);
-        self.rhs(true, body, ex)?;
-        for c in 0..3 {
-            for ((m, m1), r) in self.m[c].iter_mut().zip(&self.m1[c]).zip(&self.rhs[c]) {
-                *m = 0.5 * (*m + m1 + dt * r);
-            }
-        }
+        self.stage(true, body, ex, dt)?;
         self.project(false, d_target, 1.0)?;
         // Hold the mean momentum at zero if asked.
         let mut applied = body;
@@ -518,7 +533,7 @@ impl Vfns {
         for c in 0..3 {
             self.div_sigma[c].fill(0.0);
         }
-        self.add_viscous(false, rf)?;
+        self.add_viscous(rf)?;
         self.max_div = self.max_divergence_error(d_target)?;
         let (ke, umax) = self.ke_and_rate();
         Ok((vec![ke, self.max_div, umax * dt], applied))
@@ -612,7 +627,6 @@ impl FluidModel for Vfns {
             grad_p: zeros3(n),
             div_sigma: zeros3(n),
             m1: zeros3(n),
-            rhs: zeros3(n),
             face_af: [vec![1.0; n], vec![1.0; n], vec![1.0; n]],
             scal: vec![0.0; n],
             scal2: vec![0.0; n],
@@ -649,7 +663,7 @@ impl FluidModel for Vfns {
         for c in 0..3 {
             me.u[c].clone_from(&me.m[c]);
         }
-        me.add_viscous(false, 1.0)?;
+        me.add_viscous(1.0)?;
         // The initial field's divergence error (target zero), for the
         // monitor's row of step 0.
         me.max_div = me.max_divergence_error(Target::ZERO)?;
@@ -720,10 +734,9 @@ impl FluidModel for Vfns {
         vec![ke, self.max_div, umax * dt]
     }
 
-    /// The solver's memory: 25 arrays of one `f64` per cell (momentum,
-    /// velocity, pressure gradient, viscous stress, the stage momentum, the
-    /// right-hand side and the face αf: seven 3-vectors; αf and three
-    /// scalars), the half-spectrum of one scalar (16 B per complex value)
+    /// The solver's memory: 22 arrays of one `f64` per cell (momentum,
+    /// velocity, pressure gradient, viscous stress, the stage momentum and
+    /// the face αf: six 3-vectors; αf and three scalars), the half-spectrum of one scalar (16 B per complex value)
     /// and the eigenvalues; nothing is allocated per step. A checkpoint
     /// encodes 10 of the arrays.
     fn footprint(setup: &Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
@@ -731,7 +744,7 @@ impl FluidModel for Vfns {
         let n = c[0] * c[1] * c[2];
         let spectral = (c[0] / 2 + 1) * c[1] * c[2];
         Ok(Some(FootprintV1 {
-            bytes: (25 * 8 * n + 16 * spectral + 8 * (c[0] + c[1] + c[2])) as u64,
+            bytes: (22 * 8 * n + 16 * spectral + 8 * (c[0] + c[1] + c[2])) as u64,
             checkpoint_bytes: (10 * 8 * n) as u64,
         }))
     }
