@@ -47,7 +47,7 @@ pub(super) fn write_fields_h5(path: &Path, sim: &Simulation, extra: &[mesoflow_a
         }
     }
     let (alpha_p, alpha_f) = if sim.coupling.two_way {
-        (sim.coupling.alpha_p.clone(), sim.coupling.alpha_f.clone())
+        (sim.coupling.alpha_p().to_vec(), sim.coupling.alpha_f.clone())
     } else {
         let a = deposit_volume_fraction(sim);
         let f = a.iter().map(|v| 1.0 - v).collect();

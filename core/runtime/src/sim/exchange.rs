@@ -19,11 +19,10 @@ impl Simulation {
         let nc = self.mesh.n_cells();
         let amin = self.case.spec.coupling.alpha_f_min;
         std::mem::swap(&mut c.alpha_f_prev, &mut c.alpha_f);
-        c.alpha_p.copy_from_slice(&c.dep[..nc]);
         let mut guarded = 0;
         let mut seen = f64::INFINITY;
         let mut added = 0.0;
-        for (af, ap) in c.alpha_f.iter_mut().zip(&c.alpha_p) {
+        for (af, ap) in c.alpha_f.iter_mut().zip(&c.dep[..nc]) {
             let v = 1.0 - ap;
             seen = seen.min(v);
             if v < amin {
@@ -65,11 +64,9 @@ impl Simulation {
         c.guarded = guarded;
         c.alpha_f_min_seen = seen;
         let ratio = -self.case.scene.rho_p / self.case.scene.rho_f;
-        for k in 0..3 {
-            let src = &c.dep[(k + 1) * nc..(k + 2) * nc];
-            for (e, v) in c.exchange[k].iter_mut().zip(src) {
-                *e = ratio * v;
-            }
+        // The exchange source, in place of the filtered momentum deposit.
+        for v in &mut c.dep[nc..] {
+            *v *= ratio;
         }
         Ok(())
     }
@@ -98,7 +95,10 @@ impl Simulation {
                 dt: self.clock.dt,
                 alpha_f_old: c.alpha_f_prev.as_slice().into(),
                 alpha_f_new: c.alpha_f.as_slice().into(),
-                exchange: Vec3Ref::new(&c.exchange[0], &c.exchange[1], &c.exchange[2]),
+                exchange: {
+                    let [e0, e1, e2] = c.exchange();
+                    Vec3Ref::new(e0, e1, e2)
+                },
                 body_force: c.body,
                 remove_mean_momentum: self.case.body_force == BodyForce::Fluid,
             }

@@ -77,9 +77,9 @@ pub fn runtime_shares(case: &Case) -> Vec<Share> {
     let words = 13 + if two_way { 9 } else { 0 } + if rk2 { 6 } else { 0 } + if colliding { 2 } else { 0 };
     push("runtime: particle stage arrays", 8 * words * n, 0);
     if two_way {
-        // αp, αf, αf of the step before, the exchange (3) and the
-        // deposition buffer of 4 fields.
-        push("runtime: coupling fields (10 per cell)", 8 * 10 * nc, 0);
+        // αf, αf of the step before and the deposition buffer of 4 fields
+        // (αp and the exchange after a projection).
+        push("runtime: coupling fields (6 per cell)", 8 * 6 * nc, 0);
     }
     if colliding {
         // Cell of each particle and the cell order (u32), the cell starts

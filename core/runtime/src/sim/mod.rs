@@ -216,16 +216,15 @@ pub struct Clock {
 pub struct Coupling {
     /// Two-way coupling active.
     pub two_way: bool,
-    /// Filtered particle volume fraction at cell centres.
-    pub alpha_p: Vec<f64>,
     /// Fluid volume fraction at cell centres, 1 − αp (raised to
     /// `alpha_f_min` where the guard acts), after the last projection.
     pub alpha_f: Vec<f64>,
     /// Fluid volume fraction of the previous step.
     pub alpha_f_prev: Vec<f64>,
-    /// Exchange source −(ρp/ρf) αp Ã at cell centres.
-    pub exchange: [Vec<f64>; 3],
-    /// Deposition buffer (4 fields).
+    /// The deposited and filtered fields, 4 per cell one after the other:
+    /// after a projection the particle volume fraction αp
+    /// ([`Coupling::alpha_p`]) and the exchange source −(ρp/ρf) αp Ã
+    /// ([`Coupling::exchange`]), transformed in place (no copies).
     dep: Vec<f64>,
     /// Cells raised to `alpha_f_min` at the last projection.
     pub guarded: usize,
@@ -237,6 +236,20 @@ pub struct Coupling {
     pub g_mean: [f64; 3],
     /// Body acceleration given to the fluid for the next step.
     body: [f64; 3],
+}
+
+impl Coupling {
+    /// Filtered particle volume fraction at cell centres (empty in one-way
+    /// coupling).
+    pub fn alpha_p(&self) -> &[f64] {
+        &self.dep[..self.dep.len() / 4]
+    }
+
+    /// The exchange source −(ρp/ρf) αp Ã at cell centres, per component.
+    pub fn exchange(&self) -> [&[f64]; 3] {
+        let nc = self.dep.len() / 4;
+        [1, 2, 3].map(|k| &self.dep[k * nc..(k + 1) * nc])
+    }
 }
 
 /// A model's resolved configuration, as its plugin reports it.

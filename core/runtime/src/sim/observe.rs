@@ -56,7 +56,7 @@ impl Simulation {
                 let u = &self.scratch.uf;
                 Vec3Ref::new(&u[0], &u[1], &u[2])
             },
-            alpha_p: self.coupling.alpha_p.as_slice().into(),
+            alpha_p: self.coupling.alpha_p().into(),
             fluid,
         })
     }
@@ -106,7 +106,7 @@ impl Simulation {
     /// Variance over the cells of the filtered particle volume fraction
     /// (0 without two-way coupling, where it is not formed).
     pub fn alpha_p_variance(&self) -> f64 {
-        let a = &self.coupling.alpha_p;
+        let a = self.coupling.alpha_p();
         if a.is_empty() {
             return 0.0;
         }

@@ -184,10 +184,8 @@ impl Simulation {
         let nc = mesh.n_cells();
         let coupling = Coupling {
             two_way,
-            alpha_p: vec![0.0; if two_way { nc } else { 0 }],
             alpha_f: vec![1.0; if two_way { nc } else { 0 }],
             alpha_f_prev: vec![1.0; if two_way { nc } else { 0 }],
-            exchange: zeros3(if two_way { nc } else { 0 }),
             dep: vec![0.0; if two_way { 4 * nc } else { 0 }],
             guarded: 0,
             alpha_f_min_seen: 1.0,

@@ -41,7 +41,7 @@ impl Simulation {
             u: p.u.clone(),
             w: p.w.clone(),
             d: p.d.clone(),
-            alpha_p: c.alpha_p.clone(),
+            alpha_p: c.alpha_p().to_vec(),
             alpha_f: c.alpha_f.clone(),
             alpha_f_prev: c.alpha_f_prev.clone(),
             g_mean: c.g_mean,
@@ -68,11 +68,11 @@ impl Simulation {
         if st.id.len() != n {
             bail!("the checkpoint holds {} particles; this case has {n}", st.id.len());
         }
-        if st.alpha_p.len() != self.coupling.alpha_p.len() {
+        if st.alpha_p.len() != self.coupling.alpha_p().len() {
             bail!(
                 "the checkpoint's coupling fields have {} cells; this case has {}",
                 st.alpha_p.len(),
-                self.coupling.alpha_p.len()
+                self.coupling.alpha_p().len()
             );
         }
         rerr(self.fluid.restore_state(st.fluid.as_slice().into()), "restart: fluid")?;
@@ -104,7 +104,10 @@ impl Simulation {
             p.sort_by_cell_with(&self.mesh, &mut [&mut s.weight]);
         }
         let c = &mut self.coupling;
-        c.alpha_p = st.alpha_p;
+        // αp into the deposition buffer's first field; the exchange there
+        // is formed anew by the next projection before the fluid reads it.
+        let nc = st.alpha_p.len();
+        c.dep[..nc].copy_from_slice(&st.alpha_p);
         c.alpha_f = st.alpha_f;
         c.alpha_f_prev = st.alpha_f_prev;
         c.g_mean = st.g_mean;
