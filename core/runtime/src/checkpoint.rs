@@ -91,6 +91,50 @@ pub struct SimState {
     pub timers: Vec<f64>,
 }
 
+/// The large arrays of a state (particles and coupling fields), borrowed:
+/// what [`write`] writes them from, straight from a running simulation's
+/// own arrays, without copies.
+#[derive(Debug, Clone, Copy)]
+pub struct StateArrays<'a> {
+    /// Particle ids.
+    pub id: &'a [u64],
+    /// Positions.
+    pub x: [&'a [f64]; 3],
+    /// Velocities.
+    pub u: [&'a [f64]; 3],
+    /// Angular velocities.
+    pub w: [&'a [f64]; 3],
+    /// Diameters.
+    pub d: &'a [f64],
+    /// αp.
+    pub alpha_p: &'a [f64],
+    /// αf.
+    pub alpha_f: &'a [f64],
+    /// αf of the previous step.
+    pub alpha_f_prev: &'a [f64],
+}
+
+/// Three arrays as three slices.
+pub(crate) fn r3(v: &[Vec<f64>; 3]) -> [&[f64]; 3] {
+    [&v[0], &v[1], &v[2]]
+}
+
+impl SimState {
+    /// This state's own arrays, for [`write`].
+    pub fn arrays(&self) -> StateArrays<'_> {
+        StateArrays {
+            id: &self.id,
+            x: r3(&self.x),
+            u: r3(&self.u),
+            w: r3(&self.w),
+            d: &self.d,
+            alpha_p: &self.alpha_p,
+            alpha_f: &self.alpha_f,
+            alpha_f_prev: &self.alpha_f_prev,
+        }
+    }
+}
+
 /// A checkpoint read back: the simulation's state and the outputs' state.
 #[derive(Debug, Clone)]
 pub struct Checkpoint {
@@ -155,22 +199,115 @@ pub fn resolve(path: &Path) -> Result<PathBuf> {
     bail!("{}: no such checkpoint file or run directory", path.display())
 }
 
-/// Everything hashed and written, in one order: named byte blobs (the
-/// models' and outputs' states borrowed, not copied).
+/// Everything hashed, in one order: named byte blobs (as read back).
 struct Blobs<'a>(Vec<(&'static str, Cow<'a, [u8]>)>);
+
+/// One blob to write: bytes, or arrays whose little-endian bytes follow one
+/// another (converted in small pieces as they are hashed and written, never
+/// as a whole).
+enum Part<'a> {
+    Bytes(Cow<'a, [u8]>),
+    F64(Vec<&'a [f64]>),
+    U64(&'a [u64]),
+}
+
+/// Values per piece when arrays are converted to bytes.
+const PIECE: usize = 4096;
+
+impl Part<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Part::Bytes(b) => b.len(),
+            Part::F64(parts) => 8 * parts.iter().map(|p| p.len()).sum::<usize>(),
+            Part::U64(v) => 8 * v.len(),
+        }
+    }
+
+    /// Hand the bytes to `f` in order, piece by piece.
+    fn each_piece(&self, f: &mut dyn FnMut(&[u8]) -> Result<()>) -> Result<()> {
+        let mut buf = Vec::with_capacity(8 * PIECE);
+        match self {
+            Part::Bytes(b) => f(b),
+            Part::F64(parts) => {
+                for p in parts {
+                    for c in p.chunks(PIECE) {
+                        buf.clear();
+                        buf.extend(c.iter().flat_map(|x| x.to_le_bytes()));
+                        f(&buf)?;
+                    }
+                }
+                Ok(())
+            }
+            Part::U64(v) => {
+                for c in v.chunks(PIECE) {
+                    buf.clear();
+                    buf.extend(c.iter().flat_map(|x| x.to_le_bytes()));
+                    f(&buf)?;
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+/// The blobs of a checkpoint to write, in the order of [`NAMES`].
+struct WriteBlobs<'a>(Vec<(&'static str, Part<'a>)>);
+
+impl<'a> WriteBlobs<'a> {
+    fn of(s: &'a SimState, a: &StateArrays<'a>, outputs: &'a [u8]) -> WriteBlobs<'a> {
+        let mut scalars = vec![s.time, s.dt, s.dt_sub, s.limit_dt, s.motion[0], s.motion[1]];
+        scalars.extend(s.g_mean);
+        scalars.push(s.alpha_f_min_seen);
+        scalars.extend(&s.fluid_monitors);
+        let mut counters = vec![
+            s.step,
+            s.n_sub,
+            s.statistics_samples,
+            s.guarded,
+            s.guarded_steps,
+            s.history_len,
+            a.id.len() as u64,
+            a.alpha_p.len() as u64,
+            s.fluid_monitors.len() as u64,
+        ];
+        counters.extend(s.timers.iter().map(|t| t.to_bits()));
+        let strings = serde_json::to_vec(&[&s.limit_name, &s.dt_source]).unwrap_or_default();
+        let own = |v: Vec<u8>| Part::Bytes(Cow::Owned(v));
+        WriteBlobs(vec![
+            (NAMES[0], own(f64_bytes(&scalars))),
+            (NAMES[1], own(u64_bytes(&counters))),
+            (NAMES[2], own(strings)),
+            (NAMES[3], Part::U64(a.id)),
+            (NAMES[4], Part::F64(a.x.to_vec())),
+            (NAMES[5], Part::F64(a.u.to_vec())),
+            (NAMES[6], Part::F64(a.w.to_vec())),
+            (NAMES[7], Part::F64(vec![a.d])),
+            (NAMES[8], Part::F64(vec![a.alpha_p, a.alpha_f, a.alpha_f_prev])),
+            (NAMES[9], Part::U64(&s.contacts)),
+            (NAMES[10], Part::F64(vec![&s.history])),
+            (NAMES[11], Part::Bytes(Cow::Borrowed(s.fluid.as_slice()))),
+            (NAMES[12], Part::Bytes(Cow::Borrowed(s.statistics.as_slice()))),
+            (NAMES[13], Part::Bytes(Cow::Borrowed(outputs))),
+        ])
+    }
+
+    /// The same checksum as [`Blobs::checksum`] of the bytes read back.
+    fn checksum(&self) -> Result<u32> {
+        let mut h = crc32fast::Hasher::new();
+        for (name, b) in &self.0 {
+            h.update(name.as_bytes());
+            h.update(&(b.len() as u64).to_le_bytes());
+            b.each_piece(&mut |p| {
+                h.update(p);
+                Ok(())
+            })?;
+        }
+        Ok(h.finalize())
+    }
+}
 
 fn f64_bytes(v: &[f64]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
-}
-
-/// The bytes of several arrays one after the other, without joining them
-/// first.
-fn f64_bytes_of(parts: &[&[f64]]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(8 * parts.iter().map(|p| p.len()).sum::<usize>());
-    for p in parts {
-        out.extend(p.iter().flat_map(|x| x.to_le_bytes()));
-    }
-    out
 }
 
 fn u64_bytes(v: &[u64]) -> Vec<u8> {
@@ -207,46 +344,7 @@ const NAMES: [&str; 14] = [
     "outputs_state",
 ];
 
-impl<'a> Blobs<'a> {
-    fn of(s: &'a SimState, outputs: &'a [u8]) -> Blobs<'a> {
-        let cat3 = |v: &[Vec<f64>; 3]| Cow::Owned(f64_bytes_of(&[&v[0], &v[1], &v[2]]));
-        let own = Cow::Owned;
-        let mut scalars = vec![s.time, s.dt, s.dt_sub, s.limit_dt, s.motion[0], s.motion[1]];
-        scalars.extend(s.g_mean);
-        scalars.push(s.alpha_f_min_seen);
-        scalars.extend(&s.fluid_monitors);
-        let mut counters = vec![
-            s.step,
-            s.n_sub,
-            s.statistics_samples,
-            s.guarded,
-            s.guarded_steps,
-            s.history_len,
-            s.id.len() as u64,
-            s.alpha_p.len() as u64,
-            s.fluid_monitors.len() as u64,
-        ];
-        counters.extend(s.timers.iter().map(|t| t.to_bits()));
-        let strings = serde_json::to_vec(&[&s.limit_name, &s.dt_source]).unwrap_or_default();
-        let coupling = f64_bytes_of(&[&s.alpha_p, &s.alpha_f, &s.alpha_f_prev]);
-        Blobs(vec![
-            (NAMES[0], own(f64_bytes(&scalars))),
-            (NAMES[1], own(u64_bytes(&counters))),
-            (NAMES[2], own(strings)),
-            (NAMES[3], own(u64_bytes(&s.id))),
-            (NAMES[4], cat3(&s.x)),
-            (NAMES[5], cat3(&s.u)),
-            (NAMES[6], cat3(&s.w)),
-            (NAMES[7], own(f64_bytes(&s.d))),
-            (NAMES[8], own(coupling)),
-            (NAMES[9], own(u64_bytes(&s.contacts))),
-            (NAMES[10], own(f64_bytes(&s.history))),
-            (NAMES[11], Cow::Borrowed(s.fluid.as_slice())),
-            (NAMES[12], Cow::Borrowed(s.statistics.as_slice())),
-            (NAMES[13], Cow::Borrowed(outputs)),
-        ])
-    }
-
+impl Blobs<'_> {
     fn checksum(&self) -> u32 {
         let mut h = crc32fast::Hasher::new();
         for (name, b) in &self.0 {
@@ -268,7 +366,19 @@ fn h5(path: &Path) -> impl Fn(hdf5::Error) -> anyhow::Error + '_ {
 
 /// Write the checkpoint of `state` (with the outputs' state) to `path`:
 /// to a temporary name, then renamed.
-pub fn write(path: &Path, state: &SimState, outputs: &[u8], case_digest: u32, case_name: &str) -> Result<()> {
+///
+/// The particle and coupling arrays come from `arrays` (a running
+/// simulation's own, or [`SimState::arrays`]); those of `state` are not
+/// read. Arrays are hashed and written in pieces straight from where they
+/// live: a checkpoint adds no copy of them to the memory.
+pub fn write(
+    path: &Path,
+    state: &SimState,
+    arrays: &StateArrays<'_>,
+    outputs: &[u8],
+    case_digest: u32,
+    case_name: &str,
+) -> Result<()> {
     let dir = path.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let tmp = dir.join(format!(
@@ -277,7 +387,8 @@ pub fn write(path: &Path, state: &SimState, outputs: &[u8], case_digest: u32, ca
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default()
     ));
-    let blobs = Blobs::of(state, outputs);
+    let blobs = WriteBlobs::of(state, arrays, outputs);
+    let checksum = blobs.checksum()?;
     (|| -> Result<()> {
         let e = h5(&tmp);
         let f = hdf5::File::create(&tmp).map_err(&e)?;
@@ -294,14 +405,14 @@ pub fn write(path: &Path, state: &SimState, outputs: &[u8], case_digest: u32, ca
         for (name, v) in [
             ("format_version", FORMAT_VERSION),
             ("case_digest", case_digest),
-            ("checksum", blobs.checksum()),
+            ("checksum", checksum),
         ] {
             f.new_attr::<u32>()
                 .create(name)
                 .and_then(|a| a.write_scalar(&v))
                 .map_err(&e)?;
         }
-        for (name, v) in [("step", state.step), ("n_particles", state.id.len() as u64)] {
+        for (name, v) in [("step", state.step), ("n_particles", arrays.id.len() as u64)] {
             f.new_attr::<u64>()
                 .create(name)
                 .and_then(|a| a.write_scalar(&v))
@@ -309,13 +420,18 @@ pub fn write(path: &Path, state: &SimState, outputs: &[u8], case_digest: u32, ca
         }
         for (name, b) in &blobs.0 {
             // Stored as bytes, one extra so that no dataset is empty,
-            // written in place (no copy of a large blob).
-            let b: &[u8] = b.as_ref();
-            let d = f.new_dataset::<u8>().shape([b.len() + 1]).create(*name).map_err(&e)?;
-            if !b.is_empty() {
-                d.write_slice(b, 0..b.len()).map_err(&e)?;
-            }
-            d.write_slice(&[0u8][..], b.len()..b.len() + 1).map_err(&e)?;
+            // written piece by piece (no copy of a large blob).
+            let len = b.len();
+            let d = f.new_dataset::<u8>().shape([len + 1]).create(*name).map_err(&e)?;
+            let mut at = 0;
+            b.each_piece(&mut |p| {
+                if !p.is_empty() {
+                    d.write_slice(p, at..at + p.len()).map_err(&e)?;
+                }
+                at += p.len();
+                Ok(())
+            })?;
+            d.write_slice(&[0u8][..], len..len + 1).map_err(&e)?;
         }
         f.close().map_err(&e)?;
         Ok(())
@@ -523,7 +639,7 @@ mod tests {
         let dir = tempfile_dir();
         let path = dir.join("checkpoints/000000042.h5");
         let s = state();
-        write(&path, &s, b"{}", 7, "c").unwrap();
+        write(&path, &s, &s.arrays(), b"{}", 7, "c").unwrap();
         let r = read(&path, Some((7, 3))).unwrap();
         // Bitwise (NaN monitors included).
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();

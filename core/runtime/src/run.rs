@@ -171,7 +171,14 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         let mut last_checkpoint = Instant::now();
         let write_checkpoint = |sim: &Simulation, out: &Outputs| -> Result<PathBuf> {
             let path = checkpoint::file_name(&dir, sim.clock.step);
-            checkpoint::write(&path, &sim.checkpoint_state()?, &out.save_state(), digest, &sim.case.name)?;
+            checkpoint::write(
+                &path,
+                &sim.checkpoint_state()?,
+                &sim.checkpoint_arrays(),
+                &out.save_state(),
+                digest,
+                &sim.case.name,
+            )?;
             checkpoint::prune(&dir, o.checkpoint_keep as usize)?;
             Ok(path)
         };

@@ -61,13 +61,12 @@ pub fn runtime_shares(case: &Case) -> Vec<Share> {
             checkpoint_bytes,
         })
     };
-    // A checkpoint copies the state and encodes the copy: twice the
-    // particle state (10 words) and, two-way, the three αp/αf fields.
-    let ck_cells = if two_way { 2 * 3 * 8 * nc } else { 0 };
+    // A checkpoint writes the particle and coupling arrays from where they
+    // live, in pieces: it adds nothing of their size.
     push(
         "runtime: particles (state, sort work) and the mesh's cell index",
         n * PARTICLE_STATE_BYTES + 8 * nc,
-        2 * 88 * n + ck_cells,
+        0,
     );
     // Per particle stage arrays: fluid velocity, αf, resolved stress, β,
     // the rest of the drag, a scalar work array and the deposition weight

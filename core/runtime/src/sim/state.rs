@@ -4,9 +4,25 @@ use super::setup::deposition_weights;
 use super::*;
 
 impl Simulation {
-    /// The complete state at a step boundary, for a checkpoint.
+    /// The particle and coupling arrays of the state, borrowed, for
+    /// [`crate::checkpoint::write`].
+    pub fn checkpoint_arrays(&self) -> crate::checkpoint::StateArrays<'_> {
+        let (p, c) = (&self.particles, &self.coupling);
+        crate::checkpoint::StateArrays {
+            id: &p.id,
+            x: crate::checkpoint::r3(&p.x),
+            u: crate::checkpoint::r3(&p.u),
+            w: crate::checkpoint::r3(&p.w),
+            d: &p.d,
+            alpha_p: c.alpha_p(),
+            alpha_f: &c.alpha_f,
+            alpha_f_prev: &c.alpha_f_prev,
+        }
+    }
+
+    /// The rest of the state at a step boundary, for a checkpoint (with
+    /// [`Simulation::checkpoint_arrays`], the complete state).
     pub fn checkpoint_state(&self) -> Result<crate::checkpoint::SimState> {
-        let p = &self.particles;
         let c = &self.coupling;
         let mut contacts = Vec::new();
         let mut history = Vec::new();
@@ -36,14 +52,16 @@ impl Simulation {
             limit_name: self.clock.limit.name.clone(),
             dt_source: self.clock.dt_source.clone(),
             motion: [self.clock.motion.0, self.clock.motion.1],
-            id: p.id.clone(),
-            x: p.x.clone(),
-            u: p.u.clone(),
-            w: p.w.clone(),
-            d: p.d.clone(),
-            alpha_p: c.alpha_p().to_vec(),
-            alpha_f: c.alpha_f.clone(),
-            alpha_f_prev: c.alpha_f_prev.clone(),
+            // The particle and coupling arrays are written from where they
+            // live (`checkpoint_arrays`), not copied here.
+            id: Vec::new(),
+            x: Default::default(),
+            u: Default::default(),
+            w: Default::default(),
+            d: Vec::new(),
+            alpha_p: Vec::new(),
+            alpha_f: Vec::new(),
+            alpha_f_prev: Vec::new(),
             g_mean: c.g_mean,
             alpha_f_min_seen: c.alpha_f_min_seen,
             guarded: c.guarded as u64,
