@@ -45,11 +45,16 @@
 use std::f64::consts::PI;
 
 use mesoflow_abi::{
-    FluidFieldsV1, FluidModel, FluidStepV1, FootprintV1, HostV1, MeshV1, PluginError, Registration, SceneV1, Setup,
-    Vec3Ref,
+    FluidFieldsV1, FluidModel, FluidStepV1, FootprintV1, HostV1, PluginError, Registration, SceneV1, Setup, Vec3Ref,
 };
 use mesoflow_fft::{Complex64, Fft3, Shared};
 use serde::{Deserialize, Serialize};
+
+mod grid;
+mod limit;
+
+use grid::{planes, r3, viscous_at, zeros3, Grid, Target, V3};
+pub use limit::heun_limit;
 
 #[derive(Deserialize, Serialize, Clone, Copy, PartialEq, Debug)]
 #[serde(rename_all = "kebab-case")]
@@ -74,73 +79,6 @@ struct Config {
     velocity: Option<[f64; 3]>,
     #[serde(skip_serializing_if = "Option::is_none")]
     amplitude: Option<f64>,
-}
-
-type V3 = [Vec<f64>; 3];
-
-fn zeros3(n: usize) -> V3 {
-    [vec![0.0; n], vec![0.0; n], vec![0.0; n]]
-}
-
-/// The periodic mesh: cells and spacing; neighbours by index offsets.
-#[derive(Clone)]
-struct Grid {
-    n: [usize; 3],
-    h: [f64; 3],
-}
-
-impl Grid {
-    fn new(m: &MeshV1) -> Grid {
-        Grid {
-            n: m.cells,
-            h: m.spacing,
-        }
-    }
-
-    #[inline]
-    fn idx(&self, i: usize, j: usize, k: usize) -> usize {
-        i + self.n[0] * (j + self.n[1] * k)
-    }
-
-    fn len(&self) -> usize {
-        self.n[0] * self.n[1] * self.n[2]
-    }
-
-    /// Index offsets from cell (i, j, k) to its periodic neighbours along
-    /// each axis, (up, down). Offsets along different axes add (the axes
-    /// wrap independently): id + up[d] + down[c] is the cell one up along d
-    /// and one down along c.
-    #[inline]
-    fn deltas(&self, i: usize, j: usize, k: usize) -> ([isize; 3], [isize; 3]) {
-        let n = self.n;
-        let s = [1, n[0] as isize, (n[0] * n[1]) as isize];
-        let v = [i, j, k];
-        let up = |d: usize| {
-            if v[d] + 1 == n[d] {
-                -(s[d] * (n[d] as isize - 1))
-            } else {
-                s[d]
-            }
-        };
-        let dn = |d: usize| if v[d] == 0 { s[d] * (n[d] as isize - 1) } else { -s[d] };
-        ([up(0), up(1), up(2)], [dn(0), dn(1), dn(2)])
-    }
-
-    /// [`Grid::deltas`] of cell (i, j, k) from `row`, those of the row's
-    /// first cell (0, j, k): along a row only the x offsets change.
-    #[inline]
-    fn deltas_along(&self, i: usize, row: ([isize; 3], [isize; 3])) -> ([isize; 3], [isize; 3]) {
-        let n0 = self.n[0] as isize;
-        let (mut p, mut m) = row;
-        p[0] = if i as isize + 1 == n0 { -(n0 - 1) } else { 1 };
-        m[0] = if i == 0 { n0 - 1 } else { -1 };
-        (p, m)
-    }
-}
-
-/// Run `f(k, plane_range)` for every k-plane on the runtime's pool.
-fn planes(host: &HostV1, g: &Grid, f: &(dyn Fn(usize) + Sync)) -> Result<(), PluginError> {
-    host.par_for(g.n[2], f)
 }
 
 /// The solver.
@@ -194,37 +132,6 @@ struct StateRef<'a> {
     grad_p: [&'a [f64]; 3],
     div_sigma: [&'a [f64]; 3],
     max_div: f64,
-}
-
-/// The divergence the projection aims at, −∂αf/∂t = −(αf_new − αf_old)/Δt
-/// per cell, computed where it is used (no array of its own); empty
-/// slices: zero.
-#[derive(Clone, Copy)]
-struct Target<'a> {
-    new: &'a [f64],
-    old: &'a [f64],
-    dt: f64,
-}
-
-impl Target<'_> {
-    const ZERO: Target<'static> = Target {
-        new: &[],
-        old: &[],
-        dt: 1.0,
-    };
-
-    #[inline]
-    fn at(&self, i: usize) -> f64 {
-        if self.new.is_empty() {
-            0.0
-        } else {
-            -(self.new[i] - self.old[i]) / self.dt
-        }
-    }
-}
-
-fn r3(v: &V3) -> [&[f64]; 3] {
-    [&v[0], &v[1], &v[2]]
 }
 
 /// Accumulated wall times of the pressure projection.
@@ -306,14 +213,8 @@ impl Vfns {
                     for i in 0..g.n[0] {
                         let id = g.idx(i, j, k);
                         let (dp, dm) = g.deltas_along(i, row);
-                        let mut lap = 0.0;
-                        for d in 0..3 {
-                            let (p, m) = (id.wrapping_add_signed(dp[d]), id.wrapping_add_signed(dm[d]));
-                            lap += (uc[p] - 2.0 * uc[id] + uc[m]) / (g.h[d] * g.h[d]);
-                        }
-                        let lo = id.wrapping_add_signed(dm[c]);
-                        let grad_div = (div[id] - div[lo]) / g.h[c];
-                        unsafe { *o.at(id) += scale * nu * (lap + grad_div / 3.0) };
+                        let v = viscous_at(&g, uc, div, id, c, dp, dm);
+                        unsafe { *o.at(id) += scale * nu * v };
                     }
                 }
             })?;
@@ -376,13 +277,7 @@ impl Vfns {
                             0.5 * (ex[c][id] + ex[c][at(dm[c])])
                         };
                         let mut r = -conv + src + faf[c][id] * grav[c] + body[c];
-                        let mut lap = 0.0;
-                        for d in 0..3 {
-                            let (p, q) = (at(dp[d]), at(dm[d]));
-                            lap += (uc[p] - 2.0 * uc[id] + uc[q]) / (g.h[d] * g.h[d]);
-                        }
-                        let grad_div = (div[id] - div[at(dm[c])]) / g.h[c];
-                        r += 1.0 * nu * (lap + grad_div / 3.0);
+                        r += 1.0 * nu * viscous_at(&g, uc, div, id, c, dp, dm);
                         // SAFETY: plane k is this task's; the stage writes
                         // the array it does not read.
                         unsafe {
@@ -864,154 +759,6 @@ impl FluidModel for Vfns {
             "fluid convection-diffusion limit (Heun worst mode)"
         };
         (cfl * dt, name.into())
-    }
-}
-
-/// Heun's stable step for central convection and diffusion on a periodic
-/// mesh, and whether it is the purely viscous one.
-///
-/// A Fourier mode of angles θ_c has the eigenvalue −α + iβ with
-/// α = Σ a_c (1 − cos θ_c) (diffusion, a_c = 2ν/h_c²) and
-/// β = Σ b_c sin θ_c (convection, b_c = |u_c|/h_c). With z = Δt(−α + iβ),
-/// x = Δt α, y = Δt β and q = x (2 − x), Heun's amplification
-/// R = 1 + z + z²/2 has |R|² − 1 = (y⁴ − 2 q y² − q (4 − q))/4, so the mode
-/// is stable iff x ≤ 2 and y² ≤ q + 2√q. On the imaginary axis (q = 0) no
-/// step is stable: convection needs enough viscous damping. Along each
-/// mode's ray the stable steps form an interval from 0 (y² is convex and
-/// q + 2√q concave in Δt), so any fraction of the limit is stable too.
-///
-/// For a given α the worst mode has the largest β: the upper boundary of
-/// the set of (α, β), a Minkowski sum of three half-ellipses, traced by
-/// equal slopes, θ_c = atan2(b_c sin ψ, a_c cos ψ) for ψ in (0, π). The
-/// limit is the smallest mode limit along that curve: sampled in ψ, then
-/// refined by golden-section search around the smallest sample.
-pub fn heun_limit(a: [f64; 3], b: [f64; 3]) -> (f64, bool) {
-    let viscous = 1.0 / (a[0] + a[1] + a[2]); // x = 2 at θ = π in every direction
-    if b.iter().all(|v| *v == 0.0) {
-        return (viscous, true);
-    }
-    // The stable step of the mode on the boundary at ψ.
-    let mode = |psi: f64| -> f64 {
-        let (sp, cp) = psi.sin_cos();
-        let (mut al, mut be) = (0.0, 0.0);
-        for c in 0..3 {
-            let th = (b[c] * sp).atan2(a[c] * cp);
-            let half = (0.5 * th).sin();
-            al += a[c] * 2.0 * half * half; // 1 − cos θ without cancellation
-            be += b[c] * th.sin();
-        }
-        if al <= 0.0 {
-            return if be > 0.0 { 0.0 } else { f64::INFINITY };
-        }
-        // The root in x of r² x² = q + 2√q, q = x (2 − x), r = β/α: the
-        // left side minus the right is negative just above 0 and 4r² ≥ 0
-        // at x = 2. Halving from 2 brackets it (the root can be tiny for a
-        // long-wave mode of a nearly still fluid), then bisection to
-        // rounding.
-        let r2 = (be / al) * (be / al);
-        let stable = |x: f64| {
-            let q = x * (2.0 - x);
-            r2 * x * x <= q + 2.0 * q.sqrt()
-        };
-        let mut hi = 2.0f64;
-        while hi > f64::MIN_POSITIVE && !stable(0.5 * hi) {
-            hi *= 0.5;
-        }
-        let mut lo = 0.5 * hi;
-        for _ in 0..64 {
-            let x = 0.5 * (lo + hi);
-            if stable(x) {
-                lo = x;
-            } else {
-                hi = x;
-            }
-        }
-        lo / al
-    };
-    const N: usize = 64;
-    let (mut best, mut at) = (f64::INFINITY, 0);
-    for k in 1..N {
-        let v = mode(std::f64::consts::PI * k as f64 / N as f64);
-        if v < best {
-            (best, at) = (v, k);
-        }
-    }
-    // Golden section on the bracket around the smallest sample.
-    let h = std::f64::consts::PI / N as f64;
-    let (mut lo, mut hi) = ((at as f64 - 1.0) * h, (at as f64 + 1.0) * h);
-    let g = 0.5 * (5f64.sqrt() - 1.0);
-    let (mut c, mut d) = (hi - g * (hi - lo), lo + g * (hi - lo));
-    let (mut fc, mut fd) = (mode(c), mode(d));
-    for _ in 0..60 {
-        if fc < fd {
-            (hi, d, fd) = (d, c, fc);
-            c = hi - g * (hi - lo);
-            fc = mode(c);
-        } else {
-            (lo, c, fc) = (c, d, fd);
-            d = lo + g * (hi - lo);
-            fd = mode(d);
-        }
-    }
-    let dt = best.min(fc).min(fd).min(viscous);
-    (dt, dt >= viscous * (1.0 - 1e-9))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::heun_limit;
-
-    /// Heun's |R(z)|² for z = Δt(−α + iβ), evaluated directly.
-    fn amp2(x: f64, y: f64) -> f64 {
-        let (re, im) = (1.0 - x + 0.5 * (x * x - y * y), y - x * y);
-        re * re + im * im
-    }
-
-    /// A fluid at rest to rounding (velocities ~1e-17) is limited by
-    /// viscosity alone, not by a spurious zero.
-    #[test]
-    fn a_nearly_still_fluid_has_the_viscous_limit() {
-        let (dt, viscous) = heun_limit([2.0; 3], [1e-17, 3e-18, 0.0]);
-        assert!(viscous && (dt - 1.0 / 6.0).abs() < 1e-15, "{dt} {viscous}");
-    }
-
-    /// The limit against a brute-force scan of the modes of a 64³ mesh:
-    /// no mode grows at the limit, and some mode grows just above it.
-    #[test]
-    fn the_limit_is_the_worst_mode_of_a_brute_force_scan() {
-        for (a, b) in [
-            ([2.0, 2.0, 2.0], [0.0, 0.0, 0.0]),
-            ([2.0, 2.0, 2.0], [46.3, 0.0, 0.0]),
-            ([2.0, 2.0, 2.0], [10.0, 10.0, 10.0]),
-            ([0.5, 2.0, 8.0], [3.0, 0.1, 20.0]),
-            ([2e-3, 2e-3, 2e-3], [1.0, 0.5, 0.0]),
-        ] {
-            let (dt, _) = heun_limit(a, b);
-            let worst = |dt: f64| {
-                let n = 64;
-                let mut w: f64 = 0.0;
-                for i in 0..=n / 2 {
-                    for j in 0..=n / 2 {
-                        for k in 0..=n / 2 {
-                            let th = [i, j, k].map(|m| 2.0 * std::f64::consts::PI * m as f64 / n as f64);
-                            let al: f64 = (0..3).map(|c| a[c] * (1.0 - th[c].cos())).sum();
-                            let be: f64 = (0..3).map(|c| b[c] * th[c].sin()).sum();
-                            w = w.max(amp2(dt * al, dt * be));
-                        }
-                    }
-                }
-                w
-            };
-            assert!(
-                worst(dt) <= 1.0 + 1e-12,
-                "{a:?} {b:?}: |R|² = {} at the limit {dt}",
-                worst(dt)
-            );
-            assert!(
-                worst(1.05 * dt) > 1.0,
-                "{a:?} {b:?}: no mode grows at 1.05 x the limit {dt}"
-            );
-        }
     }
 }
 
