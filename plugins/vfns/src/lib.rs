@@ -52,9 +52,11 @@ use serde::{Deserialize, Serialize};
 
 mod grid;
 mod limit;
+pub mod scheme;
 
 use grid::{planes, r3, viscous_at, zeros3, Grid, Target, V3};
-pub use limit::heun_limit;
+pub use limit::{heun_limit, scheme_limit};
+use scheme::{stabiliser, Combine, Integrator, Viscous};
 
 #[derive(Deserialize, Serialize, Clone, Copy, PartialEq, Debug)]
 #[serde(rename_all = "kebab-case")]
@@ -70,6 +72,8 @@ struct RawConfig {
     initial: Option<Initial>,
     velocity: Option<[f64; 3]>,
     amplitude: Option<f64>,
+    integrator: Option<Integrator>,
+    viscous: Option<Viscous>,
 }
 
 #[derive(Serialize, Debug, Clone)]
@@ -79,6 +83,34 @@ struct Config {
     velocity: Option<[f64; 3]>,
     #[serde(skip_serializing_if = "Option::is_none")]
     amplitude: Option<f64>,
+    integrator: Integrator,
+    viscous: Viscous,
+}
+
+/// The integrator without `integrator` in the case.
+const DEFAULT_INTEGRATOR: Integrator = Integrator::Heun;
+/// The viscous term without `viscous` in the case.
+const DEFAULT_VISCOUS: Viscous = Viscous::Explicit;
+
+/// The arrays only some schemes hold: RK3's second stage m₂ (3 per cell)
+/// and the applied pressure potential (1 per cell; all but explicit Heun).
+fn optional_arrays(config: &Config, n: usize) -> (V3, Vec<f64>) {
+    let m2 = if config.integrator == Integrator::Rk3 {
+        zeros3(n)
+    } else {
+        [vec![], vec![], vec![]]
+    };
+    let explicit_heun = config.integrator == Integrator::Heun && config.viscous == Viscous::Explicit;
+    (m2, if explicit_heun { vec![] } else { vec![0.0; n] })
+}
+
+/// The momentum arrays a stage reads or writes: mⁿ (then m^{n+1}), the
+/// first stage's m₁ and RK3's second-stage m₂.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Slot {
+    M,
+    M1,
+    M2,
 }
 
 /// The solver.
@@ -93,6 +125,11 @@ pub struct Vfns {
     m: V3,
     u: V3,
     af: Vec<f64>,
+    /// RK3's second stage (empty for Heun).
+    m2: V3,
+    /// The pressure potential the step has applied so far, in units of
+    /// Δt ∇ (empty for explicit Heun, which keeps φ₁ in `phi1` alone).
+    gacc: Vec<f64>,
     grad_p: V3,
     div_sigma: V3,
     // Work arrays.
@@ -148,6 +185,11 @@ pub struct Timing {
 impl Vfns {
     /// αf averaged to the faces of component c.
     fn faces_of(&self, af: &[f64], out: &mut V3) -> Result<(), PluginError> {
+        self.faces_with(|i| af[i], out)
+    }
+
+    /// The face means of the cell values `af(i)`.
+    fn faces_with<F: Fn(usize) -> f64 + Sync>(&self, af: F, out: &mut V3) -> Result<(), PluginError> {
         let g = &self.g;
         for c in 0..3 {
             let o = Shared::new(&mut out[c]);
@@ -158,7 +200,7 @@ impl Vfns {
                         let id = g.idx(i, j, k);
                         let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
                         // SAFETY: plane k is this task's.
-                        unsafe { *o.at(id) = 0.5 * (af[id] + af[lo]) };
+                        unsafe { *o.at(id) = 0.5 * (af(id) + af(lo)) };
                     }
                 }
             })?;
@@ -166,11 +208,33 @@ impl Vfns {
         Ok(())
     }
 
-    /// u = m / αf on the faces.
-    fn velocity_from(&mut self, which_m1: bool) {
+    /// αf at the fraction `w` of the step, (1 − w) αf_old + w αf_new (the
+    /// ends exactly, the midpoint as ½ (old + new)), on the faces.
+    fn faces_at(&mut self, af_old: &[f64], af_new: &[f64], w: f64) -> Result<(), PluginError> {
+        let mut tmp = std::mem::take(&mut self.face_af);
+        let r = if w == 0.0 {
+            self.faces_of(af_old, &mut tmp)
+        } else if w == 1.0 {
+            self.faces_of(af_new, &mut tmp)
+        } else {
+            self.faces_with(|i| (1.0 - w) * af_old[i] + w * af_new[i], &mut tmp)
+        };
+        self.face_af = tmp;
+        r
+    }
+
+    /// u = m / αf on the faces, for the momentum in `from`.
+    fn velocity_from(&mut self, from: Slot) {
+        let Vfns {
+            m, m1, m2, u, face_af, ..
+        } = self;
+        let src = match from {
+            Slot::M => &*m,
+            Slot::M1 => &*m1,
+            Slot::M2 => &*m2,
+        };
         for c in 0..3 {
-            let m = if which_m1 { &self.m1[c] } else { &self.m[c] };
-            for ((u, m), a) in self.u[c].iter_mut().zip(m).zip(&self.face_af[c]) {
+            for ((u, m), a) in u[c].iter_mut().zip(&src[c]).zip(&face_af[c]) {
                 *u = m / a;
             }
         }
@@ -222,29 +286,54 @@ impl Vfns {
         Ok(())
     }
 
-    /// One Heun stage in one pass per component: the right-hand side
-    /// r = −∇·(m ⊗ u) + S + αf g + b + ν (∇²u + ⅓ ∇(∇·u)) of the state
-    /// (m, or m1 in the second stage; self.u; self.face_af), and at once
-    /// the update: m1 = m + Δt r in the first stage, m = ½ (m + m1 + Δt r)
-    /// in the second. The stage reads m (first) or m1 (second) and writes
-    /// the other, so no right-hand-side array is kept. The sums are those
-    /// of the right-hand side formed in full, then the viscous term added.
-    fn stage(&mut self, second: bool, body: [f64; 3], ex: [&[f64]; 3], dt: f64) -> Result<(), PluginError> {
+    /// One stage of the integrator (see [`scheme`]) in one pass per
+    /// component: the right-hand side
+    /// r = −∇·(m ⊗ u) + S + αf g + b + ν (∇²u + ⅓ ∇(∇·u)) of the state in
+    /// `from` (with self.u and self.face_af of that state), and at once the
+    /// stage value into `to`: m_{k−1} + Δt r (`Euler`),
+    /// ½ (mⁿ + m_{k−1} + Δt r) (`Half`) or a mⁿ + b (m_{k−1} + Δt r)
+    /// (`Mix`), mⁿ read from `to` itself when that is m (in place, at the
+    /// same face) and from m otherwise. No right-hand-side array is kept.
+    /// The sums are those of the right-hand side formed in full, then the
+    /// viscous term added.
+    #[allow(clippy::too_many_arguments)]
+    fn stage(
+        &mut self,
+        from: Slot,
+        to: Slot,
+        combine: Combine,
+        body: [f64; 3],
+        ex: [&[f64]; 3],
+        dt: f64,
+    ) -> Result<(), PluginError> {
         let g = self.g.clone();
         let grav = self.scene.gravity;
         let nu = self.scene.nu;
         Self::divergence(&self.host, &g, &self.u, &mut self.scal)?;
-        let (u, faf, div) = (&self.u, &self.face_af, &self.scal);
-        let (read, write) = if second {
-            (&self.m1, &mut self.m)
-        } else {
-            (&self.m, &mut self.m1)
+        let Vfns {
+            m: m0,
+            m1,
+            m2,
+            u,
+            face_af: faf,
+            scal: div,
+            host,
+            ..
+        } = self;
+        let (read, write, mn): (&V3, &mut V3, Option<&V3>) = match (from, to) {
+            (Slot::M, Slot::M1) => (&*m0, m1, None),
+            (Slot::M1, Slot::M) => (&*m1, m0, None),
+            (Slot::M1, Slot::M2) => (&*m1, m2, Some(&*m0)),
+            (Slot::M2, Slot::M) => (&*m2, m0, None),
+            _ => return Err(PluginError::new(format!("no stage reads {from:?} into {to:?}"))),
         };
+        let (u, faf, div, host) = (&*u, &*faf, &*div, &*host);
         let m = read;
         for c in 0..3 {
             let o = Shared::new(&mut write[c]);
             let uc = &u[c];
-            planes(&self.host, &g, &|k| {
+            let mnc = mn.map(|v| &v[c]);
+            planes(host, &g, &|k| {
                 for j in 0..g.n[1] {
                     let row = g.deltas(0, j, k);
                     for i in 0..g.n[0] {
@@ -279,13 +368,14 @@ impl Vfns {
                         let mut r = -conv + src + faf[c][id] * grav[c] + body[c];
                         r += 1.0 * nu * viscous_at(&g, uc, div, id, c, dp, dm);
                         // SAFETY: plane k is this task's; the stage writes
-                        // the array it does not read.
+                        // an array it does not read around the face.
                         unsafe {
                             let w = o.at(id);
-                            *w = if second {
-                                0.5 * (*w + m[c][id] + dt * r)
-                            } else {
-                                m[c][id] + dt * r
+                            let old = mnc.map_or(*w, |v| v[id]);
+                            *w = match combine {
+                                Combine::Euler => m[c][id] + dt * r,
+                                Combine::Half => 0.5 * (old + m[c][id] + dt * r),
+                                Combine::Mix(a, b) => a * old + b * (m[c][id] + dt * r),
                             };
                         }
                     }
@@ -295,18 +385,10 @@ impl Vfns {
         Ok(())
     }
 
-    /// Project `target` (m̂ on input) onto ∇·m = D with `scale` = Δt':
-    /// solves ∇²φ = (∇·m̂ − D)/Δt', m = m̂ − Δt' ∇φ; φ left in `self.scal2`.
-    fn project(&mut self, into_m1: bool, d_target: Target<'_>, dt: f64) -> Result<(), PluginError> {
-        let t0 = std::time::Instant::now();
-        let g = self.g.clone();
-        {
-            let m = if into_m1 { &self.m1 } else { &self.m };
-            Self::divergence(&self.host, &g, m, &mut self.scal)?;
-        }
-        for (i, s) in self.scal.iter_mut().enumerate() {
-            *s = (*s - d_target.at(i)) / dt;
-        }
+    /// `self.scal2` = the periodic convolution whose Fourier multiplier at
+    /// the Laplacian eigenvalue λ is `mult(λ, 1/N)` (None: zero), applied
+    /// to `self.scal` (overwritten: the transform's scratch).
+    fn spectral<F: Fn(f64, f64) -> Option<f64> + Sync>(&mut self, mult: F) -> Result<(), PluginError> {
         // A failed task (a panic caught by par_for) is reported, not lost.
         let failed = std::sync::atomic::AtomicBool::new(false);
         let par = |n: usize, f: &(dyn Fn(usize) + Sync)| {
@@ -314,24 +396,23 @@ impl Vfns {
                 failed.store(true, std::sync::atomic::Ordering::Relaxed);
             }
         };
-        let t1 = std::time::Instant::now();
         self.fft.forward(&mut self.scal, &mut self.spec, &par);
+        let g = &self.g;
         let nxh = self.fft.nxh;
         let norm = 1.0 / g.len() as f64;
         {
             let eig = &self.eig;
             let sp = Shared::new(&mut self.spec);
-            planes(&self.host, &g, &|k| {
+            planes(&self.host, g, &|k| {
                 for j in 0..g.n[1] {
                     let row = nxh * (j + g.n[1] * k);
                     // SAFETY: plane k of the spectrum is this task's.
                     let r = unsafe { sp.slice(row, nxh) };
                     for (i, v) in r.iter_mut().enumerate() {
                         let lam = eig[0][i] + eig[1][j] + eig[2][k];
-                        *v = if lam == 0.0 {
-                            Complex64::new(0.0, 0.0)
-                        } else {
-                            *v * (norm / lam)
+                        *v = match mult(lam, norm) {
+                            None => Complex64::new(0.0, 0.0),
+                            Some(f) => *v * f,
                         };
                     }
                 }
@@ -339,11 +420,80 @@ impl Vfns {
         }
         self.fft.inverse(&mut self.spec, &mut self.scal2, &par);
         if failed.into_inner() {
-            return Err(PluginError::new("the pressure solve's FFT failed"));
+            return Err(PluginError::new("the fluid's FFT failed"));
         }
+        Ok(())
+    }
+
+    /// `self.scal2` = H `self.scal`, the implicit viscous filter
+    /// Ĥ = [`stabiliser`](x̃) at x̃ = −c λ (c = Δt ν̃), exact on the
+    /// periodic mesh.
+    fn helmholtz(&mut self, c: f64) -> Result<(), PluginError> {
+        self.spectral(|lam, norm| Some(norm * stabiliser(-c * lam)))
+    }
+
+    /// The implicit increment filter of a stage: `to` = ref + H (to − ref)
+    /// per component, in place (see [`scheme`]).
+    fn filter(&mut self, to: Slot, reference: Slot, c: f64) -> Result<(), PluginError> {
+        for comp in 0..3 {
+            {
+                let (t, r, d) = self.pair(to, reference)?;
+                for ((d, t), r) in d.iter_mut().zip(&t[comp]).zip(&r[comp]) {
+                    *d = t - r;
+                }
+            }
+            self.helmholtz(c)?;
+            let h = std::mem::take(&mut self.scal2);
+            {
+                let (t, r, _) = self.pair(to, reference)?;
+                for ((t, r), h) in t[comp].iter_mut().zip(&r[comp]).zip(&h) {
+                    *t = r + h;
+                }
+            }
+            self.scal2 = h;
+        }
+        Ok(())
+    }
+
+    /// The stage value a filter writes, its reference, and `self.scal`.
+    fn pair(&mut self, to: Slot, reference: Slot) -> Result<(&mut V3, &V3, &mut Vec<f64>), PluginError> {
+        let Vfns { m, m1, m2, scal, .. } = self;
+        Ok(match (to, reference) {
+            (Slot::M1, Slot::M) => (m1, &*m, scal),
+            (Slot::M, Slot::M1) => (m, &*m1, scal),
+            (Slot::M2, Slot::M1) => (m2, &*m1, scal),
+            _ => return Err(PluginError::new(format!("no stage filters {to:?} about {reference:?}"))),
+        })
+    }
+
+    /// Project `target` (m̂ on input) onto ∇·m = D with `scale` = Δt':
+    /// solves ∇²φ = (∇·m̂ − D)/Δt', m = m̂ − Δt' ∇φ; φ left in `self.scal2`.
+    fn project(&mut self, into: Slot, d_target: Target<'_>, dt: f64) -> Result<(), PluginError> {
+        let t0 = std::time::Instant::now();
+        let g = self.g.clone();
+        {
+            let Vfns {
+                m, m1, m2, host, scal, ..
+            } = self;
+            let m = match into {
+                Slot::M => &*m,
+                Slot::M1 => &*m1,
+                Slot::M2 => &*m2,
+            };
+            Self::divergence(host, &g, m, scal)?;
+        }
+        for (i, s) in self.scal.iter_mut().enumerate() {
+            *s = (*s - d_target.at(i)) / dt;
+        }
+        let t1 = std::time::Instant::now();
+        self.spectral(|lam, norm| if lam == 0.0 { None } else { Some(norm / lam) })?;
         let solve = t1.elapsed().as_secs_f64();
         let phi = &self.scal2;
-        let target = if into_m1 { &mut self.m1 } else { &mut self.m };
+        let target = match into {
+            Slot::M => &mut self.m,
+            Slot::M1 => &mut self.m1,
+            Slot::M2 => &mut self.m2,
+        };
         for c in 0..3 {
             let o = Shared::new(&mut target[c]);
             planes(&self.host, &g, &|k| {
@@ -363,9 +513,10 @@ impl Vfns {
         Ok(())
     }
 
-    /// The step from αf_old to αf_new: Heun's two stages with a projection
-    /// each, the mean momentum held if asked, the fields the particles
-    /// read and the monitors.
+    /// The step from αf_old to αf_new: the integrator's stages (see
+    /// [`scheme`]), each with the implicit viscous filter if asked and a
+    /// projection, the mean momentum held if asked, the fields the
+    /// particles read and the monitors.
     #[allow(clippy::too_many_arguments)]
     fn step_with(
         &mut self,
@@ -378,22 +529,64 @@ impl Vfns {
         remove_mean_momentum: bool,
     ) -> Result<(Vec<f64>, [f64; 3]), PluginError> {
         let n = self.g.len();
-        // Stage 1 at αf^n.
-        let mut tmp = std::mem::take(&mut self.face_af);
-        self.faces_of(af_old, &mut tmp)?;
-        self.face_af = tmp;
-        self.velocity_from(false);
-        self.stage(false, body, ex, dt)?;
-        self.project(true, d_target, dt)?;
-        self.phi1.clone_from(&self.scal2);
-
-        // Stage 2 at αf^{n+1}; m still holds m^n (stage 1 wrote m1 only).
-        let mut tmp = std::mem::take(&mut self.face_af);
-        self.faces_of(af_new, &mut tmp)?;
-        self.face_af = tmp;
-        self.velocity_from(true);
-        self.stage(true, body, ex, dt)?;
-        self.project(false, d_target, 1.0)?;
+        let stages = self.config.integrator.stages();
+        let implicit = self.config.viscous == Viscous::Implicit;
+        let accumulate = !self.gacc.is_empty();
+        // The filter at x̃ = Δt ν̃ |λ| with ν̃ = ν/αf,min over the step: at
+        // least the diffusivity ν/αf of every face, so every diffusive mode
+        // is damped.
+        let c = if implicit {
+            let af_min = af_old.iter().chain(af_new).cloned().fold(f64::INFINITY, f64::min);
+            dt * self.scene.nu / af_min
+        } else {
+            0.0
+        };
+        let last = stages.len() - 1;
+        for (k, st) in stages.iter().enumerate() {
+            let from = [Slot::M, Slot::M1, Slot::M2][k];
+            let to = match k {
+                0 if last > 0 => Slot::M1,
+                _ if k == last => Slot::M,
+                _ => Slot::M2,
+            };
+            // The state read, at its time: its face αf and velocity.
+            self.faces_at(af_old, af_new, st.reads_at)?;
+            self.velocity_from(from);
+            self.stage(from, to, st.combine, body, ex, dt)?;
+            let reference = if k == 0 { Slot::M } else { Slot::M1 };
+            if implicit {
+                self.filter(to, reference, c)?;
+            }
+            // The potential applied so far, in units of Δt ∇ (P₁ = φ₁):
+            // the stage carries b P_{k−1} over and filters it about P₁,
+            // P_k = P₁ + H (b P_{k−1} − P₁), then adds its own projection's.
+            if accumulate && k > 0 {
+                let b = st.combine.weights().1;
+                {
+                    let prev = if k == 1 { &self.phi1 } else { &self.gacc };
+                    for ((s, p), p1) in self.scal.iter_mut().zip(prev).zip(&self.phi1) {
+                        *s = b * p - p1;
+                    }
+                }
+                if implicit {
+                    self.helmholtz(c)?;
+                } else {
+                    self.scal2.clone_from(&self.scal);
+                }
+                for ((a, p1), h) in self.gacc.iter_mut().zip(&self.phi1).zip(&self.scal2) {
+                    *a = p1 + h;
+                }
+            }
+            self.project(to, d_target, if k == last { 1.0 } else { dt })?;
+            if k == 0 {
+                self.phi1.clone_from(&self.scal2);
+            } else if accumulate {
+                let w = if k == last { 1.0 / dt } else { 1.0 };
+                for (a, phi) in self.gacc.iter_mut().zip(&self.scal2) {
+                    *a += w * phi;
+                }
+            }
+        }
         // Hold the mean momentum at zero if asked.
         let mut applied = body;
         if remove_mean_momentum {
@@ -403,13 +596,17 @@ impl Vfns {
                 applied[c] -= mean / dt;
             }
         }
-        self.velocity_from(false);
+        if stages[last].reads_at != 1.0 {
+            self.faces_at(af_old, af_new, 1.0)?;
+        }
+        self.velocity_from(Slot::M);
 
-        // Effective pressure gradient over the step: ρf (½ ∇φ1 + ∇ψ/Δt).
+        // Effective pressure gradient over the step: ρf ∇P, which for
+        // explicit Heun is ρf (½ ∇φ1 + ∇ψ/Δt).
         let g = self.g.clone();
         let rf = self.scene.rho_f;
         {
-            let (p1, psi) = (&self.phi1, &self.scal2);
+            let (p1, psi, acc) = (&self.phi1, &self.scal2, &self.gacc);
             for c in 0..3 {
                 let o = Shared::new(&mut self.grad_p[c]);
                 planes(&self.host, &g, &|k| {
@@ -418,7 +615,11 @@ impl Vfns {
                         for i in 0..g.n[0] {
                             let id = g.idx(i, j, k);
                             let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
-                            let gp = 0.5 * (p1[id] - p1[lo]) + (psi[id] - psi[lo]) / dt;
+                            let gp = if accumulate {
+                                acc[id] - acc[lo]
+                            } else {
+                                0.5 * (p1[id] - p1[lo]) + (psi[id] - psi[lo]) / dt
+                            };
                             unsafe { *o.at(id) = rf * gp / g.h[c] };
                         }
                     }
@@ -494,10 +695,13 @@ impl FluidModel for Vfns {
             initial,
             velocity: (initial == Initial::Uniform).then(|| raw.velocity.unwrap_or([0.0; 3])),
             amplitude: (initial == Initial::TaylorGreen).then(|| raw.amplitude.unwrap_or(1.0)),
+            integrator: raw.integrator.unwrap_or(DEFAULT_INTEGRATOR),
+            viscous: raw.viscous.unwrap_or(DEFAULT_VISCOUS),
         };
         let mesh = setup.scene.mesh;
         let g = Grid::new(&mesh);
         let n = g.len();
+        let (m2, gacc) = optional_arrays(&config, n);
         let eig = [0, 1, 2].map(|d| {
             let len = if d == 0 { mesh.cells[0] / 2 + 1 } else { mesh.cells[d] };
             (0..len)
@@ -522,6 +726,8 @@ impl FluidModel for Vfns {
             grad_p: zeros3(n),
             div_sigma: zeros3(n),
             m1: zeros3(n),
+            m2,
+            gacc,
             face_af: [vec![1.0; n], vec![1.0; n], vec![1.0; n]],
             scal: vec![0.0; n],
             scal2: vec![0.0; n],
@@ -612,7 +818,7 @@ impl FluidModel for Vfns {
         let mut faces = std::mem::take(&mut self.face_af);
         self.faces_of(&self.af, &mut faces)?;
         self.face_af = faces;
-        self.velocity_from(false);
+        self.velocity_from(Slot::M);
         Ok(())
     }
 
@@ -631,15 +837,27 @@ impl FluidModel for Vfns {
 
     /// The solver's memory: 22 arrays of one `f64` per cell (momentum,
     /// velocity, pressure gradient, viscous stress, the stage momentum and
-    /// the face αf: six 3-vectors; αf and three scalars), the half-spectrum of one scalar (16 B per complex value)
-    /// and the eigenvalues; nothing is allocated per step. A checkpoint
-    /// encodes 10 of the arrays.
+    /// the face αf: six 3-vectors; αf and three scalars), 3 more for RK3's
+    /// second stage and 1 for the applied pressure potential of every
+    /// scheme but explicit Heun, the half-spectrum of one scalar (16 B per
+    /// complex value) and the eigenvalues; nothing is allocated per step. A
+    /// checkpoint encodes 10 of the arrays.
     fn footprint(setup: &Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
+        let raw: RawConfig = setup.parse_config()?;
+        let integrator = raw.integrator.unwrap_or(DEFAULT_INTEGRATOR);
+        let viscous = raw.viscous.unwrap_or(DEFAULT_VISCOUS);
         let c = setup.scene.mesh.cells;
         let n = c[0] * c[1] * c[2];
         let spectral = (c[0] / 2 + 1) * c[1] * c[2];
+        let mut arrays = 22;
+        if integrator == Integrator::Rk3 {
+            arrays += 3;
+        }
+        if !(integrator == Integrator::Heun && viscous == Viscous::Explicit) {
+            arrays += 1;
+        }
         Ok(Some(FootprintV1 {
-            bytes: (22 * 8 * n + 16 * spectral + 8 * (c[0] + c[1] + c[2])) as u64,
+            bytes: (arrays * 8 * n + 16 * spectral + 8 * (c[0] + c[1] + c[2])) as u64,
             checkpoint_bytes: (10 * 8 * n) as u64,
         }))
     }
@@ -717,15 +935,19 @@ impl FluidModel for Vfns {
         }
     }
 
-    /// The largest Δt for which Heun's method keeps every Fourier mode of
-    /// the linearised scheme from growing (see [`heun_limit`]), with the
-    /// largest face velocity per direction and the diffusivity ν/αf,min
-    /// that the momentum m = αf u sees; times `cfl`.
+    /// The largest Δt at which the integrator keeps every Fourier mode of
+    /// the linearised scheme from growing, with the largest face velocity
+    /// per direction and the diffusivity ν/αf that the momentum m = αf u
+    /// sees; times `cfl`. Explicit Heun: [`heun_limit`] at ν/αf,min.
+    /// Otherwise [`scheme_limit`] of the scheme that runs, at the densest
+    /// face (explicit ν/αf,min, the filter at the same ν̃) and at the most
+    /// dilute (explicit ν/αf,max, the filter at αf,max/αf,min times it),
+    /// the smaller of the two.
     fn time_step_limit(&self, cfl: f64, alpha_f: &[f64]) -> (f64, String) {
         let h = self.g.h;
         let g = &self.g;
         let mut umax = [0.0f64; 3];
-        let mut af_min = f64::INFINITY;
+        let (mut af_min, mut af_max) = (f64::INFINITY, 0.0f64);
         for c in 0..3 {
             for u in &self.u[c] {
                 umax[c] = umax[c].max(u.abs());
@@ -738,27 +960,46 @@ impl FluidModel for Vfns {
                         for i in 0..g.n[0] {
                             let id = g.idx(i, j, k);
                             let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
-                            af_min = af_min.min(0.5 * (alpha_f[id] + alpha_f[lo]));
+                            let a = 0.5 * (alpha_f[id] + alpha_f[lo]);
+                            af_min = af_min.min(a);
+                            af_max = af_max.max(a);
                         }
                     }
                 }
             } else {
                 for a in &self.face_af[c] {
                     af_min = af_min.min(*a);
+                    af_max = af_max.max(*a);
                 }
             }
         }
-        let nu_eff = self.scene.nu / af_min;
-        let (dt, viscous) = heun_limit(
-            std::array::from_fn(|c| 2.0 * nu_eff / (h[c] * h[c])),
-            std::array::from_fn(|c| umax[c] / h[c]),
-        );
-        let name = if viscous {
-            "fluid viscous limit at nu/alpha_f (Heun)"
-        } else {
-            "fluid convection-diffusion limit (Heun worst mode)"
+        let nu = self.scene.nu;
+        let a_at = |af: f64| -> [f64; 3] { std::array::from_fn(|c| 2.0 * (nu / af) / (h[c] * h[c])) };
+        let b: [f64; 3] = std::array::from_fn(|c| umax[c] / h[c]);
+        let integrator = self.config.integrator;
+        if integrator == Integrator::Heun && self.config.viscous == Viscous::Explicit {
+            let (dt, viscous) = heun_limit(a_at(af_min), b);
+            let name = if viscous {
+                "fluid viscous limit at nu/alpha_f (Heun)"
+            } else {
+                "fluid convection-diffusion limit (Heun worst mode)"
+            };
+            return (cfl * dt, name.into());
+        }
+        let stages = integrator.stages();
+        let (filtered, how) = match self.config.viscous {
+            Viscous::Explicit => (false, "explicit viscous"),
+            Viscous::Implicit => (true, "implicit viscous"),
         };
-        (cfl * dt, name.into())
+        let mut dt = scheme_limit(stages, filtered, a_at(af_min), 1.0, b);
+        if af_max > af_min {
+            dt = dt.min(scheme_limit(stages, filtered, a_at(af_max), af_max / af_min, b));
+        }
+        let name = format!(
+            "fluid convection-diffusion limit ({}, {how}, worst mode)",
+            integrator.label()
+        );
+        (cfl * dt, name)
     }
 }
 

@@ -1,5 +1,9 @@
 //! Heun's stable step on the periodic mesh: the exact worst-mode limit of
-//! central convection and diffusion.
+//! central convection and diffusion, and the same for every scheme of
+//! [`crate::scheme`] from its own amplification.
+
+use crate::scheme::{amplification2, Stage};
+use mesoflow_fft::Complex64;
 
 /// Heun's stable step for central convection and diffusion on a periodic
 /// mesh, and whether it is the purely viscous one.
@@ -62,6 +66,68 @@ pub fn heun_limit(a: [f64; 3], b: [f64; 3]) -> (f64, bool) {
         }
         lo / al
     };
+    let best = worst_on_boundary(&mode);
+    let dt = best.min(viscous);
+    (dt, dt >= viscous * (1.0 - 1e-9))
+}
+
+/// The stable step of a scheme of [`crate::scheme`] for central convection
+/// and diffusion on a periodic mesh: the largest Δt at which no Fourier
+/// mode grows, from the scheme's own amplification
+/// ([`amplification2`]). `a` and `b` are as in [`heun_limit`] (the
+/// explicit diffusion, a_c = 2ν_e/h_c², and convection, b_c = |u_c|/h_c);
+/// the filter, if `filtered`, acts on each mode at `kappa` times its
+/// explicit diffusion rate. The worst modes are sought on the same
+/// boundary curve as Heun's; along each mode's ray the first growing step
+/// is bracketed by doubling from 2⁻³⁰ of the mode's time scale and found by
+/// bisection. A mode that grows at no step up to 2⁴⁰ of its time scale (the
+/// implicit scheme's diffusion alone) has no limit: infinity.
+pub fn scheme_limit(stages: &[Stage], filtered: bool, a: [f64; 3], kappa: f64, b: [f64; 3]) -> f64 {
+    let mode = |psi: f64| -> f64 {
+        let (sp, cp) = psi.sin_cos();
+        let (mut al, mut be) = (0.0, 0.0);
+        for c in 0..3 {
+            let th = (b[c] * sp).atan2(a[c] * cp);
+            let half = (0.5 * th).sin();
+            al += a[c] * 2.0 * half * half;
+            be += b[c] * th.sin();
+        }
+        if al + be <= 0.0 {
+            return f64::INFINITY;
+        }
+        let grows =
+            |dt: f64| amplification2(stages, filtered, Complex64::new(-al * dt, be * dt), kappa * al * dt) > 1.0;
+        let scale = 1.0 / (al + be);
+        let mut lo = scale * 2f64.powi(-30);
+        if grows(lo) {
+            return lo;
+        }
+        let top = scale * 2f64.powi(40);
+        let mut hi = 2.0 * lo;
+        while !grows(hi) {
+            lo = hi;
+            hi *= 2.0;
+            if hi > top {
+                return f64::INFINITY;
+            }
+        }
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if grows(mid) {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        lo
+    };
+    worst_on_boundary(&mode)
+}
+
+/// The smallest of `mode(ψ)` over ψ in (0, π): sampled at 63 points, then
+/// refined by golden-section search on the bracket around the smallest
+/// sample (the mode limits along the boundary curve of [`heun_limit`]).
+fn worst_on_boundary(mode: &dyn Fn(f64) -> f64) -> f64 {
     const N: usize = 64;
     let (mut best, mut at) = (f64::INFINITY, 0);
     for k in 1..N {
@@ -87,13 +153,14 @@ pub fn heun_limit(a: [f64; 3], b: [f64; 3]) -> (f64, bool) {
             fd = mode(d);
         }
     }
-    let dt = best.min(fc).min(fd).min(viscous);
-    (dt, dt >= viscous * (1.0 - 1e-9))
+    best.min(fc).min(fd)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::heun_limit;
+    use super::{heun_limit, scheme_limit};
+    use crate::scheme::{amplification2, Integrator};
+    use mesoflow_fft::Complex64;
 
     /// Heun's |R(z)|² for z = Δt(−α + iβ), evaluated directly.
     fn amp2(x: f64, y: f64) -> f64 {
@@ -146,5 +213,65 @@ mod tests {
                 "{a:?} {b:?}: no mode grows at 1.05 x the limit {dt}"
             );
         }
+    }
+
+    /// [`scheme_limit`] against a brute-force scan of the modes of a 48³
+    /// mesh, for each integrator explicit and filtered, with the filter's
+    /// rate 1 and 1.4 times the explicit one: no mode grows at the limit,
+    /// and some mode grows at 1.05 times it.
+    #[test]
+    fn the_scheme_limit_is_the_worst_mode_of_a_brute_force_scan() {
+        for int in [Integrator::Heun, Integrator::Rk3] {
+            for filtered in [false, true] {
+                for kappa in [1.0, 1.4] {
+                    for (a, b) in [
+                        ([2.0, 2.0, 2.0], [46.3, 0.0, 0.0]),
+                        ([2.0, 2.0, 2.0], [10.0, 10.0, 10.0]),
+                        ([0.5, 2.0, 8.0], [3.0, 0.1, 20.0]),
+                        ([20.7, 20.7, 20.7], [52.8, 31.2, 31.2]),
+                    ] {
+                        let dt = scheme_limit(int.stages(), filtered, a, kappa, b);
+                        let worst = |dt: f64| {
+                            let n = 48;
+                            let mut w: f64 = 0.0;
+                            for i in 0..=n / 2 {
+                                for j in 0..=n / 2 {
+                                    for k in 0..=n / 2 {
+                                        let th = [i, j, k].map(|m| 2.0 * std::f64::consts::PI * m as f64 / n as f64);
+                                        let al: f64 = (0..3).map(|c| a[c] * (1.0 - th[c].cos())).sum();
+                                        let be: f64 = (0..3).map(|c| b[c] * th[c].sin()).sum();
+                                        let z = Complex64::new(-dt * al, dt * be);
+                                        w = w.max(amplification2(int.stages(), filtered, z, kappa * dt * al));
+                                    }
+                                }
+                            }
+                            w
+                        };
+                        let tag = format!("{int:?} filtered {filtered} κ {kappa} {a:?} {b:?}");
+                        assert!(dt.is_finite(), "{tag}: no limit");
+                        assert!(
+                            worst(dt) <= 1.0 + 1e-12,
+                            "{tag}: |A|² = {} at the limit {dt}",
+                            worst(dt)
+                        );
+                        assert!(worst(1.05 * dt) > 1.0, "{tag}: no mode grows at 1.05 x the limit {dt}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Filtered, a fluid at rest has no limit (every diffusive mode is
+    /// damped at any step); explicit, RK3's is its viscous limit, where
+    /// 1 − x + x²/2 − x³/6 = −1 at x = Δt Σ 2 a_c ≈ 2.5127.
+    #[test]
+    fn at_rest_the_filtered_schemes_have_no_limit() {
+        for int in [Integrator::Heun, Integrator::Rk3] {
+            assert_eq!(scheme_limit(int.stages(), true, [2.0; 3], 1.0, [0.0; 3]), f64::INFINITY);
+        }
+        let dt = scheme_limit(Integrator::Rk3.stages(), false, [2.0; 3], 1.0, [0.0; 3]);
+        let x = dt * 12.0;
+        let p = 1.0 - x + x * x / 2.0 - x * x * x / 6.0;
+        assert!((p + 1.0).abs() < 1e-9, "x = {x}: amplification {p}");
     }
 }
