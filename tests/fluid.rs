@@ -10,6 +10,12 @@ const NU: f64 = 0.1;
 const END: f64 = 1.0;
 
 fn case(n: usize, time: &str) -> TempCase {
+    case_with(n, time, NU, END, "")
+}
+
+/// The vortex with viscosity `nu` to `end`, `fluid` appended to the
+/// `[fluid]` table.
+fn case_with(n: usize, time: &str, nu: f64, end: f64, fluid: &str) -> TempCase {
     TempCase::new(&format!(
         r#"
 [scene]
@@ -17,7 +23,7 @@ units = "si"
 rho_p = 1000.0
 rho_f = 1.0
 d_p = 0.01
-nu = {NU}
+nu = {nu}
 g = 0.0
 n_particles = 0
 domain = [{l}, {l}, {lz}]
@@ -25,7 +31,7 @@ domain = [{l}, {l}, {lz}]
 cells = [{n}, {n}, 1]
 [time]
 {time}
-end = {END}
+end = {end}
 [coupling]
 mode = "two-way"
 body_force = "none"
@@ -33,6 +39,7 @@ body_force = "none"
 model = "vfns"
 initial = "taylor-green"
 amplitude = 1.0
+{fluid}
 [output]
 fields_every = 0
 "#,
@@ -44,12 +51,24 @@ fields_every = 0
 /// Relative L2 error of the final cell-centred velocity against the
 /// analytic vortex, and the field itself.
 fn error(n: usize, time: &str) -> (f64, Vec<f64>) {
-    let c = case(n, time);
+    error_with(n, time, NU, END, "", false)
+}
+
+/// [`error`] for [`case_with`]; against the semi-discrete vortex (decay
+/// e^(−2ν k²_eff t), k²_eff = (4/h²) sin²(h/2), the mesh's own rate: what
+/// is left is the time integration's error) if `semi_discrete`.
+fn error_with(n: usize, time: &str, nu: f64, end: f64, fluid: &str, semi_discrete: bool) -> (f64, Vec<f64>) {
+    let c = case_with(n, time, nu, end, fluid);
     c.run(2).expect("run");
     let (u, shape) = last_fields(&c.out(), "fluid_velocity");
     assert_eq!(shape, vec![1, n, n, 3]);
     let h = 2.0 * PI / n as f64;
-    let f = (-2.0 * NU * END).exp();
+    let k2 = if semi_discrete {
+        4.0 / (h * h) * (h / 2.0).sin().powi(2)
+    } else {
+        1.0
+    };
+    let f = (-2.0 * nu * k2 * end).exp();
     let (mut e2, mut n2) = (0.0, 0.0);
     for j in 0..n {
         for i in 0..n {
@@ -124,4 +143,46 @@ fn energy_decays_at_the_semi_discrete_rate_and_the_flux_stays_solenoidal() {
     // After each projection: |∇·m − D| < 1e-12 U/Δx (U = 1).
     let worst = div[1..].iter().cloned().fold(0.0, f64::max);
     assert!(worst < 1e-12 / h, "max divergence error {worst:e}");
+}
+
+/// The implicit viscous term (`viscous = "implicit"`) of both integrators
+/// at ν = 1 on 32² cells, where the explicit viscous limit is
+/// h²/(6ν) = 6.4e-3: stable at Δt = 0.1 (15.6 times it), within 2% of
+/// the semi-discrete vortex there (Heun 1.5e-2, RK3 1.4e-2), and second
+/// order in time at Δt = 0.05, 0.025, 0.0125 (7.8, 3.9 and 2 times the
+/// explicit limit; differences from a run at Δt = 0.1/32 of the same
+/// scheme): measured orders 2.02, 1.92 (Heun) and 2.16, 2.17 (RK3, whose
+/// own third-order error mixes with the filter's second-order one).
+#[test]
+fn implicit_viscous_taylor_green_far_above_the_explicit_limit() {
+    let (nu, end) = (1.0, 0.5);
+    for int in ["heun", "rk3"] {
+        let fluid = format!("integrator = \"{int}\"\nviscous = \"implicit\"");
+        let (_, reference) = error_with(32, "dt = 0.003125", nu, end, &fluid, true);
+        let runs: Vec<(f64, Vec<f64>)> = [0.1, 0.05, 0.025, 0.0125]
+            .iter()
+            .map(|dt| error_with(32, &format!("dt = {dt}"), nu, end, &fluid, true))
+            .collect();
+        let diffs: Vec<f64> = runs
+            .iter()
+            .map(|(_, u)| {
+                let num: f64 = u.iter().zip(&reference).map(|(a, b)| (a - b) * (a - b)).sum();
+                let den: f64 = reference.iter().map(|a| a * a).sum();
+                (num / den).sqrt()
+            })
+            .collect();
+        eprintln!(
+            "{int}, implicit viscous: error against the semi-discrete vortex at dt = 0.1: {:.3e}; differences from dt = 0.003125 at dt = 0.1, 0.05, 0.025, 0.0125: {diffs:?}",
+            runs[0].0
+        );
+        // The vortex has decayed by e⁻¹ over the run.
+        assert!(runs[0].0 < 2e-2, "{int}: error {} at dt = 0.1", runs[0].0);
+        for k in 1..3 {
+            let order = (diffs[k] / diffs[k + 1]).log2();
+            assert!(
+                (1.85..2.3).contains(&order),
+                "{int}: temporal order {order}: differences {diffs:?}"
+            );
+        }
+    }
 }

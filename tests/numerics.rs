@@ -396,6 +396,80 @@ fn uniform_flow_at_the_accepted_limit_does_not_grow() {
     }
 }
 
+/// The implicit viscous term at αf = 0.4, where the explicit viscous
+/// limit is 0.4/6: a random field decays in every step at 30 times that
+/// step, to below 1e-3 of its energy in 50 steps, for both integrators;
+/// and the solver reports no limit for a fluid at rest.
+#[test]
+fn the_implicit_viscous_term_is_stable_far_above_the_explicit_limit() {
+    for int in ["heun", "rk3"] {
+        let mut f = vfns(&format!("integrator = \"{int}\"\nviscous = \"implicit\""));
+        let n = 16 * 16 * 16;
+        let a = vec![0.4; n];
+        let RResult::ROk(lim) = f.time_step_limit(1.0, a.as_slice().into()) else {
+            panic!("limit")
+        };
+        assert_eq!(lim.dt, f64::INFINITY, "{int}: {} at rest", lim.name);
+        let mut s = 777u64;
+        let mut rnd = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let kick: [Vec<f64>; 3] = std::array::from_fn(|_| (0..n).map(|_| 1e-3 * rnd()).collect());
+        advance(&mut f, 1e-3, &a, Some(&kick));
+        let e0 = fluctuation(&f);
+        let dt = 30.0 * 0.4 / 6.0;
+        let mut prev = e0;
+        for step in 0..50 {
+            // The mean momentum held at zero: the scene's gravity would
+            // otherwise accelerate the whole gas, and the growing mean flow
+            // would bring convection's limit down to this step.
+            let empty: &[f64] = &[];
+            let held = FluidStepV1 {
+                time: 0.0,
+                dt,
+                alpha_f_old: a.as_slice().into(),
+                alpha_f_new: a.as_slice().into(),
+                exchange: Vec3Ref::new(empty, empty, empty),
+                body_force: [0.0; 3],
+                remove_mean_momentum: true,
+            };
+            if let RResult::RErr(e) = f.advance(held) {
+                panic!("advance: {}", e.message);
+            }
+            let e = fluctuation(&f);
+            assert!(
+                e <= prev,
+                "{int}: fluctuation energy grew {:.3e}x in step {step} at dt = {dt}",
+                e / prev
+            );
+            prev = e;
+        }
+        assert!(
+            prev < 1e-3 * e0,
+            "{int}: fluctuation energy fell only to {:.3e} of the kick's",
+            prev / e0
+        );
+    }
+}
+
+/// Uniform flow with a small random perturbation, stepped at the implicit
+/// schemes' accepted limit (cfl = 1): no mode may grow, along one axis and
+/// along the diagonal.
+#[test]
+fn uniform_flow_at_the_implicit_schemes_limit_does_not_grow() {
+    for int in ["heun", "rk3"] {
+        for (u, what) in [("[46.3, 0.0, 0.0]", "along x"), ("[10.0, 10.0, 10.0]", "diagonal")] {
+            let init = format!("initial = \"uniform\"\nvelocity = {u}\nintegrator = \"{int}\"\nviscous = \"implicit\"");
+            let (g, dt, name) = growth(&init, 1.0, 1.0, 300);
+            assert!(
+                g <= 1.0,
+                "{int} {what}: fluctuation energy grew {g:.3e}x over 300 steps at dt = {dt} ({name})"
+            );
+        }
+    }
+}
+
 /// `mixture`: G = ρmix g is known at t = 0, so the particles feel −G/ρp
 /// from the first step (as the fluid feels −G/ρf): a particle at rest in
 /// a gas at rest gains exactly Δt (g − G/ρp) in the first step.

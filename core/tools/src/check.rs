@@ -490,8 +490,13 @@ fn scene_advice(case: &mesoflow::case::Case, sim: &Simulation) -> Result<Vec<Str
             .map(|l| l.dt * case.spec.time.cfl)
             .fold(f64::INFINITY, f64::min);
         if case.dt.is_none() && bound < fluid {
+            let theirs = if fluid.is_finite() {
+                format!("below the fluid's {fluid:.3e}")
+            } else {
+                "(the fluid's own limit comes from its flow: none at rest)".to_string()
+            };
             out.push(format!(
-                "once clusters reach alpha_p = {a5:.3} (5 <alpha_p>, as in CIT) the two-way coupling bound, {bound:.3e} {}, binds below the fluid's {fluid:.3e}: expect smaller steps then",
+                "once clusters reach alpha_p = {a5:.3} (5 <alpha_p>, as in CIT) the two-way coupling bound, {bound:.3e} {}, binds {theirs}: expect smaller steps then",
                 case.time_unit()
             ));
         } else if let Some(dt) = case.dt.filter(|dt| *dt > bound) {
