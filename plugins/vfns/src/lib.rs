@@ -24,23 +24,38 @@
 //!   (energy-conserving for discretely solenoidal flux; Morinishi et al.
 //!   1998); viscous stress as above; every term telescopes, so the only
 //!   changes of the total momentum are the sources.
-//! * Time: Heun's second-order Runge–Kutta, projecting at both stages; the
-//!   exchange source and the body force are held over the step, αf is taken
-//!   at the start (stage 1) and end (stage 2) of the step.
+//! * Time: Heun's second-order Runge–Kutta (`integrator = "heun"`, the
+//!   default) or Shu & Osher's three-stage SSP-RK3 (`"rk3"`), projecting
+//!   after every stage; the exchange source and the body force are held
+//!   over the step, αf is taken at the time of the state each stage reads
+//!   (Heun: start, end; RK3: start, end, middle). See [`scheme`].
+//! * The viscous term explicit (`viscous = "explicit"`, the default) or
+//!   implicit (`"implicit"`): each stage's increment passed through the
+//!   rational filter Ĥ = (1 + x̃)/(1 + x̃ + x̃²), x̃ = Δt ν̃ |λ(k)|, of the
+//!   constant-coefficient Laplacian at ν̃ = ν/αf,min, exact by FFT. It
+//!   keeps the scheme second order on the full variable-αf term and damps
+//!   every diffusive mode at any Δt, so the viscous limit is gone; it
+//!   costs one FFT pair per component and stage (cit-smoke: 16.3 ms per
+//!   Heun step against 12.6 explicit).
 //!
-//! Explicit, so the step is bounded by Heun's stability for central
-//! convection and diffusion together: the largest Δt at which no Fourier
-//! mode of the linearised scheme grows, with the largest face velocity per
-//! direction and the diffusivity ν/αf,min that m sees (ν∇²(m/αf)); without
-//! flow, the viscous limit (ν/αf,min) Δt Σ 4/Δ² ≤ 2. Heun is unstable on the
-//! imaginary axis, so convection alone has no stable step: the limit falls
-//! as the cell Reynolds number grows ([`heun_limit`]).
+//! The step is bounded by the scheme's stability for central convection
+//! and diffusion together: the largest Δt at which no Fourier mode of the
+//! linearised scheme grows, with the largest face velocity per direction
+//! and the diffusivity ν/αf that m sees (ν∇²(m/αf)). Explicit Heun: exact
+//! ([`heun_limit`]); without flow that is the viscous limit
+//! (ν/αf,min) Δt Σ 4/Δ² ≤ 2. Heun is unstable on the imaginary axis, so
+//! convection alone has no stable step: the limit falls as the cell
+//! Reynolds number grows. Every other scheme: from its own amplification,
+//! mode by mode ([`scheme_limit`]); with the implicit viscous term a fluid
+//! at rest has no limit (infinity), and the limit is convection's.
 //!
 //! | parameter | meaning | default |
 //! |---|---|---|
 //! | `initial` | `"rest"`, `"uniform"` or `"taylor-green"` | `"rest"` |
 //! | `velocity` | initial uniform velocity, `uniform` only | `[0, 0, 0]` |
 //! | `amplitude` | U of the initial Taylor–Green vortex u = U sin(ax) cos(by), v = −U (a/b) cos(ax) sin(by), `taylor-green` only | `1.0` |
+//! | `integrator` | `"heun"` or `"rk3"` | `"heun"` |
+//! | `viscous` | `"explicit"` or `"implicit"` | `"explicit"` |
 
 use std::f64::consts::PI;
 
