@@ -86,7 +86,7 @@ fn two_way_coupling_at_negligible_mass_loading_and_the_binding_limits() {
     let cit = std::fs::read_to_string(root("cases/cit-smoke.toml"))
         .unwrap()
         .replace("cells = [96, 24, 24]", "cells = [48, 12, 12]")
-        .replace("cfl = 0.5", "dt = 0.03");
+        .replace("dt = 0.013", "dt = 0.03");
     let a = advice(&cit);
     assert!(
         a.contains("time.dt = 0.03 will be refused once clusters reach alpha_p = 0.050"),
