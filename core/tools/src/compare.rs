@@ -7,9 +7,11 @@
 //! fluid kinetic energy, Var[αp], κp, ⟨Θ⟩, the mean pressure gradient,
 //! contacts) and, with the `cit` statistics, from `stats/cit_samples.csv`
 //! (Var[αp]/⟨αp⟩² on blocks, the KS distances, κp, kp, ⟨Θ⟩p) — is
-//! time-averaged by the method of batch means: the window's samples cut
-//! into (up to) 10 consecutive batches, the batch means treated as
-//! independent, the 95% interval Student-t on them. A and B differ in a
+//! time-averaged by the method of batch means: the window cut into (up
+//! to) 10 batches of equal time, each batch's mean the time average of
+//! its samples (trapezoidal: rows come every so many steps, so with a
+//! changing Δt a mean of rows would be biased), the batch means treated
+//! as independent, the 95% interval Student-t on them. A and B differ in a
 //! statistic when Welch's t-test on the two sets of batch means rejects
 //! equal means after Holm's correction for testing all the statistics at
 //! once (family-wise error 5%). The batch-mean assumption is checked: a
@@ -18,7 +20,7 @@
 //!
 //! With `--seeds k1,k2,…` each case is run once per seed (its
 //! `particles.seed`), and every statistic is the ensemble of the runs'
-//! window means: independent draws, valid without stationarity, at the
+//! window time averages: independent draws, valid without stationarity, at the
 //! cost of a run per seed.
 //!
 //! Outputs in OUT (default `runs/compare-<A>-vs-<B>/`): `compare.md` (the
@@ -33,7 +35,7 @@ use plotters::prelude::*;
 
 use crate::report::{self, Table};
 use crate::rundir::RunData;
-pub use crate::stats::{batch_means, holm, welch_p, Estimate};
+pub use crate::stats::{batch_means, holm, time_mean, welch_p, Estimate};
 use crate::stats::{mean_ci, MIN_PER_BATCH};
 use mesoflow::output::{prepare_output_dir, write_atomic};
 use mesoflow::run::{run, RunOptions};
@@ -131,16 +133,16 @@ fn gravity(r: &RunData) -> Result<Vec<f64>> {
     r.derived_vec("gravity_direction")
 }
 
-/// The window's finite samples of a monitor quantity (the fluid's
+/// The window's finite samples (t, v) of a monitor quantity (the fluid's
 /// monitors are NaN before its first step).
-fn monitor_series(r: &RunData, name: &str, from: f64) -> Option<Vec<f64>> {
+fn monitor_series(r: &RunData, name: &str, from: f64) -> Option<Vec<(f64, f64)>> {
     let t = r.monitor.col("time")?;
     let v = monitor_values(r, name)?;
-    let sel: Vec<f64> = t
+    let sel: Vec<(f64, f64)> = t
         .iter()
         .zip(&v)
         .filter(|(t, v)| **t >= from && v.is_finite())
-        .map(|(_, v)| *v)
+        .map(|(t, v)| (*t, *v))
         .collect();
     (!sel.is_empty()).then_some(sel)
 }
@@ -169,17 +171,17 @@ fn monitor_values(r: &RunData, name: &str) -> Option<Vec<f64>> {
     Some(v)
 }
 
-fn stats_series(dir: &Path, column: &str, from: f64) -> Option<Vec<f64>> {
+fn stats_series(dir: &Path, column: &str, from: f64) -> Option<Vec<(f64, f64)>> {
     let t = Table::read(&dir.join("stats").join(crate::cit_names::SAMPLES)).ok()?;
     let time = t.col("time")?;
     let v = t.col(column)?;
-    let sel: Vec<f64> = time
+    let sel: Vec<(f64, f64)> = time
         .iter()
         .zip(&v)
         .filter(|(t, _)| **t >= from)
-        .map(|(_, v)| *v)
+        .map(|(t, v)| (*t, *v))
         .collect();
-    (sel.iter().all(|x| x.is_finite()) && !sel.is_empty()).then_some(sel)
+    (sel.iter().all(|x| x.1.is_finite()) && !sel.is_empty()).then_some(sel)
 }
 
 /// The monitor statistics compared: (column, description); the `cit`
@@ -272,7 +274,7 @@ enum Est {
     Ok(Estimate),
 }
 
-fn estimate(side: &Side, series: impl Fn(&RunData) -> Option<Vec<f64>>) -> Est {
+fn estimate(side: &Side, series: impl Fn(&RunData) -> Option<Vec<(f64, f64)>>) -> Est {
     if side.replicas.is_empty() {
         return match series(&side.data) {
             None => Est::Missing,
@@ -282,7 +284,7 @@ fn estimate(side: &Side, series: impl Fn(&RunData) -> Option<Vec<f64>>) -> Est {
     let means: Option<Vec<f64>> = side
         .replicas
         .iter()
-        .map(|r| series(r).map(|x| x.iter().sum::<f64>() / x.len() as f64))
+        .map(|r| series(r).and_then(|x| time_mean(&x)))
         .collect();
     match means {
         None => Est::Missing,

@@ -36,20 +36,53 @@ pub(crate) const BATCHES: usize = 10;
 /// Fewest samples per batch.
 pub(crate) const MIN_PER_BATCH: usize = 2;
 
-/// Mean and 95% interval of `x` by batch means; None when too short.
-pub fn batch_means(x: &[f64]) -> Option<Estimate> {
-    let nb = BATCHES.min(x.len() / MIN_PER_BATCH);
+/// The time average over [a, b] of the piecewise-linear signal through the
+/// samples `s` = (t, v), times increasing, [a, b] within their span.
+fn interval_mean(s: &[(f64, f64)], a: f64, b: f64) -> f64 {
+    let mut area = 0.0;
+    for w in s.windows(2) {
+        let ((t0, v0), (t1, v1)) = (w[0], w[1]);
+        let (lo, hi) = (t0.max(a), t1.min(b));
+        if hi > lo {
+            let at = |t: f64| v0 + (v1 - v0) * (t - t0) / (t1 - t0);
+            area += 0.5 * (at(lo) + at(hi)) * (hi - lo);
+        }
+    }
+    area / (b - a)
+}
+
+/// The time average of the samples `s` = (t, v) over their span (the
+/// trapezoidal rule; the mean of the values when they span no time). Runs
+/// write their monitors and statistics every so many *steps*: with a Δt
+/// that changes along a run, a plain mean of the rows would weight the
+/// stretches of short steps more. None for no samples.
+pub fn time_mean(s: &[(f64, f64)]) -> Option<f64> {
+    let (first, last) = (s.first()?, s.last()?);
+    Some(if last.0 > first.0 {
+        interval_mean(s, first.0, last.0)
+    } else {
+        s.iter().map(|p| p.1).sum::<f64>() / s.len() as f64
+    })
+}
+
+/// Mean and 95% interval of the samples `s` = (t, v) by batch means; None
+/// when too short. The window is cut into (up to) 10 batches of equal
+/// time, each batch mean the time average over its span (see
+/// [`time_mean`]), so the mean of the batch means is the window's time
+/// average whatever the spacing of the samples; at least 2 samples per
+/// batch on average.
+pub fn batch_means(s: &[(f64, f64)]) -> Option<Estimate> {
+    let nb = BATCHES.min(s.len() / MIN_PER_BATCH);
     if nb < 3 {
         return None;
     }
-    let per = x.len() / nb;
-    // The first samples that do not fill a batch are dropped (the window's
-    // start, farthest from stationarity).
-    let skip = x.len() - per * nb;
-    let batches: Vec<f64> = x[skip..]
-        .chunks(per)
-        .map(|c| c.iter().sum::<f64>() / c.len() as f64)
-        .collect();
+    let (t0, t1) = (s[0].0, s[s.len() - 1].0);
+    // No time spanned (or NaN times): no batches of equal time.
+    if t1.partial_cmp(&t0) != Some(std::cmp::Ordering::Greater) {
+        return None;
+    }
+    let edge = |k: usize| t0 + (t1 - t0) * k as f64 / nb as f64;
+    let batches: Vec<f64> = (0..nb).map(|k| interval_mean(s, edge(k), edge(k + 1))).collect();
     let (m, ci95) = mean_ci(&batches);
     let var = batches.iter().map(|b| (b - m).powi(2)).sum::<f64>() / (nb - 1) as f64;
     let lag1 = if var > 0.0 {
@@ -61,7 +94,7 @@ pub fn batch_means(x: &[f64]) -> Option<Estimate> {
         mean: m,
         ci95,
         batches,
-        samples: x.len(),
+        samples: s.len(),
         lag1,
     })
 }
@@ -131,16 +164,34 @@ mod tests {
 
     #[test]
     fn batch_means_of_a_constant_and_of_a_line() {
-        let e = batch_means(&[2.0; 40]).unwrap();
+        let at = |v: Vec<f64>| -> Vec<(f64, f64)> { v.into_iter().enumerate().map(|(i, x)| (i as f64, x)).collect() };
+        let e = batch_means(&at(vec![2.0; 41])).unwrap();
         assert_eq!((e.mean, e.ci95, e.batches.len()), (2.0, 0.0, 10));
-        // 0..40: batches of 4, means 1.5, 5.5, ..., 37.5; their sd is
-        // 4 sqrt(55/6) (= 4 × the sd of 0..9 ... ), t(9, 0.975) = 2.2622.
-        let x: Vec<f64> = (0..40).map(f64::from).collect();
-        let e = batch_means(&x).unwrap();
-        assert!((e.mean - 19.5).abs() < 1e-12);
+        // v = t on 0..=40: ten batches of 4 time units, means 2, 6, ..., 38;
+        // their sd is 4 sqrt(55/6) (4 × the sd of 0..9), t(9, 0.975) = 2.2622.
+        let x: Vec<f64> = (0..=40).map(f64::from).collect();
+        let e = batch_means(&at(x)).unwrap();
+        assert!((e.mean - 20.0).abs() < 1e-12, "{}", e.mean);
+        for (k, b) in e.batches.iter().enumerate() {
+            assert!((b - (4.0 * k as f64 + 2.0)).abs() < 1e-12, "{:?}", e.batches);
+        }
         let sd = 4.0 * (55.0f64 / 6.0).sqrt();
         assert!((e.ci95 - 2.262_157_163 * sd / 10f64.sqrt()).abs() < 1e-6, "{}", e.ci95);
-        assert!(batch_means(&[1.0; 5]).is_none());
+        assert!(batch_means(&at(vec![1.0; 5])).is_none());
+    }
+
+    /// A signal v = t sampled ten times as densely over its second half as
+    /// over its first (a Δt that falls along the run): the time average is
+    /// the midpoint 5 exactly, where the mean of the rows is 7.01.
+    #[test]
+    fn time_averages_do_not_weight_the_densely_sampled_stretch() {
+        let mut s: Vec<(f64, f64)> = (0..5).map(|i| (i as f64, i as f64)).collect();
+        s.extend((0..=50).map(|i| (5.0 + 0.1 * i as f64, 5.0 + 0.1 * i as f64)));
+        let rows = s.iter().map(|p| p.1).sum::<f64>() / s.len() as f64;
+        assert!((rows - 7.0089).abs() < 1e-4, "{rows}");
+        assert!((time_mean(&s).unwrap() - 5.0).abs() < 1e-12);
+        assert!((batch_means(&s).unwrap().mean - 5.0).abs() < 1e-12);
+        assert_eq!(time_mean(&[(3.0, 7.0)]), Some(7.0));
     }
 
     #[test]

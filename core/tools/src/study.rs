@@ -352,12 +352,10 @@ fn last_finite(v: &[f64]) -> Option<(usize, f64)> {
         .map(|(i, x)| (i, *x))
 }
 
-/// The time average of a monitor column over t ≥ `from`: the trapezoidal
-/// rule over its finite rows, divided by the time they span (the value
-/// itself for one row). Monitor rows are every so many steps, so with a Δt
-/// that changes along the run a plain mean of the rows would weight the
-/// stretches of short steps more (a run whose Δt falls as clusters form
-/// would be biased toward its late times).
+/// The time average of a monitor column over t ≥ `from`
+/// ([`crate::stats::time_mean`]: monitor rows come every so many steps, so
+/// with a Δt that changes along the run a plain mean of the rows would
+/// weight the stretches of short steps more).
 fn window_mean(r: &RunData, column: &str, from: f64) -> Result<f64> {
     let t = r.col("time")?;
     let v = r.col(column)?;
@@ -367,21 +365,12 @@ fn window_mean(r: &RunData, column: &str, from: f64) -> Result<f64> {
         .filter(|(t, v)| **t >= from && v.is_finite())
         .map(|(t, v)| (*t, *v))
         .collect();
-    let (Some(first), Some(last)) = (sel.first(), sel.last()) else {
-        bail!(
+    crate::stats::time_mean(&sel).ok_or_else(|| {
+        anyhow!(
             "{}: no finite '{column}' at t >= {from}",
             r.dir.join("monitor.csv").display()
-        );
-    };
-    let span = last.0 - first.0;
-    if span <= 0.0 {
-        return Ok(sel.iter().map(|p| p.1).sum::<f64>() / sel.len() as f64);
-    }
-    let area: f64 = sel
-        .windows(2)
-        .map(|w| 0.5 * (w[0].1 + w[1].1) * (w[1].0 - w[0].0))
-        .sum();
-    Ok(area / span)
+        )
+    })
 }
 
 /// The analytic error of a run, or None for reference-based metrics.
