@@ -301,6 +301,12 @@ fn fluctuation(f: &FluidV2Box) -> f64 {
 }
 
 fn advance(f: &mut FluidV2Box, dt: f64, af: &[f64], exchange: Option<&[Vec<f64>; 3]>) {
+    advance_with(f, dt, af, exchange, false)
+}
+
+/// One fluid step at αf, with the exchange source if given, the mean
+/// momentum held at zero if `hold`.
+fn advance_with(f: &mut FluidV2Box, dt: f64, af: &[f64], exchange: Option<&[Vec<f64>; 3]>, hold: bool) {
     let empty: &[f64] = &[];
     let ex = match exchange {
         Some(e) => Vec3Ref::new(&e[0], &e[1], &e[2]),
@@ -313,7 +319,7 @@ fn advance(f: &mut FluidV2Box, dt: f64, af: &[f64], exchange: Option<&[Vec<f64>;
         alpha_f_new: af.into(),
         exchange: ex,
         body_force: [0.0; 3],
-        remove_mean_momentum: false,
+        remove_mean_momentum: hold,
     };
     if let RResult::RErr(e) = f.advance(step) {
         panic!("advance: {}", e.message);
@@ -340,6 +346,16 @@ fn the_fluid_limit_takes_the_alpha_f_it_is_given() {
     assert!((half - 0.5 * exact).abs() < 1e-14 * exact, "{half} vs {}", 0.5 * exact);
 }
 
+/// Three arrays of n uniform random values in ±5e-4 (a fixed LCG from `seed`).
+fn random_kick(seed: u64, n: usize) -> [Vec<f64>; 3] {
+    let mut s = seed;
+    let mut rnd = || {
+        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    std::array::from_fn(|_| (0..n).map(|_| 1e-3 * rnd()).collect())
+}
+
 /// A random field put in by one step of a random exchange source, then
 /// `steps` steps at `cfl` times the solver's own limit: the fluctuation
 /// energy at the end over the one after the kick.
@@ -347,12 +363,7 @@ fn growth(initial: &str, af: f64, cfl: f64, steps: usize) -> (f64, f64, String) 
     let mut f = vfns(initial);
     let n = 16 * 16 * 16;
     let a = vec![af; n];
-    let mut s = 12345u64;
-    let mut rnd = || {
-        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
-    let kick: [Vec<f64>; 3] = std::array::from_fn(|_| (0..n).map(|_| 1e-3 * rnd()).collect());
+    let kick = random_kick(12345, n);
     advance(&mut f, 1e-3, &a, Some(&kick));
     let e0 = fluctuation(&f);
     let RResult::ROk(lim) = f.time_step_limit(1.0, a.as_slice().into()) else {
@@ -410,12 +421,7 @@ fn the_implicit_viscous_term_is_stable_far_above_the_explicit_limit() {
             panic!("limit")
         };
         assert_eq!(lim.dt, f64::INFINITY, "{int}: {} at rest", lim.name);
-        let mut s = 777u64;
-        let mut rnd = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
-        let kick: [Vec<f64>; 3] = std::array::from_fn(|_| (0..n).map(|_| 1e-3 * rnd()).collect());
+        let kick = random_kick(777, n);
         advance(&mut f, 1e-3, &a, Some(&kick));
         let e0 = fluctuation(&f);
         let dt = 30.0 * 0.4 / 6.0;
@@ -424,19 +430,7 @@ fn the_implicit_viscous_term_is_stable_far_above_the_explicit_limit() {
             // The mean momentum held at zero: the scene's gravity would
             // otherwise accelerate the whole gas, and the growing mean flow
             // would bring convection's limit down to this step.
-            let empty: &[f64] = &[];
-            let held = FluidStepV1 {
-                time: 0.0,
-                dt,
-                alpha_f_old: a.as_slice().into(),
-                alpha_f_new: a.as_slice().into(),
-                exchange: Vec3Ref::new(empty, empty, empty),
-                body_force: [0.0; 3],
-                remove_mean_momentum: true,
-            };
-            if let RResult::RErr(e) = f.advance(held) {
-                panic!("advance: {}", e.message);
-            }
+            advance_with(&mut f, dt, &a, None, true);
             let e = fluctuation(&f);
             assert!(
                 e <= prev,

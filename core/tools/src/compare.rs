@@ -138,12 +138,7 @@ fn gravity(r: &RunData) -> Result<Vec<f64>> {
 fn monitor_series(r: &RunData, name: &str, from: f64) -> Option<Vec<(f64, f64)>> {
     let t = r.monitor.col("time")?;
     let v = monitor_values(r, name)?;
-    let sel: Vec<(f64, f64)> = t
-        .iter()
-        .zip(&v)
-        .filter(|(t, v)| **t >= from && v.is_finite())
-        .map(|(t, v)| (*t, *v))
-        .collect();
+    let sel = crate::stats::window(&t, &v, from);
     (!sel.is_empty()).then_some(sel)
 }
 

@@ -51,6 +51,15 @@ fn interval_mean(s: &[(f64, f64)], a: f64, b: f64) -> f64 {
     area / (b - a)
 }
 
+/// The samples (t, v) of a column at t ≥ `from` with a finite value.
+pub fn window(t: &[f64], v: &[f64], from: f64) -> Vec<(f64, f64)> {
+    t.iter()
+        .zip(v)
+        .filter(|(t, v)| **t >= from && v.is_finite())
+        .map(|(t, v)| (*t, *v))
+        .collect()
+}
+
 /// The time average of the samples `s` = (t, v) over their span (the
 /// trapezoidal rule; the mean of the values when they span no time). Runs
 /// write their monitors and statistics every so many *steps*: with a Δt

@@ -2,6 +2,7 @@
 //! offsets, plane-parallel loops, and the projection's target divergence.
 
 use mesoflow_abi::{HostV1, MeshV1, PluginError};
+use mesoflow_fft::Shared;
 
 pub(crate) type V3 = [Vec<f64>; 3];
 
@@ -68,6 +69,38 @@ impl Grid {
 /// Run `f(k, plane_range)` for every k-plane on the runtime's pool.
 pub(crate) fn planes(host: &HostV1, g: &Grid, f: &(dyn Fn(usize) + Sync)) -> Result<(), PluginError> {
     host.par_for(g.n[2], f)
+}
+
+/// `out[id] = f(id, lo)` (or, with `add`, `out[id] += f(id, lo)`) for every
+/// face `id` of component `c`, `lo` the cell below it along `c`, plane by
+/// plane on the runtime's pool.
+pub(crate) fn each_face<F: Fn(usize, usize) -> f64 + Sync>(
+    host: &HostV1,
+    g: &Grid,
+    c: usize,
+    out: &mut [f64],
+    add: bool,
+    f: F,
+) -> Result<(), PluginError> {
+    let o = Shared::new(out);
+    planes(host, g, &|k| {
+        for j in 0..g.n[1] {
+            let row = g.deltas(0, j, k);
+            for i in 0..g.n[0] {
+                let id = g.idx(i, j, k);
+                let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
+                let v = f(id, lo);
+                // SAFETY: plane k is this task's.
+                unsafe {
+                    if add {
+                        *o.at(id) += v;
+                    } else {
+                        *o.at(id) = v;
+                    }
+                }
+            }
+        }
+    })
 }
 
 /// The divergence the projection aims at, −∂αf/∂t = −(αf_new − αf_old)/Δt

@@ -30,14 +30,7 @@ pub fn heun_limit(a: [f64; 3], b: [f64; 3]) -> (f64, bool) {
     }
     // The stable step of the mode on the boundary at ψ.
     let mode = |psi: f64| -> f64 {
-        let (sp, cp) = psi.sin_cos();
-        let (mut al, mut be) = (0.0, 0.0);
-        for c in 0..3 {
-            let th = (b[c] * sp).atan2(a[c] * cp);
-            let half = (0.5 * th).sin();
-            al += a[c] * 2.0 * half * half; // 1 − cos θ without cancellation
-            be += b[c] * th.sin();
-        }
+        let (al, be) = boundary_mode(a, b, psi);
         if al <= 0.0 {
             return if be > 0.0 { 0.0 } else { f64::INFINITY };
         }
@@ -79,39 +72,40 @@ pub fn heun_limit(a: [f64; 3], b: [f64; 3]) -> (f64, bool) {
 /// the filter, if `filtered`, acts on each mode at `kappa` times its
 /// explicit diffusion rate. The worst modes are sought on the same
 /// boundary curve as Heun's; along each mode's ray the first growing step
-/// is bracketed by doubling from 2⁻³⁰ of the mode's time scale and found by
-/// bisection. A mode that grows at no step up to 2⁴⁰ of its time scale (the
+/// is bracketed by halving or doubling from the mode's time scale
+/// 1/(α + β) and found by bisection. A mode that grows at no step up to 2⁴⁰ of its time scale (the
 /// implicit scheme's diffusion alone) has no limit: infinity.
 pub fn scheme_limit(stages: &[Stage], filtered: bool, a: [f64; 3], kappa: f64, b: [f64; 3]) -> f64 {
     let mode = |psi: f64| -> f64 {
-        let (sp, cp) = psi.sin_cos();
-        let (mut al, mut be) = (0.0, 0.0);
-        for c in 0..3 {
-            let th = (b[c] * sp).atan2(a[c] * cp);
-            let half = (0.5 * th).sin();
-            al += a[c] * 2.0 * half * half;
-            be += b[c] * th.sin();
-        }
+        let (al, be) = boundary_mode(a, b, psi);
         if al + be <= 0.0 {
             return f64::INFINITY;
         }
         let grows =
             |dt: f64| amplification2(stages, filtered, Complex64::new(-al * dt, be * dt), kappa * al * dt) > 1.0;
         let scale = 1.0 / (al + be);
-        let mut lo = scale * 2f64.powi(-30);
-        if grows(lo) {
-            return lo;
-        }
-        let top = scale * 2f64.powi(40);
-        let mut hi = 2.0 * lo;
-        while !grows(hi) {
-            lo = hi;
-            hi *= 2.0;
-            if hi > top {
-                return f64::INFINITY;
+        // Bracket the first growing step from the mode's time scale: down
+        // by halving while it grows (to 2⁻³⁰ of the scale), else up by
+        // doubling (to 2⁴⁰); then bisect to 2⁻⁴⁰ of the bracket.
+        let (mut lo, mut hi) = (scale, scale);
+        if grows(scale) {
+            while grows(lo) {
+                hi = lo;
+                lo *= 0.5;
+                if lo < scale * 2f64.powi(-30) {
+                    return lo;
+                }
+            }
+        } else {
+            while !grows(hi) {
+                lo = hi;
+                hi *= 2.0;
+                if hi > scale * 2f64.powi(40) {
+                    return f64::INFINITY;
+                }
             }
         }
-        for _ in 0..60 {
+        for _ in 0..40 {
             let mid = 0.5 * (lo + hi);
             if grows(mid) {
                 hi = mid;
@@ -122,6 +116,20 @@ pub fn scheme_limit(stages: &[Stage], filtered: bool, a: [f64; 3], kappa: f64, b
         lo
     };
     worst_on_boundary(&mode)
+}
+
+/// The mode (α, β) at ψ on the upper boundary of the set of modes, the
+/// curve of [`heun_limit`]: θ_c = atan2(b_c sin ψ, a_c cos ψ).
+fn boundary_mode(a: [f64; 3], b: [f64; 3], psi: f64) -> (f64, f64) {
+    let (sp, cp) = psi.sin_cos();
+    let (mut al, mut be) = (0.0, 0.0);
+    for c in 0..3 {
+        let th = (b[c] * sp).atan2(a[c] * cp);
+        let half = (0.5 * th).sin();
+        al += a[c] * 2.0 * half * half; // 1 − cos θ without cancellation
+        be += b[c] * th.sin();
+    }
+    (al, be)
 }
 
 /// The smallest of `mode(ψ)` over ψ in (0, π): sampled at 63 points, then
@@ -162,6 +170,23 @@ mod tests {
     use crate::scheme::{amplification2, Integrator};
     use mesoflow_fft::Complex64;
 
+    /// The largest `amp(α, β)` over the modes of an n³ periodic mesh
+    /// (α = Σ a_c (1 − cos θ_c), β = Σ b_c sin θ_c).
+    fn worst_mode(n: usize, a: [f64; 3], b: [f64; 3], amp: &dyn Fn(f64, f64) -> f64) -> f64 {
+        let mut w: f64 = 0.0;
+        for i in 0..=n / 2 {
+            for j in 0..=n / 2 {
+                for k in 0..=n / 2 {
+                    let th = [i, j, k].map(|m| 2.0 * std::f64::consts::PI * m as f64 / n as f64);
+                    let al: f64 = (0..3).map(|c| a[c] * (1.0 - th[c].cos())).sum();
+                    let be: f64 = (0..3).map(|c| b[c] * th[c].sin()).sum();
+                    w = w.max(amp(al, be));
+                }
+            }
+        }
+        w
+    }
+
     /// Heun's |R(z)|² for z = Δt(−α + iβ), evaluated directly.
     fn amp2(x: f64, y: f64) -> f64 {
         let (re, im) = (1.0 - x + 0.5 * (x * x - y * y), y - x * y);
@@ -188,21 +213,7 @@ mod tests {
             ([2e-3, 2e-3, 2e-3], [1.0, 0.5, 0.0]),
         ] {
             let (dt, _) = heun_limit(a, b);
-            let worst = |dt: f64| {
-                let n = 64;
-                let mut w: f64 = 0.0;
-                for i in 0..=n / 2 {
-                    for j in 0..=n / 2 {
-                        for k in 0..=n / 2 {
-                            let th = [i, j, k].map(|m| 2.0 * std::f64::consts::PI * m as f64 / n as f64);
-                            let al: f64 = (0..3).map(|c| a[c] * (1.0 - th[c].cos())).sum();
-                            let be: f64 = (0..3).map(|c| b[c] * th[c].sin()).sum();
-                            w = w.max(amp2(dt * al, dt * be));
-                        }
-                    }
-                }
-                w
-            };
+            let worst = |dt: f64| worst_mode(64, a, b, &|al, be| amp2(dt * al, dt * be));
             assert!(
                 worst(dt) <= 1.0 + 1e-12,
                 "{a:?} {b:?}: |R|² = {} at the limit {dt}",
@@ -232,20 +243,10 @@ mod tests {
                     ] {
                         let dt = scheme_limit(int.stages(), filtered, a, kappa, b);
                         let worst = |dt: f64| {
-                            let n = 48;
-                            let mut w: f64 = 0.0;
-                            for i in 0..=n / 2 {
-                                for j in 0..=n / 2 {
-                                    for k in 0..=n / 2 {
-                                        let th = [i, j, k].map(|m| 2.0 * std::f64::consts::PI * m as f64 / n as f64);
-                                        let al: f64 = (0..3).map(|c| a[c] * (1.0 - th[c].cos())).sum();
-                                        let be: f64 = (0..3).map(|c| b[c] * th[c].sin()).sum();
-                                        let z = Complex64::new(-dt * al, dt * be);
-                                        w = w.max(amplification2(int.stages(), filtered, z, kappa * dt * al));
-                                    }
-                                }
-                            }
-                            w
+                            worst_mode(48, a, b, &|al, be| {
+                                let z = Complex64::new(-dt * al, dt * be);
+                                amplification2(int.stages(), filtered, z, kappa * dt * al)
+                            })
                         };
                         let tag = format!("{int:?} filtered {filtered} κ {kappa} {a:?} {b:?}");
                         assert!(dt.is_finite(), "{tag}: no limit");

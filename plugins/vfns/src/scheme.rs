@@ -161,7 +161,11 @@ pub fn amplification2(stages: &[Stage], filtered: bool, z: Complex64, xt: f64) -
 
 /// The amplification A itself (see [`amplification2`]).
 pub fn amplification(stages: &[Stage], filtered: bool, z: Complex64, xt: f64) -> Complex64 {
-    let h = if filtered { stabiliser(xt) } else { 1.0 };
+    amplification_with(stages, if filtered { stabiliser(xt) } else { 1.0 }, z)
+}
+
+/// The amplification with the filter's multiplier given: `h` = Ĥ(x̃).
+fn amplification_with(stages: &[Stage], h: f64, z: Complex64) -> Complex64 {
     let one = Complex64::new(1.0, 0.0);
     let (mut prev, mut first) = (one, one);
     for (k, s) in stages.iter().enumerate() {
@@ -206,20 +210,7 @@ mod tests {
         let lam = Complex64::new(-1.0, 2.0);
         let err = |dt: f64| {
             let z = lam * dt;
-            let hh = h(1.5 * dt);
-            let one = Complex64::new(1.0, 0.0);
-            let (mut prev, mut first) = (one, one);
-            for (k, s) in int.stages().iter().enumerate() {
-                let (a, b) = s.combine.weights();
-                let e = one * a + (prev + z * prev) * b;
-                let r = if k == 0 { one } else { first };
-                let cur = r + (e - r) * hh;
-                if k == 0 {
-                    first = cur;
-                }
-                prev = cur;
-            }
-            (prev - z.exp()).norm()
+            (amplification_with(int.stages(), h(1.5 * dt), z) - z.exp()).norm()
         };
         err(1e-2) / err(5e-3)
     }

@@ -1,0 +1,307 @@
+//! The time step by stages (see [`crate::scheme`]): one stage's explicit
+//! pass, the implicit viscous filter of its increment (and the FFT
+//! multipliers it shares with the projection), and the step that runs the
+//! integrator's stages with a projection each.
+
+use mesoflow_abi::PluginError;
+use mesoflow_fft::{Complex64, Shared};
+
+use crate::grid::{each_face, planes, viscous_at, Target, V3};
+use crate::scheme::{stabiliser, Combine, Viscous};
+use crate::{Slot, Vfns};
+
+impl Vfns {
+    /// One stage of the integrator (see [`scheme`]) in one pass per
+    /// component: the right-hand side
+    /// r = −∇·(m ⊗ u) + S + αf g + b + ν (∇²u + ⅓ ∇(∇·u)) of the state in
+    /// `from` (with self.u and self.face_af of that state), and at once the
+    /// stage value into `to`: m_{k−1} + Δt r (`Euler`),
+    /// ½ (mⁿ + m_{k−1} + Δt r) (`Half`) or a mⁿ + b (m_{k−1} + Δt r)
+    /// (`Mix`), mⁿ read from `to` itself when that is m (in place, at the
+    /// same face) and from m otherwise. No right-hand-side array is kept.
+    /// The sums are those of the right-hand side formed in full, then the
+    /// viscous term added.
+    #[allow(clippy::too_many_arguments)]
+    fn stage(
+        &mut self,
+        from: Slot,
+        to: Slot,
+        combine: Combine,
+        body: [f64; 3],
+        ex: [&[f64]; 3],
+        dt: f64,
+    ) -> Result<(), PluginError> {
+        let g = self.g.clone();
+        let grav = self.scene.gravity;
+        let nu = self.scene.nu;
+        Self::divergence(&self.host, &g, &self.u, &mut self.scal)?;
+        let Vfns {
+            m: m0,
+            m1,
+            m2,
+            u,
+            face_af: faf,
+            scal: div,
+            host,
+            ..
+        } = self;
+        let (read, write, mn): (&V3, &mut V3, Option<&V3>) = match (from, to) {
+            (Slot::M, Slot::M1) => (&*m0, m1, None),
+            (Slot::M1, Slot::M) => (&*m1, m0, None),
+            (Slot::M1, Slot::M2) => (&*m1, m2, Some(&*m0)),
+            (Slot::M2, Slot::M) => (&*m2, m0, None),
+            _ => return Err(PluginError::new(format!("no stage reads {from:?} into {to:?}"))),
+        };
+        let (u, faf, div, host) = (&*u, &*faf, &*div, &*host);
+        let m = read;
+        for c in 0..3 {
+            let o = Shared::new(&mut write[c]);
+            let uc = &u[c];
+            let mnc = mn.map(|v| &v[c]);
+            planes(host, &g, &|k| {
+                for j in 0..g.n[1] {
+                    let row = g.deltas(0, j, k);
+                    for i in 0..g.n[0] {
+                        let id = g.idx(i, j, k);
+                        let (dp, dm) = g.deltas_along(i, row);
+                        let at = |delta: isize| id.wrapping_add_signed(delta);
+                        let mut conv = 0.0;
+                        for d in 0..3 {
+                            if d == c {
+                                // Fluxes at the centres on either side of the face.
+                                let (up, lo) = (at(dp[c]), at(dm[c]));
+                                let f_hi = 0.25 * (m[c][id] + m[c][up]) * (u[c][id] + u[c][up]);
+                                let f_lo = 0.25 * (m[c][lo] + m[c][id]) * (u[c][lo] + u[c][id]);
+                                conv += (f_hi - f_lo) / g.h[c];
+                            } else {
+                                // Fluxes at the lower-d edges of this face and of
+                                // the face one up along d: 0.25 (m_d[e] + m_d[e − c])
+                                // (u_c[e] + u_c[e − d]).
+                                let e = at(dp[d]);
+                                let hi = 0.25 * (m[d][e] + m[d][at(dp[d] + dm[c])]) * (u[c][e] + u[c][id]);
+                                let lo = 0.25 * (m[d][id] + m[d][at(dm[c])]) * (u[c][id] + u[c][at(dm[d])]);
+                                conv += (hi - lo) / g.h[d];
+                            }
+                        }
+                        // The exchange source on the face: the mean of the
+                        // cells on either side (zero without one).
+                        let src = if ex[c].is_empty() {
+                            0.0
+                        } else {
+                            0.5 * (ex[c][id] + ex[c][at(dm[c])])
+                        };
+                        let mut r = -conv + src + faf[c][id] * grav[c] + body[c];
+                        r += 1.0 * nu * viscous_at(&g, uc, div, id, c, dp, dm);
+                        // SAFETY: plane k is this task's; the stage writes
+                        // an array it does not read around the face.
+                        unsafe {
+                            let w = o.at(id);
+                            let old = mnc.map_or(*w, |v| v[id]);
+                            *w = match combine {
+                                Combine::Euler => m[c][id] + dt * r,
+                                Combine::Half => 0.5 * (old + m[c][id] + dt * r),
+                                Combine::Mix(a, b) => a * old + b * (m[c][id] + dt * r),
+                            };
+                        }
+                    }
+                }
+            })?;
+        }
+        Ok(())
+    }
+
+    /// `self.scal2` = the periodic convolution whose Fourier multiplier at
+    /// the Laplacian eigenvalue λ is `mult(λ, 1/N)` (None: zero), applied
+    /// to `self.scal` (overwritten: the transform's scratch).
+    pub(crate) fn spectral<F: Fn(f64, f64) -> Option<f64> + Sync>(&mut self, mult: F) -> Result<(), PluginError> {
+        // A failed task (a panic caught by par_for) is reported, not lost.
+        let failed = std::sync::atomic::AtomicBool::new(false);
+        let par = |n: usize, f: &(dyn Fn(usize) + Sync)| {
+            if self.host.par_for(n, f).is_err() {
+                failed.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        };
+        self.fft.forward(&mut self.scal, &mut self.spec, &par);
+        let g = &self.g;
+        let nxh = self.fft.nxh;
+        let norm = 1.0 / g.len() as f64;
+        {
+            let eig = &self.eig;
+            let sp = Shared::new(&mut self.spec);
+            planes(&self.host, g, &|k| {
+                for j in 0..g.n[1] {
+                    let row = nxh * (j + g.n[1] * k);
+                    // SAFETY: plane k of the spectrum is this task's.
+                    let r = unsafe { sp.slice(row, nxh) };
+                    for (i, v) in r.iter_mut().enumerate() {
+                        let lam = eig[0][i] + eig[1][j] + eig[2][k];
+                        *v = match mult(lam, norm) {
+                            None => Complex64::new(0.0, 0.0),
+                            Some(f) => *v * f,
+                        };
+                    }
+                }
+            })?;
+        }
+        self.fft.inverse(&mut self.spec, &mut self.scal2, &par);
+        if failed.into_inner() {
+            return Err(PluginError::new("the fluid's FFT failed"));
+        }
+        Ok(())
+    }
+
+    /// `self.scal2` = H `self.scal`, the implicit viscous filter
+    /// Ĥ = [`stabiliser`](x̃) at x̃ = −c λ (c = Δt ν̃), exact on the
+    /// periodic mesh.
+    fn helmholtz(&mut self, c: f64) -> Result<(), PluginError> {
+        self.spectral(|lam, norm| Some(norm * stabiliser(-c * lam)))
+    }
+
+    /// The implicit increment filter of a stage: `to` = ref + H (to − ref)
+    /// per component, in place (see [`scheme`]).
+    fn filter(&mut self, to: Slot, reference: Slot, c: f64) -> Result<(), PluginError> {
+        for comp in 0..3 {
+            {
+                let (t, r, d) = self.pair(to, reference)?;
+                for ((d, t), r) in d.iter_mut().zip(&t[comp]).zip(&r[comp]) {
+                    *d = t - r;
+                }
+            }
+            self.helmholtz(c)?;
+            let h = std::mem::take(&mut self.scal2);
+            {
+                let (t, r, _) = self.pair(to, reference)?;
+                for ((t, r), h) in t[comp].iter_mut().zip(&r[comp]).zip(&h) {
+                    *t = r + h;
+                }
+            }
+            self.scal2 = h;
+        }
+        Ok(())
+    }
+
+    /// The stage value a filter writes, its reference, and `self.scal`.
+    fn pair(&mut self, to: Slot, reference: Slot) -> Result<(&mut V3, &V3, &mut Vec<f64>), PluginError> {
+        let Vfns { m, m1, m2, scal, .. } = self;
+        Ok(match (to, reference) {
+            (Slot::M1, Slot::M) => (m1, &*m, scal),
+            (Slot::M, Slot::M1) => (m, &*m1, scal),
+            (Slot::M2, Slot::M1) => (m2, &*m1, scal),
+            _ => return Err(PluginError::new(format!("no stage filters {to:?} about {reference:?}"))),
+        })
+    }
+
+    /// The step from αf_old to αf_new: the integrator's stages (see
+    /// [`scheme`]), each with the implicit viscous filter if asked and a
+    /// projection, the mean momentum held if asked, the fields the
+    /// particles read and the monitors.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn step_with(
+        &mut self,
+        af_old: &[f64],
+        af_new: &[f64],
+        ex: [&[f64]; 3],
+        d_target: Target<'_>,
+        body: [f64; 3],
+        dt: f64,
+        remove_mean_momentum: bool,
+    ) -> Result<(Vec<f64>, [f64; 3]), PluginError> {
+        let n = self.g.len();
+        let stages = self.config.integrator.stages();
+        let implicit = self.config.viscous == Viscous::Implicit;
+        let accumulate = !self.gacc.is_empty();
+        // The filter at x̃ = Δt ν̃ |λ| with ν̃ = ν/αf,min over the step: at
+        // least the diffusivity ν/αf of every face, so every diffusive mode
+        // is damped.
+        let c = if implicit {
+            let af_min = af_old.iter().chain(af_new).cloned().fold(f64::INFINITY, f64::min);
+            dt * self.scene.nu / af_min
+        } else {
+            0.0
+        };
+        let last = stages.len() - 1;
+        for (k, st) in stages.iter().enumerate() {
+            let from = [Slot::M, Slot::M1, Slot::M2][k];
+            let to = match k {
+                0 if last > 0 => Slot::M1,
+                _ if k == last => Slot::M,
+                _ => Slot::M2,
+            };
+            // The state read, at its time: its face αf and velocity.
+            self.faces_at(af_old, af_new, st.reads_at)?;
+            self.velocity_from(from);
+            self.stage(from, to, st.combine, body, ex, dt)?;
+            let reference = if k == 0 { Slot::M } else { Slot::M1 };
+            if implicit {
+                self.filter(to, reference, c)?;
+            }
+            // The potential applied so far, in units of Δt ∇ (P₁ = φ₁):
+            // the stage carries b P_{k−1} over and filters it about P₁,
+            // P_k = P₁ + H (b P_{k−1} − P₁), then adds its own projection's.
+            if accumulate && k > 0 {
+                let b = st.combine.weights().1;
+                {
+                    let prev = if k == 1 { &self.phi1 } else { &self.gacc };
+                    for ((s, p), p1) in self.scal.iter_mut().zip(prev).zip(&self.phi1) {
+                        *s = b * p - p1;
+                    }
+                }
+                if implicit {
+                    self.helmholtz(c)?;
+                } else {
+                    self.scal2.clone_from(&self.scal);
+                }
+                for ((a, p1), h) in self.gacc.iter_mut().zip(&self.phi1).zip(&self.scal2) {
+                    *a = p1 + h;
+                }
+            }
+            self.project(to, d_target, if k == last { 1.0 } else { dt })?;
+            if k == 0 {
+                self.phi1.clone_from(&self.scal2);
+            } else if accumulate {
+                let w = if k == last { 1.0 / dt } else { 1.0 };
+                for (a, phi) in self.gacc.iter_mut().zip(&self.scal2) {
+                    *a += w * phi;
+                }
+            }
+        }
+        // Hold the mean momentum at zero if asked.
+        let mut applied = body;
+        if remove_mean_momentum {
+            for c in 0..3 {
+                let mean = self.m[c].iter().sum::<f64>() / n as f64;
+                self.m[c].iter_mut().for_each(|v| *v -= mean);
+                applied[c] -= mean / dt;
+            }
+        }
+        if stages[last].reads_at != 1.0 {
+            self.faces_at(af_old, af_new, 1.0)?;
+        }
+        self.velocity_from(Slot::M);
+
+        // Effective pressure gradient over the step: ρf ∇P, which for
+        // explicit Heun is ρf (½ ∇φ1 + ∇ψ/Δt).
+        let g = self.g.clone();
+        let rf = self.scene.rho_f;
+        {
+            let (p1, psi, acc) = (&self.phi1, &self.scal2, &self.gacc);
+            for (c, out) in self.grad_p.iter_mut().enumerate() {
+                each_face(&self.host, &g, c, out, false, |id, lo| {
+                    let gp = if accumulate {
+                        acc[id] - acc[lo]
+                    } else {
+                        0.5 * (p1[id] - p1[lo]) + (psi[id] - psi[lo]) / dt
+                    };
+                    rf * gp / g.h[c]
+                })?;
+            }
+        }
+        for c in 0..3 {
+            self.div_sigma[c].fill(0.0);
+        }
+        self.add_viscous(rf)?;
+        self.max_div = self.max_divergence_error(d_target)?;
+        let (ke, umax) = self.ke_and_rate();
+        Ok((vec![ke, self.max_div, umax * dt], applied))
+    }
+}
