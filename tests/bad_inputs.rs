@@ -138,6 +138,22 @@ fn rows() -> Vec<Row> {
             1,
             "duplicate key",
         ),
+        row(
+            "case",
+            "fluid response without two-way coupling",
+            case(format!("{GOOD}\n[coupling]\nfluid_response = \"local\"\n")),
+            1,
+            "it needs mode = \"two-way\"",
+        ),
+        row(
+            "case",
+            "fluid response with another particle integrator",
+            case(format!(
+                "{GOOD}\n[particles]\nintegrator = \"rk2\"\n[coupling]\nmode = \"two-way\"\nfluid_response = \"local\"\n"
+            )),
+            1,
+            "by the \"exponential\" particle integrator only",
+        ),
         row("case", "empty file", case(String::new()), 1, "missing field `scene`"),
         row(
             "case",

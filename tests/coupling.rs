@@ -128,3 +128,100 @@ fn coupled_runs_are_bitwise_identical_on_one_and_two_threads() {
         );
     }
 }
+
+/// The suspension with `[coupling] fluid_response = "local"` (the line
+/// goes in after body_force's value).
+fn suspension_local(body: &str, dt: f64, end: f64) -> TempCase {
+    suspension(&format!("{body}\"\nfluid_response = \"local"), dt, end, "")
+}
+
+/// Time, slip uf − up and mean particle velocity along x, per monitor row.
+fn slip_rows(c: &TempCase) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let (t, up, uf) = (
+        column(&c.out(), "time"),
+        column(&c.out(), "up_mean_x"),
+        column(&c.out(), "uf_mean_x"),
+    );
+    let w = uf.iter().zip(&up).map(|(f, p)| f - p).collect();
+    (t, w, up)
+}
+
+#[test]
+fn local_fluid_response_relaxes_a_suspension_exactly_after_its_first_step() {
+    // docs/coupling.md: with the mixture momentum held at zero the slip
+    // relaxes at (1 + φ)/τp. The first step has no gas history and is
+    // frozen; every later step takes the homogeneous suspension exactly, so
+    // the first step's error then decays as the slip itself does.
+    let af = 1.0 - AP;
+    let phi = RHO * AP / af;
+    let rho_mix = RHO * AP + af;
+    let w_inf = rho_mix * (1.0 - 1.0 / RHO) / (1.0 + phi);
+    let kappa = 1.0 + phi;
+    // (1 + φ) β Δt = 0.33: the frozen gas errs by ~6% of w∞ here.
+    let dt = 0.03;
+    let c = suspension_local("mixture", dt, 0.6);
+    c.run(2).expect("run");
+    let (t, w, _) = slip_rows(&c);
+    let mut worst: f64 = 0.0;
+    for i in 2..t.len() {
+        let exact = w_inf + (w[1] - w_inf) * (-kappa * (t[i] - t[1])).exp();
+        worst = worst.max((w[i] - exact).abs() / w_inf);
+    }
+    eprintln!("local response, dt = {dt}: max |w - w_exact from step 1| / w_inf = {worst:e}");
+    assert!(worst < 1e-9, "{worst:e}");
+    // Momentum is still exchanged exactly.
+    let m = column(&c.out(), "mixture_momentum_x");
+    let worst_m = m.iter().map(|v| v.abs()).fold(0.0, f64::max) / (RHO * AP);
+    assert!(worst_m < 1e-10, "{worst_m:e}");
+    // The frozen gas at the same step, for contrast: its error grows over
+    // the first steps to several percent.
+    let f = suspension("mixture", dt, 0.6, "");
+    f.run(2).expect("run");
+    let (tf, wf, _) = slip_rows(&f);
+    let frozen = (1..tf.len())
+        .map(|i| (wf[i] - w_inf * (1.0 - (-kappa * tf[i]).exp())).abs() / w_inf)
+        .fold(0.0, f64::max);
+    let local = (1..t.len())
+        .map(|i| (w[i] - w_inf * (1.0 - (-kappa * t[i]).exp())).abs() / w_inf)
+        .fold(0.0, f64::max);
+    eprintln!("dt = {dt}: max slip error / w_inf: frozen {frozen:e}, local {local:e}");
+    assert!(
+        frozen > 0.03 && local < 0.75 * frozen,
+        "frozen {frozen:e}, local {local:e}"
+    );
+    // What remains is the first step's error, second order in Δt.
+    let error = |dt: f64| {
+        let c = suspension_local("mixture", dt, 3.0 / kappa);
+        c.run(2).expect("run");
+        let (t, w, _) = slip_rows(&c);
+        (1..t.len())
+            .map(|i| (w[i] - w_inf * (1.0 - (-kappa * t[i]).exp())).abs() / w_inf)
+            .fold(0.0, f64::max)
+    };
+    let e: Vec<f64> = [4e-3, 2e-3, 1e-3].into_iter().map(error).collect();
+    let orders = [(e[0] / e[1]).log2(), (e[1] / e[2]).log2()];
+    eprintln!("local response: max slip error / w_inf at dt = 4e-3, 2e-3, 1e-3: {e:?}; orders {orders:.3?}");
+    for p in orders {
+        assert!((p - 2.0).abs() < 0.1, "measured order {p} (errors {e:?})");
+    }
+}
+
+#[test]
+fn local_fluid_response_with_the_gas_momentum_held_gives_the_frozen_answer() {
+    // With the mean gas momentum held at zero the homogeneous gas cannot
+    // move: only deviations from the mean state respond (docs/coupling.md),
+    // and a lattice suspension has none. The local model then takes the
+    // steps the frozen gas takes, to round-off, at a step where the
+    // response would otherwise matter ((1 + φ) β Δt = 0.22).
+    let dt = 0.02;
+    let local = suspension_local("fluid", dt, 1.0);
+    local.run(2).expect("run");
+    let frozen = suspension("fluid", dt, 1.0, "");
+    frozen.run(2).expect("run");
+    let (_, _, ul) = slip_rows(&local);
+    let (_, _, uz) = slip_rows(&frozen);
+    assert_eq!(ul.len(), uz.len());
+    let worst = ul.iter().zip(&uz).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    eprintln!("gas held, dt = {dt}: max |up(local) - up(frozen)| = {worst:e} (up_inf ~ 0.99)");
+    assert!(worst < 1e-12, "{worst:e}");
+}

@@ -516,11 +516,9 @@ fn restarts_of_the_cooling_gas_from_every_checkpoint_are_bitwise() {
     restarts_from_every_checkpoint("hcs", &case);
 }
 
-/// 8,000 steps of a two-way coupled, filtered suspension that collides
-/// with friction (~420 particles at alpha_p = 0.02 on 8³ cells).
-#[test]
-fn restarts_of_a_long_coupled_colliding_run_from_every_checkpoint_are_bitwise() {
-    let case = r#"
+/// A two-way coupled, filtered suspension that collides with friction
+/// (~420 particles at alpha_p = 0.02 on 8³ cells), 8,000 steps.
+const COUPLED: &str = r#"
 [scene]
 units = "dimensionless"
 density_ratio = 1000.0
@@ -560,5 +558,25 @@ checkpoint_every = 2000
 checkpoint_seconds = 0.0
 checkpoint_keep = 10
 "#;
-    restarts_from_every_checkpoint("coupled", case);
+
+/// [`COUPLED`] from every checkpoint.
+#[test]
+fn restarts_of_a_long_coupled_colliding_run_from_every_checkpoint_are_bitwise() {
+    restarts_from_every_checkpoint("coupled", COUPLED);
+}
+
+/// [`COUPLED`] over 2,000 steps with the gas responding over each step
+/// (`fluid_response = "local"`): the gas's last-step rate it responds from
+/// is written to every checkpoint, so restarts continue bitwise.
+#[test]
+fn restarts_with_the_local_fluid_response_from_every_checkpoint_are_bitwise() {
+    let case = COUPLED
+        .replace("steps = 8000", "steps = 2000")
+        .replace(
+            "body_force = \"fluid\"",
+            "body_force = \"fluid\"\nfluid_response = \"local\"",
+        )
+        .replace("checkpoint_every = 2000", "checkpoint_every = 500");
+    assert!(case.contains("fluid_response") && case.contains("steps = 2000"));
+    restarts_from_every_checkpoint("local response", &case);
 }

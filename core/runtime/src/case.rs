@@ -580,6 +580,22 @@ impl Resolver<'_> {
             }
             (CouplingMode::TwoWay, b) => b.unwrap_or(BodyForce::Mixture),
         };
+        if cp.fluid_response == FluidResponse::Local {
+            if cp.mode != CouplingMode::TwoWay {
+                return Err(self.err(
+                    &["coupling", "fluid_response"],
+                    Part::Value,
+                    "\"local\" is the fluid's response to the particles: it needs mode = \"two-way\" (valid with one-way coupling: \"frozen\")",
+                ));
+            }
+            if spec.particles.integrator != Integrator::Exponential {
+                return Err(self.err(
+                    &["coupling", "fluid_response"],
+                    Part::Value,
+                    "\"local\" is integrated exactly by the \"exponential\" particle integrator only (set [particles] integrator = \"exponential\", or fluid_response = \"frozen\")",
+                ));
+            }
+        }
         if !(cp.alpha_f_min.is_finite() && cp.alpha_f_min > 0.0 && cp.alpha_f_min < 1.0) {
             return Err(self.err(
                 &["coupling", "alpha_f_min"],

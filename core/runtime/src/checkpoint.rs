@@ -67,6 +67,10 @@ pub struct SimState {
     pub alpha_f: Vec<f64>,
     /// αf of the previous step.
     pub alpha_f_prev: Vec<f64>,
+    /// `fluid_response = "local"`: the gas's acceleration by everything but
+    /// the particles over its last step, per component at its faces (empty
+    /// otherwise, or before the first step).
+    pub response_rate: [Vec<f64>; 3],
     /// Mean pressure gradient of the last fluid step.
     pub g_mean: [f64; 3],
     /// The αf guard's monitors.
@@ -112,6 +116,8 @@ pub struct StateArrays<'a> {
     pub alpha_f: &'a [f64],
     /// αf of the previous step.
     pub alpha_f_prev: &'a [f64],
+    /// See [`SimState::response_rate`].
+    pub response_rate: [&'a [f64]; 3],
 }
 
 /// Three arrays as three slices.
@@ -131,6 +137,7 @@ impl SimState {
             alpha_p: &self.alpha_p,
             alpha_f: &self.alpha_f,
             alpha_f_prev: &self.alpha_f_prev,
+            response_rate: r3(&self.response_rate),
         }
     }
 }
@@ -282,7 +289,15 @@ impl<'a> WriteBlobs<'a> {
             (NAMES[5], Part::F64(a.u.to_vec())),
             (NAMES[6], Part::F64(a.w.to_vec())),
             (NAMES[7], Part::F64(vec![a.d])),
-            (NAMES[8], Part::F64(vec![a.alpha_p, a.alpha_f, a.alpha_f_prev])),
+            (
+                NAMES[8],
+                Part::F64(
+                    [a.alpha_p, a.alpha_f, a.alpha_f_prev]
+                        .into_iter()
+                        .chain(a.response_rate)
+                        .collect(),
+                ),
+            ),
             (NAMES[9], Part::U64(&s.contacts)),
             (NAMES[10], Part::F64(vec![&s.history])),
             (NAMES[11], Part::Bytes(Cow::Borrowed(s.fluid.as_slice()))),
@@ -549,10 +564,17 @@ fn decode(b: &Blobs) -> Result<SimState> {
             d.len()
         );
     }
+    // αp, αf, αf of the step before, and the fluid response's rate (3
+    // more fields) when the case has one.
     let coupling = f64s(b.get("coupling"));
-    if coupling.len() != 3 * ncell {
+    if coupling.len() != 3 * ncell && coupling.len() != 6 * ncell {
         bail!("coupling: {} values for {ncell} cells", coupling.len());
     }
+    let response_rate: [Vec<f64>; 3] = if coupling.len() == 6 * ncell {
+        [3, 4, 5].map(|k| coupling[k * ncell..(k + 1) * ncell].to_vec())
+    } else {
+        Default::default()
+    };
     let contacts = u64s(b.get("contacts/pairs"));
     let history = f64s(b.get("contacts/history"));
     let h = counters[5] as usize;
@@ -588,7 +610,8 @@ fn decode(b: &Blobs) -> Result<SimState> {
         d,
         alpha_p: coupling[..ncell].to_vec(),
         alpha_f: coupling[ncell..2 * ncell].to_vec(),
-        alpha_f_prev: coupling[2 * ncell..].to_vec(),
+        alpha_f_prev: coupling[2 * ncell..3 * ncell].to_vec(),
+        response_rate,
         contacts,
         history,
         fluid: b.get("fluid_state").to_vec().into(),
@@ -620,6 +643,7 @@ mod tests {
             alpha_p: vec![0.1, 0.2],
             alpha_f: vec![0.9, 0.8],
             alpha_f_prev: vec![0.95, 0.85],
+            response_rate: [vec![0.5, -0.5], vec![1e-3, 2e-3], vec![7.0, 8.0]],
             g_mean: [1.0, 2.0, 3.0],
             alpha_f_min_seen: 0.8,
             guarded: 0,

@@ -450,7 +450,13 @@ fn scene_advice(case: &mesoflow::case::Case, sim: &Simulation) -> Result<Vec<Str
     // 1 − (1 + φ)(1 − e^(−z)) against the exact e^(−(1+φ)z), z = βΔt, as a
     // relative error of the relaxation rate.
     let bmax = sim.beta().iter().cloned().fold(0.0, f64::max);
-    if sim.coupling.two_way && bmax > 0.0 && n > 0 {
+    let local = sim.coupling.response.is_some();
+    if local && bmax > 0.0 && n > 0 {
+        out.push(
+            "the gas responds locally over a step (coupling.fluid_response = \"local\", docs/coupling.md): a homogeneous suspension relaxes exactly at any dt after the first step, and from the second step on the explicit coupling's limits do not apply (the first, with no gas history yet, is frozen and keeps them, as listed)"
+                .to_string(),
+        );
+    } else if sim.coupling.two_way && bmax > 0.0 && n > 0 {
         let z = bmax * sim.clock.dt;
         // The fraction of the slip a particle gives up over a step: exact
         // (1 − e^(−z)) for the exponential integrators, z − z²/2 for rk2.
@@ -479,7 +485,7 @@ fn scene_advice(case: &mesoflow::case::Case, sim: &Simulation) -> Result<Vec<Str
     }
     // Clusters raise the local mass loading: CIT's densest cells reach
     // ~5⟨αp⟩ after the coupling filter (cit-smoke: 0.045 at ⟨αp⟩ = 0.01).
-    if sim.coupling.two_way && case.g > 0.0 && n > 1 && case.drag.is_some() {
+    if sim.coupling.two_way && !local && case.g > 0.0 && n > 1 && case.drag.is_some() {
         let a5 = (5.0 * s.volume_fraction).min(0.5);
         let phi5 = s.rho_p * a5 / (s.rho_f * (1.0 - a5));
         let beta = 1.0 / s.tau_p;

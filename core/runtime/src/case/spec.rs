@@ -209,6 +209,24 @@ pub enum BodyForce {
     Fluid,
 }
 
+/// What the particles see of the fluid over a fluid step (two-way).
+#[derive(Deserialize, Serialize, Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum FluidResponse {
+    /// The fluid as the last fluid step left it, held over the step (first
+    /// order in Δt; the fluid's response to the particles' drag arrives
+    /// one step late).
+    #[default]
+    Frozen,
+    /// The fluid as it responds locally over the step: the particle phase
+    /// and the gas of each neighbourhood relax toward each other at the
+    /// rate (1 + φ) β, with φ = ρp αp/(ρf αf) the local mass loading and
+    /// the gas's other forces those of its last step (`docs/coupling.md`).
+    /// Exact for a homogeneous suspension at any Δt; `exponential`
+    /// particle integrator only.
+    Local,
+}
+
 /// `[coupling]` as written.
 #[derive(Deserialize, Serialize, Debug, Clone)]
 #[serde(deny_unknown_fields)]
@@ -224,6 +242,10 @@ pub struct CouplingSpec {
     /// monitor (`alpha_f_guarded`).
     #[serde(default = "default_alpha_f_min")]
     pub alpha_f_min: f64,
+    /// `"frozen"` or `"local"`: what the particles see of the fluid over
+    /// a step.
+    #[serde(default)]
+    pub fluid_response: FluidResponse,
 }
 
 fn default_alpha_f_min() -> f64 {
@@ -236,6 +258,7 @@ impl Default for CouplingSpec {
             mode: CouplingMode::default(),
             body_force: None,
             alpha_f_min: default_alpha_f_min(),
+            fluid_response: FluidResponse::default(),
         }
     }
 }

@@ -1,5 +1,6 @@
 //! The particle update: contacts, the integrators, the periodic wrap, the exchange of two-way coupling and the sort by cell.
 
+use super::response::phi3;
 use super::*;
 
 /// φ₁(z) = (1 − e^(−z))/z and φ₂(z) = (z − 1 + e^(−z))/z², accurate for
@@ -132,6 +133,14 @@ impl Simulation {
         let lengths = self.mesh.lengths();
         let origin = self.mesh.origin;
         let no_drag = self.drag.is_none();
+        // The gas's local response over the step (exponential only).
+        let resp = self
+            .coupling
+            .response
+            .as_ref()
+            .filter(|r| r.active && integ == Integrator::Exponential);
+        // The sub-step's start within the fluid step.
+        let t_sub = sub as f64 * dt;
         let s = &mut self.scratch;
         let p = &mut self.particles;
         let n = p.len();
@@ -205,6 +214,25 @@ impl Simulation {
                         phi[m] = (last.1, last.2);
                     }
                 }
+                // With the local response, per particle: φ₃(βh),
+                // e^(−βh) h φ₁(φβh), φ₁(κh) and e^(−κ t_sub).
+                let extra: Vec<[f64; 4]> = match resp {
+                    Some(rp) if !no_drag => r
+                        .clone()
+                        .enumerate()
+                        .map(|(m, i)| {
+                            let (z, k) = (beta[i] * h, rp.kappa[i]);
+                            let e_z = 1.0 - z * phi[m].0;
+                            [
+                                phi3(z),
+                                e_z * h * phi12(rp.phi[i] * z).0,
+                                phi12(k * h).0,
+                                (-k * t_sub).exp(),
+                            ]
+                        })
+                        .collect(),
+                    _ => Vec::new(),
+                };
                 // Per particle: displacement² over the sub-step and speed²
                 // at its end (last stage only); a NaN in `finite` flags a
                 // non-finite value (0·inf and 0·NaN are NaN).
@@ -263,6 +291,38 @@ impl Simulation {
                                     speed2[m] += uc[m] * uc[m];
                                 }
                             }
+                        }
+                    } else if let (Some(rp), false) = (resp, extra.is_empty()) {
+                        // The exponential integrator toward the responding
+                        // gas u_f + A t + B (1 − e^(−κt)) (module `response`).
+                        let (bc, ufc, rc) = (&beta[r.clone()], &uf[c][r.clone()], &rest[c][r.clone()]);
+                        let (ra, rb, rphi) = (&rp.a[c][r.clone()], &rp.b[c][r.clone()], &rp.phi[r.clone()]);
+                        for m in 0..len {
+                            let (p1, p2) = phi[m];
+                            let [p3, q, pk, es] = extra[m];
+                            let b = b0 + stress_c.map_or(0.0, |a| a[m]) + rc[m];
+                            let (be, aa, bb) = (bc[m], ra[m], rb[m]);
+                            // The gas's change so far, and what remains of B.
+                            let du = aa * t_sub + bb * (1.0 - es);
+                            let cb = bb * es;
+                            let a = be * (ufc[m] + du - uc[m]) + b;
+                            let un = uc[m] + a * dt * p1 + be * aa * dt * dt * p2 + be * cb * (dt * p1 - q);
+                            let mut xn = xc[m]
+                                + uc[m] * dt
+                                + a * dt * dt * p2
+                                + be * aa * dt * dt * dt * p3
+                                + be * cb * dt * dt * p2;
+                            if rphi[m] > 0.0 {
+                                xn -= cb * dt * (p1 - pk) / rphi[m];
+                            }
+                            if track {
+                                let d = xn - xc[m];
+                                disp2[m] += d * d;
+                                speed2[m] += un * un;
+                            }
+                            xc[m] = xn;
+                            uc[m] = un;
+                            finite += xn * 0.0 + un * 0.0;
                         }
                     } else {
                         let (bc, ufc, rc) = (&beta[r.clone()], &uf[c][r.clone()], &rest[c][r.clone()]);

@@ -80,6 +80,12 @@ pub fn runtime_shares(case: &Case) -> Vec<Share> {
         // (αp and the exchange after a projection).
         push("runtime: coupling fields (6 per cell)", 8 * 6 * nc, 0);
     }
+    if two_way && case.spec.coupling.fluid_response == crate::case::FluidResponse::Local {
+        // The gas's rate (3 fields, also in a checkpoint) and the deposit
+        // of the particles' fluid forces (4); per particle A, B, κ and φ.
+        let (cells, per) = super::Response::words();
+        push("runtime: fluid response", 8 * (cells as u64 * nc + per as u64 * n), 0);
+    }
     if colliding {
         // Cell of each particle and the cell order (u32), the cell starts
         // and their running copy (at most two cells per particle), the

@@ -42,18 +42,49 @@ impl Simulation {
             // may cross more than one cell per step in any direction.
             let h = self.mesh.spacing;
             let u = &self.particles.u;
-            let rate = (0..self.particles.len().div_ceil(CHUNK))
-                .into_par_iter()
-                .map(|k| {
-                    (k * CHUNK..((k + 1) * CHUNK).min(self.particles.len()))
-                        .map(|i| (0..3).map(|c| u[c][i].abs() / h[c]).fold(0.0, f64::max))
-                        .fold(0.0, f64::max)
-                })
-                .reduce(|| 0.0, f64::max);
-            v.push(Limit {
-                dt: if rate > 0.0 { 1.0 / rate } else { f64::INFINITY },
-                name: "particle CFL (|up| dt/dx <= 1)".to_string(),
-            });
+            let n = self.particles.len();
+            if self.coupling.response.is_some() {
+                // Without the explicit coupling's limits nothing else keeps
+                // a particle starting from rest within its cell: the
+                // distance |u| Δt + |a| Δt²/2 ≤ Δx, with a the particle's
+                // acceleration at the step's start (per component:
+                // Δt = 2Δx/(|u| + √(u² + 2|a|Δx))).
+                let s = &self.scratch;
+                let g = self.case.scene.gravity;
+                let dt = (0..n.div_ceil(CHUNK))
+                    .into_par_iter()
+                    .map(|k| {
+                        let mut best = f64::INFINITY;
+                        for i in k * CHUNK..((k + 1) * CHUNK).min(n) {
+                            for c in 0..3 {
+                                let stress = s.stress_uniform.map_or_else(|| s.stress[c][i], |v| v[c]);
+                                let a = (s.beta[i] * (s.uf[c][i] - u[c][i]) + g[c] + stress + s.rest[c][i]).abs();
+                                let w = u[c][i].abs();
+                                let d = 2.0 * h[c] / (w + (w * w + 2.0 * a * h[c]).sqrt());
+                                best = best.min(d);
+                            }
+                        }
+                        best
+                    })
+                    .reduce(|| f64::INFINITY, f64::min);
+                v.push(Limit {
+                    dt,
+                    name: "particle CFL (|up| dt + |ap| dt^2/2 <= dx)".to_string(),
+                });
+            } else {
+                let rate = (0..n.div_ceil(CHUNK))
+                    .into_par_iter()
+                    .map(|k| {
+                        (k * CHUNK..((k + 1) * CHUNK).min(n))
+                            .map(|i| (0..3).map(|c| u[c][i].abs() / h[c]).fold(0.0, f64::max))
+                            .fold(0.0, f64::max)
+                    })
+                    .reduce(|| 0.0, f64::max);
+                v.push(Limit {
+                    dt: if rate > 0.0 { 1.0 / rate } else { f64::INFINITY },
+                    name: "particle CFL (|up| dt/dx <= 1)".to_string(),
+                });
+            }
         }
         if let Some(bad) = v.iter().find(|l| l.dt.is_nan() || l.dt <= 0.0) {
             bail!(
@@ -77,7 +108,7 @@ impl Simulation {
     /// does physically — only for x ≤ 1 (A ≥ 0). At x near 2 the run is
     /// stable but the slip flips sign every step, decaying as |A|^n: not an
     /// answer. Returns (stability limit, accuracy bound); None without
-    /// two-way coupling or drag.
+    /// two-way coupling or drag, or with the local fluid response.
     pub fn coupling_limits(&self) -> Option<(Limit, Limit)> {
         self.coupling_limits_for(self.scratch.beta.iter().cloned().fold(0.0, f64::max))
     }
@@ -94,7 +125,16 @@ impl Simulation {
     }
 
     pub(super) fn coupling_limits_for(&self, bmax: f64) -> Option<(Limit, Limit)> {
-        if !self.coupling.two_way || bmax.is_nan() || bmax <= 0.0 {
+        // Both bounds belong to the frozen fluid: with the gas responding
+        // locally (`fluid_response = "local"`, once the gas has a last step
+        // to respond from) a uniform suspension relaxes exactly at any Δt,
+        // so neither applies.
+        let responding = self
+            .coupling
+            .response
+            .as_ref()
+            .is_some_and(|r| r.rate[0].len() == self.mesh.n_cells());
+        if !self.coupling.two_way || responding || bmax.is_nan() || bmax <= 0.0 {
             return None;
         }
         let phi = self.local_mass_loading_max();

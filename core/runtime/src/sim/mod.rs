@@ -61,7 +61,7 @@ use mesoflow_abi::{
 };
 use rayon::prelude::*;
 
-use crate::case::{BodyForce, Case, CaseError, CouplingMode, Integrator, ModelTable};
+use crate::case::{BodyForce, Case, CaseError, CouplingMode, FluidResponse, Integrator, ModelTable};
 use crate::collide::Collider;
 use crate::deposit::deposit;
 use crate::interp::{interpolate, Stagger};
@@ -71,6 +71,8 @@ use crate::spans::Part;
 
 mod advance;
 mod exchange;
+mod response;
+pub use response::{phi3, Response};
 pub mod footprint;
 mod forces;
 mod limits;
@@ -236,6 +238,9 @@ pub struct Coupling {
     pub g_mean: [f64; 3],
     /// Body acceleration given to the fluid for the next step.
     body: [f64; 3],
+    /// `fluid_response = "local"`: the gas's response to the particles
+    /// over a step (none: frozen).
+    pub response: Option<Response>,
 }
 
 impl Coupling {
@@ -345,6 +350,7 @@ impl Simulation {
         // Particle sub-steps when the collision limit is tighter than Δt.
         self.clock.n_sub = self.substeps()?;
         self.clock.dt_sub = self.clock.dt / self.clock.n_sub as f64;
+        self.timed(Stage::Project, Self::response_setup)?;
         for sub in 0..self.clock.n_sub {
             for stage in 0..stages {
                 if sub > 0 || stage > 0 {
@@ -365,7 +371,9 @@ impl Simulation {
         self.timed(Stage::Advance, Self::finish_particles)?;
         self.timed(Stage::Project, Self::project)?;
         self.timed(Stage::BodyForce, Self::body_force)?;
+        self.timed(Stage::Fluid, Self::response_before_fluid)?;
         self.timed(Stage::Fluid, Self::fluid_step)?;
+        self.timed(Stage::Fluid, Self::response_after_fluid)?;
         // The fluid at the particles for the state at the end of the step
         // (the particles' final positions and order, the new fluid, αf and
         // G): what the statistics and outputs see, and what the next step's

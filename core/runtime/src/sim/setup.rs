@@ -192,6 +192,7 @@ impl Simulation {
             guarded_steps: 0,
             g_mean: [0.0; 3],
             body: [0.0; 3],
+            response: (two_way && case.spec.coupling.fluid_response == FluidResponse::Local).then(Response::default),
         };
         let weight = deposition_weights(&particles.d, mesh.spacing.iter().product());
         let d_min = particles.d.iter().cloned().fold(f64::INFINITY, f64::min);

@@ -17,6 +17,10 @@ impl Simulation {
             alpha_p: c.alpha_p(),
             alpha_f: &c.alpha_f,
             alpha_f_prev: &c.alpha_f_prev,
+            response_rate: match &c.response {
+                Some(r) => crate::checkpoint::r3(&r.rate),
+                None => [&[], &[], &[]],
+            },
         }
     }
 
@@ -62,6 +66,7 @@ impl Simulation {
             alpha_p: Vec::new(),
             alpha_f: Vec::new(),
             alpha_f_prev: Vec::new(),
+            response_rate: Default::default(),
             g_mean: c.g_mean,
             alpha_f_min_seen: c.alpha_f_min_seen,
             guarded: c.guarded as u64,
@@ -128,6 +133,13 @@ impl Simulation {
         c.dep[..nc].copy_from_slice(&st.alpha_p);
         c.alpha_f = st.alpha_f;
         c.alpha_f_prev = st.alpha_f_prev;
+        match &mut c.response {
+            Some(r) => r.rate = st.response_rate,
+            None if st.response_rate.iter().any(|v| !v.is_empty()) => {
+                bail!("the checkpoint holds a fluid response's state, but this case has coupling.fluid_response = \"frozen\"")
+            }
+            None => {}
+        }
         c.g_mean = st.g_mean;
         c.alpha_f_min_seen = st.alpha_f_min_seen;
         c.guarded = st.guarded as usize;
