@@ -780,19 +780,26 @@ pub fn report(run: &Path) -> Result<PathBuf> {
     html.push_str(&format!("<p><b>stationarity</b>: {}</p>\n", esc(&stationarity)));
     if let Ok(s) = Table::read(&stats.join(crate::cit_names::SUMMARY)) {
         let names = [
-            "Var[alpha_p]/mean^2 (blocks)",
-            "KS to Poisson",
-            "KS to log-normal",
-            "kappa_p",
-            "k_p",
-            "<Theta>_p",
+            ("var_alpha_over_mean2", "Var[alpha_p]/mean^2 (blocks)"),
+            ("ks_poisson", "KS to Poisson"),
+            ("ks_lognormal", "KS to log-normal"),
+            ("kappa_p", "kappa_p"),
+            ("k_p", "k_p"),
+            ("theta_p", "<Theta>_p"),
         ];
-        html.push_str(
-            "<h2>Time averages (95% batch-means intervals)</h2><table border=1><tr><th>quantity<th>mean<th>+-</tr>\n",
-        );
-        for r in &s.rows {
-            let name = names.get(r[0] as usize).copied().unwrap_or("?");
-            html.push_str(&format!("<tr><td>{name}<td>{:.4e}<td>{:.2e}</tr>\n", r[1], r[2]));
+        let one = |c: &str| s.col(c).and_then(|v| v.first().copied()).unwrap_or(f64::NAN);
+        html.push_str(&format!(
+            "<h2>Time averages (95% batch-means intervals)</h2><p>over the samples from t = {:.4} to {:.4} ({} samples)</p><table border=1><tr><th>quantity<th>mean<th>+-</tr>\n",
+            one("t_first"),
+            one("t_last"),
+            one("samples")
+        ));
+        for (key, name) in names {
+            html.push_str(&format!(
+                "<tr><td>{name}<td>{:.4e}<td>{:.2e}</tr>\n",
+                one(&format!("{key}_mean")),
+                one(&format!("{key}_ci95"))
+            ));
         }
         html.push_str("</table>\n");
     }

@@ -26,8 +26,10 @@
 //!   (∇·ũ = tr B < 0) or expands.
 //!
 //! Tables (CSV under `stats/`): `cit_samples` (one row per sample),
-//! `cit_alpha_pdf`, `cit_slip`, `cit_theta`, and `cit_summary` (time
-//! averages with 95% confidence intervals from five batch means).
+//! `cit_alpha_pdf`, `cit_slip`, `cit_theta`, and `cit_summary` (one row:
+//! the samples' window `t_first`, `t_last`, `samples`, then each time
+//! average and its 95% interval from five batch means, `NAME_mean` and
+//! `NAME_ci95`).
 //!
 //! | parameter | meaning | default |
 //! |---|---|---|
@@ -110,6 +112,9 @@ struct Config {
     /// are evaluated on at the adaptive samples (0: off).
     euler_stride: usize,
 }
+
+/// A `cit_summary` column pair: its name and the sample scalar it averages.
+type SummarySeries = (&'static str, fn(&Sample) -> f64);
 
 /// One sample's scalars.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
@@ -653,24 +658,31 @@ impl StatisticsModel for CitStatistics {
             }
         }
         out.push(table("cit_rdf_euler", &["axis", "r", "g0"], v));
-        // Time averages with 95% intervals from five batch means.
-        let mut v = Vec::new();
-        // Rows, in order: var_alpha_over_mean2, ks_poisson, ks_lognormal,
-        // kappa_p, k_p, theta_p.
-        let series: [fn(&Sample) -> f64; 6] = [
-            |s| s.var_alpha,
-            |s| s.ks_poisson,
-            |s| s.ks_lognormal,
-            |s| s.kappa_p,
-            |s| s.k_p,
-            |s| s.theta_p,
+        // Time averages with 95% intervals from five batch means: one row,
+        // named columns, with the window the samples cover.
+        let series: [SummarySeries; 6] = [
+            ("var_alpha_over_mean2", |s| s.var_alpha),
+            ("ks_poisson", |s| s.ks_poisson),
+            ("ks_lognormal", |s| s.ks_lognormal),
+            ("kappa_p", |s| s.kappa_p),
+            ("k_p", |s| s.k_p),
+            ("theta_p", |s| s.theta_p),
         ];
-        for (k, f) in series.iter().enumerate() {
-            let x: Vec<f64> = self.acc.samples.iter().map(f).collect();
+        let samples = &self.acc.samples;
+        let mut columns = vec!["t_first".to_string(), "t_last".to_string(), "samples".to_string()];
+        let mut v = vec![
+            samples.first().map_or(f64::NAN, |s| s.time),
+            samples.last().map_or(f64::NAN, |s| s.time),
+            samples.len() as f64,
+        ];
+        for (name, f) in series {
+            let x: Vec<f64> = samples.iter().map(f).collect();
             let (m, ci) = batch_means(&x, 5);
-            v.extend([k as f64, m, ci]);
+            columns.extend([format!("{name}_mean"), format!("{name}_ci95")]);
+            v.extend([m, ci]);
         }
-        out.push(table("cit_summary", &["quantity", "mean", "ci95"], v));
+        let columns: Vec<&str> = columns.iter().map(|c| c.as_str()).collect();
+        out.push(table("cit_summary", &columns, v));
         Ok(out)
     }
 }

@@ -64,11 +64,16 @@ struct Particles {
 
 /// `fluid`: the fluid velocity at the particles (empty: none).
 fn sample(m: &mut CitStatistics, p: &Particles, fluid: [&[f64]; 3]) {
+    sample_at(m, p, fluid, 0.0);
+}
+
+/// [`sample`] at time `time`.
+fn sample_at(m: &mut CitStatistics, p: &Particles, fluid: [&[f64]; 3], time: f64) {
     let n = p.x[0].len();
     let id: Vec<u64> = (0..n as u64).collect();
     let d = vec![0.1; n];
     let snap = SnapshotV1 {
-        time: 0.0,
+        time,
         step: 0,
         id: id.as_slice().into(),
         position: Vec3Ref::new(&p.x[0], &p.x[1], &p.x[2]),
@@ -507,4 +512,50 @@ fn restored_accumulators_continue_bitwise() {
     let e = c.restore_state(&state).unwrap_err();
     assert!(e.to_string().contains("slip bins"), "{e}");
     assert!(model("").restore_state(&state[..state.len() / 2]).is_err());
+}
+
+#[test]
+fn the_summary_is_one_named_row_with_its_window() {
+    // Ten samples at t = 1, 1.5, ..., 5.5: the summary names every column,
+    // states the window, and its means are those of `cit_samples`' columns
+    // (five batches of two: the batch mean is the plain mean).
+    let mut rng = Rng(5);
+    let mut m = model("adaptive_particles = 0\neuler_stride = 0");
+    for k in 0..10 {
+        let p = uniform(2000, &mut rng, |_, r| {
+            [-1.0 + 0.3 * r.gauss(), 0.3 * r.gauss(), 0.3 * r.gauss()]
+        });
+        sample_at(&mut m, &p, [&[], &[], &[]], 1.0 + 0.5 * k as f64);
+    }
+    let tables = m.tables().unwrap();
+    let get = |name: &str| tables.iter().find(|t| t.name.as_str() == name).unwrap();
+    let (sum, samples) = (get("cit_summary"), get("cit_samples"));
+    let cols: Vec<&str> = sum.columns.iter().map(|c| c.as_str()).collect();
+    assert_eq!(sum.values.len(), cols.len(), "one row");
+    let at = |c: &str| {
+        sum.values[cols
+            .iter()
+            .position(|x| *x == c)
+            .unwrap_or_else(|| panic!("no column {c}"))]
+    };
+    assert_eq!((at("t_first"), at("t_last"), at("samples")), (1.0, 5.5, 10.0));
+    let scols: Vec<&str> = samples.columns.iter().map(|c| c.as_str()).collect();
+    let w = scols.len();
+    for q in [
+        "var_alpha_over_mean2",
+        "ks_poisson",
+        "ks_lognormal",
+        "kappa_p",
+        "k_p",
+        "theta_p",
+    ] {
+        let j = scols.iter().position(|x| *x == q).unwrap();
+        let mean = samples.values.chunks(w).map(|r| r[j]).sum::<f64>() / 10.0;
+        let got = at(&format!("{q}_mean"));
+        assert!(
+            (got - mean).abs() <= 1e-14 * mean.abs().max(1e-300),
+            "{q}: {got} vs {mean}"
+        );
+        assert!(at(&format!("{q}_ci95")).is_finite(), "{q}: interval");
+    }
 }
