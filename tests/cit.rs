@@ -69,6 +69,28 @@ fn cit_smoke_clusters() {
         assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() > 10_000, "{f}");
         assert!(page.contains(f), "{f} not linked");
     }
+    // The statistics figures and the table of time averages say which
+    // window of samples they average and whether the run was stationary:
+    // the window is that of stats/cit_samples.csv.
+    let samples = std::fs::read_to_string(c.out().join("stats/cit_samples.csv")).unwrap();
+    let times: Vec<f64> = samples
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    let window = format!(
+        "averaged over the samples from t = {:.3} to {:.3} ({} samples); the run: ",
+        times[0],
+        times[times.len() - 1],
+        times.len()
+    );
+    assert_eq!(page.matches(&window).count(), 4, "{window}");
+    assert!(page.contains(&format!(
+        "over the samples from t = {:.4} to {:.4} ({} samples)",
+        times[0],
+        times[times.len() - 1],
+        times.len()
+    )));
 }
 
 #[test]

@@ -319,9 +319,10 @@ fn table_figure(
     table: &Path,
     png_path: &Path,
     title: &str,
-    x: &str,
+    (x, xlabel): (&str, &str),
     ys: &[(&str, &str, RGBColor)],
     log_y: bool,
+    counts: Option<(&str, &str)>,
     caption: String,
     figures: &mut Vec<(String, String)>,
 ) -> Result<()> {
@@ -335,7 +336,23 @@ fn table_figure(
         .zip(&cols)
         .map(|((label, _, colour), v)| (*label, xv.as_slice(), v.as_slice(), *colour))
         .collect();
-    png(png_path, (800, 600), |root| line_chart(&root, title, x, &series, log_y))?;
+    // Below the curves, what each bin averages over (log scale).
+    let n = counts.and_then(|(c, label)| t.col(c).map(|v| (v, label)));
+    let height = if n.is_some() { 820 } else { 600 };
+    png(png_path, (800, height), |root| match &n {
+        Some((v, label)) => {
+            let (top, bottom) = root.split_vertically(580);
+            line_chart(&top, title, xlabel, &series, log_y)?;
+            line_chart(
+                &bottom,
+                label,
+                xlabel,
+                &[(*label, xv.as_slice(), v.as_slice(), BLACK)],
+                true,
+            )
+        }
+        None => line_chart(&root, title, xlabel, &series, log_y),
+    })?;
     let name = png_path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
     figures.push((name.to_string(), caption));
     Ok(())
@@ -613,117 +630,6 @@ pub fn report(run: &Path) -> Result<PathBuf> {
     // Fig. 1 and Fig. 4a/4b analogues.
     plane_figures(run, &out, g_axis, g_sign, &mut figures)?;
 
-    // Fig. 2 analogues from the cit statistics.
-    let stats = run.join("stats");
-    table_figure(
-        &stats.join(crate::cit_names::SLIP),
-        &out.join("fig2a_slip.png"),
-        "slip along gravity / (tau_p g) vs alpha_p/<alpha_p>",
-        "alpha_over_mean",
-        &[("slip", "slip", BLUE)],
-        false,
-        "Fig. 2a analogue: slip conditioned on alpha_p".into(),
-        &mut figures,
-    )?;
-    table_figure(
-        &stats.join(crate::cit_names::ALPHA_PDF),
-        &out.join("fig2b_pdf.png"),
-        "PDF of alpha_p/<alpha_p> (block counts)",
-        "alpha_over_mean",
-        &[
-            ("simulation", "pdf", BLACK),
-            ("Poisson", "poisson", BLUE),
-            ("log-normal", "lognormal", RED),
-        ],
-        true,
-        "Fig. 2b analogue: alpha_p PDF with Poisson and log-normal references".into(),
-        &mut figures,
-    )?;
-    if let (Ok(lag), Ok(eul)) = (
-        Table::read(&stats.join(crate::cit_names::RDF)),
-        Table::read(&stats.join(crate::cit_names::RDF_EULER)),
-    ) {
-        // Streamwise (along gravity) and one spanwise axis.
-        let span = (g_axis + 1) % 3;
-        let pick = |t: &Table, axis: usize, col: &str| -> (Vec<f64>, Vec<f64>) {
-            let (a, r, v) = (
-                t.col("axis").unwrap_or_default(),
-                t.col("r").unwrap_or_default(),
-                t.col(col).unwrap_or_default(),
-            );
-            (0..a.len())
-                .filter(|&k| a[k] as usize == axis && r[k] > 0.0)
-                .map(|k| (r[k], v[k]))
-                .unzip()
-        };
-        let (rs, gs) = pick(&lag, g_axis, "g0");
-        let (rp, gp) = pick(&lag, span, "g0");
-        let (es, egs) = pick(&eul, g_axis, "g0");
-        let (ep, egp) = pick(&eul, span, "g0");
-        let (_, rrs) = pick(&lag, g_axis, "R");
-        let (_, rrp) = pick(&lag, span, "R");
-        // The adaptive filter's Eulerian statistics (eqs. 3.7–3.8), if sampled.
-        let field = Table::read(&stats.join(crate::cit_names::RDF_FIELD)).ok();
-        let empty = || (Vec::new(), Vec::new());
-        let (fs, fgs) = field.as_ref().map(|t| pick(t, g_axis, "g0")).unwrap_or_else(empty);
-        let (fp, fgp) = field.as_ref().map(|t| pick(t, span, "g0")).unwrap_or_else(empty);
-        let (_, frs) = field.as_ref().map(|t| pick(t, g_axis, "R")).unwrap_or_else(empty);
-        let (_, frp) = field.as_ref().map(|t| pick(t, span, "R")).unwrap_or_else(empty);
-        png(&out.join("fig3_two_point.png"), (1200, 500), |root| {
-            let (a, b) = root.split_horizontally(600);
-            line_chart(
-                &a,
-                "r.d.f. g0(r): Lagrangian and Eulerian",
-                "r",
-                &[
-                    ("Lagrangian, streamwise", &rs, &gs, BLACK),
-                    ("Lagrangian, spanwise", &rp, &gp, BLUE),
-                    ("Eulerian (coupling filter), streamwise", &es, &egs, RED),
-                    ("Eulerian (coupling filter), spanwise", &ep, &egp, MAGENTA),
-                    ("Eulerian (adaptive filter), streamwise", &fs, &fgs, GREEN),
-                    ("Eulerian (adaptive filter), spanwise", &fp, &fgp, CYAN),
-                ],
-                false,
-            )?;
-            line_chart(
-                &b,
-                "two-point velocity correlation R(r)",
-                "r",
-                &[
-                    ("Lagrangian, streamwise", &rs, &rrs, BLACK),
-                    ("Lagrangian, spanwise", &rp, &rrp, BLUE),
-                    ("Eulerian (adaptive filter), streamwise", &fs, &frs, GREEN),
-                    ("Eulerian (adaptive filter), spanwise", &fp, &frp, CYAN),
-                ],
-                false,
-            )
-        })?;
-        figures.push((
-            "fig3_two_point.png".into(),
-            "Fig. 3 analogue: two-point statistics, streamwise and spanwise".into(),
-        ));
-    }
-    // The adaptive filter's Θ when present (the paper's), else the blocks'.
-    let (theta_file, theta_how) = if stats.join(crate::cit_names::ADAPTIVE_THETA).exists() {
-        (crate::cit_names::ADAPTIVE_THETA, "adaptive filter, eq. 3.4")
-    } else {
-        (crate::cit_names::THETA, "blocks")
-    };
-    table_figure(
-        &stats.join(theta_file),
-        &out.join("fig4_theta.png"),
-        "granular temperature vs alpha_p/<alpha_p>",
-        "alpha_over_mean",
-        &[
-            ("all", "theta", BLACK),
-            ("div u_p < 0", "theta_compressing", RED),
-            ("div u_p > 0", "theta_expanding", BLUE),
-        ],
-        false,
-        format!("Fig. 4 analogue: Theta conditioned on alpha_p and on the sign of div u_p ({theta_how})"),
-        &mut figures,
-    )?;
-
     // Stationarity, recomputed from the monitor with the case's window.
     let out_tab = case.get("output").and_then(|o| o.as_table());
     let num = |k: &str, d: f64| {
@@ -760,6 +666,149 @@ pub fn report(run: &Path) -> Result<PathBuf> {
             "not stationary at the end (window {window}, tolerance {tol}; recomputed from monitor.csv)"
         ),
     };
+
+    // Every statistics figure says which window it averages and whether the
+    // run was stationary there.
+    let stats = run.join("stats");
+    let when = match Table::read(&stats.join(crate::cit_names::SUMMARY)) {
+        Ok(sm) => {
+            let one = |c: &str| sm.col(c).and_then(|v| v.first().copied()).unwrap_or(f64::NAN);
+            format!(
+                "; averaged over the samples from t = {:.3} to {:.3} ({} samples); the run: {}",
+                one("t_first"),
+                one("t_last"),
+                one("samples"),
+                match st.since {
+                    Some(s) => format!("stationary since t = {s:.3}"),
+                    None => "not stationary at the end".into(),
+                }
+            )
+        }
+        Err(_) => String::new(),
+    };
+    // Fig. 2 analogues from the cit statistics.
+    table_figure(
+        &stats.join(crate::cit_names::SLIP),
+        &out.join("fig2a_slip.png"),
+        "slip along gravity (u_p − u_f@p)·ĝ / (τp g), conditioned on αp",
+        ("alpha_over_mean", "αp/⟨αp⟩"),
+        &[("slip", "slip", BLUE)],
+        false,
+        Some(("blocks", "blocks per bin, all samples")),
+        format!("Fig. 2a analogue: the slip along gravity in units of τp g, conditioned on αp/⟨αp⟩ (blocks; the counts below){when}"),
+        &mut figures,
+    )?;
+    table_figure(
+        &stats.join(crate::cit_names::ALPHA_PDF),
+        &out.join("fig2b_pdf.png"),
+        "PDF of αp/⟨αp⟩ (blocks)",
+        ("alpha_over_mean", "αp/⟨αp⟩"),
+        &[
+            ("simulation", "pdf", BLACK),
+            ("Poisson", "poisson", BLUE),
+            ("log-normal", "lognormal", RED),
+        ],
+        true,
+        None,
+        format!("Fig. 2b analogue: the PDF of αp/⟨αp⟩ on blocks, with its Poisson and log-normal references{when}"),
+        &mut figures,
+    )?;
+    if let (Ok(lag), Ok(eul)) = (
+        Table::read(&stats.join(crate::cit_names::RDF)),
+        Table::read(&stats.join(crate::cit_names::RDF_EULER)),
+    ) {
+        // Streamwise (along gravity) and one spanwise axis.
+        let span = (g_axis + 1) % 3;
+        let pick = |t: &Table, axis: usize, col: &str| -> (Vec<f64>, Vec<f64>) {
+            let (a, r, v) = (
+                t.col("axis").unwrap_or_default(),
+                t.col("r").unwrap_or_default(),
+                t.col(col).unwrap_or_default(),
+            );
+            (0..a.len())
+                .filter(|&k| a[k] as usize == axis && r[k] > 0.0)
+                .map(|k| (r[k], v[k]))
+                .unzip()
+        };
+        let (rs, gs) = pick(&lag, g_axis, "g0");
+        let (rp, gp) = pick(&lag, span, "g0");
+        let (es, egs) = pick(&eul, g_axis, "g0");
+        let (ep, egp) = pick(&eul, span, "g0");
+        let (_, rrs) = pick(&lag, g_axis, "R");
+        let (_, rrp) = pick(&lag, span, "R");
+        // The adaptive filter's Eulerian statistics (eqs. 3.7–3.8), if sampled.
+        let field = Table::read(&stats.join(crate::cit_names::RDF_FIELD)).ok();
+        let empty = || (Vec::new(), Vec::new());
+        let (fs, fgs) = field.as_ref().map(|t| pick(t, g_axis, "g0")).unwrap_or_else(empty);
+        let (fp, fgp) = field.as_ref().map(|t| pick(t, span, "g0")).unwrap_or_else(empty);
+        let (_, frs) = field.as_ref().map(|t| pick(t, g_axis, "R")).unwrap_or_else(empty);
+        let (_, frp) = field.as_ref().map(|t| pick(t, span, "R")).unwrap_or_else(empty);
+        // Lengths in the case's unit: ℒ = τp² g in dimensionless cases.
+        let r_label = match case.get("scene").and_then(|s| s.get("units")).and_then(|u| u.as_str()) {
+            Some("dimensionless") => "r/ℒ (ℒ = τp² g)",
+            _ => "r (m)",
+        };
+        png(&out.join("fig3_two_point.png"), (1200, 500), |root| {
+            let (a, b) = root.split_horizontally(600);
+            line_chart(
+                &a,
+                "r.d.f. g0(r): Lagrangian and Eulerian",
+                r_label,
+                &[
+                    ("Lagrangian, streamwise", &rs, &gs, BLACK),
+                    ("Lagrangian, spanwise", &rp, &gp, BLUE),
+                    ("Eulerian (coupling filter), streamwise", &es, &egs, RED),
+                    ("Eulerian (coupling filter), spanwise", &ep, &egp, MAGENTA),
+                    ("Eulerian (adaptive filter), streamwise", &fs, &fgs, GREEN),
+                    ("Eulerian (adaptive filter), spanwise", &fp, &fgp, CYAN),
+                ],
+                false,
+            )?;
+            line_chart(
+                &b,
+                "two-point velocity correlation R(r)",
+                r_label,
+                &[
+                    ("Lagrangian, streamwise", &rs, &rrs, BLACK),
+                    ("Lagrangian, spanwise", &rp, &rrp, BLUE),
+                    ("Eulerian (adaptive filter), streamwise", &fs, &frs, GREEN),
+                    ("Eulerian (adaptive filter), spanwise", &fp, &frp, CYAN),
+                ],
+                false,
+            )
+        })?;
+        figures.push((
+            "fig3_two_point.png".into(),
+            format!("Fig. 3 analogue: two-point statistics, streamwise and spanwise, the Lagrangian (pairs of particles) beside the Eulerian (filtered fields){when}"),
+        ));
+    }
+    // The adaptive filter's Θ when present (the paper's), else the blocks'.
+    let (theta_file, theta_how, theta_count) = if stats.join(crate::cit_names::ADAPTIVE_THETA).exists() {
+        (
+            crate::cit_names::ADAPTIVE_THETA,
+            "adaptive filter, eq. 3.4",
+            "particles",
+        )
+    } else {
+        (crate::cit_names::THETA, "blocks", "blocks")
+    };
+    table_figure(
+        &stats.join(theta_file),
+        &out.join("fig4_theta.png"),
+        "granular temperature Θ conditioned on αp",
+        ("alpha_over_mean", "αp/⟨αp⟩"),
+        &[
+            ("all", "theta", BLACK),
+            ("div u_p < 0", "theta_compressing", RED),
+            ("div u_p > 0", "theta_expanding", BLUE),
+        ],
+        false,
+        Some((theta_count, "evaluations per bin, all samples")),
+        format!(
+            "Fig. 4 analogue: Θ conditioned on αp/⟨αp⟩ and on the sign of ∇·ũp ({theta_how}; the counts below){when}"
+        ),
+        &mut figures,
+    )?;
 
     // The page.
     let summary: HashMap<String, serde_json::Value> = std::fs::read_to_string(run.join("summary.json"))
