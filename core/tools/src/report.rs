@@ -137,6 +137,22 @@ pub(crate) fn line_chart<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
+    marked_chart(area, title, xlabel, series, 0, log_y)
+}
+
+/// [`line_chart`] with the first `symbols` series drawn as symbols (data
+/// from particles) and the rest as lines (fields, references).
+pub(crate) fn marked_chart<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    xlabel: &str,
+    series: &[(&str, &[f64], &[f64], RGBColor)],
+    symbols: usize,
+    log_y: bool,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
     // A logarithmic axis is drawn as log10(y) on a linear one, labelled 10^v;
     // its lower end comes from the first series (the data), not from the
     // references' tails.
@@ -193,11 +209,18 @@ where
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(e)?;
-    for ((name, _, _, col), pts) in series.iter().zip(points) {
-        c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
-            .map_err(e)?
-            .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
+    for (k, ((name, _, _, col), pts)) in series.iter().zip(points).enumerate() {
+        if k < symbols {
+            c.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, col.filled())))
+                .map_err(e)?
+                .label(*name)
+                .legend(move |(x, y)| Circle::new((x + 10, y), 3, col.filled()));
+        } else {
+            c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
+                .map_err(e)?
+                .label(*name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
+        }
     }
     if series.len() > 1 {
         c.configure_series_labels()
@@ -673,14 +696,15 @@ pub fn report(run: &Path) -> Result<PathBuf> {
     let when = match Table::read(&stats.join(crate::cit_names::SUMMARY)) {
         Ok(sm) => {
             let one = |c: &str| sm.col(c).and_then(|v| v.first().copied()).unwrap_or(f64::NAN);
+            let first = one("t_first");
             format!(
-                "; averaged over the samples from t = {:.3} to {:.3} ({} samples); the run: {}",
-                one("t_first"),
+                "; averaged over the samples from t = {first:.3} to {:.3} ({} samples); the run: {}",
                 one("t_last"),
                 one("samples"),
                 match st.since {
-                    Some(s) => format!("stationary since t = {s:.3}"),
-                    None => "not stationary at the end".into(),
+                    Some(s) if s <= first => format!("stationary over the whole window (since t = {s:.3})"),
+                    Some(s) => format!("stationary only from t = {s:.3}: the window includes the transient before it"),
+                    None => "never stationary: these averages describe a transient".into(),
                 }
             )
         }
@@ -750,9 +774,9 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         };
         png(&out.join("fig3_two_point.png"), (1200, 500), |root| {
             let (a, b) = root.split_horizontally(600);
-            line_chart(
+            marked_chart(
                 &a,
-                "r.d.f. g0(r): Lagrangian and Eulerian",
+                "r.d.f. g0(r): Lagrangian (symbols) and Eulerian (lines)",
                 r_label,
                 &[
                     ("Lagrangian, streamwise", &rs, &gs, BLACK),
@@ -762,11 +786,12 @@ pub fn report(run: &Path) -> Result<PathBuf> {
                     ("Eulerian (adaptive filter), streamwise", &fs, &fgs, GREEN),
                     ("Eulerian (adaptive filter), spanwise", &fp, &fgp, CYAN),
                 ],
+                2,
                 false,
             )?;
-            line_chart(
+            marked_chart(
                 &b,
-                "two-point velocity correlation R(r)",
+                "velocity correlation R(r): Lagrangian (symbols), Eulerian (lines)",
                 r_label,
                 &[
                     ("Lagrangian, streamwise", &rs, &rrs, BLACK),
@@ -774,6 +799,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
                     ("Eulerian (adaptive filter), streamwise", &fs, &frs, GREEN),
                     ("Eulerian (adaptive filter), spanwise", &fp, &frp, CYAN),
                 ],
+                2,
                 false,
             )
         })?;
