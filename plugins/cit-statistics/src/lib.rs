@@ -52,9 +52,10 @@
 //!   `cit_rdf_euler`; axis 0, 1, 2 = x, y, z).
 //!
 //! * **The adaptive filter** (eq. 3.4, module `adaptive`) at a subset of
-//!   the particles: κp, kp, ⟨Θ⟩p and the mean width per evaluation
-//!   (`cit_adaptive`), Θ conditioned on the filtered αp and the sign of
-//!   ∇·ũp (`cit_adaptive_theta`).
+//!   the particles: κp, kp, ⟨Θ⟩p, the mean width and the fraction of
+//!   widths clamped at `adaptive_max` δf0 per evaluation (`cit_adaptive`),
+//!   Θ conditioned on the filtered αp and the sign of ∇·ũp
+//!   (`cit_adaptive_theta`).
 //!
 //! * **Eulerian fields of the adaptive filter**: at the adaptive samples,
 //!   on the lattice of every `euler_stride`-th cell centre: kp (eq. 3.2)
@@ -162,8 +163,10 @@ struct Acc {
     ad_theta_sum: [Vec<f64>; 3],
     ad_theta_n: [Vec<u64>; 3],
     /// Per adaptive sample: time, κp, kp, ⟨Θ⟩p, mean δf/dp (over the
-    /// particle subset), then kp and ⟨Θ⟩p from the Eulerian fields.
-    ad_rows: Vec<[f64; 7]>,
+    /// particle subset), then kp and ⟨Θ⟩p from the Eulerian fields, and
+    /// the fraction of the particle subset whose width eq. 3.4 asked
+    /// beyond the bound `adaptive_max` δf0 (clamped to it).
+    ad_rows: Vec<[f64; 8]>,
     /// The adaptive filter's Eulerian Θ per lattice cell binned by
     /// αp/⟨αp⟩: all, ∇·ũ < 0, ≥ 0.
     field_theta_sum: [Vec<f64>; 3],
@@ -597,6 +600,7 @@ impl StatisticsModel for CitStatistics {
                 "width_over_dp",
                 "k_p_field",
                 "theta_p_field",
+                "width_clamped_fraction",
             ],
             self.acc.ad_rows.iter().flatten().copied().collect(),
         ));
@@ -752,6 +756,9 @@ impl CitStatistics {
         let g = f.split_off(at.len());
         let alpha_mean = self.alpha_mean(n);
         let (mut kappa, mut kp, mut theta, mut width, mut m) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        // As the filter forms it (the same product, the same bits).
+        let wmax = self.c.adaptive_max * (self.c.adaptive_width0 * self.dp);
+        let mut clamped = 0.0;
         for (k, p) in (0..n).step_by(stride).enumerate() {
             let ut = f.u[k];
             let d: [f64; 3] = [0, 1, 2].map(|c| u[c][p] - ut[c]);
@@ -762,6 +769,9 @@ impl CitStatistics {
             kp += 0.5 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
             theta += th;
             width += f.width[k] / self.dp;
+            if f.width[k] >= wmax {
+                clamped += 1.0;
+            }
             m += 1.0;
             if let Some(bin) = self.ratio_bin(f.alpha[k] / alpha_mean) {
                 let side = if f.div[k] < 0.0 { 1 } else { 2 };
@@ -808,9 +818,16 @@ impl CitStatistics {
                 .sample(&g.alpha, &uf);
         }
         if m > 0.0 {
-            self.acc
-                .ad_rows
-                .push([time, kappa / m, kp / m, theta / m, width / m, kp_field, theta_field]);
+            self.acc.ad_rows.push([
+                time,
+                kappa / m,
+                kp / m,
+                theta / m,
+                width / m,
+                kp_field,
+                theta_field,
+                clamped / m,
+            ]);
         }
         Ok(())
     }

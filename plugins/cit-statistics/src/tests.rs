@@ -559,3 +559,28 @@ fn the_summary_is_one_named_row_with_its_window() {
         assert!(at(&format!("{q}_ci95")).is_finite(), "{q}: interval");
     }
 }
+
+#[test]
+fn the_clamped_fraction_counts_the_widths_held_at_the_bound() {
+    // 4000 particles of d = 0.1 in 32³: αp = 6.4e-5, so eq. 3.4 asks for
+    // δf ≈ 2–5 (a lone particle's own kernel gives 2.3), far beyond
+    // 1.5 δf0 = 1.2 and far below 20 δf0 = 16.
+    let fraction = |max: f64| {
+        let mut rng = Rng(17);
+        let cfg = format!("adaptive_every = 1\nadaptive_particles = 200\neuler_stride = 0\nadaptive_max = {max}");
+        let mut m = model(&cfg);
+        let p = uniform(4000, &mut rng, |_, r| [r.gauss(), r.gauss(), r.gauss()]);
+        sample(&mut m, &p, [&[], &[], &[]]);
+        let tables = m.tables().unwrap();
+        let t = tables.iter().find(|t| t.name.as_str() == "cit_adaptive").unwrap();
+        let cols: Vec<&str> = t.columns.iter().map(|c| c.as_str()).collect();
+        let j = cols.iter().position(|c| *c == "width_clamped_fraction").unwrap();
+        let w = cols.iter().position(|c| *c == "width_over_dp").unwrap();
+        (t.values[j], t.values[w])
+    };
+    let (low, w_low) = fraction(1.5);
+    let (high, w_high) = fraction(20.0);
+    assert!(low > 0.95, "{low} (mean width {w_low} dp)");
+    assert!((w_low - 12.0).abs() < 0.5, "clamped widths sit at 1.5 x 8 dp: {w_low}");
+    assert_eq!(high, 0.0, "mean width {w_high} dp");
+}
