@@ -11,6 +11,7 @@
 //! these tools read are in [`cit_names`].
 
 pub mod bench;
+pub(crate) mod charts;
 pub mod check;
 pub mod cit_names;
 pub mod compare;

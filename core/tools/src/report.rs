@@ -27,6 +27,8 @@ use plotters::prelude::*;
 
 use mesoflow::output::write_atomic;
 
+pub(crate) use crate::charts::{line_chart, marked_chart, range};
+
 const FONT_PATHS: [&str; 2] = [
     "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
     "/usr/share/fonts/dejavu/DejaVuSans.ttf",
@@ -106,130 +108,6 @@ pub(crate) fn png(
         root.present().map_err(|e| anyhow!("{}: {e}", path.display()))?;
     }
     std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
-}
-
-fn range(v: &[f64]) -> (f64, f64) {
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for &x in v.iter().filter(|x| x.is_finite()) {
-        lo = lo.min(x);
-        hi = hi.max(x);
-    }
-    if !lo.is_finite() {
-        return (0.0, 1.0);
-    }
-    if hi - lo < 1e-300 {
-        let pad = if lo == 0.0 { 1.0 } else { 0.1 * lo.abs() };
-        return (lo - pad, hi + pad);
-    }
-    let pad = 0.05 * (hi - lo);
-    (lo - pad, hi + pad)
-}
-
-/// One line chart in `area`.
-pub(crate) fn line_chart<DB: DrawingBackend>(
-    area: &DrawingArea<DB, plotters::coord::Shift>,
-    title: &str,
-    xlabel: &str,
-    series: &[(&str, &[f64], &[f64], RGBColor)],
-    log_y: bool,
-) -> Result<()>
-where
-    DB::ErrorType: 'static,
-{
-    marked_chart(area, title, xlabel, series, 0, log_y)
-}
-
-/// [`line_chart`] with the first `symbols` series drawn as symbols (data
-/// from particles) and the rest as lines (fields, references).
-pub(crate) fn marked_chart<DB: DrawingBackend>(
-    area: &DrawingArea<DB, plotters::coord::Shift>,
-    title: &str,
-    xlabel: &str,
-    series: &[(&str, &[f64], &[f64], RGBColor)],
-    symbols: usize,
-    log_y: bool,
-) -> Result<()>
-where
-    DB::ErrorType: 'static,
-{
-    // A logarithmic axis is drawn as log10(y) on a linear one, labelled 10^v;
-    // its lower end comes from the first series (the data), not from the
-    // references' tails.
-    let lo = if log_y {
-        series[0]
-            .2
-            .iter()
-            .copied()
-            .filter(|y| *y > 0.0)
-            .fold(f64::INFINITY, f64::min)
-            .max(1e-12)
-            * 0.3
-    } else {
-        f64::NEG_INFINITY
-    };
-    let map = |y: f64| if log_y { y.log10() } else { y };
-    let points: Vec<Vec<(f64, f64)>> = series
-        .iter()
-        .map(|(_, x, y, _)| {
-            x.iter()
-                .zip(y.iter())
-                .filter(|p| p.1.is_finite() && *p.1 >= lo && (!log_y || *p.1 > 0.0))
-                .map(|(a, b)| (*a, map(*b)))
-                .collect()
-        })
-        .collect();
-    let xs: Vec<f64> = points.iter().flatten().map(|p| p.0).collect();
-    let ys: Vec<f64> = points.iter().flatten().map(|p| p.1).collect();
-    let ((x0, x1), (y0, y1)) = (range(&xs), range(&ys));
-    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e}");
-    let mut c = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 20))
-        .margin(10)
-        .x_label_area_size(40)
-        .y_label_area_size(70)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(e)?;
-    let fmt = |v: &f64| {
-        if log_y {
-            format!("{:.0e}", 10f64.powf(*v))
-        } else if *v == 0.0 {
-            "0".into()
-        } else if v.abs() < 1e-2 || v.abs() >= 1e4 {
-            format!("{v:.1e}")
-        } else {
-            // Three significant digits, trailing zeros dropped.
-            let s = format!("{v:.3}");
-            s.trim_end_matches('0').trim_end_matches('.').to_string()
-        }
-    };
-    c.configure_mesh()
-        .x_desc(xlabel)
-        .y_label_formatter(&fmt)
-        .label_style(("sans-serif", 14))
-        .draw()
-        .map_err(e)?;
-    for (k, ((name, _, _, col), pts)) in series.iter().zip(points).enumerate() {
-        if k < symbols {
-            c.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, col.filled())))
-                .map_err(e)?
-                .label(*name)
-                .legend(move |(x, y)| Circle::new((x + 10, y), 3, col.filled()));
-        } else {
-            c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
-                .map_err(e)?
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
-        }
-    }
-    if series.len() > 1 {
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
-    }
     Ok(())
 }
 
@@ -346,6 +224,7 @@ fn table_figure(
     ys: &[(&str, &str, RGBColor)],
     log_y: bool,
     counts: Option<(&str, &str)>,
+    interval: Option<&str>,
     caption: String,
     figures: &mut Vec<(String, String)>,
 ) -> Result<()> {
@@ -354,11 +233,21 @@ fn table_figure(
     };
     let xv = t.col(x).unwrap_or_default();
     let cols: Vec<Vec<f64>> = ys.iter().map(|(_, c, _)| t.col(c).unwrap_or_default()).collect();
-    let series: Vec<(&str, &[f64], &[f64], RGBColor)> = ys
+    let mut series: Vec<(&str, &[f64], &[f64], RGBColor)> = ys
         .iter()
         .zip(&cols)
         .map(|((label, _, colour), v)| (*label, xv.as_slice(), v.as_slice(), *colour))
         .collect();
+    // The first series' 95% batch-means interval, as its two bounds.
+    let bounds: Option<[Vec<f64>; 2]> = interval.and_then(|c| t.col(c)).map(|ci| {
+        let y = &cols[0];
+        [-1.0, 1.0].map(|sgn| y.iter().zip(&ci).map(|(m, h)| m + sgn * h).collect())
+    });
+    let grey = RGBColor(150, 150, 150);
+    if let Some([lo, hi]) = &bounds {
+        series.push(("95% interval (batch means)", xv.as_slice(), hi.as_slice(), grey));
+        series.push(("", xv.as_slice(), lo.as_slice(), grey));
+    }
     // Below the curves, what each bin averages over (log scale).
     let n = counts.and_then(|(c, label)| t.col(c).map(|v| (v, label)));
     let height = if n.is_some() { 820 } else { 600 };
@@ -719,7 +608,8 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         &[("slip", "slip", BLUE)],
         false,
         Some(("blocks", "blocks per bin, all samples")),
-        format!("Fig. 2a analogue: the slip along gravity in units of τp g, conditioned on αp/⟨αp⟩ (blocks; the counts below){when}"),
+        Some("slip_ci95"),
+        format!("Fig. 2a analogue: the slip along gravity in units of τp g, conditioned on αp/⟨αp⟩ (blocks; grey: its 95% batch-means interval; the counts below){when}"),
         &mut figures,
     )?;
     table_figure(
@@ -733,6 +623,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
             ("log-normal", "lognormal", RED),
         ],
         true,
+        None,
         None,
         format!("Fig. 2b analogue: the PDF of αp/⟨αp⟩ on blocks, with its Poisson and log-normal references{when}"),
         &mut figures,
@@ -825,13 +716,14 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         ("alpha_over_mean", "αp/⟨αp⟩"),
         &[
             ("all", "theta", BLACK),
-            ("div u_p < 0", "theta_compressing", RED),
-            ("div u_p > 0", "theta_expanding", BLUE),
+            ("∇·ũp < 0", "theta_compressing", RED),
+            ("∇·ũp > 0", "theta_expanding", BLUE),
         ],
         false,
         Some((theta_count, "evaluations per bin, all samples")),
+        Some("theta_ci95"),
         format!(
-            "Fig. 4 analogue: Θ conditioned on αp/⟨αp⟩ and on the sign of ∇·ũp ({theta_how}; the counts below){when}"
+            "Fig. 4 analogue: Θ conditioned on αp/⟨αp⟩ and on the sign of ∇·ũp ({theta_how}; grey: the 95% batch-means interval of all; the counts below){when}"
         ),
         &mut figures,
     )?;

@@ -28,6 +28,9 @@
 //!   all blocks and separately where the fitted field compresses
 //!   (∇·ũ = tr B < 0) or expands.
 //!
+//! The conditioned tables give each bin's 95% batch-means half-interval
+//! beside its mean (`NAME_ci95`, module `batches`).
+//!
 //! Tables (CSV under `stats/`): `cit_samples` (one row per sample),
 //! `cit_alpha_pdf`, `cit_slip`, `cit_theta`, and `cit_summary` (one row:
 //! the samples' window `t_first`, `t_last`, `samples`, then each time
@@ -74,10 +77,13 @@ use mesoflow_abi::{FieldV1, FootprintV1, PluginError, Registration, Setup, Snaps
 use serde::{Deserialize, Serialize};
 
 mod adaptive;
+mod adaptive_sample;
+mod batches;
 mod blocks;
 mod pdf;
 mod twopoint;
 
+use batches::{with_intervals, Batches};
 use blocks::*;
 use pdf::*;
 
@@ -176,6 +182,13 @@ struct Acc {
     field_theta_n: [Vec<u64>; 3],
     /// Eqs. 3.7–3.8 from the adaptive filter's fields on the lattice.
     field_two: Option<twopoint::FieldCorrelation>,
+    /// The same binned quantities by mini-batches of samples, for their
+    /// batch-means intervals: slip, Θ (blocks), Θ (adaptive, particles),
+    /// Θ (adaptive, lattice).
+    slip_b: Batches,
+    theta_b: [Batches; 3],
+    ad_theta_b: [Batches; 3],
+    field_theta_b: [Batches; 3],
 }
 
 fn config_error(key: &str, v: impl std::fmt::Display, what: &str) -> PluginError {
@@ -314,6 +327,10 @@ impl StatisticsModel for CitStatistics {
                     mesh.cells,
                 ),
                 counts: Vec::new(),
+                slip_b: Batches::new(slip_bins as usize),
+                theta_b: std::array::from_fn(|_| Batches::new(slip_bins as usize)),
+                ad_theta_b: std::array::from_fn(|_| Batches::new(slip_bins as usize)),
+                field_theta_b: std::array::from_fn(|_| Batches::new(slip_bins as usize)),
                 slip_sum: vec![0.0; slip_bins as usize],
                 slip_n: vec![0; slip_bins as usize],
                 theta_sum: std::array::from_fn(|_| vec![0.0; slip_bins as usize]),
@@ -351,6 +368,10 @@ impl StatisticsModel for CitStatistics {
         mean = mean.map(|m| m / nf);
         // Energy split.
         let (mut kappa, mut kp, mut theta_w, mut theta_n) = (0.0, 0.0, 0.0, 0.0);
+        self.acc.slip_b.begin();
+        for b in &mut self.acc.theta_b {
+            b.begin();
+        }
         for (b, a) in acc.iter().enumerate() {
             if cnt[b] == 0 {
                 continue;
@@ -372,6 +393,7 @@ impl StatisticsModel for CitStatistics {
                     for k in [0, side] {
                         self.acc.theta_sum[k][bin] += th;
                         self.acc.theta_n[k][bin] += 1;
+                        self.acc.theta_b[k].add(bin, th);
                     }
                 }
             }
@@ -415,6 +437,7 @@ impl StatisticsModel for CitStatistics {
                 if bin < self.c.slip_bins {
                     self.acc.slip_sum[bin] += sw[b] / m / self.slip_scale;
                     self.acc.slip_n[bin] += 1;
+                    self.acc.slip_b.add(bin, sw[b] / m / self.slip_scale);
                 }
             }
         }
@@ -556,6 +579,7 @@ impl StatisticsModel for CitStatistics {
             ));
         }
         let mut v = Vec::new();
+        let slip_ci = self.acc.slip_b.ci95();
         for b in 0..self.c.slip_bins {
             let x = (b as f64 + 0.5) * self.c.slip_max / self.c.slip_bins as f64;
             let n = self.acc.slip_n[b];
@@ -567,20 +591,31 @@ impl StatisticsModel for CitStatistics {
                     f64::NAN
                 },
                 n as f64,
+                slip_ci[b],
             ]);
         }
-        out.push(table("cit_slip", &["alpha_over_mean", "slip", "blocks"], v));
-        let v = conditioned(
-            &self.acc.theta_sum,
-            &self.acc.theta_n,
-            self.c.slip_bins,
-            self.c.slip_max,
+        out.push(table(
+            "cit_slip",
+            &["alpha_over_mean", "slip", "blocks", "slip_ci95"],
+            v,
+        ));
+        let v = with_intervals(
+            conditioned(
+                &self.acc.theta_sum,
+                &self.acc.theta_n,
+                self.c.slip_bins,
+                self.c.slip_max,
+            ),
+            &self.acc.theta_b,
         );
-        let va = conditioned(
-            &self.acc.ad_theta_sum,
-            &self.acc.ad_theta_n,
-            self.c.slip_bins,
-            self.c.slip_max,
+        let va = with_intervals(
+            conditioned(
+                &self.acc.ad_theta_sum,
+                &self.acc.ad_theta_n,
+                self.c.slip_bins,
+                self.c.slip_max,
+            ),
+            &self.acc.ad_theta_b,
         );
         out.push(table(
             "cit_adaptive_theta",
@@ -590,6 +625,9 @@ impl StatisticsModel for CitStatistics {
                 "theta_compressing",
                 "theta_expanding",
                 "particles",
+                "theta_ci95",
+                "theta_compressing_ci95",
+                "theta_expanding_ci95",
             ],
             va,
         ));
@@ -615,12 +653,18 @@ impl StatisticsModel for CitStatistics {
                 "theta_compressing",
                 "theta_expanding",
                 "cells",
+                "theta_ci95",
+                "theta_compressing_ci95",
+                "theta_expanding_ci95",
             ],
-            conditioned(
-                &self.acc.field_theta_sum,
-                &self.acc.field_theta_n,
-                self.c.slip_bins,
-                self.c.slip_max,
+            with_intervals(
+                conditioned(
+                    &self.acc.field_theta_sum,
+                    &self.acc.field_theta_n,
+                    self.c.slip_bins,
+                    self.c.slip_max,
+                ),
+                &self.acc.field_theta_b,
             ),
         ));
         out.push(table(
@@ -636,6 +680,9 @@ impl StatisticsModel for CitStatistics {
                 "theta_compressing",
                 "theta_expanding",
                 "blocks",
+                "theta_ci95",
+                "theta_compressing_ci95",
+                "theta_expanding_ci95",
             ],
             v,
         ));
@@ -733,106 +780,6 @@ impl CitStatistics {
     fn ratio_bin(&self, ratio: f64) -> Option<usize> {
         let b = (ratio / self.c.slip_max * self.c.slip_bins as f64).floor();
         (b >= 0.0 && b < self.c.slip_bins as f64).then_some(b as usize)
-    }
-
-    /// The adaptive filter at every k-th particle (k = ⌈N / adaptive_particles⌉;
-    /// their neighbours are all particles), and on the cell lattice of
-    /// stride `euler_stride`.
-    fn sample_adaptive(
-        &mut self,
-        x: [&[f64]; 3],
-        u: [&[f64]; 3],
-        mean: [f64; 3],
-        time: f64,
-    ) -> Result<(), PluginError> {
-        let n = x[0].len();
-        let stride = n.div_ceil(self.c.adaptive_particles).max(1);
-        let at: Vec<[f64; 3]> = (0..n).step_by(stride).map(|p| [x[0][p], x[1][p], x[2][p]]).collect();
-        // One evaluation (one neighbour structure) for the particle subset
-        // and the lattice of the Eulerian fields.
-        let lattice = (self.c.euler_stride > 0).then(|| self.lattice(self.c.euler_stride));
-        let mut points = at.clone();
-        if let Some((_, pts)) = &lattice {
-            points.extend_from_slice(pts);
-        }
-        let mut f = adaptive::filter(x, u, &points, self.adaptive_params(), Some(&self.host))?;
-        let g = f.split_off(at.len());
-        let alpha_mean = self.alpha_mean(n);
-        let (mut kappa, mut kp, mut theta, mut width, mut m) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        // As the filter forms it (the same product, the same bits).
-        let wmax = self.c.adaptive_max * (self.c.adaptive_width0 * self.dp);
-        let mut clamped = 0.0;
-        for (k, p) in (0..n).step_by(stride).enumerate() {
-            let ut = f.u[k];
-            let d: [f64; 3] = [0, 1, 2].map(|c| u[c][p] - ut[c]);
-            let th = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) / 3.0;
-            let e: [f64; 3] = [0, 1, 2].map(|c| ut[c] - mean[c]);
-            let a: [f64; 3] = [0, 1, 2].map(|c| u[c][p] - mean[c]);
-            kappa += 0.5 * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
-            kp += 0.5 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
-            theta += th;
-            width += f.width[k] / self.dp;
-            if f.width[k] >= wmax {
-                clamped += 1.0;
-            }
-            m += 1.0;
-            if let Some(bin) = self.ratio_bin(f.alpha[k] / alpha_mean) {
-                let side = if f.div[k] < 0.0 { 1 } else { 2 };
-                for s in [0, side] {
-                    self.acc.ad_theta_sum[s][bin] += th;
-                    self.acc.ad_theta_n[s][bin] += 1;
-                }
-            }
-        }
-        let (mut kp_field, mut theta_field) = (f64::NAN, f64::NAN);
-        if let Some((dims, pts)) = lattice {
-            // Phase averages ⟨αp ·⟩/⟨αp⟩ of the fields: kp (eq. 3.2) and ⟨Θ⟩p.
-            let (mut sa, mut ske, mut sat, mut st) = (0.0, 0.0, 0.0, 0.0);
-            for c in 0..pts.len() {
-                let (al, ut, th) = (g.alpha[c], g.u[c], g.theta[c]);
-                if ut[0].is_finite() {
-                    let e: [f64; 3] = [0, 1, 2].map(|d| ut[d] - mean[d]);
-                    sa += al;
-                    ske += 0.5 * al * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
-                }
-                if th.is_finite() {
-                    sat += al * th;
-                    st += al;
-                    if let Some(bin) = self.ratio_bin(al / alpha_mean) {
-                        let side = if g.div[c] < 0.0 { 1 } else { 2 };
-                        for s in [0, side] {
-                            self.acc.field_theta_sum[s][bin] += th;
-                            self.acc.field_theta_n[s][bin] += 1;
-                        }
-                    }
-                }
-            }
-            if sa > 0.0 {
-                kp_field = ske / sa;
-            }
-            if st > 0.0 {
-                theta_field = sat / st;
-            }
-            let uf: Vec<[f64; 3]> = g.u.iter().map(|v| [0, 1, 2].map(|d| v[d] - mean[d])).collect();
-            let spacing = self.spacing.map(|h| h * self.c.euler_stride as f64);
-            self.acc
-                .field_two
-                .get_or_insert_with(|| twopoint::FieldCorrelation::new(dims, spacing))
-                .sample(&g.alpha, &uf);
-        }
-        if m > 0.0 {
-            self.acc.ad_rows.push([
-                time,
-                kappa / m,
-                kp / m,
-                theta / m,
-                width / m,
-                kp_field,
-                theta_field,
-                clamped / m,
-            ]);
-        }
-        Ok(())
     }
 
     /// The adaptive filter's fields at every cell centre.
