@@ -217,6 +217,49 @@ fn mass_loading_100_is_stable_and_reaches_the_suspension_slip() {
     assert!(ov < 0.05, "{ov}");
 }
 
+/// The same suspension with the gas responding over each step
+/// (`fluid_response = "local"`, docs/coupling.md), the viscous term
+/// implicit and cfl 0.9: after its first (frozen) step nothing but the
+/// particle CFL bounds Δt, and the run takes steps 8.5 times the frozen
+/// gas's stability limit at the mean loading, where the frozen gas would
+/// diverge.
+#[test]
+fn mass_loading_100_with_the_local_response_is_stable_far_beyond_the_frozen_limit() {
+    let c = hard_with("mass-loading-100", |t| {
+        t.replace("cfl = 0.5", "cfl = 0.9")
+            .replace(
+                "body_force = \"mixture\"",
+                "body_force = \"mixture\"\nfluid_response = \"local\"",
+            )
+            .replace("model = \"vfns\"", "model = \"vfns\"\nviscous = \"implicit\"")
+            .replace("monitor_every = 2", "monitor_every = 1")
+    });
+    c.run(2).expect("run");
+    let out = c.out();
+    let ap = 1.0 / 11.0;
+    let af = 1.0 - ap;
+    let phi = RHO * ap / af;
+    let w_inf = (RHO * ap + af) * (1.0 - 1.0 / RHO) / (1.0 + phi);
+    // The frozen gas's stability limit, (1 + φ)(1 − e^(−βΔt)) ≤ 2 (β = 1/τp).
+    let frozen = -(-2.0 / (1.0 + phi)).ln_1p();
+    let dt_max = column(&out, "dt").iter().cloned().fold(0.0, f64::max);
+    let (up, ufp) = (column(&out, "up_mean_x"), column(&out, "uf_at_p_mean_x"));
+    let n = up.len() - 1;
+    let w = (ufp[n] - up[n]) / w_inf;
+    let m = max_abs(&column(&out, "mixture_momentum_x")) / (RHO * ap);
+    eprintln!(
+        "local response, mass loading {phi:.1}: largest dt {dt_max:.4} = {:.1} x the frozen limit {frozen:.4}; slip / w_inf = {w:.4}; max |mixture momentum| = {m:e}",
+        dt_max / frozen
+    );
+    assert!(dt_max > 5.0 * frozen, "{dt_max} against {frozen}");
+    // Stable, and within 3% of the uniform suspension's slip (measured
+    // 2.3% after steps of 0.17 τp; the frozen gas at cfl 0.5 gives 0.02%).
+    assert!((w - 1.0).abs() < 0.03, "{w}");
+    assert!(m < 1e-12, "{m:e}");
+    let ov = column(&out, "max_overlap").iter().cloned().fold(0.0, f64::max);
+    assert!(ov < 0.05, "{ov}");
+}
+
 #[test]
 fn particles_on_faces_on_the_boundary_and_at_one_point() {
     let c = hard("faces-and-boundary");
