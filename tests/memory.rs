@@ -17,7 +17,16 @@ fn number_after(text: &str, key: &str) -> f64 {
 }
 
 fn estimate_against_resident(case: &str) {
-    let text = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(case)).unwrap();
+    estimate_against_resident_with(case, &[]);
+}
+
+/// [`estimate_against_resident`] with lines of the case replaced.
+fn estimate_against_resident_with(case: &str, edits: &[(&str, &str)]) {
+    let mut text = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(case)).unwrap();
+    for (from, to) in edits {
+        assert!(text.contains(from), "{case}: no '{from}'");
+        text = text.replace(from, to);
+    }
     let text: String = text
         .lines()
         .map(|l| {
@@ -58,4 +67,17 @@ fn the_estimate_of_cit_smoke_is_within_15_percent_of_its_resident_set() {
 #[test]
 fn the_estimate_of_cit_small_is_within_15_percent_of_its_resident_set() {
     estimate_against_resident("cases/cit-small.toml");
+}
+
+/// With the local fluid response its arrays (7 per cell, 8 per particle:
+/// ~20% of cit-small's resident set) must be in the estimate too.
+#[test]
+fn the_estimate_with_the_local_fluid_response_is_within_15_percent_of_its_resident_set() {
+    estimate_against_resident_with(
+        "cases/cit-small.toml",
+        &[(
+            "body_force = \"fluid\"",
+            "body_force = \"fluid\"\nfluid_response = \"local\"",
+        )],
+    );
 }
