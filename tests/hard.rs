@@ -194,26 +194,32 @@ fn dt_at_the_coupling_limit_is_refused_and_the_cfl_rule_is_exact_in_the_steady_s
     assert!(text_column(&out, "dt_source")[1].contains("without overshoot"));
 }
 
-#[test]
-fn mass_loading_100_is_stable_and_reaches_the_suspension_slip() {
-    let c = hard("mass-loading-100");
-    c.run(2).expect("run");
-    let out = c.out();
+/// Of a mass-loading-100 run: φ, the final slip at the particles over the
+/// uniform suspension's w∞, the largest |mixture momentum| over
+/// ρp αp τp g, and the largest overlap.
+fn suspension_slip(out: &std::path::Path) -> (f64, f64, f64, f64) {
     let ap = 1.0 / 11.0;
     let af = 1.0 - ap;
     let phi = RHO * ap / af;
     let w_inf = (RHO * ap + af) * (1.0 - 1.0 / RHO) / (1.0 + phi);
-    let (up, ufp) = (column(&out, "up_mean_x"), column(&out, "uf_at_p_mean_x"));
+    let (up, ufp) = (column(out, "up_mean_x"), column(out, "uf_at_p_mean_x"));
     let n = up.len() - 1;
-    let w = (ufp[n] - up[n]) / w_inf;
-    let m = max_abs(&column(&out, "mixture_momentum_x")) / (RHO * ap);
+    let m = max_abs(&column(out, "mixture_momentum_x")) / (RHO * ap);
+    let ov = column(out, "max_overlap").iter().cloned().fold(0.0, f64::max);
+    (phi, (ufp[n] - up[n]) / w_inf, m, ov)
+}
+
+#[test]
+fn mass_loading_100_is_stable_and_reaches_the_suspension_slip() {
+    let c = hard("mass-loading-100");
+    c.run(2).expect("run");
+    let (phi, w, m, ov) = suspension_slip(&c.out());
     eprintln!("mass loading {phi:.1}: slip at the particles / w_inf = {w:.5}; max |mixture momentum| / (rho_p alpha_p tau_p g) = {m:e}");
     // Random, colliding particles are not the uniform suspension: the
     // slip differs from w_inf by what the particles' arrangement does
     // (measured 0.1%), not by the coupling.
     assert!((w - 1.0).abs() < 0.01, "{w}");
     assert!(m < 1e-12, "{m:e}");
-    let ov = column(&out, "max_overlap").iter().cloned().fold(0.0, f64::max);
     assert!(ov < 0.05, "{ov}");
 }
 
@@ -236,17 +242,10 @@ fn mass_loading_100_with_the_local_response_is_stable_far_beyond_the_frozen_limi
     });
     c.run(2).expect("run");
     let out = c.out();
-    let ap = 1.0 / 11.0;
-    let af = 1.0 - ap;
-    let phi = RHO * ap / af;
-    let w_inf = (RHO * ap + af) * (1.0 - 1.0 / RHO) / (1.0 + phi);
+    let (phi, w, m, ov) = suspension_slip(&out);
     // The frozen gas's stability limit, (1 + φ)(1 − e^(−βΔt)) ≤ 2 (β = 1/τp).
     let frozen = -(-2.0 / (1.0 + phi)).ln_1p();
     let dt_max = column(&out, "dt").iter().cloned().fold(0.0, f64::max);
-    let (up, ufp) = (column(&out, "up_mean_x"), column(&out, "uf_at_p_mean_x"));
-    let n = up.len() - 1;
-    let w = (ufp[n] - up[n]) / w_inf;
-    let m = max_abs(&column(&out, "mixture_momentum_x")) / (RHO * ap);
     eprintln!(
         "local response, mass loading {phi:.1}: largest dt {dt_max:.4} = {:.1} x the frozen limit {frozen:.4}; slip / w_inf = {w:.4}; max |mixture momentum| = {m:e}",
         dt_max / frozen
@@ -256,7 +255,6 @@ fn mass_loading_100_with_the_local_response_is_stable_far_beyond_the_frozen_limi
     // 2.3% after steps of 0.17 τp; the frozen gas at cfl 0.5 gives 0.02%).
     assert!((w - 1.0).abs() < 0.03, "{w}");
     assert!(m < 1e-12, "{m:e}");
-    let ov = column(&out, "max_overlap").iter().cloned().fold(0.0, f64::max);
     assert!(ov < 0.05, "{ov}");
 }
 

@@ -57,8 +57,7 @@ impl Simulation {
                         let mut best = f64::INFINITY;
                         for i in k * CHUNK..((k + 1) * CHUNK).min(n) {
                             for c in 0..3 {
-                                let stress = s.stress_uniform.map_or_else(|| s.stress[c][i], |v| v[c]);
-                                let a = (s.beta[i] * (s.uf[c][i] - u[c][i]) + g[c] + stress + s.rest[c][i]).abs();
+                                let a = (s.fluid_force(u, c, i) + g[c]).abs();
                                 let w = u[c][i].abs();
                                 let d = 2.0 * h[c] / (w + (w * w + 2.0 * a * h[c]).sqrt());
                                 best = best.min(d);

@@ -190,6 +190,17 @@ struct Scratch {
     mass_at: u64,
 }
 
+impl Scratch {
+    /// Particle `i`'s fluid force per unit mass along `c` at this stage,
+    /// β (u_f − u) + resolved stress + the drag law's rest: what its
+    /// exchange counts (no gravity, no contacts).
+    #[inline]
+    fn fluid_force(&self, u: &[Vec<f64>; 3], c: usize, i: usize) -> f64 {
+        let stress = self.stress_uniform.map_or_else(|| self.stress[c][i], |v| v[c]);
+        self.beta[i] * (self.uf[c][i] - u[c][i]) + stress + self.rest[c][i]
+    }
+}
+
 /// The step's clock: where the run is, the step it takes and why, and the
 /// motion bound the neighbour list continues from. All of it survives a
 /// step and is checkpointed (unlike [`Scratch`], which any step rebuilds).

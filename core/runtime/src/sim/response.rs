@@ -98,19 +98,13 @@ impl Simulation {
         r.phi.resize(n, 0.0);
         // Each particle's fluid force per unit mass, β (u_f − u) + stress +
         // rest: what its exchange counts, less gravity.
+        let u = &self.particles.u;
         for c in 0..3 {
-            let (uf, u, rest) = (&s.uf[c], &self.particles.u[c], &s.rest[c]);
-            let stress: Option<&[f64]> = if s.stress_uniform.is_some() {
-                None
-            } else {
-                Some(&s.stress[c])
-            };
-            let su = s.stress_uniform.map_or(0.0, |v| v[c]);
             r.a[c]
                 .par_iter_mut()
                 .with_min_len(CHUNK)
                 .enumerate()
-                .for_each(|(i, f)| *f = s.beta[i] * (uf[i] - u[i]) + stress.map_or(su, |v| v[i]) + rest[i]);
+                .for_each(|(i, f)| *f = s.fluid_force(u, c, i));
         }
         r.dep.resize(4 * nc, 0.0);
         {
@@ -191,22 +185,16 @@ impl Simulation {
             // the gas each particle stands for (its mass over φ: the gas
             // of its neighbourhood per particle), are taken out of every
             // particle's A and B; the gas without particles has none.
-            let rho_f = self.case.scene.rho_f;
-            let gas: f64 =
-                self.coupling.alpha_f.iter().sum::<f64>() * rho_f * self.mesh.spacing.iter().product::<f64>();
-            let rho_p = self.case.scene.rho_p;
-            let vol = &self.scratch.weight;
             let cell = self.mesh.spacing.iter().product::<f64>();
-            let share: Vec<f64> = r
-                .phi
-                .iter()
-                .zip(vol)
-                .map(|(ph, w)| if *ph > 0.0 { rho_p * w * cell / ph } else { 0.0 })
-                .collect();
+            let gas = self.coupling.alpha_f.iter().sum::<f64>() * self.case.scene.rho_f * cell;
+            let rho_p = self.case.scene.rho_p;
+            let (w, ph) = (&self.scratch.weight, &r.phi);
+            // Particle i's mass (ρp w_i Vcell) over its φ.
+            let share = |i: usize| if ph[i] > 0.0 { rho_p * w[i] * cell / ph[i] } else { 0.0 };
             for c in 0..3 {
-                let wa: Vec<f64> = share.iter().zip(&r.a[c]).map(|(s, v)| s * v).collect();
-                let wb: Vec<f64> = share.iter().zip(&r.b[c]).map(|(s, v)| s * v).collect();
-                let (ma, mb) = (det_sum(&wa) / gas, det_sum(&wb) / gas);
+                let (ac, bc) = (&r.a[c], &r.b[c]);
+                let ma = det_sum_by(n, |i| share(i) * ac[i]) / gas;
+                let mb = det_sum_by(n, |i| share(i) * bc[i]) / gas;
                 r.a[c].par_iter_mut().with_min_len(CHUNK).for_each(|v| *v -= ma);
                 r.b[c].par_iter_mut().with_min_len(CHUNK).for_each(|v| *v -= mb);
             }
@@ -220,10 +208,11 @@ impl Simulation {
             return Ok(());
         }
         let f = validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?;
-        let vel = f.velocity.slices().map(|v| v.to_vec());
         if let Some(r) = &mut self.coupling.response {
-            for (dst, src) in r.rate.iter_mut().zip(vel) {
-                *dst = src;
+            // Into the rate's own arrays (no allocation per step).
+            for (dst, src) in r.rate.iter_mut().zip(f.velocity.slices()) {
+                dst.clear();
+                dst.extend_from_slice(src);
             }
         }
         Ok(())
