@@ -57,6 +57,13 @@ impl Table {
         Ok(Table { columns, rows })
     }
 
+    /// The first row's value of column `name` (NaN if absent).
+    pub(crate) fn first(&self, name: &str) -> f64 {
+        let k = self.columns.iter().position(|c| c == name);
+        k.and_then(|k| self.rows.first().and_then(|r| r.get(k).copied()))
+            .unwrap_or(f64::NAN)
+    }
+
     pub(crate) fn col(&self, name: &str) -> Option<Vec<f64>> {
         let k = self.columns.iter().position(|c| c == name)?;
         Some(
@@ -582,14 +589,14 @@ pub fn report(run: &Path) -> Result<PathBuf> {
     // Every statistics figure says which window it averages and whether the
     // run was stationary there.
     let stats = run.join("stats");
-    let when = match Table::read(&stats.join(crate::cit_names::SUMMARY)) {
-        Ok(sm) => {
-            let one = |c: &str| sm.col(c).and_then(|v| v.first().copied()).unwrap_or(f64::NAN);
-            let first = one("t_first");
+    let summary_table = Table::read(&stats.join(crate::cit_names::SUMMARY)).ok();
+    let when = match &summary_table {
+        Some(sm) => {
+            let first = sm.first("t_first");
             format!(
                 "; averaged over the samples from t = {first:.3} to {:.3} ({} samples); the run: {}",
-                one("t_last"),
-                one("samples"),
+                sm.first("t_last"),
+                sm.first("samples"),
                 match st.since {
                     Some(s) if s <= first => format!("stationary over the whole window (since t = {s:.3})"),
                     Some(s) => format!("stationary only from t = {s:.3}: the window includes the transient before it"),
@@ -597,7 +604,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
                 }
             )
         }
-        Err(_) => String::new(),
+        None => String::new(),
     };
     // Fig. 2 analogues from the cit statistics.
     table_figure(
@@ -745,7 +752,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         }
     }
     html.push_str(&format!("<p><b>stationarity</b>: {}</p>\n", esc(&stationarity)));
-    if let Ok(s) = Table::read(&stats.join(crate::cit_names::SUMMARY)) {
+    if let Some(s) = &summary_table {
         let names = [
             ("var_alpha_over_mean2", "Var[alpha_p]/mean^2 (blocks)"),
             ("ks_poisson", "KS to Poisson"),
@@ -754,18 +761,17 @@ pub fn report(run: &Path) -> Result<PathBuf> {
             ("k_p", "k_p"),
             ("theta_p", "<Theta>_p"),
         ];
-        let one = |c: &str| s.col(c).and_then(|v| v.first().copied()).unwrap_or(f64::NAN);
         html.push_str(&format!(
             "<h2>Time averages (95% batch-means intervals)</h2><p>over the samples from t = {:.4} to {:.4} ({} samples)</p><table border=1><tr><th>quantity<th>mean<th>+-</tr>\n",
-            one("t_first"),
-            one("t_last"),
-            one("samples")
+            s.first("t_first"),
+            s.first("t_last"),
+            s.first("samples")
         ));
         for (key, name) in names {
             html.push_str(&format!(
                 "<tr><td>{name}<td>{:.4e}<td>{:.2e}</tr>\n",
-                one(&format!("{key}_mean")),
-                one(&format!("{key}_ci95"))
+                s.first(&format!("{key}_mean")),
+                s.first(&format!("{key}_ci95"))
             ));
         }
         html.push_str("</table>\n");

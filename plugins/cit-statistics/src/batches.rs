@@ -40,18 +40,8 @@ impl Batches {
     pub(crate) fn begin(&mut self) {
         if self.sum.is_empty() || self.open == self.len {
             if self.sum.len() == MINI {
-                let merge = |v: &mut Vec<Vec<f64>>| {
-                    *v = v
-                        .chunks(2)
-                        .map(|p| p[0].iter().zip(&p[1]).map(|(a, b)| a + b).collect())
-                        .collect();
-                };
-                merge(&mut self.sum);
-                self.n = self
-                    .n
-                    .chunks(2)
-                    .map(|p| p[0].iter().zip(&p[1]).map(|(a, b)| a + b).collect())
-                    .collect();
+                merge_pairs(&mut self.sum);
+                merge_pairs(&mut self.n);
                 self.len *= 2;
             }
             self.sum.push(vec![0.0; self.bins]);
@@ -114,6 +104,14 @@ pub(crate) fn with_intervals(rows: Vec<f64>, b: &[Batches; 3]) -> Vec<f64> {
         .enumerate()
         .flat_map(|(k, r)| r.iter().copied().chain([ci[0][k], ci[1][k], ci[2][k]]))
         .collect()
+}
+
+/// Neighbouring mini-batches summed pairwise ([`MINI`] is even).
+fn merge_pairs<T: Copy + std::ops::Add<Output = T>>(v: &mut Vec<Vec<T>>) {
+    *v = v
+        .chunks(2)
+        .map(|p| p[0].iter().zip(&p[1]).map(|(a, b)| *a + *b).collect())
+        .collect();
 }
 
 #[cfg(test)]
