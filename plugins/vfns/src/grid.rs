@@ -4,6 +4,8 @@
 use mesoflow_abi::{HostV1, MeshV1, PluginError};
 use mesoflow_fft::Shared;
 
+use crate::kernel::{Around, Face};
+
 pub(crate) type V3 = [Vec<f64>; 3];
 
 pub(crate) fn zeros3(n: usize) -> V3 {
@@ -71,36 +73,99 @@ pub(crate) fn planes(host: &HostV1, g: &Grid, f: &(dyn Fn(usize) + Sync)) -> Res
     host.par_for(g.n[2], f)
 }
 
-/// `out[id] = f(id, lo)` (or, with `add`, `out[id] += f(id, lo)`) for every
-/// face `id` of component `c`, `lo` the cell below it along `c`, plane by
-/// plane on the runtime's pool.
-pub(crate) fn each_face<F: Fn(usize, usize) -> f64 + Sync>(
+/// Visit every face plane by plane on the runtime's pool, with the
+/// visitor `make(k)` builds for plane k, writing `out`.
+pub(crate) fn by_plane<V: Face, M: Fn(usize) -> V + Sync>(
+    host: &HostV1,
+    g: &Grid,
+    out: &mut [f64],
+    make: M,
+) -> Result<(), PluginError> {
+    let o = Shared::new(out);
+    let (n0, plane) = (g.n[0], g.n[0] * g.n[1]);
+    planes(host, g, &|k| {
+        // SAFETY: plane k is this task's.
+        let out = unsafe { o.slice(k * plane, plane) };
+        let mut v = make(k);
+        let wide = wide_simd();
+        for (j, r) in out.chunks_exact_mut(n0).enumerate() {
+            if wide {
+                // SAFETY: the CPU has AVX2 (checked at run time).
+                unsafe { row_avx2(g, j, k, &mut v, r) };
+            } else {
+                crate::kernel::row(g, j, k, &mut v, r);
+            }
+        }
+    })
+}
+
+/// Whether the CPU runs [`row_avx2`]: AVX2 on x86-64.
+#[inline]
+fn wide_simd() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// [`crate::kernel::row`] compiled for AVX2: four faces per instruction
+/// where the loop along x vectorises. The same operations in the same
+/// order (no fused multiply-add: Rust does not contract), so the same bits
+/// as the baseline build.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn row_avx2<V: Face>(g: &Grid, j: usize, k: usize, v: &mut V, out: &mut [f64]) {
+    crate::kernel::row(g, j, k, v, out)
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn row_avx2<V: Face>(g: &Grid, j: usize, k: usize, v: &mut V, out: &mut [f64]) {
+    crate::kernel::row(g, j, k, v, out)
+}
+
+/// `out[id] = f(v(id), v(lo))` (or, with `add`, `out[id] += …`) for every
+/// face `id` of component `c`, `lo` the cell below it along `c` and v(i)
+/// the values of the arrays `input` at cell i, plane by plane on the
+/// runtime's pool.
+pub(crate) fn each_face<const N: usize, F: Fn([f64; N], [f64; N]) -> f64 + Sync>(
     host: &HostV1,
     g: &Grid,
     c: usize,
     out: &mut [f64],
     add: bool,
+    input: [&[f64]; N],
     f: F,
 ) -> Result<(), PluginError> {
-    let o = Shared::new(out);
-    planes(host, g, &|k| {
-        for j in 0..g.n[1] {
-            let row = g.deltas(0, j, k);
-            for i in 0..g.n[0] {
-                let id = g.idx(i, j, k);
-                let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
-                let v = f(id, lo);
-                // SAFETY: plane k is this task's.
-                unsafe {
-                    if add {
-                        *o.at(id) += v;
-                    } else {
-                        *o.at(id) = v;
-                    }
-                }
+    struct Op<'a, const N: usize, F> {
+        input: [&'a [f64]; N],
+        c: usize,
+        add: bool,
+        f: &'a F,
+    }
+    impl<const N: usize, F: Fn([f64; N], [f64; N]) -> f64> Face for Op<'_, N, F> {
+        #[inline(always)]
+        fn face<A: Around>(&mut self, w: &mut f64, nb: &A) {
+            let at = self.input.map(|a| nb.at(a, [0; 3]));
+            let lo = self.input.map(|a| nb.at(a, crate::kernel::unit(self.c, -1)));
+            let v = (self.f)(at, lo);
+            if self.add {
+                *w += v;
+            } else {
+                *w = v;
             }
         }
-    })
+    }
+    if input.iter().any(|a| a.len() != g.len()) || out.len() != g.len() {
+        return Err(PluginError::new("a face field does not match the mesh"));
+    }
+    by_plane(host, g, out, |_| Op { input, c, add, f: &f })
 }
 
 /// The divergence the projection aims at, −∂αf/∂t = −(αf_new − αf_old)/Δt
@@ -132,28 +197,4 @@ impl Target<'_> {
 
 pub(crate) fn r3(v: &V3) -> [&[f64]; 3] {
     [&v[0], &v[1], &v[2]]
-}
-
-/// The viscous term at face `id` of component `c`, ∇²u_c + ⅓ ∂_c(∇·u)
-/// (times ν it is the divergence of the viscous stress per unit mass),
-/// from u_c and ∇·u at cell centres; `(dp, dm)` are the face's
-/// [`Grid::deltas`].
-#[inline]
-pub(crate) fn viscous_at(
-    g: &Grid,
-    uc: &[f64],
-    div: &[f64],
-    id: usize,
-    c: usize,
-    dp: [isize; 3],
-    dm: [isize; 3],
-) -> f64 {
-    let mut lap = 0.0;
-    for d in 0..3 {
-        let (p, m) = (id.wrapping_add_signed(dp[d]), id.wrapping_add_signed(dm[d]));
-        lap += (uc[p] - 2.0 * uc[id] + uc[m]) / (g.h[d] * g.h[d]);
-    }
-    let lo = id.wrapping_add_signed(dm[c]);
-    let grad_div = (div[id] - div[lo]) / g.h[c];
-    lap + grad_div / 3.0
 }

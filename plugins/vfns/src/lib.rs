@@ -62,15 +62,17 @@ use std::f64::consts::PI;
 use mesoflow_abi::{
     FluidFieldsV1, FluidModel, FluidStepV1, FootprintV1, HostV1, PluginError, Registration, SceneV1, Setup, Vec3Ref,
 };
-use mesoflow_fft::{Complex64, Fft3, Shared};
+use mesoflow_fft::{Complex64, Fft3};
 use serde::{Deserialize, Serialize};
 
 mod grid;
+mod kernel;
 mod limit;
 pub mod scheme;
 mod step;
 
-use grid::{each_face, planes, r3, viscous_at, zeros3, Grid, Target, V3};
+use grid::{by_plane, each_face, r3, zeros3, Grid, Target, V3};
+use kernel::{Around, Face};
 pub use limit::{heun_limit, scheme_limit};
 use scheme::{Integrator, Viscous};
 
@@ -212,13 +214,19 @@ pub struct Timing {
 impl Vfns {
     /// αf averaged to the faces of component c.
     fn faces_of(&self, af: &[f64], out: &mut V3) -> Result<(), PluginError> {
-        self.faces_with(|i| af[i], out)
+        for (c, o) in out.iter_mut().enumerate() {
+            each_face(&self.host, &self.g, c, o, false, [af], |a, l| 0.5 * (a[0] + l[0]))?;
+        }
+        Ok(())
     }
 
-    /// The face means of the cell values `af(i)`.
-    fn faces_with<F: Fn(usize) -> f64 + Sync>(&self, af: F, out: &mut V3) -> Result<(), PluginError> {
+    /// The face means of (1 − w) αf_old + w αf_new.
+    fn faces_between(&self, old: &[f64], new: &[f64], w: f64, out: &mut V3) -> Result<(), PluginError> {
+        let af = |v: [f64; 2]| (1.0 - w) * v[0] + w * v[1];
         for (c, o) in out.iter_mut().enumerate() {
-            each_face(&self.host, &self.g, c, o, false, |id, lo| 0.5 * (af(id) + af(lo)))?;
+            each_face(&self.host, &self.g, c, o, false, [old, new], |a, l| {
+                0.5 * (af(a) + af(l))
+            })?;
         }
         Ok(())
     }
@@ -232,7 +240,7 @@ impl Vfns {
         } else if w == 1.0 {
             self.faces_of(af_new, &mut tmp)
         } else {
-            self.faces_with(|i| (1.0 - w) * af_old[i] + w * af_new[i], &mut tmp)
+            self.faces_between(af_old, af_new, w, &mut tmp)
         };
         self.face_af = tmp;
         r
@@ -253,22 +261,21 @@ impl Vfns {
 
     /// Cell-centred divergence of a face field into `out`.
     fn divergence(host: &HostV1, g: &Grid, f: &V3, out: &mut [f64]) -> Result<(), PluginError> {
-        let o = Shared::new(out);
-        planes(host, g, &|k| {
-            for j in 0..g.n[1] {
-                let row = g.deltas(0, j, k);
-                for i in 0..g.n[0] {
-                    let id = g.idx(i, j, k);
-                    let (p, _) = g.deltas_along(i, row);
-                    let mut d = 0.0;
-                    for c in 0..3 {
-                        let up = id.wrapping_add_signed(p[c]);
-                        d += (f[c][up] - f[c][id]) / g.h[c];
-                    }
-                    unsafe { *o.at(id) = d };
+        struct Div<'a> {
+            f: [&'a [f64]; 3],
+            h: [f64; 3],
+        }
+        impl Face for Div<'_> {
+            #[inline(always)]
+            fn face<A: Around>(&mut self, w: &mut f64, nb: &A) {
+                let mut d = 0.0;
+                for c in 0..3 {
+                    d += (nb.at(self.f[c], kernel::unit(c, 1)) - nb.at(self.f[c], [0; 3])) / self.h[c];
                 }
+                *w = d;
             }
-        })
+        }
+        by_plane(host, g, out, |_| Div { f: r3(f), h: g.h })
     }
 
     /// ν (∇²u + ⅓ ∇(∇·u)) on the faces, added to `out` times `scale`.
@@ -276,22 +283,28 @@ impl Vfns {
     fn add_viscous(&mut self, scale: f64) -> Result<(), PluginError> {
         let g = self.g.clone();
         Self::divergence(&self.host, &g, &self.u, &mut self.scal)?;
+        struct Add<'a> {
+            uc: &'a [f64],
+            div: &'a [f64],
+            c: usize,
+            h: [f64; 3],
+            k: f64,
+        }
+        impl Face for Add<'_> {
+            #[inline(always)]
+            fn face<A: Around>(&mut self, w: &mut f64, nb: &A) {
+                *w += self.k * kernel::viscous(nb, self.uc, self.div, self.c, self.h);
+            }
+        }
         let nu = self.scene.nu;
         let (u, div) = (&self.u, &self.scal);
-        let target = &mut self.div_sigma;
-        for c in 0..3 {
-            let o = Shared::new(&mut target[c]);
-            let uc = &u[c];
-            planes(&self.host, &g, &|k| {
-                for j in 0..g.n[1] {
-                    let row = g.deltas(0, j, k);
-                    for i in 0..g.n[0] {
-                        let id = g.idx(i, j, k);
-                        let (dp, dm) = g.deltas_along(i, row);
-                        let v = viscous_at(&g, uc, div, id, c, dp, dm);
-                        unsafe { *o.at(id) += scale * nu * v };
-                    }
-                }
+        for (c, target) in self.div_sigma.iter_mut().enumerate() {
+            by_plane(&self.host, &g, target, |_| Add {
+                uc: &u[c],
+                div,
+                c,
+                h: g.h,
+                k: scale * nu,
             })?;
         }
         Ok(())
@@ -321,9 +334,7 @@ impl Vfns {
             Slot::M2 => &mut self.m2,
         };
         for (c, t) in target.iter_mut().enumerate() {
-            each_face(&self.host, &g, c, t, true, |id, lo| {
-                -(dt * (phi[id] - phi[lo]) / g.h[c])
-            })?;
+            each_face(&self.host, &g, c, t, true, [phi], |a, l| -(dt * (a[0] - l[0]) / g.h[c]))?;
         }
         self.timing.solve_s += solve;
         self.timing.project_s += t0.elapsed().as_secs_f64();

@@ -3,10 +3,11 @@
 //! multipliers it shares with the projection), and the step that runs the
 //! integrator's stages with a projection each.
 
-use mesoflow_abi::PluginError;
+use mesoflow_abi::{HostV1, PluginError};
 use mesoflow_fft::{Complex64, Shared};
 
-use crate::grid::{each_face, planes, viscous_at, Target, V3};
+use crate::grid::{by_plane, each_face, planes, Grid, Target, V3};
+use crate::kernel::{self, Around, Face, StageIn};
 use crate::scheme::{stabiliser, Combine, Viscous};
 use crate::{Slot, Vfns};
 
@@ -52,61 +53,21 @@ impl Vfns {
             (Slot::M2, Slot::M) => (&*m2, m0, None),
             _ => return Err(PluginError::new(format!("no stage reads {from:?} into {to:?}"))),
         };
-        let (u, faf, div, host) = (&*u, &*faf, &*div, &*host);
-        let m = read;
-        for c in 0..3 {
-            let o = Shared::new(&mut write[c]);
-            let uc = &u[c];
-            let mnc = mn.map(|v| &v[c]);
-            planes(host, &g, &|k| {
-                for j in 0..g.n[1] {
-                    let row = g.deltas(0, j, k);
-                    for i in 0..g.n[0] {
-                        let id = g.idx(i, j, k);
-                        let (dp, dm) = g.deltas_along(i, row);
-                        let at = |delta: isize| id.wrapping_add_signed(delta);
-                        let mut conv = 0.0;
-                        for d in 0..3 {
-                            if d == c {
-                                // Fluxes at the centres on either side of the face.
-                                let (up, lo) = (at(dp[c]), at(dm[c]));
-                                let f_hi = 0.25 * (m[c][id] + m[c][up]) * (u[c][id] + u[c][up]);
-                                let f_lo = 0.25 * (m[c][lo] + m[c][id]) * (u[c][lo] + u[c][id]);
-                                conv += (f_hi - f_lo) / g.h[c];
-                            } else {
-                                // Fluxes at the lower-d edges of this face and of
-                                // the face one up along d: 0.25 (m_d[e] + m_d[e − c])
-                                // (u_c[e] + u_c[e − d]).
-                                let e = at(dp[d]);
-                                let hi = 0.25 * (m[d][e] + m[d][at(dp[d] + dm[c])]) * (u[c][e] + u[c][id]);
-                                let lo = 0.25 * (m[d][id] + m[d][at(dm[c])]) * (u[c][id] + u[c][at(dm[d])]);
-                                conv += (hi - lo) / g.h[d];
-                            }
-                        }
-                        // The exchange source on the face: the mean of the
-                        // cells on either side (zero without one).
-                        let src = if ex[c].is_empty() {
-                            0.0
-                        } else {
-                            0.5 * (ex[c][id] + ex[c][at(dm[c])])
-                        };
-                        let mut r = -conv + src + faf[c][id] * grav[c] + body[c];
-                        r += 1.0 * nu * viscous_at(&g, uc, div, id, c, dp, dm);
-                        // SAFETY: plane k is this task's; the stage writes
-                        // an array it does not read around the face.
-                        unsafe {
-                            let w = o.at(id);
-                            let old = mnc.map_or(*w, |v| v[id]);
-                            *w = match combine {
-                                Combine::Euler => m[c][id] + dt * r,
-                                Combine::Half => 0.5 * (old + m[c][id] + dt * r),
-                                Combine::Mix(a, b) => a * old + b * (m[c][id] + dt * r),
-                            };
-                        }
-                    }
-                }
-            })?;
-        }
+        let input = StageIn {
+            m: read,
+            u: &*u,
+            faf: &*faf,
+            div: &*div,
+            ex,
+            grav,
+            body,
+            nu,
+            h: g.h,
+        };
+        let host = &*host;
+        stage_component::<0>(host, &g, &input, &mut write[0], mn.map(|v| &v[0][..]), combine, dt)?;
+        stage_component::<1>(host, &g, &input, &mut write[1], mn.map(|v| &v[1][..]), combine, dt)?;
+        stage_component::<2>(host, &g, &input, &mut write[2], mn.map(|v| &v[2][..]), combine, dt)?;
         Ok(())
     }
 
@@ -286,14 +247,13 @@ impl Vfns {
         {
             let (p1, psi, acc) = (&self.phi1, &self.scal2, &self.gacc);
             for (c, out) in self.grad_p.iter_mut().enumerate() {
-                each_face(&self.host, &g, c, out, false, |id, lo| {
-                    let gp = if accumulate {
-                        acc[id] - acc[lo]
-                    } else {
-                        0.5 * (p1[id] - p1[lo]) + (psi[id] - psi[lo]) / dt
-                    };
-                    rf * gp / g.h[c]
-                })?;
+                if accumulate {
+                    each_face(&self.host, &g, c, out, false, [acc], |a, l| rf * (a[0] - l[0]) / g.h[c])?;
+                } else {
+                    each_face(&self.host, &g, c, out, false, [p1, psi], |a, l| {
+                        rf * (0.5 * (a[0] - l[0]) + (a[1] - l[1]) / dt) / g.h[c]
+                    })?;
+                }
             }
         }
         for c in 0..3 {
@@ -304,4 +264,125 @@ impl Vfns {
         let (ke, umax) = self.ke_and_rate();
         Ok((vec![ke, self.max_div, umax * dt], applied))
     }
+}
+
+/// How a stage value is formed (see [`Combine`]), as a type parameter so
+/// that the loop over a row carries no branch: `EULER`, `HALF`, `MIX`
+/// with mⁿ in the written array, `MIX_MN` with mⁿ from its own array.
+const EULER: u8 = 0;
+const HALF: u8 = 1;
+const MIX: u8 = 2;
+const MIX_MN: u8 = 3;
+
+/// The stage's writer of one component's faces.
+struct Write<'a, 'b, const C: usize, const K: u8, const EX: bool> {
+    input: &'a StageIn<'b>,
+    m: &'a [f64],
+    mn: &'a [f64],
+    weights: (f64, f64),
+    dt: f64,
+}
+
+impl<const C: usize, const K: u8, const EX: bool> Write<'_, '_, C, K, EX> {
+    /// The stage value at a face from its right-hand side `r`, the state
+    /// read `m` and mⁿ (`old`, from the written array or its own).
+    #[inline(always)]
+    fn value(&self, w: f64, m: f64, mn: f64, r: f64) -> f64 {
+        let ((a, b), dt) = (self.weights, self.dt);
+        match K {
+            EULER => m + dt * r,
+            HALF => 0.5 * (w + m + dt * r),
+            MIX => a * w + b * (m + dt * r),
+            _ => a * mn + b * (m + dt * r),
+        }
+    }
+}
+
+impl<const C: usize, const K: u8, const EX: bool> Face for Write<'_, '_, C, K, EX> {
+    #[inline(always)]
+    fn face<A: Around>(&mut self, w: &mut f64, nb: &A) {
+        let r = kernel::rhs::<C, EX, A>(self.input, nb);
+        let mn = if K == MIX_MN { nb.at(self.mn, [0; 3]) } else { 0.0 };
+        *w = self.value(*w, nb.at(self.m, [0; 3]), mn, r);
+    }
+
+    /// The right-hand sides of a run of faces first, into a local buffer
+    /// (which nothing else can alias, so the loop along x vectorises),
+    /// then the stage values.
+    #[inline(always)]
+    fn inside(&mut self, w: &mut [f64], from: usize, shift: [[isize; 3]; 3]) {
+        const RUN: usize = 64;
+        let mut r = [0.0f64; RUN];
+        for (chunk, w) in w.chunks_mut(RUN).enumerate() {
+            let start = from + chunk * RUN;
+            let r = &mut r[..w.len()];
+            for (t, r) in r.iter_mut().enumerate() {
+                *r = kernel::rhs::<C, EX, _>(self.input, &kernel::inside(shift, start + t));
+            }
+            let m = &self.m[start..start + w.len()];
+            if K == MIX_MN {
+                let mn = &self.mn[start..start + w.len()];
+                for (((w, m), r), mn) in w.iter_mut().zip(m).zip(&*r).zip(mn) {
+                    *w = self.value(*w, *m, *mn, *r);
+                }
+            } else {
+                for ((w, m), r) in w.iter_mut().zip(m).zip(&*r) {
+                    *w = self.value(*w, *m, 0.0, *r);
+                }
+            }
+        }
+    }
+}
+
+/// One component of a stage: every face's right-hand side and at once its
+/// stage value into `out` (see [`Vfns::stage`]), plane by plane.
+fn stage_component<const C: usize>(
+    host: &HostV1,
+    g: &Grid,
+    input: &StageIn<'_>,
+    out: &mut [f64],
+    mn: Option<&[f64]>,
+    combine: Combine,
+    dt: f64,
+) -> Result<(), PluginError> {
+    let ex = !input.ex[C].is_empty();
+    let k = match (combine, mn) {
+        (Combine::Euler, _) => EULER,
+        (Combine::Half, None) => HALF,
+        (Combine::Mix(..), None) => MIX,
+        (Combine::Mix(..), Some(_)) => MIX_MN,
+        (Combine::Half, Some(_)) => return Err(PluginError::new("a half stage reads m^n from the array it writes")),
+    };
+    type Run = fn(&HostV1, &Grid, &StageIn<'_>, &mut [f64], Option<&[f64]>, Combine, f64) -> Result<(), PluginError>;
+    let run: Run = match (k, ex) {
+        (EULER, false) => run::<C, EULER, false>,
+        (EULER, true) => run::<C, EULER, true>,
+        (HALF, false) => run::<C, HALF, false>,
+        (HALF, true) => run::<C, HALF, true>,
+        (MIX, false) => run::<C, MIX, false>,
+        (MIX, true) => run::<C, MIX, true>,
+        (_, false) => run::<C, MIX_MN, false>,
+        (_, true) => run::<C, MIX_MN, true>,
+    };
+    run(host, g, input, out, mn, combine, dt)
+}
+
+/// [`stage_component`] with the stage's form and the exchange source fixed.
+fn run<const C: usize, const K: u8, const EX: bool>(
+    host: &HostV1,
+    g: &Grid,
+    input: &StageIn<'_>,
+    out: &mut [f64],
+    mn: Option<&[f64]>,
+    combine: Combine,
+    dt: f64,
+) -> Result<(), PluginError> {
+    // The stage writes an array it does not read around the face.
+    by_plane(host, g, out, |_| Write::<C, K, EX> {
+        input,
+        m: &input.m[C],
+        mn: mn.unwrap_or(&[]),
+        weights: combine.weights(),
+        dt,
+    })
 }
