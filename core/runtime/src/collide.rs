@@ -243,8 +243,9 @@ impl Collider {
                 let i = k * CHUNK + m;
                 let mut idx = [0usize; 3];
                 for d in 0..3 {
-                    idx[d] =
-                        (((x[d][i] - origin[d]) / lengths[d] * g[d] as f64).floor().max(0.0) as usize).min(g[d] - 1);
+                    idx[d] = ((crate::interp::floor((x[d][i] - origin[d]) / lengths[d] * g[d] as f64)).max(0.0)
+                        as usize)
+                        .min(g[d] - 1);
                 }
                 *c = (idx[0] + g[0] * (idx[1] + g[1] * idx[2])) as u32;
             }

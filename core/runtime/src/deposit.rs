@@ -38,7 +38,7 @@ pub fn centre_stencil(mesh: &MeshV1, x: [f64; 3]) -> ([usize; 3], [usize; 3], [f
     let mut w = [0.0; 3];
     for c in 0..3 {
         let s = (x[c] - mesh.origin[c]) / mesh.spacing[c] - 0.5;
-        let fl = s.floor();
+        let fl = crate::interp::floor(s);
         w[c] = s - fl;
         lo[c] = crate::interp::periodic_index(fl, n[c]);
         hi[c] = if lo[c] + 1 == n[c] { 0 } else { lo[c] + 1 };

@@ -40,6 +40,27 @@ pub fn interpolate(mesh: &MeshV1, field: &[f64], stagger: Stagger, pos: [&[f64];
     });
 }
 
+/// ⌊s⌋, the same value as `f64::floor` (signed zeros, integers, NaN and
+/// infinities included) without its library call on CPUs the baseline
+/// build cannot assume SSE4.1 of: by truncation for |s| < 2⁵², where every
+/// f64 of that size is exactly an i64.
+#[inline(always)]
+pub fn floor(s: f64) -> f64 {
+    if s.abs() < 4_503_599_627_370_496.0 {
+        let t = s as i64 as f64;
+        if t == s {
+            s
+        } else if t > s {
+            t - 1.0
+        } else {
+            t
+        }
+    } else {
+        // Already an integer, an infinity or NaN.
+        s.floor()
+    }
+}
+
 /// The periodic index of sample `f` (an integer-valued float) on `n`
 /// samples: a comparison for the indices of points in the box (−1 to n),
 /// the integer remainder, a division, only for points outside it.
@@ -75,7 +96,7 @@ impl Stencil {
         };
         for c in 0..3 {
             let s = (pos[c][i] - mesh.origin[c]) / mesh.spacing[c] - stagger.0[c];
-            let f = s.floor();
+            let f = floor(s);
             st.w[c] = s - f;
             let i0 = periodic_index(f, n[c]);
             st.lo[c] = i0;
@@ -163,6 +184,36 @@ mod tests {
     /// Trilinear interpolation reproduces any field linear in each
     /// coordinate between samples exactly; check with a periodic-safe
     /// sample away from the wrap.
+    #[test]
+    fn floor_is_f64_floor() {
+        let mut v = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.999_999_999,
+            -2.000_000_001,
+            4.5e15,
+            -4.5e15,
+        ];
+        v.extend([
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ]);
+        v.extend((0..2000).map(|k| (k as f64 * 0.37 - 370.0) * 1.000_000_1));
+        v.extend([f64::MIN_POSITIVE, -f64::MIN_POSITIVE, 1e-320, -1e-320]);
+        for s in v {
+            assert_eq!(floor(s).to_bits(), s.floor().to_bits(), "{s}");
+        }
+        assert!(floor(f64::NAN).is_nan());
+    }
+
     #[test]
     fn exact_for_linear_fields_on_faces_and_centres() {
         let mesh = MeshV1 {

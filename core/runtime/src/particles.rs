@@ -177,7 +177,7 @@ impl Particles {
     pub fn cell_of(mesh: &MeshV1, p: [f64; 3]) -> usize {
         let mut idx = [0usize; 3];
         for c in 0..3 {
-            let s = ((p[c] - mesh.origin[c]) / mesh.spacing[c]).floor();
+            let s = crate::interp::floor((p[c] - mesh.origin[c]) / mesh.spacing[c]);
             // A wrapped position just below L can round to the next cell.
             idx[c] = (s.max(0.0) as usize).min(mesh.cells[c] - 1);
         }

@@ -69,6 +69,27 @@ impl<'a, T> Shared<'a, T> {
     }
 }
 
+thread_local! {
+    /// Each thread's transpose buffer and transform scratch, kept between
+    /// passes (every element is written before it is read).
+    static BUFFERS: std::cell::RefCell<(Vec<Complex64>, Vec<Complex64>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// `f(buf, scratch)` with this thread's buffers of `len` and `scratch`
+/// elements (fresh ones if a pass on this thread is already using them).
+fn with_buffers<R>(len: usize, scratch: usize, f: impl FnOnce(&mut [Complex64], &mut [Complex64]) -> R) -> R {
+    let zero = Complex64::new(0.0, 0.0);
+    BUFFERS.with(|b| match b.try_borrow_mut() {
+        Ok(mut b) => {
+            let (buf, scr) = &mut *b;
+            buf.resize(len.max(buf.len()), zero);
+            scr.resize(scratch.max(scr.len()), zero);
+            f(&mut buf[..len], &mut scr[..scratch])
+        }
+        Err(_) => f(&mut vec![zero; len], &mut vec![zero; scratch]),
+    })
+}
+
 /// Signed wavenumber index of `i` on a periodic line of `n` points.
 pub fn signed(i: usize, n: usize) -> f64 {
     if 2 * i <= n {
@@ -175,19 +196,19 @@ impl Fft3 {
         par(nz, &|k| {
             // SAFETY: task k owns plane k.
             let plane = unsafe { s.slice(k * nxh * ny, nxh * ny) };
-            let mut buf = vec![Complex64::new(0.0, 0.0); nxh * ny];
-            for j in 0..ny {
-                for i in 0..nxh {
-                    buf[i * ny + j] = plane[i + nxh * j];
+            with_buffers(nxh * ny, fft.get_inplace_scratch_len(), |buf, scratch| {
+                for j in 0..ny {
+                    for i in 0..nxh {
+                        buf[i * ny + j] = plane[i + nxh * j];
+                    }
                 }
-            }
-            let mut scratch = vec![Complex64::new(0.0, 0.0); fft.get_inplace_scratch_len()];
-            fft.process_with_scratch(&mut buf, &mut scratch);
-            for j in 0..ny {
-                for i in 0..nxh {
-                    plane[i + nxh * j] = buf[i * ny + j];
+                fft.process_with_scratch(buf, scratch);
+                for j in 0..ny {
+                    for i in 0..nxh {
+                        plane[i + nxh * j] = buf[i * ny + j];
+                    }
                 }
-            }
+            });
         });
     }
 
@@ -199,22 +220,22 @@ impl Fft3 {
         }
         let s = Shared::new(spec);
         par(ny, &|j| {
-            let mut buf = vec![Complex64::new(0.0, 0.0); nxh * nz];
-            for k in 0..nz {
-                // SAFETY: task j owns the row j of every plane.
-                let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
-                for i in 0..nxh {
-                    buf[i * nz + k] = row[i];
+            with_buffers(nxh * nz, fft.get_inplace_scratch_len(), |buf, scratch| {
+                for k in 0..nz {
+                    // SAFETY: task j owns the row j of every plane.
+                    let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
+                    for i in 0..nxh {
+                        buf[i * nz + k] = row[i];
+                    }
                 }
-            }
-            let mut scratch = vec![Complex64::new(0.0, 0.0); fft.get_inplace_scratch_len()];
-            fft.process_with_scratch(&mut buf, &mut scratch);
-            for k in 0..nz {
-                let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
-                for i in 0..nxh {
-                    row[i] = buf[i * nz + k];
+                fft.process_with_scratch(buf, scratch);
+                for k in 0..nz {
+                    let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
+                    for i in 0..nxh {
+                        row[i] = buf[i * nz + k];
+                    }
                 }
-            }
+            });
         });
     }
 }

@@ -168,6 +168,28 @@ pub(crate) fn each_face<const N: usize, F: Fn([f64; N], [f64; N]) -> f64 + Sync>
     by_plane(host, g, out, |_| Op { input, c, add, f: &f })
 }
 
+/// The smallest and largest face mean ½ (a[id] + a[lo]) over the faces of
+/// component `c` (min and max do not depend on the order they are taken in).
+pub(crate) fn face_extrema(g: &Grid, c: usize, a: &[f64]) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut pairs = |x: &[f64], y: &[f64]| {
+        for (x, y) in x.iter().zip(y) {
+            let v = 0.5 * (x + y);
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+    };
+    // Cells `stride` apart along c, in blocks of `block` cells whose last
+    // `stride` wrap to their first.
+    let stride = [1, g.n[0], g.n[0] * g.n[1]][c];
+    let block = stride * g.n[c];
+    for b in a.chunks_exact(block) {
+        pairs(&b[stride..], &b[..block - stride]);
+        pairs(&b[..stride], &b[block - stride..]);
+    }
+    (lo, hi)
+}
+
 /// The divergence the projection aims at, −∂αf/∂t = −(αf_new − αf_old)/Δt
 /// per cell, computed where it is used (no array of its own); empty
 /// slices: zero.

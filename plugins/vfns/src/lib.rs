@@ -71,7 +71,7 @@ mod limit;
 pub mod scheme;
 mod step;
 
-use grid::{by_plane, each_face, r3, zeros3, Grid, Target, V3};
+use grid::{by_plane, each_face, face_extrema, r3, zeros3, Grid, Target, V3};
 use kernel::{Around, Face};
 pub use limit::{heun_limit, scheme_limit};
 use scheme::{Integrator, Viscous};
@@ -342,15 +342,16 @@ impl Vfns {
         Ok(())
     }
 
-    /// The mean kinetic energy ½⟨m·u⟩ and the largest |u|/h.
+    /// The mean kinetic energy ½⟨m·u⟩ and the largest |u|/h (the largest
+    /// |u| over h: division is monotonic, so the same value).
     fn ke_and_rate(&self) -> (f64, f64) {
         let mut ke = 0.0;
         let mut umax: f64 = 0.0;
         for c in 0..3 {
             for (m, u) in self.m[c].iter().zip(&self.u[c]) {
                 ke += 0.5 * m * u;
-                umax = umax.max(u.abs() / self.g.h[c]);
             }
+            umax = umax.max(self.u[c].iter().fold(0.0f64, |a, u| a.max(u.abs())) / self.g.h[c]);
         }
         (ke / self.g.len() as f64, umax)
     }
@@ -661,18 +662,9 @@ impl FluidModel for Vfns {
             }
             if alpha_f.len() == g.len() {
                 // The face values the next step will form from αf.
-                for k in 0..g.n[2] {
-                    for j in 0..g.n[1] {
-                        let row = g.deltas(0, j, k);
-                        for i in 0..g.n[0] {
-                            let id = g.idx(i, j, k);
-                            let lo = id.wrapping_add_signed(g.deltas_along(i, row).1[c]);
-                            let a = 0.5 * (alpha_f[id] + alpha_f[lo]);
-                            af_min = af_min.min(a);
-                            af_max = af_max.max(a);
-                        }
-                    }
-                }
+                let (lo, hi) = face_extrema(g, c, alpha_f);
+                af_min = af_min.min(lo);
+                af_max = af_max.max(hi);
             } else {
                 for a in &self.face_af[c] {
                     af_min = af_min.min(*a);
