@@ -120,22 +120,57 @@ pub fn filter(
     // particle's place in cell order and r = x_k − p.
     let neighbours = |p: [f64; 3], radius: f64, f: &mut dyn FnMut(usize, [f64; 3])| {
         let r2max = radius * radius;
-        // Cell ranges along each axis, periodic, each cell once.
-        let range = |d: usize| -> Vec<usize> {
+        // Cell ranges along each axis, periodic, each cell once: the
+        // unwrapped indices lo..=hi, or every cell when they cover the box.
+        let span = |d: usize| -> (i64, i64, bool) {
             let lo = ((p[d] - radius - origin[d]) / h[d]).floor() as i64;
             let hi = ((p[d] + radius - origin[d]) / h[d]).floor() as i64;
-            let k = g[d] as i64;
-            if hi - lo + 1 >= k {
-                (0..g[d]).collect()
+            if hi - lo + 1 >= g[d] as i64 {
+                (0, g[d] as i64 - 1, true)
             } else {
-                (lo..=hi).map(|c| c.rem_euclid(k) as usize).collect()
+                (lo, hi, false)
             }
         };
-        let (rx, ry, rz) = (range(0), range(1), range(2));
-        for &cz in &rz {
-            for &cy in &ry {
-                for &cx in &rx {
-                    let c = cx + g[0] * (cy + g[1] * cz);
+        // The distance along d from p to the nearest image of cell slab
+        // `c` (unwrapped), less a margin for the rounding of the cell
+        // assignment: a cell farther than the radius holds no neighbour,
+        // so skipping it changes neither the neighbours nor their order.
+        let gap = |d: usize, c: i64, all: bool| -> f64 {
+            if all {
+                return 0.0;
+            }
+            let a = origin[d] + c as f64 * h[d] - p[d];
+            let b = a + h[d];
+            let slab = |s: f64| {
+                if a + s > 0.0 {
+                    a + s
+                } else if b + s < 0.0 {
+                    -(b + s)
+                } else {
+                    0.0
+                }
+            };
+            let m = slab(0.0).min(slab(lengths[d])).min(slab(-lengths[d]));
+            (m - 1e-9 * h[d]).max(0.0)
+        };
+        let wrap = |c: i64, d: usize| c.rem_euclid(g[d] as i64) as usize;
+        let (sx, sy, sz) = (span(0), span(1), span(2));
+        for cz in sz.0..=sz.1 {
+            let gz = gap(2, cz, sz.2);
+            if gz * gz >= r2max {
+                continue;
+            }
+            for cy in sy.0..=sy.1 {
+                let gy = gap(1, cy, sy.2);
+                if gz * gz + gy * gy >= r2max {
+                    continue;
+                }
+                for cx in sx.0..=sx.1 {
+                    let gx = gap(0, cx, sx.2);
+                    if gz * gz + gy * gy + gx * gx >= r2max {
+                        continue;
+                    }
+                    let c = wrap(cx, 0) + g[0] * (wrap(cy, 1) + g[1] * wrap(cz, 2));
                     for k in start[c]..start[c + 1] {
                         let r = [0, 1, 2].map(|d| crate::min_image(xs[d][k] - p[d], lengths[d]));
                         if r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < r2max {
