@@ -335,3 +335,35 @@ fn cooling_gas_follows_haffs_law_at_alpha_0_01() {
     );
     assert!(worst < 0.02, "{worst}");
 }
+
+/// A common drift of every particle changes no pair's separation: the
+/// granular gas with a uniform velocity of 40 √Θ0 added has the same
+/// contacts, row by row, and the same granular temperature to round-off
+/// as the gas at rest, and its neighbour list (whose motion bounds are
+/// taken relative to the particles' mean velocity) is rebuilt as seldom.
+#[test]
+fn a_common_drift_changes_neither_the_contacts_nor_the_list_builds() {
+    let at_rest = gas(3000, 0.2, "random", 150);
+    let text = std::fs::read_to_string(&at_rest.file).unwrap();
+    let drifting = TempCase::new(&text.replace("fluctuation = 1.0", "fluctuation = 1.0\nvelocity = [40.0, 0.0, 0.0]"));
+    at_rest.run(2).expect("run at rest");
+    drifting.run(2).expect("drifting run");
+    let (a, b) = (at_rest.out(), drifting.out());
+    assert_eq!(column(&a, "n_contacts"), column(&b, "n_contacts"), "contacts per row");
+    assert!(
+        column(&a, "n_contacts").iter().sum::<f64>() > 100.0,
+        "contacts happened"
+    );
+    for (x, y) in column(&a, "up_var").iter().zip(column(&b, "up_var")) {
+        assert!((x - y).abs() <= 1e-9 * x.abs(), "Theta {x} at rest, {y} drifting");
+    }
+    let builds = |d: &std::path::Path| -> f64 {
+        let s: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("summary.json")).unwrap()).unwrap();
+        s["neighbour_list_builds"].as_f64().unwrap()
+    };
+    let (ba, bb) = (builds(&a), builds(&b));
+    eprintln!("neighbour list builds over 150 steps: {ba} at rest, {bb} drifting");
+    // Bounded by the absolute speed (40 over a skin of 0.3 d) the drifting
+    // list would be rebuilt at least every 4th step.
+    assert!(bb <= ba + 2.0 && bb < 150.0 / 4.0, "{bb} builds drifting, {ba} at rest");
+}

@@ -3,8 +3,11 @@
 //!
 //! * **Broad phase**: a Verlet list of the pairs closer than their radii
 //!   plus a skin of 0.3 d, rebuilt when a particle has moved more than half
-//!   the skin since the last build (the list follows the sort's
-//!   reorders), from a cell list (cells at least one
+//!   the skin since the last build, measured in the frame of the
+//!   particles' mean velocity at the build (a common drift changes no
+//!   separation: CIT's particles, falling together at ~τp g, keep a list
+//!   for ~7 sub-steps where absolute motion rebuilt it every one). The
+//!   list follows the sort's reorders. It is built from a cell list (cells at least one
 //!   diameter plus the skin wide, an index counting sort; each particle
 //!   looks at the deduplicated 27 neighbouring cells). Separations use the
 //!   minimum periodic image, so pairs across the periodic boundary are
@@ -80,6 +83,12 @@ pub struct Collider {
     /// the largest particle speed now (reported by the runtime).
     moved: f64,
     speed: f64,
+    /// The velocity of the frame the motion bounds are measured in: the
+    /// particles' mean velocity at the last build. A pair's separation
+    /// changes by the difference of its two displacements, which a common
+    /// drift leaves unchanged, so particles falling together keep a list
+    /// that a bound on their absolute motion would rebuild every sub-step.
+    frame: [f64; 3],
     /// Per-particle kick lengths of the last [`Collider::apply`] (kept zero).
     kick: Vec<f64>,
     /// Lower corner of the box.
@@ -125,6 +134,7 @@ impl Collider {
             built_at: None,
             moved: 0.0,
             speed: f64::INFINITY,
+            frame: [0.0; 3],
             kick: Vec::new(),
             origin,
             builds: 0,
@@ -264,13 +274,27 @@ impl Collider {
             self.order[next[c as usize]] = i as u32;
             next[c as usize] += 1;
         }
-        // The largest speed, exactly (the bound between builds grows from it).
+        // The frame: the mean velocity (fixed chunks, summed in order), and
+        // the largest speed in it, exactly (the bound between builds grows
+        // from it).
         let u = &p.u;
+        let sums: Vec<[f64; 3]> = (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|k| {
+                let r = k * CHUNK..((k + 1) * CHUNK).min(n);
+                [0, 1, 2].map(|c| u[c][r.clone()].iter().sum::<f64>())
+            })
+            .collect();
+        let frame = [0, 1, 2].map(|c| sums.iter().map(|s| s[c]).sum::<f64>() / n.max(1) as f64);
+        self.frame = frame;
         self.speed = (0..n.div_ceil(CHUNK))
             .into_par_iter()
             .map(|k| {
                 (k * CHUNK..((k + 1) * CHUNK).min(n))
-                    .map(|i| u[0][i] * u[0][i] + u[1][i] * u[1][i] + u[2][i] * u[2][i])
+                    .map(|i| {
+                        let v = [0, 1, 2].map(|c| u[c][i] - frame[c]);
+                        v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+                    })
                     .fold(0.0, f64::max)
             })
             .reduce(|| 0.0, f64::max)
@@ -394,13 +418,21 @@ impl Collider {
         (self.cand_a, self.cand_b) = pairs.into_iter().unzip();
     }
 
-    /// A bound on the particles' largest speed now.
+    /// A bound on the particles' largest speed now, in the frame of
+    /// [`Collider::frame`].
     pub fn speed_bound(&self) -> f64 {
         self.speed
     }
 
+    /// The velocity of the frame the motion bounds are measured in (the
+    /// runtime reports displacements and speeds relative to it).
+    pub fn frame(&self) -> [f64; 3] {
+        self.frame
+    }
+
     /// The runtime reports each step's motion: a bound on any particle's
-    /// displacement over the step and on the largest speed at its end.
+    /// displacement over the step and on the largest speed at its end,
+    /// both relative to [`Collider::frame`].
     pub fn note_motion(&mut self, displacement: f64, speed: f64) {
         self.moved += displacement;
         self.speed = speed;
@@ -599,7 +631,8 @@ impl Collider {
                     if x < o || x >= o + l {
                         p.x[c][i] = crate::sim::wrap(x, o, l);
                     }
-                    v2 += p.u[c][i] * p.u[c][i];
+                    let v = p.u[c][i] - self.frame[c];
+                    v2 += v * v;
                 }
                 fastest = fastest.max(v2.sqrt());
             }

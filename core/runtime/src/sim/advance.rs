@@ -180,6 +180,9 @@ impl Simulation {
         let uniform = no_drag && s.stress_uniform.is_some();
         let b_uniform = (0..3).map(|c| (g[c] + stress_u[c]).powi(2)).sum::<f64>().sqrt();
         let v_start = self.collider.as_ref().map_or(f64::INFINITY, |c| c.speed_bound());
+        // The motion bounds are relative to the neighbour list's frame.
+        let frame = self.collider.as_ref().map_or([0.0; 3], |c| c.frame());
+        let frame_dt = frame.map(|v| v * dt);
         let track = last_stage && !uniform;
         let chunks = (0..n.div_ceil(CHUNK))
             .into_par_iter()
@@ -274,8 +277,8 @@ impl Simulation {
                                 uc[m] += b * t;
                                 finite += inc * 0.0 + uc[m] * 0.0;
                                 if track {
-                                    disp2[m] += inc * inc;
-                                    speed2[m] += uc[m] * uc[m];
+                                    disp2[m] += (inc - frame_dt[c]) * (inc - frame_dt[c]);
+                                    speed2[m] += (uc[m] - frame[c]) * (uc[m] - frame[c]);
                                 }
                             }
                         } else {
@@ -287,8 +290,8 @@ impl Simulation {
                                 uc[m] = vs[m] + b * t;
                                 finite += inc * 0.0 + uc[m] * 0.0;
                                 if track {
-                                    disp2[m] += inc * inc;
-                                    speed2[m] += uc[m] * uc[m];
+                                    disp2[m] += (inc - frame_dt[c]) * (inc - frame_dt[c]);
+                                    speed2[m] += (uc[m] - frame[c]) * (uc[m] - frame[c]);
                                 }
                             }
                         }
@@ -317,8 +320,8 @@ impl Simulation {
                             }
                             if track {
                                 let d = xn - xc[m];
-                                disp2[m] += d * d;
-                                speed2[m] += un * un;
+                                disp2[m] += (d - frame_dt[c]) * (d - frame_dt[c]);
+                                speed2[m] += (un - frame[c]) * (un - frame[c]);
                             }
                             xc[m] = xn;
                             uc[m] = un;
@@ -358,8 +361,8 @@ impl Simulation {
                                 // current state is the midpoint at a second
                                 // stage).
                                 let d = xn - if stages == 2 { x0[c][m] } else { xc[m] };
-                                disp2[m] += d * d;
-                                speed2[m] += un * un;
+                                disp2[m] += (d - frame_dt[c]) * (d - frame_dt[c]);
+                                speed2[m] += (un - frame[c]) * (un - frame[c]);
                             }
                             xc[m] = xn;
                             uc[m] = un;
