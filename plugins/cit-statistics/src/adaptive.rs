@@ -118,68 +118,13 @@ pub fn filter(
     let us: [Vec<f64>; 3] = std::array::from_fn(|d| order.iter().map(|&i| u[d][i as usize]).collect());
     // Visit the particles within `radius` of p: f(k, r) with k the
     // particle's place in cell order and r = x_k − p.
-    let neighbours = |p: [f64; 3], radius: f64, f: &mut dyn FnMut(usize, [f64; 3])| {
-        let r2max = radius * radius;
-        // Cell ranges along each axis, periodic, each cell once: the
-        // unwrapped indices lo..=hi, or every cell when they cover the box.
-        let span = |d: usize| -> (i64, i64, bool) {
-            let lo = ((p[d] - radius - origin[d]) / h[d]).floor() as i64;
-            let hi = ((p[d] + radius - origin[d]) / h[d]).floor() as i64;
-            if hi - lo + 1 >= g[d] as i64 {
-                (0, g[d] as i64 - 1, true)
-            } else {
-                (lo, hi, false)
-            }
-        };
-        // The distance along d from p to the nearest image of cell slab
-        // `c` (unwrapped), less a margin for the rounding of the cell
-        // assignment: a cell farther than the radius holds no neighbour,
-        // so skipping it changes neither the neighbours nor their order.
-        let gap = |d: usize, c: i64, all: bool| -> f64 {
-            if all {
-                return 0.0;
-            }
-            let a = origin[d] + c as f64 * h[d] - p[d];
-            let b = a + h[d];
-            let slab = |s: f64| {
-                if a + s > 0.0 {
-                    a + s
-                } else if b + s < 0.0 {
-                    -(b + s)
-                } else {
-                    0.0
-                }
-            };
-            let m = slab(0.0).min(slab(lengths[d])).min(slab(-lengths[d]));
-            (m - 1e-9 * h[d]).max(0.0)
-        };
-        let wrap = |c: i64, d: usize| c.rem_euclid(g[d] as i64) as usize;
-        let (sx, sy, sz) = (span(0), span(1), span(2));
-        for cz in sz.0..=sz.1 {
-            let gz = gap(2, cz, sz.2);
-            if gz * gz >= r2max {
-                continue;
-            }
-            for cy in sy.0..=sy.1 {
-                let gy = gap(1, cy, sy.2);
-                if gz * gz + gy * gy >= r2max {
-                    continue;
-                }
-                for cx in sx.0..=sx.1 {
-                    let gx = gap(0, cx, sx.2);
-                    if gz * gz + gy * gy + gx * gx >= r2max {
-                        continue;
-                    }
-                    let c = wrap(cx, 0) + g[0] * (wrap(cy, 1) + g[1] * wrap(cz, 2));
-                    for k in start[c]..start[c + 1] {
-                        let r = [0, 1, 2].map(|d| crate::min_image(xs[d][k] - p[d], lengths[d]));
-                        if r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < r2max {
-                            f(k, r);
-                        }
-                    }
-                }
-            }
-        }
+    let cells = Cells {
+        g,
+        h,
+        origin,
+        lengths,
+        start: &start,
+        xs: &xs,
     };
     // Gaussian of FWHM w, normalised in 3-D: (norm, −1/(2σ²)).
     let kernel = |w: f64| {
@@ -190,7 +135,7 @@ pub fn filter(
     // One evaluation point: (αp, ũ, ∇·ũ, Θ, δf).
     let eval = |p: [f64; 3]| -> (f64, [f64; 3], f64, f64, f64) {
         let mut a0 = 0.0;
-        neighbours(p, 1.5 * width0, &mut |_, r| {
+        cells.visit(p, 1.5 * width0, &mut |_, r| {
             a0 += (e0 * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])).exp()
         });
         a0 *= vp * norm0;
@@ -204,7 +149,7 @@ pub fn filter(
         let (mut m1, mut m2) = ([[0.0; 4]; 4], [[0.0; 4]; 4]);
         let (mut mxu, mut suu) = ([[0.0; 3]; 4], 0.0);
         let (norm, e) = kernel(w);
-        neighbours(p, 1.5 * w, &mut |q, r| {
+        cells.visit(p, 1.5 * w, &mut |q, r| {
             let k = norm * (e * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])).exp();
             let xv = [1.0, r[0], r[1], r[2]];
             let uq = [us[0][q], us[1][q], us[2][q]];
@@ -288,6 +233,86 @@ pub fn filter(
         return Err(PluginError::new("adaptive filter: a task produced no result"));
     }
     Ok(out)
+}
+
+/// The cell list of the particles (in cell order) a query visits.
+struct Cells<'a> {
+    g: [usize; 3],
+    h: [f64; 3],
+    origin: [f64; 3],
+    lengths: [f64; 3],
+    start: &'a [usize],
+    xs: &'a [Vec<f64>; 3],
+}
+
+impl Cells<'_> {
+    /// Visit the particles within `radius` of p: f(k, r) with k the
+    /// particle's place in cell order and r = x_k − p (generic, so that
+    /// the caller's sums stay in registers).
+    #[inline(always)]
+    fn visit<F: FnMut(usize, [f64; 3]) + ?Sized>(&self, p: [f64; 3], radius: f64, f: &mut F) {
+        let r2max = radius * radius;
+        // Cell ranges along each axis, periodic, each cell once: the
+        // unwrapped indices lo..=hi, or every cell when they cover the box.
+        let span = |d: usize| -> (i64, i64, bool) {
+            let lo = ((p[d] - radius - self.origin[d]) / self.h[d]).floor() as i64;
+            let hi = ((p[d] + radius - self.origin[d]) / self.h[d]).floor() as i64;
+            if hi - lo + 1 >= self.g[d] as i64 {
+                (0, self.g[d] as i64 - 1, true)
+            } else {
+                (lo, hi, false)
+            }
+        };
+        // The distance along d from p to the nearest image of cell slab
+        // `c` (unwrapped), less a margin for the rounding of the cell
+        // assignment: a cell farther than the radius holds no neighbour,
+        // so skipping it changes neither the neighbours nor their order.
+        let gap = |d: usize, c: i64, all: bool| -> f64 {
+            if all {
+                return 0.0;
+            }
+            let a = self.origin[d] + c as f64 * self.h[d] - p[d];
+            let b = a + self.h[d];
+            let slab = |s: f64| {
+                if a + s > 0.0 {
+                    a + s
+                } else if b + s < 0.0 {
+                    -(b + s)
+                } else {
+                    0.0
+                }
+            };
+            let m = slab(0.0).min(slab(self.lengths[d])).min(slab(-self.lengths[d]));
+            (m - 1e-9 * self.h[d]).max(0.0)
+        };
+        let wrap = |c: i64, d: usize| c.rem_euclid(self.g[d] as i64) as usize;
+        let (sx, sy, sz) = (span(0), span(1), span(2));
+        for cz in sz.0..=sz.1 {
+            let gz = gap(2, cz, sz.2);
+            if gz * gz >= r2max {
+                continue;
+            }
+            for cy in sy.0..=sy.1 {
+                let gy = gap(1, cy, sy.2);
+                if gz * gz + gy * gy >= r2max {
+                    continue;
+                }
+                for cx in sx.0..=sx.1 {
+                    let gx = gap(0, cx, sx.2);
+                    if gz * gz + gy * gy + gx * gx >= r2max {
+                        continue;
+                    }
+                    let c = wrap(cx, 0) + self.g[0] * (wrap(cy, 1) + self.g[1] * wrap(cz, 2));
+                    for k in self.start[c]..self.start[c + 1] {
+                        let r = [0, 1, 2].map(|d| crate::min_image(self.xs[d][k] - p[d], self.lengths[d]));
+                        if r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < r2max {
+                            f(k, r);
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Solve the symmetric 4×4 system A Y = B (3 right-hand sides) by Gaussian
