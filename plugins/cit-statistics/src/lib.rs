@@ -448,7 +448,8 @@ impl StatisticsModel for CitStatistics {
             [&uprime[0], &uprime[1], &uprime[2]],
             self.origin,
             self.lengths,
-        );
+            Some(&self.host),
+        )?;
         self.acc.two.sample_field(s.alpha_p.as_slice(), self.cells);
         if self.c.adaptive_particles > 0 && self.acc.samples.len().is_multiple_of(self.c.adaptive_every) && n > 0 {
             self.sample_adaptive([px, py, pz], [ux, uy, uz], mean, s.time)?;

@@ -9,6 +9,8 @@
 //! * Eulerian, eq. 3.7: ⟨αp(x) αp(x + r eᵢ)⟩/⟨αp⟩² from the filtered αp
 //!   on the mesh, at the mesh's own shifts.
 
+use mesoflow_abi::{HostV1, PluginError};
+
 /// Accumulated two-point statistics for the three axes.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct TwoPoint {
@@ -44,17 +46,32 @@ impl TwoPoint {
 
     /// One snapshot of particles (positions in the periodic box at
     /// `origin` of `lengths`; `u` about the mean).
-    pub fn sample_particles(&mut self, x: [&[f64]; 3], u: [&[f64]; 3], origin: [f64; 3], lengths: [f64; 3]) {
+    pub fn sample_particles(
+        &mut self,
+        x: [&[f64]; 3],
+        u: [&[f64]; 3],
+        origin: [f64; 3],
+        lengths: [f64; 3],
+        host: Option<&HostV1>,
+    ) -> Result<(), PluginError> {
         let n = x[0].len();
         if n < 2 {
-            return;
+            return Ok(());
         }
         let vol = lengths[0] * lengths[1] * lengths[2];
         let rho2 = self.rho * self.rho;
-        for axis in 0..3 {
+        let (rho, dr, bins) = (self.rho, self.dr, self.bins);
+        // The three axes are independent (each accumulates into its own
+        // bins in the same order as one after the other): one task each.
+        let [p0, p1, p2] = &mut self.pairs;
+        let [u0, u1, u2] = &mut self.uu;
+        let slots = [(p0, u0), (p1, u1), (p2, u2)].map(std::sync::Mutex::new);
+        let run = |axis: usize| {
+            let Ok(mut slot) = slots[axis].lock() else { return };
+            let (pairs, uu) = &mut *slot;
             let (p, q) = ((axis + 1) % 3, (axis + 2) % 3);
             // Columns across the axis, at least ρ wide.
-            let nc = [p, q].map(|d| ((lengths[d] / self.rho).floor() as usize).max(1));
+            let nc = [p, q].map(|d| ((lengths[d] / rho).floor() as usize).max(1));
             let col = |i: usize| {
                 let c = [p, q].map(|d| (x[d][i] - origin[d]) / lengths[d]);
                 let a = ((c[0] * nc[0] as f64).floor().max(0.0) as usize).min(nc[0] - 1);
@@ -65,7 +82,7 @@ impl TwoPoint {
             for i in 0..n {
                 members[col(i)].push(i as u32);
             }
-            let rmax = self.dr[axis] * self.bins as f64;
+            let rmax = dr[axis] * bins as f64;
             let (oa, ob) = (crate::stencil(nc[0]), crate::stencil(nc[1]));
             for ca in 0..nc[0] {
                 for cb in 0..nc[1] {
@@ -88,20 +105,30 @@ impl TwoPoint {
                                     if r >= rmax {
                                         continue;
                                     }
-                                    let b = ((r / self.dr[axis]) as usize).min(self.bins - 1);
-                                    self.pairs[axis][b] += 1.0;
-                                    self.uu[axis][b] += u[0][i] * u[0][j] + u[1][i] * u[1][j] + u[2][i] * u[2][j];
+                                    let b = ((r / dr[axis]) as usize).min(bins - 1);
+                                    pairs[b] += 1.0;
+                                    uu[b] += u[0][i] * u[0][j] + u[1][i] * u[1][j] + u[2][i] * u[2][j];
                                 }
                             }
                         }
                     }
                 }
             }
+        };
+        match host {
+            Some(h) => h.par_for(3, run)?,
+            None => (0..3).for_each(run),
+        }
+        if slots.iter().any(|s| s.is_poisoned()) {
+            return Err(PluginError::new("two-point statistics: a task failed"));
+        }
+        for axis in 0..3 {
             let per_bin = 0.5 * (n as f64) * (n as f64 - 1.0) * 2.0 * self.dr[axis] * std::f64::consts::PI * rho2 / vol;
             for e in &mut self.expected[axis] {
                 *e += per_bin;
             }
         }
+        Ok(())
     }
 
     /// One snapshot of the filtered αp on the mesh (x fastest).
