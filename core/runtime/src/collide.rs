@@ -2,7 +2,12 @@
 //! history, and the deterministic sum of pair forces into the particles.
 //!
 //! * **Broad phase**: a Verlet list of the pairs closer than their radii
-//!   plus a skin of 0.3 d, rebuilt when a particle has moved more than half
+//!   plus a skin ([`skin_for`]: 0.3 d in dense suspensions, up to 1 d in
+//!   dilute ones; at a build at least 3 × the largest speed × Δt, so that
+//!   a fresh list holds every pair the search predicts to touch within the
+//!   step: with the fixed skin alone, a step in which the fastest
+//!   particle moves more than half the skin found such pairs one sub-step
+//!   late), rebuilt when a particle has moved more than half
 //!   the skin since the last build, measured in the frame of the
 //!   particles' mean velocity at the build (a common drift changes no
 //!   separation: CIT's particles, falling together at ~τp g, keep a list
@@ -56,7 +61,6 @@ pub struct Collider {
     pub history_len: usize,
     /// History at the start of the current step, keyed by (id_i, id_j).
     pub history: HashMap<(u64, u64), Vec<f64>>,
-    grid: [usize; 3],
     cell_of: Vec<u32>,
     start: Vec<usize>,
     order: Vec<u32>,
@@ -74,6 +78,13 @@ pub struct Collider {
     pub max_overlap: f64,
     /// Verlet skin (a fraction of the largest diameter).
     skin: f64,
+    /// The skin of the last build: at least `skin`, and wide enough for
+    /// the free-flight approach the pair search predicts over a step
+    /// (2 × the largest speed × Δt), or a fresh list would lack pairs that
+    /// touch within the step.
+    built_skin: f64,
+    /// The largest diameter.
+    d_max: f64,
     /// Candidate pairs (indices, lower id first) of the last build, valid
     /// while the particles keep their order (or follow a known reorder).
     cand_a: Vec<u32>,
@@ -99,22 +110,36 @@ pub struct Collider {
     pub build_time: std::time::Duration,
 }
 
+/// The Verlet skin in diameters at mean volume fraction `alpha`: 0.3 at
+/// αp ≥ 0.05, growing as (0.05/αp)^⅓ below it, at most 1. A pair's list
+/// entry costs a test per sub-step, a build a pass over every particle; in
+/// a dilute suspension a particle has few candidates either way, so a wider
+/// skin costs little per sub-step and lets the list last longer (cit-smoke,
+/// αp = 0.01, 0.51: 2.3× fewer builds than 0.3 over its first 3 τp). The
+/// contacts found do not depend on the skin (see the module's notes).
+pub fn skin_for(alpha: f64) -> f64 {
+    if alpha > 0.0 {
+        (0.3 * (0.05 / alpha).cbrt()).clamp(0.3, 1.0)
+    } else {
+        1.0
+    }
+}
+
 impl Collider {
-    /// A collider for `model` in the box at `origin` of `lengths` with
-    /// particles no larger than `d_max`.
-    pub fn new(model: CollisionV2Box, origin: [f64; 3], lengths: [f64; 3], d_max: f64) -> Result<Collider> {
+    /// A collider for `model` in the box at `origin` with particles no
+    /// larger than `d_max` at the mean volume fraction `alpha` (which sets
+    /// the skin: [`skin_for`]).
+    pub fn new(model: CollisionV2Box, origin: [f64; 3], d_max: f64, alpha: f64) -> Result<Collider> {
         let history_len = match model.history_len() {
             RResult::ROk(h) => h,
             RResult::RErr(e) => return Err(anyhow!("collision model: {}", e.message)),
         };
-        // Verlet skin: 0.3 d. Build cells hold the radii plus the skin.
-        let skin = 0.3 * d_max;
-        let grid = lengths.map(|l| ((l / (d_max + skin)).floor() as usize).max(1));
+        // Build cells hold the radii plus the skin.
+        let skin = skin_for(alpha) * d_max;
         Ok(Collider {
             model,
             history_len,
             history: HashMap::new(),
-            grid,
             cell_of: Vec::new(),
             start: Vec::new(),
             order: Vec::new(),
@@ -129,6 +154,8 @@ impl Collider {
             n_contacts: 0,
             max_overlap: 0.0,
             skin,
+            built_skin: skin,
+            d_max,
             cand_a: Vec::new(),
             cand_b: Vec::new(),
             built_at: None,
@@ -182,9 +209,9 @@ impl Collider {
         // in the list was farther apart than its radii plus the skin at the
         // build; it cannot touch before the end of this step unless some
         // particle has moved, or can move within the step, by skin/2.
-        if self.built_at != Some(p.reorders) || self.moved + self.speed * dt > 0.5 * self.skin {
+        if self.built_at != Some(p.reorders) || self.moved + self.speed * dt > 0.5 * self.built_skin {
             let t0 = std::time::Instant::now();
-            self.build_candidates(p, lengths);
+            self.build_candidates(p, lengths, dt);
             self.build_time += t0.elapsed();
             self.built_at = Some(p.reorders);
             self.moved = 0.0;
@@ -234,13 +261,17 @@ impl Collider {
     /// reads contiguous memory; each cell is paired with itself and with
     /// the 13 neighbours of a half stencil (the full, deduplicated stencil
     /// when the grid is thinner than 3 cells in some direction).
-    fn build_candidates(&mut self, p: &Particles, lengths: [f64; 3]) {
+    fn build_candidates(&mut self, p: &Particles, lengths: [f64; 3], dt: f64) {
         let n = p.len();
         let origin = self.origin;
-        let skin = self.skin;
+        // The frame and the largest speed in it first: the skin must cover
+        // the approach over a step.
+        self.set_frame_and_speed(p);
+        let skin = self.skin.max(3.0 * self.speed * dt);
+        self.built_skin = skin;
         // Cells at least the reach wide, and no more than about two per
         // particle (a dilute gas would otherwise sweep mostly empty cells).
-        let mut g = self.grid;
+        let mut g = lengths.map(|l| ((l / (self.d_max + skin)).floor() as usize).max(1));
         while g[0] * g[1] * g[2] > 2 * n.max(1) && g.iter().any(|&k| k > 1) {
             let k = (0..3).max_by_key(|&k| g[k]).unwrap_or(0);
             g[k] = (g[k] * 3 / 4).max(1);
@@ -274,31 +305,6 @@ impl Collider {
             self.order[next[c as usize]] = i as u32;
             next[c as usize] += 1;
         }
-        // The frame: the mean velocity (fixed chunks, summed in order), and
-        // the largest speed in it, exactly (the bound between builds grows
-        // from it).
-        let u = &p.u;
-        let sums: Vec<[f64; 3]> = (0..n.div_ceil(CHUNK))
-            .into_par_iter()
-            .map(|k| {
-                let r = k * CHUNK..((k + 1) * CHUNK).min(n);
-                [0, 1, 2].map(|c| u[c][r.clone()].iter().sum::<f64>())
-            })
-            .collect();
-        let frame = [0, 1, 2].map(|c| sums.iter().map(|s| s[c]).sum::<f64>() / n.max(1) as f64);
-        self.frame = frame;
-        self.speed = (0..n.div_ceil(CHUNK))
-            .into_par_iter()
-            .map(|k| {
-                (k * CHUNK..((k + 1) * CHUNK).min(n))
-                    .map(|i| {
-                        let v = [0, 1, 2].map(|c| u[c][i] - frame[c]);
-                        v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
-                    })
-                    .fold(0.0, f64::max)
-            })
-            .reduce(|| 0.0, f64::max)
-            .sqrt();
         // Cell-ordered copies: x, y, z, radius + skin/2.
         let order = &self.order;
         let gathered: Vec<[f64; 4]> = order
@@ -408,6 +414,36 @@ impl Collider {
         let mut pairs: Vec<(u32, u32)> = per_block.into_iter().flatten().collect();
         pairs.par_sort_unstable();
         (self.cand_a, self.cand_b) = pairs.into_iter().unzip();
+    }
+
+    /// The frame (the particles' mean velocity: fixed chunks, summed in
+    /// order) and the largest speed in it, exactly.
+    fn set_frame_and_speed(&mut self, p: &Particles) {
+        // The frame: the mean velocity (fixed chunks, summed in order), and
+        // the largest speed in it, exactly (the bound between builds grows
+        // from it).
+        let (u, n) = (&p.u, p.len());
+        let sums: Vec<[f64; 3]> = (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|k| {
+                let r = k * CHUNK..((k + 1) * CHUNK).min(n);
+                [0, 1, 2].map(|c| u[c][r.clone()].iter().sum::<f64>())
+            })
+            .collect();
+        let frame = [0, 1, 2].map(|c| sums.iter().map(|s| s[c]).sum::<f64>() / n.max(1) as f64);
+        self.frame = frame;
+        self.speed = (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|k| {
+                (k * CHUNK..((k + 1) * CHUNK).min(n))
+                    .map(|i| {
+                        let v = [0, 1, 2].map(|c| u[c][i] - frame[c]);
+                        v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+                    })
+                    .fold(0.0, f64::max)
+            })
+            .reduce(|| 0.0, f64::max)
+            .sqrt();
     }
 
     /// Put the candidates carried through a reorder back into the

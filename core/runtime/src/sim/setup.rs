@@ -152,8 +152,8 @@ impl Simulation {
                 Some(Collider::new(
                     m,
                     case.scene.mesh.origin,
-                    case.scene.mesh.lengths(),
                     case.scene.d_p,
+                    case.scene.volume_fraction,
                 )?)
             }
             None => None,
