@@ -5,14 +5,11 @@
 //!   plus a skin ([`skin_for`]: 0.3 d in dense suspensions, up to 1 d in
 //!   dilute ones; at a build at least 3 × the largest speed × Δt, so that
 //!   a fresh list holds every pair the search predicts to touch within the
-//!   step: with the fixed skin alone, a step in which the fastest
-//!   particle moves more than half the skin found such pairs one sub-step
-//!   late), rebuilt when a particle has moved more than half
-//!   the skin since the last build, measured in the frame of the
-//!   particles' mean velocity at the build (a common drift changes no
-//!   separation: CIT's particles, falling together at ~τp g, keep a list
-//!   for ~7 sub-steps where absolute motion rebuilt it every one). The
-//!   list follows the sort's reorders. It is built from a cell list (cells at least one
+//!   step), rebuilt when a particle has moved more than half the skin since
+//!   the last build. Motion is measured in the frame of the particles' mean
+//!   velocity at the build: a common drift changes no separation, so
+//!   particles falling together keep their list. The list follows the
+//!   sort's reorders. It is built from a cell list (cells at least one
 //!   diameter plus the skin wide, an index counting sort; each particle
 //!   looks at the deduplicated 27 neighbouring cells). Separations use the
 //!   minimum periodic image, so pairs across the periodic boundary are
@@ -115,8 +112,8 @@ pub struct Collider {
 /// entry costs a test per sub-step, a build a pass over every particle; in
 /// a dilute suspension a particle has few candidates either way, so a wider
 /// skin costs little per sub-step and lets the list last longer (cit-smoke,
-/// αp = 0.01, 0.51: 2.3× fewer builds than 0.3 over its first 3 τp). The
-/// contacts found do not depend on the skin (see the module's notes).
+/// αp = 0.01, 0.51 d: 321 → 163 builds over its first 3 τp). The contacts
+/// found do not depend on the skin (see the module's notes).
 pub fn skin_for(alpha: f64) -> f64 {
     if alpha > 0.0 {
         (0.3 * (0.05 / alpha).cbrt()).clamp(0.3, 1.0)

@@ -35,8 +35,9 @@
 //!   constant-coefficient Laplacian at ν̃ = ν/αf,min, exact by FFT. It
 //!   keeps the scheme second order on the full variable-αf term and damps
 //!   every diffusive mode at any Δt, so the viscous limit is gone; it
-//!   costs one FFT pair per component and stage (cit-smoke: 16.3 ms per
-//!   Heun step against 12.6 explicit).
+//!   costs one FFT pair per component and stage (cit-smoke's mesh, one
+//!   thread, `cargo bench -p mesoflow-vfns --bench cit_mesh`: 238–246
+//!   ns per cell and Heun step against 171–183 explicit).
 //!
 //! The step is bounded by the scheme's stability for central convection
 //! and diffusion together: the largest Δt at which no Fourier mode of the
