@@ -7,8 +7,6 @@ use rayon::prelude::*;
 
 use mesoflow_abi::MeshV1;
 
-use crate::particles::CHUNK;
-
 /// Where a field's samples sit in a cell, per direction (0 = lower face,
 /// 0.5 = centre).
 #[derive(Clone, Copy, Debug)]
@@ -31,11 +29,40 @@ impl Stagger {
 /// Interpolate `field` (on `mesh`, sampled at `stagger`) at the points
 /// `(x, y, z)` into `out`, scaled by `scale`.
 pub fn interpolate(mesh: &MeshV1, field: &[f64], stagger: Stagger, pos: [&[f64]; 3], out: &mut [f64], scale: f64) {
-    out.par_chunks_mut(CHUNK).enumerate().for_each(|(k, chunk)| {
-        let base = k * CHUNK;
+    out.par_chunks_mut(FLUID_CHUNK).enumerate().for_each(|(k, chunk)| {
+        let base = k * FLUID_CHUNK;
         for (m, o) in chunk.iter_mut().enumerate() {
             let st = Stencil::at(mesh, stagger, pos, base + m);
             *o = scale * st.apply(mesh, field);
+        }
+    });
+}
+
+/// Interpolate each of `fields` (on `mesh`, sampled at its stagger) at
+/// the points into the matching `outs`, in one pass: consecutive fields
+/// of the same stagger share one stencil per point. The same values as
+/// one [`interpolate`] call per field (unscaled).
+pub fn interpolate_many(mesh: &MeshV1, pos: [&[f64]; 3], fields: &[(&[f64], Stagger)], outs: &mut [&mut [f64]]) {
+    assert_eq!(fields.len(), outs.len(), "one output per field");
+    let n = pos[0].len();
+    let mut per_field: Vec<_> = outs.iter_mut().map(|o| o[..n].chunks_mut(FLUID_CHUNK)).collect();
+    let tasks: Vec<Vec<&mut [f64]>> = (0..n.div_ceil(FLUID_CHUNK))
+        .map(|_| per_field.iter_mut().filter_map(|c| c.next()).collect())
+        .collect();
+    tasks.into_par_iter().enumerate().for_each(|(k, mut o)| {
+        let b = k * FLUID_CHUNK;
+        for m in 0..o.first().map_or(0, |c| c.len()) {
+            // The stagger the current stencil is for (NaN: none yet).
+            let mut key = [f64::NAN; 3];
+            let (mut st, mut off) = (Stencil::of([Axis { lo: 0, hi: 0, w: 0.0 }; 3]), [0; 8]);
+            for (j, (field, stagger)) in fields.iter().enumerate() {
+                if stagger.0 != key {
+                    st = Stencil::at(mesh, *stagger, pos, b + m);
+                    off = st.offsets(mesh);
+                    key = stagger.0;
+                }
+                o[j][m] = st.apply_at(&off, field);
+            }
         }
     });
 }
@@ -77,6 +104,29 @@ pub fn periodic_index(f: f64, n: usize) -> usize {
     }
 }
 
+/// One axis of a stencil: the point at `s` samples from the grid's origin
+/// (periodic on `n` samples) lies between samples `lo` and `hi`, at
+/// weight `w` of the upper one.
+#[derive(Clone, Copy)]
+struct Axis {
+    lo: usize,
+    hi: usize,
+    w: f64,
+}
+
+impl Axis {
+    #[inline(always)]
+    fn at(s: f64, n: usize) -> Axis {
+        let f = floor(s);
+        let lo = periodic_index(f, n);
+        Axis {
+            lo,
+            hi: if lo + 1 == n { 0 } else { lo + 1 },
+            w: s - f,
+        }
+    }
+}
+
 /// The trilinear stencil of one point: lower and upper sample indices
 /// (periodic) and the weights of the upper ones.
 struct Stencil {
@@ -88,21 +138,21 @@ struct Stencil {
 impl Stencil {
     #[inline]
     fn at(mesh: &MeshV1, stagger: Stagger, pos: [&[f64]; 3], i: usize) -> Stencil {
-        let n = mesh.cells;
-        let mut st = Stencil {
-            lo: [0; 3],
-            hi: [0; 3],
-            w: [0.0; 3],
-        };
-        for c in 0..3 {
-            let s = (pos[c][i] - mesh.origin[c]) / mesh.spacing[c] - stagger.0[c];
-            let f = floor(s);
-            st.w[c] = s - f;
-            let i0 = periodic_index(f, n[c]);
-            st.lo[c] = i0;
-            st.hi[c] = if i0 + 1 == n[c] { 0 } else { i0 + 1 };
+        Stencil::of(std::array::from_fn(|c| {
+            Axis::at(
+                (pos[c][i] - mesh.origin[c]) / mesh.spacing[c] - stagger.0[c],
+                mesh.cells[c],
+            )
+        }))
+    }
+
+    #[inline]
+    fn of(axes: [Axis; 3]) -> Stencil {
+        Stencil {
+            lo: axes.map(|a| a.lo),
+            hi: axes.map(|a| a.hi),
+            w: axes.map(|a| a.w),
         }
-        st
     }
 
     /// The linear indices of the 8 samples, in the order [`Stencil::apply`]
@@ -139,42 +189,99 @@ impl Stencil {
     }
 }
 
-/// One velocity component and the particle-stress terms on the same faces
-/// in one pass (one stencil per particle): `uf = interp(vel)` and
-/// `stress = base + Σ scale_f · interp(f)` over `terms` in order (empty
-/// fields skipped) — the same sums, in the same order, as separate
-/// [`interpolate`] calls.
-#[allow(clippy::too_many_arguments)]
-pub fn interpolate_velocity_and_stress(
+/// The fluid's fields a particle needs, as [`interpolate_fluid`] reads
+/// them: every slice empty (skipped) or one value per cell.
+pub struct FluidFields<'a> {
+    /// The velocity's MAC components (on the faces normal to each).
+    pub velocity: [&'a [f64]; 3],
+    /// The particle-stress terms per component, on the same faces:
+    /// `stress[c] = base[c] + Σ scale · interp(field)` over the terms in
+    /// order. `None`: no stress is interpolated.
+    pub stress: Option<([f64; 3], [[(&'a [f64], f64); 2]; 3])>,
+    /// A cell-centred field (the fluid volume fraction).
+    pub centre: &'a [f64],
+}
+
+/// Particles per task of [`interpolate_fluid`]: each particle's values
+/// depend on nothing else, so the split changes no result; small enough
+/// that both threads get equal shares of a small suspension.
+const FLUID_CHUNK: usize = 512;
+
+/// Every field of `f` at every particle in one pass, one task per chunk
+/// of particles: per axis the two sample grids (faces and centres) are
+/// located once and shared by the velocity components, their stresses
+/// and the centred field. The same sums, in the same order, as one
+/// [`interpolate`] call per field (for the stresses, `base` plus each
+/// term in order). Outputs for an empty field are left untouched.
+pub fn interpolate_fluid(
     mesh: &MeshV1,
-    stagger: Stagger,
     pos: [&[f64]; 3],
-    vel: &[f64],
-    uf: &mut [f64],
-    base: f64,
-    terms: [(&[f64], f64); 2],
-    stress: &mut [f64],
+    f: &FluidFields<'_>,
+    uf: &mut [Vec<f64>; 3],
+    stress: &mut [Vec<f64>; 3],
+    centre: &mut [f64],
 ) {
-    uf.par_chunks_mut(CHUNK)
-        .zip(stress.par_chunks_mut(CHUNK))
-        .enumerate()
-        .for_each(|(k, (u, s))| {
-            let b = k * CHUNK;
-            for m in 0..u.len() {
-                let st = Stencil::at(mesh, stagger, pos, b + m);
-                let o = st.offsets(mesh);
-                if !vel.is_empty() {
-                    u[m] = st.apply_at(&o, vel);
+    let n = pos[0].len();
+    fn split(v: &mut [f64], n: usize, wanted: bool) -> Vec<Option<&mut [f64]>> {
+        if wanted {
+            v[..n].chunks_mut(FLUID_CHUNK).map(Some).collect()
+        } else {
+            (0..n.div_ceil(FLUID_CHUNK)).map(|_| None).collect()
+        }
+    }
+    let has_stress = f.stress.is_some();
+    let [u0, u1, u2] = uf;
+    let [s0, s1, s2] = stress;
+    let mut outs: Vec<[Option<&mut [f64]>; 7]> = Vec::new();
+    let mut cols = [
+        split(u0, n, !f.velocity[0].is_empty()),
+        split(u1, n, !f.velocity[1].is_empty()),
+        split(u2, n, !f.velocity[2].is_empty()),
+        split(s0, n, has_stress),
+        split(s1, n, has_stress),
+        split(s2, n, has_stress),
+        split(centre, n, !f.centre.is_empty()),
+    ]
+    .map(|c| c.into_iter());
+    for _ in 0..n.div_ceil(FLUID_CHUNK) {
+        outs.push(std::array::from_fn(|k| cols[k].next().flatten()));
+    }
+    outs.into_par_iter().enumerate().for_each(|(k, mut o)| {
+        let b = k * FLUID_CHUNK;
+        let len = (n - b).min(FLUID_CHUNK);
+        for m in 0..len {
+            let i = b + m;
+            // Per axis: the faces' stencil (shift 0) and the centres' (½).
+            let axes: [[Axis; 2]; 3] = std::array::from_fn(|d| {
+                let s = (pos[d][i] - mesh.origin[d]) / mesh.spacing[d];
+                [Axis::at(s, mesh.cells[d]), Axis::at(s - 0.5, mesh.cells[d])]
+            });
+            for c in 0..3 {
+                let want_u = !f.velocity[c].is_empty();
+                if !want_u && !has_stress {
+                    continue;
                 }
-                let mut v = base;
-                for (f, scale) in terms {
-                    if !f.is_empty() {
-                        v += scale * st.apply_at(&o, f);
+                let st = Stencil::of(std::array::from_fn(|d| axes[d][usize::from(d != c)]));
+                let off = st.offsets(mesh);
+                if let Some(u) = o[c].as_deref_mut() {
+                    u[m] = st.apply_at(&off, f.velocity[c]);
+                }
+                if let (Some((base, terms)), Some(s)) = (&f.stress, o[3 + c].as_deref_mut()) {
+                    let mut v = base[c];
+                    for (field, scale) in terms[c] {
+                        if !field.is_empty() {
+                            v += scale * st.apply_at(&off, field);
+                        }
                     }
+                    s[m] = v;
                 }
-                s[m] = v;
             }
-        });
+            if let Some(a) = o[6].as_deref_mut() {
+                let st = Stencil::of(std::array::from_fn(|d| axes[d][1]));
+                a[m] = st.apply(mesh, f.centre);
+            }
+        }
+    });
 }
 
 #[cfg(test)]
@@ -271,5 +378,69 @@ mod tests {
         );
         assert!((out[0] - 2.25).abs() < 1e-15, "{}", out[0]);
         assert!((out[1] - 0.75).abs() < 1e-15, "{}", out[1]);
+    }
+
+    /// The one-pass forms give the bits of one [`interpolate`] call per
+    /// field, for points inside the box, on its faces and outside it.
+    #[test]
+    fn one_pass_forms_equal_separate_calls_bitwise() {
+        let mesh = MeshV1 {
+            cells: [7, 5, 3],
+            spacing: [0.5, 0.8, 1.3],
+            origin: [-1.0, 0.5, 2.0],
+        };
+        let nc = 7 * 5 * 3;
+        let field = |k: usize| -> Vec<f64> { (0..nc).map(|i| ((i * 7 + k * 13) % 17) as f64 * 0.37 - 2.0).collect() };
+        let n = 1500; // three tasks, the last one short
+        let pos: [Vec<f64>; 3] = std::array::from_fn(|d| {
+            (0..n)
+                .map(|i| {
+                    let l = mesh.cells[d] as f64 * mesh.spacing[d];
+                    mesh.origin[d] + ((i * (3 + d) * 7919) % 1000) as f64 / 1000.0 * 1.4 * l - 0.2 * l
+                })
+                .collect()
+        });
+        let pos = [pos[0].as_slice(), pos[1].as_slice(), pos[2].as_slice()];
+        let one = |f: &[f64], st: Stagger, scale: f64| {
+            let mut o = vec![0.0; n];
+            interpolate(&mesh, f, st, pos, &mut o, scale);
+            o
+        };
+        let vel: Vec<Vec<f64>> = (0..3).map(field).collect();
+        let gp: Vec<Vec<f64>> = (3..6).map(field).collect();
+        let ds: Vec<Vec<f64>> = (6..9).map(field).collect();
+        let centre = field(9);
+        let (base, a, b) = ([0.1, -0.2, 0.3], -0.7, 1.3);
+        let wanted = FluidFields {
+            velocity: [&vel[0], &vel[1], &vel[2]],
+            stress: Some((base, std::array::from_fn(|c| [(&gp[c][..], a), (&ds[c][..], b)]))),
+            centre: &centre,
+        };
+        let (mut uf, mut stress, mut alpha) = (
+            std::array::from_fn(|_| vec![0.0; n]),
+            std::array::from_fn(|_| vec![0.0; n]),
+            vec![0.0; n],
+        );
+        interpolate_fluid(&mesh, pos, &wanted, &mut uf, &mut stress, &mut alpha);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for c in 0..3 {
+            assert_eq!(bits(&uf[c]), bits(&one(&vel[c], Stagger::face(c), 1.0)), "velocity {c}");
+            let (g, d) = (one(&gp[c], Stagger::face(c), a), one(&ds[c], Stagger::face(c), b));
+            let want: Vec<f64> = (0..n).map(|i| base[c] + g[i] + d[i]).collect();
+            assert_eq!(bits(&stress[c]), bits(&want), "stress {c}");
+        }
+        assert_eq!(bits(&alpha), bits(&one(&centre, Stagger::centre(), 1.0)), "centre");
+        let fields = [
+            (&vel[0][..], Stagger::centre()),
+            (&vel[1][..], Stagger::centre()),
+            (&vel[2][..], Stagger::face(2)),
+            (&centre[..], Stagger::centre()),
+        ];
+        let mut outs: Vec<Vec<f64>> = (0..4).map(|_| vec![0.0; n]).collect();
+        let mut refs: Vec<&mut [f64]> = outs.iter_mut().map(|o| o.as_mut_slice()).collect();
+        interpolate_many(&mesh, pos, &fields, &mut refs);
+        for (j, (f, st)) in fields.iter().enumerate() {
+            assert_eq!(bits(&outs[j]), bits(&one(f, *st, 1.0)), "field {j}");
+        }
     }
 }

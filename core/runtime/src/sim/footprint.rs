@@ -69,11 +69,10 @@ pub fn runtime_shares(case: &Case) -> Vec<Share> {
         0,
     );
     // Per particle stage arrays: fluid velocity, αf, resolved stress, β,
-    // the rest of the drag, a scalar work array and the deposition weight
-    // (13 words); two-way, the start velocity, exchange and the implicit
+    // the rest of the drag and the deposition weight (12 words); two-way, the start velocity, exchange and the implicit
     // coupling force (9); rk2's start state (6); colliding, mass and
     // moment of inertia (2).
-    let words = 13 + if two_way { 9 } else { 0 } + if rk2 { 6 } else { 0 } + if colliding { 2 } else { 0 };
+    let words = 12 + if two_way { 9 } else { 0 } + if rk2 { 6 } else { 0 } + if colliding { 2 } else { 0 };
     push("runtime: particle stage arrays", 8 * words * n, 0);
     if two_way {
         // αf, αf of the step before and the deposition buffer of 4 fields

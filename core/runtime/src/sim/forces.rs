@@ -41,60 +41,31 @@ impl Simulation {
             .iter()
             .any(|f| f.slices().iter().any(|a| !a.is_empty()));
         s.stress_uniform = (!fields_stress).then_some(g_mean);
+        let velocity = fields.velocity.slices();
         for c in 0..3 {
-            let vel = fields.velocity.slices()[c];
-            if vel.is_empty() {
-                // Kept at zero (filled once: a gas at rest costs nothing).
-                if s.uf_nonzero {
-                    s.uf[c].fill(0.0);
-                }
-            } else if !fields_stress {
-                interpolate(&mesh, vel, Stagger::face(c), pos, &mut s.uf[c], 1.0);
-            }
-            if !fields_stress {
-                continue;
-            }
-            if !vel.is_empty() {
-                // The velocity and the stresses share the faces: one pass.
-                crate::interp::interpolate_velocity_and_stress(
-                    &mesh,
-                    Stagger::face(c),
-                    pos,
-                    vel,
-                    &mut s.uf[c],
-                    g_mean[c],
-                    [
-                        (fields.grad_p.slices()[c], -1.0 / rho_p),
-                        (fields.div_sigma.slices()[c], 1.0 / rho_p),
-                    ],
-                    &mut s.stress[c],
-                );
-                continue;
-            }
-            s.stress[c].fill(g_mean[c]);
-            for (field, sign) in [(fields.grad_p, -1.0), (fields.div_sigma, 1.0)] {
-                let f = field.slices()[c];
-                if !f.is_empty() {
-                    interpolate(&mesh, f, Stagger::face(c), pos, &mut s.tmp, sign / rho_p);
-                    s.stress[c]
-                        .par_iter_mut()
-                        .zip(s.tmp.par_iter())
-                        .for_each(|(a, b)| *a += b);
-                }
+            // Kept at zero (filled once: a gas at rest costs nothing).
+            if velocity[c].is_empty() && s.uf_nonzero {
+                s.uf[c].fill(0.0);
             }
         }
-        s.uf_nonzero = fields.velocity.slices().iter().any(|a| !a.is_empty());
-        if self.coupling.two_way {
+        let (grad_p, div_sigma) = (fields.grad_p.slices(), fields.div_sigma.slices());
+        let wanted = crate::interp::FluidFields {
+            velocity,
+            stress: fields_stress.then(|| {
+                (
+                    g_mean,
+                    std::array::from_fn(|c| [(grad_p[c], -1.0 / rho_p), (div_sigma[c], 1.0 / rho_p)]),
+                )
+            }),
             // αf at the particles, for drag laws that depend on it.
-            interpolate(
-                &mesh,
-                &self.coupling.alpha_f,
-                Stagger::centre(),
-                pos,
-                &mut s.alpha_f,
-                1.0,
-            );
-        }
+            centre: if self.coupling.two_way {
+                &self.coupling.alpha_f
+            } else {
+                &[]
+            },
+        };
+        crate::interp::interpolate_fluid(&mesh, pos, &wanted, &mut s.uf, &mut s.stress, &mut s.alpha_f);
+        s.uf_nonzero = velocity.iter().any(|a| !a.is_empty());
         Ok(())
     }
 

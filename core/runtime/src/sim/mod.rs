@@ -64,7 +64,7 @@ use rayon::prelude::*;
 use crate::case::{BodyForce, Case, CaseError, CouplingMode, FluidResponse, Integrator, ModelTable};
 use crate::collide::Collider;
 use crate::deposit::deposit;
-use crate::interp::{interpolate, Stagger};
+use crate::interp::{interpolate_many, Stagger};
 use crate::loader::{CreateError, Plugin, Registry};
 use crate::particles::{det_sum, det_sum_by, view3, Particles, CHUNK};
 use crate::spans::Part;
@@ -170,7 +170,6 @@ struct Scratch {
     rest: [Vec<f64>; 3],
     x0: [Vec<f64>; 3],
     u0: [Vec<f64>; 3],
-    tmp: Vec<f64>,
     /// Velocities at the start of the step (two-way).
     u_start: [Vec<f64>; 3],
     /// Per-particle exchange Ã = Δu/Δt − g of the last step (two-way).

@@ -122,17 +122,21 @@ impl Simulation {
         let p = &self.particles;
         let pos = [p.x[0].as_slice(), p.x[1].as_slice(), p.x[2].as_slice()];
         let mesh = self.mesh;
-        interpolate(&mesh, &r.dep[..nc], Stagger::centre(), pos, &mut r.phi, 1.0);
-        for c in 0..3 {
-            interpolate(
-                &mesh,
-                &r.dep[(c + 1) * nc..(c + 2) * nc],
-                Stagger::centre(),
-                pos,
-                &mut r.a[c],
-                1.0,
-            );
-            interpolate(&mesh, &r.rate[c], Stagger::face(c), pos, &mut r.b[c], 1.0);
+        {
+            let d = &r.dep;
+            let fields = [
+                (&d[..nc], Stagger::centre()),
+                (&d[nc..2 * nc], Stagger::centre()),
+                (&d[2 * nc..3 * nc], Stagger::centre()),
+                (&d[3 * nc..4 * nc], Stagger::centre()),
+                (r.rate[0].as_slice(), Stagger::face(0)),
+                (r.rate[1].as_slice(), Stagger::face(1)),
+                (r.rate[2].as_slice(), Stagger::face(2)),
+            ];
+            let [a0, a1, a2] = &mut r.a;
+            let [b0, b1, b2] = &mut r.b;
+            let mut outs = [&mut r.phi[..], a0, a1, a2, b0, b1, b2];
+            interpolate_many(&mesh, pos, &fields, &mut outs);
         }
         let ratio = self.case.scene.rho_p / self.case.scene.rho_f;
         let g = self.case.scene.gravity;

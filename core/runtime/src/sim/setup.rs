@@ -234,7 +234,6 @@ impl Simulation {
                 rest: zeros3(n),
                 x0: zeros3(0),
                 u0: zeros3(0),
-                tmp: vec![0.0; n],
                 u_start: zeros3(if two_way { n } else { 0 }),
                 exch: zeros3(if two_way { n } else { 0 }),
                 weight,
