@@ -189,6 +189,9 @@ impl Stencil {
     }
 }
 
+/// Per component, the stress terms (field, scale) of [`FluidFields`].
+pub type StressTerms<'a> = [[(&'a [f64], f64); 2]; 3];
+
 /// The fluid's fields a particle needs, as [`interpolate_fluid`] reads
 /// them: every slice empty (skipped) or one value per cell.
 pub struct FluidFields<'a> {
@@ -197,7 +200,7 @@ pub struct FluidFields<'a> {
     /// The particle-stress terms per component, on the same faces:
     /// `stress[c] = base[c] + Σ scale · interp(field)` over the terms in
     /// order. `None`: no stress is interpolated.
-    pub stress: Option<([f64; 3], [[(&'a [f64], f64); 2]; 3])>,
+    pub stress: Option<([f64; 3], StressTerms<'a>)>,
     /// A cell-centred field (the fluid volume fraction).
     pub centre: &'a [f64],
 }
