@@ -99,6 +99,30 @@ pub(crate) fn by_plane<V: Face, M: Fn(usize) -> V + Sync>(
     })
 }
 
+/// `out[i] = f(out[i], [ins[0][i], …])` for every cell (or face) of the
+/// mesh, plane by plane on the runtime's pool: an element-wise pass, so
+/// the same bits as the serial loop.
+pub(crate) fn cellwise<const N: usize, F: Fn(f64, [f64; N]) -> f64 + Sync>(
+    host: &HostV1,
+    g: &Grid,
+    out: &mut [f64],
+    ins: [&[f64]; N],
+    f: F,
+) -> Result<(), PluginError> {
+    let plane = g.n[0] * g.n[1];
+    assert!(out.len() == plane * g.n[2] && ins.iter().all(|a| a.len() == out.len()));
+    let o = Shared::new(out);
+    planes(host, g, &|k| {
+        let r = k * plane..(k + 1) * plane;
+        // SAFETY: plane k is this task's.
+        let out = unsafe { o.slice(r.start, plane) };
+        let ins = ins.map(|a| &a[r.clone()]);
+        for (i, v) in out.iter_mut().enumerate() {
+            *v = f(*v, ins.map(|a| a[i]));
+        }
+    })
+}
+
 /// Whether the CPU runs [`row_avx2`]: AVX2 on x86-64.
 #[inline]
 fn wide_simd() -> bool {

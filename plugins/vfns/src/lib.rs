@@ -248,16 +248,22 @@ impl Vfns {
     }
 
     /// u = m / αf on the faces, for the momentum in `from`.
-    fn velocity_from(&mut self, from: Slot) {
+    fn velocity_from(&mut self, from: Slot) -> Result<(), PluginError> {
         let Vfns {
-            m, m1, m2, u, face_af, ..
+            m,
+            m1,
+            m2,
+            u,
+            face_af,
+            host,
+            g,
+            ..
         } = self;
         let src = from.of(m, m1, m2);
         for c in 0..3 {
-            for ((u, m), a) in u[c].iter_mut().zip(&src[c]).zip(&face_af[c]) {
-                *u = m / a;
-            }
+            grid::cellwise(host, g, &mut u[c], [&src[c], &face_af[c]], |_, [m, a]| m / a)?;
         }
+        Ok(())
     }
 
     /// Cell-centred divergence of a face field into `out`.
@@ -322,8 +328,15 @@ impl Vfns {
             } = self;
             Self::divergence(host, &g, into.of(m, m1, m2), scal)?;
         }
-        for (i, s) in self.scal.iter_mut().enumerate() {
-            *s = (*s - d_target.at(i)) / dt;
+        if d_target.new.is_empty() {
+            grid::cellwise(&self.host, &g, &mut self.scal, [], |s, []| (s - 0.0) / dt)?;
+        } else {
+            let t = d_target.dt;
+            let (new, old) = (d_target.new, d_target.old);
+            // (∇·m̂ − D)/Δt' with D = Target::at: −(αf,new − αf,old)/Δt.
+            grid::cellwise(&self.host, &g, &mut self.scal, [new, old], |s, [n, o]| {
+                (s - -(n - o) / t) / dt
+            })?;
         }
         let t1 = std::time::Instant::now();
         self.spectral(|lam, norm| if lam == 0.0 { None } else { Some(norm / lam) })?;
@@ -527,8 +540,7 @@ impl FluidModel for Vfns {
         let mut faces = std::mem::take(&mut self.face_af);
         self.faces_of(&self.af, &mut faces)?;
         self.face_af = faces;
-        self.velocity_from(Slot::M);
-        Ok(())
+        self.velocity_from(Slot::M)
     }
 
     fn accepts_exchange(&self) -> bool {

@@ -6,7 +6,7 @@
 use mesoflow_abi::{HostV1, PluginError};
 use mesoflow_fft::{Complex64, Shared};
 
-use crate::grid::{by_plane, each_face, planes, Grid, Target, V3};
+use crate::grid::{by_plane, cellwise, each_face, planes, Grid, Target, V3};
 use crate::kernel::{self, Around, Face, StageIn};
 use crate::scheme::{stabiliser, Combine, Viscous};
 use crate::{Slot, Vfns};
@@ -121,20 +121,17 @@ impl Vfns {
     /// The implicit increment filter of a stage: `to` = ref + H (to − ref)
     /// per component, in place (see [`scheme`]).
     fn filter(&mut self, to: Slot, reference: Slot, c: f64) -> Result<(), PluginError> {
+        let (host, g) = (self.host.clone(), self.g.clone());
         for comp in 0..3 {
             {
                 let (t, r, d) = self.pair(to, reference)?;
-                for ((d, t), r) in d.iter_mut().zip(&t[comp]).zip(&r[comp]) {
-                    *d = t - r;
-                }
+                cellwise(&host, &g, d, [&t[comp], &r[comp]], |_, [t, r]| t - r)?;
             }
             self.helmholtz(c)?;
             let h = std::mem::take(&mut self.scal2);
             {
                 let (t, r, _) = self.pair(to, reference)?;
-                for ((t, r), h) in t[comp].iter_mut().zip(&r[comp]).zip(&h) {
-                    *t = r + h;
-                }
+                cellwise(&host, &g, &mut t[comp], [&r[comp], &h], |_, [r, h]| r + h)?;
             }
             self.scal2 = h;
         }
@@ -168,6 +165,7 @@ impl Vfns {
         remove_mean_momentum: bool,
     ) -> Result<(Vec<f64>, [f64; 3]), PluginError> {
         let n = self.g.len();
+        let g = self.g.clone();
         let stages = self.config.integrator.stages();
         let implicit = self.config.viscous == Viscous::Implicit;
         let accumulate = !self.gacc.is_empty();
@@ -190,7 +188,7 @@ impl Vfns {
             };
             // The state read, at its time: its face αf and velocity.
             self.faces_at(af_old, af_new, st.reads_at)?;
-            self.velocity_from(from);
+            self.velocity_from(from)?;
             self.stage(from, to, st.combine, body, ex, dt)?;
             let reference = if k == 0 { Slot::M } else { Slot::M1 };
             if implicit {
@@ -203,27 +201,29 @@ impl Vfns {
                 let b = st.combine.weights().1;
                 {
                     let prev = if k == 1 { &self.phi1 } else { &self.gacc };
-                    for ((s, p), p1) in self.scal.iter_mut().zip(prev).zip(&self.phi1) {
-                        *s = b * p - p1;
-                    }
+                    cellwise(&self.host, &g, &mut self.scal, [prev, &self.phi1], |_, [p, p1]| {
+                        b * p - p1
+                    })?;
                 }
                 if implicit {
                     self.helmholtz(c)?;
                 } else {
                     self.scal2.clone_from(&self.scal);
                 }
-                for ((a, p1), h) in self.gacc.iter_mut().zip(&self.phi1).zip(&self.scal2) {
-                    *a = p1 + h;
-                }
+                cellwise(
+                    &self.host,
+                    &g,
+                    &mut self.gacc,
+                    [&self.phi1, &self.scal2],
+                    |_, [p1, h]| p1 + h,
+                )?;
             }
             self.project(to, d_target, if k == last { 1.0 } else { dt })?;
             if k == 0 {
                 self.phi1.clone_from(&self.scal2);
             } else if accumulate {
                 let w = if k == last { 1.0 / dt } else { 1.0 };
-                for (a, phi) in self.gacc.iter_mut().zip(&self.scal2) {
-                    *a += w * phi;
-                }
+                cellwise(&self.host, &g, &mut self.gacc, [&self.scal2], |a, [phi]| a + w * phi)?;
             }
         }
         // Hold the mean momentum at zero if asked.
@@ -231,14 +231,14 @@ impl Vfns {
         if remove_mean_momentum {
             for c in 0..3 {
                 let mean = self.m[c].iter().sum::<f64>() / n as f64;
-                self.m[c].iter_mut().for_each(|v| *v -= mean);
+                cellwise(&self.host, &g, &mut self.m[c], [], |v, []| v - mean)?;
                 applied[c] -= mean / dt;
             }
         }
         if stages[last].reads_at != 1.0 {
             self.faces_at(af_old, af_new, 1.0)?;
         }
-        self.velocity_from(Slot::M);
+        self.velocity_from(Slot::M)?;
 
         // Effective pressure gradient over the step: ρf ∇P, which for
         // explicit Heun is ρf (½ ∇φ1 + ∇ψ/Δt).
