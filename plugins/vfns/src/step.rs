@@ -121,7 +121,7 @@ impl Vfns {
     /// The implicit increment filter of a stage: `to` = ref + H (to − ref)
     /// per component, in place (see [`scheme`]).
     fn filter(&mut self, to: Slot, reference: Slot, c: f64) -> Result<(), PluginError> {
-        let (host, g) = (self.host.clone(), self.g.clone());
+        let (host, g) = (self.host, self.g.clone());
         for comp in 0..3 {
             {
                 let (t, r, d) = self.pair(to, reference)?;
