@@ -137,39 +137,93 @@ impl Fft3 {
 
     /// Forward transform of `input` (overwritten: used as scratch) into `spec`.
     pub fn forward(&self, input: &mut [f64], spec: &mut [Complex64], par: Par<'_>) {
-        let [nx, ny, nz] = self.n;
-        let nxh = self.nxh;
-        assert_eq!(input.len(), nx * ny * nz);
-        assert_eq!(spec.len(), self.spectral_len());
-        {
-            let inp = Shared::new(input);
-            let out = Shared::new(spec);
-            par(nz, &|k| {
-                let mut scratch = self.r2c.make_scratch_vec();
-                for j in 0..ny {
-                    let line = j + ny * k;
-                    // SAFETY: task k owns lines of plane k, in and out.
-                    let (src, dst) = unsafe { (inp.slice(line * nx, nx), out.slice(line * nxh, nxh)) };
-                    // Lengths match the plan: cannot fail.
-                    let _ = self.r2c.process_with_scratch(src, dst, &mut scratch);
-                }
+        self.forward_xy(input, spec, par);
+        if self.n[2] > 1 {
+            let s = Shared::new(spec);
+            par(self.n[1], &|j| {
+                self.along_z(&s, j, |buf, scratch| self.fz.process_with_scratch(buf, scratch))
             });
         }
-        self.pass_y(spec, &self.fy, par);
-        self.pass_z(spec, &self.fz, par);
     }
 
     /// Unnormalised inverse transform of `spec` (overwritten) into `out`.
     pub fn inverse(&self, spec: &mut [Complex64], out: &mut [f64], par: Par<'_>) {
+        if self.n[2] > 1 {
+            let s = Shared::new(&mut *spec);
+            par(self.n[1], &|j| {
+                self.along_z(&s, j, |buf, scratch| self.iz.process_with_scratch(buf, scratch))
+            });
+        }
+        self.inverse_yx(spec, out, par);
+    }
+
+    /// `out` = the unnormalised inverse transform of `mult` applied to
+    /// every coefficient of the forward transform of `input` (overwritten),
+    /// `spec` the work array: `mult([ix, iy, iz], c)`. The same operations
+    /// as [`Fft3::forward`], the product and [`Fft3::inverse`] (the same
+    /// bits) in three passes instead of seven: the z transforms, the
+    /// product and the inverse z transforms of a row share one task.
+    pub fn convolve<F>(&self, input: &mut [f64], spec: &mut [Complex64], out: &mut [f64], par: Par<'_>, mult: F)
+    where
+        F: Fn([usize; 3], Complex64) -> Complex64 + Sync,
+    {
+        self.forward_xy(input, spec, par);
+        {
+            let nz = self.n[2];
+            let s = Shared::new(&mut *spec);
+            par(self.n[1], &|j| {
+                // A line of one point is its own transform.
+                self.along_z(&s, j, |buf, scratch| {
+                    if nz > 1 {
+                        self.fz.process_with_scratch(buf, scratch);
+                    }
+                    for (i, line) in buf.chunks_exact_mut(nz).enumerate() {
+                        for (k, v) in line.iter_mut().enumerate() {
+                            *v = mult([i, j, k], *v);
+                        }
+                    }
+                    if nz > 1 {
+                        self.iz.process_with_scratch(buf, scratch);
+                    }
+                })
+            });
+        }
+        self.inverse_yx(spec, out, par);
+    }
+
+    /// The x (real-to-complex) and y transforms, a plane per task.
+    fn forward_xy(&self, input: &mut [f64], spec: &mut [Complex64], par: Par<'_>) {
+        let [nx, ny, nz] = self.n;
+        let nxh = self.nxh;
+        assert_eq!(input.len(), nx * ny * nz);
+        assert_eq!(spec.len(), self.spectral_len());
+        let inp = Shared::new(input);
+        let out = Shared::new(spec);
+        par(nz, &|k| {
+            let mut scratch = self.r2c.make_scratch_vec();
+            for j in 0..ny {
+                let line = j + ny * k;
+                // SAFETY: task k owns lines of plane k, in and out.
+                let (src, dst) = unsafe { (inp.slice(line * nx, nx), out.slice(line * nxh, nxh)) };
+                // Lengths match the plan: cannot fail.
+                let _ = self.r2c.process_with_scratch(src, dst, &mut scratch);
+            }
+            // SAFETY: task k owns plane k.
+            self.along_y(unsafe { out.slice(k * nxh * ny, nxh * ny) }, &self.fy);
+        });
+    }
+
+    /// The inverse y and x (complex-to-real) transforms, a plane per task.
+    fn inverse_yx(&self, spec: &mut [Complex64], out: &mut [f64], par: Par<'_>) {
         let [nx, ny, nz] = self.n;
         let nxh = self.nxh;
         assert_eq!(out.len(), nx * ny * nz);
         assert_eq!(spec.len(), self.spectral_len());
-        self.pass_z(spec, &self.iz, par);
-        self.pass_y(spec, &self.iy, par);
         let inp = Shared::new(spec);
         let dst = Shared::new(out);
         par(nz, &|k| {
+            // SAFETY: task k owns plane k.
+            self.along_y(unsafe { inp.slice(k * nxh * ny, nxh * ny) }, &self.iy);
             let mut scratch = self.c2r.make_scratch_vec();
             for j in 0..ny {
                 let line = j + ny * k;
@@ -186,56 +240,49 @@ impl Fft3 {
         });
     }
 
-    fn pass_y(&self, spec: &mut [Complex64], fft: &Arc<dyn Fft<f64>>, par: Par<'_>) {
-        let [_, ny, nz] = self.n;
+    /// The y transforms of one plane (`nxh × ny`), through a transpose.
+    fn along_y(&self, plane: &mut [Complex64], fft: &Arc<dyn Fft<f64>>) {
+        let [_, ny, _] = self.n;
         let nxh = self.nxh;
         if ny == 1 {
             return;
         }
-        let s = Shared::new(spec);
-        par(nz, &|k| {
-            // SAFETY: task k owns plane k.
-            let plane = unsafe { s.slice(k * nxh * ny, nxh * ny) };
-            with_buffers(nxh * ny, fft.get_inplace_scratch_len(), |buf, scratch| {
-                for j in 0..ny {
-                    for i in 0..nxh {
-                        buf[i * ny + j] = plane[i + nxh * j];
-                    }
+        with_buffers(nxh * ny, fft.get_inplace_scratch_len(), |buf, scratch| {
+            for j in 0..ny {
+                for i in 0..nxh {
+                    buf[i * ny + j] = plane[i + nxh * j];
                 }
-                fft.process_with_scratch(buf, scratch);
-                for j in 0..ny {
-                    for i in 0..nxh {
-                        plane[i + nxh * j] = buf[i * ny + j];
-                    }
+            }
+            fft.process_with_scratch(buf, scratch);
+            for j in 0..ny {
+                for i in 0..nxh {
+                    plane[i + nxh * j] = buf[i * ny + j];
                 }
-            });
+            }
         });
     }
 
-    fn pass_z(&self, spec: &mut [Complex64], fft: &Arc<dyn Fft<f64>>, par: Par<'_>) {
+    /// `f(buf, scratch)` on row j of every plane, gathered as `nxh` lines
+    /// along z (`buf[i nz + k]`) and scattered back.
+    fn along_z(&self, s: &Shared<'_, Complex64>, j: usize, f: impl FnOnce(&mut [Complex64], &mut [Complex64])) {
         let [_, ny, nz] = self.n;
         let nxh = self.nxh;
-        if nz == 1 {
-            return;
-        }
-        let s = Shared::new(spec);
-        par(ny, &|j| {
-            with_buffers(nxh * nz, fft.get_inplace_scratch_len(), |buf, scratch| {
-                for k in 0..nz {
-                    // SAFETY: task j owns the row j of every plane.
-                    let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
-                    for i in 0..nxh {
-                        buf[i * nz + k] = row[i];
-                    }
+        let scratch = self.fz.get_inplace_scratch_len().max(self.iz.get_inplace_scratch_len());
+        with_buffers(nxh * nz, scratch, |buf, scratch| {
+            for k in 0..nz {
+                // SAFETY: the caller's task j owns the row j of every plane.
+                let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
+                for i in 0..nxh {
+                    buf[i * nz + k] = row[i];
                 }
-                fft.process_with_scratch(buf, scratch);
-                for k in 0..nz {
-                    let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
-                    for i in 0..nxh {
-                        row[i] = buf[i * nz + k];
-                    }
+            }
+            f(buf, scratch);
+            for k in 0..nz {
+                let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
+                for i in 0..nxh {
+                    row[i] = buf[i * nz + k];
                 }
-            });
+            }
         });
     }
 }
@@ -270,6 +317,29 @@ mod tests {
         for (idx, c) in spec.iter().enumerate() {
             let want = if idx == 2 { 32.0 } else { 0.0 };
             assert!((c.re - want).abs() < 1e-12 && c.im.abs() < 1e-12, "{idx}: {c}");
+        }
+    }
+
+    /// `convolve` gives the bits of forward, the product and inverse.
+    #[test]
+    fn convolve_equals_its_three_steps_bitwise() {
+        for n in [[8, 6, 4], [5, 3, 1], [6, 1, 5], [12, 8, 6]] {
+            let f = Fft3::new(n);
+            let len = n[0] * n[1] * n[2];
+            let orig: Vec<f64> = (0..len).map(|i| ((i * 7919) % 113) as f64 / 113.0 - 0.4).collect();
+            let mult = |[i, j, k]: [usize; 3], v: Complex64| v * (1.0 / (1.0 + (i + 2 * j + 3 * k) as f64));
+            let (mut a, mut spec) = (orig.clone(), vec![Complex64::new(0.0, 0.0); f.spectral_len()]);
+            f.forward(&mut a, &mut spec, &serial);
+            let nxh = f.nxh;
+            for (idx, v) in spec.iter_mut().enumerate() {
+                *v = mult([idx % nxh, (idx / nxh) % n[1], idx / (nxh * n[1])], *v);
+            }
+            let mut want = vec![0.0; len];
+            f.inverse(&mut spec, &mut want, &serial);
+            let mut got = vec![0.0; len];
+            f.convolve(&mut orig.clone(), &mut spec, &mut got, &serial, mult);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "{n:?}");
         }
     }
 }

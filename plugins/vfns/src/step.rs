@@ -4,9 +4,9 @@
 //! integrator's stages with a projection each.
 
 use mesoflow_abi::{HostV1, PluginError};
-use mesoflow_fft::{Complex64, Shared};
+use mesoflow_fft::Complex64;
 
-use crate::grid::{by_plane, cellwise, each_face, planes, Grid, Target, V3};
+use crate::grid::{by_plane, cellwise, each_face, Grid, Target, V3};
 use crate::kernel::{self, Around, Face, StageIn};
 use crate::scheme::{stabiliser, Combine, Viscous};
 use crate::{Slot, Vfns};
@@ -82,29 +82,17 @@ impl Vfns {
                 failed.store(true, std::sync::atomic::Ordering::Relaxed);
             }
         };
-        self.fft.forward(&mut self.scal, &mut self.spec, &par);
         let g = &self.g;
-        let nxh = self.fft.nxh;
         let norm = 1.0 / g.len() as f64;
-        {
-            let eig = &self.eig;
-            let sp = Shared::new(&mut self.spec);
-            planes(&self.host, g, &|k| {
-                for j in 0..g.n[1] {
-                    let row = nxh * (j + g.n[1] * k);
-                    // SAFETY: plane k of the spectrum is this task's.
-                    let r = unsafe { sp.slice(row, nxh) };
-                    for (i, v) in r.iter_mut().enumerate() {
-                        let lam = eig[0][i] + eig[1][j] + eig[2][k];
-                        *v = match mult(lam, norm) {
-                            None => Complex64::new(0.0, 0.0),
-                            Some(f) => *v * f,
-                        };
-                    }
+        let eig = &self.eig;
+        self.fft
+            .convolve(&mut self.scal, &mut self.spec, &mut self.scal2, &par, |[i, j, k], v| {
+                let lam = eig[0][i] + eig[1][j] + eig[2][k];
+                match mult(lam, norm) {
+                    None => Complex64::new(0.0, 0.0),
+                    Some(f) => v * f,
                 }
-            })?;
-        }
-        self.fft.inverse(&mut self.spec, &mut self.scal2, &par);
+            });
         if failed.into_inner() {
             return Err(PluginError::new("the fluid's FFT failed"));
         }
