@@ -3,10 +3,11 @@
 //!
 //! * **Broad phase**: a Verlet list of the pairs closer than their radii
 //!   plus a skin ([`skin_for`]: 0.3 d in dense suspensions, up to 1 d in
-//!   dilute ones; at a build at least 3 × the largest speed × Δt, so that
-//!   a fresh list holds every pair the search predicts to touch within the
-//!   step), rebuilt when a particle has moved more than half the skin since
-//!   the last build. Motion is measured in the frame of the particles' mean
+//!   dilute ones; at a build at least [`SPEED_SKIN`] = 8 × the largest
+//!   speed × Δt: a fresh list must hold every pair the search predicts to
+//!   touch within the step, which takes 2 ×, and 8 × lets it last about
+//!   three sub-steps where the particles move fast), rebuilt when a
+//!   particle has moved more than half the skin since the last build. Motion is measured in the frame of the particles' mean
 //!   velocity at the build: a common drift changes no separation, so
 //!   particles falling together keep their list. The list follows the
 //!   sort's reorders. It is built from a cell list (cells at least one
@@ -78,7 +79,7 @@ pub struct Collider {
     /// The skin of the last build: at least `skin`, and wide enough for
     /// the free-flight approach the pair search predicts over a step
     /// (2 × the largest speed × Δt), or a fresh list would lack pairs that
-    /// touch within the step.
+    /// touch within the step: [`SPEED_SKIN`] × that speed × Δt.
     built_skin: f64,
     /// The largest diameter.
     d_max: f64,
@@ -106,6 +107,16 @@ pub struct Collider {
     /// Wall time spent in Verlet-list builds.
     pub build_time: std::time::Duration,
 }
+
+/// A build's skin is at least this many times the largest speed × the
+/// particle step. 2 would do for the step itself (the pair search reaches
+/// 2 × speed × Δt), but a list built so is rebuilt at the next sub-step
+/// wherever the particles are fast; with 8 it lasts about three. The found
+/// pairs, and so the results, do not depend on it: cit-smoke to 6 τp gives
+/// the same bits with 3, 6, 8, 10, 12 and 16, and collide 0.36 s per τp
+/// with 3 (808 builds), 0.26 with 6, 0.21 with 8 (368 builds), 0.19 with
+/// 12, 0.26 with 16 (2 threads), at the same peak resident set (49 MB).
+pub const SPEED_SKIN: f64 = 8.0;
 
 /// The Verlet skin in diameters at mean volume fraction `alpha`: 0.3 at
 /// αp ≥ 0.05, growing as (0.05/αp)^⅓ below it, at most 1. A pair's list
@@ -264,7 +275,7 @@ impl Collider {
         // The frame and the largest speed in it first: the skin must cover
         // the approach over a step.
         self.set_frame_and_speed(p);
-        let skin = self.skin.max(3.0 * self.speed * dt);
+        let skin = self.skin.max(SPEED_SKIN * self.speed * dt);
         self.built_skin = skin;
         // Cells at least the reach wide, and no more than about two per
         // particle (a dilute gas would otherwise sweep mostly empty cells).
