@@ -154,6 +154,13 @@ fn rows() -> Vec<Row> {
             1,
             "by the \"exponential\" particle integrator only",
         ),
+        row(
+            "case",
+            "a neighbour list's speed skin below the pair search's reach",
+            case(format!("{GOOD}\n[particles]\nneighbour_speed_skin = 2.0\n")),
+            1,
+            "neighbour_speed_skin",
+        ),
         row("case", "empty file", case(String::new()), 1, "missing field `scene`"),
         row(
             "case",

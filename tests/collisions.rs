@@ -336,6 +336,51 @@ fn cooling_gas_follows_haffs_law_at_alpha_0_01() {
     assert!(worst < 0.02, "{worst}");
 }
 
+/// The neighbour list's skins are a cost setting only: a thin skin rebuilt
+/// often and a thick one rebuilt seldom find the same contacts in the same
+/// order, so every output is the same to the bit.
+#[test]
+fn the_neighbour_skins_change_the_list_builds_and_nothing_else() {
+    let base = gas(3000, 0.2, "random", 150);
+    let text = std::fs::read_to_string(&base.file)
+        .unwrap()
+        .replace("dt = 0.001", "dt = 0.004")
+        .replace("steps_per_collision = 20", "steps_per_collision = 5");
+    let with = |skin: f64, speed: f64| {
+        TempCase::new(&text.replace(
+            "integrator = \"exponential\"",
+            &format!("integrator = \"exponential\"\nneighbour_skin = {skin}\nneighbour_speed_skin = {speed}"),
+        ))
+    };
+    let (thin, thick) = (with(0.3, 3.0), with(1.2, 40.0));
+    thin.run(2).expect("thin skin");
+    thick.run(2).expect("thick skin");
+    let (a, b) = (thin.out(), thick.out());
+    let read = |d: &std::path::Path, f: &str| std::fs::read(d.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+    assert_eq!(read(&a, "monitor.csv"), read(&b, "monitor.csv"), "monitor.csv");
+    let mut compared = 0;
+    for e in std::fs::read_dir(a.join("particles")).unwrap() {
+        let name = e.unwrap().file_name();
+        let f = format!("particles/{}", name.to_string_lossy());
+        if f.ends_with(".h5") {
+            assert_eq!(read(&a, &f), read(&b, &f), "{f}");
+            compared += 1;
+        }
+    }
+    assert!(compared >= 3, "{compared} particle snapshots compared");
+    assert!(
+        column(&a, "n_contacts").iter().sum::<f64>() > 100.0,
+        "contacts happened"
+    );
+    let builds = |d: &std::path::Path| -> f64 {
+        let s: serde_json::Value = serde_json::from_slice(&read(d, "summary.json")).unwrap();
+        s["neighbour_list_builds"].as_f64().unwrap()
+    };
+    let (ba, bb) = (builds(&a), builds(&b));
+    eprintln!("neighbour list builds over 150 steps: {ba} with the thin skins, {bb} with the thick");
+    assert!(ba > 2.0 * bb, "the skins must change the builds: {ba} against {bb}");
+}
+
 /// A common drift of every particle changes no pair's separation: the
 /// granular gas with a uniform velocity of 40 √Θ0 added has the same
 /// contacts, row by row, and the same granular temperature to round-off

@@ -493,6 +493,24 @@ impl Resolver<'_> {
                 format!("must be >= 0 (got {})", p.fluctuation),
             ));
         }
+        if let Some(v) = p.neighbour_skin {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(self.err(
+                    &["particles", "neighbour_skin"],
+                    Part::Value,
+                    format!("must be > 0 diameters (got {v})"),
+                ));
+            }
+        }
+        if let Some(v) = p.neighbour_speed_skin {
+            if !(v.is_finite() && v >= 3.0) {
+                return Err(self.err(
+                    &["particles", "neighbour_speed_skin"],
+                    Part::Value,
+                    format!("must be >= 3 (the pair search reaches 2 x speed x dt; got {v})"),
+                ));
+            }
+        }
         let o = &spec.output;
         if o.monitor_every == 0 {
             return Err(self.err(&["output", "monitor_every"], Part::Value, "must be >= 1"));

@@ -81,6 +81,8 @@ pub struct Collider {
     /// (2 × the largest speed × Δt), or a fresh list would lack pairs that
     /// touch within the step: [`SPEED_SKIN`] × that speed × Δt.
     built_skin: f64,
+    /// A build's skin is at least this × the largest speed × Δt.
+    speed_skin: f64,
     /// The largest diameter.
     d_max: f64,
     /// Candidate pairs (indices, lower id first) of the last build, valid
@@ -135,15 +137,17 @@ pub fn skin_for(alpha: f64) -> f64 {
 
 impl Collider {
     /// A collider for `model` in the box at `origin` with particles no
-    /// larger than `d_max` at the mean volume fraction `alpha` (which sets
-    /// the skin: [`skin_for`]).
-    pub fn new(model: CollisionV2Box, origin: [f64; 3], d_max: f64, alpha: f64) -> Result<Collider> {
+    /// larger than `d_max`, with the skin `skin` in diameters (the case's
+    /// `neighbour_skin`: [`skin_for`] the mean volume fraction by default)
+    /// and a build's skin at least `speed_skin` × the largest speed × Δt
+    /// ([`SPEED_SKIN`] by default).
+    pub fn new(model: CollisionV2Box, origin: [f64; 3], d_max: f64, skin: f64, speed_skin: f64) -> Result<Collider> {
         let history_len = match model.history_len() {
             RResult::ROk(h) => h,
             RResult::RErr(e) => return Err(anyhow!("collision model: {}", e.message)),
         };
         // Build cells hold the radii plus the skin.
-        let skin = skin_for(alpha) * d_max;
+        let skin = skin * d_max;
         Ok(Collider {
             model,
             history_len,
@@ -163,6 +167,7 @@ impl Collider {
             max_overlap: 0.0,
             skin,
             built_skin: skin,
+            speed_skin,
             d_max,
             cand_a: Vec::new(),
             cand_b: Vec::new(),
@@ -275,7 +280,7 @@ impl Collider {
         // The frame and the largest speed in it first: the skin must cover
         // the approach over a step.
         self.set_frame_and_speed(p);
-        let skin = self.skin.max(SPEED_SKIN * self.speed * dt);
+        let skin = self.skin.max(self.speed_skin * self.speed * dt);
         self.built_skin = skin;
         // Cells at least the reach wide, and no more than about two per
         // particle (a dilute gas would otherwise sweep mostly empty cells).

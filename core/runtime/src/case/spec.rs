@@ -167,6 +167,16 @@ pub struct ParticlesSpec {
     /// `"exponential"` or `"rk2"`.
     #[serde(default)]
     pub integrator: Integrator,
+    /// The contact search's Verlet skin in particle diameters (default:
+    /// `collide::skin_for` of the volume fraction). A cost setting only:
+    /// the contacts found, and so the results, do not depend on it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub neighbour_skin: Option<f64>,
+    /// A list build's skin is at least this many times the largest speed
+    /// × the particle step (default `collide::SPEED_SKIN`; at least 3). A
+    /// cost setting only, like `neighbour_skin`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub neighbour_speed_skin: Option<f64>,
 }
 
 fn default_seed() -> u64 {
@@ -182,6 +192,8 @@ impl Default for ParticlesSpec {
             velocity: [0.0; 3],
             fluctuation: 0.0,
             integrator: Integrator::default(),
+            neighbour_skin: None,
+            neighbour_speed_skin: None,
         }
     }
 }

@@ -149,11 +149,14 @@ impl Simulation {
                     |n, s| registry.new_collision(n, s),
                     |m| m.config(),
                 )?;
+                let p = &case.spec.particles;
                 Some(Collider::new(
                     m,
                     case.scene.mesh.origin,
                     case.scene.d_p,
-                    case.scene.volume_fraction,
+                    p.neighbour_skin
+                        .unwrap_or_else(|| crate::collide::skin_for(case.scene.volume_fraction)),
+                    p.neighbour_speed_skin.unwrap_or(crate::collide::SPEED_SKIN),
                 )?)
             }
             None => None,
