@@ -105,10 +105,16 @@ impl Dir {
     }
 }
 
-/// The state of a checkpoint without the wall-clock timers.
+/// The state of a checkpoint without the wall-clock timers and the
+/// neighbour list's motion bound, which is relative to the frame of the
+/// list's last build: a restart builds a fresh list, so its bound differs
+/// once the two runs have built their lists at different steps, and it is
+/// rewritten before it is read (`SimState::motion`). The outputs the tests
+/// compare byte for byte show that nothing depends on it.
 fn state(path: &Path) -> SimState {
     let mut s = checkpoint::read(path, None).unwrap_or_else(|e| panic!("{e:#}")).sim;
     s.timers.clear();
+    s.motion = [0.0; 2];
     s
 }
 

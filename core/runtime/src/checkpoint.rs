@@ -49,7 +49,12 @@ pub struct SimState {
     pub limit_name: String,
     /// What chose Δt.
     pub dt_source: String,
-    /// The last sub-step's displacement bound and largest speed.
+    /// The last sub-step's displacement bound and largest speed, relative
+    /// to the frame of the neighbour list's last build: list bookkeeping,
+    /// rewritten at every sub-step before it is read (a restart, which
+    /// builds a fresh list, never reads it). A run and its restart that last
+    /// built their lists at different steps hold different values here
+    /// and the same state otherwise.
     pub motion: [f64; 2],
     /// Particles, in their current order.
     pub id: Vec<u64>,
