@@ -45,13 +45,10 @@ pub fn interpolate(mesh: &MeshV1, field: &[f64], stagger: Stagger, pos: [&[f64];
 pub fn interpolate_many(mesh: &MeshV1, pos: [&[f64]; 3], fields: &[(&[f64], Stagger)], outs: &mut [&mut [f64]]) {
     assert_eq!(fields.len(), outs.len(), "one output per field");
     let n = pos[0].len();
-    let mut per_field: Vec<_> = outs.iter_mut().map(|o| o[..n].chunks_mut(FLUID_CHUNK)).collect();
-    let tasks: Vec<Vec<&mut [f64]>> = (0..n.div_ceil(FLUID_CHUNK))
-        .map(|_| per_field.iter_mut().filter_map(|c| c.next()).collect())
-        .collect();
+    let tasks = split_outputs(outs.iter_mut().map(|o| Some(&mut **o)), n);
     tasks.into_par_iter().enumerate().for_each(|(k, mut o)| {
         let b = k * FLUID_CHUNK;
-        for m in 0..o.first().map_or(0, |c| c.len()) {
+        for m in 0..(n - b).min(FLUID_CHUNK) {
             // The stagger the current stencil is for (NaN: none yet).
             let mut key = [f64::NAN; 3];
             let (mut st, mut off) = (Stencil::of([Axis { lo: 0, hi: 0, w: 0.0 }; 3]), [0; 8]);
@@ -61,7 +58,9 @@ pub fn interpolate_many(mesh: &MeshV1, pos: [&[f64]; 3], fields: &[(&[f64], Stag
                     off = st.offsets(mesh);
                     key = stagger.0;
                 }
-                o[j][m] = st.apply_at(&off, field);
+                if let Some(o) = o[j].as_deref_mut() {
+                    o[m] = st.apply_at(&off, field);
+                }
             }
         }
     });
@@ -210,6 +209,26 @@ pub struct FluidFields<'a> {
 /// that both threads get equal shares of a small suspension.
 const FLUID_CHUNK: usize = 512;
 
+/// The first `n` values of each output (`None`: not written) cut into
+/// tasks of [`FLUID_CHUNK`] points: `tasks[k][j]` is output j's chunk k.
+fn split_outputs<'a>(
+    outs: impl IntoIterator<Item = Option<&'a mut [f64]>>,
+    n: usize,
+) -> Vec<Vec<Option<&'a mut [f64]>>> {
+    let chunks = n.div_ceil(FLUID_CHUNK);
+    let mut tasks: Vec<Vec<Option<&mut [f64]>>> = (0..chunks).map(|_| Vec::new()).collect();
+    for out in outs {
+        match out {
+            Some(o) => tasks
+                .iter_mut()
+                .zip(o[..n].chunks_mut(FLUID_CHUNK))
+                .for_each(|(t, c)| t.push(Some(c))),
+            None => tasks.iter_mut().for_each(|t| t.push(None)),
+        }
+    }
+    tasks
+}
+
 /// Every field of `f` at every particle in one pass, one task per chunk
 /// of particles: per axis the two sample grids (faces and centres) are
 /// located once and shared by the velocity components, their stresses
@@ -225,30 +244,21 @@ pub fn interpolate_fluid(
     centre: &mut [f64],
 ) {
     let n = pos[0].len();
-    fn split(v: &mut [f64], n: usize, wanted: bool) -> Vec<Option<&mut [f64]>> {
-        if wanted {
-            v[..n].chunks_mut(FLUID_CHUNK).map(Some).collect()
-        } else {
-            (0..n.div_ceil(FLUID_CHUNK)).map(|_| None).collect()
-        }
-    }
     let has_stress = f.stress.is_some();
     let [u0, u1, u2] = uf;
     let [s0, s1, s2] = stress;
-    let mut outs: Vec<[Option<&mut [f64]>; 7]> = Vec::new();
-    let mut cols = [
-        split(u0, n, !f.velocity[0].is_empty()),
-        split(u1, n, !f.velocity[1].is_empty()),
-        split(u2, n, !f.velocity[2].is_empty()),
-        split(s0, n, has_stress),
-        split(s1, n, has_stress),
-        split(s2, n, has_stress),
-        split(centre, n, !f.centre.is_empty()),
-    ]
-    .map(|c| c.into_iter());
-    for _ in 0..n.div_ceil(FLUID_CHUNK) {
-        outs.push(std::array::from_fn(|k| cols[k].next().flatten()));
-    }
+    let outs = split_outputs(
+        [
+            (!f.velocity[0].is_empty()).then_some(&mut u0[..]),
+            (!f.velocity[1].is_empty()).then_some(&mut u1[..]),
+            (!f.velocity[2].is_empty()).then_some(&mut u2[..]),
+            has_stress.then_some(&mut s0[..]),
+            has_stress.then_some(&mut s1[..]),
+            has_stress.then_some(&mut s2[..]),
+            (!f.centre.is_empty()).then_some(centre),
+        ],
+        n,
+    );
     outs.into_par_iter().enumerate().for_each(|(k, mut o)| {
         let b = k * FLUID_CHUNK;
         let len = (n - b).min(FLUID_CHUNK);

@@ -139,20 +139,14 @@ impl Fft3 {
     pub fn forward(&self, input: &mut [f64], spec: &mut [Complex64], par: Par<'_>) {
         self.forward_xy(input, spec, par);
         if self.n[2] > 1 {
-            let s = Shared::new(spec);
-            par(self.n[1], &|j| {
-                self.along_z(&s, j, |buf, scratch| self.fz.process_with_scratch(buf, scratch))
-            });
+            self.z_rows(spec, par, |_, buf, scratch| self.fz.process_with_scratch(buf, scratch));
         }
     }
 
     /// Unnormalised inverse transform of `spec` (overwritten) into `out`.
     pub fn inverse(&self, spec: &mut [Complex64], out: &mut [f64], par: Par<'_>) {
         if self.n[2] > 1 {
-            let s = Shared::new(&mut *spec);
-            par(self.n[1], &|j| {
-                self.along_z(&s, j, |buf, scratch| self.iz.process_with_scratch(buf, scratch))
-            });
+            self.z_rows(spec, par, |_, buf, scratch| self.iz.process_with_scratch(buf, scratch));
         }
         self.inverse_yx(spec, out, par);
     }
@@ -167,36 +161,35 @@ impl Fft3 {
     where
         F: Fn([usize; 3], Complex64) -> Complex64 + Sync,
     {
+        let nz = self.n[2];
         self.forward_xy(input, spec, par);
-        {
-            let nz = self.n[2];
-            let s = Shared::new(&mut *spec);
-            par(self.n[1], &|j| {
-                // A line of one point is its own transform.
-                self.along_z(&s, j, |buf, scratch| {
-                    if nz > 1 {
-                        self.fz.process_with_scratch(buf, scratch);
-                    }
-                    for (i, line) in buf.chunks_exact_mut(nz).enumerate() {
-                        for (k, v) in line.iter_mut().enumerate() {
-                            *v = mult([i, j, k], *v);
-                        }
-                    }
-                    if nz > 1 {
-                        self.iz.process_with_scratch(buf, scratch);
-                    }
-                })
-            });
-        }
+        self.z_rows(spec, par, |j, buf, scratch| {
+            // A line of one point is its own transform.
+            if nz > 1 {
+                self.fz.process_with_scratch(buf, scratch);
+            }
+            for (i, line) in buf.chunks_exact_mut(nz).enumerate() {
+                for (k, v) in line.iter_mut().enumerate() {
+                    *v = mult([i, j, k], *v);
+                }
+            }
+            if nz > 1 {
+                self.iz.process_with_scratch(buf, scratch);
+            }
+        });
         self.inverse_yx(spec, out, par);
+    }
+
+    /// The lengths of a real array and a spectrum of this plan.
+    fn check(&self, real: usize, spec: usize) {
+        assert_eq!(real, self.n.iter().product::<usize>(), "real array length");
+        assert_eq!(spec, self.spectral_len(), "spectrum length");
     }
 
     /// The x (real-to-complex) and y transforms, a plane per task.
     fn forward_xy(&self, input: &mut [f64], spec: &mut [Complex64], par: Par<'_>) {
-        let [nx, ny, nz] = self.n;
-        let nxh = self.nxh;
-        assert_eq!(input.len(), nx * ny * nz);
-        assert_eq!(spec.len(), self.spectral_len());
+        self.check(input.len(), spec.len());
+        let ([nx, ny, nz], nxh) = (self.n, self.nxh);
         let inp = Shared::new(input);
         let out = Shared::new(spec);
         par(nz, &|k| {
@@ -215,10 +208,8 @@ impl Fft3 {
 
     /// The inverse y and x (complex-to-real) transforms, a plane per task.
     fn inverse_yx(&self, spec: &mut [Complex64], out: &mut [f64], par: Par<'_>) {
-        let [nx, ny, nz] = self.n;
-        let nxh = self.nxh;
-        assert_eq!(out.len(), nx * ny * nz);
-        assert_eq!(spec.len(), self.spectral_len());
+        self.check(out.len(), spec.len());
+        let ([nx, ny, nz], nxh) = (self.n, self.nxh);
         let inp = Shared::new(spec);
         let dst = Shared::new(out);
         par(nz, &|k| {
@@ -262,27 +253,34 @@ impl Fft3 {
         });
     }
 
-    /// `f(buf, scratch)` on row j of every plane, gathered as `nxh` lines
-    /// along z (`buf[i nz + k]`) and scattered back.
-    fn along_z(&self, s: &Shared<'_, Complex64>, j: usize, f: impl FnOnce(&mut [Complex64], &mut [Complex64])) {
-        let [_, ny, nz] = self.n;
-        let nxh = self.nxh;
+    /// `f(j, buf, scratch)` for every row j, a row per task: row j of every
+    /// plane gathered as `nxh` lines along z (`buf[i nz + k]`) and
+    /// scattered back.
+    fn z_rows<F>(&self, spec: &mut [Complex64], par: Par<'_>, f: F)
+    where
+        F: Fn(usize, &mut [Complex64], &mut [Complex64]) + Sync,
+    {
+        assert_eq!(spec.len(), self.spectral_len(), "spectrum length");
+        let ([_, ny, nz], nxh) = (self.n, self.nxh);
+        let s = Shared::new(spec);
         let scratch = self.fz.get_inplace_scratch_len().max(self.iz.get_inplace_scratch_len());
-        with_buffers(nxh * nz, scratch, |buf, scratch| {
-            for k in 0..nz {
-                // SAFETY: the caller's task j owns the row j of every plane.
-                let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
-                for i in 0..nxh {
-                    buf[i * nz + k] = row[i];
+        par(ny, &|j| {
+            with_buffers(nxh * nz, scratch, |buf, scratch| {
+                for k in 0..nz {
+                    // SAFETY: task j owns the row j of every plane.
+                    let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
+                    for i in 0..nxh {
+                        buf[i * nz + k] = row[i];
+                    }
                 }
-            }
-            f(buf, scratch);
-            for k in 0..nz {
-                let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
-                for i in 0..nxh {
-                    row[i] = buf[i * nz + k];
+                f(j, buf, scratch);
+                for k in 0..nz {
+                    let row = unsafe { s.slice(nxh * (j + ny * k), nxh) };
+                    for i in 0..nxh {
+                        row[i] = buf[i * nz + k];
+                    }
                 }
-            }
+            })
         });
     }
 }
