@@ -245,6 +245,10 @@ pub fn interpolate_fluid(
 ) {
     let n = pos[0].len();
     let has_stress = f.stress.is_some();
+    if !has_stress && f.centre.is_empty() && f.velocity.iter().all(|v| v.is_empty()) {
+        // Nothing to interpolate (a gas at rest, no coupling): no pass.
+        return;
+    }
     let [u0, u1, u2] = uf;
     let [s0, s1, s2] = stress;
     let outs = split_outputs(
