@@ -237,11 +237,12 @@ impl Simulation {
                     _ => Vec::new(),
                 };
                 // Per particle: displacement² over the sub-step and speed²
-                // at its end (last stage only); a NaN in `finite` flags a
-                // non-finite value (0·inf and 0·NaN are NaN).
+                // at its end (last stage only); `bad` flags a non-finite
+                // value (0·inf and 0·NaN are NaN; an or, unlike a running
+                // sum, does not chain the loop's iterations).
                 let mut disp2 = vec![0.0f64; if track { len } else { 0 }];
                 let mut speed2 = vec![0.0f64; if track { len } else { 0 }];
-                let mut finite = 0.0f64;
+                let mut bad = false;
                 for c in 0..3 {
                     let (xc, uc) = (&mut *x[c], &mut *u[c]);
                     if save_start {
@@ -260,14 +261,13 @@ impl Simulation {
                         let acc = |m: usize| b0 + stress_c.map_or(0.0, |a| a[m]);
                         if stages == 1 && stress_c.is_none() && !track {
                             // The common case (a gas-free or collision-only
-                            // run): one tight loop.
-                            let (o, l) = (origin[c], lengths[c]);
+                            // run): one tight loop that vectorises (the
+                            // wrap follows below).
                             for m in 0..len {
                                 let inc = uc[m] * t + 0.5 * b0 * t * t;
-                                let xn = xc[m] + inc;
-                                xc[m] = if xn < o || xn >= o + l { wrap(xn, o, l) } else { xn };
+                                xc[m] += inc;
                                 uc[m] += b0 * t;
-                                finite += inc * 0.0 + uc[m] * 0.0;
+                                bad |= (inc * 0.0 + uc[m] * 0.0).is_nan();
                             }
                         } else if stages == 1 {
                             for m in 0..len {
@@ -275,7 +275,7 @@ impl Simulation {
                                 let inc = uc[m] * t + 0.5 * b * t * t;
                                 xc[m] += inc;
                                 uc[m] += b * t;
-                                finite += inc * 0.0 + uc[m] * 0.0;
+                                bad |= (inc * 0.0 + uc[m] * 0.0).is_nan();
                                 if track {
                                     disp2[m] += (inc - frame_dt[c]) * (inc - frame_dt[c]);
                                     speed2[m] += (uc[m] - frame[c]) * (uc[m] - frame[c]);
@@ -288,7 +288,7 @@ impl Simulation {
                                 let inc = vs[m] * t + 0.5 * b * t * t;
                                 xc[m] = xs[m] + inc;
                                 uc[m] = vs[m] + b * t;
-                                finite += inc * 0.0 + uc[m] * 0.0;
+                                bad |= (inc * 0.0 + uc[m] * 0.0).is_nan();
                                 if track {
                                     disp2[m] += (inc - frame_dt[c]) * (inc - frame_dt[c]);
                                     speed2[m] += (uc[m] - frame[c]) * (uc[m] - frame[c]);
@@ -325,7 +325,7 @@ impl Simulation {
                             }
                             xc[m] = xn;
                             uc[m] = un;
-                            finite += xn * 0.0 + un * 0.0;
+                            bad |= (xn * 0.0 + un * 0.0).is_nan();
                         }
                     } else {
                         let (bc, ufc, rc) = (&beta[r.clone()], &uf[c][r.clone()], &rest[c][r.clone()]);
@@ -366,17 +366,21 @@ impl Simulation {
                             }
                             xc[m] = xn;
                             uc[m] = un;
-                            finite += xn * 0.0 + un * 0.0;
+                            bad |= (xn * 0.0 + un * 0.0).is_nan();
                         }
                     }
+                    // The periodic wrap: a test that vectorises first, as
+                    // few particles leave the box in a step.
                     let (o, l) = (origin[c], lengths[c]);
-                    for v in xc.iter_mut() {
-                        if *v < o || *v >= o + l {
-                            *v = wrap(*v, o, l);
+                    if xc.iter().fold(false, |a, &v| a | (v < o) | (v >= o + l)) {
+                        for v in xc.iter_mut() {
+                            if *v < o || *v >= o + l {
+                                *v = wrap(*v, o, l);
+                            }
                         }
                     }
                 }
-                let first_bad = if finite.is_nan() {
+                let first_bad = if bad {
                     (0..len).find_map(|m| {
                         (0..3).find_map(|c| {
                             let (xv, uv) = (x[c][m], u[c][m]);

@@ -3,6 +3,20 @@
 use super::*;
 
 impl Simulation {
+    /// The largest drag rate β over the particles (zero without drag,
+    /// where β stays at its initial zeros; any order gives the same
+    /// maximum, so the pass runs on the pool).
+    fn beta_max(&self) -> f64 {
+        if self.drag.is_none() {
+            return 0.0;
+        }
+        self.scratch
+            .beta
+            .par_chunks(CHUNK)
+            .map(|b| b.iter().cloned().fold(0.0, f64::max))
+            .reduce(|| 0.0, f64::max)
+    }
+
     /// The step limits that apply now (the fluid's, the explicit drag
     /// limit of `rk2`, the explicit two-way coupling limit, the particle
     /// CFL of two-way coupling), tightest first. A limit that is not a positive number (NaN, 0, negative) is an
@@ -26,7 +40,7 @@ impl Simulation {
             dt: f.dt,
             name: f.name.into_string(),
         }];
-        let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
+        let bmax = self.beta_max();
         if self.integrator == Integrator::Rk2 && self.drag.is_some() {
             v.push(Limit {
                 dt: if bmax > 0.0 { 2.0 / bmax } else { f64::INFINITY },
@@ -109,7 +123,7 @@ impl Simulation {
     /// answer. Returns (stability limit, accuracy bound); None without
     /// two-way coupling or drag, or with the local fluid response.
     pub fn coupling_limits(&self) -> Option<(Limit, Limit)> {
-        self.coupling_limits_for(self.scratch.beta.iter().cloned().fold(0.0, f64::max))
+        self.coupling_limits_for(self.beta_max())
     }
 
     /// The densest cell's mass loading φ_loc = ρp αp/(ρf αf) (0 without
@@ -186,7 +200,7 @@ impl Simulation {
                 }
                 if let Some(a) = accuracy.as_ref().filter(|a| dt > a.dt) {
                     // x = 1 at a.dt fixes 1 + φ_loc = 1/(1 − e^(−β a.dt)).
-                    let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
+                    let bmax = self.beta_max();
                     let one_plus_phi = 1.0 / -(-bmax * a.dt).exp_m1();
                     let x = one_plus_phi * -(-bmax * dt).exp_m1();
                     let exact = (-one_plus_phi * bmax * dt).exp();
@@ -241,16 +255,28 @@ impl Simulation {
     /// What the collision model's step limit may depend on.
     pub fn collision_scales(&self) -> CollisionScalesV1 {
         let p = &self.particles;
-        let mean = self.up_mean();
-        let fl2 = (0..p.len().div_ceil(CHUNK))
+        let (u, n) = (&p.u, p.len());
+        // The mean velocity in lanes (four running sums per chunk, which
+        // vectorise, unlike the monitor's one), the chunks in order: the
+        // same value for any number of threads. This runs every step.
+        let sums: Vec<[f64; 3]> = (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|k| [0, 1, 2].map(|c| lane_sum(&u[c][k * CHUNK..((k + 1) * CHUNK).min(n)])))
+            .collect();
+        let mean = [0, 1, 2].map(|c| sums.iter().map(|s| s[c]).sum::<f64>() / n.max(1) as f64);
+        let fl2 = (0..n.div_ceil(CHUNK))
             .into_par_iter()
             .map(|k| {
-                (k * CHUNK..((k + 1) * CHUNK).min(p.len()))
-                    .map(|i| {
-                        let v = [p.u[0][i] - mean[0], p.u[1][i] - mean[1], p.u[2][i] - mean[2]];
-                        v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
-                    })
-                    .fold(0.0, f64::max)
+                let r = k * CHUNK..((k + 1) * CHUNK).min(n);
+                let (a, b, c) = (&u[0][r.clone()], &u[1][r.clone()], &u[2][r]);
+                let mut top = [0.0f64; 4];
+                for (m, ((a, b), c)) in a.iter().zip(b).zip(c).enumerate() {
+                    let v = [a - mean[0], b - mean[1], c - mean[2]];
+                    let q = v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+                    let t = &mut top[m % 4];
+                    *t = if q > *t { q } else { *t };
+                }
+                top.iter().fold(0.0, |x: f64, &y| x.max(y))
             })
             .reduce(|| 0.0, f64::max);
         let dmin = self.d_min;
@@ -264,7 +290,7 @@ impl Simulation {
 
     /// β may change within a step (nonlinear drag): re-check β Δt ≤ 2.
     pub(super) fn check_rk2_stage(&self) -> Result<()> {
-        let bmax = self.scratch.beta.iter().cloned().fold(0.0, f64::max);
+        let bmax = self.beta_max();
         if self.integrator == Integrator::Rk2 && bmax * self.clock.dt_sub > 2.0 {
             bail!(
                 "stage forces: beta dt = {} > 2 at the midpoint of the step at t = {}: the rk2 integrator is unstable; use integrator = \"exponential\" or a smaller dt",
@@ -274,4 +300,21 @@ impl Simulation {
         }
         Ok(())
     }
+}
+
+/// The sum of `v` in four interleaved running sums, added at the end: a
+/// fixed order (the same bits on any machine and thread count) that the
+/// compiler can vectorise.
+fn lane_sum(v: &[f64]) -> f64 {
+    let mut lanes = [0.0f64; 4];
+    let mut it = v.chunks_exact(4);
+    for q in &mut it {
+        for l in 0..4 {
+            lanes[l] += q[l];
+        }
+    }
+    for (l, x) in it.remainder().iter().enumerate() {
+        lanes[l] += x;
+    }
+    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3])
 }
