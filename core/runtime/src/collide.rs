@@ -7,14 +7,18 @@
 //!   speed × Δt: a fresh list must hold every pair the search predicts to
 //!   touch within the step, which takes 2 ×, and 8 × lets it last about
 //!   three sub-steps where the particles move fast), rebuilt when a
-//!   particle has moved more than half the skin since the last build. Motion is measured in the frame of the particles' mean
-//!   velocity at the build: a common drift changes no separation, so
-//!   particles falling together keep their list. The list follows the
-//!   sort's reorders. It is built from a cell list (cells at least one
-//!   diameter plus the skin wide, an index counting sort; each particle
-//!   looks at the deduplicated 27 neighbouring cells). Separations use the
-//!   minimum periodic image, so pairs across the periodic boundary are
-//!   found like any other.
+//!   particle has moved more than half the skin since the last build.
+//!   Motion is measured in the frame of the particles' mean velocity at
+//!   the build: a common drift changes no separation, so particles falling
+//!   together keep their list. The list follows the sort's reorders. It is
+//!   built from a cell list (cells at least one diameter plus the skin
+//!   wide, an index counting sort; each cell is paired with the half
+//!   stencil of its neighbours, taken as five runs of consecutive cells
+//!   along x). Separations use the minimum periodic image, so pairs across
+//!   the periodic boundary are found like any other.
+//! * **The per-step filter** of the list, the kicks and the list build run
+//!   on the pool in fixed pieces, joined in order: the same bits on any
+//!   number of threads.
 //! * **Pairs** are found per block of cells in parallel, each oriented so
 //!   that id(i) < id(j), and kept sorted by (index i, index j), also after
 //!   a reorder: the pairs handed to the model and the order their forces
@@ -28,8 +32,8 @@
 //!   touch within the step in free flight along their line of centres.
 //! * **Forces** come from the collision model in batched calls over chunks
 //!   of the pair list, once per particle step: the mean and the
-//!   displacement force of each contact over the step; they are summed
-//!   into the particles serially in pair order.
+//!   displacement force of each contact over the step; each particle
+//!   takes its contacts' terms in pair order.
 
 use std::collections::HashMap;
 
@@ -70,6 +74,8 @@ pub struct Collider {
     ti: [Vec<f64>; 3],
     tj: [Vec<f64>; 3],
     hist: Vec<f64>,
+    /// Per-chunk pair buffers of the candidate filter (kept across steps).
+    bufs: Vec<PairBuf>,
     /// Contacts (pairs with overlap) at the last stage.
     pub n_contacts: usize,
     /// Largest overlap / dp at the last stage.
@@ -108,6 +114,46 @@ pub struct Collider {
     pub builds: u64,
     /// Wall time spent in Verlet-list builds.
     pub build_time: std::time::Duration,
+}
+
+/// Candidate pairs per task of the per-step filter.
+const CAND_CHUNK: usize = 8192;
+
+/// The pairs one task of the candidate filter found: indices and the
+/// minimum-image separation.
+#[derive(Default)]
+struct PairBuf {
+    a: Vec<u32>,
+    b: Vec<u32>,
+    sep: [Vec<f64>; 3],
+}
+
+impl PairBuf {
+    fn clear(&mut self) {
+        self.a.clear();
+        self.b.clear();
+        for s in &mut self.sep {
+            s.clear();
+        }
+    }
+
+    fn push(&mut self, i: u32, j: u32, r: [f64; 3]) {
+        self.a.push(i);
+        self.b.push(j);
+        for k in 0..3 {
+            self.sep[k].push(r[k]);
+        }
+    }
+}
+
+/// Three arrays cut into the same consecutive pieces of `size`.
+fn split3(v: &mut [Vec<f64>; 3], size: usize) -> Vec<[&mut [f64]; 3]> {
+    let [a, b, c] = v;
+    a.chunks_mut(size)
+        .zip(b.chunks_mut(size))
+        .zip(c.chunks_mut(size))
+        .map(|((a, b), c)| [a, b, c])
+        .collect()
 }
 
 /// A build's skin is at least this many times the largest speed × the
@@ -163,6 +209,7 @@ impl Collider {
             ti: Default::default(),
             tj: Default::default(),
             hist: Vec::new(),
+            bufs: Vec::new(),
             n_contacts: 0,
             max_overlap: 0.0,
             skin,
@@ -230,39 +277,58 @@ impl Collider {
             self.moved = 0.0;
             self.builds += 1;
         }
+        // Candidates in fixed chunks on the pool, each filtered into its
+        // own buffer, then joined in chunk order: the same pairs in the
+        // same order as one serial pass.
+        let nb = self.cand_a.len().div_ceil(CAND_CHUNK);
+        self.bufs.resize_with(nb, Default::default);
+        let (x, u, d) = (&p.x, &p.u, &p.d);
+        let far_by = 2.0 * self.speed * dt;
+        self.bufs
+            .par_iter_mut()
+            .zip(
+                self.cand_a
+                    .par_chunks(CAND_CHUNK)
+                    .zip(self.cand_b.par_chunks(CAND_CHUNK)),
+            )
+            .for_each(|(buf, (ca, cb))| {
+                buf.clear();
+                for (&i, &j) in ca.iter().zip(cb) {
+                    let (i, j) = (i as usize, j as usize);
+                    let mut r = [x[0][j] - x[0][i], x[1][j] - x[1][i], x[2][j] - x[2][i]];
+                    for k in 0..3 {
+                        r[k] = min_image(r[k], lengths[k]);
+                    }
+                    let reach = 0.5 * (d[i] + d[j]);
+                    let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                    // Out of reach within the step even at the largest speeds.
+                    let far = reach + far_by;
+                    if r2 >= far * far {
+                        continue;
+                    }
+                    let near = r2 < reach * reach || {
+                        // Closing speed along the line of centres, times |r|.
+                        let c = (u[0][i] - u[0][j]) * r[0] + (u[1][i] - u[1][j]) * r[1] + (u[2][i] - u[2][j]) * r[2];
+                        c > 0.0 && {
+                            let dist = r2.sqrt();
+                            dist - c / dist * dt < reach
+                        }
+                    };
+                    if near {
+                        buf.push(i as u32, j as u32, r);
+                    }
+                }
+            });
         self.pi.clear();
         self.pj.clear();
         for s in &mut self.sep {
             s.clear();
         }
-        let (x, u, d) = (&p.x, &p.u, &p.d);
-        for (&i, &j) in self.cand_a.iter().zip(&self.cand_b) {
-            let (i, j) = (i as usize, j as usize);
-            let mut r = [x[0][j] - x[0][i], x[1][j] - x[1][i], x[2][j] - x[2][i]];
+        for buf in &self.bufs {
+            self.pi.extend_from_slice(&buf.a);
+            self.pj.extend_from_slice(&buf.b);
             for k in 0..3 {
-                r[k] = min_image(r[k], lengths[k]);
-            }
-            let reach = 0.5 * (d[i] + d[j]);
-            let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
-            // Out of reach within the step even at the largest speeds.
-            let far = reach + 2.0 * self.speed * dt;
-            if r2 >= far * far {
-                continue;
-            }
-            let near = r2 < reach * reach || {
-                // Closing speed along the line of centres, times |r|.
-                let c = (u[0][i] - u[0][j]) * r[0] + (u[1][i] - u[1][j]) * r[1] + (u[2][i] - u[2][j]) * r[2];
-                c > 0.0 && {
-                    let dist = r2.sqrt();
-                    dist - c / dist * dt < reach
-                }
-            };
-            if near {
-                self.pi.push(i as u32);
-                self.pj.push(j as u32);
-                for k in 0..3 {
-                    self.sep[k].push(r[k]);
-                }
+                self.sep[k].extend_from_slice(&buf.sep[k]);
             }
         }
     }
@@ -272,8 +338,13 @@ impl Collider {
     ///
     /// Positions are first gathered into cell order, so that the search
     /// reads contiguous memory; each cell is paired with itself and with
-    /// the 13 neighbours of a half stencil (the full, deduplicated stencil
-    /// when the grid is thinner than 3 cells in some direction).
+    /// the 13 neighbours of a half stencil, visited as runs of consecutive
+    /// cells along x (the next cell in its own row, three cells in each of
+    /// four rows; split in two where a row wraps): 5 ranges of particles
+    /// per cell instead of 14 (1e5 spheres of the cooling gas: 27 → 18.5 ms
+    /// per build on one thread, the same list). On a
+    /// grid thinner than 3 cells in some direction, the full deduplicated
+    /// stencil, cell by cell.
     fn build_candidates(&mut self, p: &Particles, lengths: [f64; 3], dt: f64) {
         let n = p.len();
         let origin = self.origin;
@@ -330,8 +401,10 @@ impl Collider {
             .collect();
         // Neighbour cell offsets (in −1..=1 per direction).
         let thin = g.iter().any(|&k| k < 3);
+        // On a grid thinner than 3 cells somewhere: the full stencil
+        // without repeats, each pair taken once by b after a. Otherwise
+        // the half stencil by rows (below).
         let offsets: Vec<[usize; 3]> = if thin {
-            // Full stencil without repeats; pairs then taken once by b > a.
             let per: Vec<Vec<usize>> = (0..3)
                 .map(|d| {
                     let mut v: Vec<usize> = [g[d] - 1, 0, 1].iter().map(|o| o % g[d]).collect();
@@ -350,20 +423,7 @@ impl Collider {
             }
             o
         } else {
-            // Self and the 13 "forward" neighbours: each unordered pair of
-            // cells once.
-            let wrap = |v: i64, k: usize| (v + k as i64) as usize % k;
-            let mut o = Vec::new();
-            for dz in -1i64..=1 {
-                for dy in -1i64..=1 {
-                    for dx in -1i64..=1 {
-                        if (dz, dy, dx) >= (0, 0, 0) {
-                            o.push([wrap(dx, g[0]), wrap(dy, g[1]), wrap(dz, g[2])]);
-                        }
-                    }
-                }
-            }
-            o
+            Vec::new()
         };
         let start = &self.start;
         let id = &p.id;
@@ -379,23 +439,67 @@ impl Collider {
                         continue;
                     }
                     let ci = [c % g[0], (c / g[0]) % g[1], c / (g[0] * g[1])];
-                    for o in &offsets {
-                        // o[d] < g[d]: one conditional subtraction wraps.
-                        let q = [0, 1, 2].map(|d| {
-                            let v = ci[d] + o[d];
-                            if v >= g[d] {
-                                v - g[d]
+                    // Runs of consecutive neighbour cells (their particles
+                    // are contiguous), and whether a run starts in this
+                    // cell (each pair within it once: b after a).
+                    let mut runs = [(0usize, 0usize, false); 27];
+                    let mut nr = 0;
+                    let mut run = |b0: usize, b1: usize, own: bool| {
+                        runs[nr] = (b0, b1, own);
+                        nr += 1;
+                    };
+                    if thin {
+                        for o in &offsets {
+                            // o[d] < g[d]: one conditional subtraction wraps.
+                            let q = [0, 1, 2].map(|d| {
+                                let v = ci[d] + o[d];
+                                if v >= g[d] {
+                                    v - g[d]
+                                } else {
+                                    v
+                                }
+                            });
+                            let cq = q[0] + g[0] * (q[1] + g[1] * q[2]);
+                            run(start[cq], start[cq + 1], true);
+                        }
+                    } else {
+                        // The half stencil by rows along x: this cell and
+                        // the next, then three cells in each of four rows.
+                        let (ix, last) = (ci[0], g[0] - 1);
+                        let row = c - ix;
+                        if ix < last {
+                            run(a0, start[c + 2], true);
+                        } else {
+                            run(a0, a1, true);
+                            run(start[row], start[row + 1], false);
+                        }
+                        for (dy, dz) in [(1, 0), (g[1] - 1, 1), (0, 1), (1, 1)] {
+                            let y = if ci[1] + dy >= g[1] {
+                                ci[1] + dy - g[1]
                             } else {
-                                v
+                                ci[1] + dy
+                            };
+                            let z = if ci[2] + dz >= g[2] {
+                                ci[2] + dz - g[2]
+                            } else {
+                                ci[2] + dz
+                            };
+                            let rb = g[0] * (y + g[1] * z);
+                            if ix == 0 {
+                                run(start[rb], start[rb + 2], false);
+                                run(start[rb + last], start[rb + last + 1], false);
+                            } else if ix == last {
+                                run(start[rb + last - 1], start[rb + last + 1], false);
+                                run(start[rb], start[rb + 1], false);
+                            } else {
+                                run(start[rb + ix - 1], start[rb + ix + 2], false);
                             }
-                        });
-                        let cq = q[0] + g[0] * (q[1] + g[1] * q[2]);
-                        let same = cq == c;
-                        let (b0, b1) = (start[cq], start[cq + 1]);
+                        }
+                    }
+                    for &(b0, b1, own) in &runs[..nr] {
                         for ka in a0..a1 {
                             let pa = gathered[ka];
-                            // In the same cell, or on a thin grid, each pair once.
-                            let lo = if same || thin { (ka + 1).max(b0) } else { b0 };
+                            let lo = if own { (ka + 1).max(b0) } else { b0 };
                             for (kb, pb) in gathered.iter().enumerate().take(b1).skip(lo) {
                                 let mut r2 = 0.0;
                                 for k in 0..3 {
@@ -625,11 +729,14 @@ impl Collider {
 
     /// Give the particles what the contacts of the last [`Collider::compute`]
     /// did over the step `dt`: Δu = F̄ Δt/m, Δx = F̂ Δt²/(2m) (positions
-    /// wrapped into the box at `origin`), Δω = T̄ Δt/I — serially in pair
-    /// order, so the sums do not depend on the number of threads. The
-    /// velocity kicks per unit mass are also added to `impulse` (two-way
-    /// coupling keeps them out of the exchange). Returns the largest kick
-    /// length and the largest speed of a kicked particle.
+    /// wrapped into the box at `origin`), Δω = T̄ Δt/I. Each particle takes
+    /// its contacts' terms in pair order, so the sums do not depend on the
+    /// number of threads: the particles are cut into blocks of indices, and
+    /// each block's task walks the whole pair list in order, applying the
+    /// terms of its own particles (a serial pass is the one-block case).
+    /// The velocity kicks per unit mass are also added to `impulse`
+    /// (two-way coupling keeps them out of the exchange). Returns the
+    /// largest kick length and the largest speed of a kicked particle.
     #[allow(clippy::too_many_arguments)]
     pub fn apply(
         &mut self,
@@ -639,54 +746,107 @@ impl Collider {
         dt: f64,
         origin: [f64; 3],
         lengths: [f64; 3],
-        mut impulse: Option<&mut [Vec<f64>; 3]>,
+        impulse: Option<&mut [Vec<f64>; 3]>,
     ) -> (f64, f64) {
         let n = p.len();
         self.kick.resize(n, 0.0);
+        if self.pi.is_empty() || n == 0 {
+            return (0.0, 0.0);
+        }
+        // A task walks every pair: a few blocks (the pool's threads, at
+        // most 8) keep that walk small against the terms it applies.
+        let blocks = rayon::current_num_threads().clamp(1, 8);
+        let bs = n.div_ceil(blocks);
+        let (xs, us, ws) = (split3(&mut p.x, bs), split3(&mut p.u, bs), split3(&mut p.w, bs));
+        let mut imps: Vec<Option<[&mut [f64]; 3]>> = match impulse {
+            Some(v) => split3(v, bs).into_iter().map(Some).collect(),
+            None => (0..xs.len()).map(|_| None).collect(),
+        };
+        let tasks: Vec<_> = xs
+            .into_iter()
+            .zip(us)
+            .zip(ws)
+            .zip(imps.drain(..))
+            .zip(self.kick.chunks_mut(bs))
+            .enumerate()
+            .collect();
+        let (pi, pj, force, force_x, ti, tj, frame) = (
+            &self.pi,
+            &self.pj,
+            &self.force,
+            &self.force_x,
+            &self.ti,
+            &self.tj,
+            self.frame,
+        );
         let h = 0.5 * dt * dt;
-        for k in 0..self.pi.len() {
-            let (i, j) = (self.pi[k] as usize, self.pj[k] as usize);
-            let mut kick = [0.0f64; 2];
-            for c in 0..3 {
-                let (f, g) = (self.force[c][k], self.force_x[c][k]);
-                let (dui, duj) = (f * dt / mass[i], -f * dt / mass[j]);
-                let (dxi, dxj) = (g * h / mass[i], -g * h / mass[j]);
-                p.u[c][i] += dui;
-                p.u[c][j] += duj;
-                p.x[c][i] += dxi;
-                p.x[c][j] += dxj;
-                kick[0] += dxi * dxi;
-                kick[1] += dxj * dxj;
-                p.w[c][i] += self.ti[c][k] * dt / inertia[i];
-                p.w[c][j] += self.tj[c][k] * dt / inertia[j];
-                if let Some(imp) = impulse.as_deref_mut() {
-                    imp[c][i] += dui;
-                    imp[c][j] += duj;
-                }
-            }
-            self.kick[i] += kick[0].sqrt();
-            self.kick[j] += kick[1].sqrt();
-        }
-        let (mut longest, mut fastest) = (0.0f64, 0.0f64);
-        for k in 0..self.pi.len() {
-            for i in [self.pi[k] as usize, self.pj[k] as usize] {
-                longest = longest.max(self.kick[i]);
-                self.kick[i] = 0.0;
-                let mut v2 = 0.0;
-                for c in 0..3 {
-                    let o = origin[c];
-                    let l = lengths[c];
-                    let x = p.x[c][i];
-                    if x < o || x >= o + l {
-                        p.x[c][i] = crate::sim::wrap(x, o, l);
+        tasks
+            .into_par_iter()
+            .map(|(blk, ((((x, u), w), mut imp), kick))| {
+                let lo = blk * bs;
+                let hi = lo + kick.len();
+                let mine = |i: usize| (lo..hi).contains(&i);
+                for k in 0..pi.len() {
+                    let (i, j) = (pi[k] as usize, pj[k] as usize);
+                    let (own_i, own_j) = (mine(i), mine(j));
+                    if !(own_i || own_j) {
+                        continue;
                     }
-                    let v = p.u[c][i] - self.frame[c];
-                    v2 += v * v;
+                    let mut len2 = [0.0f64; 2];
+                    for c in 0..3 {
+                        let (f, g) = (force[c][k], force_x[c][k]);
+                        if own_i {
+                            let (du, dx) = (f * dt / mass[i], g * h / mass[i]);
+                            u[c][i - lo] += du;
+                            x[c][i - lo] += dx;
+                            len2[0] += dx * dx;
+                            w[c][i - lo] += ti[c][k] * dt / inertia[i];
+                            if let Some(imp) = imp.as_mut() {
+                                imp[c][i - lo] += du;
+                            }
+                        }
+                        if own_j {
+                            let (du, dx) = (-f * dt / mass[j], -g * h / mass[j]);
+                            u[c][j - lo] += du;
+                            x[c][j - lo] += dx;
+                            len2[1] += dx * dx;
+                            w[c][j - lo] += tj[c][k] * dt / inertia[j];
+                            if let Some(imp) = imp.as_mut() {
+                                imp[c][j - lo] += du;
+                            }
+                        }
+                    }
+                    if own_i {
+                        kick[i - lo] += len2[0].sqrt();
+                    }
+                    if own_j {
+                        kick[j - lo] += len2[1].sqrt();
+                    }
                 }
-                fastest = fastest.max(v2.sqrt());
-            }
-        }
-        (longest, fastest)
+                let (mut longest, mut fastest) = (0.0f64, 0.0f64);
+                for k in 0..pi.len() {
+                    for i in [pi[k] as usize, pj[k] as usize] {
+                        if !mine(i) {
+                            continue;
+                        }
+                        let m = i - lo;
+                        longest = longest.max(kick[m]);
+                        kick[m] = 0.0;
+                        let mut v2 = 0.0;
+                        for c in 0..3 {
+                            let (o, l, xv) = (origin[c], lengths[c], x[c][m]);
+                            if xv < o || xv >= o + l {
+                                x[c][m] = crate::sim::wrap(xv, o, l);
+                            }
+                            let v = u[c][m] - frame[c];
+                            v2 += v * v;
+                        }
+                        fastest = fastest.max(v2.sqrt());
+                    }
+                }
+                (longest, fastest)
+            })
+            .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)))
     }
 
     /// Replace the contact history (from a checkpoint) and rebuild the
