@@ -42,7 +42,7 @@ use anyhow::{anyhow, bail, Result};
 use mesoflow_abi::{CollisionInputV1, CollisionOutputV1, CollisionScalesV1, CollisionV2Box, Vec3Mut, Vec3Ref};
 use rayon::prelude::*;
 
-use crate::particles::{Particles, CHUNK};
+use crate::particles::{min_len, Particles, CHUNK};
 
 use mesoflow_abi::periodic::min_image;
 
@@ -91,10 +91,12 @@ pub struct Collider {
     speed_skin: f64,
     /// The largest diameter.
     d_max: f64,
-    /// Candidate pairs (indices, lower id first) of the last build, valid
-    /// while the particles keep their order (or follow a known reorder).
-    cand_a: Vec<u32>,
-    cand_b: Vec<u32>,
+    /// Candidate pairs of the last build, as keys index(a) << 32 |
+    /// index(b) with id(a) < id(b), sorted: valid while the particles keep
+    /// their order (or follow a known reorder).
+    cand: Vec<u64>,
+    /// The inverse of the last reorder (kept across steps).
+    inv: Vec<u32>,
     built_at: Option<u64>,
     /// Bound on how far any particle has moved since the last build, and
     /// the largest particle speed now (reported by the runtime).
@@ -118,6 +120,11 @@ pub struct Collider {
 
 /// Candidate pairs per task of the per-step filter.
 const CAND_CHUNK: usize = 8192;
+
+/// Pairs per batched call of the collision model: small enough that the
+/// few hundred to few thousand pairs of a step spread over the pool, large
+/// enough that a call's cost is spread over many pairs.
+const PAIR_CHUNK: usize = 512;
 
 /// The pairs one task of the candidate filter found: indices and the
 /// minimum-image separation.
@@ -144,6 +151,11 @@ impl PairBuf {
             self.sep[k].push(r[k]);
         }
     }
+}
+
+/// A candidate pair's sort key: the (first, second) index order.
+fn key(a: u32, b: u32) -> u64 {
+    (u64::from(a) << 32) | u64::from(b)
 }
 
 /// Three arrays cut into the same consecutive pieces of `size`.
@@ -216,8 +228,8 @@ impl Collider {
             built_skin: skin,
             speed_skin,
             d_max,
-            cand_a: Vec::new(),
-            cand_b: Vec::new(),
+            cand: Vec::new(),
+            inv: Vec::new(),
             built_at: None,
             moved: 0.0,
             speed: f64::INFINITY,
@@ -255,14 +267,16 @@ impl Collider {
         // One reorder since the build: carry the list through it.
         if p.reorders > 0 && self.built_at == Some(p.reorders - 1) {
             let perm = p.last_permutation();
-            let mut inv = vec![0u32; n];
+            self.inv.resize(n, 0);
             for (k, &old) in perm.iter().enumerate() {
-                inv[old as usize] = k as u32;
+                self.inv[old as usize] = k as u32;
             }
-            for v in self.cand_a.iter_mut().chain(self.cand_b.iter_mut()) {
-                *v = inv[*v as usize];
-            }
-            self.resort_candidates();
+            let inv = &self.inv;
+            self.cand
+                .par_iter_mut()
+                .with_min_len(CAND_CHUNK)
+                .for_each(|v| *v = key(inv[(*v >> 32) as usize], inv[(*v & 0xffff_ffff) as usize]));
+            self.cand.par_sort_unstable();
             self.built_at = Some(p.reorders);
         }
         // Otherwise a reorder invalidates the index-based list. A pair not
@@ -280,21 +294,17 @@ impl Collider {
         // Candidates in fixed chunks on the pool, each filtered into its
         // own buffer, then joined in chunk order: the same pairs in the
         // same order as one serial pass.
-        let nb = self.cand_a.len().div_ceil(CAND_CHUNK);
+        let nb = self.cand.len().div_ceil(CAND_CHUNK);
         self.bufs.resize_with(nb, Default::default);
         let (x, u, d) = (&p.x, &p.u, &p.d);
         let far_by = 2.0 * self.speed * dt;
         self.bufs
             .par_iter_mut()
-            .zip(
-                self.cand_a
-                    .par_chunks(CAND_CHUNK)
-                    .zip(self.cand_b.par_chunks(CAND_CHUNK)),
-            )
-            .for_each(|(buf, (ca, cb))| {
+            .zip(self.cand.par_chunks(CAND_CHUNK))
+            .for_each(|(buf, cs)| {
                 buf.clear();
-                for (&i, &j) in ca.iter().zip(cb) {
-                    let (i, j) = (i as usize, j as usize);
+                for &c in cs {
+                    let (i, j) = ((c >> 32) as usize, (c & 0xffff_ffff) as usize);
                     let mut r = [x[0][j] - x[0][i], x[1][j] - x[1][i], x[2][j] - x[2][i]];
                     for k in 0..3 {
                         r[k] = min_image(r[k], lengths[k]);
@@ -429,7 +439,7 @@ impl Collider {
         let id = &p.id;
         // Fixed blocks of cells (not one task, nor one Vec, per cell).
         const CELLS: usize = 1024;
-        let per_block: Vec<Vec<(u32, u32)>> = (0..nc.div_ceil(CELLS))
+        let per_block: Vec<Vec<u64>> = (0..nc.div_ceil(CELLS))
             .into_par_iter()
             .map(|blk| {
                 let mut out = Vec::new();
@@ -511,9 +521,9 @@ impl Collider {
                                     let (a, b) = (order[ka], order[kb]);
                                     // Orient by id, so history keeps its sense.
                                     out.push(if id[a as usize] < id[b as usize] {
-                                        (a, b)
+                                        key(a, b)
                                     } else {
-                                        (b, a)
+                                        key(b, a)
                                     });
                                 }
                             }
@@ -528,9 +538,11 @@ impl Collider {
         // forces are summed, depend only on the particles' current order
         // and positions — not on when the list was built (a restart
         // rebuilds it at another step than the uninterrupted run did).
-        let mut pairs: Vec<(u32, u32)> = per_block.into_iter().flatten().collect();
-        pairs.par_sort_unstable();
-        (self.cand_a, self.cand_b) = pairs.into_iter().unzip();
+        self.cand.clear();
+        for b in &per_block {
+            self.cand.extend_from_slice(b);
+        }
+        self.cand.par_sort_unstable();
     }
 
     /// The frame (the particles' mean velocity: fixed chunks, summed in
@@ -542,6 +554,7 @@ impl Collider {
         let (u, n) = (&p.u, p.len());
         let sums: Vec<[f64; 3]> = (0..n.div_ceil(CHUNK))
             .into_par_iter()
+            .with_min_len(min_len(n.div_ceil(CHUNK)))
             .map(|k| {
                 let r = k * CHUNK..((k + 1) * CHUNK).min(n);
                 [0, 1, 2].map(|c| u[c][r.clone()].iter().sum::<f64>())
@@ -551,6 +564,7 @@ impl Collider {
         self.frame = frame;
         self.speed = (0..n.div_ceil(CHUNK))
             .into_par_iter()
+            .with_min_len(min_len(n.div_ceil(CHUNK)))
             .map(|k| {
                 (k * CHUNK..((k + 1) * CHUNK).min(n))
                     .map(|i| {
@@ -561,14 +575,6 @@ impl Collider {
             })
             .reduce(|| 0.0, f64::max)
             .sqrt();
-    }
-
-    /// Put the candidates carried through a reorder back into the
-    /// canonical (first, second) index order.
-    fn resort_candidates(&mut self) {
-        let mut pairs: Vec<(u32, u32)> = self.cand_a.iter().copied().zip(self.cand_b.iter().copied()).collect();
-        pairs.par_sort_unstable();
-        (self.cand_a, self.cand_b) = pairs.into_iter().unzip();
     }
 
     /// A bound on the particles' largest speed now, in the frame of
@@ -639,31 +645,32 @@ impl Collider {
         let [gx, gy, gz] = &mut self.force_x;
         let [ax, ay, az] = &mut self.ti;
         let [bx, by, bz] = &mut self.tj;
-        let hc = CHUNK * h.max(1);
-        fx.par_chunks_mut(CHUNK)
-            .zip(fy.par_chunks_mut(CHUNK))
-            .zip(fz.par_chunks_mut(CHUNK))
+        let hc = PAIR_CHUNK * h.max(1);
+        let pieces = fx
+            .par_chunks_mut(PAIR_CHUNK)
+            .zip(fy.par_chunks_mut(PAIR_CHUNK))
+            .zip(fz.par_chunks_mut(PAIR_CHUNK))
             .zip(
-                ax.par_chunks_mut(CHUNK)
-                    .zip(ay.par_chunks_mut(CHUNK))
-                    .zip(az.par_chunks_mut(CHUNK)),
+                ax.par_chunks_mut(PAIR_CHUNK)
+                    .zip(ay.par_chunks_mut(PAIR_CHUNK))
+                    .zip(az.par_chunks_mut(PAIR_CHUNK)),
             )
             .zip(
-                bx.par_chunks_mut(CHUNK)
-                    .zip(by.par_chunks_mut(CHUNK))
-                    .zip(bz.par_chunks_mut(CHUNK)),
+                bx.par_chunks_mut(PAIR_CHUNK)
+                    .zip(by.par_chunks_mut(PAIR_CHUNK))
+                    .zip(bz.par_chunks_mut(PAIR_CHUNK)),
             )
             .zip(
-                gx.par_chunks_mut(CHUNK)
-                    .zip(gy.par_chunks_mut(CHUNK))
-                    .zip(gz.par_chunks_mut(CHUNK)),
+                gx.par_chunks_mut(PAIR_CHUNK)
+                    .zip(gy.par_chunks_mut(PAIR_CHUNK))
+                    .zip(gz.par_chunks_mut(PAIR_CHUNK)),
             )
             .zip(self.hist.par_chunks_mut(hc))
             .enumerate()
-            .try_for_each(
+            .map(
                 |(k, ((((((fx, fy), fz), ((ax, ay), az)), ((bx, by), bz)), ((gx, gy), gz)), hs))| {
                     let len = fx.len();
-                    let r = k * CHUNK..k * CHUNK + len;
+                    let r = k * PAIR_CHUNK..k * PAIR_CHUNK + len;
                     let input = CollisionInputV1 {
                         pair_i: pi[r.clone()].into(),
                         pair_j: pj[r.clone()].into(),
@@ -681,23 +688,35 @@ impl Collider {
                         torque_j: Vec3Mut::new(bx, by, bz),
                         history: (&mut hs[..len * h]).into(),
                     };
-                    match model.compute(input, output) {
-                        RResult::ROk(()) => Ok(()),
-                        RResult::RErr(e) => Err(anyhow!("stage collide: collision model: {}", e.message)),
+                    if let RResult::RErr(e) = model.compute(input, output) {
+                        return Err(anyhow!("stage collide: collision model: {}", e.message));
                     }
+                    // The piece's contacts and its largest overlap / dp
+                    // (the first pair of the largest).
+                    let (mut contacts, mut worst, mut at) = (0, 0.0f64, 0);
+                    for k in r {
+                        let (i, j) = (pi[k] as usize, pj[k] as usize);
+                        let s = [sep[0][k], sep[1][k], sep[2][k]];
+                        let ov = 0.5 * (p.d[i] + p.d[j]) - (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
+                        if ov > 0.0 {
+                            contacts += 1;
+                            let rel = ov / p.d[i].min(p.d[j]);
+                            if rel > worst {
+                                (worst, at) = (rel, k);
+                            }
+                        }
+                    }
+                    Ok((contacts, worst, at))
                 },
-            )?;
+            )
+            .collect::<Result<Vec<_>>>()?;
+        // In piece order: the first pair of the largest overlap, as one
+        // pass would find it.
         let (mut contacts, mut worst, mut at) = (0, 0.0f64, 0);
-        for k in 0..np {
-            let (i, j) = (self.pi[k] as usize, self.pj[k] as usize);
-            let s = [self.sep[0][k], self.sep[1][k], self.sep[2][k]];
-            let ov = 0.5 * (p.d[i] + p.d[j]) - (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
-            if ov > 0.0 {
-                contacts += 1;
-                let rel = ov / p.d[i].min(p.d[j]);
-                if rel > worst {
-                    (worst, at) = (rel, k);
-                }
+        for &(c, w, k) in &pieces {
+            contacts += c;
+            if w > worst {
+                (worst, at) = (w, k);
             }
         }
         self.n_contacts = contacts;
@@ -754,8 +773,10 @@ impl Collider {
             return (0.0, 0.0);
         }
         // A task walks every pair: a few blocks (the pool's threads, at
-        // most 8) keep that walk small against the terms it applies.
-        let blocks = rayon::current_num_threads().clamp(1, 8);
+        // most 8) keep that walk small against the terms it applies, and
+        // a step with few contacts is one block (a second thread costs
+        // more to wake than a hundred pairs take).
+        let blocks = rayon::current_num_threads().clamp(1, 8).min(1 + self.pi.len() / 256);
         let bs = n.div_ceil(blocks);
         let (xs, us, ws) = (split3(&mut p.x, bs), split3(&mut p.u, bs), split3(&mut p.w, bs));
         let mut imps: Vec<Option<[&mut [f64]; 3]>> = match impulse {

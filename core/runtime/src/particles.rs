@@ -15,6 +15,24 @@ use crate::case::{Arrangement, Case};
 /// depend on the number of threads.
 pub const CHUNK: usize = 4096;
 
+/// A light per-particle pass (the update) of at most this many chunks
+/// runs as one task: waking a second thread for a pass of a few tens of
+/// microseconds costs more than it saves (10^4 spheres of the cooling gas
+/// on 2 threads: the update took 72–83 µs per step, 37–46 as one task).
+/// Tasks never change what a chunk computes, so the results do not depend
+/// on it.
+pub const MIN_CHUNKS: usize = 4;
+
+/// The least number of chunks per task for a light pass over `chunks`
+/// chunks (see [`MIN_CHUNKS`]).
+pub fn min_len(chunks: usize) -> usize {
+    if chunks <= MIN_CHUNKS {
+        chunks.max(1)
+    } else {
+        1
+    }
+}
+
 /// Buffers of the counting sort, kept across steps: allocating them anew
 /// every step costs more than the sort (page faults).
 #[derive(Debug, Clone, Default)]

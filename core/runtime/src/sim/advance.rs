@@ -186,6 +186,7 @@ impl Simulation {
         let track = last_stage && !uniform;
         let chunks = (0..n.div_ceil(CHUNK))
             .into_par_iter()
+            .with_min_len(min_len(n.div_ceil(CHUNK)))
             .map(|k| {
                 let r = k * CHUNK..((k + 1) * CHUNK).min(n);
                 // SAFETY: chunk k is this task's in every array.

@@ -261,11 +261,13 @@ impl Simulation {
         // same value for any number of threads. This runs every step.
         let sums: Vec<[f64; 3]> = (0..n.div_ceil(CHUNK))
             .into_par_iter()
+            .with_min_len(min_len(n.div_ceil(CHUNK)))
             .map(|k| [0, 1, 2].map(|c| lane_sum(&u[c][k * CHUNK..((k + 1) * CHUNK).min(n)])))
             .collect();
         let mean = [0, 1, 2].map(|c| sums.iter().map(|s| s[c]).sum::<f64>() / n.max(1) as f64);
         let fl2 = (0..n.div_ceil(CHUNK))
             .into_par_iter()
+            .with_min_len(min_len(n.div_ceil(CHUNK)))
             .map(|k| {
                 let r = k * CHUNK..((k + 1) * CHUNK).min(n);
                 let (a, b, c) = (&u[0][r.clone()], &u[1][r.clone()], &u[2][r]);
