@@ -161,6 +161,13 @@ fn rows() -> Vec<Row> {
             1,
             "neighbour_speed_skin",
         ),
+        row(
+            "case",
+            "an unknown fluid sampling",
+            case(format!("{GOOD}\n[particles]\nfluid_sampling = \"stage\"\n")),
+            1,
+            "fluid_sampling",
+        ),
         row("case", "empty file", case(String::new()), 1, "missing field `scene`"),
         row(
             "case",

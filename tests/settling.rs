@@ -100,3 +100,63 @@ fn rk2_beyond_its_drag_limit_is_refused_with_the_limit() {
     );
     assert!(e.contains("case.toml:12:6"), "{e}");
 }
+
+/// `fluid_sampling = "step"` holds the fluid sampled at the start of each
+/// fluid step over its particle sub-steps (here 10, from the collision
+/// limit). In a uniform gas that is the gas at every position, so the
+/// relaxation toward it stays exact, v(t) = U − τp g + (v0 − U + τp g) e^(−t/τp),
+/// and the run is the same to the bit as sampling at every sub-step.
+#[test]
+fn fluid_sampled_once_per_step_is_exact_in_a_uniform_gas() {
+    let run = |sampling: &str| {
+        let c = TempCase::new(&format!(
+            r#"
+[scene]
+units = "dimensionless"
+density_ratio = 1000.0
+reynolds = 1.0
+n_particles = 8
+domain = [1.0, 1.0, 1.0]
+gravity_direction = [-1.0, 0.0, 0.0]
+[mesh]
+cells = [4, 4, 4]
+[time]
+dt = 0.1
+end = 8.0
+[particles]
+arrangement = "lattice"
+fluid_sampling = "{sampling}"
+[fluid]
+model = "prescribed"
+flow = "uniform"
+velocity = [0.5, 0.2, 0.0]
+[drag]
+model = "stokes"
+[collisions]
+model = "soft-sphere"
+restitution = 0.9
+tau_col = 0.05
+steps_per_collision = 5
+[output]
+particles_every = 0
+"#
+        ));
+        c.run(1).expect("run");
+        c
+    };
+    let (each, once) = (run("sub-step"), run("step"));
+    let n_sub = column(&once.out(), "n_substeps");
+    assert!(n_sub.iter().skip(1).all(|&n| n == 10.0), "sub-steps {n_sub:?}");
+    let t = column(&once.out(), "time");
+    for (name, gas, g) in [("up_mean_x", 0.5, -1.0), ("up_mean_y", 0.2, 0.0)] {
+        let v = column(&once.out(), name);
+        let err = t
+            .iter()
+            .zip(&v)
+            .map(|(t, v)| (v - (gas + g + (-gas - g) * (-t).exp())).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-12, "{name}: max error {err:e} against the exact relaxation");
+    }
+    let read = |c: &TempCase| std::fs::read(c.out().join("monitor.csv")).expect("monitor");
+    assert_eq!(read(&each), read(&once), "the two samplings differ in a uniform gas");
+}

@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 
 use mesoflow_abi::{MeshV1, SceneV1};
 
-use crate::spans::{line_col, locate, Part};
+use crate::spans::{line_col, locate, path_at, Part};
 
 mod spec;
 pub use spec::*;
@@ -101,7 +101,13 @@ impl Case {
     pub fn from_source(file: &str, dir: &Path, stem: &str, src: &str) -> Result<Case, CaseError> {
         let spec: CaseSpec = toml::from_str(src).map_err(|e| {
             let (l, c) = e.span().map_or((1, 1), |s| line_col(src, s.start));
-            CaseError(format!("{file}:{l}:{c}: {}", e.message().trim()))
+            // Name the key whose value is refused, as the checks after
+            // parsing do.
+            let key = e
+                .span()
+                .and_then(|s| path_at(src, s))
+                .map_or(String::new(), |k| format!("{k}: "));
+            CaseError(format!("{file}:{l}:{c}: {key}{}", e.message().trim()))
         })?;
         Resolver { file, src }.resolve(spec, dir, stem)
     }

@@ -64,6 +64,38 @@ pub fn span_of(src: &str, path: &[&str], part: Part) -> Option<Range<usize>> {
     best
 }
 
+/// The dotted key path (e.g. `particles.integrator`, `variant.2.set.x`)
+/// of the value whose span is `at`: what a deserialisation error with that
+/// span is about. `None` when the source does not parse or no value has
+/// that span (an error at a key, or about the whole document).
+pub fn path_at(src: &str, at: Range<usize>) -> Option<String> {
+    // Every entry is searched: a table opened by a `[header]` spans only
+    // its header, not the entries under it.
+    fn walk(t: &DeTable<'_>, at: &Range<usize>, prefix: &str) -> Option<String> {
+        t.iter().find_map(|(k, v)| {
+            let here = if prefix.is_empty() {
+                k.get_ref().to_string()
+            } else {
+                format!("{prefix}.{}", k.get_ref())
+            };
+            inner(v, at, here)
+        })
+    }
+    fn inner(v: &toml::Spanned<DeValue<'_>>, at: &Range<usize>, here: String) -> Option<String> {
+        let deeper = match v.get_ref() {
+            DeValue::Table(t) => walk(t, at, &here),
+            DeValue::Array(a) => a
+                .iter()
+                .enumerate()
+                .find_map(|(i, item)| inner(item, at, format!("{here}.{i}"))),
+            _ => None,
+        };
+        deeper.or_else(|| (v.span() == *at).then_some(here))
+    }
+    let doc = DeTable::parse(src).ok()?;
+    walk(doc.get_ref(), &at, "")
+}
+
 /// `file:line:col` for `path`, falling back to `file:1:1`.
 pub fn locate(file: &str, src: &str, path: &[&str], part: Part) -> String {
     let (l, c) = span_of(src, path, part).map_or((1, 1), |s| line_col(src, s.start));
@@ -73,6 +105,22 @@ pub fn locate(file: &str, src: &str, path: &[&str], part: Part) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn names_the_key_of_a_value_span() {
+        let src =
+            "name = \"x\"\n[scene]\nunits = \"si\"\n[[variant]]\nset = { a = 1 }\n[[variant]]\nset = { a = [1, 2] }\n";
+        let at = |needle: &str, nth: usize| {
+            let start = src.match_indices(needle).nth(nth).map(|(i, _)| i).unwrap();
+            start..start + needle.len()
+        };
+        assert_eq!(path_at(src, at("\"si\"", 0)).as_deref(), Some("scene.units"));
+        assert_eq!(path_at(src, at("\"x\"", 0)).as_deref(), Some("name"));
+        assert_eq!(path_at(src, at("2", 0)).as_deref(), Some("variant.1.set.a.1"));
+        // A span that is no value's (the whole document, a key): none.
+        assert_eq!(path_at(src, 0..src.len()), None);
+        assert_eq!(path_at(src, at("units", 0)), None);
+    }
 
     #[test]
     fn finds_nested_keys_and_values() {

@@ -177,6 +177,35 @@ pub struct ParticlesSpec {
     /// cost setting only, like `neighbour_skin`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub neighbour_speed_skin: Option<f64>,
+    /// `"sub-step"` or `"step"`: when the particles sample the fluid
+    /// within a fluid step.
+    #[serde(default, skip_serializing_if = "FluidSampling::is_default")]
+    pub fluid_sampling: FluidSampling,
+}
+
+/// When the particles sample the fluid (its velocity, its stresses and
+/// αf, by interpolation) within a fluid step. The drag law is evaluated
+/// at every particle stage either way, with the particles' current
+/// velocities.
+#[derive(Deserialize, Serialize, Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum FluidSampling {
+    /// At every particle sub-step and integrator stage, at the particles'
+    /// current positions.
+    #[default]
+    SubStep,
+    /// Once per fluid step, at the particles' positions at its start, held
+    /// over its sub-steps and stages: a modelling choice (the fluid moves
+    /// little over a fluid step, the particles a fraction of a cell) that
+    /// saves the re-interpolation; `cases/studies/cit-smoke-sampling.toml`
+    /// measures its error.
+    Step,
+}
+
+impl FluidSampling {
+    fn is_default(&self) -> bool {
+        *self == FluidSampling::default()
+    }
 }
 
 fn default_seed() -> u64 {
@@ -194,6 +223,7 @@ impl Default for ParticlesSpec {
             integrator: Integrator::default(),
             neighbour_skin: None,
             neighbour_speed_skin: None,
+            fluid_sampling: FluidSampling::default(),
         }
     }
 }

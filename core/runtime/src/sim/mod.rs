@@ -61,7 +61,7 @@ use mesoflow_abi::{
 };
 use rayon::prelude::*;
 
-use crate::case::{BodyForce, Case, CaseError, CouplingMode, FluidResponse, Integrator, ModelTable};
+use crate::case::{BodyForce, Case, CaseError, CouplingMode, FluidResponse, FluidSampling, Integrator, ModelTable};
 use crate::collide::Collider;
 use crate::deposit::deposit;
 use crate::interp::{interpolate_many, Stagger};
@@ -364,7 +364,9 @@ impl Simulation {
         for sub in 0..self.clock.n_sub {
             for stage in 0..stages {
                 if sub > 0 || stage > 0 {
-                    self.timed(Stage::Interpolate, Self::interpolate)?;
+                    if self.case.spec.particles.fluid_sampling == FluidSampling::SubStep {
+                        self.timed(Stage::Interpolate, Self::interpolate)?;
+                    }
                     self.timed(Stage::Forces, Self::forces)?;
                     self.check_rk2_stage()?;
                 }
