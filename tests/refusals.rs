@@ -49,7 +49,7 @@ fn unknown_model_lists_valid_models_and_where_it_looked() {
 fn wrong_type() {
     let e = error_of(&GOOD.replace("reynolds = 1.0", "reynolds = \"one\""));
     assert!(
-        e.starts_with("CASE:4:12: invalid type: string \"one\", expected f64"),
+        e.starts_with("CASE:4:12: scene.reynolds: invalid type: string \"one\", expected f64"),
         "{e}"
     );
 }
