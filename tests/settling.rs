@@ -4,6 +4,19 @@
 use mesoflow_suite::{column, TempCase};
 
 fn case(dt: f64, end: f64, integrator: &str, extra_fluid: &str, velocity: f64) -> TempCase {
+    settling(
+        dt,
+        end,
+        &format!("integrator = \"{integrator}\"\nvelocity = [{velocity}, 0.0, 0.0]"),
+        &format!("flow = \"rest\"\n{extra_fluid}"),
+        "",
+    )
+}
+
+/// Eight particles (τp = g = 1, gravity along −x) in a prescribed gas with
+/// Stokes drag: the `[particles]` and `[fluid]` entries and any further
+/// tables as given.
+fn settling(dt: f64, end: f64, particles: &str, fluid: &str, tables: &str) -> TempCase {
     TempCase::new(&format!(
         r#"
 [scene]
@@ -19,14 +32,13 @@ cells = [4, 4, 4]
 dt = {dt}
 end = {end}
 [particles]
-integrator = "{integrator}"
-velocity = [{velocity}, 0.0, 0.0]
+{particles}
 [fluid]
 model = "prescribed"
-flow = "rest"
-{extra_fluid}
+{fluid}
 [drag]
 model = "stokes"
+{tables}
 [output]
 particles_every = 0
 "#
@@ -109,38 +121,13 @@ fn rk2_beyond_its_drag_limit_is_refused_with_the_limit() {
 #[test]
 fn fluid_sampled_once_per_step_is_exact_in_a_uniform_gas() {
     let run = |sampling: &str| {
-        let c = TempCase::new(&format!(
-            r#"
-[scene]
-units = "dimensionless"
-density_ratio = 1000.0
-reynolds = 1.0
-n_particles = 8
-domain = [1.0, 1.0, 1.0]
-gravity_direction = [-1.0, 0.0, 0.0]
-[mesh]
-cells = [4, 4, 4]
-[time]
-dt = 0.1
-end = 8.0
-[particles]
-arrangement = "lattice"
-fluid_sampling = "{sampling}"
-[fluid]
-model = "prescribed"
-flow = "uniform"
-velocity = [0.5, 0.2, 0.0]
-[drag]
-model = "stokes"
-[collisions]
-model = "soft-sphere"
-restitution = 0.9
-tau_col = 0.05
-steps_per_collision = 5
-[output]
-particles_every = 0
-"#
-        ));
+        let c = settling(
+            0.1,
+            8.0,
+            &format!("arrangement = \"lattice\"\nfluid_sampling = \"{sampling}\""),
+            "flow = \"uniform\"\nvelocity = [0.5, 0.2, 0.0]",
+            "[collisions]\nmodel = \"soft-sphere\"\nrestitution = 0.9\ntau_col = 0.05\nsteps_per_collision = 5",
+        );
         c.run(1).expect("run");
         c
     };

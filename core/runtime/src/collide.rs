@@ -572,40 +572,29 @@ impl Collider {
                 let hi = lo + kick.len();
                 let mine = |i: usize| (lo..hi).contains(&i);
                 for k in 0..pi.len() {
-                    let (i, j) = (pi[k] as usize, pj[k] as usize);
-                    let (own_i, own_j) = (mine(i), mine(j));
-                    if !(own_i || own_j) {
-                        continue;
-                    }
-                    let mut len2 = [0.0f64; 2];
-                    for c in 0..3 {
-                        let (f, g) = (force[c][k], force_x[c][k]);
-                        if own_i {
-                            let (du, dx) = (f * dt / mass[i], g * h / mass[i]);
-                            u[c][i - lo] += du;
-                            x[c][i - lo] += dx;
-                            len2[0] += dx * dx;
-                            w[c][i - lo] += ti[c][k] * dt / inertia[i];
+                    // The second particle takes the opposite force and
+                    // the pair's other torque.
+                    for (side, q) in [pi[k] as usize, pj[k] as usize].into_iter().enumerate() {
+                        if !mine(q) {
+                            continue;
+                        }
+                        let (m, mut len2) = (q - lo, 0.0f64);
+                        for c in 0..3 {
+                            let (f, g, t) = if side == 0 {
+                                (force[c][k], force_x[c][k], ti[c][k])
+                            } else {
+                                (-force[c][k], -force_x[c][k], tj[c][k])
+                            };
+                            let (du, dx) = (f * dt / mass[q], g * h / mass[q]);
+                            u[c][m] += du;
+                            x[c][m] += dx;
+                            len2 += dx * dx;
+                            w[c][m] += t * dt / inertia[q];
                             if let Some(imp) = imp.as_mut() {
-                                imp[c][i - lo] += du;
+                                imp[c][m] += du;
                             }
                         }
-                        if own_j {
-                            let (du, dx) = (-f * dt / mass[j], -g * h / mass[j]);
-                            u[c][j - lo] += du;
-                            x[c][j - lo] += dx;
-                            len2[1] += dx * dx;
-                            w[c][j - lo] += tj[c][k] * dt / inertia[j];
-                            if let Some(imp) = imp.as_mut() {
-                                imp[c][j - lo] += du;
-                            }
-                        }
-                    }
-                    if own_i {
-                        kick[i - lo] += len2[0].sqrt();
-                    }
-                    if own_j {
-                        kick[j - lo] += len2[1].sqrt();
+                        kick[m] += len2.sqrt();
                     }
                 }
                 let (mut longest, mut fastest) = (0.0f64, 0.0f64);
