@@ -18,7 +18,8 @@ pub const CHUNK: usize = 4096;
 /// A light per-particle pass (the update) of at most this many chunks
 /// runs as one task: waking a second thread for a pass of a few tens of
 /// microseconds costs more than it saves (10^4 spheres of the cooling gas
-/// on 2 threads: the update took 72–83 µs per step, 37–46 as one task).
+/// on 2 threads: the update took 72 µs per step as three tasks, 39 as one;
+/// medians of 7 alternated runs).
 /// Tasks never change what a chunk computes, so the results do not depend
 /// on it.
 pub const MIN_CHUNKS: usize = 4;
