@@ -1,48 +1,65 @@
-//! The adaptive filter of CDF 2014 eq. 3.4 on the Lagrangian data.
+//! The adaptive filter of CDF 2014 eq. 3.4 on the Lagrangian data, with
+//! three estimators of the filtered particle velocity ũp and of Θ.
 //!
 //! At each evaluation point x (a particle or a cell centre): αp is first
 //! filtered with a Gaussian of FWHM δf0, then the width is set to
 //! δf = (Np dp³/αp)^(1/3) (bounded to [dp, `max_width` δf0], a stated bound
-//! that keeps the neighbour search finite in nearly empty regions) and αp
-//! recomputed with it — the single iteration the paper found sufficient.
-//! With that width, the filtered particle velocity ũ(x) is the
-//! kernel-weighted least-squares linear fit of the neighbours' velocities
-//! evaluated at x (so ũ is exact for any linear field, e.g. a rigid-body
-//! motion), and ∇·ũ its trace. The granular temperature at x (eq. 3.3,
-//! Θ = ⅓ of the filtered |u_p − ũ(x_p)|², with ũ near x taken from the same
-//! local fit) is the fit's kernel-weighted residual, made unbiased for
-//! uncorrelated velocities: E[Σ k e²] = σ² (Σ k − tr(M₁⁻¹M₂)) with
-//! M₁ = Σ k X Xᵀ, M₂ = Σ k² X Xᵀ, X = (1, r). The kernel is truncated at
-//! 1.5 δf (where it has fallen to 2e-3 of its peak).
+//! that keeps the neighbour search finite in nearly empty regions; the
+//! fraction held at it is reported) and αp recomputed with it — the single
+//! iteration the paper found sufficient. The kernel k is that Gaussian,
+//! truncated at 1.5 δf (where it has fallen to 2e-3 of its peak). Then:
+//!
+//! * **`eq33`, the paper's** (eqs. 2.5, 3.3): ũ(x) = Σ k u / Σ k, the
+//!   zero-order kernel mean of eq. 2.5 (A = up); each particle's residual
+//!   δu_j = u_j − ũ(x_j), with ũ(x_j) evaluated at the particle itself (its
+//!   own width, itself included, as eq. 2.5 sums over every particle); and
+//!   Θ(x) = ⅓ (δu·δu)~(x) = ⅓ Σ k |δu|² / Σ k, the filtered product.
+//!   For uncorrelated velocities of variance s² per component its
+//!   expectation is s² Σ_j k_xj c_j / Σ_j k_xj with
+//!   c_j = 1 − 2 k_jj/K_j + Σ_m k_jm²/K_j², K_j = Σ_m k_jm (the particle's
+//!   own weight biases ũ(x_j) toward u_j): below s².
+//! * **`local`, the variance about ũ(x)**: the same ũ, and
+//!   Θ(x) = ⅓ Σ k |u − ũ(x)|² / Σ k, the kernel variance at x about the
+//!   mean at x (not at each x_j). Then (|u|²)~ = |ũ|² + 3Θ holds pointwise,
+//!   so κp = kp + (3/2)⟨Θ⟩p closes up to how far the adaptive kernels
+//!   differ from one normalised filter. Expectation s² (1 − Σ k²/(Σ k)²).
+//! * **`fit`, the kernel-weighted linear fit**: ũ(x) = β₀ of the
+//!   least-squares fit u ≈ β₀ + B r, r = x_j − x (exact for any linear field,
+//!   e.g. a rigid-body motion), ∇·ũ = tr B, and Θ the fit's weighted
+//!   residual made unbiased for uncorrelated velocities:
+//!   E[Σ k e²] = σ² (Σ k − tr(M₁⁻¹M₂)) with M₁ = Σ k X Xᵀ, M₂ = Σ k² X Xᵀ,
+//!   X = (1, r). Expectation s².
+//!
+//! ∇·ũ of the zero-order mean is that of the kernel sum at the point's
+//! width: (Σ ∇k · (u − ũ)) / Σ k with ∇k = k r/σ² (the width's own
+//! variation with x is not differentiated). A uniform velocity gives Θ = 0
+//! for all three; a rigid rotation only for `fit` (the zero-order mean
+//! sees the rotation about the kernel's centroid).
 
 use mesoflow_abi::{HostV1, PluginError};
 
-/// Results per evaluation point.
-pub struct Filtered {
+/// Results at one evaluation point.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Point {
     /// αp at the point (adaptive width).
-    pub alpha: Vec<f64>,
-    /// ũ at the point.
-    pub u: Vec<[f64; 3]>,
-    /// ∇·ũ at the point.
-    pub div: Vec<f64>,
-    /// Θ at the point: the unbiased weighted residual of the fit, per
-    /// component (NaN where the fit is degenerate).
-    pub theta: Vec<f64>,
+    pub alpha: f64,
     /// The adaptive width used.
-    pub width: Vec<f64>,
-}
-
-impl Filtered {
-    /// The results from point `k` on (these keep the first `k`).
-    pub fn split_off(&mut self, k: usize) -> Filtered {
-        Filtered {
-            alpha: self.alpha.split_off(k),
-            u: self.u.split_off(k),
-            div: self.div.split_off(k),
-            theta: self.theta.split_off(k),
-            width: self.width.split_off(k),
-        }
-    }
+    pub width: f64,
+    /// ũ of the linear fit (`fit`).
+    pub u_fit: [f64; 3],
+    /// ∇·ũ of the linear fit.
+    pub div_fit: f64,
+    /// Θ of the linear fit: its unbiased weighted residual per component
+    /// (NaN where the fit is degenerate).
+    pub theta_fit: f64,
+    /// ũ of eq. 2.5 (the zero-order kernel mean; `eq33`, `local`).
+    pub u_mean: [f64; 3],
+    /// ∇·ũ of the zero-order mean, at the point's width.
+    pub div_mean: f64,
+    /// Θ of eq. 3.3 (`eq33`).
+    pub theta_eq33: f64,
+    /// Θ as the kernel variance about ũ(x) (`local`).
+    pub theta_local: f64,
 }
 
 /// The filter's parameters.
@@ -69,7 +86,7 @@ pub fn filter(
     at: &[[f64; 3]],
     prm: Params,
     host: Option<&HostV1>,
-) -> Result<Filtered, PluginError> {
+) -> Result<Vec<Point>, PluginError> {
     let Params {
         dp,
         width0,
@@ -116,8 +133,6 @@ pub fn filter(
     }
     let xs: [Vec<f64>; 3] = std::array::from_fn(|d| order.iter().map(|&i| x[d][i as usize]).collect());
     let us: [Vec<f64>; 3] = std::array::from_fn(|d| order.iter().map(|&i| u[d][i as usize]).collect());
-    // Visit the particles within `radius` of p: f(k, r) with k the
-    // particle's place in cell order and r = x_k − p.
     let cells = Cells {
         g,
         h,
@@ -132,22 +147,42 @@ pub fn filter(
         ((2.0 * std::f64::consts::PI * s2).powf(-1.5), -0.5 / s2)
     };
     let (norm0, e0) = kernel(width0);
-    // One evaluation point: (αp, ũ, ∇·ũ, Θ, δf).
-    let eval = |p: [f64; 3]| -> (f64, [f64; 3], f64, f64, f64) {
+    // Eq. 3.4 at p, one iteration from δf0.
+    let width_at = |p: [f64; 3]| -> f64 {
         let mut a0 = 0.0;
         cells.visit(p, 1.5 * width0, &mut |_, r| {
             a0 += (e0 * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])).exp()
         });
         a0 *= vp * norm0;
-        let w = if a0 > 0.0 {
+        if a0 > 0.0 {
             (n_p * dp * dp * dp / a0).cbrt().clamp(dp, wmax)
         } else {
             wmax
-        };
+        }
+    };
+    // Eq. 3.3's residual |u_j − ũ(x_j)|² at every particle (cell order),
+    // ũ(x_j) the zero-order mean at the particle's own width.
+    let du2 = par_map(n, host, |k| {
+        let p = [xs[0][k], xs[1][k], xs[2][k]];
+        let w = width_at(p);
+        let (norm, e) = kernel(w);
+        let (mut s0, mut s1) = (0.0, [0.0; 3]);
+        cells.visit(p, 1.5 * w, &mut |q, r| {
+            let kq = norm * (e * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])).exp();
+            s0 += kq;
+            for c in 0..3 {
+                s1[c] += kq * us[c][q];
+            }
+        });
+        let d = [0, 1, 2].map(|c| us[c][k] - s1[c] / s0);
+        d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    })?;
+    let eval = |p: [f64; 3]| -> Point {
+        let w = width_at(p);
         // Weighted moments about p: M₁ = Σ k X Xᵀ and M₂ = Σ k² X Xᵀ with
-        // X = (1, r); Σ k X uᵀ; Σ k |u|².
+        // X = (1, r); Σ k X uᵀ; Σ k |u|²; Σ k |δu|².
         let (mut m1, mut m2) = ([[0.0; 4]; 4], [[0.0; 4]; 4]);
-        let (mut mxu, mut suu) = ([[0.0; 3]; 4], 0.0);
+        let (mut mxu, mut suu, mut sdu) = ([[0.0; 3]; 4], 0.0, 0.0);
         let (norm, e) = kernel(w);
         cells.visit(p, 1.5 * w, &mut |q, r| {
             let k = norm * (e * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])).exp();
@@ -164,6 +199,7 @@ pub fn filter(
                 }
             }
             suu += k * (uq[0] * uq[0] + uq[1] * uq[1] + uq[2] * uq[2]);
+            sdu += k * du2[q];
         });
         for a in 0..4 {
             for b in 0..a {
@@ -172,9 +208,30 @@ pub fn filter(
             }
         }
         let sw = m1[0][0];
+        let nan = [f64::NAN; 3];
+        let mut out = Point {
+            alpha: vp * sw,
+            width: w,
+            u_fit: nan,
+            div_fit: f64::NAN,
+            theta_fit: f64::NAN,
+            u_mean: nan,
+            div_mean: f64::NAN,
+            theta_eq33: f64::NAN,
+            theta_local: f64::NAN,
+        };
         if sw <= 0.0 {
-            return (0.0, [f64::NAN; 3], f64::NAN, f64::NAN, w);
+            out.alpha = 0.0;
+            return out;
         }
+        // The zero-order mean, its divergence and both of its Θ.
+        let um = [0, 1, 2].map(|c| mxu[0][c] / sw);
+        let ru: f64 = (0..3).map(|d| mxu[d + 1][d] - um[d] * m1[0][d + 1]).sum();
+        out.u_mean = um;
+        out.div_mean = -2.0 * e * ru / sw;
+        out.theta_eq33 = sdu / (3.0 * sw);
+        // Rounding can leave the variance a few ulps below 0.
+        out.theta_local = ((suu / sw - (um[0] * um[0] + um[1] * um[1] + um[2] * um[2])) / 3.0).max(0.0);
         match solve4(m1, &mxu) {
             Some(beta) => {
                 // ũ(p) = β₀; ∇·ũ = Σ_d β_{d+1, d}; residual Σk|u|² − Σ βᵀ(Σ k X u).
@@ -183,54 +240,44 @@ pub fn filter(
                     .sum();
                 let dof = sw - trace_solve4(m1, m2).unwrap_or(f64::NAN);
                 let res = (suu - explained).max(0.0);
-                let theta = if dof > 0.0 { res / (3.0 * dof) } else { f64::NAN };
-                (vp * sw, beta[0], beta[1][0] + beta[2][1] + beta[3][2], theta, w)
+                out.theta_fit = if dof > 0.0 { res / (3.0 * dof) } else { f64::NAN };
+                out.u_fit = beta[0];
+                out.div_fit = beta[1][0] + beta[2][1] + beta[3][2];
             }
             // Degenerate positions: the kernel-weighted mean alone.
-            None => (vp * sw, [0, 1, 2].map(|c| mxu[0][c] / sw), f64::NAN, f64::NAN, w),
+            None => out.u_fit = um,
         }
+        out
     };
-    // Points in chunks on the runtime's pool (each point is independent:
-    // the result does not depend on the thread count).
+    par_map(at.len(), host, |i| eval(at[i]))
+}
+
+/// `f(i)` for i in 0..n, in chunks on the runtime's pool when `host` is
+/// given (each point is independent: the result does not depend on the
+/// thread count). Each chunk fills its own slice of the one output.
+fn par_map<T: Send + Default + Clone>(
+    n: usize,
+    host: Option<&HostV1>,
+    f: impl Fn(usize) -> T + Sync,
+) -> Result<Vec<T>, PluginError> {
     const CHUNK: usize = 256;
-    let chunks = at.len().div_ceil(CHUNK);
-    type Point = (f64, [f64; 3], f64, f64, f64);
-    let results: Vec<std::sync::Mutex<Vec<Point>>> = (0..chunks).map(|_| Default::default()).collect();
-    let run = |k: usize| {
-        let v: Vec<Point> = at[k * CHUNK..((k + 1) * CHUNK).min(at.len())]
-            .iter()
-            .map(|&p| eval(p))
-            .collect();
-        if let Ok(mut slot) = results[k].lock() {
-            *slot = v;
+    let mut out = vec![T::default(); n];
+    {
+        let slots: Vec<std::sync::Mutex<&mut [T]>> = out.chunks_mut(CHUNK).map(std::sync::Mutex::new).collect();
+        let run = |k: usize| {
+            if let Ok(mut slot) = slots[k].lock() {
+                for (j, v) in slot.iter_mut().enumerate() {
+                    *v = f(k * CHUNK + j);
+                }
+            }
+        };
+        match host {
+            Some(h) => h.par_for(slots.len(), run)?,
+            None => (0..slots.len()).for_each(run),
         }
-    };
-    match host {
-        Some(h) => h.par_for(chunks, run)?,
-        None => (0..chunks).for_each(run),
-    }
-    let m = at.len();
-    let mut out = Filtered {
-        alpha: Vec::with_capacity(m),
-        u: Vec::with_capacity(m),
-        div: Vec::with_capacity(m),
-        theta: Vec::with_capacity(m),
-        width: Vec::with_capacity(m),
-    };
-    for r in results {
-        for (a, u, d, t, w) in r
-            .into_inner()
-            .map_err(|_| PluginError::new("adaptive filter: a task failed"))?
-        {
-            out.alpha.push(a);
-            out.u.push(u);
-            out.div.push(d);
-            out.theta.push(t);
-            out.width.push(w);
+        if slots.into_iter().any(|s| s.is_poisoned()) {
+            return Err(PluginError::new("adaptive filter: a task failed"));
         }
-    }
-    if out.alpha.len() != m {
-        return Err(PluginError::new("adaptive filter: a task produced no result"));
     }
     Ok(out)
 }

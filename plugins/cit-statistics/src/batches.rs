@@ -96,14 +96,115 @@ impl Batches {
     }
 }
 
-/// Rows of [`conditioned`] (5 values per bin) with the three series' 95%
-/// batch-means half-intervals appended to each.
-pub(crate) fn with_intervals(rows: Vec<f64>, b: &[Batches; 3]) -> Vec<f64> {
-    let ci = b.each_ref().map(|b| b.ci95());
-    rows.chunks(5)
-        .enumerate()
-        .flat_map(|(k, r)| r.iter().copied().chain([ci[0][k], ci[1][k], ci[2][k]]))
-        .collect()
+/// A quantity conditioned on αp/⟨αp⟩ (bins) over all evaluations and by
+/// the sign of ∇·ũ (< 0: compressing; ≥ 0: expanding): per bin its sums,
+/// counts and mini-batches.
+#[derive(Serialize, Deserialize, Debug, Clone)]
+pub(crate) struct Conditioned {
+    sum: [Vec<f64>; 3],
+    n: [Vec<u64>; 3],
+    b: [Batches; 3],
+}
+
+impl Conditioned {
+    pub(crate) fn new(bins: usize) -> Conditioned {
+        Conditioned {
+            sum: std::array::from_fn(|_| vec![0.0; bins]),
+            n: std::array::from_fn(|_| vec![0; bins]),
+            b: std::array::from_fn(|_| Batches::new(bins)),
+        }
+    }
+
+    /// A new sample begins.
+    pub(crate) fn begin(&mut self) {
+        for b in &mut self.b {
+            b.begin();
+        }
+    }
+
+    /// `v` into bin `bin`, all and on the side of the divergence `div`.
+    pub(crate) fn add(&mut self, bin: usize, div: f64, v: f64) {
+        let side = if div < 0.0 { 1 } else { 2 };
+        for k in [0, side] {
+            self.sum[k][bin] += v;
+            self.n[k][bin] += 1;
+            self.b[k].add(bin, v);
+        }
+    }
+
+    /// Per bin: the means (all, compressing, expanding), the count of all,
+    /// then the three means' 95% batch-means half-intervals.
+    pub(crate) fn rows(&self) -> Vec<[f64; 7]> {
+        let ci = self.b.each_ref().map(|b| b.ci95());
+        let mean = |k: usize, b: usize| {
+            if self.n[k][b] > 0 {
+                self.sum[k][b] / self.n[k][b] as f64
+            } else {
+                f64::NAN
+            }
+        };
+        (0..self.sum[0].len())
+            .map(|b| {
+                [
+                    mean(0, b),
+                    mean(1, b),
+                    mean(2, b),
+                    self.n[0][b] as f64,
+                    ci[0][b],
+                    ci[1][b],
+                    ci[2][b],
+                ]
+            })
+            .collect()
+    }
+
+    /// Counts and sums over all bins: all, compressing, expanding.
+    #[cfg(test)]
+    pub(crate) fn totals(&self) -> ([u64; 3], [f64; 3]) {
+        (
+            self.n.each_ref().map(|n| n.iter().sum()),
+            self.sum.each_ref().map(|s| s.iter().sum()),
+        )
+    }
+
+    /// The number of bins.
+    pub(crate) fn bins(&self) -> usize {
+        self.sum[0].len()
+    }
+}
+
+/// A table of conditioned quantities side by side: per bin its centre
+/// (bins of width `max / bins`), then each quantity's [`Conditioned::rows`].
+pub(crate) fn conditioned_table(max: f64, parts: &[&Conditioned]) -> Vec<f64> {
+    let bins = parts.first().map_or(0, |c| c.bins());
+    let rows: Vec<Vec<[f64; 7]>> = parts.iter().map(|c| c.rows()).collect();
+    let mut v = Vec::new();
+    for b in 0..bins {
+        v.push((b as f64 + 0.5) * max / bins as f64);
+        for r in &rows {
+            v.extend(r[b]);
+        }
+    }
+    v
+}
+
+/// The column names of [`conditioned_table`] for quantities named `names`
+/// (after `alpha_over_mean`): NAME, NAME_compressing, NAME_expanding,
+/// `count`_SUFFIX and the three intervals NAME…_ci95.
+pub(crate) fn conditioned_columns(names: &[(&str, &str)]) -> Vec<String> {
+    let mut c = vec!["alpha_over_mean".to_string()];
+    for (name, count) in names {
+        c.extend([
+            name.to_string(),
+            format!("{name}_compressing"),
+            format!("{name}_expanding"),
+            count.to_string(),
+            format!("{name}_ci95"),
+            format!("{name}_compressing_ci95"),
+            format!("{name}_expanding_ci95"),
+        ]);
+    }
+    c
 }
 
 /// Neighbouring mini-batches summed pairwise ([`MINI`] is even).

@@ -1,24 +1,5 @@
-//! Sums over blocks of cells and particles: the conditioned averages, the
-//! kernel-weighted linear fit of the particle velocity, the periodic
-//! stencils.
-
-/// Rows (αp/⟨αp⟩, mean of all, of ∇·ũ < 0, of ∇·ũ ≥ 0, count) of a
-/// quantity conditioned on αp and the sign of ∇·ũ.
-pub(crate) fn conditioned(sum: &[Vec<f64>; 3], n: &[Vec<u64>; 3], bins: usize, max: f64) -> Vec<f64> {
-    let mut v = Vec::new();
-    for b in 0..bins {
-        v.push((b as f64 + 0.5) * max / bins as f64);
-        for k in 0..3 {
-            v.push(if n[k][b] > 0 {
-                sum[k][b] / n[k][b] as f64
-            } else {
-                f64::NAN
-            });
-        }
-        v.push(n[0][b] as f64);
-    }
-    v
-}
+//! Sums over blocks of cells and particles: the least-squares linear fit
+//! of the particle velocity on a block.
 
 /// Sums over one block's particles.
 #[derive(Debug, Clone, Copy, Default)]

@@ -35,7 +35,8 @@
 //! `cit_alpha_pdf`, `cit_slip`, `cit_theta`, and `cit_summary` (one row:
 //! the samples' window `t_first`, `t_last`, `samples`, then each time
 //! average and its 95% interval from five batch means, `NAME_mean` and
-//! `NAME_ci95`).
+//! `NAME_ci95`: the columns of `cit_samples`, then those of
+//! `cit_adaptive` over its own samples).
 //!
 //! | parameter | meaning | default |
 //! |---|---|---|
@@ -46,7 +47,7 @@
 //! | `rdf_bins` | bins up to half the box along each axis | `40` |
 //! | `adaptive_width0` | δf0 / dp | `8.0` |
 //! | `adaptive_np` | Np of eq. 3.4 | `10` |
-//! | `adaptive_max` | bound on δf / δf0 | `1.5` |
+//! | `adaptive_max` | bound on δf / δf0 (the fraction held at it is reported) | `3.0`, or less where the box hosts less |
 //! | `adaptive_particles` | particles evaluated per sample (0: off) | `2000` |
 //! | `adaptive_every` | every this many samples | `5` |
 //! | `euler_stride` | lattice stride of the Eulerian fields, cells (0: off) | `2` |
@@ -57,20 +58,36 @@
 //!   Eulerian ⟨αp αp(+r eᵢ)⟩/⟨αp⟩² of the filtered αp (`cit_rdf`,
 //!   `cit_rdf_euler`; axis 0, 1, 2 = x, y, z).
 //!
-//! * **The adaptive filter** (eq. 3.4, module `adaptive`) at a subset of
-//!   the particles: κp, kp, ⟨Θ⟩p, the mean width and the fraction of
-//!   widths clamped at `adaptive_max` δf0 per evaluation (`cit_adaptive`),
-//!   Θ conditioned on the filtered αp and the sign of ∇·ũp
-//!   (`cit_adaptive_theta`).
+//! * **The adaptive filter** (eq. 3.4, module `adaptive`) with three
+//!   estimators of ũp and Θ, side by side in every table, each column
+//!   named after its estimator:
+//!   - `eq33` — the paper's: ũp the zero-order kernel mean of eq. 2.5,
+//!     δu = up − ũp(xp) with ũp evaluated at each particle, and
+//!     Θ = ⅓ (δu·δu)~, the filtered product (eq. 3.3); kp by eq. 3.2 with
+//!     that ũp (`k_p_eq32`). Biased low for uncorrelated velocities (the
+//!     particle's own weight in ũp(xp); ~7% at Np = 10).
+//!   - `local` — the same ũp, Θ the kernel variance about ũp(x) instead of
+//!     ũp(xp): (|u|²)~ = |ũ|² + 3Θ pointwise, so κp = kp + (3/2)⟨Θ⟩p
+//!     closes up to how far the adaptive kernels are from one filter.
+//!   - `fit` — the kernel-weighted linear fit (ũ exact for linear fields,
+//!     a rigid rotation has Θ = 0), Θ its unbiased residual (`k_p_fit`,
+//!     `theta_p_fit`).
 //!
-//! * **Eulerian fields of the adaptive filter**: at the adaptive samples,
-//!   on the lattice of every `euler_stride`-th cell centre: kp (eq. 3.2)
-//!   and ⟨Θ⟩p as phase averages of the fields (`cit_adaptive`,
-//!   `k_p_field`, `theta_p_field`), Θ per cell conditioned on αp and the
-//!   sign of ∇·ũp (`cit_field_theta`), and the Eulerian r.d.f. and velocity
-//!   correlation of eqs. 3.7–3.8 (`cit_rdf_field`). With the field output
-//!   the fields αp, ũp, ∇·ũp and Θ at every cell centre go to HDF5 beside
-//!   the fluid's (`alpha_p_adaptive`, `up_filtered`, `div_up`, `theta`).
+//!   Evaluated every `adaptive_every` samples at a subset of
+//!   `adaptive_particles` particles (`_particles`: particle averages, which
+//!   are phase averages) and on the lattice of every `euler_stride`-th
+//!   cell centre (`_lattice`: ⟨αp ·⟩/⟨αp⟩): `cit_adaptive` (κp, the mean
+//!   width, the fraction of widths clamped at `adaptive_max` δf0, then kp
+//!   and ⟨Θ⟩p per estimator and place); Θ conditioned on the filtered αp
+//!   and the sign of ∇·ũp, per estimator (`theta_eq33`, `theta_local`,
+//!   `theta_fit` with `_compressing`, `_expanding`, counts and intervals;
+//!   ∇·ũp of the estimator's own ũp) at the particles
+//!   (`cit_adaptive_theta`) and the lattice cells (`cit_field_theta`); the
+//!   Eulerian r.d.f. and velocity correlation of eqs. 3.7–3.8 with the
+//!   paper's ũp (`cit_rdf_field`). With the field output the fields at
+//!   every cell centre go to HDF5 beside the fluid's: `alpha_p_adaptive`,
+//!   `up_filtered` and `div_up` (eq. 2.5), `theta` (eq. 3.3),
+//!   `theta_local`, `theta_fit`.
 
 use abi_stable::std_types::{RString, RVec};
 use mesoflow_abi::{FieldV1, FootprintV1, PluginError, Registration, Setup, SnapshotV1, StatisticsModel, TableV1};
@@ -83,7 +100,7 @@ mod blocks;
 mod pdf;
 mod twopoint;
 
-use batches::{with_intervals, Batches};
+use batches::{conditioned_columns, conditioned_table, Batches, Conditioned};
 use blocks::*;
 use pdf::*;
 
@@ -122,6 +139,11 @@ struct Config {
     /// are evaluated on at the adaptive samples (0: off).
     euler_stride: usize,
 }
+
+/// The default bound on δf/δf0: eq. 3.4 asks for up to ~2.6 δf0 (21 dp)
+/// in cit-smoke's voids; 3 covers that (a smaller box lowers it to what it
+/// hosts, as the case as run states).
+const ADAPTIVE_MAX: f64 = 3.0;
 
 /// A `cit_summary` column pair: its name and the sample scalar it averages.
 type SummarySeries = (&'static str, fn(&Sample) -> f64);
@@ -163,32 +185,21 @@ struct Acc {
     counts: Vec<u64>,
     slip_sum: Vec<f64>,
     slip_n: Vec<u64>,
-    /// Θ per block binned by αp/⟨αp⟩: all blocks, ∇·ũ < 0, ∇·ũ ≥ 0.
-    theta_sum: [Vec<f64>; 3],
-    theta_n: [Vec<u64>; 3],
+    /// Θ per block binned by αp/⟨αp⟩ and the sign of the fit's ∇·ũ.
+    theta: Conditioned,
     samples: Vec<Sample>,
     two: twopoint::TwoPoint,
-    /// Adaptive-filter Θ per particle binned by αp/⟨αp⟩: all, ∇·ũ < 0, ≥ 0.
-    ad_theta_sum: [Vec<f64>; 3],
-    ad_theta_n: [Vec<u64>; 3],
-    /// Per adaptive sample: time, κp, kp, ⟨Θ⟩p, mean δf/dp (over the
-    /// particle subset), then kp and ⟨Θ⟩p from the Eulerian fields, and
-    /// the fraction of the particle subset whose width eq. 3.4 asked
-    /// beyond the bound `adaptive_max` δf0 (clamped to it).
-    ad_rows: Vec<[f64; 8]>,
-    /// The adaptive filter's Eulerian Θ per lattice cell binned by
-    /// αp/⟨αp⟩: all, ∇·ũ < 0, ≥ 0.
-    field_theta_sum: [Vec<f64>; 3],
-    field_theta_n: [Vec<u64>; 3],
+    /// The adaptive filter's Θ at the particle subset, binned by its
+    /// αp/⟨αp⟩ and the sign of ∇·ũ, per estimator (`eq33`, `local`, `fit`).
+    ad_theta: [Conditioned; 3],
+    /// Per adaptive sample: the columns `ADAPTIVE_COLUMNS`.
+    ad_rows: Vec<[f64; 14]>,
+    /// The same at the lattice points (the Eulerian fields).
+    field_theta: [Conditioned; 3],
     /// Eqs. 3.7–3.8 from the adaptive filter's fields on the lattice.
     field_two: Option<twopoint::FieldCorrelation>,
-    /// The same binned quantities by mini-batches of samples, for their
-    /// batch-means intervals: slip, Θ (blocks), Θ (adaptive, particles),
-    /// Θ (adaptive, lattice).
+    /// The slip by mini-batches of samples, for its batch-means intervals.
     slip_b: Batches,
-    theta_b: [Batches; 3],
-    ad_theta_b: [Batches; 3],
-    field_theta_b: [Batches; 3],
 }
 
 fn config_error(key: &str, v: impl std::fmt::Display, what: &str) -> PluginError {
@@ -201,12 +212,14 @@ impl StatisticsModel for CitStatistics {
     const DESCRIPTION: &'static str =
         "CIT statistics on blocks of cells: alpha_p PDF vs Poisson and log-normal, slip vs alpha_p, kappa_p = k_p + 3/2 <Theta>_p (Capecelatro, Desjardins & Fox 2014)";
 
-    /// The model's memory at its peak, in a sample: per particle, its
-    /// block index, its fluctuation (3 `f64`) and a cell-sorted copy of
-    /// its position and velocity with the sort order (~96 B); per block,
-    /// the sums of the linear fit and the counts (~192 B); per point of
-    /// the Eulerian lattice (one cell in `euler_stride`³), its position,
-    /// the kernel estimates and the fluctuation (~128 B). The accumulated
+    /// The model's memory at its peak, in a sample or at a field output:
+    /// per particle, its block index, its fluctuation (3 `f64`), a
+    /// cell-sorted copy of its position and velocity with the sort order
+    /// and its cell, and its eq. 3.3 residual (~112 B); per block, the sums
+    /// of the linear fit and the counts (~192 B); per point of the Eulerian
+    /// lattice (one cell in `euler_stride`³), its position and results
+    /// (~128 B); at a field output, per cell, the adaptive filter's results
+    /// (104 B) and the six fields made from them (64 B). The accumulated
     /// histograms and series are small beside these.
     fn footprint(setup: &Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
         let r: RawConfig = setup.parse_config()?;
@@ -219,7 +232,9 @@ impl StatisticsModel for CitStatistics {
         } else {
             0
         };
-        let bytes = 96 * setup.scene.n_particles + 192 * blocks + 128 * lattice;
+        let adaptive = r.adaptive_particles.unwrap_or(2000) > 0;
+        let fields = if adaptive { 168 * c.iter().product::<usize>() } else { 0 };
+        let bytes = (112 * setup.scene.n_particles + 192 * blocks + 128 * lattice).max(fields);
         Ok(Some(FootprintV1 {
             bytes: bytes as u64,
             checkpoint_bytes: 0,
@@ -267,7 +282,28 @@ impl StatisticsModel for CitStatistics {
         };
         let adaptive_width0 = pos("adaptive_width0", r.adaptive_width0, 8.0)?;
         let adaptive_np = pos("adaptive_np", r.adaptive_np, 10.0)?;
-        let adaptive_max = pos("adaptive_max", r.adaptive_max, 1.5)?;
+        // The widest kernel the periodic box hosts: at most 1% of its mass
+        // beyond half the shortest box length along an axis (neighbours are
+        // taken at their nearest image), σ ≤ (L/2)/2.576.
+        let mesh = setup.scene.mesh;
+        let half = (0..3)
+            .map(|d| 0.5 * mesh.cells[d] as f64 * mesh.spacing[d])
+            .fold(f64::INFINITY, f64::min);
+        let hosted = half / 2.576 * (8.0 * std::f64::consts::LN_2).sqrt() / (adaptive_width0 * setup.scene.d_p);
+        let adaptive_max = match r.adaptive_max {
+            None => ADAPTIVE_MAX.min(hosted),
+            Some(v) if v.is_finite() && v > 0.0 && v <= hosted => v,
+            Some(v) if v.is_finite() && v > hosted => {
+                return Err(config_error(
+                    "adaptive_max",
+                    v,
+                    &format!(
+                    "at most {hosted:.3} in this box (1.5 x that x delta_f0 would reach past half its shortest side)"
+                ),
+                ))
+            }
+            Some(v) => return Err(config_error("adaptive_max", v, "a finite number > 0")),
+        };
         let adaptive_particles = r.adaptive_particles.unwrap_or(2000);
         if adaptive_particles < 0 {
             return Err(config_error(
@@ -284,7 +320,6 @@ impl StatisticsModel for CitStatistics {
         if euler_stride < 0 {
             return Err(config_error("euler_stride", euler_stride, "an integer >= 0 (0: off)"));
         }
-        let mesh = setup.scene.mesh;
         let nb = mesh.cells.map(|n| (n / block as usize).max(1));
         let g = setup.scene.gravity;
         let gm = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
@@ -314,11 +349,9 @@ impl StatisticsModel for CitStatistics {
             g_hat,
             slip_scale: scale,
             acc: Acc {
-                field_theta_sum: std::array::from_fn(|_| vec![0.0; slip_bins as usize]),
-                field_theta_n: std::array::from_fn(|_| vec![0; slip_bins as usize]),
+                field_theta: std::array::from_fn(|_| Conditioned::new(slip_bins as usize)),
                 field_two: None,
-                ad_theta_sum: std::array::from_fn(|_| vec![0.0; slip_bins as usize]),
-                ad_theta_n: std::array::from_fn(|_| vec![0; slip_bins as usize]),
+                ad_theta: std::array::from_fn(|_| Conditioned::new(slip_bins as usize)),
                 ad_rows: Vec::new(),
                 two: twopoint::TwoPoint::new(
                     rdf_radius * setup.scene.d_p,
@@ -328,13 +361,9 @@ impl StatisticsModel for CitStatistics {
                 ),
                 counts: Vec::new(),
                 slip_b: Batches::new(slip_bins as usize),
-                theta_b: std::array::from_fn(|_| Batches::new(slip_bins as usize)),
-                ad_theta_b: std::array::from_fn(|_| Batches::new(slip_bins as usize)),
-                field_theta_b: std::array::from_fn(|_| Batches::new(slip_bins as usize)),
                 slip_sum: vec![0.0; slip_bins as usize],
                 slip_n: vec![0; slip_bins as usize],
-                theta_sum: std::array::from_fn(|_| vec![0.0; slip_bins as usize]),
-                theta_n: std::array::from_fn(|_| vec![0; slip_bins as usize]),
+                theta: Conditioned::new(slip_bins as usize),
                 samples: Vec::new(),
             },
         })
@@ -369,9 +398,7 @@ impl StatisticsModel for CitStatistics {
         // Energy split.
         let (mut kappa, mut kp, mut theta_w, mut theta_n) = (0.0, 0.0, 0.0, 0.0);
         self.acc.slip_b.begin();
-        for b in &mut self.acc.theta_b {
-            b.begin();
-        }
+        self.acc.theta.begin();
         for (b, a) in acc.iter().enumerate() {
             if cnt[b] == 0 {
                 continue;
@@ -389,12 +416,7 @@ impl StatisticsModel for CitStatistics {
                 // Θ conditioned on αp/⟨αp⟩, all blocks and by the sign of ∇·ũ.
                 let bin = (m / (n as f64 / nbt as f64) / self.c.slip_max * self.c.slip_bins as f64).floor() as usize;
                 if bin < self.c.slip_bins {
-                    let side = if fit.divergence < 0.0 { 1 } else { 2 };
-                    for k in [0, side] {
-                        self.acc.theta_sum[k][bin] += th;
-                        self.acc.theta_n[k][bin] += 1;
-                        self.acc.theta_b[k].add(bin, th);
-                    }
+                    self.acc.theta.add(bin, fit.divergence, th);
                 }
             }
         }
@@ -478,11 +500,14 @@ impl StatisticsModel for CitStatistics {
             components,
             values: values.into(),
         };
+        let scalar = |name: &str, get: fn(&adaptive::Point) -> f64| field(name, 1, f.iter().map(get).collect());
         Ok(vec![
-            field("alpha_p_adaptive", 1, f.alpha),
-            field("up_filtered", 3, f.u.into_iter().flatten().collect()),
-            field("div_up", 1, f.div),
-            field("theta", 1, f.theta),
+            scalar("alpha_p_adaptive", |p| p.alpha),
+            field("up_filtered", 3, f.iter().flat_map(|p| p.u_mean).collect()),
+            scalar("div_up", |p| p.div_mean),
+            scalar("theta", |p| p.theta_eq33),
+            scalar("theta_local", |p| p.theta_local),
+            scalar("theta_fit", |p| p.theta_fit),
         ])
     }
 
@@ -600,92 +625,38 @@ impl StatisticsModel for CitStatistics {
             &["alpha_over_mean", "slip", "blocks", "slip_ci95"],
             v,
         ));
-        let v = with_intervals(
-            conditioned(
-                &self.acc.theta_sum,
-                &self.acc.theta_n,
-                self.c.slip_bins,
-                self.c.slip_max,
-            ),
-            &self.acc.theta_b,
-        );
-        let va = with_intervals(
-            conditioned(
-                &self.acc.ad_theta_sum,
-                &self.acc.ad_theta_n,
-                self.c.slip_bins,
-                self.c.slip_max,
-            ),
-            &self.acc.ad_theta_b,
-        );
-        out.push(table(
-            "cit_adaptive_theta",
-            &[
-                "alpha_over_mean",
-                "theta",
-                "theta_compressing",
-                "theta_expanding",
-                "particles",
-                "theta_ci95",
-                "theta_compressing_ci95",
-                "theta_expanding_ci95",
-            ],
-            va,
-        ));
+        // Θ conditioned on αp: by estimator at the particle subset and on
+        // the lattice, and on blocks.
+        let names = |count: &str| -> Vec<String> {
+            let named: Vec<(String, String)> = adaptive_sample::ESTIMATORS
+                .iter()
+                .map(|e| (format!("theta_{e}"), format!("{count}_{e}")))
+                .collect();
+            let named: Vec<(&str, &str)> = named.iter().map(|(a, b)| (a.as_str(), b.as_str())).collect();
+            conditioned_columns(&named)
+        };
+        let cond = |name: &str, cols: Vec<String>, parts: &[&Conditioned]| {
+            let cols: Vec<&str> = cols.iter().map(|c| c.as_str()).collect();
+            table(name, &cols, conditioned_table(self.c.slip_max, parts))
+        };
+        let ad: Vec<&Conditioned> = self.acc.ad_theta.iter().collect();
+        out.push(cond("cit_adaptive_theta", names("particles"), &ad));
         out.push(table(
             "cit_adaptive",
-            &[
-                "time",
-                "kappa_p",
-                "k_p",
-                "theta_p",
-                "width_over_dp",
-                "k_p_field",
-                "theta_p_field",
-                "width_clamped_fraction",
-            ],
+            &adaptive_sample::ADAPTIVE_COLUMNS,
             self.acc.ad_rows.iter().flatten().copied().collect(),
         ));
-        out.push(table(
-            "cit_field_theta",
-            &[
-                "alpha_over_mean",
-                "theta",
-                "theta_compressing",
-                "theta_expanding",
-                "cells",
-                "theta_ci95",
-                "theta_compressing_ci95",
-                "theta_expanding_ci95",
-            ],
-            with_intervals(
-                conditioned(
-                    &self.acc.field_theta_sum,
-                    &self.acc.field_theta_n,
-                    self.c.slip_bins,
-                    self.c.slip_max,
-                ),
-                &self.acc.field_theta_b,
-            ),
-        ));
+        let field: Vec<&Conditioned> = self.acc.field_theta.iter().collect();
+        out.push(cond("cit_field_theta", names("cells"), &field));
         out.push(table(
             "cit_rdf_field",
             &["axis", "r", "g0", "R"],
             self.acc.field_two.as_ref().map(|f| f.rows()).unwrap_or_default(),
         ));
-        out.push(table(
+        out.push(cond(
             "cit_theta",
-            &[
-                "alpha_over_mean",
-                "theta",
-                "theta_compressing",
-                "theta_expanding",
-                "blocks",
-                "theta_ci95",
-                "theta_compressing_ci95",
-                "theta_expanding_ci95",
-            ],
-            v,
+            conditioned_columns(&[("theta", "blocks")]),
+            &[&self.acc.theta],
         ));
         // Two-point statistics, Lagrangian and Eulerian, per axis.
         let t = &self.acc.two;
@@ -732,6 +703,14 @@ impl StatisticsModel for CitStatistics {
         ];
         for (name, f) in series {
             let x: Vec<f64> = samples.iter().map(f).collect();
+            let (m, ci) = batch_means(&x, 5);
+            columns.extend([format!("{name}_mean"), format!("{name}_ci95")]);
+            v.extend([m, ci]);
+        }
+        // The adaptive filter's columns over its own samples (every
+        // `adaptive_every`-th, NaN where none was taken).
+        for (j, name) in adaptive_sample::ADAPTIVE_COLUMNS.iter().enumerate().skip(1) {
+            let x: Vec<f64> = self.acc.ad_rows.iter().map(|r| r[j]).collect();
             let (m, ci) = batch_means(&x, 5);
             columns.extend([format!("{name}_mean"), format!("{name}_ci95")]);
             v.extend([m, ci]);
@@ -784,7 +763,7 @@ impl CitStatistics {
     }
 
     /// The adaptive filter's fields at every cell centre.
-    fn cell_fields(&self, x: [&[f64]; 3], u: [&[f64]; 3]) -> Result<adaptive::Filtered, PluginError> {
+    fn cell_fields(&self, x: [&[f64]; 3], u: [&[f64]; 3]) -> Result<Vec<adaptive::Point>, PluginError> {
         let (_, pts) = self.lattice(1);
         adaptive::filter(x, u, &pts, self.adaptive_params(), Some(&self.host))
     }
@@ -814,5 +793,7 @@ pub(crate) fn stencil(k: usize) -> Vec<usize> {
     v
 }
 
+#[cfg(test)]
+mod estimator_tests;
 #[cfg(test)]
 mod tests;

@@ -13,6 +13,19 @@ extern "C" fn serial(n: usize, task: TaskFn, data: *const c_void) {
 
 /// A box of 32³ unit cells (blocks of 4³: 512 blocks), gravity along −x.
 fn model(config: &str) -> CitStatistics {
+    try_model(config).unwrap()
+}
+
+/// The error a configuration is refused with (its key and message).
+fn refused(config: &str) -> String {
+    match try_model(config) {
+        Ok(_) => panic!("{config:?} was accepted"),
+        Err(e) => format!("{}: {}", e.key.as_ref().map_or("", |k| k.as_str()), e.message),
+    }
+}
+
+/// [`model`], or the error.
+fn try_model(config: &str) -> Result<CitStatistics, PluginError> {
     let mesh = MeshV1 {
         cells: [32, 32, 32],
         spacing: [1.0; 3],
@@ -39,19 +52,19 @@ fn model(config: &str) -> CitStatistics {
             parallel_for: serial,
         },
     };
-    CitStatistics::new(&setup).unwrap()
+    CitStatistics::new(&setup)
 }
 
 /// A small deterministic generator (xorshift64*), uniform in [0, 1).
-struct Rng(u64);
+pub(crate) struct Rng(pub(crate) u64);
 impl Rng {
-    fn next(&mut self) -> f64 {
+    pub(crate) fn next(&mut self) -> f64 {
         self.0 ^= self.0 >> 12;
         self.0 ^= self.0 << 25;
         self.0 ^= self.0 >> 27;
         (self.0.wrapping_mul(0x2545F4914F6CDD1D) >> 11) as f64 / (1u64 << 53) as f64
     }
-    fn gauss(&mut self) -> f64 {
+    pub(crate) fn gauss(&mut self) -> f64 {
         let (a, b) = (self.next().max(1e-300), self.next());
         (-2.0 * a.ln()).sqrt() * (2.0 * std::f64::consts::PI * b).cos()
     }
@@ -235,17 +248,13 @@ fn theta_is_conditioned_on_the_sign_of_the_fitted_divergence() {
             ]
         });
         sample(&mut m, &p, [&[], &[], &[]]);
-        let (comp, exp) = (
-            m.acc.theta_n[1].iter().sum::<u64>(),
-            m.acc.theta_n[2].iter().sum::<u64>(),
-        );
-        let all: u64 = m.acc.theta_n[0].iter().sum();
+        let ([all, comp, exp], sums) = m.acc.theta.totals();
         if c < 0.0 {
             assert!(comp == all && exp == 0, "{comp} {exp} {all}");
         } else {
             assert!(exp == all && comp == 0, "{comp} {exp} {all}");
         }
-        let th = m.acc.theta_sum[0].iter().sum::<f64>() / all as f64;
+        let th = sums[0] / all as f64;
         assert!((th / s2 - 1.0).abs() < 0.05, "theta {th}");
     }
 }
@@ -329,21 +338,25 @@ fn the_adaptive_filter_reproduces_linear_fields_and_their_divergence() {
         checked += 1;
         for c in 0..3 {
             assert!(
-                (f.u[k][c] - p.u[c][k]).abs() < 1e-9,
+                (f[k].u_fit[c] - p.u[c][k]).abs() < 1e-9,
                 "particle {k}: {:?} vs {}",
-                f.u[k],
+                f[k].u_fit,
                 p.u[c][k]
             );
         }
-        assert!((f.div[k] - (0.02 - 0.05 + 0.01)).abs() < 1e-9, "div {}", f.div[k]);
-        assert!(f.width[k] >= dp && f.width[k] <= 1.5 * 8.0 * dp);
+        assert!(
+            (f[k].div_fit - (0.02 - 0.05 + 0.01)).abs() < 1e-9,
+            "div {}",
+            f[k].div_fit
+        );
+        assert!(f[k].width >= dp && f[k].width <= 1.5 * 8.0 * dp);
     }
     assert!(checked > 1000, "{checked}");
 }
 
 /// The adaptive filter's parameters of CDF 2014 (δf0 = 8 dp, Np = 10) in
 /// the 32³ box.
-fn params(dp: f64) -> adaptive::Params {
+pub(crate) fn params(dp: f64) -> adaptive::Params {
     adaptive::Params {
         dp,
         width0: 8.0 * dp,
@@ -393,10 +406,18 @@ fn the_adaptive_fields_at_cell_centres_reproduce_a_linear_field_with_zero_theta(
         checked += 1;
         let want = lin(*x);
         for c in 0..3 {
-            assert!((f.u[k][c] - want[c]).abs() < 1e-9, "cell {k}: {:?} vs {want:?}", f.u[k]);
+            assert!(
+                (f[k].u_fit[c] - want[c]).abs() < 1e-9,
+                "cell {k}: {:?} vs {want:?}",
+                f[k].u_fit
+            );
         }
-        assert!((f.div[k] - (0.02 - 0.05 + 0.01)).abs() < 1e-9, "div {}", f.div[k]);
-        assert!(f.theta[k].abs() < 1e-12, "theta {}", f.theta[k]);
+        assert!(
+            (f[k].div_fit - (0.02 - 0.05 + 0.01)).abs() < 1e-9,
+            "div {}",
+            f[k].div_fit
+        );
+        assert!(f[k].theta_fit.abs() < 1e-12, "theta {}", f[k].theta_fit);
     }
     assert!(checked > 1000, "{checked}");
 }
@@ -430,7 +451,7 @@ fn the_adaptive_theta_field_of_uncorrelated_gaussian_velocities_is_their_varianc
         None,
     )
     .unwrap();
-    let th: Vec<f64> = f.theta.iter().copied().filter(|t| t.is_finite()).collect();
+    let th: Vec<f64> = f.iter().map(|p| p.theta_fit).filter(|t| t.is_finite()).collect();
     let mean = th.iter().sum::<f64>() / th.len() as f64;
     eprintln!("theta field: mean {mean} over {} cells (s2 = {s2})", th.len());
     assert_eq!(th.len(), at.len());
@@ -564,7 +585,7 @@ fn the_summary_is_one_named_row_with_its_window() {
 fn the_clamped_fraction_counts_the_widths_held_at_the_bound() {
     // 4000 particles of d = 0.1 in 32³: αp = 6.4e-5, so eq. 3.4 asks for
     // δf ≈ 2–5 (a lone particle's own kernel gives 2.3), far beyond
-    // 1.5 δf0 = 1.2 and far below 20 δf0 = 16.
+    // 1.5 δf0 = 1.2 and far below 15 δf0 = 12.
     let fraction = |max: f64| {
         let mut rng = Rng(17);
         let cfg = format!("adaptive_every = 1\nadaptive_particles = 200\neuler_stride = 0\nadaptive_max = {max}");
@@ -579,8 +600,22 @@ fn the_clamped_fraction_counts_the_widths_held_at_the_bound() {
         (t.values[j], t.values[w])
     };
     let (low, w_low) = fraction(1.5);
-    let (high, w_high) = fraction(20.0);
+    let (high, w_high) = fraction(15.0);
     assert!(low > 0.95, "{low} (mean width {w_low} dp)");
     assert!((w_low - 12.0).abs() < 0.5, "clamped widths sit at 1.5 x 8 dp: {w_low}");
     assert_eq!(high, 0.0, "mean width {w_high} dp");
+}
+
+#[test]
+fn the_width_bound_is_what_the_box_hosts() {
+    // δf0 = 8 dp = 0.8 in 32³: a Gaussian keeps all but 1% of its mass
+    // within ±16 along an axis up to σ = 16/2.576, δf = 14.63 = 18.28 δf0.
+    // The default 3 fits; beyond the bound the
+    // configuration is refused, naming the key and the bound.
+    let hosted = 16.0 / 2.576 * (8.0 * std::f64::consts::LN_2).sqrt() / 0.8;
+    assert!((hosted - 18.28).abs() < 0.01, "{hosted}");
+    assert_eq!(model("").c.adaptive_max, 3.0);
+    assert_eq!(model("adaptive_max = 18.0").c.adaptive_max, 18.0);
+    let err = refused("adaptive_max = 18.5");
+    assert!(err.contains("adaptive_max") && err.contains("18.28"), "{err}");
 }
