@@ -10,7 +10,8 @@ fn cit_smoke_clusters() {
     // The README's main job, to t = 10 τp (about a minute on 2 cores).
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/cit-smoke.toml"))
         .unwrap()
-        .replace("end = 15.0", "end = 10.0")
+        .replace("end = 40.0", "end = 10.0")
+        .replace("statistics_start = 10.0", "statistics_start = 0.0")
         .replace("fields_every = 500", "fields_every = 0");
     let c = TempCase::new(&text);
     c.run(2).expect("run");
@@ -35,22 +36,35 @@ fn cit_smoke_clusters() {
     );
     assert!(ks_l < ks_p, "KS log-normal {ks_l} vs Poisson {ks_p}");
 
-    // The adaptive filter's energy split from its Eulerian fields, printed
-    // for the record (it need not close: the fields' kp and ⟨Θ⟩p are phase
-    // averages of smoothed fields).
+    // The adaptive filter's energy split by estimator, printed for the
+    // record: every kp and ⟨Θ⟩p positive and kp below κp (each estimator
+    // splits κp into a correlated and an uncorrelated part; how well the
+    // parts add up is cases/README.md's "The energy split is not a closure").
     let ad = std::fs::read_to_string(c.out().join("stats/cit_adaptive.csv")).unwrap();
-    let last: Vec<f64> = ad
-        .lines()
-        .last()
-        .unwrap()
-        .split(',')
-        .map(|v| v.parse().unwrap())
-        .collect();
-    eprintln!(
-        "cit-smoke: adaptive filter at t = {:.2}: kappa_p {:.3e}, particles k_p {:.3e} Theta {:.3e}, fields k_p {:.3e} Theta {:.3e}",
-        last[0], last[1], last[2], last[3], last[5], last[6]
-    );
-    assert!(last[5] > 0.0 && last[6] > 0.0 && last[5] < last[1], "{last:?}");
+    let mut lines = ad.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let last: Vec<f64> = lines.last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    let get = |name: &str| {
+        last[head
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("no column {name}"))]
+    };
+    let kappa = get("kappa_p_particles");
+    for place in ["particles", "lattice"] {
+        for (k, theta) in [("eq32", "eq33"), ("eq32", "local"), ("fit", "fit")] {
+            let (kp, th) = (
+                get(&format!("k_p_{k}_{place}")),
+                get(&format!("theta_p_{theta}_{place}")),
+            );
+            eprintln!(
+                "cit-smoke: adaptive filter at t = {:.2}, {theta} at the {place}: kappa_p {kappa:.3e} k_p {kp:.3e} Theta {th:.3e}, residual {:+.3}",
+                get("time"),
+                (kappa - kp - 1.5 * th) / kappa
+            );
+            assert!(kp > 0.0 && th > 0.0 && kp < kappa, "{theta} {place}: {kp} {th} {kappa}");
+        }
+    }
 
     // Its report: every figure a PNG, linked from the page.
     let out = cli(&["report", c.out().to_str().unwrap()]);

@@ -27,6 +27,9 @@ use plotters::prelude::*;
 
 use mesoflow::output::write_atomic;
 
+mod verdicts;
+use verdicts::adaptive_split;
+
 pub(crate) use crate::charts::{line_chart, marked_chart, range};
 
 const FONT_PATHS: [&str; 2] = [
@@ -497,7 +500,7 @@ fn plane_figures(
         )?;
         figures.push((
             "fig4_planes.png".into(),
-            "Fig. 4 analogue: Theta and div u_p from the adaptive filter on the mid plane, alpha_p = 3<alpha_p> outlined (last snapshot)".into(),
+            "Fig. 4 analogue: Theta (eq. 3.3) and the divergence of u_p filtered by eq. 2.5, from the adaptive filter on the mid plane, alpha_p = 3<alpha_p> outlined (last snapshot)".into(),
         ));
     }
     Ok(())
@@ -579,32 +582,36 @@ pub fn report(run: &Path) -> Result<PathBuf> {
     }
     let stationarity = match st.since {
         Some(s) => format!(
-            "stationary since t = {s:.3} (windowed means of Var[alpha_p], fluid KE, mean particle velocity and pressure gradient along gravity drift by less than {tol} over {window}; recomputed from monitor.csv)"
+            "by the drift criterion, stationary since t = {s:.3} (windowed means of Var[alpha_p], fluid KE, mean particle velocity and pressure gradient along gravity drift by less than {tol} over {window}; recomputed from monitor.csv)"
         ),
         None => format!(
-            "not stationary at the end (window {window}, tolerance {tol}; recomputed from monitor.csv)"
+            "by the drift criterion, not stationary at the end (the halves of the last {window} differ by more than {tol} in some monitored mean; a precision criterion, which a small box's fluctuations can exceed for ever; the statistics window's own test is below)"
         ),
     };
 
     // Every statistics figure says which window it averages and whether the
-    // run was stationary there.
+    // run was stationary there (the halves test on the monitors).
     let stats = run.join("stats");
     let summary_table = Table::read(&stats.join(crate::cit_names::SUMMARY)).ok();
-    let when = match &summary_table {
+    let names = [
+        "Var[alpha_p]".to_string(),
+        "fluid kinetic energy".to_string(),
+        format!("mean particle velocity along gravity ({axis})"),
+        format!("mean pressure gradient along gravity ({axis})"),
+    ];
+    let (when, window_line) = match &summary_table {
         Some(sm) => {
-            let first = sm.first("t_first");
-            format!(
-                "; averaged over the samples from t = {first:.3} to {:.3} ({} samples); the run: {}",
-                sm.first("t_last"),
-                sm.first("samples"),
-                match st.since {
-                    Some(s) if s <= first => format!("stationary over the whole window (since t = {s:.3})"),
-                    Some(s) => format!("stationary only from t = {s:.3}: the window includes the transient before it"),
-                    None => "never stationary: these averages describe a transient".into(),
-                }
+            let (first, last) = (sm.first("t_first"), sm.first("t_last"));
+            let verdict = verdicts::window(&t, &names, &cols, first, last);
+            (
+                format!(
+                    "; averaged over the samples from t = {first:.3} to {last:.3} ({} samples); the run: {verdict}",
+                    sm.first("samples")
+                ),
+                format!("t = {first:.3} to {last:.3}: {verdict}"),
             )
         }
-        None => String::new(),
+        None => (String::new(), String::new()),
     };
     // Fig. 2 analogues from the cit statistics.
     table_figure(
@@ -706,31 +713,46 @@ pub fn report(run: &Path) -> Result<PathBuf> {
             format!("Fig. 3 analogue: two-point statistics, streamwise and spanwise, the Lagrangian (pairs of particles) beside the Eulerian (filtered fields){when}"),
         ));
     }
-    // The adaptive filter's Θ when present (the paper's), else the blocks'.
-    let (theta_file, theta_how, theta_count) = if stats.join(crate::cit_names::ADAPTIVE_THETA).exists() {
+    // The adaptive filter's Θ when present, by the paper's estimator (eq.
+    // 3.3) with the linear fit's beside it; else the blocks'.
+    let adaptive = stats.join(crate::cit_names::ADAPTIVE_THETA).exists();
+    let (theta_file, theta_how, series, count, ci) = if adaptive {
         (
             crate::cit_names::ADAPTIVE_THETA,
-            "adaptive filter, eq. 3.4",
-            "particles",
+            "the adaptive filter of eq. 3.4 at a subset of the particles; Θ by eq. 3.3 with ũp of eq. 2.5 (columns theta_eq33*), and the kernel-weighted linear fit's unbiased residual (theta_fit) in green",
+            vec![
+                ("eq. 3.3, all", "theta_eq33", BLACK),
+                ("eq. 3.3, ∇·ũp < 0", "theta_eq33_compressing", RED),
+                ("eq. 3.3, ∇·ũp > 0", "theta_eq33_expanding", BLUE),
+                ("linear fit, all", "theta_fit", GREEN),
+            ],
+            "particles_eq33",
+            "theta_eq33_ci95",
         )
     } else {
-        (crate::cit_names::THETA, "blocks", "blocks")
+        (
+            crate::cit_names::THETA,
+            "blocks of cells; Θ the unbiased residual of the block's linear fit",
+            vec![
+                ("all", "theta", BLACK),
+                ("∇·ũp < 0", "theta_compressing", RED),
+                ("∇·ũp > 0", "theta_expanding", BLUE),
+            ],
+            "blocks",
+            "theta_ci95",
+        )
     };
     table_figure(
         &stats.join(theta_file),
         &out.join("fig4_theta.png"),
         "granular temperature Θ conditioned on αp",
         ("alpha_over_mean", "αp/⟨αp⟩"),
-        &[
-            ("all", "theta", BLACK),
-            ("∇·ũp < 0", "theta_compressing", RED),
-            ("∇·ũp > 0", "theta_expanding", BLUE),
-        ],
+        &series,
         false,
-        Some((theta_count, "evaluations per bin, all samples")),
-        Some("theta_ci95"),
+        Some((count, "evaluations per bin, all samples")),
+        Some(ci),
         format!(
-            "Fig. 4 analogue: Θ conditioned on αp/⟨αp⟩ and on the sign of ∇·ũp ({theta_how}; grey: the 95% batch-means interval of all; the counts below){when}"
+            "Fig. 4 analogue: Θ conditioned on αp/⟨αp⟩ and on the sign of ∇·ũp ({theta_how}; grey: the 95% batch-means interval of the first; the counts below){when}"
         ),
         &mut figures,
     )?;
@@ -750,6 +772,9 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         if let Some(v) = summary.get(key) {
             html.push_str(&format!("<p><b>{key}</b>: {}</p>\n", esc(&v.to_string())));
         }
+    }
+    if !window_line.is_empty() {
+        html.push_str(&format!("<p><b>statistics window</b>: {}</p>\n", esc(&window_line)));
     }
     html.push_str(&format!("<p><b>stationarity</b>: {}</p>\n", esc(&stationarity)));
     if let Some(s) = &summary_table {
@@ -775,6 +800,7 @@ pub fn report(run: &Path) -> Result<PathBuf> {
             ));
         }
         html.push_str("</table>\n");
+        html.push_str(&adaptive_split(s));
     }
     for (file, caption) in &figures {
         html.push_str(&format!(

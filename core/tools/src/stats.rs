@@ -3,7 +3,7 @@
 //! Welch's test and Holm's step-down correction (`study`, `compare`,
 //! `bench`).
 
-use statrs::distribution::{ContinuousCDF, StudentsT};
+use statrs::distribution::{ContinuousCDF, Normal, StudentsT};
 
 /// The median (sorts `v`).
 pub(crate) fn median(v: &mut [f64]) -> f64 {
@@ -157,9 +157,193 @@ pub fn holm(p: &[f64]) -> Vec<f64> {
     out
 }
 
+/// A stretch of a window: its time average and the standard error of
+/// that average.
+#[derive(Debug, Clone, Copy)]
+pub struct Stretch {
+    /// The time average.
+    pub mean: f64,
+    /// Its standard error (see [`stationarity_test`]).
+    pub se: f64,
+}
+
+/// One quantity's stationarity over a window (see [`stationarity_test`]).
+#[derive(Debug, Clone)]
+pub struct Stationary {
+    /// The quantity.
+    pub name: String,
+    /// The first tenth of the window and its last half (the start-up test).
+    pub start: [Stretch; 2],
+    /// The window's two halves (the drift test).
+    pub halves: [Stretch; 2],
+    /// Holm-adjusted p of the two tests (start, halves).
+    pub p: [f64; 2],
+    /// The statistical inefficiency g of the rows (1: uncorrelated).
+    pub inefficiency: f64,
+}
+
+impl Stationary {
+    /// The difference of the halves relative to the larger mean.
+    pub fn relative(&self) -> f64 {
+        let [a, b] = self.halves;
+        (b.mean - a.mean).abs() / a.mean.abs().max(b.mean.abs())
+    }
+}
+
+/// The statistical inefficiency g = 1 + 2 Σ ρ_k (1 − k/n) of a series of
+/// rows, the sum stopped at the first ρ_k ≤ 0 (Chodera, J. Chem. Theory
+/// Comput. 2016): the variance of its mean is g times that of n
+/// independent rows.
+pub fn inefficiency(v: &[f64]) -> f64 {
+    let n = v.len();
+    if n < 3 {
+        return 1.0;
+    }
+    let m = v.iter().sum::<f64>() / n as f64;
+    let d: Vec<f64> = v.iter().map(|x| x - m).collect();
+    let c0 = d.iter().map(|x| x * x).sum::<f64>() / n as f64;
+    if c0 <= 0.0 {
+        return 1.0;
+    }
+    let mut g = 1.0;
+    for k in 1..n - 1 {
+        let c = d[..n - k].iter().zip(&d[k..]).map(|(a, b)| a * b).sum::<f64>() / ((n - k) as f64 * c0);
+        if c <= 0.0 {
+            break;
+        }
+        g += 2.0 * c * (1.0 - k as f64 / n as f64);
+    }
+    g.max(1.0)
+}
+
+/// Stationarity of the quantities (name, rows (t, v)) over [`from`,
+/// `until`], two tests per quantity: the first tenth of the window against
+/// its last half (Geweke's diagnostic: a start-up transient left in the
+/// window) and its first half against its second (a drift). Each stretch's
+/// time average has the standard error s √(g / n) of its n rows, with s
+/// and the statistical inefficiency g of the rows' fluctuation about the
+/// window's least-squares line — common to every stretch under the
+/// hypothesis tested, that the window is stationary, and estimated far
+/// better from all of it than from a tenth; about the line, so that a
+/// trend does not pass for a slow fluctuation. Two-sided normal
+/// p-values, Holm-adjusted over all the tests; the window is stationary
+/// when none rejects at family-wise 5%. Identically zero quantities are
+/// left out. None when a tenth of the window holds fewer than 3 rows.
+pub fn stationarity_test(quantities: &[(&str, Vec<(f64, f64)>)], from: f64, until: f64) -> Option<Vec<Stationary>> {
+    let span = until - from;
+    let mut out = Vec::new();
+    let mut p = Vec::new();
+    for (name, s) in quantities {
+        let s: Vec<(f64, f64)> = s.iter().copied().filter(|x| x.0 >= from && x.0 <= until).collect();
+        if s.iter().all(|x| x.1 == 0.0) {
+            continue;
+        }
+        // The fluctuation about the window's least-squares line: a trend
+        // would otherwise pass for a slow fluctuation and hide itself.
+        let n = s.len() as f64;
+        let (tm, vm) = (
+            s.iter().map(|x| x.0).sum::<f64>() / n,
+            s.iter().map(|x| x.1).sum::<f64>() / n,
+        );
+        let stt: f64 = s.iter().map(|x| (x.0 - tm).powi(2)).sum();
+        let slope = if stt > 0.0 {
+            s.iter().map(|x| (x.0 - tm) * (x.1 - vm)).sum::<f64>() / stt
+        } else {
+            0.0
+        };
+        let v: Vec<f64> = s.iter().map(|x| x.1 - vm - slope * (x.0 - tm)).collect();
+        let sd = (v.iter().map(|x| x * x).sum::<f64>() / (n - 2.0).max(1.0)).sqrt();
+        let g = inefficiency(&v);
+        let stretch = |a: f64, b: f64| -> Option<Stretch> {
+            let part: Vec<(f64, f64)> = s.iter().copied().filter(|x| x.0 >= a && x.0 <= b).collect();
+            (part.len() >= 3).then(|| Stretch {
+                mean: time_mean(&part).unwrap_or(f64::NAN),
+                se: sd * (g / part.len() as f64).sqrt(),
+            })
+        };
+        let start = [stretch(from, from + 0.1 * span)?, stretch(from + 0.5 * span, until)?];
+        let halves = [stretch(from, from + 0.5 * span)?, stretch(from + 0.5 * span, until)?];
+        let pz = |[a, b]: [Stretch; 2]| {
+            let z = (b.mean - a.mean).abs() / (a.se * a.se + b.se * b.se).sqrt();
+            if z.is_finite() {
+                2.0 * (1.0 - normal_cdf(z))
+            } else if b.mean == a.mean {
+                1.0
+            } else {
+                0.0
+            }
+        };
+        p.extend([pz(start), pz(halves)]);
+        out.push(Stationary {
+            name: name.to_string(),
+            start,
+            halves,
+            p: [f64::NAN; 2],
+            inefficiency: g,
+        });
+    }
+    let adjusted = holm(&p);
+    for (k, q) in out.iter_mut().enumerate() {
+        q.p = [adjusted[2 * k], adjusted[2 * k + 1]];
+    }
+    Some(out)
+}
+
+/// The standard normal CDF.
+fn normal_cdf(z: f64) -> f64 {
+    Normal::new(0.0, 1.0).map_or(f64::NAN, |d| d.cdf(z))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_stationarity_test_tells_a_fluctuating_steady_signal_from_a_trend_and_a_transient() {
+        // An AR(1) signal of correlation time 2 (rows every 0.1) about 1,
+        // sd 0.1: g = (1 + φ)/(1 − φ) ≈ 40, so a half's mean is uncertain
+        // by ±0.016 and a tenth's by ±0.033 (one sd); it passes. Added to
+        // it, a ramp of 0.3 over the window (halves 0.15 apart) or a
+        // start-up transient −e^(−t/10) (first tenth 0.32 low) fail.
+        let mut rng = 12345u64;
+        let mut gauss = || {
+            let mut u = || {
+                rng ^= rng << 13;
+                rng ^= rng >> 7;
+                rng ^= rng << 17;
+                (rng >> 11) as f64 / (1u64 << 53) as f64
+            };
+            let (a, b) = (u().max(1e-300), u());
+            (-2.0 * a.ln()).sqrt() * (2.0 * std::f64::consts::PI * b).cos()
+        };
+        let (dt, tau): (f64, f64) = (0.1, 2.0);
+        let phi = (-dt / tau).exp();
+        let mut x = 0.0;
+        let steady: Vec<(f64, f64)> = (0..=3000)
+            .map(|k| {
+                x = phi * x + 0.1 * (1.0 - phi * phi).sqrt() * gauss();
+                (k as f64 * dt, 1.0 + x)
+            })
+            .collect();
+        let with = |f: &dyn Fn(f64) -> f64| -> Vec<(f64, f64)> { steady.iter().map(|&(t, v)| (t, v + f(t))).collect() };
+        let ramp = with(&|t| 0.3 * t / 300.0);
+        let transient = with(&|t| -(-t / 10.0).exp());
+        let zero: Vec<(f64, f64)> = steady.iter().map(|&(t, _)| (t, 0.0)).collect();
+        let v = stationarity_test(&[("steady", steady.clone()), ("zero", zero)], 0.0, 300.0).unwrap();
+        assert_eq!(v.len(), 1, "the zero signal is left out");
+        let want_g = (1.0 + phi) / (1.0 - phi);
+        assert!(
+            (v[0].inefficiency / want_g - 1.0).abs() < 0.3,
+            "g {} vs {want_g}",
+            v[0].inefficiency
+        );
+        assert!(v[0].p.iter().all(|p| *p > 0.05), "steady: {:?}", v[0].p);
+        let v = stationarity_test(&[("ramp", ramp), ("transient", transient)], 0.0, 300.0).unwrap();
+        assert!(v[0].p[1] < 0.05, "ramp: {:?}", v[0].p);
+        assert!((v[0].relative() - 0.15 / 1.225).abs() < 0.05, "{}", v[0].relative());
+        assert!(v[1].p[0] < 0.05, "transient: {:?}", v[1].p);
+        assert!(stationarity_test(&[("short", vec![(0.0, 1.0), (1.0, 2.0)])], 0.0, 1.0).is_none());
+    }
 
     #[test]
     fn holm_is_step_down_and_monotone() {
