@@ -15,8 +15,9 @@
 //! statistic when Welch's t-test on the two sets of batch means rejects
 //! equal means after Holm's correction for testing all the statistics at
 //! once (family-wise error 5%). The batch-mean assumption is checked: a
-//! lag-1 autocorrelation of the batch means above 0.5, or a run the
-//! stationarity test never passed, is reported with the verdict.
+//! lag-1 autocorrelation of the batch means above 0.5, or a window the
+//! stationarity test rejects (`stats::stationarity_test` on the monitors:
+//! a start-up left in, or a drift), is reported with the verdict.
 //!
 //! With `--seeds k1,k2,…` each case is run once per seed (its
 //! `particles.seed`), and every statistic is the ensemble of the runs'
@@ -412,17 +413,45 @@ pub fn compare(opts: &CompareOptions) -> Result<Comparison> {
     // An ensemble of independent runs needs no stationarity: each seed's
     // window mean is one draw of the same random variable.
     for s in [&a, &b].into_iter().filter(|s| s.replicas.is_empty()) {
-        let since = s.data.summary.get("stationary_since").and_then(|v| v.as_f64());
-        if s.data.summary.get("stationary").and_then(|v| v.as_bool()) == Some(false) {
-            notes.push(format!(
-                "{}: the stationarity test does not pass at the end (summary.json): the averages may be over a transient, and batch means assume a stationary series",
+        let quantities: Vec<(&str, Vec<(f64, f64)>)> = [
+            ("alpha_p_var", "Var[alpha_p]"),
+            ("fluid_ke", "fluid kinetic energy"),
+            ("up_along_g", "mean particle velocity along gravity"),
+            ("body_force_along_g", "mean pressure gradient along gravity"),
+        ]
+        .into_iter()
+        .filter_map(|(c, n)| monitor_series(&s.data, c, from).map(|v| (n, v)))
+        .collect();
+        let until = quantities
+            .iter()
+            .filter_map(|q| q.1.last())
+            .map(|x| x.0)
+            .fold(from, f64::max);
+        match crate::stats::stationarity_test(&quantities, from, until) {
+            None => notes.push(format!(
+                "{}: the window t = {from}..{until} is too short to test its stationarity; batch means assume a stationary series",
                 s.label
-            ));
-        } else if let Some(t) = since.filter(|t| *t > from) {
-            notes.push(format!(
-                "{}: stationary (summary.json) only since t = {t:.4}, after the window's start t = {from}: consider --from {t:.4}",
-                s.label
-            ));
+            )),
+            Some(h) => {
+                let failed: Vec<String> = h
+                    .iter()
+                    .filter(|q| q.p.iter().any(|p| *p < 0.05))
+                    .map(|q| {
+                        format!(
+                            "{} ({})",
+                            q.name,
+                            if q.p[0] < 0.05 { "start-up left in" } else { "a drift" }
+                        )
+                    })
+                    .collect();
+                if !failed.is_empty() {
+                    notes.push(format!(
+                        "{}: the window t = {from:.4}..{until:.4} is not stationary ({}; first tenth against last half and half against half, Holm 5%, as `mesoflow report` tests it): the averages mix in what changed, and batch means assume a stationary series",
+                        s.label,
+                        failed.join(", ")
+                    ));
+                }
+            }
         }
     }
     for (k, l) in [&a.label, &b.label].into_iter().enumerate() {
