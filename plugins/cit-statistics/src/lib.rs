@@ -17,9 +17,9 @@
 //!   (so a rigid-body motion has no granular temperature). Θ is unbiased
 //!   (residual / (n − 4) per component); blocks with fewer than 8 particles
 //!   carry none. The residual κp − kp − (3/2)⟨Θ⟩p is reported (with Θ
-//!   unbiased the split does not close: −5% of κp on cit-smoke; with the
-//!   adaptive filter's estimators κp exceeds kp + (3/2)⟨Θ⟩p by 16–21%,
-//!   cases/README.md "The energy split is not a closure");
+//!   unbiased the split does not close: −5% of κp on cit-smoke; the
+//!   adaptive filter's estimators below, cases/README.md "The energy split
+//!   is not a closure");
 //! * **The slip along gravity conditioned on αp** (Fig. 2a): per block,
 //!   the mean over its particles of (u_f(x_p) − u_p)·(−ĝ)/(τp |g|) with
 //!   u_f interpolated at the particle, binned in αp/⟨αp⟩.
