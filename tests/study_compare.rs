@@ -394,6 +394,21 @@ fn compare_finds_the_buoyancy_difference_and_nothing_between_a_run_and_itself() 
     assert_eq!(get(&h3, up3, "significant"), "1");
     let md3 = std::fs::read_to_string(out3.join("compare.md")).unwrap();
     assert!(md3.contains("of each of 3 runs per case"), "{md3}");
+    // Interrupted after some seeds (here: one run and the tables lost):
+    // --resume keeps the completed runs (their summaries, wall times
+    // included, untouched), makes the missing one, and gives the same table.
+    let kept = std::fs::read_to_string(out3.join("runs/settling/seed-3/summary.json")).unwrap();
+    let table = std::fs::read_to_string(out3.join("compare.csv")).unwrap();
+    std::fs::remove_dir_all(out3.join("runs/buoyant/seed-2")).unwrap();
+    std::fs::remove_file(out3.join("compare.csv")).unwrap();
+    std::fs::remove_file(out3.join("compare.md")).unwrap();
+    compare(&a, &b, &out3, &["--seeds", "1,2,3", "--resume"]);
+    assert_eq!(
+        std::fs::read_to_string(out3.join("runs/settling/seed-3/summary.json")).unwrap(),
+        kept
+    );
+    assert!(out3.join("runs/buoyant/seed-2/monitor.csv").exists());
+    assert_eq!(std::fs::read_to_string(out3.join("compare.csv")).unwrap(), table);
     // Seeds need case files.
     let o = cli(&[
         "compare",

@@ -61,6 +61,9 @@ pub struct CompareOptions {
     pub threads: Option<usize>,
     /// Replace an existing output directory.
     pub overwrite: bool,
+    /// Continue an interrupted comparison in its output directory: runs
+    /// already completed from the same case text and end are kept.
+    pub resume: bool,
     /// No progress output from runs made here.
     pub quiet: bool,
     /// Where to find plugins.
@@ -193,6 +196,10 @@ const MONITOR_QUANTITIES: [(&str, &str); 8] = [
     ("n_contacts", "contacts"),
 ];
 
+/// The file in a run directory made by `compare` that records the case
+/// text and end it ran (what `--resume` checks before reusing it).
+const RUN_STAMP: &str = ".compare-run";
+
 fn side(input: &Path, label: String, dir: &Path, opts: &CompareOptions) -> Result<Side> {
     let completed = |d: &Path| -> Result<RunData> {
         let data = RunData::read(d)?;
@@ -217,6 +224,17 @@ fn side(input: &Path, label: String, dir: &Path, opts: &CompareOptions) -> Resul
         });
     }
     let one = |out: &Path, text: Option<(String, String)>| -> Result<RunData> {
+        // What the run directory is a run of, recorded once it completes.
+        let source = match &text {
+            Some((_, t)) => t.clone(),
+            None => std::fs::read_to_string(input).with_context(|| format!("cannot read {}", input.display()))?,
+        };
+        let stamp = format!("# until = {:?}\n{source}", opts.until);
+        if opts.resume && std::fs::read_to_string(out.join(RUN_STAMP)).is_ok_and(|t| t == stamp) {
+            if let Ok(d) = completed(out) {
+                return Ok(d);
+            }
+        }
         run(&RunOptions {
             case: input.to_path_buf(),
             case_text: text,
@@ -229,7 +247,9 @@ fn side(input: &Path, label: String, dir: &Path, opts: &CompareOptions) -> Resul
             ..Default::default()
         })
         .with_context(|| format!("run {}", input.display()))?;
-        completed(out)
+        let d = completed(out)?;
+        write_atomic(&out.join(RUN_STAMP), stamp.as_bytes())?;
+        Ok(d)
     };
     let out = dir.join("runs").join(&label);
     match &opts.seeds {
@@ -336,7 +356,9 @@ pub fn compare(opts: &CompareOptions) -> Result<Comparison> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("compare-{la}-vs-{lb}")));
-    prepare_output_dir(&dir, opts.overwrite, "compare.md", "comparison")?;
+    if !(opts.resume && dir.join("runs").is_dir()) {
+        prepare_output_dir(&dir, opts.overwrite, "compare.md", "comparison")?;
+    }
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let a = side(&opts.a, la, &dir, opts)?;
     let b = side(&opts.b, lb, &dir, opts)?;

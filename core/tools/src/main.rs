@@ -107,6 +107,10 @@ enum Command {
         /// Replace an existing comparison directory.
         #[arg(long)]
         overwrite: bool,
+        /// Continue an interrupted comparison: runs it completed from the
+        /// same case and end are kept, the rest made.
+        #[arg(long, conflicts_with = "overwrite")]
+        resume: bool,
         /// No progress output.
         #[arg(long, short)]
         quiet: bool,
@@ -295,6 +299,7 @@ fn main() -> ExitCode {
             seeds,
             threads,
             overwrite,
+            resume,
             quiet,
         } => {
             set_thread_env(threads);
@@ -307,6 +312,7 @@ fn main() -> ExitCode {
                 seeds,
                 threads,
                 overwrite,
+                resume,
                 quiet,
                 search: None,
             })
