@@ -105,6 +105,31 @@ fn cit_smoke_clusters() {
         times[times.len() - 1],
         times.len()
     )));
+    // This window starts with the particles at random (t = 0): the test of
+    // its stationarity finds the start-up left in, and says so.
+    assert!(
+        page.contains("the run: NOT stationary in this window") && page.contains("start-up left in"),
+        "{page}"
+    );
+    // The paper's findings measured on the run, each with its verdict.
+    let found = std::fs::read_to_string(c.out().join("report/findings.md")).unwrap();
+    for claim in [
+        "αp PDF log-normal, not Poisson",
+        "slip decreases with αp",
+        "Lagrangian = Eulerian two-point statistics",
+        "R(r → 0) < κp",
+        "Θ negligible within clusters",
+        "Θ largest where ∇·ũp < 0",
+    ] {
+        let row = found
+            .lines()
+            .find(|l| l.starts_with(&format!("| {claim}")))
+            .unwrap_or_else(|| panic!("no '{claim}' in:\n{found}"));
+        assert!(
+            row.ends_with("| yes |") || row.ends_with("| no |") || row.ends_with("| undecided |"),
+            "{row}"
+        );
+    }
 }
 
 #[test]

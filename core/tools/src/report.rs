@@ -13,6 +13,8 @@
 //!   and Eulerian) and the velocity correlation, streamwise and spanwise;
 //! * `fig4_theta.png` — the analogue of Fig. 4: Θ conditioned on αp, all
 //!   blocks and by the sign of ∇·ũp (`stats/cit_theta.csv`);
+//! * `findings.md` — the paper's findings measured on the run (module
+//!   `findings`), also tabled on the page;
 //! * `index.html` — the figures with the run's case and summary.
 //!
 //! Text is drawn with DejaVu Sans (Debian package `fonts-dejavu-core`,
@@ -27,6 +29,7 @@ use plotters::prelude::*;
 
 use mesoflow::output::write_atomic;
 
+mod findings;
 mod verdicts;
 use verdicts::adaptive_split;
 
@@ -801,6 +804,24 @@ pub fn report(run: &Path) -> Result<PathBuf> {
         }
         html.push_str("</table>\n");
         html.push_str(&adaptive_split(s));
+        let found = findings::findings(&stats, g_axis);
+        if !found.is_empty() {
+            write_atomic(
+                &out.join("findings.md"),
+                findings::markdown(&found, &format!("Statistics window {window_line}")).as_bytes(),
+            )?;
+            html.push_str("<h2>The paper's findings on this run (also findings.md)</h2><table border=1><tr><th>finding (CDF 2014)<th>measure<th>this run (95% interval)<th>holds</tr>\n");
+            for f in &found {
+                html.push_str(&format!(
+                    "<tr><td>{}<td>{}<td>{}<td>{}</tr>\n",
+                    esc(f.claim),
+                    esc(&f.measure),
+                    esc(&f.value),
+                    f.holds
+                ));
+            }
+            html.push_str("</table>\n");
+        }
     }
     for (file, caption) in &figures {
         html.push_str(&format!(
