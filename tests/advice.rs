@@ -97,10 +97,11 @@ fn two_way_coupling_at_negligible_mass_loading_and_the_binding_limits() {
 /// For every shipped case with collisions, the particle sub-steps per
 /// fluid step that `mesoflow check` reports are those the run takes in
 /// its first step (monitor column `n_substeps`); the paper's case, too big
-/// to run here, gets its count from the collision model as well.
+/// to run here, gets its count from the collision model as well, and cases
+/// of more than a GiB are checked without a step.
 #[test]
 fn check_reports_the_runs_collision_sub_steps_for_every_shipped_case() {
-    let mut files: Vec<std::path::PathBuf> = ["cases", "cases/hard", "cases/studies"]
+    let mut files: Vec<std::path::PathBuf> = ["cases", "cases/hard", "cases/studies", "cases/cit-boxes"]
         .iter()
         .flat_map(|d| std::fs::read_dir(root(d)).unwrap().map(|e| e.unwrap().path()))
         .filter(|p| p.extension().is_some_and(|e| e == "toml"))
@@ -135,6 +136,16 @@ fn check_reports_the_runs_collision_sub_steps_for_every_shipped_case() {
             .and_then(|t| t.split_whitespace().next())
             .and_then(|n| n.parse().ok())
             .unwrap_or_else(|| panic!("{line}"));
+        // Cases of more than a GiB (cit-16L) are checked, not run, here.
+        let gib: f64 = out
+            .split("memory estimate: ")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("{}: no memory estimate in\n{out}", f.display()));
+        if gib > 1.0 {
+            continue;
+        }
         let run = tmp.path().join(f.file_stem().unwrap());
         let o = cli(&[
             "run",
