@@ -197,4 +197,24 @@ fn the_collision_model_advises_on_its_own_overlap_at_the_settling_speed() {
         text.contains("asked at approach speed 1.000e0, the settling speed tau_p g"),
         "{text}"
     );
+    // The main job accepts its overlap, and the advice says the case does
+    // (cases/cit-smoke.toml gives the reason beside the key); without the
+    // key the same contact is advised against.
+    assert!(
+        line.contains("overlap by up to ~0.48 d_p")
+            && line.contains("within the case's overlap_tolerance = 0.5 d_p (accepted there"),
+        "{line}"
+    );
+    let text = std::fs::read_to_string(root("cases/cit-smoke.toml")).unwrap();
+    let without: String = text
+        .lines()
+        .filter(|l| !l.starts_with("overlap_tolerance"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let c = mesoflow_suite::TempCase::new(&without);
+    let advice = advice_of(&c.file);
+    assert!(
+        advice.contains("overlap by up to ~0.48 d_p (v tau_col/pi), beyond overlap_tolerance = 0.1 d_p; tau_col <= 5.65e-3 keeps that under 0.1 d_p"),
+        "{advice}"
+    );
 }

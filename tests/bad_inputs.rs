@@ -289,6 +289,15 @@ fn rows() -> Vec<Row> {
         ),
         row(
             "case",
+            "an overlap tolerance of a whole diameter",
+            case(format!(
+                "{GOOD}\n[collisions]\nmodel = \"soft-sphere\"\ntau_col = 0.1\noverlap_tolerance = 1.0\n"
+            )),
+            1,
+            "collisions.overlap_tolerance: must be in (0, 1) diameters (got 1)",
+        ),
+        row(
+            "case",
             "fixed dt beyond the rk2 drag limit",
             case(
                 GOOD.replace("dt = 0.1", "dt = 5.0")

@@ -44,6 +44,7 @@
 //! | `friction` | Coulomb coefficient μ ≥ 0 (0: no tangential force, no history) | `0.0` |
 //! | `tangential_stiffness` | kt / kn | `2/7` |
 //! | `tangential_damping` | ηt / ηn | `0.5` |
+//! | `overlap_tolerance` | the overlap (diameters) `mesoflow check` advises against, at the approach speed it asks about; a case that accepts more says why beside it | `0.1` |
 
 use std::f64::consts::PI;
 
@@ -62,6 +63,7 @@ struct RawConfig {
     friction: Option<f64>,
     tangential_stiffness: Option<f64>,
     tangential_damping: Option<f64>,
+    overlap_tolerance: Option<f64>,
 }
 
 #[derive(Serialize, Debug, Clone)]
@@ -74,7 +76,12 @@ struct Config {
     friction: f64,
     tangential_stiffness: f64,
     tangential_damping: f64,
+    overlap_tolerance: f64,
 }
+
+/// The advice's default bound on the overlap of a contact at the approach
+/// speed it is asked about, in diameters.
+const OVERLAP_TOLERANCE: f64 = 0.1;
 
 /// The model.
 pub struct SoftSphere {
@@ -145,6 +152,13 @@ impl CollisionModel for SoftSphere {
                 format!("must be >= 0 (got {etat})"),
             ));
         }
+        let tol = r.overlap_tolerance.unwrap_or(OVERLAP_TOLERANCE);
+        if !(tol.is_finite() && tol > 0.0 && tol < 1.0) {
+            return Err(PluginError::at_key(
+                "overlap_tolerance",
+                format!("must be in (0, 1) diameters (got {tol})"),
+            ));
+        }
         let ln_e = e.ln();
         if mu > 0.0 {
             let min = min_steps_tangential(kt, etat, e);
@@ -167,6 +181,7 @@ impl CollisionModel for SoftSphere {
                 friction: mu,
                 tangential_stiffness: kt,
                 tangential_damping: etat,
+                overlap_tolerance: tol,
             },
             k_per_m: (PI * PI + ln_e * ln_e) / (tau_col * tau_col),
             eta_per_m: -2.0 * ln_e / tau_col,
@@ -195,15 +210,29 @@ impl CollisionModel for SoftSphere {
 
     /// How far contacts at `approach_speed` overlap: a head-on contact of
     /// the linear spring compresses by at most v τcol/π (undamped; damping
-    /// only lessens it), advised against above a tenth of a diameter.
+    /// only lessens it), advised against above `overlap_tolerance` (a
+    /// tenth of a diameter unless the case accepts more, and says so).
     fn advice(&self, scales: &CollisionScalesV1, approach_speed: f64) -> Vec<String> {
         let (d, v, tc) = (scales.min_diameter, approach_speed, self.c.tau_col);
+        let tol = self.c.overlap_tolerance;
         let overlap = v * tc / (PI * d);
         let mut out = Vec::new();
-        if v > 0.0 && overlap > 0.1 {
+        let stiffer = format!(
+            "tau_col <= {:.2e} keeps that under {OVERLAP_TOLERANCE} d_p",
+            OVERLAP_TOLERANCE * PI * d / v
+        );
+        if v > 0.0 && overlap > tol {
             out.push(format!(
-                "tau_col = {tc:.4e} (the case's time unit): contacts at {v:.3e} overlap by up to ~{overlap:.2} d_p (v tau_col/pi); tau_col <= {:.2e} keeps that under 0.1 d_p",
-                0.1 * PI * d / v
+                "tau_col = {tc:.4e} (the case's time unit): contacts at {v:.3e} overlap by up to ~{overlap:.2} d_p (v tau_col/pi), beyond overlap_tolerance = {tol} d_p; {}",
+                if tol == OVERLAP_TOLERANCE {
+                    stiffer
+                } else {
+                    format!("tau_col <= {:.2e} keeps that under {tol} d_p", tol * PI * d / v)
+                }
+            ));
+        } else if v > 0.0 && overlap > OVERLAP_TOLERANCE {
+            out.push(format!(
+                "tau_col = {tc:.4e} (the case's time unit): contacts at {v:.3e} overlap by up to ~{overlap:.2} d_p (v tau_col/pi), within the case's overlap_tolerance = {tol} d_p (accepted there; {stiffer})"
             ));
         }
         if self.n_particles > 2 {
@@ -585,6 +614,7 @@ fn the_tangential_spring_is_stable_exactly_down_to_the_bound() {
             friction: 1e12,
             tangential_stiffness: kt,
             tangential_damping: etat,
+            overlap_tolerance: OVERLAP_TOLERANCE,
         },
         k_per_m: (PI * PI + ln * ln) / (tau * tau),
         eta_per_m: -2.0 * ln / tau,
