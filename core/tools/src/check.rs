@@ -128,15 +128,20 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
         o,
         "memory estimate: {:.3} GiB at its peak (a checkpoint), {:.3} GiB while stepping, of which:",
         gib(fp.peak() + base),
-        gib(fp.shares.iter().map(|s| s.bytes).sum::<u64>() + base)
+        gib(fp.stepping() + base)
     )?;
     for sh in &fp.shares {
         writeln!(
             o,
-            "  {:.3} GiB (+{:.3} GiB at a checkpoint): {}",
+            "  {:.3} GiB (+{:.3} GiB at a checkpoint): {}{}",
             gib(sh.bytes),
             gib(sh.checkpoint_bytes),
-            sh.what
+            sh.what,
+            if sh.transient {
+                " (inside its samples and field output only, not at a checkpoint)"
+            } else {
+                ""
+            }
         )?;
     }
     writeln!(o, "  {:.3} GiB: this process (binary, libraries, plugins)", gib(base))?;

@@ -87,6 +87,27 @@ pub fn filter(
     prm: Params,
     host: Option<&HostV1>,
 ) -> Result<Vec<Point>, PluginError> {
+    let mut out = Vec::with_capacity(at.len());
+    filter_chunked(x, u, (at.len(), &|i| at[i]), at.len().max(1), prm, host, &mut |_, p| {
+        out.extend(p);
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// [`filter`] at `points.0` points, the i-th at `points.1(i)`, evaluated
+/// `chunk` at a time and handed to `sink(first, results)` in order (the
+/// particles' cell list and eq. 3.3 residuals are made once), so that
+/// the results need not all be held at once.
+pub fn filter_chunked(
+    x: [&[f64]; 3],
+    u: [&[f64]; 3],
+    points: (usize, &(dyn Fn(usize) -> [f64; 3] + Sync)),
+    chunk: usize,
+    prm: Params,
+    host: Option<&HostV1>,
+    sink: &mut dyn FnMut(usize, Vec<Point>) -> Result<(), PluginError>,
+) -> Result<(), PluginError> {
     let Params {
         dp,
         width0,
@@ -249,7 +270,14 @@ pub fn filter(
         }
         out
     };
-    par_map(at.len(), host, |i| eval(at[i]))
+    let (count, point) = points;
+    let mut first = 0;
+    while first < count {
+        let len = chunk.min(count - first);
+        sink(first, par_map(len, host, |i| eval(point(first + i)))?)?;
+        first += len;
+    }
+    Ok(())
 }
 
 /// `f(i)` for i in 0..n, in chunks on the runtime's pool when `host` is

@@ -84,10 +84,10 @@
 //!   ∇·ũp of the estimator's own ũp) at the particles
 //!   (`cit_adaptive_theta`) and the lattice cells (`cit_field_theta`); the
 //!   Eulerian r.d.f. and velocity correlation of eqs. 3.7–3.8 with the
-//!   paper's ũp (`cit_rdf_field`). With the field output the fields at
-//!   every cell centre go to HDF5 beside the fluid's: `alpha_p_adaptive`,
-//!   `up_filtered` and `div_up` (eq. 2.5), `theta` (eq. 3.3),
-//!   `theta_local`, `theta_fit`.
+//!   paper's ũp (`cit_rdf_field`). With the field output the paper's
+//!   fields at every cell centre go to HDF5 beside the fluid's:
+//!   `alpha_p_adaptive`, `up_filtered` and `div_up` (eq. 2.5), `theta`
+//!   (eq. 3.3).
 
 use abi_stable::std_types::{RString, RVec};
 use mesoflow_abi::{FieldV1, FootprintV1, PluginError, Registration, Setup, SnapshotV1, StatisticsModel, TableV1};
@@ -144,6 +144,9 @@ struct Config {
 /// in cit-smoke's voids; 3 covers that (a smaller box lowers it to what it
 /// hosts, as the case as run states).
 const ADAPTIVE_MAX: f64 = 3.0;
+
+/// Cell centres the adaptive filter evaluates at a time for the fields.
+const FIELD_CHUNK: usize = 1 << 16;
 
 /// A `cit_summary` column pair: its name and the sample scalar it averages.
 type SummarySeries = (&'static str, fn(&Sample) -> f64);
@@ -218,8 +221,9 @@ impl StatisticsModel for CitStatistics {
     /// and its cell, and its eq. 3.3 residual (~112 B); per block, the sums
     /// of the linear fit and the counts (~192 B); per point of the Eulerian
     /// lattice (one cell in `euler_stride`³), its position and results
-    /// (~128 B); at a field output, per cell, the adaptive filter's results
-    /// (104 B) and the six fields made from them (64 B). The accumulated
+    /// (~128 B); at a field output, per cell the four fields (48 B), and the
+    /// adaptive filter's results (104 B) for the cells of one chunk
+    /// (`FIELD_CHUNK`) at a time. The accumulated
     /// histograms and series are small beside these.
     fn footprint(setup: &Setup<'_>) -> Result<Option<FootprintV1>, PluginError> {
         let r: RawConfig = setup.parse_config()?;
@@ -233,8 +237,14 @@ impl StatisticsModel for CitStatistics {
             0
         };
         let adaptive = r.adaptive_particles.unwrap_or(2000) > 0;
-        let fields = if adaptive { 168 * c.iter().product::<usize>() } else { 0 };
-        let bytes = (112 * setup.scene.n_particles + 192 * blocks + 128 * lattice).max(fields);
+        let cells: usize = c.iter().product();
+        let particles = 112 * setup.scene.n_particles;
+        let fields = if adaptive {
+            48 * cells + 104 * cells.min(FIELD_CHUNK) + particles
+        } else {
+            0
+        };
+        let bytes = (particles + 192 * blocks + 128 * lattice).max(fields);
         Ok(Some(FootprintV1 {
             bytes: bytes as u64,
             checkpoint_bytes: 0,
@@ -494,20 +504,43 @@ impl StatisticsModel for CitStatistics {
         if self.c.adaptive_particles == 0 || s.id.is_empty() {
             return Ok(Vec::new());
         }
-        let f = self.cell_fields(s.position.slices(), s.velocity.slices())?;
+        // Cell centres (x fastest), a chunk at a time, into the four fields.
+        let (cells, [x, u]) = (self.cells, [s.position.slices(), s.velocity.slices()]);
+        let n = cells[0] * cells[1] * cells[2];
+        let scalar = || Vec::with_capacity(n);
+        let (mut alpha, mut up, mut div) = (scalar(), Vec::with_capacity(3 * n), scalar());
+        let mut eq33 = scalar();
+        let centre = |m: usize| {
+            let c = [m % cells[0], (m / cells[0]) % cells[1], m / (cells[0] * cells[1])];
+            [0, 1, 2].map(|d| self.origin[d] + (c[d] as f64 + 0.5) * self.spacing[d])
+        };
+        adaptive::filter_chunked(
+            x,
+            u,
+            (n, &centre),
+            FIELD_CHUNK,
+            self.adaptive_params(),
+            Some(&self.host),
+            &mut |_, pts| {
+                for p in pts {
+                    alpha.push(p.alpha);
+                    up.extend(p.u_mean);
+                    div.push(p.div_mean);
+                    eq33.push(p.theta_eq33);
+                }
+                Ok(())
+            },
+        )?;
         let field = |name: &str, components: u32, values: Vec<f64>| FieldV1 {
             name: RString::from(name),
             components,
             values: values.into(),
         };
-        let scalar = |name: &str, get: fn(&adaptive::Point) -> f64| field(name, 1, f.iter().map(get).collect());
         Ok(vec![
-            scalar("alpha_p_adaptive", |p| p.alpha),
-            field("up_filtered", 3, f.iter().flat_map(|p| p.u_mean).collect()),
-            scalar("div_up", |p| p.div_mean),
-            scalar("theta", |p| p.theta_eq33),
-            scalar("theta_local", |p| p.theta_local),
-            scalar("theta_fit", |p| p.theta_fit),
+            field("alpha_p_adaptive", 1, alpha),
+            field("up_filtered", 3, up),
+            field("div_up", 1, div),
+            field("theta", 1, eq33),
         ])
     }
 
@@ -760,12 +793,6 @@ impl CitStatistics {
     fn ratio_bin(&self, ratio: f64) -> Option<usize> {
         let b = (ratio / self.c.slip_max * self.c.slip_bins as f64).floor();
         (b >= 0.0 && b < self.c.slip_bins as f64).then_some(b as usize)
-    }
-
-    /// The adaptive filter's fields at every cell centre.
-    fn cell_fields(&self, x: [&[f64]; 3], u: [&[f64]; 3]) -> Result<Vec<adaptive::Point>, PluginError> {
-        let (_, pts) = self.lattice(1);
-        adaptive::filter(x, u, &pts, self.adaptive_params(), Some(&self.host))
     }
 
     fn block_index(&self, cell: [usize; 3]) -> usize {

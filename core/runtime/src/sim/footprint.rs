@@ -21,6 +21,9 @@ pub struct Share {
     pub bytes: u64,
     /// Bytes added for the moment of a checkpoint.
     pub checkpoint_bytes: u64,
+    /// Held only inside the model's own calls, never while a checkpoint is
+    /// written (a statistics model's scratch of a sample or a field output).
+    pub transient: bool,
 }
 
 /// The case's memory, share by share.
@@ -33,10 +36,21 @@ pub struct Footprint {
 }
 
 impl Footprint {
-    /// The peak: everything held, plus everything a checkpoint adds (the
-    /// run writes one at its end at least).
+    /// The peak: at a checkpoint (the run writes one at its end at least),
+    /// everything held but the transient shares plus everything a
+    /// checkpoint adds; or, if larger, everything held while stepping.
     pub fn peak(&self) -> u64 {
-        self.shares.iter().map(|s| s.bytes + s.checkpoint_bytes).sum()
+        let at_checkpoint: u64 = self
+            .shares
+            .iter()
+            .map(|s| if s.transient { 0 } else { s.bytes } + s.checkpoint_bytes)
+            .sum();
+        at_checkpoint.max(self.stepping())
+    }
+
+    /// Everything held while stepping.
+    pub fn stepping(&self) -> u64 {
+        self.shares.iter().map(|s| s.bytes).sum()
     }
 }
 
@@ -59,6 +73,7 @@ pub fn runtime_shares(case: &Case) -> Vec<Share> {
             what: what.to_string(),
             bytes,
             checkpoint_bytes,
+            transient: false,
         })
     };
     // A checkpoint writes the particle and coupling arrays from where they
@@ -120,10 +135,13 @@ pub fn footprint(case: &Case, registry: &Registry, host: HostV1) -> Result<Footp
         let Some(t) = t else { continue };
         let who = format!("[{}] \"{}\"", t.section, t.model);
         match registry.footprint(kind, &t.model, &model_setup(case, t, host)) {
+            // A statistics model works inside its sample and field output
+            // only; the runtime checkpoints outside them.
             Ok((Some(fp), _)) => f.shares.push(Share {
                 what: who,
                 bytes: fp.bytes,
                 checkpoint_bytes: fp.checkpoint_bytes,
+                transient: kind == ModelKind::Statistics,
             }),
             Ok((None, _)) => f.unreported.push(who),
             Err(CreateError::Unknown(m)) => return Err(anyhow!("[{}] model: {m}", t.section)),
