@@ -123,9 +123,9 @@ pub(crate) fn findings(stats: &Path, g_axis: usize) -> Vec<Finding> {
                 out.push(Finding {
                     claim: "Lagrangian = Eulerian two-point statistics (§3.3, Fig. 3)",
                     measure: format!(
-                        "{name} at the lattice's first lag r = {r:.3}: g0 Lagrangian vs Eulerian; R Lagrangian vs Eulerian (criterion: within 10%)"
+                        "{name}, at the Eulerian lattice's first lag r: g0 Lagrangian vs Eulerian; R Lagrangian vs Eulerian (criterion: within 10%)"
                     ),
-                    value: format!("{gl:.3} vs {ge:.3}; {rl:.4} vs {re:.4}"),
+                    value: format!("{gl:.3} vs {ge:.3}; {rl:.4} vs {re:.4} (r = {r:.3})"),
                     holds: verdict(Some(worst < 0.1)),
                 });
             }
@@ -136,8 +136,8 @@ pub(crate) fn findings(stats: &Path, g_axis: usize) -> Vec<Finding> {
                 if let (Some(r0), Some(v0), true) = (r.first(), v.first(), kappa.is_finite()) {
                     out.push(Finding {
                         claim: "R(r → 0) < κp: a finite granular temperature (§3.3)",
-                        measure: format!("Lagrangian R at r = {r0:.3}, {name}, over κp (blocks)"),
-                        value: format!("{:.3}", v0 / kappa),
+                        measure: format!("Lagrangian R at its smallest separation r, {name}, over κp (blocks)"),
+                        value: format!("{:.3} (r = {r0:.3})", v0 / kappa),
                         holds: verdict(Some(*v0 < kappa)),
                     });
                 }
