@@ -482,7 +482,9 @@ impl StatisticsModel for CitStatistics {
             self.lengths,
             Some(&self.host),
         )?;
-        self.acc.two.sample_field(s.alpha_p.as_slice(), self.cells);
+        self.acc
+            .two
+            .sample_field(s.alpha_p.as_slice(), self.cells, Some(&self.host))?;
         if self.c.adaptive_particles > 0 && self.acc.samples.len().is_multiple_of(self.c.adaptive_every) && n > 0 {
             self.sample_adaptive([px, py, pz], [ux, uy, uz], mean, s.time)?;
         }

@@ -296,7 +296,7 @@ fn the_eulerian_correlation_of_a_prescribed_field_matches_its_closed_form() {
     let field: Vec<f64> = (0..32 * 32 * 32)
         .map(|c| 1.0 + a * (2.0 * std::f64::consts::PI * (c % 32) as f64 / 32.0).cos())
         .collect();
-    t.sample_field(&field, [32; 3]);
+    t.sample_field(&field, [32; 3], None).unwrap();
     for (s, g) in t.euler[0].iter().enumerate() {
         let want = 1.0 + 0.5 * a * a * (2.0 * std::f64::consts::PI * s as f64 / 32.0).cos();
         assert!((g - want).abs() < 1e-12, "shift {s}: {g} vs {want}");

@@ -131,33 +131,69 @@ impl TwoPoint {
         Ok(())
     }
 
-    /// One snapshot of the filtered αp on the mesh (x fastest).
-    pub fn sample_field(&mut self, alpha: &[f64], cells: [usize; 3]) {
+    /// One snapshot of the filtered αp on the mesh (x fastest). Each
+    /// shift's sum runs over the cells in storage order; groups of shifts
+    /// are summed side by side (independent chains) and the groups run as
+    /// tasks on the pool, which changes no sum.
+    pub fn sample_field(&mut self, alpha: &[f64], cells: [usize; 3], host: Option<&HostV1>) -> Result<(), PluginError> {
         let [nx, ny, nz] = cells;
         if alpha.len() != nx * ny * nz || alpha.is_empty() {
-            return;
+            return Ok(());
         }
         let mean = alpha.iter().sum::<f64>() / alpha.len() as f64;
         if mean <= 0.0 {
-            return;
+            return Ok(());
         }
-        let idx = |i: usize, j: usize, k: usize| i + nx * (j + ny * k);
-        for axis in 0..3 {
-            for (s, acc) in self.euler[axis].iter_mut().enumerate() {
-                let mut sum = 0.0;
-                for k in 0..nz {
-                    for j in 0..ny {
-                        for i in 0..nx {
-                            let mut c = [i, j, k];
-                            c[axis] = (c[axis] + s) % cells[axis];
-                            sum += alpha[idx(i, j, k)] * alpha[idx(c[0], c[1], c[2])];
+        const GROUP: usize = 8;
+        // (axis, first shift) of each group, and its sums.
+        let groups: Vec<(usize, usize)> = (0..3)
+            .flat_map(|axis| (0..self.euler[axis].len()).step_by(GROUP).map(move |s| (axis, s)))
+            .collect();
+        let sums: Vec<std::sync::Mutex<[f64; GROUP]>> =
+            groups.iter().map(|_| std::sync::Mutex::new([0.0; GROUP])).collect();
+        let stride = [1, nx, nx * ny];
+        let run = |t: usize| {
+            let (axis, s0) = groups[t];
+            let m = (self.euler[axis].len() - s0).min(GROUP);
+            let (n_axis, st) = (cells[axis], stride[axis]);
+            let mut acc = [0.0; GROUP];
+            for k in 0..nz {
+                for j in 0..ny {
+                    for i in 0..nx {
+                        let a = i + nx * (j + ny * k);
+                        let c = [i, j, k][axis];
+                        let here = alpha[a];
+                        for (q, sum) in acc.iter_mut().enumerate().take(m) {
+                            // The partner at c + s along the axis, wrapped.
+                            let s = s0 + q;
+                            let b = if c + s < n_axis {
+                                a + s * st
+                            } else {
+                                a + s * st - n_axis * st
+                            };
+                            *sum += here * alpha[b];
                         }
                     }
                 }
-                *acc += sum / alpha.len() as f64 / (mean * mean);
+            }
+            if let Ok(mut slot) = sums[t].lock() {
+                *slot = acc;
+            }
+        };
+        match host {
+            Some(h) => h.par_for(groups.len(), run)?,
+            None => (0..groups.len()).for_each(run),
+        }
+        for (t, &(axis, s0)) in groups.iter().enumerate() {
+            let acc = sums[t]
+                .lock()
+                .map_err(|_| PluginError::new("two-point statistics: a task failed"))?;
+            for (q, v) in acc.iter().enumerate().take((self.euler[axis].len() - s0).min(GROUP)) {
+                self.euler[axis][s0 + q] += v / alpha.len() as f64 / (mean * mean);
             }
         }
         self.euler_samples += 1;
+        Ok(())
     }
 }
 
