@@ -119,12 +119,13 @@ pub fn filter_chunked(
     let n = x[0].len();
     let vp = std::f64::consts::PI * dp * dp * dp / 6.0;
     let wmax = max_width * width0;
-    let cut = 1.5 * wmax;
-    // Cell list with cells about a third of the largest cut-off wide: a
-    // query visits the cells its sphere overlaps (~27% of the visited
-    // volume is inside it, against ~5% for cut-off-wide cells and a
-    // 27-cell stencil). Particles are stored in cell order.
-    let g = lengths.map(|l| ((3.0 * l / cut).floor() as usize).max(1));
+    // Cell list with cells δf0 wide (two thirds of the common cut-off
+    // 1.5 δf0). Particles are stored in cell order, x fastest, so that a
+    // row of cells along x is one contiguous run of particles: a query
+    // visits, row by row, the cells its sphere reaches along each row.
+    // (Cells of δf0/2 visit fewer candidates but twice the rows, and a
+    // row costs ~20 candidates: 1.6x slower on cit-smoke's data.)
+    let g = lengths.map(|l| ((l / width0).floor() as usize).max(1));
     let h = [0, 1, 2].map(|d| lengths[d] / g[d] as f64);
     let cell_of = |p: [f64; 3]| {
         [0, 1, 2].map(|d| {
@@ -157,6 +158,7 @@ pub fn filter_chunked(
     let cells = Cells {
         g,
         h,
+        inv_h: h.map(|v| 1.0 / v),
         origin,
         lengths,
         start: &start,
@@ -168,12 +170,14 @@ pub fn filter_chunked(
         ((2.0 * std::f64::consts::PI * s2).powf(-1.5), -0.5 / s2)
     };
     let (norm0, e0) = kernel(width0);
-    // Eq. 3.4 at p, one iteration from δf0.
-    let width_at = |p: [f64; 3]| -> f64 {
+    let r0 = 1.5 * width0;
+    // Eq. 3.4 at p, one iteration from δf0, from the neighbours within
+    // 1.5 δf0.
+    let width_of = |nb: &[Nb]| -> f64 {
         let mut a0 = 0.0;
-        cells.visit(p, 1.5 * width0, &mut |_, r| {
-            a0 += (e0 * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])).exp()
-        });
+        for q in nb {
+            a0 += (e0 * q.r2).exp();
+        }
         a0 *= vp * norm0;
         if a0 > 0.0 {
             (n_p * dp * dp * dp / a0).cbrt().clamp(dp, wmax)
@@ -181,46 +185,81 @@ pub fn filter_chunked(
             wmax
         }
     };
+    // The width at p and its neighbours within 1.5 δf (scratch reused per
+    // thread): one gather when δf <= δf0 (a gather's order does not
+    // depend on its radius, so those within 1.5 δf are a subsequence of
+    // it, in the order a gather at 1.5 δf gives), two otherwise.
+    fn neighbours<R>(
+        cells: &Cells<'_>,
+        p: [f64; 3],
+        r0: f64,
+        width_of: impl Fn(&[Nb]) -> f64,
+        visit: impl FnOnce(f64, &[Nb]) -> R,
+    ) -> R {
+        SCRATCH.with(|s| {
+            let (first, second) = &mut *s.borrow_mut();
+            let n = cells.gather(p, r0, first);
+            let w = width_of(&first[..n]);
+            let rw = 1.5 * w;
+            if rw <= r0 {
+                // Those within 1.5 δf, in order (kept without a branch).
+                let mut m = 0;
+                for j in 0..n {
+                    first[m] = first[j];
+                    m += usize::from(first[j].r2 < rw * rw);
+                }
+                visit(w, &first[..m])
+            } else {
+                let n = cells.gather(p, rw, second);
+                visit(w, &second[..n])
+            }
+        })
+    }
     // Eq. 3.3's residual |u_j − ũ(x_j)|² at every particle (cell order),
     // ũ(x_j) the zero-order mean at the particle's own width.
     let du2 = par_map(n, host, |k| {
         let p = [xs[0][k], xs[1][k], xs[2][k]];
-        let w = width_at(p);
-        let (norm, e) = kernel(w);
-        let (mut s0, mut s1) = (0.0, [0.0; 3]);
-        cells.visit(p, 1.5 * w, &mut |q, r| {
-            let kq = norm * (e * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])).exp();
-            s0 += kq;
-            for c in 0..3 {
-                s1[c] += kq * us[c][q];
+        let (s0, s1) = neighbours(&cells, p, r0, width_of, |w, nb| {
+            let (norm, e) = kernel(w);
+            let (mut s0, mut s1) = (0.0, [0.0; 3]);
+            for q in nb {
+                let kq = norm * (e * q.r2).exp();
+                s0 += kq;
+                for c in 0..3 {
+                    s1[c] += kq * us[c][q.k];
+                }
             }
+            (s0, s1)
         });
         let d = [0, 1, 2].map(|c| us[c][k] - s1[c] / s0);
         d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
     })?;
     let eval = |p: [f64; 3]| -> Point {
-        let w = width_at(p);
         // Weighted moments about p: M₁ = Σ k X Xᵀ and M₂ = Σ k² X Xᵀ with
         // X = (1, r); Σ k X uᵀ; Σ k |u|²; Σ k |δu|².
         let (mut m1, mut m2) = ([[0.0; 4]; 4], [[0.0; 4]; 4]);
         let (mut mxu, mut suu, mut sdu) = ([[0.0; 3]; 4], 0.0, 0.0);
-        let (norm, e) = kernel(w);
-        cells.visit(p, 1.5 * w, &mut |q, r| {
-            let k = norm * (e * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])).exp();
-            let xv = [1.0, r[0], r[1], r[2]];
-            let uq = [us[0][q], us[1][q], us[2][q]];
-            for a in 0..4 {
-                // The upper triangle; mirrored below.
-                for b in a..4 {
-                    m1[a][b] += k * xv[a] * xv[b];
-                    m2[a][b] += k * k * xv[a] * xv[b];
+        let (mut w, mut e) = (0.0, 0.0);
+        neighbours(&cells, p, r0, width_of, |width, nb| {
+            let norm;
+            (w, (norm, e)) = (width, kernel(width));
+            for q in nb {
+                let (r, k) = (q.r, norm * (e * q.r2).exp());
+                let xv = [1.0, r[0], r[1], r[2]];
+                let uq = [us[0][q.k], us[1][q.k], us[2][q.k]];
+                for a in 0..4 {
+                    // The upper triangle; mirrored below.
+                    for b in a..4 {
+                        m1[a][b] += k * xv[a] * xv[b];
+                        m2[a][b] += k * k * xv[a] * xv[b];
+                    }
+                    for c in 0..3 {
+                        mxu[a][c] += k * xv[a] * uq[c];
+                    }
                 }
-                for c in 0..3 {
-                    mxu[a][c] += k * xv[a] * uq[c];
-                }
+                suu += k * (uq[0] * uq[0] + uq[1] * uq[1] + uq[2] * uq[2]);
+                sdu += k * du2[q.k];
             }
-            suu += k * (uq[0] * uq[0] + uq[1] * uq[1] + uq[2] * uq[2]);
-            sdu += k * du2[q];
         });
         for a in 0..4 {
             for b in 0..a {
@@ -314,79 +353,143 @@ fn par_map<T: Send + Default + Clone>(
 struct Cells<'a> {
     g: [usize; 3],
     h: [f64; 3],
+    inv_h: [f64; 3],
     origin: [f64; 3],
     lengths: [f64; 3],
     start: &'a [usize],
     xs: &'a [Vec<f64>; 3],
 }
 
+thread_local! {
+    /// Each thread's gather buffers (the neighbours within 1.5 δf0, and
+    /// within 1.5 δf when that is wider).
+    static SCRATCH: std::cell::RefCell<(Vec<Nb>, Vec<Nb>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// A neighbour of a query point: its place in cell order, r = x − p
+/// (nearest image) and |r|².
+#[derive(Clone, Copy, Default)]
+struct Nb {
+    k: usize,
+    r: [f64; 3],
+    r2: f64,
+}
+
+/// ⌊v⌋ for |v| < 2⁶³ (`f64::floor` is a library call on baseline x86-64).
+#[inline(always)]
+fn floor_i64(v: f64) -> i64 {
+    let t = v as i64;
+    if (t as f64) > v {
+        t - 1
+    } else {
+        t
+    }
+}
+
 impl Cells<'_> {
-    /// Visit the particles within `radius` of p: f(k, r) with k the
-    /// particle's place in cell order and r = x_k − p (generic, so that
-    /// the caller's sums stay in registers).
+    /// The slabs of axis d within `reach` of p[d], in increasing wrapped
+    /// index, as pieces (offset, first, last): the slabs first..=last,
+    /// at unwrapped index offset + w; one or two pieces, or every slab
+    /// once (offset None: nearest images) when the reach spans the box. A
+    /// margin of 1e-9 of a slab covers the rounding of the cell
+    /// assignment; a slab too many changes nothing, as every particle is
+    /// tested. No integer division: it is slow and the offsets are small.
     #[inline(always)]
-    fn visit<F: FnMut(usize, [f64; 3]) + ?Sized>(&self, p: [f64; 3], radius: f64, f: &mut F) {
+    fn pieces(&self, d: usize, p: f64, reach: f64) -> [Option<(Option<i64>, usize, usize)>; 2] {
+        let g = self.g[d] as i64;
+        let eps = 1e-9 * self.h[d];
+        let lo = floor_i64((p - reach - eps - self.origin[d]) * self.inv_h[d]);
+        let hi = floor_i64((p + reach + eps - self.origin[d]) * self.inv_h[d]);
+        if 2.0 * reach >= self.lengths[d] || hi - lo + 1 >= g {
+            return [Some((None, 0, g as usize - 1)), None];
+        }
+        let wrap = |c: i64| {
+            let mut m = 0;
+            while c < m {
+                m -= g;
+            }
+            while c >= m + g {
+                m += g;
+            }
+            m
+        };
+        let (ml, mh) = (wrap(lo), wrap(hi));
+        if ml == mh {
+            [Some((Some(ml), (lo - ml) as usize, (hi - ml) as usize)), None]
+        } else {
+            [
+                Some((Some(mh), 0, (hi - mh) as usize)),
+                Some((Some(ml), (lo - ml) as usize, g as usize - 1)),
+            ]
+        }
+    }
+
+    /// The distance along d from p to slab w at unwrapped index offset + w
+    /// (0 when the slabs span the box), less the rounding margin.
+    #[inline(always)]
+    fn gap(&self, d: usize, p: f64, offset: Option<i64>, w: usize) -> f64 {
+        let Some(m) = offset else { return 0.0 };
+        let a = self.origin[d] + (m + w as i64) as f64 * self.h[d] - p;
+        let b = a + self.h[d];
+        let m = if a > 0.0 {
+            a
+        } else if b < 0.0 {
+            -b
+        } else {
+            0.0
+        };
+        (m - 1e-9 * self.h[d]).max(0.0)
+    }
+
+    /// The particles within `radius` of p, into `out[..n]` (n returned;
+    /// `out` only grows), in a fixed order: z slabs, then y slabs, then x
+    /// cells, each in increasing wrapped index. The order does not depend
+    /// on the radius, so the neighbours within a smaller radius are a
+    /// subsequence. Every candidate is written and kept only when within
+    /// the radius (no branch on the test).
+    fn gather(&self, p: [f64; 3], radius: f64, out: &mut Vec<Nb>) -> usize {
+        let mut n = 0;
         let r2max = radius * radius;
-        // Cell ranges along each axis, periodic, each cell once: the
-        // unwrapped indices lo..=hi, or every cell when they cover the box.
-        let span = |d: usize| -> (i64, i64, bool) {
-            let lo = ((p[d] - radius - self.origin[d]) / self.h[d]).floor() as i64;
-            let hi = ((p[d] + radius - self.origin[d]) / self.h[d]).floor() as i64;
-            if hi - lo + 1 >= self.g[d] as i64 {
-                (0, self.g[d] as i64 - 1, true)
-            } else {
-                (lo, hi, false)
-            }
+        let [lx, ly, lz] = self.lengths;
+        let slabs = |d: usize| {
+            self.pieces(d, p[d], radius)
+                .into_iter()
+                .flatten()
+                .flat_map(move |(m, a, b)| (a..=b).map(move |w| (m, w)))
         };
-        // The distance along d from p to the nearest image of cell slab
-        // `c` (unwrapped), less a margin for the rounding of the cell
-        // assignment: a cell farther than the radius holds no neighbour,
-        // so skipping it changes neither the neighbours nor their order.
-        let gap = |d: usize, c: i64, all: bool| -> f64 {
-            if all {
-                return 0.0;
-            }
-            let a = self.origin[d] + c as f64 * self.h[d] - p[d];
-            let b = a + self.h[d];
-            let slab = |s: f64| {
-                if a + s > 0.0 {
-                    a + s
-                } else if b + s < 0.0 {
-                    -(b + s)
-                } else {
-                    0.0
-                }
-            };
-            let m = slab(0.0).min(slab(self.lengths[d])).min(slab(-self.lengths[d]));
-            (m - 1e-9 * self.h[d]).max(0.0)
-        };
-        let wrap = |c: i64, d: usize| c.rem_euclid(self.g[d] as i64) as usize;
-        let (sx, sy, sz) = (span(0), span(1), span(2));
-        for cz in sz.0..=sz.1 {
-            let gz = gap(2, cz, sz.2);
+        let ys = slabs(1);
+        for (mz, wz) in slabs(2) {
+            let gz = self.gap(2, p[2], mz, wz);
             if gz * gz >= r2max {
                 continue;
             }
-            for cy in sy.0..=sy.1 {
-                let gy = gap(1, cy, sy.2);
-                if gz * gz + gy * gy >= r2max {
+            for (my, wy) in ys.clone() {
+                let gy = self.gap(1, p[1], my, wy);
+                let rest = r2max - gz * gz - gy * gy;
+                if rest <= 0.0 {
                     continue;
                 }
-                for cx in sx.0..=sx.1 {
-                    let gx = gap(0, cx, sx.2);
-                    if gz * gz + gy * gy + gx * gx >= r2max {
-                        continue;
+                let row = self.g[0] * (wy + self.g[1] * wz);
+                for (_, a, b) in self.pieces(0, p[0], rest.sqrt()).into_iter().flatten() {
+                    let (k0, k1) = (self.start[row + a], self.start[row + b + 1]);
+                    if out.len() < n + (k1 - k0) {
+                        out.resize(2 * (n + k1 - k0), Nb::default());
                     }
-                    let c = wrap(cx, 0) + self.g[0] * (wrap(cy, 1) + self.g[1] * wrap(cz, 2));
-                    for k in self.start[c]..self.start[c + 1] {
-                        let r = [0, 1, 2].map(|d| crate::min_image(self.xs[d][k] - p[d], self.lengths[d]));
-                        if r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < r2max {
-                            f(k, r);
-                        }
+                    let (xs, ys, zs) = (&self.xs[0][k0..k1], &self.xs[1][k0..k1], &self.xs[2][k0..k1]);
+                    for (j, ((x, y), z)) in xs.iter().zip(ys).zip(zs).enumerate() {
+                        let r = [
+                            crate::min_image(x - p[0], lx),
+                            crate::min_image(y - p[1], ly),
+                            crate::min_image(z - p[2], lz),
+                        ];
+                        let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                        out[n] = Nb { k: k0 + j, r, r2 };
+                        n += usize::from(r2 < r2max);
                     }
                 }
             }
         }
+        n
     }
 }
 
@@ -439,4 +542,78 @@ fn eliminate<const W: usize>(m: &mut [[f64; W]; 4]) -> Option<()> {
         }
     }
     Some(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Cells, Nb};
+
+    /// The gather finds exactly the particles within the radius (against
+    /// a pass over all of them, nearest images), and the neighbours within
+    /// a smaller radius are a subsequence of it, in the order a gather at
+    /// that radius gives (the filter relies on it for one gather instead
+    /// of two). Radii from a fraction of a cell to beyond half the box.
+    #[test]
+    fn a_gather_finds_the_particles_within_its_radius_in_an_order_independent_of_it() {
+        let mut st = 0x9e3779b97f4a7c15u64;
+        let mut rnd = || {
+            st ^= st << 13;
+            st ^= st >> 7;
+            st ^= st << 17;
+            (st >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (origin, lengths, g) = ([-1.0, 0.5, 2.0], [12.0, 5.0, 3.0], [6, 3, 2]);
+        let h = [0, 1, 2].map(|d| lengths[d] / g[d] as f64);
+        let mut pts: Vec<([f64; 3], usize)> = (0..600)
+            .map(|_| {
+                let x = [0, 1, 2].map(|d| origin[d] + lengths[d] * rnd());
+                let c = [0, 1, 2].map(|d| (((x[d] - origin[d]) / h[d]) as usize).min(g[d] - 1));
+                (x, c[0] + g[0] * (c[1] + g[1] * c[2]))
+            })
+            .collect();
+        pts.sort_by_key(|p| p.1);
+        let mut start = vec![0usize; g[0] * g[1] * g[2] + 1];
+        for p in &pts {
+            start[p.1 + 1] += 1;
+        }
+        for c in 0..g[0] * g[1] * g[2] {
+            start[c + 1] += start[c];
+        }
+        let xs: [Vec<f64>; 3] = std::array::from_fn(|d| pts.iter().map(|p| p.0[d]).collect());
+        let cells = Cells {
+            g,
+            h,
+            inv_h: h.map(|v| 1.0 / v),
+            origin,
+            lengths,
+            start: &start,
+            xs: &xs,
+        };
+        let (mut big, mut small) = (Vec::new(), Vec::new());
+        for trial in 0..200 {
+            let p = [0, 1, 2].map(|d| origin[d] + lengths[d] * rnd());
+            let radius = 0.2 + 4.0 * rnd();
+            let n = cells.gather(p, radius, &mut big);
+            let mut want: Vec<usize> = (0..pts.len())
+                .filter(|&k| {
+                    let r = [0, 1, 2].map(|d| crate::min_image(xs[d][k] - p[d], lengths[d]));
+                    r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < radius * radius
+                })
+                .collect();
+            let mut got: Vec<usize> = big[..n].iter().map(|q| q.k).collect();
+            got.sort_unstable();
+            want.sort_unstable();
+            assert_eq!(got, want, "trial {trial}: radius {radius} at {p:?}");
+            let smaller = radius * rnd();
+            let m = cells.gather(p, smaller, &mut small);
+            let sub: Vec<Nb> = big[..n].iter().copied().filter(|q| q.r2 < smaller * smaller).collect();
+            assert_eq!(sub.len(), m, "trial {trial}");
+            for (a, b) in sub.iter().zip(&small[..m]) {
+                assert!(
+                    a.k == b.k && a.r == b.r && a.r2 == b.r2,
+                    "trial {trial}: order or bits differ"
+                );
+            }
+        }
+    }
 }
