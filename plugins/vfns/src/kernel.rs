@@ -30,12 +30,39 @@ const fn add(a: [isize; 3], b: [isize; 3]) -> [isize; 3] {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
 
+/// αf on the faces at the fraction `w` of the step: the face means of
+/// (1 − w) αf_old + w αf_new, the ends exactly (the face means of αf_old,
+/// of αf_new), formed where they are read instead of stored (three arrays
+/// per cell fewer).
+#[derive(Clone, Copy)]
+pub(crate) struct FaceAf<'a> {
+    pub(crate) old: &'a [f64],
+    pub(crate) new: &'a [f64],
+    pub(crate) w: f64,
+}
+
+impl FaceAf<'_> {
+    /// The value at the face of component `c` that `nb` is around.
+    #[inline(always)]
+    pub(crate) fn at<A: Around>(&self, nb: &A, c: usize) -> f64 {
+        let lo = unit(c, -1);
+        if self.w == 0.0 {
+            0.5 * (nb.at(self.old, O) + nb.at(self.old, lo))
+        } else if self.w == 1.0 {
+            0.5 * (nb.at(self.new, O) + nb.at(self.new, lo))
+        } else {
+            let af = |o: [isize; 3]| (1.0 - self.w) * nb.at(self.old, o) + self.w * nb.at(self.new, o);
+            0.5 * (af(O) + af(lo))
+        }
+    }
+}
+
 /// What a stage reads besides the state: the fields at the state's time
 /// and the step's constants.
 pub(crate) struct StageIn<'a> {
     pub(crate) m: &'a V3,
     pub(crate) u: &'a V3,
-    pub(crate) faf: &'a V3,
+    pub(crate) faf: FaceAf<'a>,
     pub(crate) div: &'a [f64],
     pub(crate) ex: [&'a [f64]; 3],
     pub(crate) grav: [f64; 3],
@@ -73,7 +100,7 @@ pub(crate) fn rhs<const C: usize, const EX: bool, A: Around>(s: &StageIn<'_>, nb
     } else {
         0.5 * (nb.at(s.ex[C], O) + nb.at(s.ex[C], unit(C, -1)))
     };
-    let mut r = -conv + src + nb.at(&s.faf[C], O) * s.grav[C] + s.body[C];
+    let mut r = -conv + src + s.faf.at(nb, C) * s.grav[C] + s.body[C];
     r += 1.0 * s.nu * viscous(nb, u, s.div, C, h);
     r
 }

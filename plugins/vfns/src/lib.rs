@@ -73,7 +73,7 @@ pub mod scheme;
 mod step;
 
 use grid::{by_plane, each_face, face_extrema, r3, zeros3, Grid, Target, V3};
-use kernel::{Around, Face};
+use kernel::{Around, Face, FaceAf};
 pub use limit::{heun_limit, scheme_limit};
 use scheme::{Integrator, Viscous};
 
@@ -164,7 +164,6 @@ pub struct Vfns {
     div_sigma: V3,
     // Work arrays.
     m1: V3,
-    face_af: V3,
     scal: Vec<f64>,
     scal2: Vec<f64>,
     phi1: Vec<f64>,
@@ -213,55 +212,26 @@ pub struct Timing {
 }
 
 impl Vfns {
-    /// αf averaged to the faces of component c.
-    fn faces_of(&self, af: &[f64], out: &mut V3) -> Result<(), PluginError> {
-        for (c, o) in out.iter_mut().enumerate() {
-            each_face(&self.host, &self.g, c, o, false, [af], |a, l| 0.5 * (a[0] + l[0]))?;
+    /// u = m / αf on the faces, for the momentum `src` and the face αf
+    /// `faf`.
+    fn velocity_from(host: &HostV1, g: &Grid, src: &V3, faf: FaceAf<'_>, u: &mut V3) -> Result<(), PluginError> {
+        struct Velocity<'a> {
+            m: &'a [f64],
+            faf: FaceAf<'a>,
+            c: usize,
         }
-        Ok(())
-    }
-
-    /// The face means of (1 − w) αf_old + w αf_new.
-    fn faces_between(&self, old: &[f64], new: &[f64], w: f64, out: &mut V3) -> Result<(), PluginError> {
-        let af = |v: [f64; 2]| (1.0 - w) * v[0] + w * v[1];
-        for (c, o) in out.iter_mut().enumerate() {
-            each_face(&self.host, &self.g, c, o, false, [old, new], |a, l| {
-                0.5 * (af(a) + af(l))
-            })?;
+        impl Face for Velocity<'_> {
+            #[inline(always)]
+            fn face<A: Around>(&mut self, w: &mut f64, nb: &A) {
+                *w = nb.at(self.m, [0; 3]) / self.faf.at(nb, self.c);
+            }
         }
-        Ok(())
-    }
-
-    /// αf at the fraction `w` of the step, (1 − w) αf_old + w αf_new (the
-    /// ends exactly, the midpoint as ½ (old + new)), on the faces.
-    fn faces_at(&mut self, af_old: &[f64], af_new: &[f64], w: f64) -> Result<(), PluginError> {
-        let mut tmp = std::mem::take(&mut self.face_af);
-        let r = if w == 0.0 {
-            self.faces_of(af_old, &mut tmp)
-        } else if w == 1.0 {
-            self.faces_of(af_new, &mut tmp)
-        } else {
-            self.faces_between(af_old, af_new, w, &mut tmp)
-        };
-        self.face_af = tmp;
-        r
-    }
-
-    /// u = m / αf on the faces, for the momentum in `from`.
-    fn velocity_from(&mut self, from: Slot) -> Result<(), PluginError> {
-        let Vfns {
-            m,
-            m1,
-            m2,
-            u,
-            face_af,
-            host,
-            g,
-            ..
-        } = self;
-        let src = from.of(m, m1, m2);
-        for c in 0..3 {
-            grid::cellwise(host, g, &mut u[c], [&src[c], &face_af[c]], |_, [m, a]| m / a)?;
+        if [faf.old, faf.new].iter().any(|a| a.len() != g.len()) {
+            return Err(PluginError::new("alpha_f arrays do not match the mesh"));
+        }
+        for (c, out) in u.iter_mut().enumerate() {
+            let m = &src[c];
+            by_plane(host, g, out, |_| Velocity { m, faf, c })?;
         }
         Ok(())
     }
@@ -450,7 +420,6 @@ impl FluidModel for Vfns {
             m1: zeros3(n),
             m2,
             gacc,
-            face_af: [vec![1.0; n], vec![1.0; n], vec![1.0; n]],
             scal: vec![0.0; n],
             scal2: vec![0.0; n],
             phi1: vec![0.0; n],
@@ -537,10 +506,12 @@ impl FluidModel for Vfns {
         self.grad_p = st.grad_p;
         self.div_sigma = st.div_sigma;
         self.max_div = st.max_div;
-        let mut faces = std::mem::take(&mut self.face_af);
-        self.faces_of(&self.af, &mut faces)?;
-        self.face_af = faces;
-        self.velocity_from(Slot::M)
+        let faf = FaceAf {
+            old: &self.af,
+            new: &self.af,
+            w: 1.0,
+        };
+        Self::velocity_from(&self.host, &self.g, &self.m, faf, &mut self.u)
     }
 
     fn accepts_exchange(&self) -> bool {
@@ -556,9 +527,10 @@ impl FluidModel for Vfns {
         vec![ke, self.max_div, umax * dt]
     }
 
-    /// The solver's memory: 22 arrays of one `f64` per cell (momentum,
-    /// velocity, pressure gradient, viscous stress, the stage momentum and
-    /// the face αf: six 3-vectors; αf and three scalars), 3 more for RK3's
+    /// The solver's memory: 19 arrays of one `f64` per cell (momentum,
+    /// velocity, pressure gradient, viscous stress and the stage momentum:
+    /// five 3-vectors; αf and three scalars; the face αf is formed where
+    /// it is read), 3 more for RK3's
     /// second stage and 1 for the applied pressure potential of every
     /// scheme but explicit Heun, the half-spectrum of one scalar (16 B per
     /// complex value) and the eigenvalues; nothing is allocated per step. A
@@ -570,7 +542,7 @@ impl FluidModel for Vfns {
         let c = setup.scene.mesh.cells;
         let n = c[0] * c[1] * c[2];
         let spectral = (c[0] / 2 + 1) * c[1] * c[2];
-        let mut arrays = 22;
+        let mut arrays = 19;
         if integrator == Integrator::Rk3 {
             arrays += 3;
         }
@@ -673,17 +645,13 @@ impl FluidModel for Vfns {
             for u in &self.u[c] {
                 umax[c] = umax[c].max(u.abs());
             }
-            if alpha_f.len() == g.len() {
-                // The face values the next step will form from αf.
-                let (lo, hi) = face_extrema(g, c, alpha_f);
-                af_min = af_min.min(lo);
-                af_max = af_max.max(hi);
-            } else {
-                for a in &self.face_af[c] {
-                    af_min = af_min.min(*a);
-                    af_max = af_max.max(*a);
-                }
-            }
+            // The face values the next step will form from αf (without
+            // one given, from the solver's own, whose face means the last
+            // step ended on).
+            let af = if alpha_f.len() == g.len() { alpha_f } else { &self.af };
+            let (lo, hi) = face_extrema(g, c, af);
+            af_min = af_min.min(lo);
+            af_max = af_max.max(hi);
         }
         let nu = self.scene.nu;
         let a_at = |af: f64| -> [f64; 3] { std::array::from_fn(|c| 2.0 * (nu / af) / (h[c] * h[c])) };

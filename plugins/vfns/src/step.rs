@@ -7,7 +7,7 @@ use mesoflow_abi::{HostV1, PluginError};
 use mesoflow_fft::Complex64;
 
 use crate::grid::{by_plane, cellwise, each_face, Grid, Target, V3};
-use crate::kernel::{self, Around, Face, StageIn};
+use crate::kernel::{self, Around, Face, FaceAf, StageIn};
 use crate::scheme::{stabiliser, Combine, Viscous};
 use crate::{Slot, Vfns};
 
@@ -15,7 +15,7 @@ impl Vfns {
     /// One stage of the integrator (see [`scheme`]) in one pass per
     /// component: the right-hand side
     /// r = −∇·(m ⊗ u) + S + αf g + b + ν (∇²u + ⅓ ∇(∇·u)) of the state in
-    /// `from` (with self.u and self.face_af of that state), and at once the
+    /// `from` (with self.u and the face αf `faf` of that state), and at once the
     /// stage value into `to`: m_{k−1} + Δt r (`Euler`),
     /// ½ (mⁿ + m_{k−1} + Δt r) (`Half`) or a mⁿ + b (m_{k−1} + Δt r)
     /// (`Mix`), mⁿ read from `to` itself when that is m (in place, at the
@@ -30,6 +30,7 @@ impl Vfns {
         combine: Combine,
         body: [f64; 3],
         ex: [&[f64]; 3],
+        faf: FaceAf<'_>,
         dt: f64,
     ) -> Result<(), PluginError> {
         let g = self.g.clone();
@@ -41,7 +42,6 @@ impl Vfns {
             m1,
             m2,
             u,
-            face_af: faf,
             scal: div,
             host,
             ..
@@ -56,7 +56,7 @@ impl Vfns {
         let input = StageIn {
             m: read,
             u: &*u,
-            faf: &*faf,
+            faf,
             div: &*div,
             ex,
             grav,
@@ -175,9 +175,13 @@ impl Vfns {
                 _ => Slot::M2,
             };
             // The state read, at its time: its face αf and velocity.
-            self.faces_at(af_old, af_new, st.reads_at)?;
-            self.velocity_from(from)?;
-            self.stage(from, to, st.combine, body, ex, dt)?;
+            let faf = FaceAf {
+                old: af_old,
+                new: af_new,
+                w: st.reads_at,
+            };
+            Self::velocity_from(&self.host, &g, from.of(&self.m, &self.m1, &self.m2), faf, &mut self.u)?;
+            self.stage(from, to, st.combine, body, ex, faf, dt)?;
             let reference = if k == 0 { Slot::M } else { Slot::M1 };
             if implicit {
                 self.filter(to, reference, c)?;
@@ -223,10 +227,12 @@ impl Vfns {
                 applied[c] -= mean / dt;
             }
         }
-        if stages[last].reads_at != 1.0 {
-            self.faces_at(af_old, af_new, 1.0)?;
-        }
-        self.velocity_from(Slot::M)?;
+        let faf = FaceAf {
+            old: af_old,
+            new: af_new,
+            w: 1.0,
+        };
+        Self::velocity_from(&self.host, &g, &self.m, faf, &mut self.u)?;
 
         // Effective pressure gradient over the step: ρf ∇P, which for
         // explicit Heun is ρf (½ ∇φ1 + ∇ψ/Δt).
