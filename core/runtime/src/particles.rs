@@ -40,9 +40,10 @@ pub fn min_len(chunks: usize) -> usize {
 pub struct SortWork {
     cell: Vec<u32>,
     perm: Vec<u32>,
-    next: Vec<usize>,
+    /// The running cell starts (u32, like the permutation).
+    next: Vec<u32>,
+    /// The gather's target, values and then the ids' bits.
     spare: Vec<f64>,
-    spare_id: Vec<u64>,
 }
 
 /// All particles (structure of arrays). Order changes (sorting by cell);
@@ -244,11 +245,11 @@ impl Particles {
         }
         self.reorders += 1;
         w.next.clear();
-        w.next.extend_from_slice(&start[..nc]);
+        w.next.extend(start[..nc].iter().map(|&s| s as u32));
         w.perm.resize(n, 0);
         for (i, &c) in w.cell.iter().enumerate() {
             let slot = &mut w.next[c as usize];
-            w.perm[*slot] = i as u32;
+            w.perm[*slot as usize] = i as u32;
             *slot += 1;
         }
         let perm = &w.perm;
@@ -274,16 +275,24 @@ impl Particles {
         for e in extra.iter_mut() {
             gather(e);
         }
-        w.spare_id.resize(n, 0);
-        w.spare_id
+        // The ids through the same buffer, as their bits (moved, never
+        // computed with: every bit pattern comes back), then copied home.
+        let id = &mut self.id;
+        spare
             .par_chunks_mut(CHUNK)
             .zip(perm.par_chunks(CHUNK))
             .for_each(|(out, idx)| {
                 for (o, &i) in out.iter_mut().zip(idx) {
-                    *o = self.id[i as usize];
+                    *o = f64::from_bits(id[i as usize]);
                 }
             });
-        std::mem::swap(&mut self.id, &mut w.spare_id);
+        id.par_chunks_mut(CHUNK)
+            .zip(spare.par_chunks(CHUNK))
+            .for_each(|(out, bits)| {
+                for (o, b) in out.iter_mut().zip(bits) {
+                    *o = b.to_bits();
+                }
+            });
     }
 }
 

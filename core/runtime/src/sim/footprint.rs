@@ -56,9 +56,13 @@ impl Footprint {
 
 /// Bytes per particle of the runtime's particle arrays: the state (id,
 /// position, velocity, angular velocity, diameter: 11 words) and the
-/// sort's work arrays (cell and permutation as u32, the chain, a spare
-/// value and id: 4 words).
-pub const PARTICLE_STATE_BYTES: u64 = 8 * 11 + 4 * 8;
+/// sort's work arrays (cell and permutation as u32, the gather's spare
+/// value, through which the ids' bits pass too: 2 words).
+pub const PARTICLE_STATE_BYTES: u64 = 8 * 11 + 2 * 8;
+
+/// Bytes per cell of the runtime's particle index: the cell starts
+/// (`usize`) and the sort's running copy of them (u32).
+pub const CELL_INDEX_BYTES: u64 = 8 + 4;
 
 /// The runtime's own shares for `case`.
 pub fn runtime_shares(case: &Case) -> Vec<Share> {
@@ -80,7 +84,7 @@ pub fn runtime_shares(case: &Case) -> Vec<Share> {
     // live, in pieces: it adds nothing of their size.
     push(
         "runtime: particles (state, sort work) and the mesh's cell index",
-        n * PARTICLE_STATE_BYTES + 8 * nc,
+        n * PARTICLE_STATE_BYTES + CELL_INDEX_BYTES * nc,
         0,
     );
     // Per particle stage arrays: fluid velocity, αf, resolved stress, β,
