@@ -136,7 +136,7 @@ fn check_reports_the_runs_collision_sub_steps_for_every_shipped_case() {
             .and_then(|t| t.split_whitespace().next())
             .and_then(|n| n.parse().ok())
             .unwrap_or_else(|| panic!("{line}"));
-        // Cases of more than a GiB (cit-16L) are checked, not run, here.
+        // Cases of more than a GiB are checked, not run, here.
         let gib: f64 = out
             .split("memory estimate: ")
             .nth(1)
