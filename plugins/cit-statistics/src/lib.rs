@@ -47,7 +47,7 @@
 //! | `rdf_bins` | bins up to half the box along each axis | `40` |
 //! | `adaptive_width0` | δf0 / dp | `8.0` |
 //! | `adaptive_np` | Np of eq. 3.4 | `10` |
-//! | `adaptive_max` | bound on δf / δf0 (the fraction held at it is reported) | `3.0`, or less where the box hosts less |
+//! | `adaptive_max` | bound on δf / δf0 (the fraction held at it is reported; at least 1/`adaptive_width0`) | `3.0`, or less where the box hosts less |
 //! | `adaptive_particles` | particles evaluated per sample (0: off) | `2000` |
 //! | `adaptive_every` | every this many samples | `5` |
 //! | `euler_stride` | lattice stride of the Eulerian fields, cells (0: off) | `2` |
@@ -322,6 +322,18 @@ impl StatisticsModel for CitStatistics {
                 "an integer >= 0 (0: off)",
             ));
         }
+        // The filter bounds δf to [dp, adaptive_max δf0]: a bound below one
+        // diameter leaves no width to take.
+        if adaptive_particles > 0 && adaptive_max * adaptive_width0 < 1.0 {
+            return Err(config_error(
+                "adaptive_max",
+                adaptive_max,
+                &format!(
+                    "at least 1/adaptive_width0 = {:.3}, so that adaptive_max x delta_f0 is one particle diameter or more (this box hosts at most {hosted:.3})",
+                    1.0 / adaptive_width0
+                ),
+            ));
+        }
         let adaptive_every = r.adaptive_every.unwrap_or(5);
         if adaptive_every < 1 {
             return Err(config_error("adaptive_every", adaptive_every, "an integer >= 1"));
@@ -554,6 +566,13 @@ impl StatisticsModel for CitStatistics {
         let acc: Acc = postcard::from_bytes(state)
             .map_err(|e| PluginError::new(format!("checkpointed accumulators are unreadable: {e}")))?;
         let bins = self.c.slip_bins;
+        let shifts = self.cells.map(|n| n / 2 + 1);
+        if acc.two.euler.iter().zip(shifts).any(|(e, s)| e.len() != s) {
+            return Err(PluginError::new(format!(
+                "checkpointed accumulators have Eulerian correlations of {:?} shifts; this mesh has {shifts:?}",
+                acc.two.euler.each_ref().map(|e| e.len())
+            )));
+        }
         if acc.slip_sum.len() != bins || acc.two.bins != self.c.rdf_bins {
             return Err(PluginError::new(format!(
                 "checkpointed accumulators have {} slip bins and {} r.d.f. bins; this configuration has {bins} and {}",

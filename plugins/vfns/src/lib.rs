@@ -226,8 +226,12 @@ impl Vfns {
                 *w = nb.at(self.m, [0; 3]) / self.faf.at(nb, self.c);
             }
         }
-        if [faf.old, faf.new].iter().any(|a| a.len() != g.len()) {
-            return Err(PluginError::new("alpha_f arrays do not match the mesh"));
+        if [faf.old, faf.new]
+            .into_iter()
+            .chain(src.iter().map(|v| v.as_slice()))
+            .any(|a| a.len() != g.len())
+        {
+            return Err(PluginError::new("alpha_f or momentum arrays do not match the mesh"));
         }
         for (c, out) in u.iter_mut().enumerate() {
             let m = &src[c];
