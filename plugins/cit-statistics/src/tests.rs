@@ -621,5 +621,8 @@ fn the_width_bound_is_what_the_box_hosts() {
     // A bound below one diameter (δf0 = 0.25 dp at the default 3: 0.75 dp)
     // is refused too, naming the key and the least value.
     let err = refused("adaptive_width0 = 0.25");
-    assert!(err.contains("adaptive_max") && err.contains("1/adaptive_width0 = 4.000"), "{err}");
+    assert!(
+        err.contains("adaptive_max") && err.contains("1/adaptive_width0 = 4.000"),
+        "{err}"
+    );
 }
