@@ -123,8 +123,8 @@ pub fn filter_chunked(
     // 1.5 δf0). Particles are stored in cell order, x fastest, so that a
     // row of cells along x is one contiguous run of particles: a query
     // visits, row by row, the cells its sphere reaches along each row.
-    // (Cells of δf0/2 visit fewer candidates but twice the rows, and a
-    // row costs ~20 candidates: 1.6x slower on cit-smoke's data.)
+    // (Cells of δf0/2 visit 40-45% fewer candidates but three times the
+    // rows, and a row costs ~20 candidates: 1.3-2.2x slower.)
     let g = lengths.map(|l| ((l / width0).floor() as usize).max(1));
     let h = [0, 1, 2].map(|d| lengths[d] / g[d] as f64);
     let cell_of = |p: [f64; 3]| {
