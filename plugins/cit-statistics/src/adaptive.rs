@@ -126,44 +126,9 @@ pub fn filter_chunked(
     // (Cells of δf0/2 visit 40-45% fewer candidates but three times the
     // rows, and a row costs ~20 candidates: 1.3-2.2x slower.)
     let g = lengths.map(|l| ((l / width0).floor() as usize).max(1));
-    let h = [0, 1, 2].map(|d| lengths[d] / g[d] as f64);
-    let cell_of = |p: [f64; 3]| {
-        [0, 1, 2].map(|d| {
-            let f = (p[d] - origin[d]) / lengths[d];
-            ((f * g[d] as f64).floor().max(0.0) as usize).min(g[d] - 1)
-        })
-    };
-    let nc = g[0] * g[1] * g[2];
-    let cells: Vec<usize> = (0..n)
-        .map(|i| {
-            let c = cell_of([x[0][i], x[1][i], x[2][i]]);
-            c[0] + g[0] * (c[1] + g[1] * c[2])
-        })
-        .collect();
-    let mut start = vec![0usize; nc + 1];
-    for &c in &cells {
-        start[c + 1] += 1;
-    }
-    for c in 0..nc {
-        start[c + 1] += start[c];
-    }
-    let mut next = start.clone();
-    let mut order = vec![0u32; n];
-    for (i, &c) in cells.iter().enumerate() {
-        order[next[c]] = i as u32;
-        next[c] += 1;
-    }
-    let xs: [Vec<f64>; 3] = std::array::from_fn(|d| order.iter().map(|&i| x[d][i as usize]).collect());
-    let us: [Vec<f64>; 3] = std::array::from_fn(|d| order.iter().map(|&i| u[d][i as usize]).collect());
-    let cells = Cells {
-        g,
-        h,
-        inv_h: h.map(|v| 1.0 / v),
-        origin,
-        lengths,
-        start: &start,
-        xs: &xs,
-    };
+    let list = CellList::new(x, origin, lengths, g);
+    let us: [Vec<f64>; 3] = std::array::from_fn(|d| list.order.iter().map(|&i| u[d][i as usize]).collect());
+    let (cells, xs) = (list.cells(), &list.xs);
     // Gaussian of FWHM w, normalised in 3-D: (norm, −1/(2σ²)).
     let kernel = |w: f64| {
         let s2 = w * w / (8.0 * std::f64::consts::LN_2);
@@ -347,6 +312,72 @@ fn par_map<T: Send + Default + Clone>(
         }
     }
     Ok(out)
+}
+
+/// The particles' cell list: `g` cells per axis (x fastest), each cell's
+/// first place in `start`, the particles in cell order (`order[k]` is
+/// the particle at place k, `xs` its position).
+struct CellList {
+    g: [usize; 3],
+    h: [f64; 3],
+    origin: [f64; 3],
+    lengths: [f64; 3],
+    start: Vec<usize>,
+    order: Vec<u32>,
+    xs: [Vec<f64>; 3],
+}
+
+impl CellList {
+    /// A counting sort of the positions `x` into `g` cells of the box.
+    fn new(x: [&[f64]; 3], origin: [f64; 3], lengths: [f64; 3], g: [usize; 3]) -> CellList {
+        let n = x[0].len();
+        let cell = |i: usize| {
+            let c = [0, 1, 2].map(|d| {
+                let f = (x[d][i] - origin[d]) / lengths[d];
+                ((f * g[d] as f64).floor().max(0.0) as usize).min(g[d] - 1)
+            });
+            c[0] + g[0] * (c[1] + g[1] * c[2])
+        };
+        let cells: Vec<usize> = (0..n).map(cell).collect();
+        let nc = g[0] * g[1] * g[2];
+        let mut start = vec![0usize; nc + 1];
+        for &c in &cells {
+            start[c + 1] += 1;
+        }
+        for c in 0..nc {
+            start[c + 1] += start[c];
+        }
+        let mut next = start.clone();
+        let mut order = vec![0u32; n];
+        for (i, &c) in cells.iter().enumerate() {
+            order[next[c]] = i as u32;
+            next[c] += 1;
+        }
+        let xs = std::array::from_fn(|d| order.iter().map(|&i| x[d][i as usize]).collect());
+        let h = [0, 1, 2].map(|d| lengths[d] / g[d] as f64);
+        CellList {
+            g,
+            h,
+            origin,
+            lengths,
+            start,
+            order,
+            xs,
+        }
+    }
+
+    /// The view a query visits.
+    fn cells(&self) -> Cells<'_> {
+        Cells {
+            g: self.g,
+            h: self.h,
+            inv_h: self.h.map(|v| 1.0 / v),
+            origin: self.origin,
+            lengths: self.lengths,
+            start: &self.start,
+            xs: &self.xs,
+        }
+    }
 }
 
 /// The cell list of the particles (in cell order) a query visits.
@@ -546,7 +577,7 @@ fn eliminate<const W: usize>(m: &mut [[f64; W]; 4]) -> Option<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::{Cells, Nb};
+    use super::{CellList, Nb};
 
     /// The gather finds exactly the particles within the radius (against
     /// a pass over all of them, nearest images), and the neighbours within
@@ -555,46 +586,18 @@ mod tests {
     /// of two). Radii from a fraction of a cell to beyond half the box.
     #[test]
     fn a_gather_finds_the_particles_within_its_radius_in_an_order_independent_of_it() {
-        let mut st = 0x9e3779b97f4a7c15u64;
-        let mut rnd = || {
-            st ^= st << 13;
-            st ^= st >> 7;
-            st ^= st << 17;
-            (st >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = crate::tests::Rng(0x9e3779b97f4a7c15);
         let (origin, lengths, g) = ([-1.0, 0.5, 2.0], [12.0, 5.0, 3.0], [6, 3, 2]);
-        let h = [0, 1, 2].map(|d| lengths[d] / g[d] as f64);
-        let mut pts: Vec<([f64; 3], usize)> = (0..600)
-            .map(|_| {
-                let x = [0, 1, 2].map(|d| origin[d] + lengths[d] * rnd());
-                let c = [0, 1, 2].map(|d| (((x[d] - origin[d]) / h[d]) as usize).min(g[d] - 1));
-                (x, c[0] + g[0] * (c[1] + g[1] * c[2]))
-            })
-            .collect();
-        pts.sort_by_key(|p| p.1);
-        let mut start = vec![0usize; g[0] * g[1] * g[2] + 1];
-        for p in &pts {
-            start[p.1 + 1] += 1;
-        }
-        for c in 0..g[0] * g[1] * g[2] {
-            start[c + 1] += start[c];
-        }
-        let xs: [Vec<f64>; 3] = std::array::from_fn(|d| pts.iter().map(|p| p.0[d]).collect());
-        let cells = Cells {
-            g,
-            h,
-            inv_h: h.map(|v| 1.0 / v),
-            origin,
-            lengths,
-            start: &start,
-            xs: &xs,
-        };
+        let x: [Vec<f64>; 3] = std::array::from_fn(|d| (0..600).map(|_| origin[d] + lengths[d] * rng.next()).collect());
+        let list = CellList::new([&x[0], &x[1], &x[2]], origin, lengths, g);
+        let (cells, xs) = (list.cells(), &list.xs);
+        let mut rnd = || rng.next();
         let (mut big, mut small) = (Vec::new(), Vec::new());
         for trial in 0..200 {
             let p = [0, 1, 2].map(|d| origin[d] + lengths[d] * rnd());
             let radius = 0.2 + 4.0 * rnd();
             let n = cells.gather(p, radius, &mut big);
-            let mut want: Vec<usize> = (0..pts.len())
+            let mut want: Vec<usize> = (0..x[0].len())
                 .filter(|&k| {
                     let r = [0, 1, 2].map(|d| crate::min_image(xs[d][k] - p[d], lengths[d]));
                     r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < radius * radius
