@@ -98,6 +98,13 @@ fn rows() -> Vec<Row> {
         ),
         row(
             "case",
+            "a parallel grid the mesh cannot take",
+            case(format!("{GOOD}\n[parallel]\ngrid = [1, 3]\n")),
+            1,
+            "parallel.grid: a 1 x 3 grid gives blocks 1 cells thick along z, thinner than the 2 ghost layers the stencils read: at most 2 rank(s) there",
+        ),
+        row(
+            "case",
             "misspelt model",
             edit("model = \"stokes\"", "model = \"stokse\""),
             1,

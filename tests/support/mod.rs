@@ -130,6 +130,28 @@ pub fn cli(args: &[&str]) -> Output {
         .expect("run mesoflow")
 }
 
+/// A built binary of the workspace by name (`mesoflow-mpi-probe`).
+pub fn program(name: &str) -> PathBuf {
+    require(target_dir().join(format!("{name}{}", std::env::consts::EXE_SUFFIX)))
+}
+
+/// `mpirun -np N PROGRAM ARGS` as a test harness runs it here: as root and
+/// with more ranks than this machine's two cores (Open MPI refuses both
+/// unless told). `scripts/ensure-deps` installs Open MPI.
+pub fn mpirun(np: usize, program: &Path, args: &[&str]) -> Output {
+    Command::new("mpirun")
+        .arg("-np")
+        .arg(np.to_string())
+        .arg(program)
+        .args(args)
+        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+        .env("OMPI_MCA_rmaps_base_oversubscribe", "1")
+        .env_remove("MESOFLOW_PLUGIN_PATH")
+        .output()
+        .expect("run mpirun (Open MPI: scripts/ensure-deps installs it)")
+}
+
 /// The monitor as (header, rows of text fields).
 pub fn monitor(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let text = std::fs::read_to_string(dir.join("monitor.csv")).expect("monitor.csv");

@@ -16,6 +16,7 @@ pub mod host;
 pub mod interp;
 pub mod loader;
 pub mod output;
+pub mod parallel;
 pub mod particles;
 pub mod progress;
 pub mod run;

@@ -36,7 +36,7 @@ fn estimate(case: &mesoflow::case::Case, steps: f64, substeps: f64, threads: usi
 }
 
 /// Build the report of `mesoflow check`.
-pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -> Result<String> {
+pub fn check(case_path: &Path, threads: Option<usize>, ranks: Option<usize>, search: Option<Search>) -> Result<String> {
     let (case, registry) = load(case_path, search)?;
     let s = case.scene;
     let mut o = String::new();
@@ -151,6 +151,10 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
             "  not included: {} (the model does not report its memory)",
             fp.unreported.join(", ")
         )?;
+    }
+    // A case's own grid is checked without --ranks too.
+    if let Some(n) = ranks.or(case.spec.parallel.grid.map(|g| (g[0] * g[1]) as usize)) {
+        distributed(&mut o, &case, n, [fp.peak(), fp.stepping()], base)?;
     }
     let available = 24.0 * (1u64 << 30) as f64;
     if total > 0.5 * available {
@@ -308,6 +312,57 @@ pub fn check(case_path: &Path, threads: Option<usize>, search: Option<Search>) -
 }
 
 /// Carnahan–Starling contact value of the pair distribution.
+/// The decomposition of a distributed run on `n` ranks, and its memory per
+/// rank: the whole run's arrays (`[peak, stepping]`) in proportion to the
+/// largest block's cells with their ghost layers (the particles go with the
+/// volume), and the process (`base`) once per rank.
+fn distributed(o: &mut String, case: &mesoflow::Case, n: usize, [peak, stepping]: [u64; 2], base: u64) -> Result<()> {
+    use mesoflow::parallel::{decomposition, HALO};
+    let d = decomposition(case, n)?;
+    let cells = d.global;
+    let parts = |dir: usize| {
+        let (lo, hi) = (0..d.grid[dir - 1])
+            .map(|c| d.part(dir, c).1)
+            .fold((usize::MAX, 0), |(a, b), l| (a.min(l), b.max(l)));
+        if lo == hi {
+            lo.to_string()
+        } else {
+            format!("{lo}-{hi}")
+        }
+    };
+    let largest = (0..n)
+        .map(|r| {
+            let c = d.block(r).cells;
+            c[0] * (c[1] + 2 * HALO) * (c[2] + 2 * HALO)
+        })
+        .max()
+        .unwrap_or(0);
+    let share = largest as f64 / cells.iter().product::<usize>() as f64;
+    let gib = |b: u64| (b as f64 * share + base as f64) / (1u64 << 30) as f64;
+    writeln!(
+        o,
+        "distributed on {n} ranks: x-pencils on a {} x {} grid ({}), blocks of {} x {} x {} cells with {HALO} ghost layers{}; about {:.3} GiB per rank at its peak, {:.3} GiB while stepping (the run's arrays in proportion to the largest block with its ghosts; the transposes' buffers not included)",
+        d.grid[0],
+        d.grid[1],
+        if case.spec.parallel.grid.is_some() { "[parallel] grid" } else { "the least ghost volume" },
+        cells[0],
+        parts(1),
+        parts(2),
+        if d.limits.quantum > 1 {
+            format!(", whole statistics blocks of {} cells", d.limits.quantum)
+        } else {
+            String::new()
+        },
+        gib(peak),
+        gib(stepping)
+    )?;
+    writeln!(
+        o,
+        "  not runnable yet: this version decomposes and exchanges (docs/distributed.md) but does not distribute the coupled step"
+    )?;
+    Ok(())
+}
+
 fn g0(alpha: f64) -> f64 {
     (1.0 - alpha / 2.0) / (1.0 - alpha).powi(3)
 }

@@ -54,6 +54,10 @@ enum Command {
         /// Threads (for the limits it evaluates).
         #[arg(long)]
         threads: Option<usize>,
+        /// Describe the decomposition of a distributed run on N ranks: the
+        /// grid, the blocks and the memory per rank.
+        #[arg(long, value_name = "N")]
+        ranks: Option<usize>,
     },
     /// Figures of a run (PNG) and a page linking them, in RUN_DIR/report/.
     Report {
@@ -206,6 +210,23 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    // Under an MPI launcher with several ranks every command would run
+    // once per rank, each writing the same outputs: refused until the
+    // coupled step is distributed (rank 0 says why; every rank exits).
+    if let mesoflow::parallel::Launch::Launcher(n) = mesoflow::parallel::Launch::detect() {
+        if n > 1 {
+            if mesoflow::parallel::Launch::rank() == 0 {
+                // One write: mpirun forwards each rank's output in the
+                // pieces it was written in, between its own.
+                use std::io::Write;
+                let line = format!(
+                    "error: started on {n} ranks, but this version of mesoflow does not distribute the coupled step yet: the decomposition, halo exchange, pencil transposes and fixed-order reductions are built and tested (docs/distributed.md), the stages are not; run on one rank (`mesoflow check CASE --ranks {n}` describes the decomposition)\n"
+                );
+                let _ = std::io::stderr().write_all(line.as_bytes());
+            }
+            return ExitCode::from(2);
+        }
+    }
     let result: anyhow::Result<()> = match cli.command {
         Command::Run {
             case,
@@ -261,9 +282,9 @@ fn main() -> ExitCode {
                 );
             })
         }
-        Command::Check { case, threads } => {
+        Command::Check { case, threads, ranks } => {
             set_thread_env(threads);
-            mesoflow_tools::check::check(&case, threads, None).and_then(|s| print_out(&s))
+            mesoflow_tools::check::check(&case, threads, ranks, None).and_then(|s| print_out(&s))
         }
         Command::Study {
             study,

@@ -180,6 +180,63 @@ impl Fft3 {
         self.inverse_yx(spec, out, par);
     }
 
+    /// The real-to-complex transforms along x of contiguous lines: `input`
+    /// (overwritten: scratch) holds whole lines of `nx` points, `out` as
+    /// many lines of `nxh` coefficients. The kernel of [`Fft3::forward`]'s
+    /// first pass, for a distributed transform's x pencils.
+    pub fn x_lines(&self, input: &mut [f64], out: &mut [Complex64]) {
+        let [nx, _, _] = self.n;
+        assert!(
+            input.len().is_multiple_of(nx) && out.len() / self.nxh == input.len() / nx,
+            "whole x lines"
+        );
+        let mut scratch = self.r2c.make_scratch_vec();
+        for (src, dst) in input.chunks_exact_mut(nx).zip(out.chunks_exact_mut(self.nxh)) {
+            // Lengths match the plan: cannot fail.
+            let _ = self.r2c.process_with_scratch(src, dst, &mut scratch);
+        }
+    }
+
+    /// The inverse of [`Fft3::x_lines`] (unnormalised), with the serial
+    /// inverse's treatment of the DC and Nyquist coefficients.
+    pub fn x_lines_inverse(&self, spec: &mut [Complex64], out: &mut [f64]) {
+        let [nx, _, _] = self.n;
+        let nxh = self.nxh;
+        assert!(
+            out.len().is_multiple_of(nx) && spec.len() / nxh == out.len() / nx,
+            "whole x lines"
+        );
+        let mut scratch = self.c2r.make_scratch_vec();
+        for (src, o) in spec.chunks_exact_mut(nxh).zip(out.chunks_exact_mut(nx)) {
+            src[0].im = 0.0;
+            if nx % 2 == 0 {
+                src[nxh - 1].im = 0.0;
+            }
+            let _ = self.c2r.process_with_scratch(src, o, &mut scratch);
+        }
+    }
+
+    /// The complex transforms along y (`d = 1`) or z (`d = 2`) of
+    /// contiguous lines of `n[d]` coefficients, forward or inverse: the
+    /// plans of the serial passes, for a distributed transform's y and z
+    /// pencils.
+    pub fn lines(&self, d: usize, forward: bool, buf: &mut [Complex64]) {
+        let fft = match (d, forward) {
+            (1, true) => &self.fy,
+            (1, false) => &self.iy,
+            (2, true) => &self.fz,
+            (2, false) => &self.iz,
+            _ => panic!("complex lines along y (1) or z (2), not {d}"),
+        };
+        if self.n[d] == 1 || buf.is_empty() {
+            return;
+        }
+        assert!(buf.len().is_multiple_of(self.n[d]), "whole lines");
+        with_buffers(0, fft.get_inplace_scratch_len(), |_, scratch| {
+            fft.process_with_scratch(buf, scratch)
+        });
+    }
+
     /// The lengths of a real array and a spectrum of this plan.
     fn check(&self, real: usize, spec: usize) {
         assert_eq!(real, self.n.iter().product::<usize>(), "real array length");

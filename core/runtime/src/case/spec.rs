@@ -394,6 +394,16 @@ impl Default for OutputSpec {
     }
 }
 
+/// `[parallel]`: how a distributed run splits the box (issue 14).
+#[derive(Deserialize, Debug, Clone, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ParallelSpec {
+    /// Ranks along y and z (`[p1, p2]`; x, the gravity direction, is whole
+    /// on every rank). Absent: chosen for the number of ranks (the least
+    /// ghost volume).
+    pub grid: Option<[u64; 2]>,
+}
+
 /// The whole case file as written.
 #[derive(Deserialize, Debug, Clone)]
 #[serde(deny_unknown_fields)]
@@ -428,6 +438,9 @@ pub struct CaseSpec {
     /// Outputs.
     #[serde(default)]
     pub output: OutputSpec,
+    /// The decomposition of a distributed run.
+    #[serde(default)]
+    pub parallel: ParallelSpec,
     /// Written by mesoflow into a run directory's `case.toml`; recomputed,
     /// never read.
     #[serde(default, rename = "derived")]

@@ -1,0 +1,119 @@
+//! A block's cell field with ghost layers, and the exchange that fills the
+//! ghosts from the neighbouring blocks of the periodic box.
+//!
+//! The layout is the serial one with `h` extra layers on both sides of
+//! every direction: cell `(i, j, k)`, each from `−h` to `n + h − 1`, at
+//! `(i + h) + (nx + 2h) ((j + h) + (ny + 2h) (k + h))`. x is whole on
+//! every rank, so its ghosts are a periodic copy within the block; y's come
+//! from the ranks above and below, then z's — the y ghosts included, so
+//! that edges and corners hold the diagonal neighbours' cells. After the
+//! exchange every ghost holds, bit for bit, the value of the periodic
+//! image cell of the whole box.
+
+use super::comm::{Cart, Plain};
+
+/// The ghosted layout of a block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Ghosted {
+    /// Interior cells per direction.
+    pub cells: [usize; 3],
+    /// Ghost layers on each side.
+    pub halo: usize,
+}
+
+impl Ghosted {
+    /// Cells per direction, ghosts included.
+    pub fn dims(&self) -> [usize; 3] {
+        self.cells.map(|n| n + 2 * self.halo)
+    }
+
+    /// Length of the array.
+    pub fn len(&self) -> usize {
+        self.dims().iter().product()
+    }
+
+    /// Whether the array is empty (never, for a block of cells).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Index of cell `(i, j, k)`, each in `−h ..= n + h − 1`.
+    pub fn at(&self, i: isize, j: isize, k: isize) -> usize {
+        let h = self.halo as isize;
+        let [dx, dy, _] = self.dims();
+        let (i, j, k) = ((i + h) as usize, (j + h) as usize, (k + h) as usize);
+        i + dx * (j + dy * k)
+    }
+
+    /// Copy an interior block field (x fastest, no ghosts) in.
+    pub fn from_interior<T: Plain + Default>(&self, interior: &[T]) -> Vec<T> {
+        let [nx, ny, nz] = self.cells;
+        assert_eq!(interior.len(), nx * ny * nz, "interior length");
+        let mut out = vec![T::default(); self.len()];
+        for k in 0..nz {
+            for j in 0..ny {
+                let at = self.at(0, j as isize, k as isize);
+                out[at..at + nx].copy_from_slice(&interior[nx * (j + ny * k)..][..nx]);
+            }
+        }
+        out
+    }
+
+    /// Fill the ghosts of `field` from the neighbouring blocks (every rank
+    /// of `cart` calls this together, with the same layout).
+    pub fn exchange<T: Plain + Default>(&self, cart: &Cart<'_>, field: &mut [T]) {
+        assert_eq!(field.len(), self.len(), "ghosted field length");
+        let h = self.halo;
+        if h == 0 {
+            return;
+        }
+        for n in self.cells {
+            assert!(n >= h, "a block {n} cells thick cannot fill {h} ghost layers");
+        }
+        let [nx, ny, nz] = self.cells;
+        let [dx, dy, dz] = self.dims();
+        // x: periodic within the block, interior rows only.
+        for k in 0..nz {
+            for j in 0..ny {
+                let row = self.at(-(h as isize), j as isize, k as isize);
+                let r = &mut field[row..row + dx];
+                for g in 0..h {
+                    r[g] = r[nx + g];
+                    r[h + nx + g] = r[h + g];
+                }
+            }
+        }
+        // y: slabs of h layers of whole x rows (ghosts included), interior z.
+        let slab_y = |j0: usize| (j0..j0 + h).flat_map(move |j| (h..h + nz).map(move |k| (j, k)));
+        let (lo, hi) = (slab_y(h), slab_y(ny)); // first and last h interior layers
+        let pack = |field: &[T], rows: &mut dyn Iterator<Item = (usize, usize)>| {
+            let mut out = Vec::with_capacity(h * nz * dx);
+            for (j, k) in rows {
+                let at = dx * (j + dy * k);
+                out.extend_from_slice(&field[at..at + dx]);
+            }
+            out
+        };
+        let (to_lo, to_hi) = (pack(field, &mut lo.clone()), pack(field, &mut hi.clone()));
+        let mut from_lo = vec![T::default(); to_hi.len()];
+        let mut from_hi = vec![T::default(); to_lo.len()];
+        cart.shift_exchange(1, &to_lo, &to_hi, &mut from_lo, &mut from_hi);
+        let unpack = |field: &mut [T], rows: &mut dyn Iterator<Item = (usize, usize)>, data: &[T]| {
+            for ((j, k), src) in rows.zip(data.chunks_exact(dx)) {
+                let at = dx * (j + dy * k);
+                field[at..at + dx].copy_from_slice(src);
+            }
+        };
+        unpack(field, &mut slab_y(0), &from_lo);
+        unpack(field, &mut slab_y(h + ny), &from_hi);
+        // z: slabs of h whole planes (x and y ghosts included).
+        let plane = dx * dy;
+        let to_lo = field[plane * h..plane * 2 * h].to_vec();
+        let to_hi = field[plane * nz..plane * (nz + h)].to_vec();
+        let mut from_lo = vec![T::default(); to_hi.len()];
+        let mut from_hi = vec![T::default(); to_lo.len()];
+        cart.shift_exchange(2, &to_lo, &to_hi, &mut from_lo, &mut from_hi);
+        field[..plane * h].copy_from_slice(&from_lo);
+        field[plane * (h + nz)..plane * dz].copy_from_slice(&from_hi);
+    }
+}

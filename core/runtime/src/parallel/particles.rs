@@ -1,0 +1,251 @@
+//! Particles across ranks: each is owned by the rank whose block holds its
+//! cell. After the particles move, [`migrate`] sends each to its new owner
+//! and puts every rank's particles in the order the serial run has them;
+//! [`ghosts`] copies to each rank the particles of its neighbours within a
+//! reach of its block (for contacts).
+//!
+//! **The serial order.** The serial runtime keeps its particles sorted by
+//! cell with a stable counting sort, so within a cell they stand in the
+//! order of the previous sort: by the cell they were in then, and their
+//! place in it. That order is a key every particle can carry — its
+//! previous cell and its place there — and a rank that sorts its particles
+//! by (new cell, previous cell, previous place) has them exactly as the
+//! serial array has its block's cells, whichever ranks they came from. No
+//! change to the serial sort is needed, and the serial bits stay.
+//!
+//! Particles are columns: ids, then `f64` columns of which the first three
+//! are the positions (wrapped into the box), then the key's two columns.
+
+use super::comm::{Cart, Group};
+use super::decomp::Decomposition;
+use mesoflow_abi::MeshV1;
+
+/// The grid coordinate that owns every global y row and z plane.
+#[derive(Debug, Clone)]
+pub struct Owners {
+    y: Vec<u32>,
+    z: Vec<u32>,
+}
+
+impl Owners {
+    /// The owners of `decomp`'s rows and planes.
+    pub fn new(decomp: &Decomposition) -> Owners {
+        let of = |d: usize| {
+            let mut v = vec![0u32; decomp.global[d]];
+            for c in 0..decomp.grid[d - 1] {
+                let (o, n) = decomp.part(d, c);
+                v[o..o + n].fill(c as u32);
+            }
+            v
+        };
+        Owners { y: of(1), z: of(2) }
+    }
+
+    /// Grid coordinates of the rank owning global cell row `j`, plane `k`.
+    pub fn of(&self, j: usize, k: usize) -> [usize; 2] {
+        [self.y[j] as usize, self.z[k] as usize]
+    }
+}
+
+/// A rank's particles, as columns.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Columns {
+    /// Global ids.
+    pub id: Vec<u64>,
+    /// Values per particle; the first three are x, y, z (wrapped).
+    pub val: Vec<Vec<f64>>,
+    /// The serial-order key: the global cell of the previous sort.
+    pub prev_cell: Vec<u64>,
+    /// The serial-order key: the place within that cell.
+    pub prev_place: Vec<u64>,
+}
+
+impl Columns {
+    /// Particles held.
+    pub fn len(&self) -> usize {
+        self.id.len()
+    }
+
+    /// Whether none are held.
+    pub fn is_empty(&self) -> bool {
+        self.id.is_empty()
+    }
+
+    fn words(&self) -> usize {
+        3 + self.val.len()
+    }
+
+    fn pack(&self, i: usize, out: &mut Vec<u64>) {
+        out.push(self.id[i]);
+        out.push(self.prev_cell[i]);
+        out.push(self.prev_place[i]);
+        out.extend(self.val.iter().map(|c| c[i].to_bits()));
+    }
+
+    fn unpack(&mut self, rec: &[u64]) {
+        self.id.push(rec[0]);
+        self.prev_cell.push(rec[1]);
+        self.prev_place.push(rec[2]);
+        for (c, &w) in self.val.iter_mut().zip(&rec[3..]) {
+            c.push(f64::from_bits(w));
+        }
+    }
+
+    fn empty_like(&self) -> Columns {
+        Columns {
+            val: vec![Vec::new(); self.val.len()],
+            ..Default::default()
+        }
+    }
+
+    /// Global cell of particle `i` on the whole box's `mesh`.
+    pub fn cell(&self, mesh: &MeshV1, i: usize) -> usize {
+        crate::particles::Particles::cell_of(mesh, [self.val[0][i], self.val[1][i], self.val[2][i]])
+    }
+
+    /// Sort by cell as the serial runtime does (stable, from the current
+    /// order) and record the key of this order: for the particles of a
+    /// serial run, or of a rank after [`migrate`].
+    pub fn sort_serial(&mut self, mesh: &MeshV1) {
+        let n = self.len();
+        let cells: Vec<usize> = (0..n).map(|i| self.cell(mesh, i)).collect();
+        let mut perm: Vec<usize> = (0..n).collect();
+        perm.sort_by_key(|&i| (cells[i], self.prev_cell[i], self.prev_place[i]));
+        let mut out = self.empty_like();
+        let mut rec = Vec::with_capacity(self.words());
+        for &i in &perm {
+            rec.clear();
+            self.pack(i, &mut rec);
+            out.unpack(&rec);
+        }
+        // The new key: the cell, and the place in it.
+        let mut place = 0;
+        for m in 0..n {
+            let c = cells[perm[m]] as u64;
+            place = if m > 0 && out.prev_cell[m - 1] == c {
+                place + 1
+            } else {
+                0
+            };
+            out.prev_cell[m] = c;
+            out.prev_place[m] = place;
+        }
+        *self = out;
+    }
+}
+
+/// The grid coordinates owning a particle at global cell `g`.
+fn owner(owners: &Owners, mesh: &MeshV1, g: usize) -> [usize; 2] {
+    let [nx, ny, _] = mesh.cells;
+    owners.of((g / nx) % ny, g / (nx * ny))
+}
+
+/// Send every particle to the member of `group` that owns it along the
+/// group's direction; each rank receives its particles member by member
+/// (each member's in their order).
+fn route(cart: &Cart<'_>, g: Group, owners: &Owners, mesh: &MeshV1, p: &Columns) -> Columns {
+    let (members, _) = cart.group(g);
+    let axis = match g {
+        Group::Row => 0,
+        Group::Col => 1,
+    };
+    let dest: Vec<usize> = (0..p.len())
+        .map(|i| owner(owners, mesh, p.cell(mesh, i))[axis])
+        .collect();
+    let w = p.words();
+    let mut counts = vec![0usize; members];
+    for &d in &dest {
+        counts[d] += 1;
+    }
+    let mut send = Vec::with_capacity(p.len() * w);
+    for m in 0..members {
+        for i in (0..p.len()).filter(|&i| dest[i] == m) {
+            p.pack(i, &mut send);
+        }
+    }
+    // Counts first (one per member), then the records.
+    let ones = vec![1usize; members];
+    let sc: Vec<u64> = counts.iter().map(|&c| c as u64).collect();
+    let mut rc = vec![0u64; members];
+    cart.alltoallv(g, &sc, &ones, &mut rc, &ones);
+    let recv_lens: Vec<usize> = rc.iter().map(|&c| c as usize * w).collect();
+    let send_lens: Vec<usize> = counts.iter().map(|&c| c * w).collect();
+    let mut recv = vec![0u64; recv_lens.iter().sum()];
+    cart.alltoallv(g, &send, &send_lens, &mut recv, &recv_lens);
+    let mut out = p.empty_like();
+    for rec in recv.chunks_exact(w) {
+        out.unpack(rec);
+    }
+    out
+}
+
+/// Move every particle to the rank owning its cell (positions wrapped into
+/// the box; `mesh` is the whole box's), first along y inside the grid row,
+/// then along z inside the column — a particle that crossed a corner takes
+/// both — and sort each rank's particles into the serial order
+/// ([`Columns::sort_serial`]). Every rank calls this together.
+pub fn migrate(cart: &Cart<'_>, owners: &Owners, mesh: &MeshV1, p: &mut Columns) {
+    let along_y = route(cart, Group::Row, owners, mesh, p);
+    *p = route(cart, Group::Col, owners, mesh, &along_y);
+    p.sort_serial(mesh);
+}
+
+/// Copies of the particles of the other ranks whose cells lie within
+/// `reach` cell layers of this rank's block along y and z (periodically),
+/// for contacts across the block's faces, edges and corners. Along a
+/// direction of one rank the block is the whole box and needs none. The
+/// copies come in the order of arrival: the contact code orders partners
+/// itself, and each particle comes once (with two ranks along a direction
+/// the neighbour below is the one above). Every rank calls this together;
+/// `reach` must not exceed the thinnest block.
+pub fn ghosts(cart: &Cart<'_>, mesh: &MeshV1, reach: usize, p: &Columns) -> Columns {
+    let b = cart.block;
+    let [nx, ny, _] = mesh.cells;
+    let mut all = p.clone();
+    let mut ghosts = p.empty_like();
+    for d in [1usize, 2] {
+        if cart.decomp.grid[d - 1] == 1 {
+            continue;
+        }
+        let thinnest = (0..cart.decomp.grid[d - 1])
+            .map(|c| cart.decomp.part(d, c).1)
+            .min()
+            .unwrap_or(0);
+        assert!(
+            reach <= thinnest,
+            "a ghost reach of {reach} layers over blocks {thinnest} thick"
+        );
+        // Local index along d of every particle held (own and ghosts so
+        // far, so that edges and corners travel on).
+        let local = |g: usize| {
+            let v = if d == 1 { (g / nx) % ny } else { g / (nx * ny) };
+            let n = mesh.cells[d];
+            (v + n - b.offset[d]) % n
+        };
+        let w = all.words();
+        let (mut lo, mut hi) = (Vec::new(), Vec::new());
+        for i in 0..all.len() {
+            let l = local(all.cell(mesh, i));
+            if l < reach {
+                all.pack(i, &mut lo);
+            }
+            // With two ranks along d the neighbour below is the one above:
+            // a particle near both faces goes once.
+            let sent_low = l < reach && cart.decomp.grid[d - 1] == 2;
+            if l < b.cells[d] && l + reach >= b.cells[d] && !sent_low {
+                all.pack(i, &mut hi);
+            }
+        }
+        let counts = |v: &Vec<u64>| [(v.len() / w) as u64];
+        let (mut from_lo_n, mut from_hi_n) = ([0u64], [0u64]);
+        cart.shift_exchange(d, &counts(&lo), &counts(&hi), &mut from_lo_n, &mut from_hi_n);
+        let mut from_lo = vec![0u64; from_lo_n[0] as usize * w];
+        let mut from_hi = vec![0u64; from_hi_n[0] as usize * w];
+        cart.shift_exchange(d, &lo, &hi, &mut from_lo, &mut from_hi);
+        for rec in from_lo.chunks_exact(w).chain(from_hi.chunks_exact(w)) {
+            all.unpack(rec);
+            ghosts.unpack(rec);
+        }
+    }
+    ghosts
+}

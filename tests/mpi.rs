@@ -1,0 +1,149 @@
+//! The runtime's distributed primitives under `mpirun` (issue 14): each
+//! run of `mesoflow-mpi-probe` checks on every rank, bit for bit against
+//! the serial answer computed from the whole box, the halo exchange
+//! (ghosts = periodic images, edges and corners included), the pencil
+//! transposes, a distributed 3-D real FFT and its inverse (= the serial
+//! `Fft3`), the fixed-order sum, the gathering of blocks, the migration of
+//! moved particles (each rank's = the runtime's serial sort of its cells,
+//! in its order) and the ghost particles (= brute force); here the grids
+//! of DISTRIBUTED's design (1 to 4 ranks, uneven splits, one and several
+//! ranks per direction, blocks of whole statistics blocks), and the sum's
+//! bits must be the same for every grid and for the run without mpirun.
+
+use mesoflow_suite::{bin, cli, mpirun, program, TempCase};
+
+/// (ranks, grid, cells, statistics block, halo).
+const RUNS: &[(usize, &str, &str, &str, &str)] = &[
+    (1, "1,1", "12,10,9", "1", "2"),
+    (2, "1,2", "12,10,9", "1", "2"),
+    (2, "2,1", "12,10,9", "1", "2"),
+    (3, "3,1", "12,10,9", "1", "2"),
+    (3, "1,3", "12,10,9", "1", "3"),
+    (4, "2,2", "12,10,9", "1", "2"),
+    (4, "1,4", "12,10,9", "1", "2"),
+    (4, "4,1", "12,10,9", "1", "2"),
+];
+
+/// The same, in statistics blocks of 3 cells (12 × 12 × 9: 4 × 3 blocks
+/// across y and z, split unevenly).
+const BLOCKED: &[(usize, &str)] = &[(1, "1,1"), (3, "3,1"), (3, "1,3"), (4, "2,2"), (2, "2,1")];
+
+fn sum_line(out: &str) -> String {
+    out.lines()
+        .find_map(|l| l.split_once(" sum ").map(|(_, s)| s.to_string()))
+        .unwrap_or_else(|| panic!("no sum line in:\n{out}"))
+}
+
+fn check(np: usize, args: &[&str]) -> String {
+    let out = mpirun(np, &program("mesoflow-mpi-probe"), args);
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "mpirun -np {np} mesoflow-mpi-probe {}: {}\n{text}{}",
+        args.join(" "),
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(text.lines().filter(|l| l.starts_with("ok ")).count(), 8, "{text}");
+    sum_line(&text)
+}
+
+#[test]
+fn halos_transposes_the_fft_and_sums_are_the_serial_bits_on_every_grid() {
+    let alone = std::process::Command::new(program("mesoflow-mpi-probe"))
+        .args(["12,10,9", "1,1", "1", "2"])
+        .output()
+        .unwrap();
+    assert!(alone.status.success(), "{}", String::from_utf8_lossy(&alone.stderr));
+    let serial = sum_line(&String::from_utf8_lossy(&alone.stdout));
+    for &(np, grid, cells, q, h) in RUNS {
+        assert_eq!(check(np, &[cells, grid, q, h]), serial, "{np} ranks on {grid}");
+    }
+    let blocked: Vec<String> = BLOCKED
+        .iter()
+        .map(|&(np, grid)| check(np, &["12,12,9", grid, "3", "1"]))
+        .collect();
+    assert!(blocked.iter().all(|s| *s == blocked[0]), "{blocked:?}");
+}
+
+#[test]
+fn a_grid_that_does_not_match_the_ranks_or_the_halo_is_refused_naming_it() {
+    let probe = program("mesoflow-mpi-probe");
+    let out = mpirun(2, &probe, &["12,10,9", "2,2", "1", "2"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("a 2 x 2 grid has 4 ranks; the run has 2"), "{err}");
+    // 9 cells over 5 ranks along z: blocks of 1 cell, under the 2-layer halo.
+    let out = mpirun(5, &probe, &["12,10,9", "1,5", "1", "2"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("1 cells thick along z, thinner than the 2 ghost layers") && err.contains("at most 4 rank(s)"),
+        "{err}"
+    );
+}
+
+/// The workspace's `cases/` file `name`.
+fn case(name: &str) -> String {
+    format!("{}/cases/{name}", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn a_run_on_several_ranks_is_refused_before_it_writes_anything() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = mpirun(
+        2,
+        &bin(),
+        &[
+            "run",
+            &case("cit-smoke.toml"),
+            "--out",
+            &out.display().to_string(),
+            "-q",
+        ],
+    );
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    // Rank 0 alone explains.
+    assert_eq!(err.matches("error: started on 2 ranks").count(), 1, "{err}");
+    assert!(err.contains("does not distribute the coupled step yet"), "{err}");
+    assert!(!out.exists(), "a refused run wrote {}", out.display());
+}
+
+#[test]
+fn check_describes_the_decomposition_and_refuses_a_grid_that_does_not_fit() {
+    // cit-smoke: 96 x 24 x 24 cells in statistics blocks of 4 (6 x 6 across
+    // y and z). 4 ranks: 2 x 2, blocks of 96 x 12 x 12.
+    let o = cli(&["check", &case("cit-smoke.toml"), "--ranks", "4"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        text.contains(
+            "distributed on 4 ranks: x-pencils on a 2 x 2 grid (the least ghost volume), blocks of 96 x 12 x 12 cells"
+        ),
+        "{text}"
+    );
+    // 5 ranks: 1 x 5, y whole and z's 6 statistics blocks split 2,1,1,1,1.
+    let text = String::from_utf8_lossy(&cli(&["check", &case("cit-smoke.toml"), "--ranks", "5"]).stdout).to_string();
+    assert!(
+        text.contains("1 x 5 grid") && text.contains("blocks of 96 x 24 x 4-8 cells"),
+        "{text}"
+    );
+    // The case's own grid, against the mesh and against the rank count.
+    let smoke = std::fs::read_to_string(case("cit-smoke.toml")).unwrap();
+    let c = TempCase::new(&format!("{smoke}\n[parallel]\ngrid = [7, 1]\n"));
+    let o = cli(&["check", &c.file.display().to_string()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("case.toml:")
+            && err
+                .contains("parallel.grid: a 7 x 1 grid puts 7 ranks along y, which has 6 statistics block(s) of 4 cells: at most 6"),
+        "{err}"
+    );
+    let c = TempCase::new(&format!("{smoke}\n[parallel]\ngrid = [3, 2]\n"));
+    let o = cli(&["check", &c.file.display().to_string(), "--ranks", "4"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("parallel.grid: [3, 2] is 6 ranks; the run has 4"), "{err}");
+}
