@@ -141,10 +141,14 @@ fn owner(owners: &Owners, mesh: &MeshV1, g: usize) -> [usize; 2] {
 }
 
 /// Send every particle to the member of `group` that owns it along the
-/// group's direction; each rank receives its particles member by member
-/// (each member's in their order).
-fn route(cart: &Cart<'_>, g: Group, owners: &Owners, mesh: &MeshV1, p: &Columns) -> Columns {
-    let (members, _) = cart.group(g);
+/// group's direction. Those this rank keeps stay where they are, in their
+/// order; the others' records travel, and arrive member by member after
+/// them (the serial order is restored by the sort that follows).
+fn route(cart: &Cart<'_>, g: Group, owners: &Owners, mesh: &MeshV1, p: &mut Columns) {
+    let (members, me) = cart.group(g);
+    if members == 1 {
+        return;
+    }
     let axis = match g {
         Group::Row => 0,
         Group::Col => 1,
@@ -157,10 +161,23 @@ fn route(cart: &Cart<'_>, g: Group, owners: &Owners, mesh: &MeshV1, p: &Columns)
     for &d in &dest {
         counts[d] += 1;
     }
-    let mut send = Vec::with_capacity(p.len() * w);
+    counts[me] = 0;
+    let mut send = Vec::with_capacity(counts.iter().sum::<usize>() * w);
+    let mut slot = vec![0usize; members + 1];
     for m in 0..members {
-        for i in (0..p.len()).filter(|&i| dest[i] == m) {
-            p.pack(i, &mut send);
+        slot[m + 1] = slot[m] + counts[m];
+    }
+    send.resize(slot[members] * w, 0);
+    let mut stay = p.empty_like();
+    let mut rec = Vec::with_capacity(w);
+    for (i, &d) in dest.iter().enumerate() {
+        rec.clear();
+        p.pack(i, &mut rec);
+        if d == me {
+            stay.unpack(&rec);
+        } else {
+            send[slot[d] * w..][..w].copy_from_slice(&rec);
+            slot[d] += 1;
         }
     }
     // Counts first (one per member), then the records.
@@ -172,11 +189,10 @@ fn route(cart: &Cart<'_>, g: Group, owners: &Owners, mesh: &MeshV1, p: &Columns)
     let send_lens: Vec<usize> = counts.iter().map(|&c| c * w).collect();
     let mut recv = vec![0u64; recv_lens.iter().sum()];
     cart.alltoallv(g, &send, &send_lens, &mut recv, &recv_lens);
-    let mut out = p.empty_like();
     for rec in recv.chunks_exact(w) {
-        out.unpack(rec);
+        stay.unpack(rec);
     }
-    out
+    *p = stay;
 }
 
 /// Move every particle to the rank owning its cell (positions wrapped into
@@ -185,8 +201,8 @@ fn route(cart: &Cart<'_>, g: Group, owners: &Owners, mesh: &MeshV1, p: &Columns)
 /// both — and sort each rank's particles into the serial order
 /// ([`Columns::sort_serial`]). Every rank calls this together.
 pub fn migrate(cart: &Cart<'_>, owners: &Owners, mesh: &MeshV1, p: &mut Columns) {
-    let along_y = route(cart, Group::Row, owners, mesh, p);
-    *p = route(cart, Group::Col, owners, mesh, &along_y);
+    route(cart, Group::Row, owners, mesh, p);
+    route(cart, Group::Col, owners, mesh, p);
     p.sort_serial(mesh);
 }
 
