@@ -147,3 +147,22 @@ fn check_describes_the_decomposition_and_refuses_a_grid_that_does_not_fit() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("parallel.grid: [3, 2] is 6 ranks; the run has 4"), "{err}");
 }
+
+#[test]
+fn the_exchange_benchmark_runs_on_several_ranks_and_rank_0_alone_writes_its_table() {
+    let o = mpirun(2, &bin(), &["bench", "exchange", "24,8,8", "--repeats", "2"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}{text}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        text.matches("on 2 rank(s), grid 1 x 2, block 24 x 8 x 4").count(),
+        1,
+        "{text}"
+    );
+    assert_eq!(
+        text.lines()
+            .filter(|l| l.starts_with("| ") && !l.starts_with("| operation"))
+            .count(),
+        5,
+        "{text}"
+    );
+}

@@ -15,6 +15,7 @@ pub(crate) mod charts;
 pub mod check;
 pub mod cit_names;
 pub mod compare;
+pub mod exchange;
 pub mod report;
 pub mod roofline;
 pub(crate) mod rundir;

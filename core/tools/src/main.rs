@@ -155,6 +155,17 @@ enum Bench {
         #[arg(long, default_value_t = 2)]
         threads: usize,
     },
+    /// The distributed primitives (halo exchange, pencil transposes, the
+    /// distributed FFT, fixed-order sums) against the STREAM triad, one
+    /// thread per rank: `mpirun -np N mesoflow bench exchange NX,NY,NZ`.
+    Exchange {
+        /// Cells of the box, `NX,NY,NZ`.
+        #[arg(value_delimiter = ',', required = true)]
+        cells: Vec<usize>,
+        /// Timed repeats (after one untimed).
+        #[arg(long, default_value_t = 20)]
+        repeats: usize,
+    },
 }
 
 fn set_thread_env(threads: Option<usize>) {
@@ -212,9 +223,16 @@ fn main() -> ExitCode {
     };
     // Under an MPI launcher with several ranks every command would run
     // once per rank, each writing the same outputs: refused until the
-    // coupled step is distributed (rank 0 says why; every rank exits).
+    // coupled step is distributed (rank 0 says why; every rank exits),
+    // but for the benchmark of the distributed primitives.
+    let distributed_bench = matches!(
+        cli.command,
+        Command::Bench {
+            what: Bench::Exchange { .. }
+        }
+    );
     if let mesoflow::parallel::Launch::Launcher(n) = mesoflow::parallel::Launch::detect() {
-        if n > 1 {
+        if n > 1 && !distributed_bench {
             if mesoflow::parallel::Launch::rank() == 0 {
                 // One write: mpirun forwards each rank's output in the
                 // pieces it was written in, between its own.
@@ -389,6 +407,10 @@ fn main() -> ExitCode {
         } => Registry::load(Search::standard(Vec::new()))
             .map_err(anyhow::Error::msg)
             .and_then(|reg| mesoflow_tools::bench::bench_drag(&reg, particles, repeats, &threads))
+            .and_then(|t| print_out(&t)),
+        Command::Bench {
+            what: Bench::Exchange { cells, repeats },
+        } => mesoflow_tools::exchange::bench_exchange([cells[0], cells[1], cells[2]], repeats.max(1))
             .and_then(|t| print_out(&t)),
         Command::Bench {
             what: Bench::Roofline { case, steps, threads },

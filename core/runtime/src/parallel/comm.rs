@@ -21,9 +21,9 @@ use super::decomp::{Block, Decomposition};
 /// of 8-byte words, aligned to 8, without padding or pointers.
 ///
 /// # Safety
-/// The type's size is a multiple of 8, its alignment divides 8 and is at
-/// least that of `f64`'s words, and every bit pattern of its words that a
-/// value of it produced is a valid value of it.
+/// The type's size is a multiple of 8 and its alignment 8, and any words
+/// — all zero, or taken from values of any `Plain` type — are a valid
+/// value of it (plain numbers and arrays of them).
 pub unsafe trait Plain: Copy + Send + Sync + 'static {}
 // SAFETY: one word each, every bit pattern valid.
 unsafe impl Plain for f64 {}
@@ -35,23 +35,33 @@ unsafe impl Plain for i64 {}
 unsafe impl<const N: usize> Plain for [f64; N] {}
 
 /// The words of a slice of plain data.
-#[cfg(feature = "mpi")]
-fn words<T: Plain>(s: &[T]) -> &[u64] {
+pub(crate) fn words<T: Plain>(s: &[T]) -> &[u64] {
     const { assert!(std::mem::size_of::<T>().is_multiple_of(8) && std::mem::align_of::<T>() == 8) };
     // SAFETY: `Plain` is whole aligned words (checked above).
     unsafe { std::slice::from_raw_parts(s.as_ptr().cast(), std::mem::size_of_val(s) / 8) }
 }
 
 /// The words of a mutable slice of plain data.
-#[cfg(feature = "mpi")]
-fn words_mut<T: Plain>(s: &mut [T]) -> &mut [u64] {
+pub(crate) fn words_mut<T: Plain>(s: &mut [T]) -> &mut [u64] {
     const { assert!(std::mem::size_of::<T>().is_multiple_of(8) && std::mem::align_of::<T>() == 8) };
     // SAFETY: as `words`; any words written come from values of `T`.
     unsafe { std::slice::from_raw_parts_mut(s.as_mut_ptr().cast(), std::mem::size_of_val(s) / 8) }
 }
 
+/// `len` elements of `T` in the reused word buffer `w` (grown as needed;
+/// what it holds is overwritten before it is read).
+pub(crate) fn plain_mut<T: Plain>(w: &mut Vec<u64>, len: usize) -> &mut [T] {
+    const { assert!(std::mem::size_of::<T>().is_multiple_of(8) && std::mem::align_of::<T>() == 8) };
+    let n = len * width::<T>();
+    if w.len() < n {
+        w.resize(n, 0);
+    }
+    // SAFETY: whole aligned words; zero words and words of earlier values
+    // of plain types are valid values (`Plain`).
+    unsafe { std::slice::from_raw_parts_mut(w.as_mut_ptr().cast(), len) }
+}
+
 /// Words per element of `T`.
-#[cfg(feature = "mpi")]
 fn width<T: Plain>() -> usize {
     std::mem::size_of::<T>() / 8
 }

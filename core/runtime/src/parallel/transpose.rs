@@ -17,8 +17,9 @@
 //! The y and z layouts are those of `mesoflow-fft`'s serial line passes
 //! (`buf[i ny + j]` per plane, `buf[i nz + k]` per row).
 
-use super::comm::{Cart, Group, Plain};
+use super::comm::{plain_mut, Cart, Group, Plain};
 use super::decomp::{split, Decomposition};
+use std::cell::RefCell;
 
 /// The pencils of an `n[0] × n[1] × n[2]` array on a grid.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -31,6 +32,8 @@ pub struct Pencils {
     pub coords: [usize; 2],
     /// The decomposition whose blocks the x pencils are.
     decomp: Decomposition,
+    /// Send and receive buffers, reused from call to call (words).
+    bufs: RefCell<(Vec<u64>, Vec<u64>)>,
 }
 
 /// Which pencil.
@@ -55,6 +58,7 @@ impl Pencils {
             grid: cart.decomp.grid,
             coords: cart.coords,
             decomp: cart.decomp.clone(),
+            bufs: RefCell::default(),
         }
     }
 
@@ -132,52 +136,46 @@ impl Pencils {
         // side's (own x part, y part m).
         let x_side: Vec<usize> = xs.iter().map(|&(_, l)| l * by * bz).collect();
         let y_side: Vec<usize> = ys.iter().map(|&(_, l)| bx * l * bz).collect();
-        assert_eq!(
-            src.len(),
-            if forward { nx * by * bz } else { bx * ny * bz },
-            "source pencil length"
-        );
+        let (x_len, y_len) = (nx * by * bz, bx * ny * bz);
+        assert_eq!(src.len(), if forward { x_len } else { y_len }, "source pencil length");
         assert_eq!(
             dst.len(),
-            if forward { bx * ny * bz } else { nx * by * bz },
+            if forward { y_len } else { x_len },
             "destination pencil length"
         );
         let x_at = |i: usize, j: usize, k: usize| i + nx * (j + by * k);
-        let y_at = |i: usize, j: usize, k: usize| j + ny * (i + bx * k);
+        let mut bufs = self.bufs.borrow_mut();
+        let (sb, rb) = &mut *bufs;
+        let send: &mut [T] = plain_mut(sb, src.len());
         if forward {
-            let mut send = Vec::with_capacity(src.len());
+            let mut at = 0;
             for &(o, l) in &xs {
                 for k in 0..bz {
                     for j in 0..by {
-                        send.extend_from_slice(&src[x_at(o, j, k)..][..l]);
+                        send[at..at + l].copy_from_slice(&src[x_at(o, j, k)..][..l]);
+                        at += l;
                     }
                 }
             }
-            let mut recv = vec![T::default(); dst.len()];
-            cart.alltoallv(Group::Row, &send, &x_side, &mut recv, &y_side);
-            let mut it = recv.iter();
+            let recv = exchange(cart, Group::Row, send, &x_side, rb, &y_side);
+            // From member m, plane k: rows j of its y part, bx long; into
+            // the plane's lines along y.
+            let mut at = 0;
             for &(o, l) in &ys {
                 for k in 0..bz {
-                    for j in o..o + l {
-                        for i in 0..bx {
-                            dst[y_at(i, j, k)] = *it.next().unwrap();
-                        }
-                    }
+                    tile_t(recv, at, bx, dst, ny * bx * k + o, ny, l, bx);
+                    at += l * bx;
                 }
             }
         } else {
-            let mut send = Vec::with_capacity(src.len());
+            let mut at = 0;
             for &(o, l) in &ys {
                 for k in 0..bz {
-                    for j in o..o + l {
-                        for i in 0..bx {
-                            send.push(src[y_at(i, j, k)]);
-                        }
-                    }
+                    tile_t(src, ny * bx * k + o, ny, send, at, bx, bx, l);
+                    at += l * bx;
                 }
             }
-            let mut recv = vec![T::default(); dst.len()];
-            cart.alltoallv(Group::Row, &send, &y_side, &mut recv, &x_side);
+            let recv = exchange(cart, Group::Row, send, &y_side, rb, &x_side);
             let mut at = 0;
             for &(o, l) in &xs {
                 for k in 0..bz {
@@ -204,52 +202,46 @@ impl Pencils {
         let zs: Vec<(usize, usize)> = (0..p2).map(|m| self.part(Pencil::Y, 2, m)).collect();
         let y_side: Vec<usize> = ys.iter().map(|&(_, l)| bx * l * bz).collect();
         let z_side: Vec<usize> = zs.iter().map(|&(_, l)| bx * bjz * l).collect();
-        assert_eq!(
-            src.len(),
-            if forward { bx * ny * bz } else { bx * bjz * nz },
-            "source pencil length"
-        );
+        let (y_len, z_len) = (bx * ny * bz, bx * bjz * nz);
+        assert_eq!(src.len(), if forward { y_len } else { z_len }, "source pencil length");
         assert_eq!(
             dst.len(),
-            if forward { bx * bjz * nz } else { bx * ny * bz },
+            if forward { z_len } else { y_len },
             "destination pencil length"
         );
         let y_at = |i: usize, j: usize, k: usize| j + ny * (i + bx * k);
-        let z_at = |i: usize, j: usize, k: usize| k + nz * (i + bx * j);
+        let mut bufs = self.bufs.borrow_mut();
+        let (sb, rb) = &mut *bufs;
+        let send: &mut [T] = plain_mut(sb, src.len());
         if forward {
-            let mut send = Vec::with_capacity(src.len());
+            let mut at = 0;
             for &(o, l) in &ys {
                 for k in 0..bz {
                     for i in 0..bx {
-                        send.extend_from_slice(&src[y_at(i, o, k)..][..l]);
+                        send[at..at + l].copy_from_slice(&src[y_at(i, o, k)..][..l]);
+                        at += l;
                     }
                 }
             }
-            let mut recv = vec![T::default(); dst.len()];
-            cart.alltoallv(Group::Col, &send, &y_side, &mut recv, &z_side);
-            let mut it = recv.iter();
+            let recv = exchange(cart, Group::Col, send, &y_side, rb, &z_side);
+            // From member m: planes k of its z part, each bx rows of bjz;
+            // for each i, a (k, j) matrix into lines along z.
+            let mut at = 0;
             for &(o, l) in &zs {
-                for k in o..o + l {
-                    for i in 0..bx {
-                        for j in 0..bjz {
-                            dst[z_at(i, j, k)] = *it.next().unwrap();
-                        }
-                    }
+                for i in 0..bx {
+                    tile_t(recv, at + i * bjz, bx * bjz, dst, nz * i + o, bx * nz, l, bjz);
                 }
+                at += l * bx * bjz;
             }
         } else {
-            let mut send = Vec::with_capacity(src.len());
+            let mut at = 0;
             for &(o, l) in &zs {
-                for k in o..o + l {
-                    for i in 0..bx {
-                        for j in 0..bjz {
-                            send.push(src[z_at(i, j, k)]);
-                        }
-                    }
+                for i in 0..bx {
+                    tile_t(src, nz * i + o, bx * nz, send, at + i * bjz, bx * bjz, bjz, l);
                 }
+                at += l * bx * bjz;
             }
-            let mut recv = vec![T::default(); dst.len()];
-            cart.alltoallv(Group::Col, &send, &z_side, &mut recv, &y_side);
+            let recv = exchange(cart, Group::Col, send, &z_side, rb, &y_side);
             let mut at = 0;
             for &(o, l) in &ys {
                 for k in 0..bz {
@@ -257,6 +249,43 @@ impl Pencils {
                         dst[y_at(i, o, k)..][..l].copy_from_slice(&recv[at..at + l]);
                         at += l;
                     }
+                }
+            }
+        }
+    }
+}
+
+/// The all-to-all of a transpose: what this rank receives, in `rb`; with
+/// one member, the packed pieces themselves (no copy).
+fn exchange<'a, T: Plain + Default>(
+    cart: &Cart<'_>,
+    g: Group,
+    send: &'a [T],
+    send_lens: &[usize],
+    rb: &'a mut Vec<u64>,
+    recv_lens: &[usize],
+) -> &'a [T] {
+    if cart.group(g).0 == 1 {
+        return send;
+    }
+    let recv: &mut [T] = plain_mut(rb, recv_lens.iter().sum());
+    cart.alltoallv(g, send, send_lens, recv, recv_lens);
+    recv
+}
+
+/// `dst[d0 + c ds + r] = src[s0 + r ss + c]` for `r < rows`, `c < cols`:
+/// a strided matrix transposed, in tiles that stay in cache.
+#[allow(clippy::too_many_arguments)]
+fn tile_t<T: Copy>(src: &[T], s0: usize, ss: usize, dst: &mut [T], d0: usize, ds: usize, rows: usize, cols: usize) {
+    const B: usize = 16;
+    for r0 in (0..rows).step_by(B) {
+        let r1 = (r0 + B).min(rows);
+        for c0 in (0..cols).step_by(B) {
+            let c1 = (c0 + B).min(cols);
+            for r in r0..r1 {
+                let s = &src[s0 + r * ss..];
+                for c in c0..c1 {
+                    dst[d0 + c * ds + r] = s[c];
                 }
             }
         }
