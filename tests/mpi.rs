@@ -5,7 +5,8 @@
 //! transposes, a distributed 3-D real FFT and its inverse (= the serial
 //! `Fft3`), the fixed-order sum, the gathering of blocks, the migration of
 //! moved particles (each rank's = the runtime's serial sort of its cells,
-//! in its order) and the ghost particles (= brute force); here the grids
+//! in its order), the ghost particles (= brute force) and the deposition
+//! into each block (= the serial deposition); here the grids
 //! of DISTRIBUTED's design (1 to 4 ranks, uneven splits, one and several
 //! ranks per direction, blocks of whole statistics blocks), and the sum's
 //! bits must be the same for every grid and for the run without mpirun.
@@ -22,11 +23,17 @@ const RUNS: &[(usize, &str, &str, &str, &str)] = &[
     (4, "2,2", "12,10,9", "1", "2"),
     (4, "1,4", "12,10,9", "1", "2"),
     (4, "4,1", "12,10,9", "1", "2"),
+    // Statistics blocks of 3 cells: 4 x 3 blocks across y and z, split
+    // unevenly.
+    (3, "3,1", "12,12,9", "3", "1"),
+    (3, "1,3", "12,12,9", "3", "1"),
+    (4, "2,2", "12,12,9", "3", "1"),
+    (2, "2,1", "12,12,9", "3", "1"),
+    // An odd x; and a spectrum of 3 x lines over 4 ranks, so that one
+    // rank's y and z pencils are empty.
+    (4, "2,2", "11,8,6", "1", "2"),
+    (4, "4,1", "4,8,8", "1", "2"),
 ];
-
-/// The same, in statistics blocks of 3 cells (12 × 12 × 9: 4 × 3 blocks
-/// across y and z, split unevenly).
-const BLOCKED: &[(usize, &str)] = &[(1, "1,1"), (3, "3,1"), (3, "1,3"), (4, "2,2"), (2, "2,1")];
 
 fn sum_line(out: &str) -> String {
     out.lines()
@@ -44,26 +51,31 @@ fn check(np: usize, args: &[&str]) -> String {
         out.status,
         String::from_utf8_lossy(&out.stderr)
     );
-    assert_eq!(text.lines().filter(|l| l.starts_with("ok ")).count(), 8, "{text}");
+    assert_eq!(text.lines().filter(|l| l.starts_with("ok ")).count(), 9, "{text}");
     sum_line(&text)
+}
+
+/// The probe's sum line on one rank without mpirun (MPI not initialised).
+fn alone(cells: &str, q: &str, h: &str) -> String {
+    let mut c = std::process::Command::new(program("mesoflow-mpi-probe"));
+    c.args([cells, "1,1", q, h]);
+    for v in mesoflow::parallel::Launch::VARIABLES {
+        c.env_remove(v);
+    }
+    let out = c.output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    sum_line(&String::from_utf8_lossy(&out.stdout))
 }
 
 #[test]
 fn halos_transposes_the_fft_and_sums_are_the_serial_bits_on_every_grid() {
-    let alone = std::process::Command::new(program("mesoflow-mpi-probe"))
-        .args(["12,10,9", "1,1", "1", "2"])
-        .output()
-        .unwrap();
-    assert!(alone.status.success(), "{}", String::from_utf8_lossy(&alone.stderr));
-    let serial = sum_line(&String::from_utf8_lossy(&alone.stdout));
     for &(np, grid, cells, q, h) in RUNS {
-        assert_eq!(check(np, &[cells, grid, q, h]), serial, "{np} ranks on {grid}");
+        assert_eq!(
+            check(np, &[cells, grid, q, h]),
+            alone(cells, q, h),
+            "{np} ranks on {grid}, {cells} cells"
+        );
     }
-    let blocked: Vec<String> = BLOCKED
-        .iter()
-        .map(|&(np, grid)| check(np, &["12,12,9", grid, "3", "1"]))
-        .collect();
-    assert!(blocked.iter().all(|s| *s == blocked[0]), "{blocked:?}");
 }
 
 #[test]
@@ -138,8 +150,9 @@ fn check_describes_the_decomposition_and_refuses_a_grid_that_does_not_fit() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains("case.toml:")
-            && err
-                .contains("parallel.grid: a 7 x 1 grid puts 7 ranks along y, which has 6 statistics block(s) of 4 cells: at most 6"),
+            && err.contains(
+                "parallel.grid: a 7 x 1 grid puts 7 ranks along y, which has 6 statistics blocks of 4 cells: at most 6"
+            ),
         "{err}"
     );
     let c = TempCase::new(&format!("{smoke}\n[parallel]\ngrid = [3, 2]\n"));
@@ -165,4 +178,36 @@ fn the_exchange_benchmark_runs_on_several_ranks_and_rank_0_alone_writes_its_tabl
         5,
         "{text}"
     );
+}
+
+#[test]
+fn a_panic_on_one_rank_stops_every_rank_instead_of_hanging() {
+    use std::time::{Duration, Instant};
+    let mut child = std::process::Command::new("mpirun")
+        .args(["-np", "3"])
+        .arg(program("mesoflow-mpi-probe"))
+        .args(["12,10,9", "3,1", "1", "2"])
+        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+        .env("OMPI_MCA_rmaps_base_oversubscribe", "1")
+        .env("MESOFLOW_PROBE_PANIC_RANK", "1")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("mpirun");
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if start.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            panic!("the ranks still run 60 s after rank 1 panicked: they hang");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(!status.success());
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(err.contains("deliberate panic on rank 1"), "{err}");
 }

@@ -123,11 +123,13 @@ impl TempCase {
 /// Run the `mesoflow` binary with `args` (no plugin path from the
 /// environment).
 pub fn cli(args: &[&str]) -> Output {
-    Command::new(bin())
-        .args(args)
-        .env_remove("MESOFLOW_PLUGIN_PATH")
-        .output()
-        .expect("run mesoflow")
+    let mut c = Command::new(bin());
+    c.args(args).env_remove("MESOFLOW_PLUGIN_PATH");
+    // Not a rank, should the suite itself run under a launcher.
+    for v in mesoflow::parallel::Launch::VARIABLES {
+        c.env_remove(v);
+    }
+    c.output().expect("run mesoflow")
 }
 
 /// A built binary of the workspace by name (`mesoflow-mpi-probe`).

@@ -48,7 +48,7 @@ pub fn centre_stencil(mesh: &MeshV1, x: [f64; 3]) -> ([usize; 3], [usize; 3], [f
 
 /// Slab boundaries in k: an even number of slabs, each ≥ 2 planes thick,
 /// or a single slab when the mesh is too thin.
-fn slabs(nz: usize) -> Vec<usize> {
+pub(crate) fn slabs(nz: usize) -> Vec<usize> {
     let mut n = nz / 2;
     n -= n % 2;
     if n < 2 {

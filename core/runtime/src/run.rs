@@ -90,8 +90,8 @@ fn load_case(
     // A case's own grid must fit its mesh wherever it runs (on one rank it
     // is not used, but a grid the mesh cannot take is an error now, not on
     // the cluster).
-    if let Some(g) = case.spec.parallel.grid {
-        crate::parallel::decomposition(&case, (g[0] * g[1]) as usize)?;
+    if let Some(n) = crate::parallel::grid_ranks(&case)? {
+        crate::parallel::decomposition(&case, n)?;
     }
     let files: Vec<PathBuf> = case.spec.plugins.iter().map(|p| case.dir.join(p)).collect();
     let search = match search {

@@ -153,7 +153,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, ranks: Option<usize>, sea
         )?;
     }
     // A case's own grid is checked without --ranks too.
-    if let Some(n) = ranks.or(case.spec.parallel.grid.map(|g| (g[0] * g[1]) as usize)) {
+    if let Some(n) = ranks.or(mesoflow::parallel::grid_ranks(&case)?) {
         distributed(&mut o, &case, n, [fp.peak(), fp.stepping()], base)?;
     }
     let available = 24.0 * (1u64 << 30) as f64;

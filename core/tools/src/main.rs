@@ -231,19 +231,22 @@ fn main() -> ExitCode {
             what: Bench::Exchange { .. }
         }
     );
-    if let mesoflow::parallel::Launch::Launcher(n) = mesoflow::parallel::Launch::detect() {
-        if n > 1 && !distributed_bench {
-            if mesoflow::parallel::Launch::rank() == 0 {
-                // One write: mpirun forwards each rank's output in the
-                // pieces it was written in, between its own.
-                use std::io::Write;
-                let line = format!(
-                    "error: started on {n} ranks, but this version of mesoflow does not distribute the coupled step yet: the decomposition, halo exchange, pencil transposes and fixed-order reductions are built and tested (docs/distributed.md), the stages are not; run on one rank (`mesoflow check CASE --ranks {n}` describes the decomposition)\n"
-                );
-                let _ = std::io::stderr().write_all(line.as_bytes());
-            }
-            return ExitCode::from(2);
+    let launch = mesoflow::parallel::Launch::detect();
+    if launch.several() && !distributed_bench {
+        if mesoflow::parallel::Launch::rank() == 0 {
+            let (ranks, arg) = match launch {
+                mesoflow::parallel::Launch::Launcher(Some(n)) => (format!("{n} ranks"), n.to_string()),
+                _ => ("several ranks".to_string(), "N".to_string()),
+            };
+            // One write: mpirun forwards each rank's output in the pieces
+            // it was written in, between its own.
+            use std::io::Write;
+            let line = format!(
+                "error: started on {ranks}, but this version of mesoflow does not distribute the coupled step yet: the decomposition, halo exchange, pencil transposes and fixed-order reductions are built and tested (docs/distributed.md), the stages are not; run on one rank (`mesoflow check CASE --ranks {arg}` describes the decomposition)\n"
+            );
+            let _ = std::io::stderr().write_all(line.as_bytes());
         }
+        return ExitCode::from(2);
     }
     let result: anyhow::Result<()> = match cli.command {
         Command::Run {
@@ -410,8 +413,14 @@ fn main() -> ExitCode {
             .and_then(|t| print_out(&t)),
         Command::Bench {
             what: Bench::Exchange { cells, repeats },
-        } => mesoflow_tools::exchange::bench_exchange([cells[0], cells[1], cells[2]], repeats.max(1))
-            .and_then(|t| print_out(&t)),
+        } => match <[usize; 3]>::try_from(cells) {
+            Ok(n) if !n.contains(&0) => {
+                mesoflow_tools::exchange::bench_exchange(n, repeats.max(1)).and_then(|t| print_out(&t))
+            }
+            _ => Err(anyhow::anyhow!(
+                "bench exchange: CELLS is three positive numbers, NX,NY,NZ"
+            )),
+        },
         Command::Bench {
             what: Bench::Roofline { case, steps, threads },
         } => {

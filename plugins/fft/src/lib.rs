@@ -187,7 +187,7 @@ impl Fft3 {
     pub fn x_lines(&self, input: &mut [f64], out: &mut [Complex64]) {
         let [nx, _, _] = self.n;
         assert!(
-            input.len().is_multiple_of(nx) && out.len() / self.nxh == input.len() / nx,
+            input.len().is_multiple_of(nx) && out.len() == input.len() / nx * self.nxh,
             "whole x lines"
         );
         let mut scratch = self.r2c.make_scratch_vec();
@@ -203,7 +203,7 @@ impl Fft3 {
         let [nx, _, _] = self.n;
         let nxh = self.nxh;
         assert!(
-            out.len().is_multiple_of(nx) && spec.len() / nxh == out.len() / nx,
+            out.len().is_multiple_of(nx) && spec.len() == out.len() / nx * nxh,
             "whole x lines"
         );
         let mut scratch = self.c2r.make_scratch_vec();

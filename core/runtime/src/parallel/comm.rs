@@ -35,6 +35,7 @@ unsafe impl Plain for i64 {}
 unsafe impl<const N: usize> Plain for [f64; N] {}
 
 /// The words of a slice of plain data.
+#[cfg(feature = "mpi")]
 pub(crate) fn words<T: Plain>(s: &[T]) -> &[u64] {
     const { assert!(std::mem::size_of::<T>().is_multiple_of(8) && std::mem::align_of::<T>() == 8) };
     // SAFETY: `Plain` is whole aligned words (checked above).
@@ -42,6 +43,7 @@ pub(crate) fn words<T: Plain>(s: &[T]) -> &[u64] {
 }
 
 /// The words of a mutable slice of plain data.
+#[cfg(feature = "mpi")]
 pub(crate) fn words_mut<T: Plain>(s: &mut [T]) -> &mut [u64] {
     const { assert!(std::mem::size_of::<T>().is_multiple_of(8) && std::mem::align_of::<T>() == 8) };
     // SAFETY: as `words`; any words written come from values of `T`.
@@ -72,24 +74,46 @@ pub enum Launch {
     /// Without an MPI launcher: one rank, MPI not initialised.
     Alone,
     /// By an MPI launcher (`mpirun`, `srun`, `mpiexec`) that announced this
-    /// many ranks in the environment.
-    Launcher(usize),
+    /// many ranks in the environment (`None`: it did not say).
+    Launcher(Option<usize>),
 }
 
 impl Launch {
-    /// Read off the environment the launchers set (Open MPI's
-    /// `OMPI_COMM_WORLD_SIZE`, PMI's `PMI_SIZE`, Slurm's `SLURM_NTASKS`
-    /// under `srun`, PMIx's `PMIX_RANK`).
+    /// Read off the environment the launchers set: Open MPI's
+    /// `OMPI_COMM_WORLD_SIZE`, PMI's `PMI_SIZE`, Slurm's
+    /// `SLURM_STEP_NUM_TASKS` under `srun`; `PMIX_RANK` alone (a PMIx
+    /// launcher that gives no size) is a launch of unknown size.
     pub fn detect() -> Launch {
         let size = |k: &str| std::env::var(k).ok().and_then(|v| v.trim().parse::<usize>().ok());
         if let Some(n) = size("OMPI_COMM_WORLD_SIZE").or_else(|| size("PMI_SIZE")) {
-            return Launch::Launcher(n);
+            return Launch::Launcher(Some(n));
         }
-        if std::env::var_os("PMIX_RANK").is_some() {
-            return Launch::Launcher(size("SLURM_NTASKS").unwrap_or(1));
+        if std::env::var_os("PMIX_RANK").is_some() || std::env::var_os("SLURM_STEP_ID").is_some() {
+            return Launch::Launcher(size("SLURM_STEP_NUM_TASKS"));
         }
         Launch::Alone
     }
+
+    /// Whether this may be one of several ranks (a launch of several, or
+    /// of a size the launcher did not give).
+    pub fn several(self) -> bool {
+        matches!(self, Launch::Launcher(n) if n != Some(1))
+    }
+
+    /// The variables [`Launch::detect`] and [`Launch::rank`] read: a
+    /// harness that starts mesoflow from inside a launched process removes
+    /// them, so that the child is not taken for a rank.
+    pub const VARIABLES: [&'static str; 9] = [
+        "OMPI_COMM_WORLD_SIZE",
+        "OMPI_COMM_WORLD_RANK",
+        "PMI_SIZE",
+        "PMI_RANK",
+        "PMIX_RANK",
+        "SLURM_STEP_ID",
+        "SLURM_STEP_NUM_TASKS",
+        "SLURM_NTASKS",
+        "SLURM_PROCID",
+    ];
 
     /// This process's rank as the launcher announced it (0 alone), read
     /// before MPI starts: for a message only rank 0 should print.
@@ -124,10 +148,27 @@ mod engine {
         pub col: CartesianCommunicator,
     }
 
-    pub fn init() -> Option<World> {
-        let (universe, _provided) = mpi::initialize_with_threading(mpi::Threading::Funneled)?;
-        Some(World {
-            world: universe.world(),
+    pub fn init() -> Result<World, String> {
+        let (universe, provided) = mpi::initialize_with_threading(mpi::Threading::Funneled)
+            .ok_or("MPI could not be initialised (it was already, or the launcher's environment is incomplete)")?;
+        if provided < mpi::Threading::Funneled {
+            return Err(format!("this MPI offers threading {provided:?}; mesoflow needs Funneled (one thread talks, the others compute)"));
+        }
+        let world = universe.world();
+        // A panic on one rank would otherwise unwind into MPI_Finalize,
+        // which waits for ranks that wait for this one: abort them all.
+        if world.size() > 1 {
+            let previous = std::panic::take_hook();
+            std::panic::set_hook(Box::new(move |info| {
+                previous(info);
+                // SAFETY: MPI is initialised; MPI_Abort ends every rank.
+                unsafe {
+                    mpi::ffi::MPI_Abort(mpi::ffi::RSMPI_COMM_WORLD, 101);
+                }
+            }));
+        }
+        Ok(World {
+            world,
             _universe: universe,
         })
     }
@@ -182,6 +223,9 @@ pub struct Comm {
     size: usize,
     #[cfg(feature = "mpi")]
     mpi: Option<engine::World>,
+    /// Neither `Send` nor `Sync`, whatever the MPI's handle types: MPI is
+    /// funnelled through the thread that started it.
+    _funnelled: std::marker::PhantomData<*const ()>,
 }
 
 impl Comm {
@@ -192,6 +236,7 @@ impl Comm {
             size: 1,
             #[cfg(feature = "mpi")]
             mpi: None,
+            _funnelled: std::marker::PhantomData,
         }
     }
 
@@ -205,21 +250,20 @@ impl Comm {
             Launch::Alone => Ok(Comm::alone()),
             #[cfg(feature = "mpi")]
             Launch::Launcher(_) => {
-                let Some(w) = engine::init() else {
-                    bail!("MPI could not be initialised (it was already, or the launcher's environment is incomplete)");
-                };
+                let w = engine::init().map_err(anyhow::Error::msg)?;
                 let (rank, size) = engine::rank(&w);
                 Ok(Comm {
                     rank,
                     size,
                     mpi: Some(w),
+                    _funnelled: std::marker::PhantomData,
                 })
             }
             #[cfg(not(feature = "mpi"))]
-            Launch::Launcher(1) => Ok(Comm::alone()),
+            Launch::Launcher(Some(1)) => Ok(Comm::alone()),
             #[cfg(not(feature = "mpi"))]
-            Launch::Launcher(n) => bail!(
-                "started by an MPI launcher on {n} ranks, but this mesoflow was built without MPI (cargo feature `mpi` of the `mesoflow` crate)"
+            Launch::Launcher(_) => bail!(
+                "started by an MPI launcher, but this mesoflow was built without MPI (cargo feature `mpi` of the `mesoflow` crate)"
             ),
         }
     }
@@ -299,10 +343,11 @@ pub struct Cart<'w> {
     _world: std::marker::PhantomData<&'w Comm>,
 }
 
-/// An MPI count of `n` words, refused beyond `i32`.
+/// An MPI count or displacement of `n` words, refused beyond `i32` (a
+/// panic, which aborts every rank).
 #[cfg(feature = "mpi")]
 fn count(n: usize) -> i32 {
-    i32::try_from(n).expect("a message of more than 2^31 words (16 GiB) between two ranks")
+    i32::try_from(n).expect("a message or buffer of more than 2^31 words (16 GiB) in one MPI call")
 }
 
 /// Counts and displacements (in words) of parts of `lens` elements of `w` words.

@@ -74,6 +74,15 @@ impl Decomposition {
                 grid[1]
             );
         }
+        for (d, name) in [(0, "x"), (1, "y"), (2, "z")] {
+            if global[d] < limits.halo {
+                bail!(
+                    "{name} has {} cell(s), fewer than the {} ghost layers the stencils read: too thin a box to distribute",
+                    global[d],
+                    limits.halo
+                );
+            }
+        }
         for (d, name) in [(1, "y"), (2, "z")] {
             let (n, p) = (global[d], grid[d - 1]);
             if n % q != 0 {
@@ -81,12 +90,16 @@ impl Decomposition {
             }
             let thinnest = (n / q / p) * q;
             if thinnest < q {
+                let what = if q > 1 {
+                    format!("{} statistics blocks of {q} cells", n / q)
+                } else {
+                    format!("{n} cells")
+                };
                 bail!(
-                    "a {} x {} grid puts {p} ranks along {name}, which has {} statistics block(s) of {q} cells: at most {} rank(s) there",
+                    "a {} x {} grid puts {p} ranks along {name}, which has {what}: at most {} rank(s) there",
                     grid[0],
                     grid[1],
-                    n / q,
-                    n / q
+                    max_ranks(n, q, limits.halo)
                 );
             }
             if thinnest < limits.halo {
@@ -104,22 +117,27 @@ impl Decomposition {
 
     /// The grid chosen for `ranks` ranks: of the factorisations
     /// `p1 · p2 = ranks` the limits allow, the one with the least ghost
-    /// volume per rank (the smallest `⌈ny/p1⌉ + ⌈nz/p2⌉`), the fewer ranks
-    /// along y on a tie. Refused, naming the limit, if none fits.
+    /// volume per rank (the smallest sum of the thickest blocks along y
+    /// and z), the fewer ranks along y on a tie. Refused, naming the limit,
+    /// if none fits.
     pub fn auto(global: [usize; 3], ranks: usize, limits: Limits) -> Result<Self> {
         if ranks == 0 {
             bail!("no ranks");
         }
+        let q = limits.quantum.max(1);
         let mut best: Option<([usize; 2], usize)> = None;
-        for p1 in 1..=ranks {
+        // p1 beyond what y takes cannot fit: the loop stays short for any
+        // rank count.
+        for p1 in 1..=ranks.min(max_ranks(global[1], q, limits.halo)) {
             if !ranks.is_multiple_of(p1) {
                 continue;
             }
             let grid = [p1, ranks / p1];
-            if Decomposition::new(global, grid, limits).is_err() {
+            let Ok(d) = Decomposition::new(global, grid, limits) else {
                 continue;
-            }
-            let cost = global[1].div_ceil(grid[0]) + global[2].div_ceil(grid[1]);
+            };
+            // The first parts are the thickest.
+            let cost = d.part(1, 0).1 + d.part(2, 0).1;
             if best.is_none_or(|(_, c)| cost < c) {
                 best = Some((grid, cost));
             }
@@ -127,7 +145,6 @@ impl Decomposition {
         match best {
             Some((grid, _)) => Decomposition::new(global, grid, limits),
             None => {
-                let q = limits.quantum.max(1);
                 let (my, mz) = (
                     max_ranks(global[1], q, limits.halo),
                     max_ranks(global[2], q, limits.halo),

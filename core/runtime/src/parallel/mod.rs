@@ -10,12 +10,14 @@
 
 pub mod comm;
 pub mod decomp;
+pub mod deposit;
 pub mod halo;
 pub mod particles;
 pub mod transpose;
 
 pub use comm::{Cart, Comm, Group, Launch, Plain};
 pub use decomp::{Block, Decomposition, Limits};
+pub use deposit::deposit_block;
 pub use halo::Ghosted;
 pub use particles::{ghosts, migrate, Columns, Owners};
 pub use transpose::{Pencil, Pencils};
@@ -46,6 +48,23 @@ pub fn limits(case: &Case) -> Limits {
     Limits { halo: HALO, quantum }
 }
 
+/// The ranks of the case's own `[parallel] grid`, if it has one (refused,
+/// naming the key, if its product is zero or does not fit).
+pub fn grid_ranks(case: &Case) -> Result<Option<usize>> {
+    let Some(g) = case.spec.parallel.grid else {
+        return Ok(None);
+    };
+    match g[0].checked_mul(g[1]).and_then(|n| usize::try_from(n).ok()) {
+        Some(n) if n > 0 => Ok(Some(n)),
+        _ => bail!(
+            "{}: parallel.grid: [{}, {}] is not a number of ranks (each entry >= 1)",
+            case.locate(&["parallel", "grid"], Part::Value),
+            g[0],
+            g[1]
+        ),
+    }
+}
+
 /// The decomposition of `case` over `ranks` ranks: the case's
 /// `[parallel] grid`, which must have `ranks` ranks, or else the grid
 /// [`Decomposition::auto`] chooses. Errors name the case file's line and key.
@@ -56,13 +75,13 @@ pub fn decomposition(case: &Case, ranks: usize) -> Result<Decomposition> {
         return Decomposition::auto(cells, ranks, lim).map_err(|e| anyhow!("{}: {e}", case.file));
     };
     let at = case.locate(&["parallel", "grid"], Part::Value);
+    let n = grid_ranks(case)?.unwrap_or(0);
     let grid = g.map(|p| p as usize);
-    if grid[0] * grid[1] != ranks {
+    if n != ranks {
         bail!(
-            "{at}: parallel.grid: [{}, {}] is {} ranks; the run has {ranks}",
+            "{at}: parallel.grid: [{}, {}] is {n} ranks; the run has {ranks}",
             grid[0],
-            grid[1],
-            grid[0] * grid[1]
+            grid[1]
         );
     }
     Decomposition::new(cells, grid, lim).map_err(|e| anyhow!("{at}: parallel.grid: {e}"))

@@ -61,6 +61,17 @@ pub struct Columns {
 }
 
 impl Columns {
+    /// No particles, with `values` columns per particle (≥ 3: positions
+    /// first). Every rank's columns must have the same count, a rank
+    /// without particles included.
+    pub fn new(values: usize) -> Columns {
+        assert!(values >= 3, "the positions are the first three columns");
+        Columns {
+            val: vec![Vec::new(); values],
+            ..Default::default()
+        }
+    }
+
     /// Particles held.
     pub fn len(&self) -> usize {
         self.id.len()
@@ -134,6 +145,19 @@ impl Columns {
     }
 }
 
+/// Records travel as whole words of every column: every rank must have
+/// the same columns (checked on all ranks alike, so all stop together).
+fn same_columns(cart: &Cart<'_>, p: &Columns) {
+    let n = p.val.len() as u64;
+    let all = cart.all_gather(&[n]);
+    assert!(
+        all.iter().all(|r| r[0] == n),
+        "ranks hold particles with different numbers of columns: {:?}",
+        all.iter().map(|r| r[0]).collect::<Vec<_>>()
+    );
+    assert!(n >= 3, "the positions are the first three columns");
+}
+
 /// The grid coordinates owning a particle at global cell `g`.
 fn owner(owners: &Owners, mesh: &MeshV1, g: usize) -> [usize; 2] {
     let [nx, ny, _] = mesh.cells;
@@ -201,6 +225,7 @@ fn route(cart: &Cart<'_>, g: Group, owners: &Owners, mesh: &MeshV1, p: &mut Colu
 /// both — and sort each rank's particles into the serial order
 /// ([`Columns::sort_serial`]). Every rank calls this together.
 pub fn migrate(cart: &Cart<'_>, owners: &Owners, mesh: &MeshV1, p: &mut Columns) {
+    same_columns(cart, p);
     route(cart, Group::Row, owners, mesh, p);
     route(cart, Group::Col, owners, mesh, p);
     p.sort_serial(mesh);
@@ -215,6 +240,7 @@ pub fn migrate(cart: &Cart<'_>, owners: &Owners, mesh: &MeshV1, p: &mut Columns)
 /// the neighbour below is the one above). Every rank calls this together;
 /// `reach` must not exceed the thinnest block.
 pub fn ghosts(cart: &Cart<'_>, mesh: &MeshV1, reach: usize, p: &Columns) -> Columns {
+    same_columns(cart, p);
     let b = cart.block;
     let [nx, ny, _] = mesh.cells;
     let mut all = p.clone();
