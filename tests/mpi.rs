@@ -11,7 +11,7 @@
 //! ranks per direction, blocks of whole statistics blocks), and the sum's
 //! bits must be the same for every grid and for the run without mpirun.
 
-use mesoflow_suite::{bin, cli, mpirun, program, TempCase};
+use mesoflow_suite::{bin, cli, monitor, mpirun, program, TempCase, TINY_CASE};
 
 /// (ranks, grid, cells, statistics block, halo).
 const RUNS: &[(usize, &str, &str, &str, &str)] = &[
@@ -210,4 +210,20 @@ fn a_panic_on_one_rank_stops_every_rank_instead_of_hanging() {
     let mut err = String::new();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
     assert!(err.contains("deliberate panic on rank 1"), "{err}");
+}
+
+#[test]
+fn one_rank_under_mpirun_is_the_serial_run() {
+    let c = TempCase::new(TINY_CASE);
+    let (a, b) = (c.dir.path().join("alone"), c.dir.path().join("mpirun"));
+    let file = c.file.display().to_string();
+    let o = cli(&["run", &file, "--out", &a.display().to_string(), "-q"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = mpirun(1, &bin(), &["run", &file, "--out", &b.display().to_string(), "-q"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Every monitor value, as text (all digits of every f64), the same
+    // (the monitor holds no wall-clock column).
+    let (ma, mb) = (monitor(&a), monitor(&b));
+    assert!(!ma.1.is_empty());
+    assert_eq!(ma, mb);
 }
