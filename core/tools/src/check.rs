@@ -338,10 +338,18 @@ fn distributed(o: &mut String, case: &mesoflow::Case, n: usize, [peak, stepping]
         .max()
         .unwrap_or(0);
     let share = largest as f64 / cells.iter().product::<usize>() as f64;
-    let gib = |b: u64| (b as f64 * share + base as f64) / (1u64 << 30) as f64;
+    // The transposes keep a send and a receive buffer of the largest array
+    // they move: a spectrum, (nx/2 + 1) complex values per x line of the
+    // block, 16 B each.
+    let block = (0..n)
+        .map(|r| d.block(r).cells)
+        .max_by_key(|c| c[1] * c[2])
+        .unwrap_or([0; 3]);
+    let buffers = 2.0 * 16.0 * ((cells[0] / 2 + 1) * block[1] * block[2]) as f64;
+    let gib = |b: u64| (b as f64 * share + buffers + base as f64) / (1u64 << 30) as f64;
     writeln!(
         o,
-        "distributed on {n} ranks: x-pencils on a {} x {} grid ({}), blocks of {} x {} x {} cells with {HALO} ghost layers{}; about {:.3} GiB per rank at its peak, {:.3} GiB while stepping (the run's arrays in proportion to the largest block with its ghosts; the transposes' buffers not included)",
+        "distributed on {n} ranks: x-pencils on a {} x {} grid ({}), blocks of {} x {} x {} cells with {HALO} ghost layers{}; about {:.3} GiB per rank at its peak, {:.3} GiB while stepping (the run's arrays in proportion to the largest block with its ghosts, and the transposes' two buffers of a spectrum)",
         d.grid[0],
         d.grid[1],
         if case.spec.parallel.grid.is_some() { "[parallel] grid" } else { "the least ghost volume" },
