@@ -15,7 +15,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use mesoflow::parallel::{Cart, Comm, Decomposition, Ghosted, Limits, Pencil, Pencils, HALO};
-use mesoflow_fft::{serial, Complex64, Fft3};
+use mesoflow_fft::{pairs, pairs_mut, serial, Complex64, Fft3};
 
 /// The median of the slowest rank's times.
 fn slowest_median(cart: &Cart<'_>, times: &[f64]) -> f64 {
@@ -36,16 +36,6 @@ fn time(repeats: usize, mut f: impl FnMut()) -> Vec<f64> {
             t.elapsed().as_secs_f64()
         })
         .collect()
-}
-
-fn words(c: &[Complex64]) -> &[[f64; 2]] {
-    // SAFETY: Complex64 is #[repr(C)] { re: f64, im: f64 }.
-    unsafe { std::slice::from_raw_parts(c.as_ptr().cast(), c.len()) }
-}
-
-fn words_mut(c: &mut [Complex64]) -> &mut [[f64; 2]] {
-    // SAFETY: as `words`.
-    unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast(), c.len()) }
 }
 
 /// The table, written by rank 0 (the other ranks return an empty string).
@@ -118,14 +108,14 @@ pub fn bench_exchange(n: [usize; 3], repeats: usize) -> Result<String> {
         time(repeats, || {
             work.copy_from_slice(&interior);
             fft.x_lines(&mut work, &mut xs);
-            sp.x_to_y(&cart, words(&xs), words_mut(&mut ys));
+            sp.x_to_y(&cart, pairs(&xs), pairs_mut(&mut ys));
             fft.lines(1, true, &mut ys);
-            sp.y_to_z(&cart, words(&ys), words_mut(&mut zs));
+            sp.y_to_z(&cart, pairs(&ys), pairs_mut(&mut zs));
             fft.lines(2, true, &mut zs);
             fft.lines(2, false, &mut zs);
-            sp.z_to_y(&cart, words(&zs), words_mut(&mut ys));
+            sp.z_to_y(&cart, pairs(&zs), pairs_mut(&mut ys));
             fft.lines(1, false, &mut ys);
-            sp.y_to_x(&cart, words(&ys), words_mut(&mut xs));
+            sp.y_to_x(&cart, pairs(&ys), pairs_mut(&mut xs));
             fft.x_lines_inverse(&mut xs, &mut back);
         })
     };

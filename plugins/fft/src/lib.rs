@@ -90,6 +90,19 @@ fn with_buffers<R>(len: usize, scratch: usize, f: impl FnOnce(&mut [Complex64], 
     })
 }
 
+/// Coefficients as pairs of `f64` (re, im): the form in which a
+/// distributed transform's pencils cross between ranks.
+pub fn pairs(c: &[Complex64]) -> &[[f64; 2]] {
+    // SAFETY: Complex64 is #[repr(C)] { re: f64, im: f64 }.
+    unsafe { std::slice::from_raw_parts(c.as_ptr().cast(), c.len()) }
+}
+
+/// [`pairs`], mutable.
+pub fn pairs_mut(c: &mut [Complex64]) -> &mut [[f64; 2]] {
+    // SAFETY: as `pairs`.
+    unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast(), c.len()) }
+}
+
 /// Signed wavenumber index of `i` on a periodic line of `n` points.
 pub fn signed(i: usize, n: usize) -> f64 {
     if 2 * i <= n {
@@ -208,6 +221,8 @@ impl Fft3 {
         );
         let mut scratch = self.c2r.make_scratch_vec();
         for (src, o) in spec.chunks_exact_mut(nxh).zip(out.chunks_exact_mut(nx)) {
+            // A real signal's DC and Nyquist coefficients are real;
+            // round-off leaves tiny imaginary parts that realfft refuses.
             src[0].im = 0.0;
             if nx % 2 == 0 {
                 src[nxh - 1].im = 0.0;
@@ -250,16 +265,10 @@ impl Fft3 {
         let inp = Shared::new(input);
         let out = Shared::new(spec);
         par(nz, &|k| {
-            let mut scratch = self.r2c.make_scratch_vec();
-            for j in 0..ny {
-                let line = j + ny * k;
-                // SAFETY: task k owns lines of plane k, in and out.
-                let (src, dst) = unsafe { (inp.slice(line * nx, nx), out.slice(line * nxh, nxh)) };
-                // Lengths match the plan: cannot fail.
-                let _ = self.r2c.process_with_scratch(src, dst, &mut scratch);
-            }
-            // SAFETY: task k owns plane k.
-            self.along_y(unsafe { out.slice(k * nxh * ny, nxh * ny) }, &self.fy);
+            // SAFETY: task k owns plane k, in and out.
+            let (src, plane) = unsafe { (inp.slice(k * nx * ny, nx * ny), out.slice(k * nxh * ny, nxh * ny)) };
+            self.x_lines(src, plane);
+            self.along_y(plane, &self.fy);
         });
     }
 
@@ -271,20 +280,10 @@ impl Fft3 {
         let dst = Shared::new(out);
         par(nz, &|k| {
             // SAFETY: task k owns plane k.
-            self.along_y(unsafe { inp.slice(k * nxh * ny, nxh * ny) }, &self.iy);
-            let mut scratch = self.c2r.make_scratch_vec();
-            for j in 0..ny {
-                let line = j + ny * k;
-                // SAFETY: task k owns lines of plane k.
-                let (src, o) = unsafe { (inp.slice(line * nxh, nxh), dst.slice(line * nx, nx)) };
-                // A real signal's DC and Nyquist coefficients are real;
-                // round-off leaves tiny imaginary parts that realfft refuses.
-                src[0].im = 0.0;
-                if nx % 2 == 0 {
-                    src[nxh - 1].im = 0.0;
-                }
-                let _ = self.c2r.process_with_scratch(src, o, &mut scratch);
-            }
+            // SAFETY: task k owns plane k, in and out.
+            let (plane, o) = unsafe { (inp.slice(k * nxh * ny, nxh * ny), dst.slice(k * nx * ny, nx * ny)) };
+            self.along_y(plane, &self.iy);
+            self.x_lines_inverse(plane, o);
         });
     }
 

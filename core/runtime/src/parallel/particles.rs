@@ -102,6 +102,16 @@ impl Columns {
         }
     }
 
+    /// Append particle `i` of `src` (the same columns), key included.
+    pub fn push_from(&mut self, src: &Columns, i: usize) {
+        self.id.push(src.id[i]);
+        self.prev_cell.push(src.prev_cell[i]);
+        self.prev_place.push(src.prev_place[i]);
+        for (c, s) in self.val.iter_mut().zip(&src.val) {
+            c.push(s[i]);
+        }
+    }
+
     fn empty_like(&self) -> Columns {
         Columns {
             val: vec![Vec::new(); self.val.len()],
@@ -123,11 +133,8 @@ impl Columns {
         let mut perm: Vec<usize> = (0..n).collect();
         perm.sort_by_key(|&i| (cells[i], self.prev_cell[i], self.prev_place[i]));
         let mut out = self.empty_like();
-        let mut rec = Vec::with_capacity(self.words());
         for &i in &perm {
-            rec.clear();
-            self.pack(i, &mut rec);
-            out.unpack(&rec);
+            out.push_from(self, i);
         }
         // The new key: the cell, and the place in it.
         let mut place = 0;
@@ -195,11 +202,11 @@ fn route(cart: &Cart<'_>, g: Group, owners: &Owners, mesh: &MeshV1, p: &mut Colu
     let mut stay = p.empty_like();
     let mut rec = Vec::with_capacity(w);
     for (i, &d) in dest.iter().enumerate() {
-        rec.clear();
-        p.pack(i, &mut rec);
         if d == me {
-            stay.unpack(&rec);
+            stay.push_from(p, i);
         } else {
+            rec.clear();
+            p.pack(i, &mut rec);
             send[slot[d] * w..][..w].copy_from_slice(&rec);
             slot[d] += 1;
         }
