@@ -10,6 +10,9 @@
 //! of DISTRIBUTED's design (1 to 4 ranks, uneven splits, one and several
 //! ranks per direction, blocks of whole statistics blocks), and the sum's
 //! bits must be the same for every grid and for the run without mpirun.
+//! `mesoflow-mpi-contacts` checks the collision stage across ranks
+//! (ghosts, contacts of the own particles, history migrating with its
+//! pair) against the serial stage, bit for bit.
 
 use mesoflow_suite::{bin, cli, monitor, mpirun, program, TempCase, TINY_CASE};
 
@@ -76,6 +79,72 @@ fn halos_transposes_the_fft_and_sums_are_the_serial_bits_on_every_grid() {
             "{np} ranks on {grid}, {cells} cells"
         );
     }
+}
+
+/// `mesoflow-mpi-contacts` on `np` ranks: every check passed; its
+/// account of what the run exercised.
+fn contacts(np: usize, args: &[&str]) -> String {
+    let out = mpirun(np, &program("mesoflow-mpi-contacts"), args);
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success() && !text.contains("FAILED"),
+        "mpirun -np {np} mesoflow-mpi-contacts {}: {}\n{text}{}",
+        args.join(" "),
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    text
+}
+
+/// The number after `what` in the probe's account.
+fn count(text: &str, what: &str) -> u64 {
+    let at = text.find(what).unwrap_or_else(|| panic!("no `{what}` in:\n{text}")) + what.len();
+    text[at..]
+        .trim_start()
+        .split(|c: char| !c.is_ascii_digit())
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count after `{what}` in:\n{text}"))
+}
+
+#[test]
+fn contacts_across_ranks_are_the_serial_bits_on_every_grid() {
+    // 2000 spheres at αp = 0.1 and Θ = 100 for 300 particle steps with
+    // friction (tangential history), sorted and migrated every 5 steps
+    // (and every step on 2 x 2): on every grid each rank's particles are
+    // the serial run's, bit for bit, the contact counts add up and the
+    // history of every contact of a rank's particles is the serial one.
+    for (np, grid, sub) in [
+        (2, "1,2", "5"),
+        (2, "2,1", "5"),
+        (3, "3,1", "5"),
+        (4, "2,2", "5"),
+        (4, "1,4", "5"),
+        (4, "2,2", "1"),
+    ] {
+        let text = contacts(np, &[grid, "300", "0.3", sub]);
+        assert_eq!(text.lines().filter(|l| l.starts_with("ok ")).count(), 3, "{text}");
+        // The run exercised what it checks: contacts across blocks,
+        // particles changing rank, and contacts with history at the end.
+        assert!(count(&text, "pairs across ranks (over the steps)") > 1000, "{text}");
+        assert!(count(&text, "rank changes") > 100, "{text}");
+        assert!(count(&text, "contacts with history at the end") > 100, "{text}");
+    }
+}
+
+#[test]
+fn a_head_on_pair_across_the_periodic_corner_keeps_the_serial_bits_and_its_restitution() {
+    // Two spheres meeting across the corner y = z = L, a third crossing the
+    // corner y = L, z = 0 in one step. On 2 x 2 the pair straddles the
+    // diagonal ranks and the third changes row and column at once; on
+    // 1 x 4 two ranks hold no particles throughout.
+    let text = contacts(4, &["2,2", "120", "0.0", "3", "corner"]);
+    assert_eq!(text.lines().filter(|l| l.starts_with("ok ")).count(), 4, "{text}");
+    assert!(count(&text, "pairs across ranks (over the steps)") > 10, "{text}");
+    assert_eq!(count(&text, "corner crossings"), 1, "{text}");
+    let text = contacts(4, &["1,4", "120", "0.0", "1", "corner"]);
+    assert_eq!(text.lines().filter(|l| l.starts_with("ok ")).count(), 4, "{text}");
+    assert_eq!(count(&text, "ranks without particles at the end"), 2, "{text}");
 }
 
 #[test]

@@ -115,6 +115,9 @@ pub struct Collider {
     kick: Vec<f64>,
     /// Lower corner of the box.
     origin: [f64; 3],
+    /// With ghosts ([`Collider::compute_with_ghosts`]): which particles
+    /// this rank owns (empty: all of them, the serial case).
+    owned: Vec<bool>,
     /// Verlet-list builds so far, and their wall time.
     pub builds: u64,
     /// Wall time spent in Verlet-list builds.
@@ -234,6 +237,7 @@ impl Collider {
             frame: [0.0; 3],
             kick: Vec::new(),
             origin,
+            owned: Vec::new(),
             builds: 0,
             build_time: std::time::Duration::ZERO,
         })
@@ -296,6 +300,7 @@ impl Collider {
         self.bufs.resize_with(nb, Default::default);
         let (x, u, d) = (&p.x, &p.u, &p.d);
         let far_by = 2.0 * self.speed * dt;
+        let owned = &self.owned;
         self.bufs
             .par_iter_mut()
             .zip(self.cand.par_chunks(CAND_CHUNK))
@@ -303,6 +308,10 @@ impl Collider {
                 buf.clear();
                 for &c in cs {
                     let (i, j) = ((c >> 32) as usize, (c & 0xffff_ffff) as usize);
+                    // With ghosts, a pair of two ghosts is another rank's.
+                    if !owned.is_empty() && !owned[i] && !owned[j] {
+                        continue;
+                    }
                     let mut r = [x[0][j] - x[0][i], x[1][j] - x[1][i], x[2][j] - x[2][i]];
                     for k in 0..3 {
                         r[k] = min_image(r[k], lengths[k]);
@@ -402,6 +411,7 @@ impl Collider {
             }
         }
         let model = &self.model;
+        let owned = &self.owned;
         let (pi, pj, sep) = (&self.pi, &self.pj, &self.sep);
         let vel = Vec3Ref::new(&p.u[0], &p.u[1], &p.u[2]);
         let omega = Vec3Ref::new(&p.w[0], &p.w[1], &p.w[2]);
@@ -463,7 +473,9 @@ impl Collider {
                         let s = [sep[0][k], sep[1][k], sep[2][k]];
                         let ov = 0.5 * (p.d[i] + p.d[j]) - (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
                         if ov > 0.0 {
-                            contacts += 1;
+                            // A contact across ranks counts where its
+                            // first particle is owned.
+                            contacts += usize::from(owned.is_empty() || owned[i]);
                             let rel = ov / p.d[i].min(p.d[j]);
                             if rel > worst {
                                 (worst, at) = (rel, k);
@@ -508,6 +520,58 @@ impl Collider {
             );
         }
         Ok(())
+    }
+
+    /// [`Collider::compute`] for one rank of a distributed run: `p` holds
+    /// the rank's own particles and the ghosts (the other ranks' particles
+    /// within reach of its block), all in the order the serial run has
+    /// them, and `owned` marks the rank's own. Only pairs with an own
+    /// particle are found: the serial list's pairs of these particles, in
+    /// its order, so each own particle takes the serial run's terms in the
+    /// serial order ([`Collider::apply`]). The list is rebuilt at every
+    /// call (the ghosts change between calls; the pairs found do not
+    /// depend on when the list was built). [`Collider::n_contacts`] counts
+    /// the contacts whose first particle is own, so that the ranks' counts
+    /// add up to the serial one; [`Collider::max_overlap`] is over every
+    /// pair found. Then [`Collider::commit_history`] with the same `p`,
+    /// and [`Collider::localize`] before [`Collider::apply`] to the own
+    /// particles alone.
+    pub fn compute_with_ghosts(
+        &mut self,
+        p: &Particles,
+        owned: &[bool],
+        lengths: [f64; 3],
+        mass: &[f64],
+        dt: f64,
+    ) -> Result<()> {
+        assert_eq!(owned.len(), p.len(), "one ownership flag per particle");
+        self.owned.clear();
+        self.owned.extend_from_slice(owned);
+        self.built_at = None;
+        let r = self.compute(p, lengths, mass, dt);
+        self.built_at = None;
+        r
+    }
+
+    /// The pairs of the last [`Collider::compute`] (or
+    /// [`Collider::compute_with_ghosts`]): the indices of their first and
+    /// second particles, in the order their terms are applied.
+    pub fn pairs(&self) -> (&[u32], &[u32]) {
+        (&self.pi, &self.pj)
+    }
+
+    /// After [`Collider::compute_with_ghosts`] and
+    /// [`Collider::commit_history`]: renumber the pairs for the own
+    /// particles alone (`to_own[i]`: the index among them of particle `i`
+    /// of the array the pairs were found in, `u32::MAX` for a ghost, whose
+    /// terms [`Collider::apply`] then skips).
+    pub fn localize(&mut self, to_own: &[u32]) {
+        for v in [&mut self.pi, &mut self.pj] {
+            for i in v.iter_mut() {
+                *i = to_own[*i as usize];
+            }
+        }
+        self.owned.clear();
     }
 
     /// Give the particles what the contacts of the last [`Collider::compute`]

@@ -152,6 +152,90 @@ impl Columns {
     }
 }
 
+/// Values per particle of [`Columns::from_sorted`]: position, velocity,
+/// angular velocity (three each) and diameter.
+pub const PARTICLE_VALUES: usize = 10;
+
+impl Columns {
+    /// The runtime's particles `p`, as [`Particles::sort_by_cell`] on the
+    /// whole box's `mesh` leaves them, with the key of that order (each
+    /// one's cell and place in it).
+    ///
+    /// [`Particles::sort_by_cell`]: crate::particles::Particles::sort_by_cell
+    pub fn from_sorted(p: &crate::particles::Particles, mesh: &MeshV1) -> Columns {
+        let mut c = Columns::new(PARTICLE_VALUES);
+        c.id = p.id.clone();
+        for k in 0..3 {
+            c.val[k] = p.x[k].clone();
+            c.val[3 + k] = p.u[k].clone();
+            c.val[6 + k] = p.w[k].clone();
+        }
+        c.val[9] = p.d.clone();
+        let mut place = 0;
+        for i in 0..p.len() {
+            let cell = c.cell(mesh, i) as u64;
+            place = if i > 0 && c.prev_cell[i - 1] == cell {
+                place + 1
+            } else {
+                0
+            };
+            assert!(i == 0 || c.prev_cell[i - 1] <= cell, "particles not sorted by cell");
+            c.prev_cell.push(cell);
+            c.prev_place.push(place);
+        }
+        c
+    }
+
+    /// The particles of [`PARTICLE_VALUES`] columns as the runtime holds
+    /// them (no cell starts: a rank's particles are not the whole box's).
+    pub fn to_particles(&self) -> crate::particles::Particles {
+        assert_eq!(self.val.len(), PARTICLE_VALUES, "particle columns");
+        let v = |k: usize| self.val[k].clone();
+        crate::particles::Particles {
+            id: self.id.clone(),
+            x: [v(0), v(1), v(2)],
+            u: [v(3), v(4), v(5)],
+            w: [v(6), v(7), v(8)],
+            d: v(9),
+            ..Default::default()
+        }
+    }
+
+    /// Take the positions, velocities and angular velocities of `p`: the
+    /// same particles, in the same order, after they moved.
+    pub fn set_motion(&mut self, p: &crate::particles::Particles) {
+        assert_eq!(p.id, self.id, "the same particles in the same order");
+        for k in 0..3 {
+            self.val[k].clone_from(&p.x[k]);
+            self.val[3 + k].clone_from(&p.u[k]);
+            self.val[6 + k].clone_from(&p.w[k]);
+        }
+    }
+}
+
+/// A rank's own particles (in the serial order, as [`migrate`] leaves
+/// them) and its `ghosts` in one array, in the order the serial run holds
+/// them all (by the key: the cell of the last sort and the place in it,
+/// which no two particles share); with which of them are own, and the
+/// index of each among the own (`u32::MAX` for a ghost).
+pub fn with_ghosts(own: &Columns, ghosts: &Columns) -> (Columns, Vec<bool>, Vec<u32>) {
+    let key = |c: &Columns, i: usize| (c.prev_cell[i], c.prev_place[i]);
+    let mut order: Vec<(u64, u64, bool, u32)> = (0..own.len())
+        .map(|i| (key(own, i).0, key(own, i).1, true, i as u32))
+        .chain((0..ghosts.len()).map(|i| (key(ghosts, i).0, key(ghosts, i).1, false, i as u32)))
+        .collect();
+    order.sort_unstable();
+    let mut all = own.empty_like();
+    let mut owned = Vec::with_capacity(order.len());
+    let mut to_own = Vec::with_capacity(order.len());
+    for &(_, _, mine, i) in &order {
+        all.push_from(if mine { own } else { ghosts }, i as usize);
+        owned.push(mine);
+        to_own.push(if mine { i } else { u32::MAX });
+    }
+    (all, owned, to_own)
+}
+
 /// Records travel as whole words of every column: every rank must have
 /// the same columns (checked on all ranks alike, so all stop together).
 fn same_columns(cart: &Cart<'_>, p: &Columns) {
@@ -175,7 +259,14 @@ fn owner(owners: &Owners, mesh: &MeshV1, g: usize) -> [usize; 2] {
 /// group's direction. Those this rank keeps stay where they are, in their
 /// order; the others' records travel, and arrive member by member after
 /// them (the serial order is restored by the sort that follows).
-fn route(cart: &Cart<'_>, g: Group, owners: &Owners, mesh: &MeshV1, p: &mut Columns) {
+fn route(
+    cart: &Cart<'_>,
+    g: Group,
+    owners: &Owners,
+    mesh: &MeshV1,
+    p: &mut Columns,
+    history: Option<&mut Contacts<'_>>,
+) {
     let (members, me) = cart.group(g);
     if members == 1 {
         return;
@@ -223,7 +314,69 @@ fn route(cart: &Cart<'_>, g: Group, owners: &Owners, mesh: &MeshV1, p: &mut Colu
     for rec in recv.chunks_exact(w) {
         stay.unpack(rec);
     }
+    if let Some(h) = history {
+        // The leavers' contacts go with them (to both members when the two
+        // particles of a contact leave for different ones).
+        let leaving: std::collections::HashMap<u64, usize> = dest
+            .iter()
+            .enumerate()
+            .filter(|&(_, &d)| d != me)
+            .map(|(i, &d)| (p.id[i], d))
+            .collect();
+        h.send(cart, g, members, &leaving);
+    }
     *p = stay;
+}
+
+/// The contact history of a rank's particles, keyed by the ids of each
+/// pair (lower first) with `len` values per contact, as the collision
+/// stage keeps it (`Collider::history`).
+pub struct Contacts<'a> {
+    /// The history.
+    pub map: &'a mut std::collections::HashMap<(u64, u64), Vec<f64>>,
+    /// Values per contact.
+    pub len: usize,
+}
+
+impl Contacts<'_> {
+    /// Send the contacts of the particles in `leaving` (id → member) to
+    /// the members they leave for, and keep those that arrive. A contact
+    /// arriving at a rank that already has it brings the same values:
+    /// every rank that holds a contact computed it from the same state.
+    fn send(&mut self, cart: &Cart<'_>, g: Group, members: usize, leaving: &std::collections::HashMap<u64, usize>) {
+        let w = 2 + self.len;
+        let mut per: Vec<Vec<u64>> = vec![Vec::new(); members];
+        if !leaving.is_empty() {
+            let mut keys: Vec<&(u64, u64)> = self.map.keys().collect();
+            keys.sort_unstable();
+            for &(a, b) in keys {
+                let (da, db) = (leaving.get(&a), leaving.get(&b));
+                for (k, d) in [da, db].into_iter().enumerate() {
+                    let Some(&d) = d else { continue };
+                    if k == 1 && da == Some(&d) {
+                        continue;
+                    }
+                    let rec = &mut per[d];
+                    rec.push(a);
+                    rec.push(b);
+                    rec.extend(self.map[&(a, b)].iter().map(|v| v.to_bits()));
+                }
+            }
+        }
+        let ones = vec![1usize; members];
+        let sc: Vec<u64> = per.iter().map(|v| (v.len() / w) as u64).collect();
+        let mut rc = vec![0u64; members];
+        cart.alltoallv(g, &sc, &ones, &mut rc, &ones);
+        let send_lens: Vec<usize> = per.iter().map(Vec::len).collect();
+        let recv_lens: Vec<usize> = rc.iter().map(|&c| c as usize * w).collect();
+        let send: Vec<u64> = per.concat();
+        let mut recv = vec![0u64; recv_lens.iter().sum()];
+        cart.alltoallv(g, &send, &send_lens, &mut recv, &recv_lens);
+        for rec in recv.chunks_exact(w) {
+            self.map
+                .insert((rec[0], rec[1]), rec[2..].iter().map(|&v| f64::from_bits(v)).collect());
+        }
+    }
 }
 
 /// Move every particle to the rank owning its cell (positions wrapped into
@@ -232,14 +385,31 @@ fn route(cart: &Cart<'_>, g: Group, owners: &Owners, mesh: &MeshV1, p: &mut Colu
 /// both — and sort each rank's particles into the serial order
 /// ([`Columns::sort_serial`]). Every rank calls this together.
 pub fn migrate(cart: &Cart<'_>, owners: &Owners, mesh: &MeshV1, p: &mut Columns) {
+    migrate_with(cart, owners, mesh, p, None);
+}
+
+/// [`migrate`], with the particles' contact history: each leaver's
+/// contacts travel with it, so that every rank holds the history of every
+/// contact of its particles (the collision stage finds each contact on
+/// the ranks of both its particles and drops the history of contacts it
+/// no longer sees).
+pub fn migrate_with(
+    cart: &Cart<'_>,
+    owners: &Owners,
+    mesh: &MeshV1,
+    p: &mut Columns,
+    mut history: Option<Contacts<'_>>,
+) {
     same_columns(cart, p);
-    route(cart, Group::Row, owners, mesh, p);
-    route(cart, Group::Col, owners, mesh, p);
+    route(cart, Group::Row, owners, mesh, p, history.as_mut());
+    route(cart, Group::Col, owners, mesh, p, history.as_mut());
     p.sort_serial(mesh);
 }
 
 /// Copies of the particles of the other ranks whose cells lie within
-/// `reach` cell layers of this rank's block along y and z (periodically),
+/// `reach` cell layers of this rank's block along y and z (periodically;
+/// particles that have strayed out of their owner's block since the last
+/// migration count from where they are),
 /// for contacts across the block's faces, edges and corners. Along a
 /// direction of one rank the block is the whole box and needs none. The
 /// copies come in the order of arrival: the contact code orders partners
@@ -264,24 +434,34 @@ pub fn ghosts(cart: &Cart<'_>, mesh: &MeshV1, reach: usize, p: &Columns) -> Colu
             reach <= thinnest,
             "a ghost reach of {reach} layers over blocks {thinnest} thick"
         );
-        // Local index along d of every particle held (own and ghosts so
-        // far, so that edges and corners travel on).
-        let local = |g: usize| {
-            let v = if d == 1 { (g / nx) % ny } else { g / (nx * ny) };
-            let n = mesh.cells[d];
-            (v + n - b.offset[d]) % n
+        // Signed layer along d of every particle held (own and ghosts so
+        // far, so that edges and corners travel on), relative to the
+        // block: negative below it, `b.cells[d]` and up above it (between
+        // migrations the particles stray from their blocks; those outside
+        // count on the nearer side).
+        let n = mesh.cells[d] as isize;
+        let (off, width) = (b.offset[d] as isize, b.cells[d] as isize);
+        let layer = |g: usize| {
+            let v = if d == 1 { (g / nx) % ny } else { g / (nx * ny) } as isize;
+            let l = (v - off).rem_euclid(n);
+            if l >= width + (n - width) / 2 {
+                l - n
+            } else {
+                l
+            }
         };
+        let r = reach as isize;
         let w = all.words();
         let (mut lo, mut hi) = (Vec::new(), Vec::new());
         for i in 0..all.len() {
-            let l = local(all.cell(mesh, i));
-            if l < reach {
+            let l = layer(all.cell(mesh, i));
+            if l < r {
                 all.pack(i, &mut lo);
             }
             // With two ranks along d the neighbour below is the one above:
             // a particle near both faces goes once.
-            let sent_low = l < reach && cart.decomp.grid[d - 1] == 2;
-            if l < b.cells[d] && l + reach >= b.cells[d] && !sent_low {
+            let sent_low = l < r && cart.decomp.grid[d - 1] == 2;
+            if l >= width - r && !sent_low {
                 all.pack(i, &mut hi);
             }
         }
