@@ -169,6 +169,220 @@ fn case(name: &str) -> String {
     format!("{}/cases/{name}", env!("CARGO_MANIFEST_DIR"))
 }
 
+/// A granular gas under gravity (no gas forces): 2000 unit spheres at
+/// αp = 0.1 and Θ0 = 100 in a box of 8³ cells, colliding with friction;
+/// `extra` appended (a `[parallel]` grid).
+fn gas(extra: &str) -> TempCase {
+    let l = (2000.0 * std::f64::consts::PI / 6.0 / 0.1f64).cbrt();
+    TempCase::new(&format!(
+        r#"
+name = "gas"
+[scene]
+units = "si"
+rho_p = 1.909859317102744
+rho_f = 1.0
+d_p = 1.0
+nu = 1.0
+g = 9.81
+n_particles = 2000
+domain = [{l}, {l}, {l}]
+gravity_direction = [-1.0, 0.0, 0.0]
+[mesh]
+cells = [8, 8, 8]
+[time]
+dt = 0.001
+steps = 200
+[particles]
+arrangement = "random"
+fluctuation = 10.0
+seed = 7
+[fluid]
+model = "prescribed"
+[collisions]
+model = "soft-sphere"
+restitution = 0.9
+tau_col = 0.02
+steps_per_collision = 20
+friction = 0.3
+[output]
+monitor_every = 5
+particles_every = 50
+fields_every = 100
+{extra}
+"#
+    ))
+}
+
+/// Run `c` on `np` ranks (`args` after the case) into `out`.
+fn run_on(np: usize, c: &TempCase, out: &std::path::Path, args: &[&str]) {
+    let file = c.file.display().to_string();
+    let out_s = out.display().to_string();
+    let mut a = vec!["run", &file, "--out", &out_s, "-q"];
+    a.extend_from_slice(args);
+    let o = mpirun(np, &bin(), &a);
+    assert!(
+        o.status.success(),
+        "mpirun -np {np} mesoflow {}: {}",
+        a.join(" "),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// The files of run directory `dir` that must be the serial run's, byte
+/// for byte: the monitor and every particle and field snapshot.
+fn results(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let mut v = vec![(
+        "monitor.csv".to_string(),
+        std::fs::read(dir.join("monitor.csv")).unwrap(),
+    )];
+    for kind in ["particles", "fields"] {
+        let mut files: Vec<_> = std::fs::read_dir(dir.join(kind))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        for f in files {
+            v.push((
+                format!("{kind}/{}", f.file_name().unwrap().to_string_lossy()),
+                std::fs::read(&f).unwrap(),
+            ));
+        }
+    }
+    v
+}
+
+fn same(a: &[(String, Vec<u8>)], b: &[(String, Vec<u8>)], what: &str) {
+    let names = |v: &[(String, Vec<u8>)]| v.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
+    assert_eq!(names(a), names(b), "{what}: other files");
+    for ((n, x), (_, y)) in a.iter().zip(b) {
+        assert!(x == y, "{what}: {n} differs from the run on one rank");
+    }
+}
+
+#[test]
+fn a_colliding_gas_on_1_to_4_ranks_is_the_serial_run_bit_for_bit() {
+    // The serial run (no launcher), then the same case under mpirun on
+    // every grid of the issue, and with 2 threads per rank: the monitor
+    // (contact counts, kinetic energy, largest overlap, …), the particle
+    // snapshots and the field snapshots are the same bytes.
+    let dir = tempfile::tempdir().unwrap();
+    let serial = gas("");
+    let s = dir.path().join("serial");
+    let o = cli(&[
+        "run",
+        &serial.file.display().to_string(),
+        "--out",
+        &s.display().to_string(),
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let want = results(&s);
+    assert_eq!(want.len(), 1 + 5 + 3, "the snapshots the case asks for");
+    let contacts: f64 = mesoflow_suite::column(&s, "n_contacts").iter().sum();
+    assert!(
+        contacts > 1000.0,
+        "the gas collides ({contacts} contacts over the rows)"
+    );
+    for (np, grid, threads) in [
+        (1, "1, 1", "1"),
+        (2, "1, 2", "1"),
+        (2, "2, 1", "1"),
+        (3, "3, 1", "1"),
+        (4, "2, 2", "1"),
+        (4, "1, 4", "1"),
+        (4, "2, 2", "2"),
+    ] {
+        let c = gas(&format!("[parallel]\ngrid = [{grid}]"));
+        let out = dir.path().join(format!("r{np}-{}-{threads}", grid.replace(", ", "x")));
+        run_on(np, &c, &out, &["--threads", threads]);
+        same(
+            &want,
+            &results(&out),
+            &format!("{np} ranks on {grid}, {threads} threads each"),
+        );
+    }
+}
+
+#[test]
+fn a_checkpoint_from_2_ranks_continues_on_4_and_on_1_as_the_uninterrupted_run() {
+    // Stopped at step 130 (between two sorts by cell, which come every 20
+    // steps), continued to 200 on 4 ranks and on 1.
+    let dir = tempfile::tempdir().unwrap();
+    let c = gas("");
+    let whole = dir.path().join("whole");
+    run_on(2, &c, &whole, &[]);
+    let want = results(&whole);
+    for np in [4, 1] {
+        let out = dir.path().join(format!("from2-on{np}"));
+        run_on(2, &c, &out, &["--steps", "130"]);
+        let o = mpirun(
+            np,
+            &bin(),
+            &["run", "--restart", &out.display().to_string(), "--steps", "200", "-q"],
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        same(
+            &want,
+            &results(&out),
+            &format!("checkpoint of 2 ranks continued on {np}"),
+        );
+    }
+}
+
+#[test]
+fn a_rank_that_fails_while_stepping_stops_every_rank_with_its_error() {
+    // Two spheres meeting head-on inside one rank's block, with contacts
+    // far too soft: the collision stage of that rank stops the run
+    // (overlap beyond the limit); the other rank, waiting for it in the
+    // next exchange, is ended too, and the error is printed once.
+    use std::time::{Duration, Instant};
+    let c = mesoflow_suite::pair_case(
+        "4.0,2.5,2.5,5.0,0.0,0.0\n6.0,2.5,2.5,-5.0,0.0,0.0\n",
+        "exponential",
+        "restitution = 0.9\ntau_col = 2.0\nsteps_per_collision = 15",
+        400,
+        0.01,
+    );
+    let out = c.dir.path().join("run");
+    let mut child = std::process::Command::new("mpirun")
+        .args(["-np", "2"])
+        .arg(bin())
+        .args([
+            "run",
+            &c.file.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+            "-q",
+        ])
+        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+        .env("OMPI_MCA_rmaps_base_oversubscribe", "1")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("mpirun");
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if start.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            panic!("the ranks hang after a failure on one of them");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(!status.success());
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error: rank ")).collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(
+        lines[0].contains("overlap by") && lines[0].contains("stage collide"),
+        "{err}"
+    );
+}
+
 #[test]
 fn a_run_on_several_ranks_is_refused_before_it_writes_anything() {
     let dir = tempfile::tempdir().unwrap();
@@ -186,10 +400,22 @@ fn a_run_on_several_ranks_is_refused_before_it_writes_anything() {
     );
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    // Rank 0 alone explains.
-    assert_eq!(err.matches("error: started on 2 ranks").count(), 1, "{err}");
-    assert!(err.contains("does not distribute the coupled step yet"), "{err}");
+    // Rank 0 alone explains: cit-smoke's gas and particles act on each
+    // other, which the distributed step does not do yet.
+    assert_eq!(err.matches("error: ").count(), 1, "{err}");
+    assert!(
+        err.contains(
+            "this case uses two-way coupling (`[coupling] mode`), drag (`[drag]`), statistics (`[statistics]`), which a distributed run does not do yet"
+        ),
+        "{err}"
+    );
     assert!(!out.exists(), "a refused run wrote {}", out.display());
+    // Commands other than `run` and `bench exchange` are refused on
+    // several ranks.
+    let o = mpirun(2, &bin(), &["check", &case("cit-smoke.toml")]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.matches("error: started on 2 ranks").count(), 1, "{err}");
 }
 
 #[test]

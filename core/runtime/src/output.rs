@@ -430,7 +430,17 @@ impl Outputs {
     fn due(every: u64, step: u64) -> bool {
         step == 0 || (every > 0 && step.is_multiple_of(every))
     }
+}
 
+/// Whether the outputs of `o` sample the state after `step` (a monitor
+/// row or a snapshot): the steps a distributed run gathers its state at.
+pub fn sampled_at(o: &crate::case::OutputSpec, step: u64) -> bool {
+    [o.monitor_every, o.fields_every, o.particles_every]
+        .into_iter()
+        .any(|e| Outputs::due(e, step))
+}
+
+impl Outputs {
     /// Write the final state's snapshots if the last step did not, and
     /// `summary.json`.
     pub fn finish(&mut self, sim: &Simulation, wall: Duration, threads: usize, status: &str) -> Result<()> {

@@ -107,6 +107,71 @@ fn load_case(
 
 /// Run a case to its end.
 pub fn run(opts: &RunOptions) -> Result<RunReport> {
+    let (case, registry, threads, dir, stop) = prepare(opts)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("cannot start the thread pool")?;
+    pool.install(|| run_in(opts, case, &registry, threads, &dir, &stop, None))
+}
+
+/// Run a case to its end as one of the ranks of `comm` (`mpirun -np N
+/// mesoflow run`; see [`Simulation::distribute`]). The stepping thread is
+/// the one that started MPI (funnelled); the global rayon pool, of
+/// `--threads` threads per rank, computes. Rank 0 writes the outputs.
+/// A failure inside a step is [`StepFailure`]: that rank alone knows
+/// it, and the caller must end every rank (the others wait for it).
+pub fn run_distributed(opts: &RunOptions, comm: &'static crate::parallel::Comm) -> Result<RunReport> {
+    let (case, registry, threads, dir, stop) = prepare(opts)?;
+    Simulation::distributable(&case).map_err(anyhow::Error::msg)?;
+    let decomp = crate::parallel::decomposition(&case, comm.size())?;
+    let cart = comm.cart(decomp)?;
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global()
+        .context("cannot start the thread pool")?;
+    run_in(opts, case, &registry, threads, &dir, &stop, Some(cart))
+}
+
+/// A distributed run that failed while stepping on this rank: the other
+/// ranks wait for it in their next exchange, so the caller ends them all
+/// (`Comm::abort`) after printing the cause (the error's source).
+#[derive(Debug)]
+pub struct StepFailure;
+
+impl std::fmt::Display for StepFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("failed while stepping")
+    }
+}
+
+/// A distributed run that another rank could not set up (rank 0 says
+/// why): this rank stops without a word.
+#[derive(Debug)]
+pub struct FailedElsewhere;
+
+impl std::fmt::Display for FailedElsewhere {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("another rank could not set the run up")
+    }
+}
+
+/// `r`, unless another rank of `cart` failed too (every rank calls this
+/// together): then all stop here, the failing ones with their errors.
+fn agree<T>(cart: Option<&crate::parallel::Cart<'static>>, r: Result<T>) -> Result<T> {
+    let Some(c) = cart else { return r };
+    let failed = c.all_gather(&[u64::from(r.is_err())]).iter().any(|f| f[0] != 0);
+    match r {
+        Ok(_) if failed => Err(anyhow!(FailedElsewhere)),
+        r => r,
+    }
+}
+
+type Prepared = (Case, Registry, usize, PathBuf, Arc<AtomicBool>);
+
+/// The case with the command line's end, the plugins, the thread count,
+/// the run directory and the stop flag of SIGINT / SIGTERM.
+fn prepare(opts: &RunOptions) -> Result<Prepared> {
     let (mut case, registry) = load_case(&opts.case, opts.case_text.as_ref(), opts.search.clone())?;
     if let Some(n) = opts.steps {
         case.end = End::Steps(n);
@@ -121,10 +186,6 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
     if threads == 0 {
         return Err(anyhow!("--threads must be >= 1"));
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("cannot start the thread pool")?;
     let dir = opts
         .out
         .clone()
@@ -135,24 +196,41 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("cannot install the signal handlers")?;
     }
-    pool.install(|| {
-        let start = Instant::now();
-        let mut sim = Simulation::new(case, &registry, host(threads))?;
-        let case_text = crate::output::case_toml(&sim)?;
-        let digest = checkpoint::case_digest(&case_text)?;
-        let mut out = match &opts.restart {
+    Ok((case, registry, threads, dir, stop))
+}
+
+/// The run itself, alone (`cart` none) or as one rank.
+fn run_in(
+    opts: &RunOptions,
+    case: Case,
+    registry: &Registry,
+    threads: usize,
+    dir: &std::path::Path,
+    stop: &AtomicBool,
+    cart: Option<crate::parallel::Cart<'static>>,
+) -> Result<RunReport> {
+    let dir = dir.to_path_buf();
+    let start = Instant::now();
+    let mut sim = Simulation::new(case, registry, host(threads))?;
+    let root = cart.as_ref().is_none_or(|c| c.rank == 0);
+    let quiet = opts.quiet || !root;
+    let case_text = crate::output::case_toml(&sim)?;
+    let digest = checkpoint::case_digest(&case_text)?;
+    let restored = (|| -> Result<Option<Vec<u8>>> {
+        Ok(match &opts.restart {
             Some(from) => {
                 let path = checkpoint::resolve(from)?;
                 let ck = checkpoint::read(&path, Some((digest, sim.particles.len())))?;
-                sim.restore_checkpoint(ck.sim).map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
+                sim.restore_checkpoint(ck.sim)
+                    .map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
                 if !dir.join("monitor.csv").exists() {
                     return Err(anyhow!(
-                        "{}: no run directory to continue (restart writes into the run directory of the case, here {}; give --out)",
-                        path.display(),
-                        dir.display()
-                    ));
+                    "{}: no run directory to continue (restart writes into the run directory of the case, here {}; give --out)",
+                    path.display(),
+                    dir.display()
+                ));
                 }
-                if !opts.quiet {
+                if !quiet {
                     eprintln!(
                         "mesoflow: restarting from {} at step {} (t = {})",
                         path.display(),
@@ -160,110 +238,151 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                         sim.clock.time
                     );
                 }
-                Outputs::resume(&dir, &sim, &ck.outputs)?
+                Some(ck.outputs)
             }
             None => {
-                prepare_dir(&dir, opts.overwrite, &opts.case)?;
-                Outputs::create(&dir, &sim)?
+                if root {
+                    prepare_dir(&dir, opts.overwrite, &opts.case)?;
+                }
+                None
             }
-        };
-        let end = sim.case.end;
-        let mut progress = Progress::new(end, sim.case.spec.output.progress_seconds, opts.quiet);
-        if opts.restart.is_some() {
-            progress.resume(sim.clock.step, sim.clock.time);
-        }
-        let unit = sim.case.time_unit();
-        let o = sim.case.spec.output.clone();
-        let mut last_checkpoint = Instant::now();
-        let write_checkpoint = |sim: &Simulation, out: &Outputs| -> Result<PathBuf> {
-            let path = checkpoint::file_name(&dir, sim.clock.step);
+        })
+    })();
+    // Rank 0 alone prepares the run directory.
+    let restored = agree(cart.as_ref(), restored)?;
+    if let Some(cart) = cart {
+        sim.distribute(cart)?;
+    }
+    // Rank 0's outputs (alone: the run's).
+    let out = sim.global(|g| match &restored {
+        Some(state) => Outputs::resume(&dir, g, state),
+        None => Outputs::create(&dir, g),
+    });
+    let failed = sim.any_rank(out.is_err());
+    let mut out = match out {
+        Ok(_) if failed => return Err(anyhow!(FailedElsewhere)),
+        out => out?,
+    };
+    let end = sim.case.end;
+    let mut progress = Progress::new(end, sim.case.spec.output.progress_seconds, quiet);
+    if opts.restart.is_some() {
+        progress.resume(sim.clock.step, sim.clock.time);
+    }
+    let unit = sim.case.time_unit();
+    let o = sim.case.spec.output.clone();
+    let mut last_checkpoint = Instant::now();
+    let write_checkpoint = |sim: &mut Simulation, out: &Option<Outputs>| -> Result<PathBuf> {
+        let path = checkpoint::file_name(&dir, sim.clock.step);
+        sim.global(|g| {
+            let Some(out) = out else { return Ok(()) };
             checkpoint::write(
                 &path,
-                &sim.checkpoint_state()?,
-                &sim.checkpoint_arrays(),
+                &g.checkpoint_state()?,
+                &g.checkpoint_arrays(),
                 &out.save_state(),
                 digest,
-                &sim.case.name,
+                &g.case.name,
             )?;
-            checkpoint::prune(&dir, o.checkpoint_keep as usize)?;
-            Ok(path)
-        };
-        let mut interrupted = None;
-        let mut checkpointed_at = None;
-        let result = (|| -> Result<()> {
-            loop {
-                let max_dt = match end {
-                    End::Steps(n) if sim.clock.step >= n => break,
-                    End::Steps(_) => f64::INFINITY,
-                    // Stop when within a rounding error of the end time.
-                    End::Time(t) if sim.clock.time >= t * (1.0 - 1e-12) => break,
-                    End::Time(t) => t - sim.clock.time,
-                };
-                sim.step(max_dt, &mut out)?;
-                progress.update(sim.clock.step, sim.clock.time, unit);
-                let signalled = stop.load(Ordering::Relaxed);
-                let due = (o.checkpoint_every > 0 && sim.clock.step.is_multiple_of(o.checkpoint_every))
-                    || (o.checkpoint_seconds > 0.0 && last_checkpoint.elapsed().as_secs_f64() >= o.checkpoint_seconds);
-                if due || signalled {
-                    let t0 = Instant::now();
-                    let path = write_checkpoint(&sim, &out)?;
-                    sim.timers.checkpoint += t0.elapsed();
-                    sim.timers.checkpoints += 1;
-                    last_checkpoint = Instant::now();
-                    checkpointed_at = Some(sim.clock.step);
-                    if signalled {
-                        interrupted = Some(path);
-                        break;
-                    }
-                }
+            checkpoint::prune(&dir, o.checkpoint_keep as usize)
+        })?;
+        Ok(path)
+    };
+    let mut interrupted = None;
+    let mut checkpointed_at = None;
+    let result = (|| -> Result<()> {
+        loop {
+            let max_dt = match end {
+                End::Steps(n) if sim.clock.step >= n => break,
+                End::Steps(_) => f64::INFINITY,
+                // Within rounding of the end time: done.
+                End::Time(t) if sim.clock.time >= t * (1.0 - 1e-12) => break,
+                End::Time(t) => t - sim.clock.time,
+            };
+            match &mut out {
+                Some(o) => sim.step(max_dt, o)?,
+                None => sim.step(max_dt, &mut ())?,
             }
-            // The end state too, so that the run can be extended later.
-            if interrupted.is_none() && checkpointed_at != Some(sim.clock.step) {
+            progress.update(sim.clock.step, sim.clock.time, unit);
+            // Every rank stops, and checkpoints, at the same step.
+            let signalled = sim.any_rank(stop.load(Ordering::Relaxed));
+            let due = (o.checkpoint_every > 0 && sim.clock.step.is_multiple_of(o.checkpoint_every))
+                || sim.any_rank(
+                    o.checkpoint_seconds > 0.0 && last_checkpoint.elapsed().as_secs_f64() >= o.checkpoint_seconds,
+                );
+            if due || signalled {
                 let t0 = Instant::now();
-                write_checkpoint(&sim, &out)?;
+                let path = write_checkpoint(&mut sim, &out)?;
                 sim.timers.checkpoint += t0.elapsed();
                 sim.timers.checkpoints += 1;
-            }
-            Ok(())
-        })();
-        progress.finish();
-        let wall = start.elapsed();
-        match (result, interrupted) {
-            (Ok(()), None) => {
-                out.finish(&sim, wall, threads, "completed")?;
-                Ok(RunReport {
-                    dir: dir.clone(),
-                    steps: sim.clock.step,
-                    time: sim.clock.time,
-                    wall_s: wall.as_secs_f64(),
-                    peak_resident_bytes: crate::host::resident_bytes("VmHWM"),
-                })
-            }
-            (Ok(()), Some(path)) => {
-                out.finish(&sim, wall, threads, "interrupted")?;
-                Err(anyhow!(
-                    "interrupted at step {} (t = {}): checkpoint {}; continue with `mesoflow run {} --restart {}`",
-                    sim.clock.step,
-                    sim.clock.time,
-                    path.display(),
-                    opts.case.display(),
-                    dir.display()
-                ))
-            }
-            (Err(e), _) => {
-                let status = format!("failed: {e}");
-                // The run's outputs up to the failure stay; say where.
-                let e = match out.finish(&sim, wall, threads, &status) {
-                    Ok(()) => e,
-                    Err(e2) => e.context(format!("(and summary.json could not be written: {e2:#})")),
-                };
-                Err(e.context(format!(
-                    "run stopped at step {} (t = {}); outputs so far in {}",
-                    sim.clock.step,
-                    sim.clock.time,
-                    dir.display()
-                )))
+                last_checkpoint = Instant::now();
+                checkpointed_at = Some(sim.clock.step);
+                if signalled {
+                    interrupted = Some(path);
+                    break;
+                }
             }
         }
-    })
+        // The final state, unless the last step just wrote it.
+        if interrupted.is_none() && checkpointed_at != Some(sim.clock.step) {
+            let t0 = Instant::now();
+            write_checkpoint(&mut sim, &out)?;
+            sim.timers.checkpoint += t0.elapsed();
+            sim.timers.checkpoints += 1;
+        }
+        Ok(())
+    })();
+    // A distributed rank that failed here may be alone in failing.
+    let result = match result {
+        Err(e) if sim.distributed().is_some() => Err(e.context(StepFailure)),
+        r => r,
+    };
+    progress.finish();
+    let wall = start.elapsed();
+    let mut finish = |sim: &mut Simulation, status: &str| -> Result<()> {
+        sim.global(|g| match &mut out {
+            Some(out) => out.finish(g, wall, threads, status),
+            None => Ok(()),
+        })
+        .map(|_| ())
+    };
+    match (result, interrupted) {
+        (Ok(()), None) => {
+            finish(&mut sim, "completed")?;
+            Ok(RunReport {
+                dir: dir.clone(),
+                steps: sim.clock.step,
+                time: sim.clock.time,
+                wall_s: wall.as_secs_f64(),
+                peak_resident_bytes: crate::host::resident_bytes("VmHWM"),
+            })
+        }
+        (Ok(()), Some(path)) => {
+            finish(&mut sim, "interrupted")?;
+            Err(anyhow!(
+                "interrupted at step {} (t = {}): checkpoint {}; continue with `mesoflow run {} --restart {}`",
+                sim.clock.step,
+                sim.clock.time,
+                path.display(),
+                opts.case.display(),
+                dir.display()
+            ))
+        }
+        // A rank that failed inside a step stops here: the summary would
+        // need the other ranks, which wait for this one.
+        (Err(e), _) if e.is::<StepFailure>() => Err(e),
+        (Err(e), _) => {
+            let status = format!("failed: {e}");
+            // The run's outputs up to the failure stay; say where.
+            let e = match finish(&mut sim, &status) {
+                Ok(()) => e,
+                Err(e2) => e.context(format!("(and summary.json could not be written: {e2:#})")),
+            };
+            Err(e.context(format!(
+                "run stopped at step {} (t = {}); outputs so far in {}",
+                sim.clock.step,
+                sim.clock.time,
+                dir.display()
+            )))
+        }
+    }
 }

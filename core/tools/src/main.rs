@@ -168,6 +168,57 @@ enum Bench {
     },
 }
 
+/// `mpirun -np N mesoflow run …`: this process is one of the ranks (one
+/// thread each unless `--threads` says otherwise). Rank 0 reports; a
+/// rank that fails while stepping prints its error and ends every rank;
+/// a run that cannot start is explained once, by rank 0.
+fn run_distributed(opts: &RunOptions) -> ExitCode {
+    use mesoflow::run::{FailedElsewhere, StepFailure};
+    let comm: &'static mesoflow::parallel::Comm = match mesoflow::parallel::Comm::from_launch() {
+        Ok(c) => Box::leak(Box::new(c)),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::from(2);
+        }
+    };
+    let opts = RunOptions {
+        threads: opts.threads.or(Some(1)),
+        ..opts.clone()
+    };
+    set_thread_env(opts.threads);
+    let code = match mesoflow::run::run_distributed(&opts, comm) {
+        Ok(r) => {
+            if comm.is_root() {
+                eprintln!(
+                    "mesoflow: {} steps to t = {} in {:.2} s on {} ranks; outputs in {}",
+                    r.steps,
+                    r.time,
+                    r.wall_s,
+                    comm.size(),
+                    r.dir.display()
+                );
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) if e.is::<FailedElsewhere>() => ExitCode::from(2),
+        Err(e) if e.is::<StepFailure>() => {
+            // The cause, from the rank that knows it; then every rank ends.
+            let cause: Vec<String> = e.chain().skip(1).map(|c| c.to_string()).collect();
+            eprintln!("error: rank {}: {}", comm.rank(), cause.join(": "));
+            comm.abort(1)
+        }
+        Err(e) => {
+            // The same on every rank (the case, the plugins), or rank 0's.
+            if comm.is_root() {
+                eprintln!("error: {e:#}");
+            }
+            ExitCode::from(2)
+        }
+    };
+    comm.finish();
+    code
+}
+
 fn set_thread_env(threads: Option<usize>) {
     // Each plugin links its own rayon; should one use its global pool,
     // this caps it too. Set before any plugin is loaded, single-threaded.
@@ -225,14 +276,14 @@ fn main() -> ExitCode {
     // once per rank, each writing the same outputs: refused until the
     // coupled step is distributed (rank 0 says why; every rank exits),
     // but for the benchmark of the distributed primitives.
-    let distributed_bench = matches!(
+    let distributed = matches!(
         cli.command,
         Command::Bench {
             what: Bench::Exchange { .. }
-        }
+        } | Command::Run { .. }
     );
     let launch = mesoflow::parallel::Launch::detect();
-    if launch.several() && !distributed_bench {
+    if launch.several() && !distributed {
         if mesoflow::parallel::Launch::rank() == 0 {
             let (ranks, arg) = match launch {
                 mesoflow::parallel::Launch::Launcher(Some(n)) => (format!("{n} ranks"), n.to_string()),
@@ -242,7 +293,7 @@ fn main() -> ExitCode {
             // it was written in, between its own.
             use std::io::Write;
             let line = format!(
-                "error: started on {ranks}, but this version of mesoflow does not distribute the coupled step yet: the decomposition, halo exchange, pencil transposes and fixed-order reductions are built and tested (docs/distributed.md), the stages are not; run on one rank (`mesoflow check CASE --ranks {arg}` describes the decomposition)\n"
+                "error: started on {ranks}: of the commands, `run` (of cases whose particles neither feel the fluid nor act on it) and `bench exchange` run distributed; run this one on one rank (`mesoflow check CASE --ranks {arg}` describes the decomposition)\n"
             );
             let _ = std::io::stderr().write_all(line.as_bytes());
         }
@@ -277,7 +328,7 @@ fn main() -> ExitCode {
                 }
                 (None, None) => unreachable!("clap requires CASE without --restart"),
             };
-            run(&RunOptions {
+            let opts = RunOptions {
                 case,
                 case_text: None,
                 out,
@@ -288,8 +339,11 @@ fn main() -> ExitCode {
                 quiet,
                 search: None,
                 restart,
-            })
-            .map(|r| {
+            };
+            if launch.several() {
+                return run_distributed(&opts);
+            }
+            run(&opts).map(|r| {
                 eprintln!(
                     "mesoflow: {} steps to t = {} in {:.2} s{}; outputs in {}",
                     r.steps,

@@ -283,6 +283,34 @@ impl Comm {
         self.rank == 0
     }
 
+    /// End MPI on this rank (`MPI_Finalize`) at the end of a process that
+    /// keeps its `Comm` for good (a leaked one, which is never dropped):
+    /// call it last, after everything that exchanges is gone.
+    pub fn finish(&self) {
+        #[cfg(feature = "mpi")]
+        if self.mpi.is_some() {
+            // SAFETY: MPI is initialised and, the caller says, unused from
+            // here on; the world is never dropped (no second finalize).
+            unsafe {
+                mpi::ffi::MPI_Finalize();
+            }
+        }
+    }
+
+    /// End every rank now with exit code `code` (`MPI_Abort`; alone, the
+    /// process exits): for a failure on one rank, which the others would
+    /// wait for in their next exchange.
+    pub fn abort(&self, code: i32) -> ! {
+        #[cfg(feature = "mpi")]
+        if self.mpi.is_some() {
+            // SAFETY: MPI is initialised; MPI_Abort ends every rank.
+            unsafe {
+                mpi::ffi::MPI_Abort(mpi::ffi::RSMPI_COMM_WORLD, code);
+            }
+        }
+        std::process::exit(code)
+    }
+
     /// The world on `decomp`'s grid, which must have as many ranks as the
     /// world.
     pub fn cart(&self, decomp: Decomposition) -> Result<Cart<'_>> {

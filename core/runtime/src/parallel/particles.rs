@@ -163,14 +163,7 @@ impl Columns {
     ///
     /// [`Particles::sort_by_cell`]: crate::particles::Particles::sort_by_cell
     pub fn from_sorted(p: &crate::particles::Particles, mesh: &MeshV1) -> Columns {
-        let mut c = Columns::new(PARTICLE_VALUES);
-        c.id = p.id.clone();
-        for k in 0..3 {
-            c.val[k] = p.x[k].clone();
-            c.val[3 + k] = p.u[k].clone();
-            c.val[6 + k] = p.w[k].clone();
-        }
-        c.val[9] = p.d.clone();
+        let mut c = Columns::of(p, &[], &[]);
         let mut place = 0;
         for i in 0..p.len() {
             let cell = c.cell(mesh, i) as u64;
@@ -199,6 +192,36 @@ impl Columns {
             d: v(9),
             ..Default::default()
         }
+    }
+
+    /// The runtime's particles `p` (a rank's own) with their keys in the
+    /// serial order (`cell`, `place`: see the module's notes).
+    pub fn of(p: &crate::particles::Particles, cell: &[u64], place: &[u64]) -> Columns {
+        let mut c = Columns::new(PARTICLE_VALUES);
+        c.id = p.id.clone();
+        for k in 0..3 {
+            c.val[k] = p.x[k].clone();
+            c.val[3 + k] = p.u[k].clone();
+            c.val[6 + k] = p.w[k].clone();
+        }
+        c.val[9] = p.d.clone();
+        c.prev_cell = cell.to_vec();
+        c.prev_place = place.to_vec();
+        c
+    }
+
+    /// Into the serial array's order of the last sort: by the key.
+    pub fn sort_by_key(&mut self) {
+        let mut perm: Vec<usize> = (0..self.len()).collect();
+        perm.sort_unstable_by_key(|&i| (self.prev_cell[i], self.prev_place[i]));
+        if perm.iter().enumerate().all(|(k, &i)| k == i) {
+            return;
+        }
+        let mut out = self.empty_like();
+        for &i in &perm {
+            out.push_from(self, i);
+        }
+        *self = out;
     }
 
     /// Take the positions, velocities and angular velocities of `p`: the
@@ -385,25 +408,33 @@ impl Contacts<'_> {
 /// both — and sort each rank's particles into the serial order
 /// ([`Columns::sort_serial`]). Every rank calls this together.
 pub fn migrate(cart: &Cart<'_>, owners: &Owners, mesh: &MeshV1, p: &mut Columns) {
-    migrate_with(cart, owners, mesh, p, None);
+    migrate_with(cart, owners, mesh, p, None, true);
 }
 
 /// [`migrate`], with the particles' contact history: each leaver's
 /// contacts travel with it, so that every rank holds the history of every
 /// contact of its particles (the collision stage finds each contact on
 /// the ranks of both its particles and drops the history of contacts it
-/// no longer sees).
+/// no longer sees). With `resort`, each rank's particles are then sorted
+/// by cell as the serial run sorts its array ([`Columns::sort_serial`]);
+/// without, they keep the serial array's order of the last sort (by their
+/// key), for the steps the serial run does not sort.
 pub fn migrate_with(
     cart: &Cart<'_>,
     owners: &Owners,
     mesh: &MeshV1,
     p: &mut Columns,
     mut history: Option<Contacts<'_>>,
+    resort: bool,
 ) {
     same_columns(cart, p);
     route(cart, Group::Row, owners, mesh, p, history.as_mut());
     route(cart, Group::Col, owners, mesh, p, history.as_mut());
-    p.sort_serial(mesh);
+    if resort {
+        p.sort_serial(mesh);
+    } else {
+        p.sort_by_key();
+    }
 }
 
 /// Copies of the particles of the other ranks whose cells lie within

@@ -85,6 +85,9 @@ impl Simulation {
         if self.collider.is_none() {
             return Ok(());
         }
+        if self.dist.is_some() {
+            return self.collide_distributed();
+        }
         self.refresh_masses();
         let (Some(col), p, s) = (&mut self.collider, &self.particles, &self.scratch) else {
             return Ok(());
@@ -422,6 +425,11 @@ impl Simulation {
         let fluid_dt = self.clock.dt;
         let g = self.case.scene.gravity;
         let two_way = self.coupling.two_way;
+        if self.dist.is_some() {
+            // One-way only (see `distributed`): migrated every step,
+            // sorted when the serial run sorts.
+            return self.migrate_particles(self.clock.step.is_multiple_of(20));
+        }
         let s = &mut self.scratch;
         let p = &mut self.particles;
         // Two-way coupling deposits from particles sorted by cell every

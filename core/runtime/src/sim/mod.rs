@@ -70,6 +70,7 @@ use crate::particles::{det_sum, det_sum_by, min_len, view3, Particles, CHUNK};
 use crate::spans::Part;
 
 mod advance;
+pub mod distributed;
 mod exchange;
 mod response;
 pub use response::{phi3, Response};
@@ -328,6 +329,9 @@ pub struct Simulation {
     scratch: Scratch,
     /// Smallest particle diameter (diameters do not change).
     d_min: f64,
+    /// This process's part of a distributed run (none: the whole run),
+    /// usable only on the thread that started MPI.
+    dist: Option<send_wrapper::SendWrapper<distributed::Distributed>>,
 }
 
 pub(super) fn rerr<T>(r: RResult<T, PluginError>, what: &str) -> Result<T> {
@@ -406,7 +410,15 @@ impl Simulation {
             self.timed(Stage::Sample, Self::sample_statistics)?;
             self.statistics_samples += 1;
         }
-        self.timed(Stage::Sample, |s| sampler.sample(s))
+        if self.dist.is_none() {
+            return self.timed(Stage::Sample, |s| sampler.sample(s));
+        }
+        // Distributed: rank 0 samples the whole state, gathered at the
+        // steps the outputs sample.
+        if crate::output::sampled_at(&self.case.spec.output, self.clock.step) {
+            self.timed(Stage::Sample, |s| s.global(|g| sampler.sample(g)).map(|_| ()))?;
+        }
+        Ok(())
     }
 
     pub(super) fn timed(&mut self, stage: Stage, f: impl FnOnce(&mut Self) -> Result<()>) -> Result<()> {

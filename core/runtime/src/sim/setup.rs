@@ -250,6 +250,7 @@ impl Simulation {
             d_min,
             collider,
             case,
+            dist: None,
         };
         // The initial volume fraction (no exchange yet), then the initial
         // forces: the limits (and a bad Δt) are known before step 1.

@@ -1,0 +1,355 @@
+//! One rank of a run distributed over MPI ranks (`mpirun -np N mesoflow
+//! run CASE`).
+//!
+//! Each rank holds the particles of its block of cells (x-pencils, see
+//! `docs/distributed.md`), in the order the serial run holds them: the
+//! serial array restricted to the block, kept by each particle's key (its
+//! place in the serial array at the last sort). The collision stage finds
+//! the contacts of the own particles against copies of the neighbours'
+//! particles within reach (ghosts) and applies each own particle's terms
+//! in the serial order; after every step the particles move to the ranks
+//! of their new cells, their contact history with them. The sort by cell
+//! comes at the serial run's steps. So every particle takes the serial
+//! run's arithmetic in the serial order, bit for bit.
+//!
+//! What a rank does not distribute yet is refused when the run starts
+//! ([`Simulation::distributable`]): the fluid is advanced whole on every
+//! rank (the same bits everywhere), which is right only while the
+//! particles do not act on it and do not feel it. Outputs and checkpoints
+//! are written by rank 0 from the whole state gathered in the serial
+//! order ([`Simulation::global`]): the same files as the serial run.
+
+use std::collections::{HashMap, HashSet};
+
+use super::setup::deposition_weights;
+use super::*;
+use crate::parallel::{ghosts, migrate_with, with_ghosts, Cart, Columns, Contacts, Owners, PARTICLE_VALUES};
+
+/// A rank's part of a distributed run.
+pub struct Distributed {
+    cart: Cart<'static>,
+    owners: Owners,
+    /// Each own particle's key: the cell of the last sort (or 0) and its
+    /// place there (or in the whole array).
+    key_cell: Vec<u64>,
+    key_place: Vec<u64>,
+    /// The largest particle diameter in the box.
+    d_max: f64,
+}
+
+impl Distributed {
+    /// The ranks' grid and this rank's place on it.
+    pub fn cart(&self) -> &Cart<'static> {
+        &self.cart
+    }
+
+    fn columns(&self, p: &Particles) -> Columns {
+        Columns::of(p, &self.key_cell, &self.key_place)
+    }
+
+    /// The grid coordinates owning the cell `g` of the box `mesh`.
+    fn owner(&self, mesh: &MeshV1, g: usize) -> [usize; 2] {
+        let [nx, ny, _] = mesh.cells;
+        self.owners.of((g / nx) % ny, g / (nx * ny))
+    }
+
+    /// The most cell layers (along a split direction) by which an own
+    /// particle has left this rank's block since the last migration.
+    fn stray(&self, mesh: &MeshV1, p: &Particles) -> usize {
+        let b = self.cart.block;
+        let mut most = 0isize;
+        for d in [1usize, 2] {
+            if self.cart.decomp.grid[d - 1] == 1 {
+                continue;
+            }
+            let (n, off, w) = (mesh.cells[d] as isize, b.offset[d] as isize, b.cells[d] as isize);
+            for &x in &p.x[d] {
+                let s = crate::interp::floor((x - mesh.origin[d]) / mesh.spacing[d]) as isize;
+                let l = (s.clamp(0, n - 1) - off).rem_euclid(n);
+                let l = if l >= w + (n - w) / 2 { l - n } else { l };
+                most = most.max(-l).max(l - (w - 1));
+            }
+        }
+        most.max(0) as usize
+    }
+
+    /// The largest of `v` over the ranks.
+    fn max(&self, v: &[f64]) -> Vec<f64> {
+        let all = self.cart.all_gather(v);
+        (0..v.len())
+            .map(|k| all.iter().map(|r| r[k]).fold(f64::NEG_INFINITY, f64::max))
+            .collect()
+    }
+}
+
+impl Simulation {
+    /// Whether a run of `case` can be distributed over ranks now: what it
+    /// uses that the distributed step does not do yet, named.
+    pub fn distributable(case: &Case) -> std::result::Result<(), String> {
+        let mut missing = Vec::new();
+        if case.spec.coupling.mode == CouplingMode::TwoWay {
+            missing.push("two-way coupling (`[coupling] mode`)");
+        }
+        if case.drag.is_some() {
+            missing.push("drag (`[drag]`)");
+        }
+        if case.statistics.is_some() {
+            missing.push("statistics (`[statistics]`)");
+        }
+        if missing.is_empty() {
+            Ok(())
+        } else {
+            Err(format!(
+                "{}: this case uses {}, which a distributed run does not do yet: it distributes particles that neither feel the fluid nor act on it (docs/distributed.md); run it on one rank",
+                case.file,
+                missing.join(", ")
+            ))
+        }
+    }
+
+    /// The part of the distributed run this process holds, if it is one.
+    pub fn distributed(&self) -> Option<&Distributed> {
+        self.dist.as_deref()
+    }
+
+    /// Whether this process writes the run's files (rank 0, or alone).
+    pub fn is_root(&self) -> bool {
+        self.dist.as_ref().is_none_or(|d| d.cart.rank == 0)
+    }
+
+    /// Make this the rank of `cart` in a distributed run: keep the
+    /// particles of its block (of the whole box's, which every rank has
+    /// built or restored alike) and their contacts.
+    pub fn distribute(&mut self, cart: Cart<'static>) -> Result<()> {
+        Self::distributable(&self.case).map_err(anyhow::Error::msg)?;
+        let mesh = self.mesh;
+        let n = self.particles.len();
+        // The serial array's order is the key until the next sort.
+        let place: Vec<u64> = (0..n as u64).collect();
+        let all = Columns::of(&self.particles, &vec![0; n], &place);
+        let d_max = self.particles.d.iter().cloned().fold(0.0, f64::max);
+        let d = Distributed {
+            owners: Owners::new(&cart.decomp),
+            cart,
+            key_cell: Vec::new(),
+            key_place: Vec::new(),
+            d_max,
+        };
+        let mut own = Columns::new(PARTICLE_VALUES);
+        for i in 0..n {
+            if d.owner(&mesh, all.cell(&mesh, i)) == d.cart.coords {
+                own.push_from(&all, i);
+            }
+        }
+        self.dist = Some(send_wrapper::SendWrapper::new(d));
+        self.take_particles(own);
+        if let Some(col) = &mut self.collider {
+            let ids: HashSet<u64> = self.particles.id.iter().copied().collect();
+            col.history.retain(|(a, b), _| ids.contains(a) || ids.contains(b));
+            let kept = std::mem::take(&mut col.history);
+            col.restore(kept);
+        }
+        // The fluid at the own particles, and their forces, for the first
+        // step (as `new` and `restore_checkpoint` leave them).
+        self.interpolate()?;
+        self.forces()
+    }
+
+    /// Hold the particles `cols` (this rank's, in the serial order), with
+    /// the per-particle work arrays sized for them.
+    fn take_particles(&mut self, mut cols: Columns) {
+        let Some(d) = &mut self.dist else { return };
+        d.key_cell = std::mem::take(&mut cols.prev_cell);
+        d.key_place = std::mem::take(&mut cols.prev_place);
+        let mut p = cols.to_particles();
+        p.reorders = self.particles.reorders + 1;
+        let n = p.len();
+        let s = &mut self.scratch;
+        for v in [&mut s.uf, &mut s.stress, &mut s.rest] {
+            for c in v.iter_mut() {
+                c.clear();
+                c.resize(n, 0.0);
+            }
+        }
+        s.uf_nonzero = false;
+        s.beta.clear();
+        s.beta.resize(n, 0.0);
+        s.alpha_f.clear();
+        s.alpha_f.resize(n, 1.0);
+        s.weight = deposition_weights(&p.d, self.mesh.spacing.iter().product());
+        s.mass.clear();
+        s.inertia.clear();
+        self.particles = p;
+    }
+
+    /// The collision stage of one rank: the contacts of its particles
+    /// against the ghosts, in the serial order (see the module's notes).
+    pub(super) fn collide_distributed(&mut self) -> Result<()> {
+        self.refresh_masses();
+        let mesh = self.mesh;
+        let dt = self.clock.dt_sub;
+        let (Some(col), Some(d)) = (&mut self.collider, &self.dist) else {
+            return Ok(());
+        };
+        let p = &self.particles;
+        // Ghosts within reach of every own particle's contacts over the
+        // step: the layers the particles have strayed from the block, plus
+        // a contact's reach (the diameters and the approach of two
+        // particles at the largest speed over the step) in layers.
+        let vmax = (0..p.len())
+            .map(|i| (0..3).map(|c| p.u[c][i] * p.u[c][i]).sum::<f64>().sqrt())
+            .fold(0.0, f64::max);
+        let m = d.max(&[d.stray(&mesh, p) as f64, vmax]);
+        let h = mesh.spacing[1].min(mesh.spacing[2]);
+        let contact = d.d_max + 2.0 * m[1] * dt;
+        let reach = (m[0] as usize + (contact / h).ceil() as usize).max(1);
+        let thinnest = (1..3)
+            .filter(|&k| d.cart.decomp.grid[k - 1] > 1)
+            .flat_map(|k| (0..d.cart.decomp.grid[k - 1]).map(move |c| (k, c)))
+            .map(|(k, c)| d.cart.decomp.part(k, c).1)
+            .min();
+        if let Some(t) = thinnest.filter(|&t| reach > t) {
+            bail!(
+                "stage collide at t = {}: the contacts of a rank's particles reach {reach} cell layers into its neighbours' blocks ({} layers strayed since the last migration, and {contact:.3e} of contact reach over cells of {h:.3e}), beyond the thinnest block ({t} layers): run on fewer ranks along the split directions or with a smaller time step",
+                self.clock.time,
+                m[0]
+            );
+        }
+        let own = d.columns(p);
+        let g = ghosts(&d.cart, &mesh, reach, &own);
+        let (all, owned, to_own) = with_ghosts(&own, &g);
+        let pa = all.to_particles();
+        let rho = self.case.scene.rho_p;
+        let mass: Vec<f64> =
+            pa.d.iter()
+                .map(|d| rho * std::f64::consts::PI * d * d * d / 6.0)
+                .collect();
+        col.compute_with_ghosts(&pa, &owned, mesh.lengths(), &mass, dt)?;
+        col.commit_history(&pa);
+        col.localize(&to_own);
+        Ok(())
+    }
+
+    /// The end of one rank's particle step: every particle to the rank of
+    /// its cell, with its contact history; sorted by cell at the steps the
+    /// serial run sorts (`resort`).
+    pub(super) fn migrate_particles(&mut self, resort: bool) -> Result<()> {
+        let Some(d) = &self.dist else { return Ok(()) };
+        let mut cols = d.columns(&self.particles);
+        let history = self.collider.as_mut().map(|c| Contacts {
+            len: c.history_len,
+            map: &mut c.history,
+        });
+        migrate_with(&d.cart, &d.owners, &self.mesh, &mut cols, history, resort);
+        self.take_particles(cols);
+        Ok(())
+    }
+
+    /// Call `f` on rank 0 with the whole run's state, as the serial run
+    /// holds it: every rank's particles gathered in the serial order with
+    /// the fluid at them and their deposition weights, every contact's
+    /// history, the contact counts summed and the largest overlap. Alone,
+    /// `f` sees the state as it is. Every rank calls this together; the
+    /// others get `None`.
+    pub fn global<R>(&mut self, f: impl FnOnce(&Simulation) -> Result<R>) -> Result<Option<R>> {
+        let Some(d) = &self.dist else {
+            return f(self).map(Some);
+        };
+        // Particle records: id, key, then x, u, ω, d, uf and the weight.
+        let p = &self.particles;
+        let s = &self.scratch;
+        let n = p.len();
+        const W: usize = 3 + PARTICLE_VALUES + 4;
+        let mut rec = Vec::with_capacity(n * W);
+        for i in 0..n {
+            rec.extend([p.id[i], d.key_cell[i], d.key_place[i]]);
+            for c in 0..3 {
+                rec.push(p.x[c][i].to_bits());
+            }
+            for c in 0..3 {
+                rec.push(p.u[c][i].to_bits());
+            }
+            for c in 0..3 {
+                rec.push(p.w[c][i].to_bits());
+            }
+            rec.push(p.d[i].to_bits());
+            for c in 0..3 {
+                rec.push(s.uf[c][i].to_bits());
+            }
+            rec.push(s.weight[i].to_bits());
+        }
+        let recs = d.cart.all_gather(&rec).concat();
+        // Contacts: the pair's ids and its history, from every rank that
+        // holds it (the same values); the counts and the largest overlap.
+        let (hl, mut hist, stats) = match &self.collider {
+            Some(c) => {
+                let mut h = Vec::new();
+                for ((a, b), v) in &c.history {
+                    h.extend([*a, *b]);
+                    h.extend(v.iter().map(|x| x.to_bits()));
+                }
+                (c.history_len, h, [c.n_contacts as f64, c.max_overlap])
+            }
+            None => (0, Vec::new(), [0.0; 2]),
+        };
+        hist = d.cart.all_gather(&hist).concat();
+        let counts = d.cart.all_gather(&stats);
+        if d.cart.rank != 0 {
+            return Ok(None);
+        }
+        let mut order: Vec<&[u64]> = recs.chunks_exact(W).collect();
+        order.sort_unstable_by_key(|r| (r[1], r[2]));
+        let total = order.len();
+        let v = |r: &[u64], k: usize| f64::from_bits(r[3 + k]);
+        let col = |k: usize| order.iter().map(|r| v(r, k)).collect::<Vec<f64>>();
+        let mut whole = Particles {
+            id: order.iter().map(|r| r[0]).collect(),
+            x: [col(0), col(1), col(2)],
+            u: [col(3), col(4), col(5)],
+            w: [col(6), col(7), col(8)],
+            d: col(9),
+            reorders: self.particles.reorders,
+            ..Default::default()
+        };
+        let mut uf = [col(10), col(11), col(12)];
+        let mut weight = col(13);
+        let mut contacts = HashMap::new();
+        if hl > 0 {
+            for r in hist.chunks_exact(2 + hl) {
+                contacts.insert(
+                    (r[0], r[1]),
+                    r[2..].iter().map(|&b| f64::from_bits(b)).collect::<Vec<f64>>(),
+                );
+            }
+        }
+        debug_assert_eq!(total, whole.len());
+        // Swap the whole state in, call, swap back.
+        std::mem::swap(&mut self.particles, &mut whole);
+        std::mem::swap(&mut self.scratch.uf, &mut uf);
+        std::mem::swap(&mut self.scratch.weight, &mut weight);
+        let mut kept = None;
+        if let Some(c) = &mut self.collider {
+            kept = Some((c.n_contacts, c.max_overlap));
+            c.n_contacts = counts.iter().map(|r| r[0] as usize).sum();
+            c.max_overlap = counts.iter().map(|r| r[1]).fold(0.0, f64::max);
+            std::mem::swap(&mut c.history, &mut contacts);
+        }
+        let r = f(self);
+        std::mem::swap(&mut self.particles, &mut whole);
+        std::mem::swap(&mut self.scratch.uf, &mut uf);
+        std::mem::swap(&mut self.scratch.weight, &mut weight);
+        if let (Some(c), Some((nc, mo))) = (&mut self.collider, kept) {
+            (c.n_contacts, c.max_overlap) = (nc, mo);
+            std::mem::swap(&mut c.history, &mut contacts);
+        }
+        r.map(Some)
+    }
+
+    /// Whether any rank says `flag` (alone: `flag`).
+    pub fn any_rank(&self, flag: bool) -> bool {
+        match &self.dist {
+            Some(d) => d.cart.all_gather(&[u64::from(flag)]).iter().any(|r| r[0] != 0),
+            None => flag,
+        }
+    }
+}
