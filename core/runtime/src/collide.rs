@@ -118,10 +118,23 @@ pub struct Collider {
     /// With ghosts ([`Collider::compute_with_ghosts`]): which particles
     /// this rank owns (empty: all of them, the serial case).
     owned: Vec<bool>,
+    /// With ghosts: the frame the ranks share (none: the particles' mean
+    /// velocity at each build).
+    frame_given: Option<[f64; 3]>,
     /// Verlet-list builds so far, and their wall time.
     pub builds: u64,
     /// Wall time spent in Verlet-list builds.
     pub build_time: std::time::Duration,
+}
+
+/// What the ranks of a distributed run decide together about their
+/// neighbour lists ([`Collider::compute_with_ghosts`]).
+#[derive(Debug, Clone, Copy)]
+pub struct SharedList {
+    /// Rebuild the list now (some rank needs to: see [`Collider::needs_list`]).
+    pub rebuild: bool,
+    /// The frame the motion bounds are measured in, the same on every rank.
+    pub frame: [f64; 3],
 }
 
 /// Candidate pairs per task of the per-step filter.
@@ -238,6 +251,7 @@ impl Collider {
             kick: Vec::new(),
             origin,
             owned: Vec::new(),
+            frame_given: None,
             builds: 0,
             build_time: std::time::Duration::ZERO,
         })
@@ -528,9 +542,9 @@ impl Collider {
     /// them, and `owned` marks the rank's own. Only pairs with an own
     /// particle are found: the serial list's pairs of these particles, in
     /// its order, so each own particle takes the serial run's terms in the
-    /// serial order ([`Collider::apply`]). The list is rebuilt at every
-    /// call (the ghosts change between calls; the pairs found do not
-    /// depend on when the list was built). [`Collider::n_contacts`] counts
+    /// serial order ([`Collider::apply`]). The list is rebuilt, and
+    /// measures motion, as `list` says (every rank alike); the pairs found
+    /// do not depend on when the list was built. [`Collider::n_contacts`] counts
     /// the contacts whose first particle is own, so that the ranks' counts
     /// add up to the serial one; [`Collider::max_overlap`] is over every
     /// pair found. Then [`Collider::commit_history`] with the same `p`,
@@ -543,14 +557,29 @@ impl Collider {
         lengths: [f64; 3],
         mass: &[f64],
         dt: f64,
+        list: SharedList,
     ) -> Result<()> {
         assert_eq!(owned.len(), p.len(), "one ownership flag per particle");
         self.owned.clear();
         self.owned.extend_from_slice(owned);
-        self.built_at = None;
-        let r = self.compute(p, lengths, mass, dt);
-        self.built_at = None;
-        r
+        self.frame_given = Some(list.frame);
+        if list.rebuild {
+            self.built_at = None;
+        }
+        self.compute(p, lengths, mass, dt)
+    }
+
+    /// Whether the next [`Collider::compute`] on `p` over `dt` rebuilds the
+    /// list (a distributed run's ranks rebuild together: their lists hold
+    /// each other's particles).
+    pub fn needs_list(&self, p: &Particles, dt: f64) -> bool {
+        self.built_at != Some(p.reorders) || self.moved + self.speed * dt > 0.5 * self.built_skin
+    }
+
+    /// The skin a build at the largest speed `speed` (in the list's frame)
+    /// over `dt` takes: pairs closer than their radii plus this are listed.
+    pub fn build_skin(&self, speed: f64, dt: f64) -> f64 {
+        self.skin.max(self.speed_skin * speed * dt)
     }
 
     /// The pairs of the last [`Collider::compute`] (or

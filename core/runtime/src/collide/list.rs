@@ -223,15 +223,17 @@ impl Collider {
         // the largest speed in it, exactly (the bound between builds grows
         // from it).
         let (u, n) = (&p.u, p.len());
-        let sums: Vec<[f64; 3]> = (0..n.div_ceil(CHUNK))
-            .into_par_iter()
-            .with_min_len(min_len(n.div_ceil(CHUNK)))
-            .map(|k| {
-                let r = k * CHUNK..((k + 1) * CHUNK).min(n);
-                [0, 1, 2].map(|c| u[c][r.clone()].iter().sum::<f64>())
-            })
-            .collect();
-        let frame = [0, 1, 2].map(|c| sums.iter().map(|s| s[c]).sum::<f64>() / n.max(1) as f64);
+        let frame = self.frame_given.unwrap_or_else(|| {
+            let sums: Vec<[f64; 3]> = (0..n.div_ceil(CHUNK))
+                .into_par_iter()
+                .with_min_len(min_len(n.div_ceil(CHUNK)))
+                .map(|k| {
+                    let r = k * CHUNK..((k + 1) * CHUNK).min(n);
+                    [0, 1, 2].map(|c| u[c][r.clone()].iter().sum::<f64>())
+                })
+                .collect();
+            [0, 1, 2].map(|c| sums.iter().map(|s| s[c]).sum::<f64>() / n.max(1) as f64)
+        });
         self.frame = frame;
         self.speed = (0..n.div_ceil(CHUNK))
             .into_par_iter()

@@ -19,7 +19,10 @@ pub use comm::{Cart, Comm, Group, Launch, Plain};
 pub use decomp::{Block, Decomposition, Limits};
 pub use deposit::deposit_block;
 pub use halo::Ghosted;
-pub use particles::{ghosts, migrate, migrate_with, with_ghosts, Columns, Contacts, Owners, PARTICLE_VALUES};
+pub use particles::{
+    ghosts, ghosts_planned, migrate, migrate_with, ownership, with_ghosts, Columns, Contacts, GhostPlan, Owners,
+    PARTICLE_VALUES,
+};
 pub use transpose::{Pencil, Pencils};
 
 use anyhow::{anyhow, bail, Result};

@@ -239,24 +239,28 @@ impl Columns {
 /// A rank's own particles (in the serial order, as [`migrate`] leaves
 /// them) and its `ghosts` in one array, in the order the serial run holds
 /// them all (by the key: the cell of the last sort and the place in it,
-/// which no two particles share); with which of them are own, and the
-/// index of each among the own (`u32::MAX` for a ghost).
-pub fn with_ghosts(own: &Columns, ghosts: &Columns) -> (Columns, Vec<bool>, Vec<u32>) {
+/// which no two particles share); with where each comes from: own (its
+/// index among them) or a ghost (its index in `ghosts`).
+pub fn with_ghosts(own: &Columns, ghosts: &Columns) -> (Columns, Vec<(bool, u32)>) {
     let key = |c: &Columns, i: usize| (c.prev_cell[i], c.prev_place[i]);
-    let mut order: Vec<(u64, u64, bool, u32)> = (0..own.len())
-        .map(|i| (key(own, i).0, key(own, i).1, true, i as u32))
-        .chain((0..ghosts.len()).map(|i| (key(ghosts, i).0, key(ghosts, i).1, false, i as u32)))
+    let mut order: Vec<((u64, u64), bool, u32)> = (0..own.len())
+        .map(|i| (key(own, i), true, i as u32))
+        .chain((0..ghosts.len()).map(|i| (key(ghosts, i), false, i as u32)))
         .collect();
     order.sort_unstable();
     let mut all = own.empty_like();
-    let mut owned = Vec::with_capacity(order.len());
-    let mut to_own = Vec::with_capacity(order.len());
-    for &(_, _, mine, i) in &order {
+    for &(_, mine, i) in &order {
         all.push_from(if mine { own } else { ghosts }, i as usize);
-        owned.push(mine);
-        to_own.push(if mine { i } else { u32::MAX });
     }
-    (all, owned, to_own)
+    (all, order.into_iter().map(|(_, mine, i)| (mine, i)).collect())
+}
+
+/// From [`with_ghosts`]'s sources: which particles are own, and the
+/// index of each among the own (`u32::MAX` for a ghost).
+pub fn ownership(from: &[(bool, u32)]) -> (Vec<bool>, Vec<u32>) {
+    from.iter()
+        .map(|&(mine, i)| (mine, if mine { i } else { u32::MAX }))
+        .unzip()
 }
 
 /// Records travel as whole words of every column: every rank must have
@@ -448,11 +452,35 @@ pub fn migrate_with(
 /// the neighbour below is the one above). Every rank calls this together;
 /// `reach` must not exceed the thinnest block.
 pub fn ghosts(cart: &Cart<'_>, mesh: &MeshV1, reach: usize, p: &Columns) -> Columns {
+    ghosts_planned(cart, mesh, reach, p).0
+}
+
+/// Which particles [`ghosts_planned`] sent where, to send the same ones
+/// again after they moved ([`GhostPlan::refresh`]): per split direction,
+/// the indices sent down and up (into the own particles followed by the
+/// ghosts received so far) and the counts received from below and above.
+#[derive(Debug, Clone, Default)]
+pub struct GhostPlan {
+    steps: Vec<GhostStep>,
+}
+
+#[derive(Debug, Clone)]
+struct GhostStep {
+    d: usize,
+    lo: Vec<u32>,
+    hi: Vec<u32>,
+    from_lo: usize,
+    from_hi: usize,
+}
+
+/// [`ghosts`], and the plan to send the same particles again.
+pub fn ghosts_planned(cart: &Cart<'_>, mesh: &MeshV1, reach: usize, p: &Columns) -> (Columns, GhostPlan) {
     same_columns(cart, p);
     let b = cart.block;
     let [nx, ny, _] = mesh.cells;
     let mut all = p.clone();
     let mut ghosts = p.empty_like();
+    let mut plan = GhostPlan::default();
     for d in [1usize, 2] {
         if cart.decomp.grid[d - 1] == 1 {
             continue;
@@ -482,30 +510,73 @@ pub fn ghosts(cart: &Cart<'_>, mesh: &MeshV1, reach: usize, p: &Columns) -> Colu
             }
         };
         let r = reach as isize;
-        let w = all.words();
         let (mut lo, mut hi) = (Vec::new(), Vec::new());
         for i in 0..all.len() {
             let l = layer(all.cell(mesh, i));
             if l < r {
-                all.pack(i, &mut lo);
+                lo.push(i as u32);
             }
             // With two ranks along d the neighbour below is the one above:
             // a particle near both faces goes once.
             let sent_low = l < r && cart.decomp.grid[d - 1] == 2;
             if l >= width - r && !sent_low {
-                all.pack(i, &mut hi);
+                hi.push(i as u32);
             }
         }
-        let counts = |v: &Vec<u64>| [(v.len() / w) as u64];
         let (mut from_lo_n, mut from_hi_n) = ([0u64], [0u64]);
-        cart.shift_exchange(d, &counts(&lo), &counts(&hi), &mut from_lo_n, &mut from_hi_n);
-        let mut from_lo = vec![0u64; from_lo_n[0] as usize * w];
-        let mut from_hi = vec![0u64; from_hi_n[0] as usize * w];
-        cart.shift_exchange(d, &lo, &hi, &mut from_lo, &mut from_hi);
+        cart.shift_exchange(
+            d,
+            &[lo.len() as u64],
+            &[hi.len() as u64],
+            &mut from_lo_n,
+            &mut from_hi_n,
+        );
+        let step = GhostStep {
+            d,
+            lo,
+            hi,
+            from_lo: from_lo_n[0] as usize,
+            from_hi: from_hi_n[0] as usize,
+        };
+        step.send(cart, &mut all, &mut ghosts);
+        plan.steps.push(step);
+    }
+    (ghosts, plan)
+}
+
+impl GhostStep {
+    /// Send the planned records of `all` (the own particles and the
+    /// ghosts so far) and append those received to both.
+    fn send(&self, cart: &Cart<'_>, all: &mut Columns, ghosts: &mut Columns) {
+        let w = all.words();
+        let pack = |idx: &[u32]| {
+            let mut v = Vec::with_capacity(idx.len() * w);
+            for &i in idx {
+                all.pack(i as usize, &mut v);
+            }
+            v
+        };
+        let (lo, hi) = (pack(&self.lo), pack(&self.hi));
+        let mut from_lo = vec![0u64; self.from_lo * w];
+        let mut from_hi = vec![0u64; self.from_hi * w];
+        cart.shift_exchange(self.d, &lo, &hi, &mut from_lo, &mut from_hi);
         for rec in from_lo.chunks_exact(w).chain(from_hi.chunks_exact(w)) {
             all.unpack(rec);
             ghosts.unpack(rec);
         }
     }
-    ghosts
+}
+
+impl GhostPlan {
+    /// The same ghosts as when the plan was made, with their current
+    /// values: `p` holds the same particles, in the same order, as it did
+    /// then. Every rank calls this together.
+    pub fn refresh(&self, cart: &Cart<'_>, p: &Columns) -> Columns {
+        let mut all = p.clone();
+        let mut ghosts = p.empty_like();
+        for step in &self.steps {
+            step.send(cart, &mut all, &mut ghosts);
+        }
+        ghosts
+    }
 }

@@ -23,7 +23,10 @@ use std::collections::{HashMap, HashSet};
 
 use super::setup::deposition_weights;
 use super::*;
-use crate::parallel::{ghosts, migrate_with, with_ghosts, Cart, Columns, Contacts, Owners, PARTICLE_VALUES};
+use crate::collide::SharedList;
+use crate::parallel::{
+    ghosts_planned, migrate_with, ownership, with_ghosts, Cart, Columns, Contacts, GhostPlan, Owners, PARTICLE_VALUES,
+};
 
 /// A rank's part of a distributed run.
 pub struct Distributed {
@@ -35,6 +38,23 @@ pub struct Distributed {
     key_place: Vec<u64>,
     /// The largest particle diameter in the box.
     d_max: f64,
+    /// The ghosts of the last neighbour-list build and how to refresh them
+    /// (none: the own particles changed since, by a migration).
+    plan: Option<GhostPlan>,
+    /// The own particles and the ghosts in the serial order, as the
+    /// collision stage sees them: rebuilt with the list, refreshed in
+    /// place between builds (the same particles at the same indices).
+    ext: Particles,
+    /// Per particle of `ext`: own (its index among them) or a ghost (its
+    /// index among them).
+    ext_of: Vec<(bool, u32)>,
+    owned: Vec<bool>,
+    to_own: Vec<u32>,
+    ext_mass: Vec<f64>,
+    /// The layers a contact reached at the last build, and the thinnest
+    /// block along a split direction (none split: no limit).
+    contact_layers: usize,
+    thinnest: usize,
 }
 
 impl Distributed {
@@ -134,6 +154,23 @@ impl Simulation {
             key_cell: Vec::new(),
             key_place: Vec::new(),
             d_max,
+            plan: None,
+            ext: Particles::default(),
+            ext_of: Vec::new(),
+            owned: Vec::new(),
+            to_own: Vec::new(),
+            ext_mass: Vec::new(),
+            contact_layers: 1,
+            thinnest: usize::MAX,
+        };
+        let d = Distributed {
+            thinnest: (1..3)
+                .filter(|&k| d.cart.decomp.grid[k - 1] > 1)
+                .flat_map(|k| (0..d.cart.decomp.grid[k - 1]).map(move |c| (k, c)))
+                .map(|(k, c)| d.cart.decomp.part(k, c).1)
+                .min()
+                .unwrap_or(usize::MAX),
+            ..d
         };
         let mut own = Columns::new(PARTICLE_VALUES);
         for i in 0..n {
@@ -159,6 +196,7 @@ impl Simulation {
     /// the per-particle work arrays sized for them.
     fn take_particles(&mut self, mut cols: Columns) {
         let Some(d) = &mut self.dist else { return };
+        d.plan = None;
         d.key_cell = std::mem::take(&mut cols.prev_cell);
         d.key_place = std::mem::take(&mut cols.prev_place);
         let mut p = cols.to_particles();
@@ -184,49 +222,97 @@ impl Simulation {
 
     /// The collision stage of one rank: the contacts of its particles
     /// against the ghosts, in the serial order (see the module's notes).
+    /// The ranks rebuild their neighbour lists together, when one of them
+    /// needs to or the particles migrated; the ghosts are chosen then (all
+    /// the neighbours' particles within a list's reach of where the own
+    /// particles may be) and refreshed in place between builds.
     pub(super) fn collide_distributed(&mut self) -> Result<()> {
         self.refresh_masses();
         let mesh = self.mesh;
         let dt = self.clock.dt_sub;
-        let (Some(col), Some(d)) = (&mut self.collider, &self.dist) else {
+        let rho = self.case.scene.rho_p;
+        let time = self.clock.time;
+        let (Some(col), Some(d)) = (&mut self.collider, &mut self.dist) else {
             return Ok(());
         };
+        let d: &mut Distributed = d;
         let p = &self.particles;
-        // Ghosts within reach of every own particle's contacts over the
-        // step: the layers the particles have strayed from the block, plus
-        // a contact's reach (the diameters and the approach of two
-        // particles at the largest speed over the step) in layers.
-        let vmax = (0..p.len())
-            .map(|i| (0..3).map(|c| p.u[c][i] * p.u[c][i]).sum::<f64>().sqrt())
-            .fold(0.0, f64::max);
-        let m = d.max(&[d.stray(&mesh, p) as f64, vmax]);
-        let h = mesh.spacing[1].min(mesh.spacing[2]);
-        let contact = d.d_max + 2.0 * m[1] * dt;
-        let reach = (m[0] as usize + (contact / h).ceil() as usize).max(1);
-        let thinnest = (1..3)
-            .filter(|&k| d.cart.decomp.grid[k - 1] > 1)
-            .flat_map(|k| (0..d.cart.decomp.grid[k - 1]).map(move |c| (k, c)))
-            .map(|(k, c)| d.cart.decomp.part(k, c).1)
-            .min();
-        if let Some(t) = thinnest.filter(|&t| reach > t) {
-            bail!(
-                "stage collide at t = {}: the contacts of a rank's particles reach {reach} cell layers into its neighbours' blocks ({} layers strayed since the last migration, and {contact:.3e} of contact reach over cells of {h:.3e}), beyond the thinnest block ({t} layers): run on fewer ranks along the split directions or with a smaller time step",
-                self.clock.time,
-                m[0]
-            );
-        }
         let own = d.columns(p);
-        let g = ghosts(&d.cart, &mesh, reach, &own);
-        let (all, owned, to_own) = with_ghosts(&own, &g);
-        let pa = all.to_particles();
-        let rho = self.case.scene.rho_p;
-        let mass: Vec<f64> =
-            pa.d.iter()
+        // One exchange for what the ranks decide together: whether a list
+        // is stale, the largest speed (the pair search's bound must hold
+        // for the ghosts too), and the sums of the ranks' common frame for
+        // the motion bounds, the mean velocity (in any order: it bounds
+        // motion, it changes no result).
+        let n = p.len();
+        let stale = d.plan.is_none() || col.needs_list(&d.ext, dt);
+        let mut part = [0.0, 0.0, 0.0, n as f64, f64::from(u8::from(stale)), col.speed_bound()];
+        for c in 0..3 {
+            part[c] = p.u[c].iter().sum();
+        }
+        let all = d.cart.all_gather(&part);
+        let rebuild = all.iter().any(|r| r[4] != 0.0);
+        let total = all.iter().map(|r| r[3]).sum::<f64>().max(1.0);
+        let frame = [0, 1, 2].map(|c| all.iter().map(|r| r[c]).sum::<f64>() / total);
+        if !rebuild {
+            col.note_motion(0.0, all.iter().map(|r| r[5]).fold(0.0, f64::max));
+        }
+        if rebuild {
+            // Ghosts within a list's reach of every own particle: the
+            // layers the particles have strayed from the block, plus the
+            // diameter and the build's skin at the largest speed in the
+            // frame, in layers.
+            let vmax = (0..n)
+                .map(|i| (0..3).map(|c| (p.u[c][i] - frame[c]).powi(2)).sum::<f64>().sqrt())
+                .fold(0.0, f64::max);
+            let m = d.max(&[d.stray(&mesh, p) as f64, vmax]);
+            let h = mesh.spacing[1].min(mesh.spacing[2]);
+            let contact = d.d_max + col.build_skin(m[1], dt);
+            d.contact_layers = (contact / h).ceil() as usize;
+            let reach = (m[0] as usize + d.contact_layers).max(1);
+            if let Some(t) = Some(d.thinnest).filter(|&t| reach > t) {
+                bail!(
+                    "stage collide at t = {time}: the contacts of a rank's particles reach {reach} cell layers into its neighbours' blocks ({} layers strayed since the last migration, and {contact:.3e} of diameter and neighbour-list skin over cells of {h:.3e}), beyond the thinnest block ({t} layers): run on fewer ranks along the split directions or with a smaller time step",
+                    m[0]
+                );
+            }
+            let (g, plan) = ghosts_planned(&d.cart, &mesh, reach, &own);
+            let (all, from) = with_ghosts(&own, &g);
+            let (owned, to_own) = ownership(&from);
+            let mut ext = all.to_particles();
+            // A new array: the list follows no permutation into it.
+            ext.reorders = d.ext.reorders + 2;
+            d.ext_of = from;
+            d.ext_mass = ext
+                .d
+                .iter()
                 .map(|d| rho * std::f64::consts::PI * d * d * d / 6.0)
                 .collect();
-        col.compute_with_ghosts(&pa, &owned, mesh.lengths(), &mass, dt)?;
-        col.commit_history(&pa);
-        col.localize(&to_own);
+            d.ext = ext;
+            d.owned = owned;
+            d.to_own = to_own;
+            d.plan = Some(plan);
+        } else if let Some(plan) = &d.plan {
+            let g = plan.refresh(&d.cart, &own);
+            let ext = &mut d.ext;
+            for (k, &(mine, i)) in d.ext_of.iter().enumerate() {
+                let (src, i) = if mine { (&own, i as usize) } else { (&g, i as usize) };
+                for c in 0..3 {
+                    ext.x[c][k] = src.val[c][i];
+                    ext.u[c][k] = src.val[3 + c][i];
+                    ext.w[c][k] = src.val[6 + c][i];
+                }
+            }
+        }
+        col.compute_with_ghosts(
+            &d.ext,
+            &d.owned,
+            mesh.lengths(),
+            &d.ext_mass,
+            dt,
+            SharedList { rebuild, frame },
+        )?;
+        col.commit_history(&d.ext);
+        col.localize(&d.to_own);
         Ok(())
     }
 
@@ -235,6 +321,21 @@ impl Simulation {
     /// serial run sorts (`resort`).
     pub(super) fn migrate_particles(&mut self, resort: bool) -> Result<()> {
         let Some(d) = &self.dist else { return Ok(()) };
+        // Between the serial sorts, only when the particles have strayed so
+        // far from their blocks that one more step could take the ghosts'
+        // reach (strays plus a contact's layers) beyond the thinnest block:
+        // a migration changes the own particles, and the neighbour lists
+        // are rebuilt after it.
+        let limit = d.thinnest.saturating_sub(d.contact_layers + 1).max(1);
+        let strayed = d.stray(&self.mesh, &self.particles) >= limit;
+        if !d
+            .cart
+            .all_gather(&[u64::from(resort || strayed)])
+            .iter()
+            .any(|f| f[0] != 0)
+        {
+            return Ok(());
+        }
         let mut cols = d.columns(&self.particles);
         let history = self.collider.as_mut().map(|c| Contacts {
             len: c.history_len,
