@@ -456,7 +456,7 @@ pub fn ghosts(cart: &Cart<'_>, mesh: &MeshV1, reach: usize, p: &Columns) -> Colu
 }
 
 /// Which particles [`ghosts_planned`] sent where, to send the same ones
-/// again after they moved ([`GhostPlan::refresh`]): per split direction,
+/// again after they moved ([`GhostPlan::refresh_motion`]): per split direction,
 /// the indices sent down and up (into the own particles followed by the
 /// ghosts received so far) and the counts received from below and above.
 #[derive(Debug, Clone, Default)]
@@ -473,8 +473,25 @@ struct GhostStep {
     from_hi: usize,
 }
 
+/// How far from its block a rank's ghosts reach.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Reach {
+    /// Whole cell layers: particles whose cells lie within this many.
+    Layers(usize),
+    /// A distance: particles within it of the block's faces (along y and
+    /// z), wherever they are in their cells.
+    Distance(f64),
+}
+
 /// [`ghosts`], and the plan to send the same particles again.
 pub fn ghosts_planned(cart: &Cart<'_>, mesh: &MeshV1, reach: usize, p: &Columns) -> (Columns, GhostPlan) {
+    ghosts_within(cart, mesh, Reach::Layers(reach), p)
+}
+
+/// The ghosts within `reach` of this rank's block (see [`ghosts`]), and
+/// the plan to send the same particles again. `reach` must not exceed the
+/// thinnest block.
+pub fn ghosts_within(cart: &Cart<'_>, mesh: &MeshV1, reach: Reach, p: &Columns) -> (Columns, GhostPlan) {
     same_columns(cart, p);
     let b = cart.block;
     let [nx, ny, _] = mesh.cells;
@@ -489,30 +506,42 @@ pub fn ghosts_planned(cart: &Cart<'_>, mesh: &MeshV1, reach: usize, p: &Columns)
             .map(|c| cart.decomp.part(d, c).1)
             .min()
             .unwrap_or(0);
-        assert!(
-            reach <= thinnest,
-            "a ghost reach of {reach} layers over blocks {thinnest} thick"
-        );
-        // Signed layer along d of every particle held (own and ghosts so
-        // far, so that edges and corners travel on), relative to the
-        // block: negative below it, `b.cells[d]` and up above it (between
-        // migrations the particles stray from their blocks; those outside
-        // count on the nearer side).
-        let n = mesh.cells[d] as isize;
-        let (off, width) = (b.offset[d] as isize, b.cells[d] as isize);
-        let layer = |g: usize| {
-            let v = if d == 1 { (g / nx) % ny } else { g / (nx * ny) } as isize;
-            let l = (v - off).rem_euclid(n);
-            if l >= width + (n - width) / 2 {
-                l - n
-            } else {
-                l
-            }
+        let h = mesh.spacing[d];
+        let r = match reach {
+            Reach::Layers(l) => l as f64,
+            Reach::Distance(x) => x,
         };
-        let r = reach as isize;
+        let limit = match reach {
+            Reach::Layers(_) => thinnest as f64,
+            Reach::Distance(_) => thinnest as f64 * h,
+        };
+        assert!(
+            r <= limit,
+            "a ghost reach of {reach:?} over blocks {thinnest} cells thick"
+        );
+        // Signed place along d of every particle held (own and ghosts so
+        // far, so that edges and corners travel on), relative to the
+        // block's lower face, in layers or in length: negative below the
+        // block, its width and up above it (between migrations the
+        // particles stray from their blocks; those outside count on the
+        // nearer side).
+        let (off, cells) = (b.offset[d], b.cells[d]);
+        let (n, width) = match reach {
+            Reach::Layers(_) => (mesh.cells[d] as f64, cells as f64),
+            Reach::Distance(_) => (mesh.cells[d] as f64 * h, cells as f64 * h),
+        };
+        let signed = |t: f64| if t >= width + (n - width) / 2.0 { t - n } else { t };
+        let place = |i: usize| match reach {
+            Reach::Layers(_) => {
+                let g = all.cell(mesh, i);
+                let v = if d == 1 { (g / nx) % ny } else { g / (nx * ny) };
+                signed(((v + mesh.cells[d] - off) % mesh.cells[d]) as f64)
+            }
+            Reach::Distance(_) => signed((all.val[d][i] - mesh.origin[d] - off as f64 * h).rem_euclid(n)),
+        };
         let (mut lo, mut hi) = (Vec::new(), Vec::new());
         for i in 0..all.len() {
-            let l = layer(all.cell(mesh, i));
+            let l = place(i);
             if l < r {
                 lo.push(i as u32);
             }
@@ -568,15 +597,36 @@ impl GhostStep {
 }
 
 impl GhostPlan {
-    /// The same ghosts as when the plan was made, with their current
-    /// values: `p` holds the same particles, in the same order, as it did
-    /// then. Every rank calls this together.
-    pub fn refresh(&self, cart: &Cart<'_>, p: &Columns) -> Columns {
-        let mut all = p.clone();
-        let mut ghosts = p.empty_like();
+    /// The ghosts' positions, velocities and angular velocities now (what
+    /// changes between two neighbour-list builds), nine values per ghost in
+    /// the order [`ghosts_planned`] gave them, into `out`: `p` holds the
+    /// same particles, in the same order, as the columns the plan was made
+    /// from. Every rank calls this together.
+    pub fn refresh_motion(&self, cart: &Cart<'_>, p: &crate::particles::Particles, out: &mut Vec<f64>) {
+        const M: usize = 9;
+        let n = p.len();
+        out.clear();
+        let mut lo = Vec::new();
+        let mut hi = Vec::new();
         for step in &self.steps {
-            step.send(cart, &mut all, &mut ghosts);
+            for (idx, buf) in [(&step.lo, &mut lo), (&step.hi, &mut hi)] {
+                buf.clear();
+                buf.reserve(idx.len() * M);
+                for &i in idx {
+                    let i = i as usize;
+                    if i < n {
+                        for a in [&p.x, &p.u, &p.w] {
+                            buf.extend([a[0][i], a[1][i], a[2][i]]);
+                        }
+                    } else {
+                        buf.extend_from_slice(&out[(i - n) * M..(i - n + 1) * M]);
+                    }
+                }
+            }
+            let at = out.len();
+            out.resize(at + (step.from_lo + step.from_hi) * M, 0.0);
+            let (from_lo, from_hi) = out[at..].split_at_mut(step.from_lo * M);
+            cart.shift_exchange(step.d, &lo, &hi, from_lo, from_hi);
         }
-        ghosts
     }
 }

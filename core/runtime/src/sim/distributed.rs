@@ -25,7 +25,8 @@ use super::setup::deposition_weights;
 use super::*;
 use crate::collide::SharedList;
 use crate::parallel::{
-    ghosts_planned, migrate_with, ownership, with_ghosts, Cart, Columns, Contacts, GhostPlan, Owners, PARTICLE_VALUES,
+    ghosts_within, migrate_with, ownership, with_ghosts, Cart, Columns, Contacts, GhostPlan, Owners, Reach,
+    PARTICLE_VALUES,
 };
 
 /// A rank's part of a distributed run.
@@ -51,10 +52,12 @@ pub struct Distributed {
     owned: Vec<bool>,
     to_own: Vec<u32>,
     ext_mass: Vec<f64>,
-    /// The layers a contact reached at the last build, and the thinnest
-    /// block along a split direction (none split: no limit).
-    contact_layers: usize,
-    thinnest: usize,
+    /// The ghosts' motion at the last refresh (nine values each).
+    ghost_motion: Vec<f64>,
+    /// How far a contact reached at the last build, and the thinnest
+    /// block's width along a split direction (none split: no limit).
+    contact: f64,
+    thinnest: f64,
 }
 
 impl Distributed {
@@ -73,24 +76,25 @@ impl Distributed {
         self.owners.of((g / nx) % ny, g / (nx * ny))
     }
 
-    /// The most cell layers (along a split direction) by which an own
-    /// particle has left this rank's block since the last migration.
-    fn stray(&self, mesh: &MeshV1, p: &Particles) -> usize {
+    /// The farthest an own particle has gone out of this rank's block
+    /// (along a split direction) since the last migration.
+    fn stray(&self, mesh: &MeshV1, p: &Particles) -> f64 {
         let b = self.cart.block;
-        let mut most = 0isize;
+        let mut most = 0.0f64;
         for d in [1usize, 2] {
             if self.cart.decomp.grid[d - 1] == 1 {
                 continue;
             }
-            let (n, off, w) = (mesh.cells[d] as isize, b.offset[d] as isize, b.cells[d] as isize);
+            let h = mesh.spacing[d];
+            let (l, w) = (mesh.cells[d] as f64 * h, b.cells[d] as f64 * h);
+            let lo = mesh.origin[d] + b.offset[d] as f64 * h;
             for &x in &p.x[d] {
-                let s = crate::interp::floor((x - mesh.origin[d]) / mesh.spacing[d]) as isize;
-                let l = (s.clamp(0, n - 1) - off).rem_euclid(n);
-                let l = if l >= w + (n - w) / 2 { l - n } else { l };
-                most = most.max(-l).max(l - (w - 1));
+                let t = (x - lo).rem_euclid(l);
+                let s = if t >= w + (l - w) / 2.0 { t - l } else { t };
+                most = most.max(-s).max(s - w);
             }
         }
-        most.max(0) as usize
+        most
     }
 
     /// The largest of `v` over the ranks.
@@ -160,16 +164,16 @@ impl Simulation {
             owned: Vec::new(),
             to_own: Vec::new(),
             ext_mass: Vec::new(),
-            contact_layers: 1,
-            thinnest: usize::MAX,
+            ghost_motion: Vec::new(),
+            contact: 0.0,
+            thinnest: f64::INFINITY,
         };
         let d = Distributed {
             thinnest: (1..3)
                 .filter(|&k| d.cart.decomp.grid[k - 1] > 1)
                 .flat_map(|k| (0..d.cart.decomp.grid[k - 1]).map(move |c| (k, c)))
-                .map(|(k, c)| d.cart.decomp.part(k, c).1)
-                .min()
-                .unwrap_or(usize::MAX),
+                .map(|(k, c)| d.cart.decomp.part(k, c).1 as f64 * mesh.spacing[k])
+                .fold(f64::INFINITY, f64::min),
             ..d
         };
         let mut own = Columns::new(PARTICLE_VALUES);
@@ -237,7 +241,6 @@ impl Simulation {
         };
         let d: &mut Distributed = d;
         let p = &self.particles;
-        let own = d.columns(p);
         // One exchange for what the ranks decide together: whether a list
         // is stale, the largest speed (the pair search's bound must hold
         // for the ghosts too), and the sums of the ranks' common frame for
@@ -264,18 +267,22 @@ impl Simulation {
             let vmax = (0..n)
                 .map(|i| (0..3).map(|c| (p.u[c][i] - frame[c]).powi(2)).sum::<f64>().sqrt())
                 .fold(0.0, f64::max);
-            let m = d.max(&[d.stray(&mesh, p) as f64, vmax]);
-            let h = mesh.spacing[1].min(mesh.spacing[2]);
-            let contact = d.d_max + col.build_skin(m[1], dt);
-            d.contact_layers = (contact / h).ceil() as usize;
-            let reach = (m[0] as usize + d.contact_layers).max(1);
-            if let Some(t) = Some(d.thinnest).filter(|&t| reach > t) {
+            let m = d.max(&[d.stray(&mesh, p), vmax]);
+            d.contact = d.d_max + col.build_skin(m[1], dt);
+            let reach = m[0] + d.contact;
+            // Particles within reach of the block lie in the neighbours'
+            // blocks, and are theirs, while the strays and the reach fit
+            // in the thinnest block.
+            if m[0] + reach > d.thinnest {
                 bail!(
-                    "stage collide at t = {time}: the contacts of a rank's particles reach {reach} cell layers into its neighbours' blocks ({} layers strayed since the last migration, and {contact:.3e} of diameter and neighbour-list skin over cells of {h:.3e}), beyond the thinnest block ({t} layers): run on fewer ranks along the split directions or with a smaller time step",
-                    m[0]
+                    "stage collide at t = {time}: the contacts of a rank's particles reach {reach:.3e} into its neighbours' blocks ({:.3e} strayed since the last migration, {:.3e} of diameter and neighbour-list skin), beyond what the thinnest block ({:.3e}) holds: run on fewer ranks along the split directions or with a smaller time step",
+                    m[0],
+                    d.contact,
+                    d.thinnest
                 );
             }
-            let (g, plan) = ghosts_planned(&d.cart, &mesh, reach, &own);
+            let own = d.columns(p);
+            let (g, plan) = ghosts_within(&d.cart, &mesh, Reach::Distance(reach), &own);
             let (all, from) = with_ghosts(&own, &g);
             let (owned, to_own) = ownership(&from);
             let mut ext = all.to_particles();
@@ -292,14 +299,20 @@ impl Simulation {
             d.to_own = to_own;
             d.plan = Some(plan);
         } else if let Some(plan) = &d.plan {
-            let g = plan.refresh(&d.cart, &own);
-            let ext = &mut d.ext;
+            // The same ghosts, moved: only their motion travels.
+            plan.refresh_motion(&d.cart, p, &mut d.ghost_motion);
+            let (ext, g) = (&mut d.ext, &d.ghost_motion);
             for (k, &(mine, i)) in d.ext_of.iter().enumerate() {
-                let (src, i) = if mine { (&own, i as usize) } else { (&g, i as usize) };
+                let i = i as usize;
                 for c in 0..3 {
-                    ext.x[c][k] = src.val[c][i];
-                    ext.u[c][k] = src.val[3 + c][i];
-                    ext.w[c][k] = src.val[6 + c][i];
+                    let (x, u, w) = if mine {
+                        (p.x[c][i], p.u[c][i], p.w[c][i])
+                    } else {
+                        (g[9 * i + c], g[9 * i + 3 + c], g[9 * i + 6 + c])
+                    };
+                    ext.x[c][k] = x;
+                    ext.u[c][k] = u;
+                    ext.w[c][k] = w;
                 }
             }
         }
@@ -321,13 +334,11 @@ impl Simulation {
     /// serial run sorts (`resort`).
     pub(super) fn migrate_particles(&mut self, resort: bool) -> Result<()> {
         let Some(d) = &self.dist else { return Ok(()) };
-        // Between the serial sorts, only when the particles have strayed so
-        // far from their blocks that one more step could take the ghosts'
-        // reach (strays plus a contact's layers) beyond the thinnest block:
-        // a migration changes the own particles, and the neighbour lists
-        // are rebuilt after it.
-        let limit = d.thinnest.saturating_sub(d.contact_layers + 1).max(1);
-        let strayed = d.stray(&self.mesh, &self.particles) >= limit;
+        // Between the serial sorts, only when the particles have strayed a
+        // quarter of the way the thinnest block leaves them (the ghosts'
+        // reach grows with the strays): a migration changes the own
+        // particles, and the neighbour lists are rebuilt after it.
+        let strayed = d.stray(&self.mesh, &self.particles) >= 0.25 * (d.thinnest - d.contact);
         if !d
             .cart
             .all_gather(&[u64::from(resort || strayed)])

@@ -264,7 +264,19 @@ impl Simulation {
             .with_min_len(min_len(n.div_ceil(CHUNK)))
             .map(|k| [0, 1, 2].map(|c| lane_sum(&u[c][k * CHUNK..((k + 1) * CHUNK).min(n)])))
             .collect();
-        let mean = [0, 1, 2].map(|c| sums.iter().map(|s| s[c]).sum::<f64>() / n.max(1) as f64);
+        let mut mean = [0, 1, 2].map(|c| sums.iter().map(|s| s[c]).sum::<f64>() / n.max(1) as f64);
+        if let Some(d) = self.distributed() {
+            // Every rank must hand the model the same scales (its limit
+            // sets the sub-steps): the mean of all ranks' particles, their
+            // sums added in rank order. Not the serial run's bits (its sum
+            // runs over the serial array's chunks): the one value of a
+            // distributed run that is not, and the default soft-sphere
+            // model's limit does not read it (docs/distributed.md).
+            let part = [0, 1, 2].map(|c| sums.iter().map(|s| s[c]).sum::<f64>());
+            let all = d.cart().all_gather(&[part[0], part[1], part[2], n as f64]);
+            let total = all.iter().map(|r| r[3]).sum::<f64>().max(1.0);
+            mean = [0, 1, 2].map(|c| all.iter().map(|r| r[c]).sum::<f64>() / total);
+        }
         let fl2 = (0..n.div_ceil(CHUNK))
             .into_par_iter()
             .with_min_len(min_len(n.div_ceil(CHUNK)))
@@ -281,6 +293,10 @@ impl Simulation {
                 top.iter().fold(0.0, |x: f64, &y| x.max(y))
             })
             .reduce(|| 0.0, f64::max);
+        let fl2 = match self.distributed() {
+            Some(d) => d.cart().all_gather(&[fl2]).iter().map(|r| r[0]).fold(0.0, f64::max),
+            None => fl2,
+        };
         let dmin = self.d_min;
         CollisionScalesV1 {
             min_diameter: dmin,
