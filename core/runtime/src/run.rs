@@ -117,8 +117,8 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
 
 /// Run a case to its end as one of the ranks of `comm` (`mpirun -np N
 /// mesoflow run`; see [`Simulation::distribute`]). The stepping thread is
-/// the one that started MPI (funnelled); the global rayon pool, of
-/// `--threads` threads per rank, computes. Rank 0 writes the outputs.
+/// the one that started MPI (funnelled) and the first of the global rayon
+/// pool's `--threads` threads per rank. Rank 0 writes the outputs.
 /// A failure inside a step is [`StepFailure`]: that rank alone knows
 /// it, and the caller must end every rank (the others wait for it).
 pub fn run_distributed(opts: &RunOptions, comm: &'static crate::parallel::Comm) -> Result<RunReport> {
@@ -126,8 +126,12 @@ pub fn run_distributed(opts: &RunOptions, comm: &'static crate::parallel::Comm) 
     Simulation::distributable(&case).map_err(anyhow::Error::msg)?;
     let decomp = crate::parallel::decomposition(&case, comm.size())?;
     let cart = comm.cart(decomp)?;
+    // The stepping thread is one of the pool's (the others are started
+    // beside it): parallel loops run on it without a hand-over, and one
+    // thread per rank is one thread.
     rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
+        .use_current_thread()
         .build_global()
         .context("cannot start the thread pool")?;
     run_in(opts, case, &registry, threads, &dir, &stop, Some(cart))
