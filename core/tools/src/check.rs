@@ -364,10 +364,17 @@ fn distributed(o: &mut String, case: &mesoflow::Case, n: usize, [peak, stepping]
         gib(peak),
         gib(stepping)
     )?;
-    writeln!(
-        o,
-        "  not runnable yet: this version decomposes and exchanges (docs/distributed.md) but does not distribute the coupled step"
-    )?;
+    match mesoflow::Simulation::distributable(case) {
+        Ok(()) => writeln!(
+            o,
+            "  runs distributed: `mpirun -np {n} mesoflow run {}` (the same results as on one rank, bit for bit; so far every rank also holds the whole gas, and the whole particle set when the run starts and at each output)",
+            case.file
+        )?,
+        Err(_) => writeln!(
+            o,
+            "  not runnable on several ranks yet: this version distributes particles that neither feel the gas nor act on it (docs/distributed.md)"
+        )?,
+    }
     Ok(())
 }
 
