@@ -173,6 +173,12 @@ fn case(name: &str) -> String {
 /// αp = 0.1 and Θ0 = 100 in a box of 8³ cells, colliding with friction;
 /// `extra` appended (a `[parallel]` grid).
 fn gas(extra: &str) -> TempCase {
+    gas_in("", extra)
+}
+
+/// [`gas`] with `fluid` added to its `[fluid]` section (the prescribed
+/// flow).
+fn gas_in(fluid: &str, extra: &str) -> TempCase {
     let l = (2000.0 * std::f64::consts::PI / 6.0 / 0.1f64).cbrt();
     TempCase::new(&format!(
         r#"
@@ -198,6 +204,7 @@ fluctuation = 10.0
 seed = 7
 [fluid]
 model = "prescribed"
+{fluid}
 [collisions]
 model = "soft-sphere"
 restitution = 0.9
@@ -304,6 +311,41 @@ fn a_colliding_gas_on_1_to_4_ranks_is_the_serial_run_bit_for_bit() {
 }
 
 #[test]
+fn colliding_particles_with_drag_in_a_prescribed_vortex_on_several_ranks_are_the_serial_run() {
+    // One-way coupled: the gas above in a Taylor-Green vortex (U = 10,
+    // the particles' response time 0.1) with Stokes drag. Every rank
+    // holds the whole flow; the particles feel it at their positions.
+    let fluid = "flow = \"taylor-green\"\namplitude = 10.0";
+    let dir = tempfile::tempdir().unwrap();
+    let serial = gas_in(fluid, "[drag]\nmodel = \"stokes\"");
+    let s = dir.path().join("serial");
+    let o = cli(&[
+        "run",
+        &serial.file.display().to_string(),
+        "--out",
+        &s.display().to_string(),
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let want = results(&s);
+    // The particles do feel the vortex: the fluid at them is not zero.
+    let uf: f64 = mesoflow_suite::column(&s, "uf_at_p_mean_y")
+        .iter()
+        .map(|v| v.abs())
+        .sum();
+    assert!(uf > 0.0, "the fluid at the particles");
+    for (np, grid) in [(2, "2, 1"), (4, "2, 2"), (4, "1, 4")] {
+        let c = gas_in(
+            fluid,
+            &format!("[drag]\nmodel = \"stokes\"\n[parallel]\ngrid = [{grid}]"),
+        );
+        let out = dir.path().join(format!("r{np}-{}", grid.replace(", ", "x")));
+        run_on(np, &c, &out, &[]);
+        same(&want, &results(&out), &format!("with drag, {np} ranks on {grid}"));
+    }
+}
+
+#[test]
 fn a_checkpoint_from_2_ranks_continues_on_4_and_on_1_as_the_uninterrupted_run() {
     // Stopped at step 130 (between two sorts by cell, which come every 20
     // steps), continued to 200 on 4 ranks and on 1.
@@ -400,12 +442,12 @@ fn a_run_on_several_ranks_is_refused_before_it_writes_anything() {
     );
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    // Rank 0 alone explains: cit-smoke's gas and particles act on each
-    // other, which the distributed step does not do yet.
+    // Rank 0 alone explains: cit-smoke's particles act on the gas, which
+    // the distributed step does not do yet.
     assert_eq!(err.matches("error: ").count(), 1, "{err}");
     assert!(
         err.contains(
-            "this case uses two-way coupling (`[coupling] mode`), drag (`[drag]`), statistics (`[statistics]`), which a distributed run does not do yet"
+            "this case uses two-way coupling (`[coupling] mode`), statistics (`[statistics]`), which a distributed run does not do yet"
         ),
         "{err}"
     );

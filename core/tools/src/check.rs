@@ -372,7 +372,7 @@ fn distributed(o: &mut String, case: &mesoflow::Case, n: usize, [peak, stepping]
         )?,
         Err(_) => writeln!(
             o,
-            "  not runnable on several ranks yet: this version distributes particles that neither feel the gas nor act on it (docs/distributed.md)"
+            "  not runnable on several ranks yet: this version distributes particles that do not act on the gas: one-way coupling, no statistics (docs/distributed.md)"
         )?,
     }
     Ok(())

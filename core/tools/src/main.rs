@@ -293,7 +293,7 @@ fn main() -> ExitCode {
             // it was written in, between its own.
             use std::io::Write;
             let line = format!(
-                "error: started on {ranks}: of the commands, `run` (of cases whose particles neither feel the fluid nor act on it) and `bench exchange` run distributed; run this one on one rank (`mesoflow check CASE --ranks {arg}` describes the decomposition)\n"
+                "error: started on {ranks}: of the commands, `run` (of cases whose particles do not act on the gas) and `bench exchange` run distributed; run this one on one rank (`mesoflow check CASE --ranks {arg}` describes the decomposition)\n"
             );
             let _ = std::io::stderr().write_all(line.as_bytes());
         }

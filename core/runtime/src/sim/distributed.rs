@@ -15,7 +15,8 @@
 //! What a rank does not distribute yet is refused when the run starts
 //! ([`Simulation::distributable`]): the fluid is advanced whole on every
 //! rank (the same bits everywhere), which is right only while the
-//! particles do not act on it and do not feel it. Outputs and checkpoints
+//! particles do not act on it (one-way coupling: they may feel it, drag
+//! included, from the whole fluid each rank holds). Outputs and checkpoints
 //! are written by rank 0 from the whole state gathered in the serial
 //! order ([`Simulation::global`]): the same files as the serial run.
 
@@ -114,9 +115,6 @@ impl Simulation {
         if case.spec.coupling.mode == CouplingMode::TwoWay {
             missing.push("two-way coupling (`[coupling] mode`)");
         }
-        if case.drag.is_some() {
-            missing.push("drag (`[drag]`)");
-        }
         if case.statistics.is_some() {
             missing.push("statistics (`[statistics]`)");
         }
@@ -124,7 +122,7 @@ impl Simulation {
             Ok(())
         } else {
             Err(format!(
-                "{}: this case uses {}, which a distributed run does not do yet: it distributes particles that neither feel the fluid nor act on it (docs/distributed.md); run it on one rank",
+                "{}: this case uses {}, which a distributed run does not do yet: it distributes particles that do not act on the fluid (docs/distributed.md); run it on one rank",
                 case.file,
                 missing.join(", ")
             ))

@@ -10,11 +10,18 @@ impl Simulation {
         if self.drag.is_none() {
             return 0.0;
         }
-        self.scratch
+        let b = self
+            .scratch
             .beta
             .par_chunks(CHUNK)
             .map(|b| b.iter().cloned().fold(0.0, f64::max))
-            .reduce(|| 0.0, f64::max)
+            .reduce(|| 0.0, f64::max);
+        // Distributed: the largest over every rank's particles (the step
+        // it limits is the ranks' one step).
+        match self.distributed() {
+            Some(d) => d.cart().all_gather(&[b]).iter().map(|r| r[0]).fold(0.0, f64::max),
+            None => b,
+        }
     }
 
     /// The step limits that apply now (the fluid's, the explicit drag
