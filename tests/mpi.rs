@@ -220,6 +220,20 @@ fields_every = 100
     ))
 }
 
+/// Run `c` without a launcher (the serial run) into `dir`/serial.
+fn run_alone(c: &TempCase, dir: &std::path::Path) -> std::path::PathBuf {
+    let s = dir.join("serial");
+    let o = cli(&[
+        "run",
+        &c.file.display().to_string(),
+        "--out",
+        &s.display().to_string(),
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    s
+}
+
 /// Run `c` on `np` ranks (`args` after the case) into `out`.
 fn run_on(np: usize, c: &TempCase, out: &std::path::Path, args: &[&str]) {
     let file = c.file.display().to_string();
@@ -274,15 +288,7 @@ fn a_colliding_gas_on_1_to_4_ranks_is_the_serial_run_bit_for_bit() {
     // snapshots and the field snapshots are the same bytes.
     let dir = tempfile::tempdir().unwrap();
     let serial = gas("");
-    let s = dir.path().join("serial");
-    let o = cli(&[
-        "run",
-        &serial.file.display().to_string(),
-        "--out",
-        &s.display().to_string(),
-        "-q",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = run_alone(&serial, dir.path());
     let want = results(&s);
     assert_eq!(want.len(), 1 + 5 + 3, "the snapshots the case asks for");
     let contacts: f64 = mesoflow_suite::column(&s, "n_contacts").iter().sum();
@@ -318,15 +324,7 @@ fn colliding_particles_with_drag_in_a_prescribed_vortex_on_several_ranks_are_the
     let fluid = "flow = \"taylor-green\"\namplitude = 10.0";
     let dir = tempfile::tempdir().unwrap();
     let serial = gas_in(fluid, "[drag]\nmodel = \"stokes\"");
-    let s = dir.path().join("serial");
-    let o = cli(&[
-        "run",
-        &serial.file.display().to_string(),
-        "--out",
-        &s.display().to_string(),
-        "-q",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = run_alone(&serial, dir.path());
     let want = results(&s);
     // The particles do feel the vortex: the fluid at them is not zero.
     let uf: f64 = mesoflow_suite::column(&s, "uf_at_p_mean_y")
