@@ -370,6 +370,71 @@ fn a_checkpoint_from_2_ranks_continues_on_4_and_on_1_as_the_uninterrupted_run() 
 }
 
 #[test]
+fn sigterm_to_mpirun_checkpoints_every_rank_at_one_step_and_the_run_continues() {
+    // mpirun passes SIGTERM to every rank; the ranks agree on the step to
+    // stop at, rank 0 writes the checkpoint and says so once; continued on
+    // 2 ranks, the run ends as the uninterrupted one.
+    use std::time::{Duration, Instant};
+    let dir = tempfile::tempdir().unwrap();
+    let c = gas("");
+    let whole = dir.path().join("whole");
+    run_on(2, &c, &whole, &["--steps", "1500"]);
+    let out = dir.path().join("stopped");
+    let mut child = std::process::Command::new("mpirun")
+        .args(["-np", "2"])
+        .arg(bin())
+        .args([
+            "run",
+            &c.file.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+        ])
+        .args(["--steps", "1500", "-q"])
+        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+        .env("OMPI_MCA_rmaps_base_oversubscribe", "1")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("mpirun");
+    // A few monitor rows, then SIGTERM to mpirun.
+    let t0 = Instant::now();
+    while std::fs::read_to_string(out.join("monitor.csv")).map_or(0, |s| s.lines().count()) < 4 {
+        assert!(t0.elapsed() < Duration::from_secs(120), "no monitor rows");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let pid = child.id().to_string();
+    assert!(std::process::Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t0.elapsed() > Duration::from_secs(180) {
+            let _ = child.kill();
+            panic!("the ranks did not stop after SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(!status.success(), "a run stopped by SIGTERM must not report success");
+    assert_eq!(err.matches("interrupted at step").count(), 1, "{err}");
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap();
+    assert!(summary.contains("\"interrupted\""), "{summary}");
+    let o = mpirun(
+        2,
+        &bin(),
+        &["run", "--restart", &out.display().to_string(), "--steps", "1500", "-q"],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    same(&results(&whole), &results(&out), "stopped by SIGTERM and continued");
+}
+
+#[test]
 fn a_rank_that_fails_while_stepping_stops_every_rank_with_its_error() {
     // Two spheres meeting head-on inside one rank's block, with contacts
     // far too soft: the collision stage of that rank stops the run
