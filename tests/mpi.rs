@@ -372,13 +372,13 @@ fn a_checkpoint_from_2_ranks_continues_on_4_and_on_1_as_the_uninterrupted_run() 
 #[test]
 fn sigterm_to_mpirun_checkpoints_every_rank_at_one_step_and_the_run_continues() {
     // mpirun passes SIGTERM to every rank; the ranks agree on the step to
-    // stop at, rank 0 writes the checkpoint and says so once; continued on
-    // 2 ranks, the run ends as the uninterrupted one.
+    // stop at, rank 0 writes the checkpoint and says so once; the run
+    // continues from it on 2 ranks (that a continued run is the
+    // uninterrupted one is the test above). The run is long (50,000
+    // steps, about half a minute) so that the signal finds it running.
     use std::time::{Duration, Instant};
     let dir = tempfile::tempdir().unwrap();
     let c = gas("");
-    let whole = dir.path().join("whole");
-    run_on(2, &c, &whole, &["--steps", "1500"]);
     let out = dir.path().join("stopped");
     let mut child = std::process::Command::new("mpirun")
         .args(["-np", "2"])
@@ -389,7 +389,7 @@ fn sigterm_to_mpirun_checkpoints_every_rank_at_one_step_and_the_run_continues() 
             "--out",
             &out.display().to_string(),
         ])
-        .args(["--steps", "1500", "-q"])
+        .args(["--steps", "50000", "-q"])
         .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
         .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
         .env("OMPI_MCA_rmaps_base_oversubscribe", "1")
@@ -423,15 +423,23 @@ fn sigterm_to_mpirun_checkpoints_every_rank_at_one_step_and_the_run_continues() 
     std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
     assert!(!status.success(), "a run stopped by SIGTERM must not report success");
     assert_eq!(err.matches("interrupted at step").count(), 1, "{err}");
+    let at: u64 = count(&err, "interrupted at step");
+    assert!(at > 0 && at < 50000, "{err}");
     let summary = std::fs::read_to_string(out.join("summary.json")).unwrap();
     assert!(summary.contains("\"interrupted\""), "{summary}");
+    let end = (at + 50).to_string();
     let o = mpirun(
         2,
         &bin(),
-        &["run", "--restart", &out.display().to_string(), "--steps", "1500", "-q"],
+        &["run", "--restart", &out.display().to_string(), "--steps", &end, "-q"],
     );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    same(&results(&whole), &results(&out), "stopped by SIGTERM and continued");
+    let (_, rows) = monitor(&out);
+    assert_eq!(
+        rows.last().map(|r| r[0].clone()),
+        Some(end),
+        "the continued run's last row"
+    );
 }
 
 #[test]
