@@ -14,7 +14,9 @@
 //! (ghosts, contacts of the own particles, history migrating with its
 //! pair) against the serial stage, bit for bit.
 
-use mesoflow_suite::{bin, cli, monitor, mpirun, program, TempCase, TINY_CASE};
+use mesoflow_suite::{
+    bin, cli, finish_within, monitor, mpirun, mpirun_command, program, spawn_mpirun, TempCase, TINY_CASE,
+};
 
 /// (ranks, grid, cells, statistics block, halo).
 const RUNS: &[(usize, &str, &str, &str, &str)] = &[
@@ -380,23 +382,12 @@ fn sigterm_to_mpirun_checkpoints_every_rank_at_one_step_and_the_run_continues() 
     let dir = tempfile::tempdir().unwrap();
     let c = gas("");
     let out = dir.path().join("stopped");
-    let mut child = std::process::Command::new("mpirun")
-        .args(["-np", "2"])
-        .arg(bin())
-        .args([
-            "run",
-            &c.file.display().to_string(),
-            "--out",
-            &out.display().to_string(),
-        ])
-        .args(["--steps", "50000", "-q"])
-        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
-        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
-        .env("OMPI_MCA_rmaps_base_oversubscribe", "1")
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("mpirun");
+    let (file, out_s) = (c.file.display().to_string(), out.display().to_string());
+    let child = spawn_mpirun(mpirun_command(
+        2,
+        &bin(),
+        &["run", &file, "--out", &out_s, "--steps", "50000", "-q"],
+    ));
     // A few monitor rows, then SIGTERM to mpirun.
     let t0 = Instant::now();
     while std::fs::read_to_string(out.join("monitor.csv")).map_or(0, |s| s.lines().count()) < 4 {
@@ -409,18 +400,12 @@ fn sigterm_to_mpirun_checkpoints_every_rank_at_one_step_and_the_run_continues() 
         .status()
         .unwrap()
         .success());
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if t0.elapsed() > Duration::from_secs(180) {
-            let _ = child.kill();
-            panic!("the ranks did not stop after SIGTERM");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let mut err = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    let (status, err) = finish_within(
+        child,
+        t0,
+        Duration::from_secs(180),
+        "the ranks did not stop after SIGTERM",
+    );
     assert!(!status.success(), "a run stopped by SIGTERM must not report success");
     assert_eq!(err.matches("interrupted at step").count(), 1, "{err}");
     let at: u64 = count(&err, "interrupted at step");
@@ -457,36 +442,14 @@ fn a_rank_that_fails_while_stepping_stops_every_rank_with_its_error() {
         0.01,
     );
     let out = c.dir.path().join("run");
-    let mut child = std::process::Command::new("mpirun")
-        .args(["-np", "2"])
-        .arg(bin())
-        .args([
-            "run",
-            &c.file.display().to_string(),
-            "--out",
-            &out.display().to_string(),
-            "-q",
-        ])
-        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
-        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
-        .env("OMPI_MCA_rmaps_base_oversubscribe", "1")
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("mpirun");
-    let start = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if start.elapsed() > Duration::from_secs(60) {
-            let _ = child.kill();
-            panic!("the ranks hang after a failure on one of them");
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    let mut err = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    let (file, out_s) = (c.file.display().to_string(), out.display().to_string());
+    let child = spawn_mpirun(mpirun_command(2, &bin(), &["run", &file, "--out", &out_s, "-q"]));
+    let (status, err) = finish_within(
+        child,
+        Instant::now(),
+        Duration::from_secs(60),
+        "the ranks hang after a failure on one of them",
+    );
     assert!(!status.success());
     let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error: rank ")).collect();
     assert_eq!(lines.len(), 1, "{err}");
@@ -591,32 +554,16 @@ fn the_exchange_benchmark_runs_on_several_ranks_and_rank_0_alone_writes_its_tabl
 #[test]
 fn a_panic_on_one_rank_stops_every_rank_instead_of_hanging() {
     use std::time::{Duration, Instant};
-    let mut child = std::process::Command::new("mpirun")
-        .args(["-np", "3"])
-        .arg(program("mesoflow-mpi-probe"))
-        .args(["12,10,9", "3,1", "1", "2"])
-        .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
-        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
-        .env("OMPI_MCA_rmaps_base_oversubscribe", "1")
-        .env("MESOFLOW_PROBE_PANIC_RANK", "1")
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("mpirun");
-    let start = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if start.elapsed() > Duration::from_secs(60) {
-            let _ = child.kill();
-            panic!("the ranks still run 60 s after rank 1 panicked: they hang");
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let mut c = mpirun_command(3, &program("mesoflow-mpi-probe"), &["12,10,9", "3,1", "1", "2"]);
+    c.env("MESOFLOW_PROBE_PANIC_RANK", "1");
+    let child = spawn_mpirun(c);
+    let (status, err) = finish_within(
+        child,
+        Instant::now(),
+        Duration::from_secs(60),
+        "the ranks still run 60 s after rank 1 panicked: they hang",
+    );
     assert!(!status.success());
-    let mut err = String::new();
-    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
     assert!(err.contains("deliberate panic on rank 1"), "{err}");
 }
 

@@ -141,17 +141,56 @@ pub fn program(name: &str) -> PathBuf {
 /// with more ranks than this machine's two cores (Open MPI refuses both
 /// unless told). `scripts/ensure-deps` installs Open MPI.
 pub fn mpirun(np: usize, program: &Path, args: &[&str]) -> Output {
-    Command::new("mpirun")
-        .arg("-np")
+    mpirun_command(np, program, args)
+        .output()
+        .expect("run mpirun (Open MPI: scripts/ensure-deps installs it)")
+}
+
+/// The command [`mpirun`] runs, to spawn it instead ([`spawn_mpirun`])
+/// and signal or time it.
+pub fn mpirun_command(np: usize, program: &Path, args: &[&str]) -> Command {
+    let mut c = Command::new("mpirun");
+    c.arg("-np")
         .arg(np.to_string())
         .arg(program)
         .args(args)
         .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
         .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
         .env("OMPI_MCA_rmaps_base_oversubscribe", "1")
-        .env_remove("MESOFLOW_PLUGIN_PATH")
-        .output()
+        .env_remove("MESOFLOW_PLUGIN_PATH");
+    c
+}
+
+/// [`mpirun_command`] started, stdout dropped, stderr piped (for
+/// [`finish_within`]).
+pub fn spawn_mpirun(mut c: Command) -> std::process::Child {
+    c.stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
         .expect("run mpirun (Open MPI: scripts/ensure-deps installs it)")
+}
+
+/// Wait for `child` at most `limit` from `since` (then kill it and fail
+/// with `hang`); its exit status and stderr.
+pub fn finish_within(
+    mut child: std::process::Child,
+    since: std::time::Instant,
+    limit: std::time::Duration,
+    hang: &str,
+) -> (std::process::ExitStatus, String) {
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if since.elapsed() > limit {
+            let _ = child.kill();
+            panic!("{hang}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    (status, err)
 }
 
 /// The monitor as (header, rows of text fields).

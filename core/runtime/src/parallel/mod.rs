@@ -20,8 +20,8 @@ pub use decomp::{Block, Decomposition, Limits};
 pub use deposit::deposit_block;
 pub use halo::Ghosted;
 pub use particles::{
-    ghosts, ghosts_planned, ghosts_within, migrate, migrate_with, ownership, with_ghosts, Columns, Contacts, GhostPlan,
-    Owners, Reach, PARTICLE_VALUES,
+    ghosts, ghosts_within, migrate, migrate_with, ownership, with_ghosts, Columns, Contacts, GhostPlan, Owners, Reach,
+    PARTICLE_VALUES,
 };
 pub use transpose::{Pencil, Pencils};
 

@@ -452,10 +452,10 @@ pub fn migrate_with(
 /// the neighbour below is the one above). Every rank calls this together;
 /// `reach` must not exceed the thinnest block.
 pub fn ghosts(cart: &Cart<'_>, mesh: &MeshV1, reach: usize, p: &Columns) -> Columns {
-    ghosts_planned(cart, mesh, reach, p).0
+    ghosts_within(cart, mesh, Reach::Layers(reach), p).0
 }
 
-/// Which particles [`ghosts_planned`] sent where, to send the same ones
+/// Which particles [`ghosts_within`] sent where, to send the same ones
 /// again after they moved ([`GhostPlan::refresh_motion`]): per split direction,
 /// the indices sent down and up (into the own particles followed by the
 /// ghosts received so far) and the counts received from below and above.
@@ -481,11 +481,6 @@ pub enum Reach {
     /// A distance: particles within it of the block's faces (along y and
     /// z), wherever they are in their cells.
     Distance(f64),
-}
-
-/// [`ghosts`], and the plan to send the same particles again.
-pub fn ghosts_planned(cart: &Cart<'_>, mesh: &MeshV1, reach: usize, p: &Columns) -> (Columns, GhostPlan) {
-    ghosts_within(cart, mesh, Reach::Layers(reach), p)
 }
 
 /// The ghosts within `reach` of this rank's block (see [`ghosts`]), and
@@ -599,7 +594,7 @@ impl GhostStep {
 impl GhostPlan {
     /// The ghosts' positions, velocities and angular velocities now (what
     /// changes between two neighbour-list builds), nine values per ghost in
-    /// the order [`ghosts_planned`] gave them, into `out`: `p` holds the
+    /// the order [`ghosts_within`] gave them, into `out`: `p` holds the
     /// same particles, in the same order, as the columns the plan was made
     /// from. Every rank calls this together.
     pub fn refresh_motion(&self, cart: &Cart<'_>, p: &crate::particles::Particles, out: &mut Vec<f64>) {
