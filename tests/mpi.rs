@@ -15,7 +15,8 @@
 //! pair) against the serial stage, bit for bit.
 
 use mesoflow_suite::{
-    bin, cli, finish_within, monitor, mpirun, mpirun_command, program, spawn_mpirun, TempCase, TINY_CASE,
+    bin, cli, finish_within, golden_digests, monitor, mpirun, mpirun_command, program, spawn_mpirun, TempCase,
+    GOLDEN_CASE, TINY_CASE,
 };
 
 /// (ranks, grid, cells, statistics block, halo).
@@ -274,11 +275,72 @@ fn results(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
     v
 }
 
+/// A run directory's files by name, as [`results`] gives them.
+type Files = Vec<(String, Vec<u8>)>;
+
+/// [`results`] and the statistics tables (`stats/*.csv`).
+fn results_with_statistics(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let mut v = results(dir);
+    let mut tables: Vec<_> = std::fs::read_dir(dir.join("stats"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "csv"))
+        .collect();
+    tables.sort();
+    for t in tables {
+        v.push((
+            format!("stats/{}", t.file_name().unwrap().to_string_lossy()),
+            std::fs::read(&t).unwrap(),
+        ));
+    }
+    v
+}
+
+/// The golden reference's case (two-way coupled, colliding with
+/// friction, filtered, the `cit` statistics every second step) run for
+/// `steps` steps, `extra` appended.
+fn coupled(steps: u64, extra: &str) -> TempCase {
+    let text = GOLDEN_CASE.replace("steps = 40", &format!("steps = {steps}"));
+    assert_ne!(text, GOLDEN_CASE, "the golden case's step count");
+    TempCase::new(&format!("{text}\n{extra}\n"))
+}
+
 fn same(a: &[(String, Vec<u8>)], b: &[(String, Vec<u8>)], what: &str) {
     let names = |v: &[(String, Vec<u8>)]| v.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
     assert_eq!(names(a), names(b), "{what}: other files");
     for ((n, x), (_, y)) in a.iter().zip(b) {
         assert!(x == y, "{what}: {n} differs from the run on one rank");
+    }
+}
+
+/// Run the case `make(extra)` gives on every grid of the issue (1 × 1,
+/// 1 × 2, 2 × 1, 3 × 1, 2 × 2, 1 × 4, and 2 × 2 with 2 threads per rank;
+/// `extra` is its `[parallel]` grid) into `dir`, and check its `files`
+/// against the serial run's (`want`).
+fn on_every_grid(
+    dir: &std::path::Path,
+    want: &Files,
+    make: impl Fn(&str) -> TempCase,
+    files: fn(&std::path::Path) -> Files,
+    what: &str,
+) {
+    for (np, grid, threads) in [
+        (1, "1, 1", "1"),
+        (2, "1, 2", "1"),
+        (2, "2, 1", "1"),
+        (3, "3, 1", "1"),
+        (4, "2, 2", "1"),
+        (4, "1, 4", "1"),
+        (4, "2, 2", "2"),
+    ] {
+        let c = make(&format!("[parallel]\ngrid = [{grid}]"));
+        let out = dir.join(format!("r{np}-{}-{threads}", grid.replace(", ", "x")));
+        run_on(np, &c, &out, &["--threads", threads]);
+        same(
+            want,
+            &files(&out),
+            &format!("{what}{np} ranks on {grid}, {threads} threads each"),
+        );
     }
 }
 
@@ -298,24 +360,96 @@ fn a_colliding_gas_on_1_to_4_ranks_is_the_serial_run_bit_for_bit() {
         contacts > 1000.0,
         "the gas collides ({contacts} contacts over the rows)"
     );
-    for (np, grid, threads) in [
-        (1, "1, 1", "1"),
-        (2, "1, 2", "1"),
-        (2, "2, 1", "1"),
-        (3, "3, 1", "1"),
-        (4, "2, 2", "1"),
-        (4, "1, 4", "1"),
-        (4, "2, 2", "2"),
-    ] {
-        let c = gas(&format!("[parallel]\ngrid = [{grid}]"));
-        let out = dir.path().join(format!("r{np}-{}-{threads}", grid.replace(", ", "x")));
+    on_every_grid(dir.path(), &want, gas, results, "");
+}
+
+#[test]
+fn a_coupled_colliding_filtered_run_with_statistics_on_1_to_4_ranks_is_the_serial_run_bit_for_bit() {
+    // Two-way coupled through the Gaussian filter, colliding with
+    // friction, sampled by the `cit` statistics every second step, for
+    // 100 steps: the monitor, the particle and field snapshots and every
+    // statistics table are the serial run's bytes on every grid of the
+    // issue, and with 2 threads per rank.
+    let dir = tempfile::tempdir().unwrap();
+    let s = run_alone(&coupled(100, ""), dir.path());
+    let want = results_with_statistics(&s);
+    let contacts: f64 = mesoflow_suite::column(&s, "n_contacts").iter().sum();
+    assert!(
+        contacts > 100.0,
+        "the particles collide ({contacts} contacts over the rows)"
+    );
+    let var = mesoflow_suite::column(&s, "alpha_p_var");
+    assert!(var.iter().all(|v| *v > 0.0), "the particles deposit into the gas");
+    assert!(
+        want.iter().filter(|(n, _)| n.starts_with("stats/")).count() >= 5,
+        "the statistics tables"
+    );
+    on_every_grid(
+        dir.path(),
+        &want,
+        |g| coupled(100, g),
+        results_with_statistics,
+        "coupled, ",
+    );
+    // With the mixture's mean pressure gradient (from Σ Vp over every
+    // rank's particles, summed in the serial order) on 2 x 2.
+    let mixture = |extra: &str| {
+        let text = GOLDEN_CASE
+            .replace("steps = 40", "steps = 100")
+            .replace("body_force = \"fluid\"", "body_force = \"mixture\"");
+        assert!(text.contains("\"mixture\""));
+        TempCase::new(&format!("{text}\n{extra}\n"))
+    };
+    let s = run_alone(&mixture(""), &dir.path().join("mixture"));
+    let out = dir.path().join("mixture-2x2");
+    run_on(4, &mixture("[parallel]\ngrid = [2, 2]"), &out, &[]);
+    same(
+        &results_with_statistics(&s),
+        &results_with_statistics(&out),
+        "coupled with body_force = mixture, 2 x 2 ranks",
+    );
+}
+
+#[test]
+fn the_golden_run_on_several_ranks_has_the_committed_digests() {
+    // The digests of tests/golden/reference.txt (the serial run's), from
+    // runs on 2 x 2 ranks with 2 threads each and on 3 x 1.
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/reference.txt");
+    let want = std::fs::read_to_string(file).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    for (np, grid, threads) in [(4, "2, 2", "2"), (3, "3, 1", "1")] {
+        let c = TempCase::new(&format!("{GOLDEN_CASE}\n[parallel]\ngrid = [{grid}]\n"));
+        let out = dir.path().join(format!("r{np}"));
         run_on(np, &c, &out, &["--threads", threads]);
-        same(
-            &want,
-            &results(&out),
-            &format!("{np} ranks on {grid}, {threads} threads each"),
-        );
+        let got: String = golden_digests(&out)
+            .iter()
+            .map(|(n, d)| format!("{n} {d:016x}\n"))
+            .collect();
+        assert_eq!(got, want, "the golden run on {np} ranks ({grid})");
     }
+}
+
+#[test]
+fn cit_smoke_on_4_ranks_is_the_serial_run_for_100_steps() {
+    // The main job's case (96 x 24 x 24 cells, 13,100 particles), sampled
+    // from the start: 100 steps on 2 x 2 ranks against the serial run.
+    let smoke = std::fs::read_to_string(case("cit-smoke.toml")).unwrap();
+    let mut text = smoke.clone();
+    for (from, to) in [
+        ("end = 40.0", "end = 1.3"),
+        ("statistics_start = 10.0", "statistics_start = 0.0"),
+        ("fields_every = 500", "fields_every = 50\nparticles_every = 50"),
+    ] {
+        assert!(text.contains(from), "cit-smoke.toml: {from}");
+        text = text.replace(from, to);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let s = run_alone(&TempCase::new(&text), dir.path());
+    let want = results_with_statistics(&s);
+    assert_eq!(mesoflow_suite::monitor(&s).1.last().unwrap()[0], "100", "100 steps");
+    let out = dir.path().join("r4");
+    run_on(4, &TempCase::new(&text), &out, &[]);
+    same(&want, &results_with_statistics(&out), "cit-smoke on 2 x 2 ranks");
 }
 
 #[test]
@@ -345,30 +479,46 @@ fn colliding_particles_with_drag_in_a_prescribed_vortex_on_several_ranks_are_the
     }
 }
 
+/// A run of `c` on 2 ranks stopped at step `stop` and continued to `end`
+/// on 4 ranks and on 1 gives the files (`files` of its directory) of the
+/// uninterrupted run.
+fn continues_as_uninterrupted(c: &TempCase, stop: u64, end: u64, files: fn(&std::path::Path) -> Files) {
+    let dir = tempfile::tempdir().unwrap();
+    let whole = dir.path().join("whole");
+    run_on(2, c, &whole, &[]);
+    let want = files(&whole);
+    for np in [4, 1] {
+        let out = dir.path().join(format!("from2-on{np}"));
+        run_on(2, c, &out, &["--steps", &stop.to_string()]);
+        let o = mpirun(
+            np,
+            &bin(),
+            &[
+                "run",
+                "--restart",
+                &out.display().to_string(),
+                "--steps",
+                &end.to_string(),
+                "-q",
+            ],
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        same(&want, &files(&out), &format!("checkpoint of 2 ranks continued on {np}"));
+    }
+}
+
 #[test]
 fn a_checkpoint_from_2_ranks_continues_on_4_and_on_1_as_the_uninterrupted_run() {
     // Stopped at step 130 (between two sorts by cell, which come every 20
     // steps), continued to 200 on 4 ranks and on 1.
-    let dir = tempfile::tempdir().unwrap();
-    let c = gas("");
-    let whole = dir.path().join("whole");
-    run_on(2, &c, &whole, &[]);
-    let want = results(&whole);
-    for np in [4, 1] {
-        let out = dir.path().join(format!("from2-on{np}"));
-        run_on(2, &c, &out, &["--steps", "130"]);
-        let o = mpirun(
-            np,
-            &bin(),
-            &["run", "--restart", &out.display().to_string(), "--steps", "200", "-q"],
-        );
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        same(
-            &want,
-            &results(&out),
-            &format!("checkpoint of 2 ranks continued on {np}"),
-        );
-    }
+    continues_as_uninterrupted(&gas(""), 130, 200, results);
+}
+
+#[test]
+fn a_coupled_run_with_statistics_from_2_ranks_continues_on_4_and_on_1_as_the_uninterrupted_run() {
+    // The coupled case (the statistics' state in the checkpoint too),
+    // stopped at step 31 (between two samples), continued to 60.
+    continues_as_uninterrupted(&coupled(60, ""), 31, 60, results_with_statistics);
 }
 
 #[test]
@@ -463,12 +613,21 @@ fn a_rank_that_fails_while_stepping_stops_every_rank_with_its_error() {
 fn a_run_on_several_ranks_is_refused_before_it_writes_anything() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
+    // cit-smoke with the gas's local response over a step, which the
+    // distributed step does not do yet.
+    let smoke = std::fs::read_to_string(case("cit-smoke.toml")).unwrap();
+    let local = smoke.replace(
+        "body_force = \"fluid\"",
+        "body_force = \"fluid\"\nfluid_response = \"local\"",
+    );
+    assert_ne!(local, smoke);
+    let c = TempCase::new(&local);
     let o = mpirun(
         2,
         &bin(),
         &[
             "run",
-            &case("cit-smoke.toml"),
+            &c.file.display().to_string(),
             "--out",
             &out.display().to_string(),
             "-q",
@@ -476,12 +635,11 @@ fn a_run_on_several_ranks_is_refused_before_it_writes_anything() {
     );
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    // Rank 0 alone explains: cit-smoke's particles act on the gas, which
-    // the distributed step does not do yet.
+    // Rank 0 alone explains.
     assert_eq!(err.matches("error: ").count(), 1, "{err}");
     assert!(
         err.contains(
-            "this case uses two-way coupling (`[coupling] mode`), statistics (`[statistics]`), which a distributed run does not do yet"
+            "this case uses the gas's local response over a step (`[coupling] fluid_response = \"local\"`), which a distributed run does not do yet"
         ),
         "{err}"
     );

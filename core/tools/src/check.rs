@@ -367,13 +367,10 @@ fn distributed(o: &mut String, case: &mesoflow::Case, n: usize, [peak, stepping]
     match mesoflow::Simulation::distributable(case) {
         Ok(()) => writeln!(
             o,
-            "  runs distributed: `mpirun -np {n} mesoflow run {}` (the same results as on one rank, bit for bit; so far every rank also holds the whole gas, and the whole particle set when the run starts and at each output)",
+            "  runs distributed: `mpirun -np {n} mesoflow run {}` (the same results as on one rank, bit for bit; so far every rank also advances the whole gas, and holds the whole particle set when the run starts, at each output and at each statistics sample)",
             case.file
         )?,
-        Err(_) => writeln!(
-            o,
-            "  not runnable on several ranks yet: this version distributes particles that do not act on the gas: one-way coupling, no statistics (docs/distributed.md)"
-        )?,
+        Err(e) => writeln!(o, "  not runnable on several ranks yet: {e}")?,
     }
     Ok(())
 }

@@ -419,33 +419,41 @@ impl Simulation {
         Ok(())
     }
 
+    /// What the fluid forces gave each particle over the step (two-way):
+    /// Ã = (Δu − collisions)/Δt − g.
+    fn exchange_of_step(&mut self) {
+        let fluid_dt = self.clock.dt;
+        let g = self.case.scene.gravity;
+        let s = &mut self.scratch;
+        let p = &self.particles;
+        for c in 0..3 {
+            let (u, u0, gc, fi) = (&p.u[c], &s.u_start[c], g[c], &s.fc_imp[c]);
+            s.exch[c]
+                .par_iter_mut()
+                .with_min_len(CHUNK)
+                .enumerate()
+                .for_each(|(i, e)| *e = (u[i] - u0[i] - fi[i]) / fluid_dt - gc);
+        }
+    }
+
     /// The end of the particles' part of a step: the exchange of two-way
     /// coupling and the sort by cell.
     pub(super) fn finish_particles(&mut self) -> Result<()> {
-        let fluid_dt = self.clock.dt;
-        let g = self.case.scene.gravity;
         let two_way = self.coupling.two_way;
-        if self.dist.is_some() {
-            // One-way only (see `distributed`): migrated every step,
-            // sorted when the serial run sorts.
-            return self.migrate_particles(self.clock.step.is_multiple_of(20));
+        if two_way {
+            self.exchange_of_step();
         }
-        let s = &mut self.scratch;
-        let p = &mut self.particles;
         // Two-way coupling deposits from particles sorted by cell every
         // step; otherwise the sort only keeps memory access local, and every
         // 20 steps is enough.
+        if self.dist.is_some() {
+            // Migrated every step (the exchange with the particles), sorted
+            // when the serial run sorts.
+            return self.migrate_particles(two_way || self.clock.step.is_multiple_of(20));
+        }
+        let s = &mut self.scratch;
+        let p = &mut self.particles;
         if two_way {
-            // What the fluid forces gave each particle over the step:
-            // Δu − (g + collisions) Δt.
-            for c in 0..3 {
-                let (u, u0, gc, fi) = (&p.u[c], &s.u_start[c], g[c], &s.fc_imp[c]);
-                s.exch[c]
-                    .par_iter_mut()
-                    .with_min_len(CHUNK)
-                    .enumerate()
-                    .for_each(|(i, e)| *e = (u[i] - u0[i] - fi[i]) / fluid_dt - gc);
-            }
             let [e0, e1, e2] = &mut s.exch;
             p.sort_by_cell_with(&self.mesh, &mut [e0, e1, e2, &mut s.weight]);
         } else if self.clock.step.is_multiple_of(20) {

@@ -12,13 +12,15 @@
 //! comes at the serial run's steps. So every particle takes the serial
 //! run's arithmetic in the serial order, bit for bit.
 //!
-//! What a rank does not distribute yet is refused when the run starts
-//! ([`Simulation::distributable`]): the fluid is advanced whole on every
-//! rank (the same bits everywhere), which is right only while the
-//! particles do not act on it (one-way coupling: they may feel it, drag
-//! included, from the whole fluid each rank holds). Outputs and checkpoints
-//! are written by rank 0 from the whole state gathered in the serial
-//! order ([`Simulation::global`]): the same files as the serial run.
+//! Two-way coupling deposits each rank's block from its particles and the
+//! ghosts one cell around it, and assembles the blocks on every rank
+//! ([`Simulation::deposit_blocks`]). What a rank does not distribute yet:
+//! the gas, advanced whole on every rank from the assembled deposit (the
+//! same bits everywhere); the statistics, sampled by rank 0 from the whole
+//! state; the gas's local response, refused when the run starts
+//! ([`Simulation::distributable`]). Outputs and checkpoints are written by
+//! rank 0 from the whole state gathered in the serial order
+//! ([`Simulation::global`]): the same files as the serial run.
 
 use std::collections::{HashMap, HashSet};
 
@@ -111,21 +113,14 @@ impl Simulation {
     /// Whether a run of `case` can be distributed over ranks now: what it
     /// uses that the distributed step does not do yet, named.
     pub fn distributable(case: &Case) -> std::result::Result<(), String> {
-        let mut missing = Vec::new();
-        if case.spec.coupling.mode == CouplingMode::TwoWay {
-            missing.push("two-way coupling (`[coupling] mode`)");
-        }
-        if case.statistics.is_some() {
-            missing.push("statistics (`[statistics]`)");
-        }
-        if missing.is_empty() {
-            Ok(())
-        } else {
+        let c = &case.spec.coupling;
+        if c.mode == CouplingMode::TwoWay && c.fluid_response == FluidResponse::Local {
             Err(format!(
-                "{}: this case uses {}, which a distributed run does not do yet: it distributes particles that do not act on the fluid (docs/distributed.md); run it on one rank",
-                case.file,
-                missing.join(", ")
+                "{}: this case uses the gas's local response over a step (`[coupling] fluid_response = \"local\"`), which a distributed run does not do yet (docs/distributed.md); run it on one rank, or with fluid_response = \"frozen\"",
+                case.file
             ))
+        } else {
+            Ok(())
         }
     }
 
@@ -219,6 +214,14 @@ impl Simulation {
         s.weight = deposition_weights(&p.d, self.mesh.spacing.iter().product());
         s.mass.clear();
         s.inertia.clear();
+        if self.coupling.two_way {
+            for v in [&mut s.u_start, &mut s.exch, &mut s.fc_imp] {
+                for c in v.iter_mut() {
+                    c.clear();
+                    c.resize(n, 0.0);
+                }
+            }
+        }
         self.particles = p;
     }
 
@@ -346,13 +349,83 @@ impl Simulation {
             return Ok(());
         }
         let mut cols = d.columns(&self.particles);
+        // Two-way: each particle's exchange of the step goes with it (the
+        // deposition that follows reads it).
+        let two_way = self.coupling.two_way;
+        if two_way {
+            cols.val.extend(self.scratch.exch.iter_mut().map(std::mem::take));
+        }
         let history = self.collider.as_mut().map(|c| Contacts {
             len: c.history_len,
             map: &mut c.history,
         });
         migrate_with(&d.cart, &d.owners, &self.mesh, &mut cols, history, resort);
+        let exch: Vec<Vec<f64>> = cols.val.drain(PARTICLE_VALUES..).collect();
         self.take_particles(cols);
+        if two_way {
+            for (to, from) in self.scratch.exch.iter_mut().zip(exch) {
+                *to = from;
+            }
+        }
         Ok(())
+    }
+
+    /// The deposit of two-way coupling (αp and αp Ã, trilinear, into
+    /// `coupling.dep`) from the particles of every rank: each rank deposits
+    /// into its block from its particles and the ghosts within one cell
+    /// layer, in the serial order ([`crate::parallel::deposit_block`]: the
+    /// serial deposition's additions, cell by cell), and the blocks are
+    /// assembled on every rank, which advances the whole fluid.
+    pub(super) fn deposit_blocks(&mut self) {
+        let Some(d) = &self.dist else { return };
+        let mesh = self.mesh;
+        let s = &self.scratch;
+        let mut own = Columns {
+            id: self.particles.id.clone(),
+            val: Vec::with_capacity(7),
+            prev_cell: d.key_cell.clone(),
+            prev_place: d.key_place.clone(),
+        };
+        own.val.extend(self.particles.x.iter().cloned());
+        own.val.push(s.weight.clone());
+        own.val.extend(s.exch.iter().cloned());
+        let ghosts = ghosts_within(&d.cart, &mesh, Reach::Layers(1), &own).0;
+        let (all, _) = with_ghosts(&own, &ghosts);
+        let b = d.cart.block;
+        let nb = b.len();
+        let mut out = vec![0.0; 4 * nb];
+        let values = [&all.val[4][..], &all.val[5][..], &all.val[6][..]];
+        crate::parallel::deposit_block(&mesh, &b, &all, &all.val[3], &values, &mut out);
+        let nc = mesh.n_cells();
+        for (f, part) in out.chunks_exact(nb).enumerate() {
+            let whole = d.cart.assemble(part);
+            self.coupling.dep[f * nc..(f + 1) * nc].copy_from_slice(&whole);
+        }
+    }
+
+    /// Σ Vp/Vcell over every particle, summed as the serial run sums its
+    /// array ([`det_sum`] in the serial order).
+    pub(super) fn weight_sum(&self) -> f64 {
+        let Some(d) = &self.dist else {
+            return det_sum(&self.scratch.weight);
+        };
+        let mut rec = Vec::with_capacity(3 * self.particles.len());
+        for (i, w) in self.scratch.weight.iter().enumerate() {
+            rec.extend([d.key_cell[i], d.key_place[i], w.to_bits()]);
+        }
+        let all = d.cart.all_gather(&rec).concat();
+        let mut order: Vec<&[u64]> = all.chunks_exact(3).collect();
+        order.sort_unstable_by_key(|r| (r[0], r[1]));
+        let w: Vec<f64> = order.iter().map(|r| f64::from_bits(r[2])).collect();
+        det_sum(&w)
+    }
+
+    /// The largest of `v` over every rank (alone: `v`).
+    pub(super) fn max_over_ranks(&self, v: f64) -> f64 {
+        match &self.dist {
+            Some(d) => d.max(&[v])[0],
+            None => v,
+        }
     }
 
     /// Call `f` on rank 0 with the whole run's state, as the serial run
@@ -361,7 +434,7 @@ impl Simulation {
     /// history, the contact counts summed and the largest overlap. Alone,
     /// `f` sees the state as it is. Every rank calls this together; the
     /// others get `None`.
-    pub fn global<R>(&mut self, f: impl FnOnce(&Simulation) -> Result<R>) -> Result<Option<R>> {
+    pub fn global<R>(&mut self, f: impl FnOnce(&mut Simulation) -> Result<R>) -> Result<Option<R>> {
         let Some(d) = &self.dist else {
             return f(self).map(Some);
         };

@@ -8,11 +8,21 @@ impl Simulation {
             // One-way coupling: the fluid does not see the particles.
             return Ok(());
         }
-        let s = &self.scratch;
-        let c = &mut self.coupling;
-        let [e0, e1, e2] = &s.exch;
-        deposit(&self.mesh, &self.particles, &s.weight, &[e0, e1, e2], &mut c.dep)
+        if self.dist.is_some() {
+            self.deposit_blocks();
+        } else {
+            let s = &self.scratch;
+            let [e0, e1, e2] = &s.exch;
+            deposit(
+                &self.mesh,
+                &self.particles,
+                &s.weight,
+                &[e0, e1, e2],
+                &mut self.coupling.dep,
+            )
             .map_err(|e| anyhow!("stage project: {e}"))?;
+        }
+        let c = &mut self.coupling;
         if let Some(f) = &self.filter {
             rerr(f.apply(c.dep.as_mut_slice().into(), 4), "stage project: filter")?;
         }
@@ -78,7 +88,7 @@ impl Simulation {
             BodyForce::Mixture => {
                 // ⟨αp⟩ of the particles present (the filter conserves it).
                 let vol: f64 = self.mesh.lengths().iter().product();
-                let ap = det_sum(&self.scratch.weight) * self.mesh.spacing.iter().product::<f64>() / vol;
+                let ap = self.weight_sum() * self.mesh.spacing.iter().product::<f64>() / vol;
                 let rho_mix = s.rho_p * ap + s.rho_f * (1.0 - ap);
                 s.gravity.map(|g| -rho_mix * g / s.rho_f)
             }

@@ -18,10 +18,7 @@ impl Simulation {
             .reduce(|| 0.0, f64::max);
         // Distributed: the largest over every rank's particles (the step
         // it limits is the ranks' one step).
-        match self.distributed() {
-            Some(d) => d.cart().all_gather(&[b]).iter().map(|r| r[0]).fold(0.0, f64::max),
-            None => b,
-        }
+        self.max_over_ranks(b)
     }
 
     /// The step limits that apply now (the fluid's, the explicit drag
@@ -88,7 +85,7 @@ impl Simulation {
                     })
                     .reduce(|| f64::INFINITY, f64::min);
                 v.push(Limit {
-                    dt,
+                    dt: -self.max_over_ranks(-dt),
                     name: "particle CFL (|up| dt + |ap| dt^2/2 <= dx)".to_string(),
                 });
             } else {
@@ -100,6 +97,7 @@ impl Simulation {
                             .fold(0.0, f64::max)
                     })
                     .reduce(|| 0.0, f64::max);
+                let rate = self.max_over_ranks(rate);
                 v.push(Limit {
                     dt: if rate > 0.0 { 1.0 / rate } else { f64::INFINITY },
                     name: "particle CFL (|up| dt/dx <= 1)".to_string(),

@@ -407,7 +407,8 @@ impl Simulation {
             && self.clock.time >= o.statistics_start * (1.0 - 1e-12)
             && self.clock.step.is_multiple_of(o.statistics_every)
         {
-            self.timed(Stage::Sample, Self::sample_statistics)?;
+            // Distributed: on rank 0, from the whole state.
+            self.timed(Stage::Sample, |s| s.global(Self::sample_statistics).map(|_| ()))?;
             self.statistics_samples += 1;
         }
         if self.dist.is_none() {
