@@ -154,7 +154,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, ranks: Option<usize>, sea
     }
     // A case's own grid is checked without --ranks too.
     if let Some(n) = ranks.or(mesoflow::parallel::grid_ranks(&case)?) {
-        distributed(&mut o, &case, n, [fp.peak(), fp.stepping()], base)?;
+        distributed(&mut o, &case, n, &fp, base)?;
     }
     let available = 24.0 * (1u64 << 30) as f64;
     if total > 0.5 * available {
@@ -313,11 +313,19 @@ pub fn check(case_path: &Path, threads: Option<usize>, ranks: Option<usize>, sea
 
 /// Carnahan–Starling contact value of the pair distribution.
 /// The decomposition of a distributed run on `n` ranks, and its memory per
-/// rank: the whole run's arrays (`[peak, stepping]`) in proportion to the
-/// largest block's cells with their ghost layers (the particles go with the
-/// volume), and the process (`base`) once per rank.
-fn distributed(o: &mut String, case: &mesoflow::Case, n: usize, [peak, stepping]: [u64; 2], base: u64) -> Result<()> {
-    use mesoflow::parallel::{decomposition, HALO};
+/// rank: once every stage is distributed, the whole run's arrays (`fp`) in
+/// proportion to the largest block's cells with their ghost layers (the
+/// particles go with the volume), and the process (`base`) once per rank;
+/// today, the particles' arrays in that proportion and the rest whole.
+fn distributed(
+    o: &mut String,
+    case: &mesoflow::Case,
+    n: usize,
+    fp: &mesoflow::sim::footprint::Footprint,
+    base: u64,
+) -> Result<()> {
+    use mesoflow::parallel::{decomposition, HALO, PARTICLE_VALUES};
+    let (peak, stepping) = (fp.peak(), fp.stepping());
     let d = decomposition(case, n)?;
     let cells = d.global;
     let parts = |dir: usize| {
@@ -349,7 +357,7 @@ fn distributed(o: &mut String, case: &mesoflow::Case, n: usize, [peak, stepping]
     let gib = |b: u64| (b as f64 * share + buffers + base as f64) / (1u64 << 30) as f64;
     writeln!(
         o,
-        "distributed on {n} ranks: x-pencils on a {} x {} grid ({}), blocks of {} x {} x {} cells with {HALO} ghost layers{}; about {:.3} GiB per rank at its peak, {:.3} GiB while stepping (the run's arrays in proportion to the largest block with its ghosts, and the transposes' two buffers of a spectrum)",
+        "distributed on {n} ranks: x-pencils on a {} x {} grid ({}), blocks of {} x {} x {} cells with {HALO} ghost layers{}; once every stage is distributed (docs/distributed.md), about {:.3} GiB per rank at its peak, {:.3} GiB while stepping (the run's arrays in proportion to the largest block with its ghosts, and the transposes' two buffers of a spectrum)",
         d.grid[0],
         d.grid[1],
         if case.spec.parallel.grid.is_some() { "[parallel] grid" } else { "the least ghost volume" },
@@ -363,6 +371,21 @@ fn distributed(o: &mut String, case: &mesoflow::Case, n: usize, [peak, stepping]
         },
         gib(peak),
         gib(stepping)
+    )?;
+    // Today every rank holds the whole gas and coupling fields; at each
+    // output and statistics sample it sends its particles' records (id,
+    // key, 14 values) and receives everyone's, and rank 0 builds the
+    // whole particle arrays (14 values) and their order (2 words).
+    let per_particle: u64 = fp.shares.iter().map(|s| s.particle_bytes).sum();
+    let whole = |b: u64| b.saturating_sub(per_particle) as f64 + per_particle as f64 * share + base as f64;
+    let record = (3 + PARTICLE_VALUES + 4) as f64;
+    let gathered = case.scene.n_particles as f64 * 8.0 * (record * (1.0 + share) + 14.0 + 2.0);
+    let g = |b: f64| b / (1u64 << 30) as f64;
+    writeln!(
+        o,
+        "  today (the gas not yet distributed): about {:.3} GiB per rank while stepping (the particles' arrays divided, the gas's and the coupling's whole on every rank), {:.3} GiB on rank 0 at an output or statistics sample (every particle gathered, the statistics model's scratch)",
+        g(whole(stepping)),
+        g(whole(peak) + gathered)
     )?;
     match mesoflow::Simulation::distributable(case) {
         Ok(()) => writeln!(

@@ -21,6 +21,9 @@ pub struct Share {
     pub bytes: u64,
     /// Bytes added for the moment of a checkpoint.
     pub checkpoint_bytes: u64,
+    /// The part of `bytes` held per particle (a distributed run's ranks
+    /// divide it with the particles).
+    pub particle_bytes: u64,
     /// Held only inside the model's own calls, never while a checkpoint is
     /// written (a statistics model's scratch of a sample or a field output).
     pub transient: bool,
@@ -72,11 +75,12 @@ pub fn runtime_shares(case: &Case) -> Vec<Share> {
     let colliding = case.collisions.is_some();
     let rk2 = case.spec.particles.integrator == Integrator::Rk2;
     let mut out = Vec::new();
-    let mut push = |what: &str, bytes: u64, checkpoint_bytes: u64| {
+    let mut push = |what: &str, bytes: u64, particle_bytes: u64| {
         out.push(Share {
             what: what.to_string(),
             bytes,
-            checkpoint_bytes,
+            checkpoint_bytes: 0,
+            particle_bytes,
             transient: false,
         })
     };
@@ -85,14 +89,14 @@ pub fn runtime_shares(case: &Case) -> Vec<Share> {
     push(
         "runtime: particles (state, sort work) and the mesh's cell index",
         n * PARTICLE_STATE_BYTES + CELL_INDEX_BYTES * nc,
-        0,
+        n * PARTICLE_STATE_BYTES,
     );
     // Per particle stage arrays: fluid velocity, αf, resolved stress, β,
     // the rest of the drag and the deposition weight (12 words); two-way, the start velocity, exchange and the implicit
     // coupling force (9); rk2's start state (6); colliding, mass and
     // moment of inertia (2).
     let words = 12 + if two_way { 9 } else { 0 } + if rk2 { 6 } else { 0 } + if colliding { 2 } else { 0 };
-    push("runtime: particle stage arrays", 8 * words * n, 0);
+    push("runtime: particle stage arrays", 8 * words * n, 8 * words * n);
     if two_way {
         // αf, αf of the step before and the deposition buffer of 4 fields
         // (αp and the exchange after a projection).
@@ -102,7 +106,11 @@ pub fn runtime_shares(case: &Case) -> Vec<Share> {
         // The gas's rate (3 fields, also in a checkpoint) and the deposit
         // of the particles' fluid forces (4); per particle A, B, κ and φ.
         let (cells, per) = super::Response::words();
-        push("runtime: fluid response", 8 * (cells as u64 * nc + per as u64 * n), 0);
+        push(
+            "runtime: fluid response",
+            8 * (cells as u64 * nc + per as u64 * n),
+            8 * per as u64 * n,
+        );
     }
     if colliding {
         // Cell of each particle and the cell order (u32), the cell starts
@@ -113,11 +121,8 @@ pub fn runtime_shares(case: &Case) -> Vec<Share> {
         let reach = 1.3f64;
         let neighbours = case.scene.volume_fraction.min(0.2) * 5.0 * (2.0 * reach).powi(3);
         let pairs = (0.5 * neighbours * n as f64).ceil() as u64;
-        push(
-            "runtime: collision lists",
-            n * (4 + 4 + 2 * 2 * 8 + 8) + pairs * (8 + 8 + 8 * 15 + 8 * 3),
-            0,
-        );
+        let lists = n * (4 + 4 + 2 * 2 * 8 + 8) + pairs * (8 + 8 + 8 * 15 + 8 * 3);
+        push("runtime: collision lists", lists, lists);
     }
     out
 }
@@ -145,6 +150,7 @@ pub fn footprint(case: &Case, registry: &Registry, host: HostV1) -> Result<Footp
                 what: who,
                 bytes: fp.bytes,
                 checkpoint_bytes: fp.checkpoint_bytes,
+                particle_bytes: 0,
                 transient: kind == ModelKind::Statistics,
             }),
             Ok((None, _)) => f.unreported.push(who),
