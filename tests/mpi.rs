@@ -182,8 +182,13 @@ fn gas(extra: &str) -> TempCase {
 /// [`gas`] with `fluid` added to its `[fluid]` section (the prescribed
 /// flow).
 fn gas_in(fluid: &str, extra: &str) -> TempCase {
+    TempCase::new(&gas_text(fluid, extra))
+}
+
+/// The case file of [`gas_in`].
+fn gas_text(fluid: &str, extra: &str) -> String {
     let l = (2000.0 * std::f64::consts::PI / 6.0 / 0.1f64).cbrt();
-    TempCase::new(&format!(
+    format!(
         r#"
 name = "gas"
 [scene]
@@ -220,7 +225,7 @@ particles_every = 50
 fields_every = 100
 {extra}
 "#
-    ))
+    )
 }
 
 /// Run `c` without a launcher (the serial run) into `dir`/serial.
@@ -450,6 +455,73 @@ fn cit_smoke_on_4_ranks_is_the_serial_run_for_100_steps() {
     let out = dir.path().join("r4");
     run_on(4, &TempCase::new(&text), &out, &[]);
     same(&want, &results_with_statistics(&out), "cit-smoke on 2 x 2 ranks");
+}
+
+#[test]
+fn a_gas_drifting_across_the_ranks_is_the_serial_run() {
+    // The gas with a mean velocity of 20 along y and z (twice its
+    // fluctuation): the particles cross the blocks' faces all the time,
+    // migrate often, and arrive from beyond the margin the ghosts were
+    // chosen with; the neighbour lists are carried across the migrations
+    // only while every own particle's partners are held (else rebuilt).
+    let drifting = |extra: &str| {
+        let text = gas_text("", extra);
+        let text = text.replace("seed = 7", "seed = 7\nvelocity = [0.0, 20.0, 20.0]");
+        assert!(text.contains("velocity = [0.0, 20.0, 20.0]"));
+        TempCase::new(&text)
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let s = run_alone(&drifting(""), dir.path());
+    let want = results(&s);
+    let contacts: f64 = mesoflow_suite::column(&s, "n_contacts").iter().sum();
+    assert!(
+        contacts > 1000.0,
+        "the gas collides ({contacts} contacts over the rows)"
+    );
+    for (np, grid) in [(4, "2, 2"), (3, "1, 3")] {
+        let out = dir.path().join(format!("r{np}-{}", grid.replace(", ", "x")));
+        run_on(np, &drifting(&format!("[parallel]\ngrid = [{grid}]")), &out, &[]);
+        same(&want, &results(&out), &format!("drifting, {np} ranks on {grid}"));
+    }
+}
+
+#[test]
+fn a_pair_that_drifts_into_a_rank_between_two_list_builds_collides_as_in_the_serial_run() {
+    // Two unit spheres moving together at 5 along y, closing at 0.4 along
+    // x, start on rank 0's block (y in [0, 10)) 3.5 beyond the reach of
+    // rank 1's ghosts; they enter rank 1's block and migrate to it at step
+    // 80, between two list builds, and collide from step ~101. Rank 1 had
+    // not seen them at its last build, so its list cannot be carried
+    // across that migration: it must be rebuilt, or the contact is lost.
+    let scene = mesoflow_suite::UNIT_PAIR_SCENE
+        .replace("domain = [10.0, 10.0, 10.0]", "domain = [20.0, 20.0, 20.0]")
+        .replace("cells = [5, 5, 5]", "cells = [10, 10, 10]");
+    assert!(scene.contains("[20.0, 20.0, 20.0]") && scene.contains("[10, 10, 10]"));
+    let pair = |extra: &str| {
+        let c = TempCase::new(&format!(
+            "{scene}[time]\ndt = 0.01\nsteps = 150\n[particles]\narrangement = \"file\"\nfile = \"pair.csv\"\n\
+             [fluid]\nmodel = \"prescribed\"\n[collisions]\nmodel = \"soft-sphere\"\nrestitution = 0.9\n\
+             tau_col = 0.1\nsteps_per_collision = 10\n[output]\nmonitor_every = 1\nparticles_every = 10\n{extra}"
+        ));
+        std::fs::write(
+            c.dir.path().join("pair.csv"),
+            "x,y,z,u,v,w\n9.3,6.0,10.0,0.2,5.0,0.0\n10.7,6.0,10.0,-0.2,5.0,0.0\n",
+        )
+        .unwrap();
+        c
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let s = run_alone(&pair(""), dir.path());
+    let contacts = mesoflow_suite::column(&s, "n_contacts");
+    let first = contacts.iter().position(|c| *c > 0.0).expect("the pair collides");
+    assert!((90..120).contains(&first), "the contact starts at row {first}");
+    let out = dir.path().join("r2");
+    run_on(2, &pair("[parallel]\ngrid = [2, 1]"), &out, &[]);
+    same(&results(&s), &results(&out), "the drifting pair on 2 ranks");
+    // Rank 0's lists were carried across migrations too.
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap();
+    let carries: u64 = count(&summary, "\"neighbour_list_carries\": ");
+    assert!(carries > 0, "{summary}");
 }
 
 #[test]

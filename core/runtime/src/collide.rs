@@ -123,6 +123,8 @@ pub struct Collider {
     frame_given: Option<[f64; 3]>,
     /// Verlet-list builds so far, and their wall time.
     pub builds: u64,
+    /// Lists carried into a new array ([`Collider::carry`]) so far.
+    pub carries: u64,
     /// Wall time spent in Verlet-list builds.
     pub build_time: std::time::Duration,
 }
@@ -253,6 +255,7 @@ impl Collider {
             owned: Vec::new(),
             frame_given: None,
             builds: 0,
+            carries: 0,
             build_time: std::time::Duration::ZERO,
         })
     }
@@ -574,6 +577,49 @@ impl Collider {
     /// each other's particles).
     pub fn needs_list(&self, p: &Particles, dt: f64) -> bool {
         self.built_at != Some(p.reorders) || self.moved + self.speed * dt > 0.5 * self.built_skin
+    }
+
+    /// Whether the list was built over (or carried into) the array `p`
+    /// (else the next [`Collider::compute`] rebuilds it, whatever the
+    /// motion).
+    pub fn has_list_for(&self, p: &Particles) -> bool {
+        self.built_at == Some(p.reorders)
+    }
+
+    /// The largest motion of any particle in the list's frame since the
+    /// build (summed over the sub-steps) and the skin of the build: the
+    /// list holds while the motion and the next sub-step's stay within
+    /// half the skin.
+    pub fn motion_and_skin(&self) -> (f64, f64) {
+        (self.moved, self.built_skin)
+    }
+
+    /// Take `moved` as the motion since the build (a distributed run's
+    /// ranks take the largest of theirs: their lists hold each other's
+    /// particles, which move from rank to rank).
+    pub fn set_moved(&mut self, moved: f64) {
+        self.moved = moved;
+    }
+
+    /// Carry the list into the array `p`: `map[k]` is the index in `p` of
+    /// particle `k` of the array the list was built over, or `u32::MAX`
+    /// for one `p` does not hold, whose pairs are dropped. The list stays
+    /// the list of the particles it lists; it is complete for a particle of
+    /// `p` only if all the particles within its reach at the build are in
+    /// `p` too, which the caller ensures (a distributed rank's own
+    /// particles after a migration: `sim::distributed`).
+    pub fn carry(&mut self, map: &[u32], p: &Particles) {
+        self.cand.retain_mut(|v| {
+            let (a, b) = (map[(*v >> 32) as usize], map[(*v & 0xffff_ffff) as usize]);
+            if a == u32::MAX || b == u32::MAX {
+                return false;
+            }
+            *v = key(a, b);
+            true
+        });
+        self.cand.par_sort_unstable();
+        self.built_at = Some(p.reorders);
+        self.carries += 1;
     }
 
     /// The skin a build at the largest speed `speed` (in the list's frame)

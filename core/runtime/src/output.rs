@@ -629,6 +629,7 @@ fn write_summary(
         "stationarity_window": sim.case.spec.output.stationarity_window,
         "stationarity_tolerance": sim.case.spec.output.stationarity_tolerance,
         "neighbour_list_builds": sim.collider.as_ref().map(|c| c.builds),
+        "neighbour_list_carries": sim.collider.as_ref().map(|c| c.carries),
         "neighbour_list_build_s": sim.collider.as_ref().map(|c| c.build_time.as_secs_f64()),
         "checkpoints": sim.timers.checkpoints,
         "checkpoint_s": sim.timers.checkpoint.as_secs_f64(),

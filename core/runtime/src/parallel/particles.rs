@@ -179,6 +179,21 @@ impl Columns {
         c
     }
 
+    /// [`Columns::to_particles`], without copying.
+    pub fn into_particles(self) -> crate::particles::Particles {
+        assert_eq!(self.val.len(), PARTICLE_VALUES, "particle columns");
+        let mut v = self.val.into_iter();
+        let mut next = || v.next().unwrap_or_default();
+        crate::particles::Particles {
+            id: self.id,
+            x: [next(), next(), next()],
+            u: [next(), next(), next()],
+            w: [next(), next(), next()],
+            d: next(),
+            ..Default::default()
+        }
+    }
+
     /// The particles of [`PARTICLE_VALUES`] columns as the runtime holds
     /// them (no cell starts: a rank's particles are not the whole box's).
     pub fn to_particles(&self) -> crate::particles::Particles {
@@ -243,16 +258,42 @@ impl Columns {
 /// index among them) or a ghost (its index in `ghosts`).
 pub fn with_ghosts(own: &Columns, ghosts: &Columns) -> (Columns, Vec<(bool, u32)>) {
     let key = |c: &Columns, i: usize| (c.prev_cell[i], c.prev_place[i]);
-    let mut order: Vec<((u64, u64), bool, u32)> = (0..own.len())
-        .map(|i| (key(own, i), true, i as u32))
-        .chain((0..ghosts.len()).map(|i| (key(ghosts, i), false, i as u32)))
-        .collect();
-    order.sort_unstable();
-    let mut all = own.empty_like();
-    for &(_, mine, i) in &order {
-        all.push_from(if mine { own } else { ghosts }, i as usize);
+    assert!(
+        (1..own.len()).all(|i| key(own, i - 1) < key(own, i)),
+        "the own particles in the serial order"
+    );
+    // The ghosts sorted, then merged with the own particles (already in
+    // order).
+    let mut g: Vec<u32> = (0..ghosts.len() as u32).collect();
+    g.sort_unstable_by_key(|&i| key(ghosts, i as usize));
+    let mut from = Vec::with_capacity(own.len() + g.len());
+    let (mut a, mut b) = (0usize, 0usize);
+    while a < own.len() || b < g.len() {
+        let take_own = b == g.len() || (a < own.len() && key(own, a) < key(ghosts, g[b] as usize));
+        if take_own {
+            from.push((true, a as u32));
+            a += 1;
+        } else {
+            from.push((false, g[b]));
+            b += 1;
+        }
     }
-    (all, order.into_iter().map(|(_, mine, i)| (mine, i)).collect())
+    let mut all = Columns {
+        id: Vec::with_capacity(from.len()),
+        val: vec![Vec::with_capacity(from.len()); own.val.len()],
+        prev_cell: Vec::with_capacity(from.len()),
+        prev_place: Vec::with_capacity(from.len()),
+    };
+    let pick = |mine: bool| if mine { own } else { ghosts };
+    all.id.extend(from.iter().map(|&(m, i)| pick(m).id[i as usize]));
+    all.prev_cell
+        .extend(from.iter().map(|&(m, i)| pick(m).prev_cell[i as usize]));
+    all.prev_place
+        .extend(from.iter().map(|&(m, i)| pick(m).prev_place[i as usize]));
+    for (k, col) in all.val.iter_mut().enumerate() {
+        col.extend(from.iter().map(|&(m, i)| pick(m).val[k][i as usize]));
+    }
+    (all, from)
 }
 
 /// From [`with_ghosts`]'s sources: which particles are own, and the
@@ -490,7 +531,8 @@ pub fn ghosts_within(cart: &Cart<'_>, mesh: &MeshV1, reach: Reach, p: &Columns) 
     same_columns(cart, p);
     let b = cart.block;
     let [nx, ny, _] = mesh.cells;
-    let mut all = p.clone();
+    // The particles held: the own ones (`p`), then the ghosts so far.
+    let own = p.len();
     let mut ghosts = p.empty_like();
     let mut plan = GhostPlan::default();
     for d in [1usize, 2] {
@@ -526,16 +568,19 @@ pub fn ghosts_within(cart: &Cart<'_>, mesh: &MeshV1, reach: Reach, p: &Columns) 
             Reach::Distance(_) => (mesh.cells[d] as f64 * h, cells as f64 * h),
         };
         let signed = |t: f64| if t >= width + (n - width) / 2.0 { t - n } else { t };
-        let place = |i: usize| match reach {
-            Reach::Layers(_) => {
-                let g = all.cell(mesh, i);
-                let v = if d == 1 { (g / nx) % ny } else { g / (nx * ny) };
-                signed(((v + mesh.cells[d] - off) % mesh.cells[d]) as f64)
+        let place = |i: usize| {
+            let (c, i) = if i < own { (p, i) } else { (&ghosts, i - own) };
+            match reach {
+                Reach::Layers(_) => {
+                    let g = c.cell(mesh, i);
+                    let v = if d == 1 { (g / nx) % ny } else { g / (nx * ny) };
+                    signed(((v + mesh.cells[d] - off) % mesh.cells[d]) as f64)
+                }
+                Reach::Distance(_) => signed((c.val[d][i] - mesh.origin[d] - off as f64 * h).rem_euclid(n)),
             }
-            Reach::Distance(_) => signed((all.val[d][i] - mesh.origin[d] - off as f64 * h).rem_euclid(n)),
         };
         let (mut lo, mut hi) = (Vec::new(), Vec::new());
-        for i in 0..all.len() {
+        for i in 0..own + ghosts.len() {
             let l = place(i);
             if l < r {
                 lo.push(i as u32);
@@ -562,21 +607,27 @@ pub fn ghosts_within(cart: &Cart<'_>, mesh: &MeshV1, reach: Reach, p: &Columns) 
             from_lo: from_lo_n[0] as usize,
             from_hi: from_hi_n[0] as usize,
         };
-        step.send(cart, &mut all, &mut ghosts);
+        step.send(cart, p, &mut ghosts);
         plan.steps.push(step);
     }
     (ghosts, plan)
 }
 
 impl GhostStep {
-    /// Send the planned records of `all` (the own particles and the
-    /// ghosts so far) and append those received to both.
-    fn send(&self, cart: &Cart<'_>, all: &mut Columns, ghosts: &mut Columns) {
-        let w = all.words();
+    /// Send the planned records of the own particles `own` followed by
+    /// the ghosts so far, and append those received to the ghosts.
+    fn send(&self, cart: &Cart<'_>, own: &Columns, ghosts: &mut Columns) {
+        let w = own.words();
+        let n = own.len();
         let pack = |idx: &[u32]| {
             let mut v = Vec::with_capacity(idx.len() * w);
             for &i in idx {
-                all.pack(i as usize, &mut v);
+                let i = i as usize;
+                if i < n {
+                    own.pack(i, &mut v);
+                } else {
+                    ghosts.pack(i - n, &mut v);
+                }
             }
             v
         };
@@ -585,7 +636,6 @@ impl GhostStep {
         let mut from_hi = vec![0u64; self.from_hi * w];
         cart.shift_exchange(self.d, &lo, &hi, &mut from_lo, &mut from_hi);
         for rec in from_lo.chunks_exact(w).chain(from_hi.chunks_exact(w)) {
-            all.unpack(rec);
             ghosts.unpack(rec);
         }
     }

@@ -61,6 +61,18 @@ pub struct Distributed {
     /// block's width along a split direction (none split: no limit).
     contact: f64,
     thinnest: f64,
+    /// At the last build: the skin, the distance from the block within
+    /// which a particle's partners were all held (the strays and a
+    /// margin), those particles' ids (sorted), and the list's frame.
+    build_skin: f64,
+    allowance: f64,
+    complete: Vec<u64>,
+    frame: [f64; 3],
+    /// Time since the last build.
+    since_build: f64,
+    /// The own particles changed (a migration) since the ghosts were
+    /// chosen.
+    migrated: bool,
 }
 
 impl Distributed {
@@ -82,6 +94,46 @@ impl Distributed {
     /// The farthest an own particle has gone out of this rank's block
     /// (along a split direction) since the last migration.
     fn stray(&self, mesh: &MeshV1, p: &Particles) -> f64 {
+        (0..p.len()).map(|i| self.outside(mesh, p, i)).fold(0.0, f64::max)
+    }
+
+    /// Hold the own particles `p` and the ghosts within `reach` of the
+    /// block in one array in the serial order (`ext`), with the plan to
+    /// refresh the ghosts and where each particle of `ext` comes from.
+    fn choose_ghosts(&mut self, mesh: &MeshV1, p: &Particles, reach: f64, rho: f64) {
+        let own = self.columns(p);
+        let (g, plan) = ghosts_within(&self.cart, mesh, Reach::Distance(reach), &own);
+        let (all, from) = with_ghosts(&own, &g);
+        let (owned, to_own) = ownership(&from);
+        let mut ext = all.into_particles();
+        // A new array: the list follows no permutation into it.
+        ext.reorders = self.ext.reorders + 2;
+        self.ext_of = from;
+        self.ext_mass = ext
+            .d
+            .iter()
+            .map(|d| rho * std::f64::consts::PI * d * d * d / 6.0)
+            .collect();
+        self.ext = ext;
+        self.owned = owned;
+        self.to_own = to_own;
+        self.plan = Some(plan);
+    }
+
+    /// The ids, sorted, of the particles of `p` within `allowance` of this
+    /// rank's block along the split directions.
+    fn within(&self, mesh: &MeshV1, p: &Particles, allowance: f64) -> Vec<u64> {
+        let mut ids: Vec<u64> = (0..p.len())
+            .filter(|&i| self.outside(mesh, p, i) <= allowance)
+            .map(|i| p.id[i])
+            .collect();
+        ids.sort_unstable();
+        ids
+    }
+
+    /// How far particle `i` of `p` lies outside this rank's block along the
+    /// split directions (0 inside), periodically (the nearer side).
+    fn outside(&self, mesh: &MeshV1, p: &Particles, i: usize) -> f64 {
         let b = self.cart.block;
         let mut most = 0.0f64;
         for d in [1usize, 2] {
@@ -91,13 +143,32 @@ impl Distributed {
             let h = mesh.spacing[d];
             let (l, w) = (mesh.cells[d] as f64 * h, b.cells[d] as f64 * h);
             let lo = mesh.origin[d] + b.offset[d] as f64 * h;
-            for &x in &p.x[d] {
-                let t = (x - lo).rem_euclid(l);
-                let s = if t >= w + (l - w) / 2.0 { t - l } else { t };
-                most = most.max(-s).max(s - w);
-            }
+            let t = (p.x[d][i] - lo).rem_euclid(l);
+            let s = if t >= w + (l - w) / 2.0 { t - l } else { t };
+            most = most.max(-s).max(s - w);
         }
         most
+    }
+
+    /// The ghosts' reach when the list is carried across a migration: a
+    /// partner of a particle within the allowance of the block at the
+    /// build was within the allowance and the contact reach of it then,
+    /// and has since moved by at most half the skin in the list's frame
+    /// plus the frame's own drift across the split directions.
+    fn carry_reach(&self) -> f64 {
+        let drift = (1..3)
+            .filter(|&d| self.cart.decomp.grid[d - 1] > 1)
+            .map(|d| self.frame[d].abs() * self.since_build)
+            .fold(0.0, f64::max);
+        self.allowance + self.contact + 0.5 * self.build_skin + drift
+    }
+
+    /// Whether the list can be carried across the migration that gave this
+    /// rank the particles `ids`: each was within the allowance of the block
+    /// at the build, and the carry's reach fits in the thinnest block (the
+    /// particles have just migrated: none has strayed).
+    fn can_carry(&self, ids: &[u64]) -> bool {
+        self.carry_reach() <= self.thinnest && ids.iter().all(|id| self.complete.binary_search(id).is_ok())
     }
 
     /// The largest of `v` over the ranks.
@@ -160,6 +231,12 @@ impl Simulation {
             ghost_motion: Vec::new(),
             contact: 0.0,
             thinnest: f64::INFINITY,
+            build_skin: 0.0,
+            allowance: 0.0,
+            complete: Vec::new(),
+            frame: [0.0; 3],
+            since_build: 0.0,
+            migrated: false,
         };
         let d = Distributed {
             thinnest: (1..3)
@@ -193,10 +270,10 @@ impl Simulation {
     /// the per-particle work arrays sized for them.
     fn take_particles(&mut self, mut cols: Columns) {
         let Some(d) = &mut self.dist else { return };
-        d.plan = None;
+        d.migrated = true;
         d.key_cell = std::mem::take(&mut cols.prev_cell);
         d.key_place = std::mem::take(&mut cols.prev_place);
-        let mut p = cols.to_particles();
+        let mut p = cols.into_particles();
         p.reorders = self.particles.reorders + 1;
         let n = p.len();
         let s = &mut self.scratch;
@@ -227,10 +304,16 @@ impl Simulation {
 
     /// The collision stage of one rank: the contacts of its particles
     /// against the ghosts, in the serial order (see the module's notes).
+    ///
     /// The ranks rebuild their neighbour lists together, when one of them
-    /// needs to or the particles migrated; the ghosts are chosen then (all
-    /// the neighbours' particles within a list's reach of where the own
-    /// particles may be) and refreshed in place between builds.
+    /// needs to; the ghosts are chosen then (all the neighbours' particles
+    /// within a list's reach of where the own particles may be, and a
+    /// margin) and refreshed in place between builds. After a migration
+    /// the list is carried into the new array (own particles and ghosts
+    /// chosen anew) when every own particle was, at the build, within the
+    /// margin of the block: then every particle that could be its partner
+    /// was in the array the list was built over, and is in the new one
+    /// (see [`Distributed::carry_reach`]).
     pub(super) fn collide_distributed(&mut self) -> Result<()> {
         self.refresh_masses();
         let mesh = self.mesh;
@@ -243,62 +326,85 @@ impl Simulation {
         let d: &mut Distributed = d;
         let p = &self.particles;
         // One exchange for what the ranks decide together: whether a list
-        // is stale, the largest speed (the pair search's bound must hold
-        // for the ghosts too), and the sums of the ranks' common frame for
-        // the motion bounds, the mean velocity (in any order: it bounds
-        // motion, it changes no result).
+        // must be rebuilt (no list yet, or a migration it cannot be carried
+        // across), the motion since the build, the speed bound and the
+        // skin (the lists hold each other's particles: the largest motion
+        // and speed against the thinnest skin), and the sums of the ranks'
+        // common frame for a build, the mean velocity (in any order: it
+        // bounds motion, it changes no result).
         let n = p.len();
-        let stale = d.plan.is_none() || col.needs_list(&d.ext, dt);
-        let mut part = [0.0, 0.0, 0.0, n as f64, f64::from(u8::from(stale)), col.speed_bound()];
+        let fresh = d.plan.is_none() || !col.has_list_for(&d.ext);
+        let carry = d.migrated && !fresh;
+        let cannot_carry = carry && !d.can_carry(&self.particles.id);
+        let (moved, skin) = col.motion_and_skin();
+        let mut part = [
+            0.0,
+            0.0,
+            0.0,
+            n as f64,
+            f64::from(u8::from(fresh || cannot_carry)),
+            col.speed_bound(),
+            moved,
+            skin,
+        ];
         for c in 0..3 {
             part[c] = p.u[c].iter().sum();
         }
         let all = d.cart.all_gather(&part);
-        let rebuild = all.iter().any(|r| r[4] != 0.0);
+        let moved = all.iter().map(|r| r[6]).fold(0.0, f64::max);
+        let speed = all.iter().map(|r| r[5]).fold(0.0, f64::max);
+        let skin = all.iter().map(|r| r[7]).fold(f64::INFINITY, f64::min);
+        let rebuild = all.iter().any(|r| r[4] != 0.0) || moved + speed * dt > 0.5 * skin;
         let total = all.iter().map(|r| r[3]).sum::<f64>().max(1.0);
         let frame = [0, 1, 2].map(|c| all.iter().map(|r| r[c]).sum::<f64>() / total);
+        col.set_moved(moved);
         if !rebuild {
-            col.note_motion(0.0, all.iter().map(|r| r[5]).fold(0.0, f64::max));
+            col.note_motion(0.0, speed);
         }
         if rebuild {
             // Ghosts within a list's reach of every own particle: the
-            // layers the particles have strayed from the block, plus the
+            // distance the particles have strayed from the block, plus the
             // diameter and the build's skin at the largest speed in the
-            // frame, in layers.
+            // frame, plus a margin for the particles that arrive before
+            // the next build.
             let vmax = (0..n)
                 .map(|i| (0..3).map(|c| (p.u[c][i] - frame[c]).powi(2)).sum::<f64>().sqrt())
                 .fold(0.0, f64::max);
             let m = d.max(&[d.stray(&mesh, p), vmax]);
-            d.contact = d.d_max + col.build_skin(m[1], dt);
-            let reach = m[0] + d.contact;
+            let skin = col.build_skin(m[1], dt);
+            d.contact = d.d_max + skin;
+            d.build_skin = skin;
+            d.allowance = m[0] + skin;
+            let reach = d.allowance + d.contact;
             // Particles within reach of the block lie in the neighbours'
             // blocks, and are theirs, while the strays and the reach fit
             // in the thinnest block.
             if m[0] + reach > d.thinnest {
                 bail!(
-                    "stage collide at t = {time}: the contacts of a rank's particles reach {reach:.3e} into its neighbours' blocks ({:.3e} strayed since the last migration, {:.3e} of diameter and neighbour-list skin), beyond what the thinnest block ({:.3e}) holds: run on fewer ranks along the split directions or with a smaller time step",
+                    "stage collide at t = {time}: the contacts of a rank's particles reach {reach:.3e} into its neighbours' blocks ({:.3e} strayed since the last migration, {:.3e} of diameter and neighbour-list skin, {skin:.3e} of margin), beyond what the thinnest block ({:.3e}) holds: run on fewer ranks along the split directions or with a smaller time step",
                     m[0],
                     d.contact,
                     d.thinnest
                 );
             }
-            let own = d.columns(p);
-            let (g, plan) = ghosts_within(&d.cart, &mesh, Reach::Distance(reach), &own);
-            let (all, from) = with_ghosts(&own, &g);
-            let (owned, to_own) = ownership(&from);
-            let mut ext = all.to_particles();
-            // A new array: the list follows no permutation into it.
-            ext.reorders = d.ext.reorders + 2;
-            d.ext_of = from;
-            d.ext_mass = ext
-                .d
+            d.choose_ghosts(&mesh, p, reach, rho);
+            // The particles whose partners are all held: those within the
+            // allowance of the block.
+            d.complete = d.within(&mesh, &d.ext, d.allowance);
+            d.frame = frame;
+            d.since_build = 0.0;
+        } else if carry {
+            // The same list, into the array of the own particles after the
+            // migration and the ghosts within the carry's reach.
+            let old_ids = std::mem::take(&mut d.ext.id);
+            d.choose_ghosts(&mesh, p, d.carry_reach(), rho);
+            let at: rustc_hash::FxHashMap<u64, u32> =
+                d.ext.id.iter().enumerate().map(|(k, &id)| (id, k as u32)).collect();
+            let map: Vec<u32> = old_ids
                 .iter()
-                .map(|d| rho * std::f64::consts::PI * d * d * d / 6.0)
+                .map(|id| at.get(id).copied().unwrap_or(u32::MAX))
                 .collect();
-            d.ext = ext;
-            d.owned = owned;
-            d.to_own = to_own;
-            d.plan = Some(plan);
+            col.carry(&map, &d.ext);
         } else if let Some(plan) = &d.plan {
             // The same ghosts, moved: only their motion travels.
             plan.refresh_motion(&d.cart, p, &mut d.ghost_motion);
@@ -317,6 +423,7 @@ impl Simulation {
                 }
             }
         }
+        d.migrated = false;
         col.compute_with_ghosts(
             &d.ext,
             &d.owned,
@@ -325,6 +432,7 @@ impl Simulation {
             dt,
             SharedList { rebuild, frame },
         )?;
+        d.since_build += dt;
         col.commit_history(&d.ext);
         col.localize(&d.to_own);
         Ok(())
