@@ -3,7 +3,8 @@
 //! the serial answer computed from the whole box, the halo exchange
 //! (ghosts = periodic images, edges and corners included), the pencil
 //! transposes, a distributed 3-D real FFT and its inverse (= the serial
-//! `Fft3`), the fixed-order sum, the gathering of blocks, the migration of
+//! `Fft3`), the fixed-order sum, the gathering of blocks (to every rank and
+//! to rank 0), the migration of
 //! moved particles (each rank's = the runtime's serial sort of its cells,
 //! in its order), the ghost particles (= brute force) and the deposition
 //! into each block (= the serial deposition); here the grids
@@ -57,7 +58,7 @@ fn check(np: usize, args: &[&str]) -> String {
         out.status,
         String::from_utf8_lossy(&out.stderr)
     );
-    assert_eq!(text.lines().filter(|l| l.starts_with("ok ")).count(), 9, "{text}");
+    assert_eq!(text.lines().filter(|l| l.starts_with("ok ")).count(), 10, "{text}");
     sum_line(&text)
 }
 

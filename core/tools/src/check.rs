@@ -374,7 +374,7 @@ fn distributed(
     )?;
     // Today every rank holds the whole gas and coupling fields; at each
     // output and statistics sample it sends its particles' records (id,
-    // key, 14 values) and receives everyone's, and rank 0 builds the
+    // key, 14 values) to rank 0, which receives everyone's and builds the
     // whole particle arrays (14 values) and their order (2 words).
     let per_particle: u64 = fp.shares.iter().map(|s| s.particle_bytes).sum();
     let whole = |b: u64| b.saturating_sub(per_particle) as f64 + per_particle as f64 * share + base as f64;
@@ -390,7 +390,7 @@ fn distributed(
     match mesoflow::Simulation::distributable(case) {
         Ok(()) => writeln!(
             o,
-            "  runs distributed: `mpirun -np {n} mesoflow run {}` (the same results as on one rank, bit for bit; so far every rank also advances the whole gas, and holds the whole particle set when the run starts, at each output and at each statistics sample)",
+            "  runs distributed: `mpirun -np {n} mesoflow run {}` (the same results as on one rank, bit for bit; so far every rank also advances the whole gas and builds the whole particle set when the run starts, and rank 0 gathers it at each output and statistics sample)",
             case.file
         )?,
         Err(e) => writeln!(o, "  not runnable on several ranks yet: {e}")?,

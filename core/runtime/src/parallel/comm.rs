@@ -206,6 +206,31 @@ mod engine {
         c.all_gather_varcount_into(send, &mut r);
     }
 
+    /// Every rank's `send` into rank 0's `recv` (partitioned by `rc`,
+    /// `rd`; empty elsewhere).
+    pub fn gatherv(c: &CartesianCommunicator, send: &[u64], recv: &mut [u64], rc: &[i32], rd: &[i32]) {
+        let root = c.process_at_rank(0);
+        if c.rank() == 0 {
+            let mut r = PartitionMut::new(recv, rc, rd);
+            root.gather_varcount_into_root(send, &mut r);
+        } else {
+            root.gather_varcount_into(send);
+        }
+    }
+
+    /// Every rank's `n` on rank 0 (elsewhere: empty).
+    pub fn gather_count(c: &CartesianCommunicator, n: u64) -> Vec<u64> {
+        let root = c.process_at_rank(0);
+        if c.rank() == 0 {
+            let mut all = vec![0u64; c.size() as usize];
+            root.gather_into_root(&n, &mut all[..]);
+            all
+        } else {
+            root.gather_into(&n);
+            Vec::new()
+        }
+    }
+
     pub fn allgather_count(c: &CartesianCommunicator, n: u64) -> Vec<u64> {
         let mut all = vec![0u64; c.size() as usize];
         c.all_gather_into(&n, &mut all[..]);
@@ -477,6 +502,33 @@ impl Cart<'_> {
             let (rc, rd) = layout(&lens, w);
             let mut all = vec![T::default(); lens.iter().sum()];
             engine::allgatherv(&grid.cart, words(local), words_mut(&mut all), &rc, &rd);
+            let mut out = Vec::with_capacity(lens.len());
+            let mut at = 0;
+            for n in lens {
+                out.push(all[at..at + n].to_vec());
+                at += n;
+            }
+            return out;
+        }
+        unreachable!("a grid of several ranks without MPI");
+    }
+
+    /// Every rank's `local`, rank after rank, on rank 0 (the others get
+    /// none): [`Cart::all_gather`] for what rank 0 alone needs.
+    pub fn gather<T: Plain + Default>(&self, local: &[T]) -> Vec<Vec<T>> {
+        if self.decomp.ranks() == 1 {
+            return vec![local.to_vec()];
+        }
+        #[cfg(feature = "mpi")]
+        if let Some(grid) = &self.grid {
+            let w = width::<T>();
+            let lens: Vec<usize> = engine::gather_count(&grid.cart, local.len() as u64)
+                .into_iter()
+                .map(|n| n as usize)
+                .collect();
+            let (rc, rd) = layout(&lens, w);
+            let mut all = vec![T::default(); lens.iter().sum()];
+            engine::gatherv(&grid.cart, words(local), words_mut(&mut all), &rc, &rd);
             let mut out = Vec::with_capacity(lens.len());
             let mut at = 0;
             for n in lens {

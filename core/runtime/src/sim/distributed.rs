@@ -540,8 +540,8 @@ impl Simulation {
     /// holds it: every rank's particles gathered in the serial order with
     /// the fluid at them and their deposition weights, every contact's
     /// history, the contact counts summed and the largest overlap. Alone,
-    /// `f` sees the state as it is. Every rank calls this together; the
-    /// others get `None`.
+    /// `f` sees the state as it is. Every rank calls this together and
+    /// sends its part to rank 0; the others get `None`.
     pub fn global<R>(&mut self, f: impl FnOnce(&mut Simulation) -> Result<R>) -> Result<Option<R>> {
         let Some(d) = &self.dist else {
             return f(self).map(Some);
@@ -569,7 +569,7 @@ impl Simulation {
             }
             rec.push(s.weight[i].to_bits());
         }
-        let recs = d.cart.all_gather(&rec).concat();
+        let recs = d.cart.gather(&rec).concat();
         // Contacts: the pair's ids and its history, from every rank that
         // holds it (the same values); the counts and the largest overlap.
         let (hl, mut hist, stats) = match &self.collider {
@@ -583,8 +583,8 @@ impl Simulation {
             }
             None => (0, Vec::new(), [0.0; 2]),
         };
-        hist = d.cart.all_gather(&hist).concat();
-        let counts = d.cart.all_gather(&stats);
+        hist = d.cart.gather(&hist).concat();
+        let counts = d.cart.gather(&stats);
         if d.cart.rank != 0 {
             return Ok(None);
         }
