@@ -127,26 +127,69 @@ impl Columns {
     /// Sort by cell as the serial runtime does (stable, from the current
     /// order) and record the key of this order: for the particles of a
     /// serial run, or of a rank after [`migrate`].
+    ///
+    /// The serial order of the last sort is the key's order; the new one
+    /// is by cell, stably from it: a sort by key (adaptive: a rank's
+    /// particles after a migration are sorted runs, the ones that stayed
+    /// and those from each sender), then a counting sort by cell over the
+    /// cells the particles occupy (a rank's block, after a migration).
     pub fn sort_serial(&mut self, mesh: &MeshV1) {
         let n = self.len();
+        let mut by_key: Vec<u32> = (0..n as u32).collect();
+        by_key.sort_by_key(|&i| (self.prev_cell[i as usize], self.prev_place[i as usize]));
         let cells: Vec<usize> = (0..n).map(|i| self.cell(mesh, i)).collect();
-        let mut perm: Vec<usize> = (0..n).collect();
-        perm.sort_by_key(|&i| (cells[i], self.prev_cell[i], self.prev_place[i]));
-        let mut out = self.empty_like();
-        for &i in &perm {
-            out.push_from(self, i);
+        // The cells' range along y and z (x is whole), for the counts.
+        let [nx, ny, _] = mesh.cells;
+        let (mut lo, mut hi) = ([usize::MAX; 2], [0usize; 2]);
+        for &c in &cells {
+            let (j, k) = ((c / nx) % ny, c / (nx * ny));
+            lo = [lo[0].min(j), lo[1].min(k)];
+            hi = [hi[0].max(j), hi[1].max(k)];
         }
+        let span = if n == 0 {
+            [0, 0]
+        } else {
+            [hi[0] + 1 - lo[0], hi[1] + 1 - lo[1]]
+        };
+        let local = |c: usize| {
+            let (i, j, k) = (c % nx, (c / nx) % ny, c / (nx * ny));
+            i + nx * ((j - lo[0]) + span[0] * (k - lo[1]))
+        };
+        let mut start = vec![0usize; nx * span[0] * span[1] + 1];
+        for &c in &cells {
+            start[local(c) + 1] += 1;
+        }
+        for m in 1..start.len() {
+            start[m] += start[m - 1];
+        }
+        let mut perm = vec![0u32; n];
+        for &i in &by_key {
+            let l = local(cells[i as usize]);
+            perm[start[l]] = i;
+            start[l] += 1;
+        }
+        let take = |v: &[u64]| perm.iter().map(|&i| v[i as usize]).collect::<Vec<u64>>();
+        let mut out = Columns {
+            id: take(&self.id),
+            val: self
+                .val
+                .iter()
+                .map(|v| perm.iter().map(|&i| v[i as usize]).collect())
+                .collect(),
+            prev_cell: Vec::with_capacity(n),
+            prev_place: Vec::with_capacity(n),
+        };
         // The new key: the cell, and the place in it.
         let mut place = 0;
         for m in 0..n {
-            let c = cells[perm[m]] as u64;
+            let c = cells[perm[m] as usize] as u64;
             place = if m > 0 && out.prev_cell[m - 1] == c {
                 place + 1
             } else {
                 0
             };
-            out.prev_cell[m] = c;
-            out.prev_place[m] = place;
+            out.prev_cell.push(c);
+            out.prev_place.push(place);
         }
         *self = out;
     }
