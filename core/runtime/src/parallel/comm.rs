@@ -489,46 +489,38 @@ impl Cart<'_> {
 
     /// Every rank's `local`, rank after rank, on every rank.
     pub fn all_gather<T: Plain + Default>(&self, local: &[T]) -> Vec<Vec<T>> {
-        if self.decomp.ranks() == 1 {
-            return vec![local.to_vec()];
-        }
-        #[cfg(feature = "mpi")]
-        if let Some(grid) = &self.grid {
-            let w = width::<T>();
-            let lens: Vec<usize> = engine::allgather_count(&grid.cart, local.len() as u64)
-                .into_iter()
-                .map(|n| n as usize)
-                .collect();
-            let (rc, rd) = layout(&lens, w);
-            let mut all = vec![T::default(); lens.iter().sum()];
-            engine::allgatherv(&grid.cart, words(local), words_mut(&mut all), &rc, &rd);
-            let mut out = Vec::with_capacity(lens.len());
-            let mut at = 0;
-            for n in lens {
-                out.push(all[at..at + n].to_vec());
-                at += n;
-            }
-            return out;
-        }
-        unreachable!("a grid of several ranks without MPI");
+        self.gather_parts(local, true)
     }
 
     /// Every rank's `local`, rank after rank, on rank 0 (the others get
     /// none): [`Cart::all_gather`] for what rank 0 alone needs.
     pub fn gather<T: Plain + Default>(&self, local: &[T]) -> Vec<Vec<T>> {
+        self.gather_parts(local, false)
+    }
+
+    /// Every rank's `local`, rank after rank, on every rank (`everywhere`)
+    /// or on rank 0 alone.
+    fn gather_parts<T: Plain + Default>(&self, local: &[T], everywhere: bool) -> Vec<Vec<T>> {
         if self.decomp.ranks() == 1 {
             return vec![local.to_vec()];
         }
         #[cfg(feature = "mpi")]
         if let Some(grid) = &self.grid {
             let w = width::<T>();
-            let lens: Vec<usize> = engine::gather_count(&grid.cart, local.len() as u64)
-                .into_iter()
-                .map(|n| n as usize)
-                .collect();
+            let n = local.len() as u64;
+            let counts = if everywhere {
+                engine::allgather_count(&grid.cart, n)
+            } else {
+                engine::gather_count(&grid.cart, n)
+            };
+            let lens: Vec<usize> = counts.into_iter().map(|n| n as usize).collect();
             let (rc, rd) = layout(&lens, w);
             let mut all = vec![T::default(); lens.iter().sum()];
-            engine::gatherv(&grid.cart, words(local), words_mut(&mut all), &rc, &rd);
+            if everywhere {
+                engine::allgatherv(&grid.cart, words(local), words_mut(&mut all), &rc, &rd);
+            } else {
+                engine::gatherv(&grid.cart, words(local), words_mut(&mut all), &rc, &rd);
+            }
             let mut out = Vec::with_capacity(lens.len());
             let mut at = 0;
             for n in lens {
@@ -537,6 +529,7 @@ impl Cart<'_> {
             }
             return out;
         }
+        let _ = everywhere;
         unreachable!("a grid of several ranks without MPI");
     }
 

@@ -63,11 +63,10 @@ pub struct Distributed {
     thinnest: f64,
     /// At the last build: the skin, the distance from the block within
     /// which a particle's partners were all held (the strays and a
-    /// margin), those particles' ids (sorted), and the list's frame.
+    /// margin) and those particles' ids (sorted).
     build_skin: f64,
     allowance: f64,
     complete: Vec<u64>,
-    frame: [f64; 3],
     /// Time since the last build.
     since_build: f64,
     /// The own particles changed (a migration) since the ghosts were
@@ -154,11 +153,11 @@ impl Distributed {
     /// partner of a particle within the allowance of the block at the
     /// build was within the allowance and the contact reach of it then,
     /// and has since moved by at most half the skin in the list's frame
-    /// plus the frame's own drift across the split directions.
-    fn carry_reach(&self) -> f64 {
+    /// plus the drift of the list's `frame` across the split directions.
+    fn carry_reach(&self, frame: [f64; 3]) -> f64 {
         let drift = (1..3)
             .filter(|&d| self.cart.decomp.grid[d - 1] > 1)
-            .map(|d| self.frame[d].abs() * self.since_build)
+            .map(|d| frame[d].abs() * self.since_build)
             .fold(0.0, f64::max);
         self.allowance + self.contact + 0.5 * self.build_skin + drift
     }
@@ -167,8 +166,8 @@ impl Distributed {
     /// rank the particles `ids`: each was within the allowance of the block
     /// at the build, and the carry's reach fits in the thinnest block (the
     /// particles have just migrated: none has strayed).
-    fn can_carry(&self, ids: &[u64]) -> bool {
-        self.carry_reach() <= self.thinnest && ids.iter().all(|id| self.complete.binary_search(id).is_ok())
+    fn can_carry(&self, ids: &[u64], frame: [f64; 3]) -> bool {
+        self.carry_reach(frame) <= self.thinnest && ids.iter().all(|id| self.complete.binary_search(id).is_ok())
     }
 
     /// The largest of `v` over the ranks.
@@ -234,7 +233,6 @@ impl Simulation {
             build_skin: 0.0,
             allowance: 0.0,
             complete: Vec::new(),
-            frame: [0.0; 3],
             since_build: 0.0,
             migrated: false,
         };
@@ -335,7 +333,7 @@ impl Simulation {
         let n = p.len();
         let fresh = d.plan.is_none() || !col.has_list_for(&d.ext);
         let carry = d.migrated && !fresh;
-        let cannot_carry = carry && !d.can_carry(&self.particles.id);
+        let cannot_carry = carry && !d.can_carry(&self.particles.id, col.frame());
         let (moved, skin) = col.motion_and_skin();
         let mut part = [
             0.0,
@@ -391,13 +389,12 @@ impl Simulation {
             // The particles whose partners are all held: those within the
             // allowance of the block.
             d.complete = d.within(&mesh, &d.ext, d.allowance);
-            d.frame = frame;
             d.since_build = 0.0;
         } else if carry {
             // The same list, into the array of the own particles after the
             // migration and the ghosts within the carry's reach.
             let old_ids = std::mem::take(&mut d.ext.id);
-            d.choose_ghosts(&mesh, p, d.carry_reach(), rho);
+            d.choose_ghosts(&mesh, p, d.carry_reach(col.frame()), rho);
             let at: rustc_hash::FxHashMap<u64, u32> =
                 d.ext.id.iter().enumerate().map(|(k, &id)| (id, k as u32)).collect();
             let map: Vec<u32> = old_ids
