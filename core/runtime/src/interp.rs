@@ -204,6 +204,44 @@ pub struct FluidFields<'a> {
     pub centre: &'a [f64],
 }
 
+/// How many particles ahead [`interpolate_fluid`] locates stencils and
+/// prefetches their samples.
+const AHEAD: usize = 8;
+
+/// Prefetch, for each stencil of one particle (`axes`: faces and centres
+/// per axis), the lower x sample of each of its four (y, z) rows in every
+/// field it reads (empty fields skipped). A hint only: no value changes.
+#[inline(always)]
+fn prefetch_rows(mesh: &MeshV1, axes: &[[Axis; 2]; 3], read: &[[&[f64]; 3]; 4]) {
+    let n = mesh.cells;
+    for (c, fields) in read.iter().enumerate() {
+        // Stencil c: faces along c (c < 3), centres elsewhere.
+        let ax = |d: usize| axes[d][usize::from(d != c)];
+        let (x, y, z) = (ax(0), ax(1), ax(2));
+        for (j, kk) in [(y.lo, z.lo), (y.hi, z.lo), (y.lo, z.hi), (y.hi, z.hi)] {
+            let at = x.lo + n[0] * (j + n[1] * kk);
+            for field in fields.iter().filter(|f| !f.is_empty()) {
+                prefetch(field, at);
+            }
+        }
+    }
+}
+
+/// A prefetch hint for `field[at]` (out of range: none).
+#[inline(always)]
+fn prefetch(field: &[f64], at: usize) {
+    if let Some(v) = field.get(at) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: a prefetch reads nothing the program sees and cannot
+        // fault; the address is that of a live element.
+        unsafe {
+            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((v as *const f64).cast::<i8>());
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = v;
+    }
+}
+
 /// Particles per task of [`interpolate_fluid`]: each particle's values
 /// depend on nothing else, so the split changes no result; small enough
 /// that both threads get equal shares of a small suspension.
@@ -263,16 +301,45 @@ pub fn interpolate_fluid(
         ],
         n,
     );
+    // Per axis: the faces' stencil (shift 0) and the centres' (½).
+    let axes_of = |i: usize| -> [[Axis; 2]; 3] {
+        std::array::from_fn(|d| {
+            let s = (pos[d][i] - mesh.origin[d]) / mesh.spacing[d];
+            [Axis::at(s, mesh.cells[d]), Axis::at(s - 0.5, mesh.cells[d])]
+        })
+    };
+    // The fields each stencil reads: per face direction its velocity
+    // component and stress terms, then the centred field.
+    let read: [[&[f64]; 3]; 4] = std::array::from_fn(|c| {
+        if c == 3 {
+            [f.centre, &[], &[]]
+        } else {
+            let terms = f.stress.as_ref().map(|(_, t)| t[c]);
+            [
+                f.velocity[c],
+                terms.map_or(&[][..], |t| t[0].0),
+                terms.map_or(&[][..], |t| t[1].0),
+            ]
+        }
+    });
     outs.into_par_iter().enumerate().for_each(|(k, mut o)| {
         let b = k * FLUID_CHUNK;
         let len = (n - b).min(FLUID_CHUNK);
+        // The stencils of the next AHEAD particles, located early and
+        // their samples' rows prefetched: the sums wait for the cache far
+        // less than with one particle's loads in flight at a time.
+        let mut ring = [[[Axis { lo: 0, hi: 0, w: 0.0 }; 2]; 3]; AHEAD];
+        for (m, slot) in ring.iter_mut().enumerate().take(len) {
+            *slot = axes_of(b + m);
+            prefetch_rows(mesh, slot, &read);
+        }
         for m in 0..len {
-            let i = b + m;
-            // Per axis: the faces' stencil (shift 0) and the centres' (½).
-            let axes: [[Axis; 2]; 3] = std::array::from_fn(|d| {
-                let s = (pos[d][i] - mesh.origin[d]) / mesh.spacing[d];
-                [Axis::at(s, mesh.cells[d]), Axis::at(s - 0.5, mesh.cells[d])]
-            });
+            let axes = ring[m % AHEAD];
+            if m + AHEAD < len {
+                let next = &mut ring[m % AHEAD];
+                *next = axes_of(b + m + AHEAD);
+                prefetch_rows(mesh, next, &read);
+            }
             for c in 0..3 {
                 let want_u = !f.velocity[c].is_empty();
                 if !want_u && !has_stress {
