@@ -167,19 +167,20 @@ pub(crate) fn each_face<const N: usize, F: Fn([f64; N], [f64; N]) -> f64 + Sync>
     input: [&[f64]; N],
     f: F,
 ) -> Result<(), PluginError> {
-    struct Op<'a, const N: usize, F> {
+    /// The component and `add` as constants: the neighbour below along
+    /// `C` at a fixed offset and no branch per face, so that the row's
+    /// inside loop vectorises.
+    struct Op<'a, const N: usize, const C: usize, const ADD: bool, F> {
         input: [&'a [f64]; N],
-        c: usize,
-        add: bool,
         f: &'a F,
     }
-    impl<const N: usize, F: Fn([f64; N], [f64; N]) -> f64> Face for Op<'_, N, F> {
+    impl<const N: usize, const C: usize, const ADD: bool, F: Fn([f64; N], [f64; N]) -> f64> Face for Op<'_, N, C, ADD, F> {
         #[inline(always)]
         fn face<A: Around>(&mut self, w: &mut f64, nb: &A) {
             let at = self.input.map(|a| nb.at(a, [0; 3]));
-            let lo = self.input.map(|a| nb.at(a, crate::kernel::unit(self.c, -1)));
+            let lo = self.input.map(|a| nb.at(a, crate::kernel::unit(C, -1)));
             let v = (self.f)(at, lo);
-            if self.add {
+            if ADD {
                 *w += v;
             } else {
                 *w = v;
@@ -189,7 +190,16 @@ pub(crate) fn each_face<const N: usize, F: Fn([f64; N], [f64; N]) -> f64 + Sync>
     if input.iter().any(|a| a.len() != g.len()) || out.len() != g.len() {
         return Err(PluginError::new("a face field does not match the mesh"));
     }
-    by_plane(host, g, out, |_| Op { input, c, add, f: &f })
+    let f = &f;
+    match (c, add) {
+        (0, false) => by_plane(host, g, out, |_| Op::<N, 0, false, F> { input, f }),
+        (1, false) => by_plane(host, g, out, |_| Op::<N, 1, false, F> { input, f }),
+        (2, false) => by_plane(host, g, out, |_| Op::<N, 2, false, F> { input, f }),
+        (0, true) => by_plane(host, g, out, |_| Op::<N, 0, true, F> { input, f }),
+        (1, true) => by_plane(host, g, out, |_| Op::<N, 1, true, F> { input, f }),
+        (2, true) => by_plane(host, g, out, |_| Op::<N, 2, true, F> { input, f }),
+        _ => Err(PluginError::new(format!("no face component {c}"))),
+    }
 }
 
 /// The smallest and largest face mean ½ (a[id] + a[lo]) over the faces of

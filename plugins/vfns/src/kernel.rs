@@ -41,18 +41,46 @@ pub(crate) struct FaceAf<'a> {
     pub(crate) w: f64,
 }
 
+/// [`FaceAf::at_mode`]'s forms: at the step's start, at its end, between.
+pub(crate) const AT_OLD: u8 = 0;
+pub(crate) const AT_NEW: u8 = 1;
+pub(crate) const BETWEEN: u8 = 2;
+
 impl FaceAf<'_> {
     /// The value at the face of component `c` that `nb` is around.
     #[inline(always)]
     pub(crate) fn at<A: Around>(&self, nb: &A, c: usize) -> f64 {
-        let lo = unit(c, -1);
+        match self.mode() {
+            AT_OLD => self.at_mode::<AT_OLD, A>(nb, c),
+            AT_NEW => self.at_mode::<AT_NEW, A>(nb, c),
+            _ => self.at_mode::<BETWEEN, A>(nb, c),
+        }
+    }
+
+    /// Which form of [`FaceAf::at_mode`] this fraction takes.
+    #[inline(always)]
+    pub(crate) fn mode(&self) -> u8 {
         if self.w == 0.0 {
-            0.5 * (nb.at(self.old, O) + nb.at(self.old, lo))
+            AT_OLD
         } else if self.w == 1.0 {
-            0.5 * (nb.at(self.new, O) + nb.at(self.new, lo))
+            AT_NEW
         } else {
-            let af = |o: [isize; 3]| (1.0 - self.w) * nb.at(self.old, o) + self.w * nb.at(self.new, o);
-            0.5 * (af(O) + af(lo))
+            BETWEEN
+        }
+    }
+
+    /// [`FaceAf::at`] with its form `M` (= [`FaceAf::mode`]) fixed, for
+    /// loops that branch once instead of at every face.
+    #[inline(always)]
+    pub(crate) fn at_mode<const M: u8, A: Around>(&self, nb: &A, c: usize) -> f64 {
+        let lo = unit(c, -1);
+        match M {
+            AT_OLD => 0.5 * (nb.at(self.old, O) + nb.at(self.old, lo)),
+            AT_NEW => 0.5 * (nb.at(self.new, O) + nb.at(self.new, lo)),
+            _ => {
+                let af = |o: [isize; 3]| (1.0 - self.w) * nb.at(self.old, o) + self.w * nb.at(self.new, o);
+                0.5 * (af(O) + af(lo))
+            }
         }
     }
 }
@@ -71,10 +99,11 @@ pub(crate) struct StageIn<'a> {
     pub(crate) h: [f64; 3],
 }
 
-/// The right-hand side at the face `nb` is around, of component `C`:
+/// The right-hand side at the face `nb` is around, of component `C`, the
+/// face αf in form `M` (see [`FaceAf::at_mode`]):
 /// −∇·(m ⊗ u) + S + αf g + b + ν (∇²u + ⅓ ∇(∇·u)).
 #[inline(always)]
-pub(crate) fn rhs<const C: usize, const EX: bool, A: Around>(s: &StageIn<'_>, nb: &A) -> f64 {
+pub(crate) fn rhs<const C: usize, const EX: bool, const M: u8, A: Around>(s: &StageIn<'_>, nb: &A) -> f64 {
     let (m, u, h) = (s.m, &s.u[C], s.h);
     let mut conv = 0.0;
     for d in 0..3 {
@@ -100,7 +129,7 @@ pub(crate) fn rhs<const C: usize, const EX: bool, A: Around>(s: &StageIn<'_>, nb
     } else {
         0.5 * (nb.at(s.ex[C], O) + nb.at(s.ex[C], unit(C, -1)))
     };
-    let mut r = -conv + src + s.faf.at(nb, C) * s.grav[C] + s.body[C];
+    let mut r = -conv + src + s.faf.at_mode::<M, A>(nb, C) * s.grav[C] + s.body[C];
     r += 1.0 * s.nu * viscous(nb, u, s.div, C, h);
     r
 }
@@ -160,17 +189,30 @@ impl Around for Wrapped {
     }
 }
 
+/// Faces per run of [`Face::inside`]'s buffer.
+pub(crate) const RUN: usize = 64;
+
 /// What is done at each face of a row, generic over how its neighbours
 /// are found: `w` is the face's value in the array written.
 pub(crate) trait Face {
     fn face<A: Around>(&mut self, w: &mut f64, nb: &A);
 
     /// The faces of `w` inside a row, the first at index `from`, with the
-    /// row's `shift`s: one [`Face::face`] each unless a visitor does better.
+    /// row's `shift`s: one [`Face::face`] each unless a visitor does better,
+    /// on runs of the row copied into a local buffer, which nothing the
+    /// visitor reads can alias, so that the loop along x vectorises (the
+    /// same operations per face).
     #[inline(always)]
     fn inside(&mut self, w: &mut [f64], from: usize, shift: [[isize; 3]; 3]) {
-        for (t, w) in w.iter_mut().enumerate() {
-            self.face(w, &Inside { shift, id: from + t });
+        let mut r = [0.0f64; RUN];
+        for (chunk, w) in w.chunks_mut(RUN).enumerate() {
+            let start = from + chunk * RUN;
+            let r = &mut r[..w.len()];
+            r.copy_from_slice(w);
+            for (t, r) in r.iter_mut().enumerate() {
+                self.face(r, &Inside { shift, id: start + t });
+            }
+            w.copy_from_slice(r);
         }
     }
 }

@@ -215,15 +215,16 @@ impl Vfns {
     /// u = m / αf on the faces, for the momentum `src` and the face αf
     /// `faf`.
     fn velocity_from(host: &HostV1, g: &Grid, src: &V3, faf: FaceAf<'_>, u: &mut V3) -> Result<(), PluginError> {
-        struct Velocity<'a> {
+        // The component as a constant: fixed neighbour offsets, so that
+        // the row's inside loop vectorises.
+        struct Velocity<'a, const C: usize> {
             m: &'a [f64],
             faf: FaceAf<'a>,
-            c: usize,
         }
-        impl Face for Velocity<'_> {
+        impl<const C: usize> Face for Velocity<'_, C> {
             #[inline(always)]
             fn face<A: Around>(&mut self, w: &mut f64, nb: &A) {
-                *w = nb.at(self.m, [0; 3]) / self.faf.at(nb, self.c);
+                *w = nb.at(self.m, [0; 3]) / self.faf.at(nb, C);
             }
         }
         if [faf.old, faf.new]
@@ -233,10 +234,10 @@ impl Vfns {
         {
             return Err(PluginError::new("alpha_f or momentum arrays do not match the mesh"));
         }
-        for (c, out) in u.iter_mut().enumerate() {
-            let m = &src[c];
-            by_plane(host, g, out, |_| Velocity { m, faf, c })?;
-        }
+        let [u0, u1, u2] = u;
+        by_plane(host, g, u0, |_| Velocity::<0> { m: &src[0], faf })?;
+        by_plane(host, g, u1, |_| Velocity::<1> { m: &src[1], faf })?;
+        by_plane(host, g, u2, |_| Velocity::<2> { m: &src[2], faf })?;
         Ok(())
     }
 
@@ -264,30 +265,25 @@ impl Vfns {
     fn add_viscous(&mut self, scale: f64) -> Result<(), PluginError> {
         let g = self.g.clone();
         Self::divergence(&self.host, &g, &self.u, &mut self.scal)?;
-        struct Add<'a> {
+        // The component as a constant (see `velocity_from`).
+        struct Add<'a, const C: usize> {
             uc: &'a [f64],
             div: &'a [f64],
-            c: usize,
             h: [f64; 3],
             k: f64,
         }
-        impl Face for Add<'_> {
+        impl<const C: usize> Face for Add<'_, C> {
             #[inline(always)]
             fn face<A: Around>(&mut self, w: &mut f64, nb: &A) {
-                *w += self.k * kernel::viscous(nb, self.uc, self.div, self.c, self.h);
+                *w += self.k * kernel::viscous(nb, self.uc, self.div, C, self.h);
             }
         }
-        let nu = self.scene.nu;
+        let (k, h) = (scale * self.scene.nu, g.h);
         let (u, div) = (&self.u, &self.scal);
-        for (c, target) in self.div_sigma.iter_mut().enumerate() {
-            by_plane(&self.host, &g, target, |_| Add {
-                uc: &u[c],
-                div,
-                c,
-                h: g.h,
-                k: scale * nu,
-            })?;
-        }
+        let [s0, s1, s2] = &mut self.div_sigma;
+        by_plane(&self.host, &g, s0, |_| Add::<0> { uc: &u[0], div, h, k })?;
+        by_plane(&self.host, &g, s1, |_| Add::<1> { uc: &u[1], div, h, k })?;
+        by_plane(&self.host, &g, s2, |_| Add::<2> { uc: &u[2], div, h, k })?;
         Ok(())
     }
 

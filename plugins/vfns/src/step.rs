@@ -295,23 +295,38 @@ impl<const C: usize, const K: u8, const EX: bool> Write<'_, '_, C, K, EX> {
 impl<const C: usize, const K: u8, const EX: bool> Face for Write<'_, '_, C, K, EX> {
     #[inline(always)]
     fn face<A: Around>(&mut self, w: &mut f64, nb: &A) {
-        let r = kernel::rhs::<C, EX, A>(self.input, nb);
+        let r = match self.input.faf.mode() {
+            kernel::AT_OLD => kernel::rhs::<C, EX, { kernel::AT_OLD }, A>(self.input, nb),
+            kernel::AT_NEW => kernel::rhs::<C, EX, { kernel::AT_NEW }, A>(self.input, nb),
+            _ => kernel::rhs::<C, EX, { kernel::BETWEEN }, A>(self.input, nb),
+        };
         let mn = if K == MIX_MN { nb.at(self.mn, [0; 3]) } else { 0.0 };
         *w = self.value(*w, nb.at(self.m, [0; 3]), mn, r);
     }
 
     /// The right-hand sides of a run of faces first, into a local buffer
     /// (which nothing else can alias, so the loop along x vectorises),
-    /// then the stage values.
+    /// then the stage values. The face αf's form is chosen once per row.
     #[inline(always)]
     fn inside(&mut self, w: &mut [f64], from: usize, shift: [[isize; 3]; 3]) {
-        const RUN: usize = 64;
-        let mut r = [0.0f64; RUN];
-        for (chunk, w) in w.chunks_mut(RUN).enumerate() {
-            let start = from + chunk * RUN;
+        match self.input.faf.mode() {
+            kernel::AT_OLD => self.inside_as::<{ kernel::AT_OLD }>(w, from, shift),
+            kernel::AT_NEW => self.inside_as::<{ kernel::AT_NEW }>(w, from, shift),
+            _ => self.inside_as::<{ kernel::BETWEEN }>(w, from, shift),
+        }
+    }
+}
+
+impl<const C: usize, const K: u8, const EX: bool> Write<'_, '_, C, K, EX> {
+    /// [`Face::inside`] with the face αf's form `M`.
+    #[inline(always)]
+    fn inside_as<const M: u8>(&mut self, w: &mut [f64], from: usize, shift: [[isize; 3]; 3]) {
+        let mut r = [0.0f64; kernel::RUN];
+        for (chunk, w) in w.chunks_mut(kernel::RUN).enumerate() {
+            let start = from + chunk * kernel::RUN;
             let r = &mut r[..w.len()];
             for (t, r) in r.iter_mut().enumerate() {
-                *r = kernel::rhs::<C, EX, _>(self.input, &kernel::inside(shift, start + t));
+                *r = kernel::rhs::<C, EX, M, _>(self.input, &kernel::inside(shift, start + t));
             }
             let m = &self.m[start..start + w.len()];
             if K == MIX_MN {
