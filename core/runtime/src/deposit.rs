@@ -20,6 +20,11 @@ unsafe impl Sync for SharedF64 {}
 unsafe impl Send for SharedF64 {}
 
 impl SharedF64 {
+    /// The address of element `i`, for a prefetch hint (never dereferenced).
+    fn address(&self, i: usize) -> *const f64 {
+        self.0.wrapping_add(i)
+    }
+
     /// # Safety
     /// No other task may write element `i` concurrently.
     unsafe fn add(&self, i: usize, v: f64) {
@@ -67,21 +72,51 @@ pub fn deposit(mesh: &MeshV1, p: &Particles, weight: &[f64], values: &[&[f64]], 
     assert_eq!(p.cell_start.len(), nc + 1, "particles must be sorted by cell");
     let n = mesh.cells;
     let plane = n[0] * n[1];
-    // Every particle must lie in the cell range `cell_start` gives it.
-    let stale = (0..mesh.n_cells()).into_par_iter().any(|c| {
-        (p.cell_start[c]..p.cell_start[c + 1]).any(|i| Particles::cell_of(mesh, [p.x[0][i], p.x[1][i], p.x[2][i]]) != c)
+    // Every particle must lie in the cell range `cell_start` gives it
+    // (the ranges partition the particles: one test per particle).
+    let start = &p.cell_start;
+    let stale = (0..p.len()).into_par_iter().with_min_len(4096).any(|i| {
+        let c = Particles::cell_of(mesh, [p.x[0][i], p.x[1][i], p.x[2][i]]);
+        !(start[c] <= i && i < start[c + 1])
     });
-    if stale {
+    if stale || start[nc] != p.len() {
         return Err("deposition needs the particles sorted by cell at their current positions".into());
     }
-    out.fill(0.0);
+    out.par_chunks_mut(1 << 14).for_each(|c| c.fill(0.0));
     let bounds = slabs(n[2]);
     let nslab = bounds.len() - 1;
     let dst = SharedF64(out.as_mut_ptr(), out.len());
+    let fields = values.len() + 1;
+    // Prefetch hints for the four rows a stencil adds to, in every field
+    // (addresses only: nothing is read or written through them).
+    let prefetch_rows = |(lo, hi, _): &([usize; 3], [usize; 3], [f64; 3])| {
+        for (jj, kk) in [(lo[1], lo[2]), (hi[1], lo[2]), (lo[1], hi[2]), (hi[1], hi[2])] {
+            let at = lo[0] + n[0] * (jj + n[1] * kk);
+            for f in 0..fields {
+                crate::interp::prefetch_address(dst.address(f * nc + at));
+            }
+        }
+    };
+    let stencil = |i: usize| centre_stencil(mesh, [p.x[0][i], p.x[1][i], p.x[2][i]]);
     let one_slab = |s: usize| {
         let (a, b) = (p.cell_start[bounds[s] * plane], p.cell_start[bounds[s + 1] * plane]);
+        // The stencils of the next AHEAD particles, located early and the
+        // rows they add to prefetched: the additions wait for the cache far
+        // less than with one particle's cells in flight at a time. The same
+        // additions in the same order.
+        const AHEAD: usize = 8;
+        let mut ring = [([0usize; 3], [0usize; 3], [0.0f64; 3]); AHEAD];
+        for (m, slot) in ring.iter_mut().enumerate().take(b - a) {
+            *slot = stencil(a + m);
+            prefetch_rows(slot);
+        }
         for i in a..b {
-            let (lo, hi, w) = centre_stencil(mesh, [p.x[0][i], p.x[1][i], p.x[2][i]]);
+            let (lo, hi, w) = ring[(i - a) % AHEAD];
+            if i + AHEAD < b {
+                let next = &mut ring[(i - a) % AHEAD];
+                *next = stencil(i + AHEAD);
+                prefetch_rows(next);
+            }
             for (kk, wz) in [(lo[2], 1.0 - w[2]), (hi[2], w[2])] {
                 for (jj, wy) in [(lo[1], 1.0 - w[1]), (hi[1], w[1])] {
                     for (ii, wx) in [(lo[0], 1.0 - w[0]), (hi[0], w[0])] {

@@ -231,15 +231,22 @@ fn prefetch_rows(mesh: &MeshV1, axes: &[[Axis; 2]; 3], read: &[[&[f64]; 3]; 4]) 
 #[inline(always)]
 fn prefetch(field: &[f64], at: usize) {
     if let Some(v) = field.get(at) {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: a prefetch reads nothing the program sees and cannot
-        // fault; the address is that of a live element.
-        unsafe {
-            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>((v as *const f64).cast::<i8>());
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = v;
+        prefetch_address(v);
     }
+}
+
+/// A prefetch hint for the cache line holding `p`: no value is read or
+/// written, and no address faults.
+#[inline(always)]
+pub(crate) fn prefetch_address(p: *const f64) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch reads nothing the program sees and cannot fault,
+    // whatever the address.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p.cast::<i8>());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
 }
 
 /// Particles per task of [`interpolate_fluid`]: each particle's values
