@@ -105,17 +105,25 @@ pub fn deposit(mesh: &MeshV1, p: &Particles, weight: &[f64], values: &[&[f64]], 
         // less than with one particle's cells in flight at a time. The same
         // additions in the same order.
         const AHEAD: usize = 8;
+        // A particle whose rows and line of 8 cells along x are the last
+        // prefetched one's (dense suspensions: most of them) issues none.
         let mut ring = [([0usize; 3], [0usize; 3], [0.0f64; 3]); AHEAD];
+        let mut last = None;
+        let mut ahead = |slot: &mut ([usize; 3], [usize; 3], [f64; 3]), i: usize| {
+            *slot = stencil(i);
+            let key = [slot.0[0] / 8, slot.0[1], slot.0[2]];
+            if last != Some(key) {
+                prefetch_rows(slot);
+                last = Some(key);
+            }
+        };
         for (m, slot) in ring.iter_mut().enumerate().take(b - a) {
-            *slot = stencil(a + m);
-            prefetch_rows(slot);
+            ahead(slot, a + m);
         }
         for i in a..b {
             let (lo, hi, w) = ring[(i - a) % AHEAD];
             if i + AHEAD < b {
-                let next = &mut ring[(i - a) % AHEAD];
-                *next = stencil(i + AHEAD);
-                prefetch_rows(next);
+                ahead(&mut ring[(i - a) % AHEAD], i + AHEAD);
             }
             for (kk, wz) in [(lo[2], 1.0 - w[2]), (hi[2], w[2])] {
                 for (jj, wy) in [(lo[1], 1.0 - w[1]), (hi[1], w[1])] {

@@ -227,6 +227,20 @@ fn prefetch_rows(mesh: &MeshV1, axes: &[[Axis; 2]; 3], read: &[[&[f64]; 3]; 4]) 
     }
 }
 
+/// What decides the cache lines [`prefetch_rows`] hints at: the rows of
+/// the face and centre stencils and their lower x samples' lines of 8.
+#[inline(always)]
+fn lines_of(axes: &[[Axis; 2]; 3]) -> [usize; 6] {
+    [
+        axes[0][0].lo / 8,
+        axes[0][1].lo / 8,
+        axes[1][0].lo,
+        axes[1][1].lo,
+        axes[2][0].lo,
+        axes[2][1].lo,
+    ]
+}
+
 /// A prefetch hint for `field[at]` (out of range: none).
 #[inline(always)]
 fn prefetch(field: &[f64], at: usize) {
@@ -335,17 +349,25 @@ pub fn interpolate_fluid(
         // The stencils of the next AHEAD particles, located early and
         // their samples' rows prefetched: the sums wait for the cache far
         // less than with one particle's loads in flight at a time.
+        // A particle whose stencils lie on the cache lines of the last one
+        // prefetched (dense suspensions: most of them) issues none.
         let mut ring = [[[Axis { lo: 0, hi: 0, w: 0.0 }; 2]; 3]; AHEAD];
+        let mut last = None;
+        let mut ahead = |slot: &mut [[Axis; 2]; 3], i: usize| {
+            *slot = axes_of(i);
+            let key = lines_of(slot);
+            if last != Some(key) {
+                prefetch_rows(mesh, slot, &read);
+                last = Some(key);
+            }
+        };
         for (m, slot) in ring.iter_mut().enumerate().take(len) {
-            *slot = axes_of(b + m);
-            prefetch_rows(mesh, slot, &read);
+            ahead(slot, b + m);
         }
         for m in 0..len {
             let axes = ring[m % AHEAD];
             if m + AHEAD < len {
-                let next = &mut ring[m % AHEAD];
-                *next = axes_of(b + m + AHEAD);
-                prefetch_rows(mesh, next, &read);
+                ahead(&mut ring[m % AHEAD], b + m + AHEAD);
             }
             for c in 0..3 {
                 let want_u = !f.velocity[c].is_empty();
