@@ -202,26 +202,73 @@ pub(crate) fn each_face<const N: usize, F: Fn([f64; N], [f64; N]) -> f64 + Sync>
     }
 }
 
+/// `f(k)` for every k-plane on the runtime's pool, in plane order: the
+/// parts of a reduction whose result does not depend on how its terms are
+/// grouped (a minimum, a maximum), combined by the caller.
+pub(crate) fn per_plane<T: Send + Copy + Default, F: Fn(usize) -> T + Sync>(
+    host: &HostV1,
+    g: &Grid,
+    f: F,
+) -> Result<Vec<T>, PluginError> {
+    let mut out = vec![T::default(); g.n[2]];
+    let o = Shared::new(&mut out);
+    planes(host, g, &|k| {
+        // SAFETY: element k is this task's.
+        let slot = unsafe { o.slice(k, 1) };
+        slot[0] = f(k);
+    })?;
+    Ok(out)
+}
+
+/// The largest |a| over every cell, on the runtime's pool
+/// (the same values as a serial pass: neither depends on the order).
+pub(crate) fn abs_max(host: &HostV1, g: &Grid, a: &[f64]) -> Result<f64, PluginError> {
+    let plane = g.n[0] * g.n[1];
+    let parts = per_plane(host, g, |k| {
+        a[k * plane..(k + 1) * plane].iter().fold(0.0f64, |m, v| m.max(v.abs()))
+    })?;
+    Ok(parts.into_iter().fold(0.0f64, f64::max))
+}
+
 /// The smallest and largest face mean ½ (a[id] + a[lo]) over the faces of
-/// component `c` (min and max do not depend on the order they are taken in).
-pub(crate) fn face_extrema(g: &Grid, c: usize, a: &[f64]) -> (f64, f64) {
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    let mut pairs = |x: &[f64], y: &[f64]| {
-        for (x, y) in x.iter().zip(y) {
-            let v = 0.5 * (x + y);
-            lo = lo.min(v);
-            hi = hi.max(v);
+/// component `c`, plane by plane on the runtime's pool (min and max do not
+/// depend on the order they are taken in).
+pub(crate) fn face_extrema(host: &HostV1, g: &Grid, c: usize, a: &[f64]) -> Result<(f64, f64), PluginError> {
+    let (n0, plane) = (g.n[0], g.n[0] * g.n[1]);
+    let parts = per_plane(host, g, |k| {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut pairs = |x: &[f64], y: &[f64]| {
+            for (x, y) in x.iter().zip(y) {
+                let v = 0.5 * (x + y);
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+        };
+        let own = &a[k * plane..(k + 1) * plane];
+        match c {
+            // Cells `stride` apart along c within the plane, in blocks of
+            // `block` cells whose last `stride` wrap to their first.
+            0 | 1 => {
+                let stride = [1, n0][c];
+                let block = stride * g.n[c];
+                for b in own.chunks_exact(block) {
+                    pairs(&b[stride..], &b[..block - stride]);
+                    pairs(&b[..stride], &b[block - stride..]);
+                }
+            }
+            // The faces between this plane and the one below (periodic).
+            _ => {
+                let below = (k + g.n[2] - 1) % g.n[2];
+                pairs(own, &a[below * plane..(below + 1) * plane]);
+            }
         }
-    };
-    // Cells `stride` apart along c, in blocks of `block` cells whose last
-    // `stride` wrap to their first.
-    let stride = [1, g.n[0], g.n[0] * g.n[1]][c];
-    let block = stride * g.n[c];
-    for b in a.chunks_exact(block) {
-        pairs(&b[stride..], &b[..block - stride]);
-        pairs(&b[..stride], &b[block - stride..]);
-    }
-    (lo, hi)
+        (lo, hi)
+    })?;
+    Ok(parts
+        .into_iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (l, h)| {
+            (lo.min(l), hi.max(h))
+        }))
 }
 
 /// The divergence the projection aims at, −∂αf/∂t = −(αf_new − αf_old)/Δt

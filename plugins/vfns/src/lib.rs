@@ -328,27 +328,28 @@ impl Vfns {
 
     /// The mean kinetic energy ½⟨m·u⟩ and the largest |u|/h (the largest
     /// |u| over h: division is monotonic, so the same value).
-    fn ke_and_rate(&self) -> (f64, f64) {
+    fn ke_and_rate(&self) -> Result<(f64, f64), PluginError> {
+        // The sum in its serial order (its round-off is the monitor's);
+        // the maximum on the pool (it does not depend on the order).
         let mut ke = 0.0;
         let mut umax: f64 = 0.0;
         for c in 0..3 {
             for (m, u) in self.m[c].iter().zip(&self.u[c]) {
                 ke += 0.5 * m * u;
             }
-            umax = umax.max(self.u[c].iter().fold(0.0f64, |a, u| a.max(u.abs())) / self.g.h[c]);
+            umax = umax.max(grid::abs_max(&self.host, &self.g, &self.u[c])? / self.g.h[c]);
         }
-        (ke / self.g.len() as f64, umax)
+        Ok((ke / self.g.len() as f64, umax))
     }
 
     fn max_divergence_error(&mut self, d_target: Target<'_>) -> Result<f64, PluginError> {
         let g = self.g.clone();
         Self::divergence(&self.host, &g, &self.m, &mut self.scal)?;
-        Ok(self
-            .scal
-            .iter()
-            .enumerate()
-            .map(|(i, a)| (a - d_target.at(i)).abs())
-            .fold(0.0, f64::max))
+        let (scal, plane) = (&self.scal, g.n[0] * g.n[1]);
+        let parts = grid::per_plane(&self.host, &g, |k| {
+            (k * plane..(k + 1) * plane).fold(0.0, |m, i| f64::max(m, (scal[i] - d_target.at(i)).abs()))
+        })?;
+        Ok(parts.into_iter().fold(0.0, f64::max))
     }
 }
 
@@ -523,7 +524,11 @@ impl FluidModel for Vfns {
     }
 
     fn monitors(&self, dt: f64) -> Vec<f64> {
-        let (ke, umax) = self.ke_and_rate();
+        // A failed task of the pool is raised again here, where the
+        // interface's guard reports it as this model's error.
+        let (ke, umax) = self
+            .ke_and_rate()
+            .expect("a task of the monitors failed on the runtime's pool");
         vec![ke, self.max_div, umax * dt]
     }
 
@@ -641,15 +646,16 @@ impl FluidModel for Vfns {
         let g = &self.g;
         let mut umax = [0.0f64; 3];
         let (mut af_min, mut af_max) = (f64::INFINITY, 0.0f64);
+        // A failed task of the pool (a panic it caught) is raised again
+        // here, where the interface's guard reports it as this model's error.
+        let failed = "a task of the time-step limit failed on the runtime's pool";
         for c in 0..3 {
-            for u in &self.u[c] {
-                umax[c] = umax[c].max(u.abs());
-            }
+            umax[c] = grid::abs_max(&self.host, g, &self.u[c]).expect(failed);
             // The face values the next step will form from αf (without
             // one given, from the solver's own, whose face means the last
             // step ended on).
             let af = if alpha_f.len() == g.len() { alpha_f } else { &self.af };
-            let (lo, hi) = face_extrema(g, c, af);
+            let (lo, hi) = face_extrema(&self.host, g, c, af).expect(failed);
             af_min = af_min.min(lo);
             af_max = af_max.max(hi);
         }

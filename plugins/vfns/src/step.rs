@@ -161,7 +161,15 @@ impl Vfns {
         // least the diffusivity ν/αf of every face, so every diffusive mode
         // is damped.
         let c = if implicit {
-            let af_min = af_old.iter().chain(af_new).cloned().fold(f64::INFINITY, f64::min);
+            let plane = g.n[0] * g.n[1];
+            let parts = crate::grid::per_plane(&self.host, &g, |k| {
+                let r = k * plane..(k + 1) * plane;
+                af_old[r.clone()]
+                    .iter()
+                    .chain(&af_new[r])
+                    .fold(f64::INFINITY, |m, a| m.min(*a))
+            })?;
+            let af_min = parts.into_iter().fold(f64::INFINITY, f64::min);
             dt * self.scene.nu / af_min
         } else {
             0.0
@@ -255,7 +263,7 @@ impl Vfns {
         }
         self.add_viscous(rf)?;
         self.max_div = self.max_divergence_error(d_target)?;
-        let (ke, umax) = self.ke_and_rate();
+        let (ke, umax) = self.ke_and_rate()?;
         Ok((vec![ke, self.max_div, umax * dt], applied))
     }
 }
