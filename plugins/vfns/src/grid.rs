@@ -301,3 +301,55 @@ impl Target<'_> {
 pub(crate) fn r3(v: &V3) -> [&[f64]; 3] {
     [&v[0], &v[1], &v[2]]
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mesoflow_abi::abi_stable::std_types::RStr;
+    use mesoflow_abi::{LogLevel, TaskFn};
+    use std::ffi::c_void;
+
+    extern "C" fn quiet(_: LogLevel, _: RStr<'_>) {}
+
+    /// The tasks one after another, last first: a reduction that depended
+    /// on the order of its planes would show it.
+    extern "C" fn backwards(n: usize, task: TaskFn, data: *const c_void) {
+        for i in (0..n).rev() {
+            (task.func)(data, i);
+        }
+    }
+
+    /// The plane-by-plane extrema equal one pass over every face of each
+    /// component (its cell and the one below along c, periodic), and the
+    /// largest |a| one pass over the cells, on a mesh of odd sizes.
+    #[test]
+    fn face_extrema_and_abs_max_equal_a_pass_over_every_face() {
+        let host = HostV1 {
+            n_threads: 1,
+            log: quiet,
+            parallel_for: backwards,
+        };
+        let g = Grid {
+            n: [5, 3, 7],
+            h: [1.0; 3],
+        };
+        let a: Vec<f64> = (0..g.len()).map(|i| ((i * 37) % 101) as f64 * 0.01 - 0.3).collect();
+        for c in 0..3 {
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for k in 0..g.n[2] {
+                for j in 0..g.n[1] {
+                    for i in 0..g.n[0] {
+                        let mut below = [i, j, k];
+                        below[c] = (below[c] + g.n[c] - 1) % g.n[c];
+                        let v = 0.5 * (a[g.idx(i, j, k)] + a[g.idx(below[0], below[1], below[2])]);
+                        lo = lo.min(v);
+                        hi = hi.max(v);
+                    }
+                }
+            }
+            assert_eq!(face_extrema(&host, &g, c, &a).unwrap(), (lo, hi), "component {c}");
+        }
+        let m = a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert_eq!(abs_max(&host, &g, &a).unwrap(), m);
+    }
+}
