@@ -214,6 +214,9 @@ pub fn check(case_path: &Path, threads: Option<usize>, ranks: Option<usize>, sea
             },
             wall / 86400.0
         )?;
+        if let Some(n) = ranks.or(mesoflow::parallel::grid_ranks(&case)?) {
+            ranks_time(&mut o, &case, n, steps, sub)?;
+        }
         return Ok(o);
     }
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
@@ -247,6 +250,9 @@ pub fn check(case_path: &Path, threads: Option<usize>, ranks: Option<usize>, sea
         "time estimate: {steps} steps, about {:.3e} s of wall time on {threads} thread(s) (at this machine's measured throughput for CIT)",
         estimate(&case, steps, sim.substeps()? as f64, threads)
     )?;
+    if let Some(n) = ranks.or(mesoflow::parallel::grid_ranks(&case)?) {
+        ranks_time(&mut o, &case, n, steps, sim.substeps()? as f64)?;
+    }
     writeln!(o, "advice:")?;
     let phi = case.mass_loading();
     let mut advised = false;
@@ -395,6 +401,118 @@ fn distributed(
         )?,
         Err(e) => writeln!(o, "  not runnable on several ranks yet: {e}")?,
     }
+    Ok(())
+}
+
+/// The network a distributed time estimate assumes, printed with it: a
+/// latency per message, an injection bandwidth per node, and the ranks
+/// that share a node (one per core).
+const LATENCY_S: f64 = 2e-6;
+const NODE_BANDWIDTH: f64 = 25e9;
+const RANKS_PER_NODE: usize = 64;
+
+/// Halo field layers exchanged per step once every stage is distributed
+/// (docs/distributed.md, "Time on N ranks"): per Heun stage the momentum,
+/// the velocity and the exchange source (3 each) and the divergence; after
+/// the step the velocity for the viscous stress and the potential for the
+/// pressure gradient; αf; the 10 fields the particles sample; the 4
+/// deposited fields returned to their owners.
+const FIELD_LAYERS: f64 = 2.0 * 10.0 + 4.0 + 1.0 + 10.0 + 4.0;
+/// The batched halo exchanges those layers travel in, and the messages of
+/// each (four faces and four edges of an x-pencil block).
+const HALO_EXCHANGES: f64 = 12.0;
+const HALO_MESSAGES: f64 = 8.0;
+/// Particle records exchanged per step: the deposit's and the contacts'
+/// ghosts and the migration, each about one cell layer of the block's
+/// particles, of 3 + 14 + 4 values.
+const PARTICLE_EXCHANGES: f64 = 3.0;
+const PARTICLE_RECORD: f64 = 8.0 * 21.0;
+/// Global reductions per step (body force, Δt limits, monitors), each a
+/// tree of log2 N messages there and back.
+const REDUCTIONS: f64 = 6.0;
+
+/// A distributed run's traffic and time per step on `n` ranks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RankTraffic {
+    /// Bytes a rank sends per step: halo, transposes, particle records.
+    halo: f64,
+    transpose: f64,
+    particles: f64,
+    /// Messages a rank sends per step.
+    messages: f64,
+}
+
+/// The traffic of the largest block of `d` per step: `block` its cells,
+/// `ffts` the FFT convolutions (4 transposes of a half spectrum each),
+/// `filtered` the fields the coupling filter's line solves move through
+/// y and z pencils (4 transposes of a real field each), `particles` a
+/// rank's particles.
+fn rank_traffic(
+    block: [usize; 3],
+    grid: [usize; 2],
+    ffts: f64,
+    filtered: f64,
+    particles: f64,
+    n: usize,
+) -> RankTraffic {
+    let [bx, by, bz] = block.map(|c| c as f64);
+    let layer = bx * ((by + 2.0) * (bz + 2.0) - by * bz);
+    // A transpose inside a group of p ranks keeps 1/p of the array.
+    let away = |p: usize| (p as f64 - 1.0) / p as f64;
+    let [p1, p2] = grid;
+    let round = 2.0 * (away(p1) + away(p2));
+    let spectrum = 16.0 * (bx / 2.0 + 1.0) * by * bz;
+    let real = 8.0 * bx * by * bz;
+    let round_messages = 2.0 * ((p1 - 1) + (p2 - 1)) as f64;
+    RankTraffic {
+        halo: 8.0 * layer * FIELD_LAYERS,
+        transpose: round * (ffts * spectrum + filtered * real),
+        particles: PARTICLE_EXCHANGES * particles * layer / (bx * by * bz) * PARTICLE_RECORD,
+        messages: HALO_EXCHANGES * HALO_MESSAGES
+            + (ffts + filtered) * round_messages
+            + PARTICLE_EXCHANGES * HALO_MESSAGES
+            + REDUCTIONS * 2.0 * (n as f64).log2().ceil(),
+    }
+}
+
+/// The time estimate on `n` ranks of one thread each: this machine's
+/// per-core throughput divided over the ranks, plus the traffic of the
+/// largest block at the assumed network.
+fn ranks_time(o: &mut String, case: &mesoflow::Case, n: usize, steps: f64, sub: f64) -> Result<()> {
+    let d = mesoflow::parallel::decomposition(case, n)?;
+    let block = (0..n)
+        .map(|r| d.block(r).cells)
+        .max_by_key(|c| c[1] * c[2])
+        .unwrap_or([0; 3]);
+    let implicit = case.fluid.config_text.lines().any(|l| {
+        let l = l.replace(' ', "");
+        l.starts_with("viscous=\"implicit\"")
+    });
+    // Two projections per step; the implicit viscous filter adds three
+    // convolutions per stage.
+    let ffts = 2.0 + if implicit { 6.0 } else { 0.0 };
+    let two_way = case.spec.coupling.mode == CouplingMode::TwoWay;
+    let filtered = if two_way && case.filter.is_some() { 4.0 } else { 0.0 };
+    let share = (block[1] * block[2]) as f64 / (d.global[1] * d.global[2]) as f64;
+    let t = rank_traffic(block, d.grid, ffts, filtered, case.scene.n_particles as f64 * share, n);
+    let bandwidth = NODE_BANDWIDTH / n.min(RANKS_PER_NODE) as f64;
+    let compute = estimate(case, 1.0, sub, 1) * share;
+    let comm = t.messages * LATENCY_S + (t.halo + t.transpose + t.particles) / bandwidth;
+    let per_step = compute + comm;
+    let mb = |b: f64| b / 1e6;
+    writeln!(
+        o,
+        "  on {n} ranks of one thread, per step and rank (the largest block, once every stage is distributed; docs/distributed.md): halo {:.1} MB, transposes {:.1} MB ({ffts} FFT convolutions, {filtered} filtered fields), particle records {:.1} MB, {:.0} messages; assumed network: {:.0} us per message, {:.0} GB/s per node shared by {} ranks: compute {compute:.3e} s (this machine's per-core throughput, as above, over the ranks) + communication {comm:.3e} s = {per_step:.3e} s per step, about {:.3e} s ({:.1} days) for {steps} steps",
+        mb(t.halo),
+        mb(t.transpose),
+        mb(t.particles),
+        t.messages,
+        LATENCY_S * 1e6,
+        NODE_BANDWIDTH / 1e9,
+        n.min(RANKS_PER_NODE),
+        per_step * steps,
+        per_step * steps / 86400.0
+    )?;
     Ok(())
 }
 
@@ -607,4 +725,29 @@ fn scene_advice(case: &mesoflow::case::Case, sim: &Simulation) -> Result<Vec<Str
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The paper's case on 256 ranks (blocks of 2048 x 32 x 32 on a 16 x 16
+    /// grid), counted by hand: a ghost layer is 2048 (34² − 32²) = 270,336
+    /// cells; a transpose round sends 2 (15/16 + 15/16) = 3.75 arrays, of a
+    /// spectrum (16 B × 1025 × 32 × 32) or a real field (8 B × 2048 × 32 × 32).
+    #[test]
+    fn the_traffic_of_the_papers_case_on_256_ranks() {
+        let particles = 53_654_210.0 / 256.0;
+        let t = rank_traffic([2048, 32, 32], [16, 16], 2.0, 4.0, particles, 256);
+        assert_eq!(t.halo, 8.0 * 270_336.0 * 39.0);
+        assert_eq!(
+            t.transpose,
+            3.75 * (2.0 * 16.0 * 1025.0 * 1024.0 + 4.0 * 8.0 * 2048.0 * 1024.0)
+        );
+        let ghosts = particles * 132.0 / 1024.0;
+        assert!((t.particles - 3.0 * ghosts * 168.0).abs() < 1e-6 * t.particles);
+        // 12 halo exchanges of 8 messages; 6 transpose rounds of 2 (15 + 15);
+        // 3 particle exchanges of 8; 6 reductions of 2 log2(256).
+        assert_eq!(t.messages, 96.0 + 360.0 + 24.0 + 96.0);
+    }
 }
