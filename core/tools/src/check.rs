@@ -355,10 +355,7 @@ fn distributed(
     // The transposes keep a send and a receive buffer of the largest array
     // they move: a spectrum, (nx/2 + 1) complex values per x line of the
     // block, 16 B each.
-    let block = (0..n)
-        .map(|r| d.block(r).cells)
-        .max_by_key(|c| c[1] * c[2])
-        .unwrap_or([0; 3]);
+    let block = largest_block(&d, n);
     let buffers = 2.0 * 16.0 * ((cells[0] / 2 + 1) * block[1] * block[2]) as f64;
     let gib = |b: u64| (b as f64 * share + buffers + base as f64) / (1u64 << 30) as f64;
     writeln!(
@@ -442,8 +439,16 @@ struct RankTraffic {
     messages: f64,
 }
 
-/// The traffic of the largest block of `d` per step: `block` its cells,
-/// `ffts` the FFT convolutions (4 transposes of a half spectrum each),
+/// The cells of the largest block (in y × z) of `d` over `n` ranks.
+fn largest_block(d: &mesoflow::parallel::Decomposition, n: usize) -> [usize; 3] {
+    (0..n)
+        .map(|r| d.block(r).cells)
+        .max_by_key(|c| c[1] * c[2])
+        .unwrap_or([0; 3])
+}
+
+/// A rank's traffic per step, for its block of `block` cells on a
+/// `grid` of ranks: `ffts` the FFT convolutions (4 transposes of a half spectrum each),
 /// `filtered` the fields the coupling filter's line solves move through
 /// y and z pencils (4 transposes of a real field each), `particles` a
 /// rank's particles.
@@ -480,10 +485,7 @@ fn rank_traffic(
 /// largest block at the assumed network.
 fn ranks_time(o: &mut String, case: &mesoflow::Case, n: usize, steps: f64, sub: f64) -> Result<()> {
     let d = mesoflow::parallel::decomposition(case, n)?;
-    let block = (0..n)
-        .map(|r| d.block(r).cells)
-        .max_by_key(|c| c[1] * c[2])
-        .unwrap_or([0; 3]);
+    let block = largest_block(&d, n);
     let implicit = case.fluid.config_text.lines().any(|l| {
         let l = l.replace(' ', "");
         l.starts_with("viscous=\"implicit\"")
