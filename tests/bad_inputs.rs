@@ -356,7 +356,7 @@ fn rows() -> Vec<Row> {
             "built against another interface version",
             with_plugin(&lib("fixture-other-version"), GOOD),
             1,
-            "built against plugin interface version 999, this mesoflow has version 2",
+            "built against plugin interface version 999, this mesoflow has version 3",
         ),
         row(
             "plugin",

@@ -166,7 +166,7 @@ fn kernel_width_matches_the_independent_figures() {
 #[test]
 fn a_width_below_the_deposition_spread_is_refused() {
     let reg = registry();
-    let setup = mesoflow_abi::ModelSetupV2::new("width = 1.0", scene([8, 8, 8], [DX; 3], DP), mesoflow::host::host(1));
+    let setup = mesoflow_abi::ModelSetupV3::new("width = 1.0", scene([8, 8, 8], [DX; 3], DP), mesoflow::host::host(1));
     match reg.new_filter("gaussian", &setup) {
         Err(mesoflow::loader::CreateError::Plugin { error, .. }) => {
             assert!(

@@ -10,7 +10,7 @@
 use abi_stable::std_types::RResult;
 use mesoflow::sim::{Sampler, Simulation};
 use mesoflow::Case;
-use mesoflow_abi::{FluidStepV1, FluidV2Box, MeshV1, ModelSetupV2, Vec3Ref};
+use mesoflow_abi::{FluidStepV1, FluidV2Box, MeshV1, ModelSetupV3, Vec3Ref};
 use mesoflow_suite::{column, pair_case, registry, scene, track, TempCase};
 
 fn case(text: &str) -> Case {
@@ -277,7 +277,7 @@ fn grazing_impacts_and_near_misses_match_rk4_of_the_contact_law() {
 /// A vfns solver on a 16³ periodic mesh of unit cells with ν = 1.
 fn vfns(initial: &str) -> FluidV2Box {
     let reg = registry();
-    let setup = ModelSetupV2::new(initial, scene([16, 16, 16], [1.0; 3], 1.0), mesoflow::host::host(2));
+    let setup = ModelSetupV3::new(initial, scene([16, 16, 16], [1.0; 3], 1.0), mesoflow::host::host(2));
     match reg.new_fluid("vfns", &setup) {
         Ok((f, _)) => f,
         Err(e) => panic!("vfns: {e:?}"),

@@ -162,7 +162,7 @@ fn a_plugin_built_against_another_interface_version() {
     assert_eq!(
         e,
         format!(
-            "plugin {}: plugin 'from-the-future' was built against plugin interface version 999, this mesoflow has version 2; rebuild it against this mesoflow-abi",
+            "plugin {}: plugin 'from-the-future' was built against plugin interface version 999, this mesoflow has version 3; rebuild it against this mesoflow-abi",
             lib.display()
         )
     );

@@ -259,7 +259,7 @@ pub fn registry() -> mesoflow::Registry {
 
 /// A filter model from the default plugins, configured by `config` (TOML).
 pub fn filter(reg: &mesoflow::Registry, config: &str, scene: mesoflow_abi::SceneV1) -> mesoflow_abi::FilterV1Box {
-    let setup = mesoflow_abi::ModelSetupV2::new(config, scene, mesoflow::host::host(2));
+    let setup = mesoflow_abi::ModelSetupV3::new(config, scene, mesoflow::host::host(2));
     match reg.new_filter("gaussian", &setup) {
         Ok((f, _)) => f,
         Err(e) => panic!("filter: {e:?}"),

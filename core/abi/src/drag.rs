@@ -78,7 +78,7 @@ pub trait DragModel: Sized + Send + Sync + 'static {
     const DESCRIPTION: &'static str;
 
     /// Build the model from its setup (parse the configuration with
-    /// [`ModelSetupV2::parse_config`](crate::ModelSetupV2::parse_config)).
+    /// [`ModelSetupV3::parse_config`](crate::ModelSetupV3::parse_config)).
     fn new(setup: &crate::Setup<'_>) -> Result<Self, PluginError>;
 
     /// The configuration with defaults filled in, as TOML text.

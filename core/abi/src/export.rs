@@ -16,13 +16,13 @@ use crate::drag::{DragAdapter, DragModel, DragV1Box, DragV1_TO};
 use crate::filter::{FilterAdapter, FilterModel, FilterV1Box, FilterV1_TO};
 use crate::fluid::{FluidAdapter, FluidModel, FluidV2Box, FluidV2_TO};
 use crate::statistics::{StatisticsAdapter, StatisticsModel, StatisticsV1Box, StatisticsV1_TO};
-use crate::types::{FootprintV1, ModelInfo, ModelKind, ModelSetupV2, PluginError};
+use crate::types::{FootprintV1, ModelInfo, ModelKind, ModelSetupV3, PluginError};
 use crate::{PluginMod, PluginModRef, INTERFACE_VERSION};
 
-/// What a model's constructor receives (an alias of [`ModelSetupV2`]).
-pub type Setup<'a> = ModelSetupV2<'a>;
+/// What a model's constructor receives (an alias of [`ModelSetupV3`]).
+pub type Setup<'a> = ModelSetupV3<'a>;
 
-type Maker<T> = fn(&ModelSetupV2<'_>, String) -> Result<T, PluginError>;
+type Maker<T> = fn(&ModelSetupV3<'_>, String) -> Result<T, PluginError>;
 
 enum Make {
     Fluid(Maker<FluidV2Box>),
@@ -32,7 +32,7 @@ enum Make {
     Statistics(Maker<StatisticsV1Box>),
 }
 
-type Footprint = fn(&ModelSetupV2<'_>) -> Result<Option<FootprintV1>, PluginError>;
+type Footprint = fn(&ModelSetupV3<'_>) -> Result<Option<FootprintV1>, PluginError>;
 
 /// One model a plugin exports: its metadata, its constructor and its
 /// memory footprint.
@@ -155,7 +155,7 @@ extern "C" fn manifest<P: PluginDef>() -> RResult<RVec<ModelInfo>, PluginError> 
 fn create<P: PluginDef, T>(
     kind: ModelKind,
     name: RStr<'_>,
-    setup: &ModelSetupV2<'_>,
+    setup: &ModelSetupV3<'_>,
     pick: fn(&Make) -> Option<Maker<T>>,
 ) -> RResult<T, PluginError> {
     let who = format!("plugin '{}', {} model '{}'", P::NAME, kind, name.as_str());
@@ -170,14 +170,14 @@ fn create<P: PluginDef, T>(
     })
 }
 
-extern "C" fn new_fluid<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV2<'_>) -> RResult<FluidV2Box, PluginError> {
+extern "C" fn new_fluid<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV3<'_>) -> RResult<FluidV2Box, PluginError> {
     create::<P, _>(ModelKind::Fluid, name, setup, |m| match m {
         Make::Fluid(f) => Some(*f),
         _ => None,
     })
 }
 
-extern "C" fn new_drag<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV2<'_>) -> RResult<DragV1Box, PluginError> {
+extern "C" fn new_drag<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV3<'_>) -> RResult<DragV1Box, PluginError> {
     create::<P, _>(ModelKind::Drag, name, setup, |m| match m {
         Make::Drag(f) => Some(*f),
         _ => None,
@@ -186,7 +186,7 @@ extern "C" fn new_drag<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV2<'_>) -
 
 extern "C" fn new_collision<P: PluginDef>(
     name: RStr<'_>,
-    setup: &ModelSetupV2<'_>,
+    setup: &ModelSetupV3<'_>,
 ) -> RResult<CollisionV2Box, PluginError> {
     create::<P, _>(ModelKind::Collision, name, setup, |m| match m {
         Make::Collision(f) => Some(*f),
@@ -194,7 +194,7 @@ extern "C" fn new_collision<P: PluginDef>(
     })
 }
 
-extern "C" fn new_filter<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV2<'_>) -> RResult<FilterV1Box, PluginError> {
+extern "C" fn new_filter<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV3<'_>) -> RResult<FilterV1Box, PluginError> {
     create::<P, _>(ModelKind::Filter, name, setup, |m| match m {
         Make::Filter(f) => Some(*f),
         _ => None,
@@ -203,7 +203,7 @@ extern "C" fn new_filter<P: PluginDef>(name: RStr<'_>, setup: &ModelSetupV2<'_>)
 
 extern "C" fn new_statistics<P: PluginDef>(
     name: RStr<'_>,
-    setup: &ModelSetupV2<'_>,
+    setup: &ModelSetupV3<'_>,
 ) -> RResult<StatisticsV1Box, PluginError> {
     create::<P, _>(ModelKind::Statistics, name, setup, |m| match m {
         Make::Statistics(f) => Some(*f),
@@ -214,7 +214,7 @@ extern "C" fn new_statistics<P: PluginDef>(
 extern "C" fn footprint<P: PluginDef>(
     kind: ModelKind,
     name: RStr<'_>,
-    setup: &ModelSetupV2<'_>,
+    setup: &ModelSetupV3<'_>,
 ) -> RResult<ROption<FootprintV1>, PluginError> {
     let who = format!("plugin '{}', {} model '{}'", P::NAME, kind, name.as_str());
     guard(&who.clone(), || {

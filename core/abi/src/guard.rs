@@ -9,7 +9,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use abi_stable::std_types::{RResult, RString};
 
-use crate::types::{ModelSetupV2, PluginError};
+use crate::types::{ModelSetupV3, PluginError};
 
 /// Text of a panic payload.
 fn panic_text(payload: &(dyn Any + Send)) -> String {
@@ -104,7 +104,7 @@ pub fn parse_config<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, Plu
     })
 }
 
-impl ModelSetupV2<'_> {
+impl ModelSetupV3<'_> {
     /// Parse the model's configuration table strictly (use
     /// `#[serde(deny_unknown_fields)]` on `T`). Errors name the offending
     /// key, so the runtime can point at its line in the case file.

@@ -32,7 +32,7 @@
 //!   [`PluginError`] naming the plugin and the model.
 //! * **The runtime owns the threads**: plugins are called from the runtime's
 //!   pool on chunks, and may parallelise internally only through
-//!   [`HostV1::par_for`], which runs on the runtime's pool.
+//!   [`HostV2::par_for`], which runs on the runtime's pool.
 //!
 //! ## Symbols
 //!
@@ -49,6 +49,7 @@
 #![allow(non_local_definitions)]
 
 mod collision;
+mod comm;
 mod drag;
 pub mod export;
 mod filter;
@@ -60,6 +61,7 @@ mod types;
 
 pub use abi_stable;
 pub use collision::*;
+pub use comm::*;
 pub use drag::*;
 pub use export::{Registration, Setup};
 pub use filter::*;
@@ -78,7 +80,7 @@ use abi_stable::{
 
 /// The version of the plugin interface. A plugin built against another
 /// version is refused before its root module is touched.
-pub const INTERFACE_VERSION: u32 = 2;
+pub const INTERFACE_VERSION: u32 = 3;
 
 /// Name of the C-ABI symbol holding the plugin's [`Declaration`].
 pub const DECLARATION_SYMBOL: &str = "MESOFLOW_PLUGIN_DECLARATION";
@@ -132,7 +134,7 @@ impl Declaration {
 
 /// Factory signature shared by every model kind: the model's name and its
 /// setup (configuration text, scene, host services).
-pub type Factory<T> = extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<T, PluginError>;
+pub type Factory<T> = extern "C" fn(RStr<'_>, &ModelSetupV3<'_>) -> RResult<T, PluginError>;
 
 /// The root module of a plugin library. Frozen: see the crate docs.
 #[repr(C)]
@@ -147,20 +149,20 @@ pub struct PluginMod {
     /// Every model the plugin provides.
     pub manifest: extern "C" fn() -> RResult<RVec<ModelInfo>, PluginError>,
     /// Creates a fluid solver by name.
-    pub new_fluid_v2: extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<FluidV2Box, PluginError>,
+    pub new_fluid_v2: extern "C" fn(RStr<'_>, &ModelSetupV3<'_>) -> RResult<FluidV2Box, PluginError>,
     /// Creates a drag law by name.
-    pub new_drag_v1: extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<DragV1Box, PluginError>,
+    pub new_drag_v1: extern "C" fn(RStr<'_>, &ModelSetupV3<'_>) -> RResult<DragV1Box, PluginError>,
     /// Creates a collision model by name.
-    pub new_collision_v2: extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<CollisionV2Box, PluginError>,
+    pub new_collision_v2: extern "C" fn(RStr<'_>, &ModelSetupV3<'_>) -> RResult<CollisionV2Box, PluginError>,
     /// Creates a filter kernel by name.
-    pub new_filter_v1: extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<FilterV1Box, PluginError>,
+    pub new_filter_v1: extern "C" fn(RStr<'_>, &ModelSetupV3<'_>) -> RResult<FilterV1Box, PluginError>,
     /// Creates a statistics model by name.
-    pub new_statistics_v1: extern "C" fn(RStr<'_>, &ModelSetupV2<'_>) -> RResult<StatisticsV1Box, PluginError>,
+    pub new_statistics_v1: extern "C" fn(RStr<'_>, &ModelSetupV3<'_>) -> RResult<StatisticsV1Box, PluginError>,
     /// The memory a model of this kind and name would hold for a setup,
     /// computed without building it (`RNone`: the model does not say).
     #[sabi(last_prefix_field)]
     pub footprint_v2:
-        extern "C" fn(ModelKind, RStr<'_>, &ModelSetupV2<'_>) -> RResult<ROption<FootprintV1>, PluginError>,
+        extern "C" fn(ModelKind, RStr<'_>, &ModelSetupV3<'_>) -> RResult<ROption<FootprintV1>, PluginError>,
 }
 
 impl RootModule for PluginModRef {

@@ -254,7 +254,7 @@ pub struct SceneV1 {
     pub mesh: MeshV1,
 }
 
-/// Severity of a log message sent through [`HostV1::log`].
+/// Severity of a log message sent through [`HostV2::log`].
 #[repr(u8)]
 #[derive(StableAbi, Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LogLevel {
@@ -264,7 +264,7 @@ pub enum LogLevel {
     Warn,
 }
 
-/// A task for [`HostV1::parallel_for`]: called once per task index with
+/// A task for [`HostV2::parallel_for`]: called once per task index with
 /// the opaque `data` pointer. Must not unwind.
 #[repr(transparent)]
 #[derive(StableAbi, Clone, Copy)]
@@ -276,7 +276,7 @@ pub struct TaskFn {
 /// Services the runtime offers to a plugin.
 #[repr(C)]
 #[derive(StableAbi, Clone, Copy)]
-pub struct HostV1 {
+pub struct HostV2 {
     /// The number of threads the runtime runs (`--threads N`).
     pub n_threads: usize,
     /// Log a message through the runtime.
@@ -285,17 +285,22 @@ pub struct HostV1 {
     /// thread pool and return when all are done. The order of execution is
     /// unspecified: tasks must write disjoint outputs.
     pub parallel_for: extern "C" fn(n_tasks: usize, task: TaskFn, data: *const c_void),
+    /// The exchanges with the other blocks of a distributed run (see
+    /// [`CommV1`](crate::CommV1); one block alone: the same calls, local).
+    pub comm: crate::CommV1Ref,
 }
 
-impl fmt::Debug for HostV1 {
+impl fmt::Debug for HostV2 {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_struct("HostV1")
+        f.debug_struct("HostV2")
             .field("n_threads", &self.n_threads)
+            .field("rank", &self.comm.rank())
+            .field("ranks", &self.comm.ranks())
             .finish_non_exhaustive()
     }
 }
 
-impl HostV1 {
+impl HostV2 {
     /// Log an informational message.
     pub fn info(&self, msg: &str) {
         (self.log)(LogLevel::Info, msg.into());
@@ -413,22 +418,22 @@ impl FootprintV1 {
 /// Everything a factory receives to build a model.
 #[repr(C)]
 #[derive(StableAbi, Debug, Clone, Copy)]
-pub struct ModelSetupV2<'a> {
+pub struct ModelSetupV3<'a> {
     /// The model's table from the case file as TOML text, without the
-    /// `model` key. Parse it with [`ModelSetupV2::parse_config`].
+    /// `model` key. Parse it with [`ModelSetupV3::parse_config`].
     pub config: RStr<'a>,
     /// The resolved scene (its mesh is this process's block).
     pub scene: SceneV1,
     /// The periodic box and where the block sits in it.
     pub domain: DomainV1,
     /// Runtime services.
-    pub host: HostV1,
+    pub host: HostV2,
 }
 
-impl<'a> ModelSetupV2<'a> {
+impl<'a> ModelSetupV3<'a> {
     /// The setup of a model on one process: the block is the whole box.
-    pub fn new(config: &'a str, scene: SceneV1, host: HostV1) -> Self {
-        ModelSetupV2 {
+    pub fn new(config: &'a str, scene: SceneV1, host: HostV2) -> Self {
+        ModelSetupV3 {
             config: config.into(),
             scene,
             domain: DomainV1::whole(&scene.mesh),

@@ -1,12 +1,20 @@
-//! The services the runtime offers plugins ([`HostV1`]): logging and a
+//! The services the runtime offers plugins ([`HostV2`]): logging, a
 //! parallel-for on the runtime's own thread pool, so that `--threads N`
-//! means N threads in total, plugins included.
+//! means N threads in total, plugins included, and the exchanges between
+//! the blocks of a distributed run ([`mesoflow_abi::CommV1`]).
 
+use std::cell::{Cell, RefCell};
 use std::ffi::c_void;
+use std::thread::ThreadId;
 
-use abi_stable::std_types::RStr;
-use mesoflow_abi::{HostV1, LogLevel, TaskFn};
+use abi_stable::prefix_type::PrefixTypeTrait;
+use abi_stable::std_types::{RResult, RSlice, RSliceMut, RStr};
+use mesoflow_abi::{
+    ArrayV1, CommCtx, CommV1, ExtentV1, GhostedV1, HostV2, LogLevel, PencilV1, PluginError, ReduceV1, TaskFn,
+};
 use rayon::prelude::*;
+
+use crate::parallel::{Cart, Ghosted, Pencil, Pencils};
 
 extern "C" fn log(level: LogLevel, msg: RStr<'_>) {
     use std::io::Write;
@@ -33,18 +41,370 @@ impl SharedPtr {
     }
 }
 
+thread_local! {
+    /// Whether this thread is running a task of `parallel_for` (the
+    /// exchanges refuse to be called from one).
+    static IN_TASK: Cell<bool> = const { Cell::new(false) };
+}
+
 extern "C" fn parallel_for(n_tasks: usize, task: TaskFn, data: *const c_void) {
     let data = SharedPtr(data);
     // Runs on the pool the caller is in: the runtime's (see run.rs).
-    (0..n_tasks).into_par_iter().for_each(|i| (task.func)(data.get(), i));
+    (0..n_tasks).into_par_iter().for_each(|i| {
+        let outer = IN_TASK.replace(true);
+        (task.func)(data.get(), i);
+        IN_TASK.set(outer);
+    });
 }
 
-/// The host services for a runtime running `n_threads` threads.
-pub fn host(n_threads: usize) -> HostV1 {
-    HostV1 {
+/// The host services for a runtime running `n_threads` threads, its
+/// models working on the whole box: the exchanges are those of one block
+/// alone (local copies through the same packing).
+pub fn host(n_threads: usize) -> HostV2 {
+    with_comm(n_threads, Exchanges::Alone)
+}
+
+/// The host services of one rank of a distributed run, for models working
+/// on `cart`'s block. The exchanges talk to the other ranks: they must be
+/// called from the thread that calls this (the one that started MPI).
+pub fn host_on(n_threads: usize, cart: &'static Cart<'static>) -> HostV2 {
+    with_comm(
+        n_threads,
+        Exchanges::Rank {
+            cart,
+            thread: std::thread::current().id(),
+            pencils: RefCell::new(Vec::new()),
+        },
+    )
+}
+
+fn with_comm(n_threads: usize, ex: Exchanges) -> HostV2 {
+    let (rank, ranks, grid, coords) = match &ex {
+        Exchanges::Alone => (0, 1, [1, 1], [0, 0]),
+        Exchanges::Rank { cart, .. } => (cart.rank, cart.decomp.ranks(), cart.decomp.grid, cart.coords),
+    };
+    // Leaked: plugins keep copies of the host for as long as they live.
+    let ctx: &'static Exchanges = Box::leak(Box::new(ex));
+    let comm = CommV1 {
+        ctx: CommCtx(ctx as *const Exchanges as *const c_void),
+        rank,
+        ranks,
+        grid,
+        coords,
+        exchange_halo,
+        sum_lines,
+        reduce,
+        pencil,
+        transpose,
+    }
+    .leak_into_prefix();
+    HostV2 {
         n_threads,
         log,
         parallel_for,
+        comm,
+    }
+}
+
+/// What a host's exchanges run on.
+enum Exchanges {
+    /// A block that is the whole box.
+    Alone,
+    /// One rank of a distributed run: its block of `cart`, the thread that
+    /// may talk to the other ranks, the pencils of the arrays transposed
+    /// so far (their buffers are reused).
+    Rank {
+        cart: &'static Cart<'static>,
+        thread: ThreadId,
+        pencils: RefCell<Vec<Pencils>>,
+    },
+}
+
+/// The exchanges behind `ctx`, if this thread may call them.
+fn exchanges<'a>(ctx: CommCtx, what: &str) -> Result<&'a Exchanges, PluginError> {
+    if IN_TASK.get() {
+        return Err(PluginError::new(format!(
+            "{what}: called from inside a parallel_for task; exchanges are called by every rank together, from the thread that called the model"
+        )));
+    }
+    if ctx.0.is_null() {
+        return Err(PluginError::new(format!("{what}: a host without exchanges")));
+    }
+    // SAFETY: the runtime built `ctx` from a leaked `Exchanges` (with_comm).
+    let ex = unsafe { &*(ctx.0 as *const Exchanges) };
+    if let Exchanges::Rank { thread, .. } = ex {
+        if *thread != std::thread::current().id() {
+            return Err(PluginError::new(format!(
+                "{what}: called from another thread than the one that talks to the other ranks (the one that called the model)"
+            )));
+        }
+    }
+    Ok(ex)
+}
+
+/// `f`'s result across the boundary, a panic caught (the exchanges assert
+/// what the checks before them cannot see).
+fn boundary<T>(what: &str, f: impl FnOnce() -> Result<T, PluginError>) -> RResult<T, PluginError> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
+        Ok(r) => r.into(),
+        Err(_) => RResult::RErr(PluginError::new(format!("{what}: the runtime's exchange panicked"))),
+    }
+}
+
+fn check_len(what: &str, name: &str, got: usize, want: usize) -> Result<(), PluginError> {
+    if got == want {
+        Ok(())
+    } else {
+        Err(PluginError::new(format!(
+            "{what}: {name} has {got} values, the layout {want}"
+        )))
+    }
+}
+
+extern "C" fn exchange_halo(
+    ctx: CommCtx,
+    layout: GhostedV1,
+    mut field: RSliceMut<'_, f64>,
+) -> RResult<(), PluginError> {
+    const WHAT: &str = "exchange_halo";
+    boundary(WHAT, || {
+        let ex = exchanges(ctx, WHAT)?;
+        check_len(WHAT, "the field", field.len(), layout.len())?;
+        let g = Ghosted {
+            cells: layout.cells,
+            halo: layout.halo,
+        };
+        match ex {
+            Exchanges::Alone => {
+                if let Some(d) = (0..3).find(|&d| layout.cells[d] < layout.halo) {
+                    return Err(PluginError::new(format!(
+                        "{WHAT}: {} ghost layers around {} cells along direction {d}",
+                        layout.halo, layout.cells[d]
+                    )));
+                }
+                let (comm, decomp) = alone(layout.cells, WHAT)?;
+                let cart = comm
+                    .cart(decomp)
+                    .map_err(|e| PluginError::new(format!("{WHAT}: {e}")))?;
+                g.exchange(&cart, field.as_mut_slice());
+            }
+            Exchanges::Rank { cart, .. } => {
+                if layout.cells != cart.block.cells {
+                    return Err(PluginError::new(format!(
+                        "{WHAT}: a block of {:?} cells; this rank's is {:?}",
+                        layout.cells, cart.block.cells
+                    )));
+                }
+                if let Some(d) = (0..3).find(|&d| layout.cells[d] < layout.halo) {
+                    return Err(PluginError::new(format!(
+                        "{WHAT}: {} ghost layers around this rank's {} cells along direction {d}",
+                        layout.halo, layout.cells[d]
+                    )));
+                }
+                g.exchange(cart, field.as_mut_slice());
+            }
+        }
+        Ok(())
+    })
+}
+
+extern "C" fn sum_lines(ctx: CommCtx, lines: RSlice<'_, f64>) -> RResult<f64, PluginError> {
+    const WHAT: &str = "sum_lines";
+    boundary(WHAT, || match exchanges(ctx, WHAT)? {
+        // The one-rank order of Cart::sum_lines: the lines as given.
+        Exchanges::Alone => Ok(lines.iter().sum()),
+        Exchanges::Rank { cart, .. } => {
+            let b = cart.block.cells;
+            check_len(WHAT, "the line sums", lines.len(), b[1] * b[2])?;
+            Ok(cart.sum_lines(lines.as_slice()))
+        }
+    })
+}
+
+extern "C" fn reduce(ctx: CommCtx, op: ReduceV1, mut values: RSliceMut<'_, f64>) -> RResult<(), PluginError> {
+    const WHAT: &str = "reduce";
+    boundary(WHAT, || {
+        let Exchanges::Rank { cart, .. } = exchanges(ctx, WHAT)? else {
+            return Ok(());
+        };
+        let all = cart.all_gather(values.as_slice());
+        if let Some(r) = all.iter().position(|v| v.len() != values.len()) {
+            return Err(PluginError::new(format!(
+                "{WHAT}: rank {r} gave {} values, this rank {}",
+                all[r].len(),
+                values.len()
+            )));
+        }
+        for (i, v) in values.iter_mut().enumerate() {
+            // NaN anywhere is the result (f64::max would drop it).
+            *v = all.iter().map(|a| a[i]).fold(*v, |acc, x| {
+                if acc.is_nan() || x.is_nan() {
+                    f64::NAN
+                } else {
+                    match op {
+                        ReduceV1::Max => acc.max(x),
+                        ReduceV1::Min => acc.min(x),
+                    }
+                }
+            });
+        }
+        Ok(())
+    })
+}
+
+fn pencil_of(p: PencilV1) -> Pencil {
+    match p {
+        PencilV1::X => Pencil::X,
+        PencilV1::Y => Pencil::Y,
+        PencilV1::Z => Pencil::Z,
+    }
+}
+
+/// The index of `array`'s pencils in `cache`, built on first use.
+fn pencils_for(cart: &Cart<'_>, cache: &mut Vec<Pencils>, array: ArrayV1, what: &str) -> Result<usize, PluginError> {
+    let g = cart.decomp.global;
+    if array.n[1..] != g[1..] || array.n[0] == 0 {
+        return Err(PluginError::new(format!(
+            "{what}: an array of {:?} elements; pencils span the box's y and z ({} x {}) and at least one x",
+            array.n, g[1], g[2]
+        )));
+    }
+    Ok(match cache.iter().position(|p| p.n == array.n) {
+        Some(i) => i,
+        None => {
+            cache.push(Pencils::new(cart, array.n));
+            cache.len() - 1
+        }
+    })
+}
+
+extern "C" fn pencil(ctx: CommCtx, array: ArrayV1, p: PencilV1) -> RResult<ExtentV1, PluginError> {
+    const WHAT: &str = "pencil";
+    boundary(WHAT, || match exchanges(ctx, WHAT)? {
+        Exchanges::Alone => Ok(ExtentV1 {
+            offset: [0; 3],
+            len: array.n,
+        }),
+        Exchanges::Rank { cart, pencils, .. } => {
+            let mut cache = pencils.borrow_mut();
+            let i = pencils_for(cart, &mut cache, array, WHAT)?;
+            let e = cache[i].extent(pencil_of(p));
+            Ok(ExtentV1 {
+                offset: e.map(|e| e.0),
+                len: e.map(|e| e.1),
+            })
+        }
+    })
+}
+
+extern "C" fn transpose(
+    ctx: CommCtx,
+    array: ArrayV1,
+    from: PencilV1,
+    to: PencilV1,
+    src: RSlice<'_, f64>,
+    mut dst: RSliceMut<'_, f64>,
+) -> RResult<(), PluginError> {
+    const WHAT: &str = "transpose";
+    boundary(WHAT, || {
+        let ex = exchanges(ctx, WHAT)?;
+        use PencilV1::{X, Y, Z};
+        if !matches!((from, to), (X, Y) | (Y, X) | (Y, Z) | (Z, Y)) {
+            return Err(PluginError::new(format!(
+                "{WHAT}: {from:?} to {to:?}; the transposes are X to Y, Y to X, Y to Z and Z to Y"
+            )));
+        }
+        if !(array.width == 1 || array.width == 2) {
+            return Err(PluginError::new(format!(
+                "{WHAT}: {} words per element; 1 (real) or 2 (complex)",
+                array.width
+            )));
+        }
+        match ex {
+            // One block: a grid of one rank over the array, the same packing.
+            Exchanges::Alone => {
+                let (comm, decomp) = alone(array.n, WHAT)?;
+                let cart = comm
+                    .cart(decomp)
+                    .map_err(|e| PluginError::new(format!("{WHAT}: {e}")))?;
+                let p = Pencils::new(&cart, array.n);
+                run_transpose(
+                    &p,
+                    &cart,
+                    array.width,
+                    from,
+                    to,
+                    src.as_slice(),
+                    dst.as_mut_slice(),
+                    WHAT,
+                )
+            }
+            Exchanges::Rank { cart, pencils, .. } => {
+                let mut cache = pencils.borrow_mut();
+                let i = pencils_for(cart, &mut cache, array, WHAT)?;
+                run_transpose(
+                    &cache[i],
+                    cart,
+                    array.width,
+                    from,
+                    to,
+                    src.as_slice(),
+                    dst.as_mut_slice(),
+                    WHAT,
+                )
+            }
+        }
+    })
+}
+
+/// The world of one rank and its grid over a box of `cells`.
+fn alone(
+    cells: [usize; 3],
+    what: &str,
+) -> Result<(crate::parallel::Comm, crate::parallel::Decomposition), PluginError> {
+    let limits = crate::parallel::Limits { halo: 0, quantum: 1 };
+    let decomp = crate::parallel::Decomposition::new(cells, [1, 1], limits)
+        .map_err(|e| PluginError::new(format!("{what}: {e}")))?;
+    Ok((crate::parallel::Comm::alone(), decomp))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_transpose(
+    p: &Pencils,
+    cart: &Cart<'_>,
+    w: usize,
+    from: PencilV1,
+    to: PencilV1,
+    s: &[f64],
+    d: &mut [f64],
+    what: &str,
+) -> Result<(), PluginError> {
+    check_len(what, "the source", s.len(), w * p.len(pencil_of(from)))?;
+    check_len(what, "the destination", d.len(), w * p.len(pencil_of(to)))?;
+    if w == 1 {
+        move_pencil(p, cart, from, to, s, d);
+    } else {
+        // SAFETY: [f64; 2] is two f64s with f64's alignment.
+        let s2 = unsafe { std::slice::from_raw_parts(s.as_ptr().cast::<[f64; 2]>(), s.len() / 2) };
+        let d2 = unsafe { std::slice::from_raw_parts_mut(d.as_mut_ptr().cast::<[f64; 2]>(), d.len() / 2) };
+        move_pencil(p, cart, from, to, s2, d2);
+    }
+    Ok(())
+}
+
+fn move_pencil<T: crate::parallel::Plain + Default>(
+    p: &Pencils,
+    cart: &Cart<'_>,
+    from: PencilV1,
+    to: PencilV1,
+    src: &[T],
+    dst: &mut [T],
+) {
+    match (from, to) {
+        (PencilV1::X, PencilV1::Y) => p.x_to_y(cart, src, dst),
+        (PencilV1::Y, PencilV1::X) => p.y_to_x(cart, src, dst),
+        (PencilV1::Y, PencilV1::Z) => p.y_to_z(cart, src, dst),
+        _ => p.z_to_y(cart, src, dst),
     }
 }
 

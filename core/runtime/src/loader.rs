@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 use abi_stable::library::lib_header_from_path;
 use abi_stable::std_types::RResult;
 use mesoflow_abi::{
-    CollisionV2Box, Declaration, DragV1Box, FilterV1Box, FluidV2Box, ModelKind, ModelSetupV2, PluginError,
+    CollisionV2Box, Declaration, DragV1Box, FilterV1Box, FluidV2Box, ModelKind, ModelSetupV3, PluginError,
     PluginModRef, StatisticsV1Box, DECLARATION_MAGIC, DECLARATION_SYMBOL, INTERFACE_VERSION,
 };
 
@@ -398,14 +398,14 @@ impl Registry {
     }
 
     /// Create a fluid solver.
-    pub fn new_fluid(&self, name: &str, setup: &ModelSetupV2<'_>) -> Result<(FluidV2Box, &Plugin), CreateError> {
+    pub fn new_fluid(&self, name: &str, setup: &ModelSetupV3<'_>) -> Result<(FluidV2Box, &Plugin), CreateError> {
         self.create(ModelKind::Fluid, name, |p| {
             (p.module.new_fluid_v2())(name.into(), setup)
         })
     }
 
     /// Create a drag law.
-    pub fn new_drag(&self, name: &str, setup: &ModelSetupV2<'_>) -> Result<(DragV1Box, &Plugin), CreateError> {
+    pub fn new_drag(&self, name: &str, setup: &ModelSetupV3<'_>) -> Result<(DragV1Box, &Plugin), CreateError> {
         self.create(ModelKind::Drag, name, |p| (p.module.new_drag_v1())(name.into(), setup))
     }
 
@@ -413,7 +413,7 @@ impl Registry {
     pub fn new_collision(
         &self,
         name: &str,
-        setup: &ModelSetupV2<'_>,
+        setup: &ModelSetupV3<'_>,
     ) -> Result<(CollisionV2Box, &Plugin), CreateError> {
         self.create(ModelKind::Collision, name, |p| {
             (p.module.new_collision_v2())(name.into(), setup)
@@ -421,7 +421,7 @@ impl Registry {
     }
 
     /// Create a filter.
-    pub fn new_filter(&self, name: &str, setup: &ModelSetupV2<'_>) -> Result<(FilterV1Box, &Plugin), CreateError> {
+    pub fn new_filter(&self, name: &str, setup: &ModelSetupV3<'_>) -> Result<(FilterV1Box, &Plugin), CreateError> {
         self.create(ModelKind::Filter, name, |p| {
             (p.module.new_filter_v1())(name.into(), setup)
         })
@@ -433,7 +433,7 @@ impl Registry {
         &self,
         kind: ModelKind,
         name: &str,
-        setup: &ModelSetupV2<'_>,
+        setup: &ModelSetupV3<'_>,
     ) -> Result<(Option<mesoflow_abi::FootprintV1>, &Plugin), CreateError> {
         self.create(kind, name, |p| {
             (p.module.footprint_v2())(kind, name.into(), setup).map(|o| o.into_option())
@@ -444,7 +444,7 @@ impl Registry {
     pub fn new_statistics(
         &self,
         name: &str,
-        setup: &ModelSetupV2<'_>,
+        setup: &ModelSetupV3<'_>,
     ) -> Result<(StatisticsV1Box, &Plugin), CreateError> {
         self.create(ModelKind::Statistics, name, |p| {
             (p.module.new_statistics_v1())(name.into(), setup)

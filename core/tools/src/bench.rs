@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use abi_stable::std_types::RResult;
 use anyhow::{anyhow, Result};
-use mesoflow_abi::{DragInputV1, DragOutputV1, MeshV1, ModelSetupV2, SceneV1, Vec3Mut};
+use mesoflow_abi::{DragInputV1, DragOutputV1, MeshV1, ModelSetupV3, SceneV1, Vec3Mut};
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
@@ -50,7 +50,7 @@ pub fn bench_drag(registry: &Registry, n: usize, repeats: usize, threads: &[usiz
     writeln!(out, "|---:|---:|---:|---:|---:|---:|")?;
     for &t in threads {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build()?;
-        let setup = ModelSetupV2::new("", scene, host(t));
+        let setup = ModelSetupV3::new("", scene, host(t));
         let (drag, _) = registry
             .new_drag("stokes", &setup)
             .map_err(|_| anyhow!("the bench needs the default drag model \"stokes\"; build the plugins first"))?;

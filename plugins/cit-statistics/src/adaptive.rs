@@ -36,7 +36,7 @@
 //! for all three; a rigid rotation only for `fit` (the zero-order mean
 //! sees the rotation about the kernel's centroid).
 
-use mesoflow_abi::{HostV1, PluginError};
+use mesoflow_abi::{HostV2, PluginError};
 
 /// Results at one evaluation point.
 #[derive(Debug, Clone, Copy, Default)]
@@ -85,7 +85,7 @@ pub fn filter(
     u: [&[f64]; 3],
     at: &[[f64; 3]],
     prm: Params,
-    host: Option<&HostV1>,
+    host: Option<&HostV2>,
 ) -> Result<Vec<Point>, PluginError> {
     let mut out = Vec::with_capacity(at.len());
     filter_chunked(x, u, (at.len(), &|i| at[i]), at.len().max(1), prm, host, &mut |_, p| {
@@ -105,7 +105,7 @@ pub fn filter_chunked(
     points: (usize, &(dyn Fn(usize) -> [f64; 3] + Sync)),
     chunk: usize,
     prm: Params,
-    host: Option<&HostV1>,
+    host: Option<&HostV2>,
     sink: &mut dyn FnMut(usize, Vec<Point>) -> Result<(), PluginError>,
 ) -> Result<(), PluginError> {
     let Params {
@@ -289,7 +289,7 @@ pub fn filter_chunked(
 /// thread count). Each chunk fills its own slice of the one output.
 fn par_map<T: Send + Default + Clone>(
     n: usize,
-    host: Option<&HostV1>,
+    host: Option<&HostV2>,
     f: impl Fn(usize) -> T + Sync,
 ) -> Result<Vec<T>, PluginError> {
     const CHUNK: usize = 256;

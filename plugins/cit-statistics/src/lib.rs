@@ -176,7 +176,7 @@ pub struct CitStatistics {
     dp: f64,
     spacing: [f64; 3],
     /// The runtime's pool (the adaptive filter's evaluation points).
-    host: mesoflow_abi::HostV1,
+    host: mesoflow_abi::HostV2,
     /// Everything accumulated over the samples (the checkpointed state).
     acc: Acc,
 }

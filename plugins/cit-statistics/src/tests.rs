@@ -1,7 +1,7 @@
 //! The statistics on synthetic inputs with known answers.
 
 use super::*;
-use mesoflow_abi::{FluidFieldsV1, HostV1, LogLevel, MeshV1, ModelSetupV2, SceneV1, TaskFn, Vec3Ref};
+use mesoflow_abi::{FluidFieldsV1, HostV2, LogLevel, MeshV1, ModelSetupV3, SceneV1, TaskFn, Vec3Ref};
 use std::ffi::c_void;
 
 extern "C" fn log(_: LogLevel, _: abi_stable::std_types::RStr<'_>) {}
@@ -31,7 +31,7 @@ fn try_model(config: &str) -> Result<CitStatistics, PluginError> {
         spacing: [1.0; 3],
         origin: [0.0; 3],
     };
-    let setup = ModelSetupV2 {
+    let setup = ModelSetupV3 {
         config: config.into(),
         scene: SceneV1 {
             rho_p: 1000.0,
@@ -46,10 +46,11 @@ fn try_model(config: &str) -> Result<CitStatistics, PluginError> {
             mesh,
         },
         domain: mesoflow_abi::DomainV1::whole(&mesh),
-        host: HostV1 {
+        host: HostV2 {
             n_threads: 1,
             log,
             parallel_for: serial,
+            comm: mesoflow_abi::CommV1::unavailable(),
         },
     };
     CitStatistics::new(&setup)

@@ -9,7 +9,7 @@
 //! * Eulerian, eq. 3.7: ⟨αp(x) αp(x + r eᵢ)⟩/⟨αp⟩² from the filtered αp
 //!   on the mesh, at the mesh's own shifts.
 
-use mesoflow_abi::{HostV1, PluginError};
+use mesoflow_abi::{HostV2, PluginError};
 
 /// Accumulated two-point statistics for the three axes.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -52,7 +52,7 @@ impl TwoPoint {
         u: [&[f64]; 3],
         origin: [f64; 3],
         lengths: [f64; 3],
-        host: Option<&HostV1>,
+        host: Option<&HostV2>,
     ) -> Result<(), PluginError> {
         let n = x[0].len();
         if n < 2 {
@@ -135,7 +135,7 @@ impl TwoPoint {
     /// shift's sum runs over the cells in storage order; groups of shifts
     /// are summed side by side (independent chains) and the groups run as
     /// tasks on the pool, which changes no sum.
-    pub fn sample_field(&mut self, alpha: &[f64], cells: [usize; 3], host: Option<&HostV1>) -> Result<(), PluginError> {
+    pub fn sample_field(&mut self, alpha: &[f64], cells: [usize; 3], host: Option<&HostV2>) -> Result<(), PluginError> {
         let [nx, ny, nz] = cells;
         if alpha.len() != nx * ny * nz || alpha.is_empty() {
             return Ok(());

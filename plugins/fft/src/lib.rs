@@ -7,7 +7,7 @@
 //! inverse is unnormalised (scale by 1/(nx ny nz)).
 //!
 //! Parallelism is the caller's: every pass takes a [`Par`], a parallel-for
-//! over task indices (a plugin passes the runtime's `HostV1::par_for`), and
+//! over task indices (a plugin passes the runtime's `HostV2::par_for`), and
 //! each task writes a disjoint part of the output.
 
 use std::marker::PhantomData;

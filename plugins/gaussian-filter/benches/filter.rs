@@ -7,7 +7,7 @@
 
 use std::time::Instant;
 
-use mesoflow_abi::{FilterModel, MeshV1, ModelSetupV2, SceneV1};
+use mesoflow_abi::{FilterModel, MeshV1, ModelSetupV3, SceneV1};
 use mesoflow_gaussian_filter::Gaussian;
 
 const DP: f64 = 1.0;
@@ -33,7 +33,7 @@ fn scene(n: [usize; 3]) -> SceneV1 {
 }
 
 fn make(cfg: &str, n: [usize; 3], threads: usize) -> Gaussian {
-    Gaussian::new(&ModelSetupV2::new(cfg, scene(n), mesoflow::host::host(threads))).unwrap()
+    Gaussian::new(&ModelSetupV3::new(cfg, scene(n), mesoflow::host::host(threads))).unwrap()
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

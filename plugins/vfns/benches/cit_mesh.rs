@@ -8,7 +8,7 @@
 
 use std::time::Instant;
 
-use mesoflow_abi::{FluidModel, FluidStepV1, MeshV1, ModelSetupV2, SceneV1, Vec3Ref};
+use mesoflow_abi::{FluidModel, FluidStepV1, MeshV1, ModelSetupV3, SceneV1, Vec3Ref};
 use mesoflow_vfns::Vfns;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -77,7 +77,7 @@ fn main() {
                     },
                 };
                 let cfg = format!("initial = \"taylor-green\"\namplitude = 0.3\nviscous = \"{viscous}\"");
-                let setup = ModelSetupV2::new(&cfg, scene, mesoflow::host::host(threads));
+                let setup = ModelSetupV3::new(&cfg, scene, mesoflow::host::host(threads));
                 let mut f = Vfns::new(&setup).unwrap();
                 let mut per_step = Vec::new();
                 for s in 0..steps + 5 {

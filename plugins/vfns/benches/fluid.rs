@@ -5,7 +5,7 @@
 
 use std::time::Instant;
 
-use mesoflow_abi::{FluidModel, FluidStepV1, MeshV1, ModelSetupV2, SceneV1, Vec3Ref};
+use mesoflow_abi::{FluidModel, FluidStepV1, MeshV1, ModelSetupV3, SceneV1, Vec3Ref};
 use mesoflow_fft::{Complex64, Fft3};
 use mesoflow_vfns::Vfns;
 
@@ -41,7 +41,7 @@ fn main() {
                         origin: [0.0; 3],
                     },
                 };
-                let setup = ModelSetupV2::new("initial = \"taylor-green\"", scene, mesoflow::host::host(threads));
+                let setup = ModelSetupV3::new("initial = \"taylor-green\"", scene, mesoflow::host::host(threads));
                 let mut f = Vfns::new(&setup).unwrap();
                 let cells = (n * n * n) as f64;
                 let af = vec![1.0; n * n * n];

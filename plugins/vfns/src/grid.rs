@@ -1,7 +1,7 @@
 //! The periodic mesh as the solver walks it: cells, spacing, neighbour
 //! offsets, plane-parallel loops, and the projection's target divergence.
 
-use mesoflow_abi::{HostV1, MeshV1, PluginError};
+use mesoflow_abi::{HostV2, MeshV1, PluginError};
 use mesoflow_fft::Shared;
 
 use crate::kernel::{Around, Face};
@@ -69,14 +69,14 @@ impl Grid {
 }
 
 /// Run `f(k, plane_range)` for every k-plane on the runtime's pool.
-pub(crate) fn planes(host: &HostV1, g: &Grid, f: &(dyn Fn(usize) + Sync)) -> Result<(), PluginError> {
+pub(crate) fn planes(host: &HostV2, g: &Grid, f: &(dyn Fn(usize) + Sync)) -> Result<(), PluginError> {
     host.par_for(g.n[2], f)
 }
 
 /// Visit every face plane by plane on the runtime's pool, with the
 /// visitor `make(k)` builds for plane k, writing `out`.
 pub(crate) fn by_plane<V: Face, M: Fn(usize) -> V + Sync>(
-    host: &HostV1,
+    host: &HostV2,
     g: &Grid,
     out: &mut [f64],
     make: M,
@@ -103,7 +103,7 @@ pub(crate) fn by_plane<V: Face, M: Fn(usize) -> V + Sync>(
 /// mesh, plane by plane on the runtime's pool: an element-wise pass, so
 /// the same bits as the serial loop.
 pub(crate) fn cellwise<const N: usize, F: Fn(f64, [f64; N]) -> f64 + Sync>(
-    host: &HostV1,
+    host: &HostV2,
     g: &Grid,
     out: &mut [f64],
     ins: [&[f64]; N],
@@ -159,7 +159,7 @@ unsafe fn row_avx2<V: Face>(g: &Grid, j: usize, k: usize, v: &mut V, out: &mut [
 /// the values of the arrays `input` at cell i, plane by plane on the
 /// runtime's pool.
 pub(crate) fn each_face<const N: usize, F: Fn([f64; N], [f64; N]) -> f64 + Sync>(
-    host: &HostV1,
+    host: &HostV2,
     g: &Grid,
     c: usize,
     out: &mut [f64],
@@ -206,7 +206,7 @@ pub(crate) fn each_face<const N: usize, F: Fn([f64; N], [f64; N]) -> f64 + Sync>
 /// parts of a reduction whose result does not depend on how its terms are
 /// grouped (a minimum, a maximum), combined by the caller.
 pub(crate) fn per_plane<T: Send + Copy + Default, F: Fn(usize) -> T + Sync>(
-    host: &HostV1,
+    host: &HostV2,
     g: &Grid,
     f: F,
 ) -> Result<Vec<T>, PluginError> {
@@ -222,7 +222,7 @@ pub(crate) fn per_plane<T: Send + Copy + Default, F: Fn(usize) -> T + Sync>(
 
 /// The largest |a| over every cell, on the runtime's pool
 /// (the same values as a serial pass: neither depends on the order).
-pub(crate) fn abs_max(host: &HostV1, g: &Grid, a: &[f64]) -> Result<f64, PluginError> {
+pub(crate) fn abs_max(host: &HostV2, g: &Grid, a: &[f64]) -> Result<f64, PluginError> {
     let plane = g.n[0] * g.n[1];
     let parts = per_plane(host, g, |k| {
         a[k * plane..(k + 1) * plane].iter().fold(0.0f64, |m, v| m.max(v.abs()))
@@ -233,7 +233,7 @@ pub(crate) fn abs_max(host: &HostV1, g: &Grid, a: &[f64]) -> Result<f64, PluginE
 /// The smallest and largest face mean ½ (a[id] + a[lo]) over the faces of
 /// component `c`, plane by plane on the runtime's pool (min and max do not
 /// depend on the order they are taken in).
-pub(crate) fn face_extrema(host: &HostV1, g: &Grid, c: usize, a: &[f64]) -> Result<(f64, f64), PluginError> {
+pub(crate) fn face_extrema(host: &HostV2, g: &Grid, c: usize, a: &[f64]) -> Result<(f64, f64), PluginError> {
     let (n0, plane) = (g.n[0], g.n[0] * g.n[1]);
     let parts = per_plane(host, g, |k| {
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -324,10 +324,11 @@ mod tests {
     /// largest |a| one pass over the cells, on a mesh of odd sizes.
     #[test]
     fn face_extrema_and_abs_max_equal_a_pass_over_every_face() {
-        let host = HostV1 {
+        let host = HostV2 {
             n_threads: 1,
             log: quiet,
             parallel_for: backwards,
+            comm: mesoflow_abi::CommV1::unavailable(),
         };
         let g = Grid {
             n: [5, 3, 7],

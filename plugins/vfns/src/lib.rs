@@ -61,7 +61,7 @@
 use std::f64::consts::PI;
 
 use mesoflow_abi::{
-    FluidFieldsV1, FluidModel, FluidStepV1, FootprintV1, HostV1, PluginError, Registration, SceneV1, Setup, Vec3Ref,
+    FluidFieldsV1, FluidModel, FluidStepV1, FootprintV1, HostV2, PluginError, Registration, SceneV1, Setup, Vec3Ref,
 };
 use mesoflow_fft::{Complex64, Fft3};
 use serde::{Deserialize, Serialize};
@@ -147,7 +147,7 @@ impl Slot {
 pub struct Vfns {
     config: Config,
     scene: SceneV1,
-    host: HostV1,
+    host: HostV2,
     g: Grid,
     fft: Fft3,
     /// Laplacian eigenvalues per direction.
@@ -214,7 +214,7 @@ pub struct Timing {
 impl Vfns {
     /// u = m / αf on the faces, for the momentum `src` and the face αf
     /// `faf`.
-    fn velocity_from(host: &HostV1, g: &Grid, src: &V3, faf: FaceAf<'_>, u: &mut V3) -> Result<(), PluginError> {
+    fn velocity_from(host: &HostV2, g: &Grid, src: &V3, faf: FaceAf<'_>, u: &mut V3) -> Result<(), PluginError> {
         // The component as a constant: fixed neighbour offsets, so that
         // the row's inside loop vectorises.
         struct Velocity<'a, const C: usize> {
@@ -242,7 +242,7 @@ impl Vfns {
     }
 
     /// Cell-centred divergence of a face field into `out`.
-    fn divergence(host: &HostV1, g: &Grid, f: &V3, out: &mut [f64]) -> Result<(), PluginError> {
+    fn divergence(host: &HostV2, g: &Grid, f: &V3, out: &mut [f64]) -> Result<(), PluginError> {
         struct Div<'a> {
             f: [&'a [f64]; 3],
             h: [f64; 3],

@@ -3,7 +3,7 @@
 //! multipliers it shares with the projection), and the step that runs the
 //! integrator's stages with a projection each.
 
-use mesoflow_abi::{HostV1, PluginError};
+use mesoflow_abi::{HostV2, PluginError};
 use mesoflow_fft::Complex64;
 
 use crate::grid::{by_plane, cellwise, each_face, Grid, Target, V3};
@@ -354,7 +354,7 @@ impl<const C: usize, const K: u8, const EX: bool> Write<'_, '_, C, K, EX> {
 /// One component of a stage: every face's right-hand side and at once its
 /// stage value into `out` (see [`Vfns::stage`]), plane by plane.
 fn stage_component<const C: usize>(
-    host: &HostV1,
+    host: &HostV2,
     g: &Grid,
     input: &StageIn<'_>,
     out: &mut [f64],
@@ -370,7 +370,7 @@ fn stage_component<const C: usize>(
         (Combine::Mix(..), Some(_)) => MIX_MN,
         (Combine::Half, Some(_)) => return Err(PluginError::new("a half stage reads m^n from the array it writes")),
     };
-    type Run = fn(&HostV1, &Grid, &StageIn<'_>, &mut [f64], Option<&[f64]>, Combine, f64) -> Result<(), PluginError>;
+    type Run = fn(&HostV2, &Grid, &StageIn<'_>, &mut [f64], Option<&[f64]>, Combine, f64) -> Result<(), PluginError>;
     let run: Run = match (k, ex) {
         (EULER, false) => run::<C, EULER, false>,
         (EULER, true) => run::<C, EULER, true>,
@@ -386,7 +386,7 @@ fn stage_component<const C: usize>(
 
 /// [`stage_component`] with the stage's form and the exchange source fixed.
 fn run<const C: usize, const K: u8, const EX: bool>(
-    host: &HostV1,
+    host: &HostV2,
     g: &Grid,
     input: &StageIn<'_>,
     out: &mut [f64],

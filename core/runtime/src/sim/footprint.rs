@@ -5,7 +5,7 @@
 //! maximum resident set of runs.
 
 use anyhow::{anyhow, Result};
-use mesoflow_abi::{HostV1, ModelKind};
+use mesoflow_abi::{HostV2, ModelKind};
 
 use crate::case::{Case, CouplingMode, Integrator};
 use crate::loader::{CreateError, Registry};
@@ -128,7 +128,7 @@ pub fn runtime_shares(case: &Case) -> Vec<Share> {
 }
 
 /// The case's footprint: the runtime's shares and each model's.
-pub fn footprint(case: &Case, registry: &Registry, host: HostV1) -> Result<Footprint> {
+pub fn footprint(case: &Case, registry: &Registry, host: HostV2) -> Result<Footprint> {
     let mut f = Footprint {
         shares: runtime_shares(case),
         unreported: Vec::new(),

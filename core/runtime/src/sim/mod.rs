@@ -56,7 +56,7 @@ use abi_stable::std_types::RResult;
 use anyhow::{anyhow, bail, Result};
 use mesoflow_abi::{
     CollisionScalesV1, DomainV1, DragInputV1, DragOutputV1, DragV1Box, FieldV1, FilterV1Box, FluidFieldsV1,
-    FluidStepV1, FluidV2Box, HostV1, MeshV1, ModelSetupV2, PluginError, SnapshotV1, StatisticsV1Box, TableV1, Vec3Mut,
+    FluidStepV1, FluidV2Box, HostV2, MeshV1, ModelSetupV3, PluginError, SnapshotV1, StatisticsV1Box, TableV1, Vec3Mut,
     Vec3Ref,
 };
 use rayon::prelude::*;
@@ -324,7 +324,7 @@ pub struct Simulation {
     /// Stage timers.
     pub timers: Timers,
     /// Runtime services passed to plugins.
-    pub host: HostV1,
+    pub host: HostV2,
     integrator: Integrator,
     scratch: Scratch,
     /// Smallest particle diameter (diameters do not change).

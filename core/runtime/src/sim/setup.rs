@@ -46,8 +46,8 @@ pub(super) fn plugin_error(
 
 /// What the model of table `t` is built from: its configuration text, the
 /// scene, the case's domain and the host.
-pub fn model_setup<'a>(case: &Case, t: &'a ModelTable, host: HostV1) -> ModelSetupV2<'a> {
-    ModelSetupV2 {
+pub fn model_setup<'a>(case: &Case, t: &'a ModelTable, host: HostV2) -> ModelSetupV3<'a> {
+    ModelSetupV3 {
         config: t.config_text.as_str().into(),
         scene: case.scene,
         domain: case.domain(),
@@ -65,16 +65,16 @@ pub(super) fn deposition_weights(d: &[f64], vcell: f64) -> Vec<f64> {
 impl Simulation {
     /// Build a simulation: create the models through `registry`, place the
     /// particles, evaluate the initial forces and choose Δt.
-    pub fn new(case: Case, registry: &Registry, host: HostV1) -> Result<Simulation> {
+    pub fn new(case: Case, registry: &Registry, host: HostV2) -> Result<Simulation> {
         let mut model_configs = Vec::new();
         // Create a model through the registry, with errors located in the
         // case, and record its resolved configuration.
         fn make<'r, T>(
             case: &Case,
             t: &ModelTable,
-            host: HostV1,
+            host: HostV2,
             configs: &mut Vec<ModelConfig>,
-            create: impl FnOnce(&str, &ModelSetupV2<'_>) -> Result<(T, &'r Plugin), CreateError>,
+            create: impl FnOnce(&str, &ModelSetupV3<'_>) -> Result<(T, &'r Plugin), CreateError>,
             config: impl FnOnce(&T) -> RResult<abi_stable::std_types::RString, PluginError>,
         ) -> Result<T> {
             let (m, plugin) = create(&t.model, &model_setup(case, t, host)).map_err(|e| creation_error(case, t, e))?;
