@@ -417,6 +417,40 @@ fn a_coupled_colliding_filtered_run_with_statistics_on_1_to_4_ranks_is_the_seria
 }
 
 #[test]
+fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_serial_run() {
+    // The golden case's implicit filter takes the ranks' blocks (its y and
+    // z lines solved whole through the host's transposes): no note. The
+    // spectral realisation does not take a block: rank 0 says so once and
+    // the filter runs on the assembled box. Both equal their serial runs
+    // bit for bit on 2 x 2 ranks.
+    let dir = tempfile::tempdir().unwrap();
+    let spectral = |extra: &str| {
+        let text = GOLDEN_CASE.replace("width = 8.0\n", "width = 8.0\nrealization = \"spectral\"\n");
+        assert!(text.contains("\"spectral\""), "the golden case's filter table");
+        TempCase::new(&format!("{text}\n{extra}\n"))
+    };
+    for (name, make) in [
+        ("implicit", &(|g: &str| coupled(20, g)) as &dyn Fn(&str) -> TempCase),
+        ("spectral", &spectral),
+    ] {
+        let s = run_alone(&make(""), &dir.path().join(name));
+        let out = dir.path().join(format!("{name}-2x2"));
+        let c = make("[parallel]\ngrid = [2, 2]");
+        let (file, out_s) = (c.file.display().to_string(), out.display().to_string());
+        let o = mpirun(4, &bin(), &["run", &file, "--out", &out_s, "-q"]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{name}: {err}");
+        let notes = err.matches("runs on the whole box on every rank").count();
+        assert_eq!(
+            notes,
+            usize::from(name == "spectral"),
+            "{name}: the note, once or not at all: {err}"
+        );
+        same(&results_with_statistics(&s), &results_with_statistics(&out), name);
+    }
+}
+
+#[test]
 fn the_golden_run_on_several_ranks_has_the_committed_digests() {
     // The digests of tests/golden/reference.txt (the serial run's), from
     // runs on 2 x 2 ranks with 2 threads each and on 3 x 1.

@@ -255,7 +255,7 @@ fn run_in(
     // Rank 0 alone prepares the run directory.
     let restored = agree(cart.as_ref(), restored)?;
     if let Some(cart) = cart {
-        sim.distribute(cart)?;
+        sim.distribute(cart, registry)?;
     }
     // Rank 0's outputs (alone: the run's).
     let out = sim.global(|g| match &restored {

@@ -37,7 +37,7 @@ use std::f64::consts::PI;
 use faer::linalg::solvers::Solve;
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Mat, Side};
-use mesoflow_abi::{FilterModel, FootprintV1, HostV1, PluginError, Registration, Setup};
+use mesoflow_abi::{ArrayV1, FilterModel, FootprintV1, HostV2, PencilV1, PluginError, Registration, Setup};
 use mesoflow_fft::{signed, Complex64, Fft3, Shared};
 use serde::{Deserialize, Serialize};
 
@@ -230,8 +230,12 @@ const BLOCK: usize = 64;
 /// The filter.
 pub struct Gaussian {
     config: Config,
-    host: HostV1,
+    host: HostV2,
+    /// Cells of the block filtered (the whole box on one process).
     n: [usize; 3],
+    /// Cells of the whole box, when the block is not all of it: the y and
+    /// z sweeps then run on whole lines in the y and z pencils.
+    pencils: Option<[usize; 3]>,
     h: [f64; 3],
     /// σd² per direction.
     var: [f64; 3],
@@ -340,7 +344,54 @@ impl Gaussian {
         }
     }
 
+    /// Solve the whole lines of pencil `p` (y or z), contiguous and
+    /// `n` long: the same arithmetic per line as the interleaved sweep.
+    fn sweep_lines(&self, f: &mut [f64], d: usize, n: usize) -> Result<(), PluginError> {
+        let cyc = &self.cyc[d];
+        let lines = f.len() / n;
+        let tasks = lines.div_ceil(BLOCK);
+        let sh = Shared::new(f);
+        self.host.par_for(tasks, |t| {
+            let (l0, l1) = (t * BLOCK, ((t + 1) * BLOCK).min(lines));
+            // SAFETY: task t owns lines l0..l1.
+            let part = unsafe { sh.slice(l0 * n, (l1 - l0) * n) };
+            let mut coef = [0.0];
+            for line in part.chunks_exact_mut(n) {
+                cyc.solve_interleaved(line, 0, 1, 1, &mut coef);
+            }
+        })
+    }
+
+    /// One implicit-diffusion step on a block of the box: x on the block,
+    /// y and z on whole lines after transposes (X → Y → Z and back).
+    fn step_on_block(&self, f: &mut [f64], global: [usize; 3]) -> Result<(), PluginError> {
+        self.sweep(f, 0)?;
+        if global[1] == 1 && global[2] == 1 {
+            return Ok(());
+        }
+        let a = ArrayV1 { n: global, width: 1 };
+        let h = &self.host;
+        let mut y = vec![0.0; h.pencil(a, PencilV1::Y)?.count()];
+        h.transpose(a, PencilV1::X, PencilV1::Y, f, &mut y)?;
+        if global[1] > 1 {
+            self.sweep_lines(&mut y, 1, global[1])?;
+        }
+        if global[2] > 1 {
+            let mut z = vec![0.0; h.pencil(a, PencilV1::Z)?.count()];
+            h.transpose(a, PencilV1::Y, PencilV1::Z, &y, &mut z)?;
+            self.sweep_lines(&mut z, 2, global[2])?;
+            h.transpose(a, PencilV1::Z, PencilV1::Y, &z, &mut y)?;
+        }
+        h.transpose(a, PencilV1::Y, PencilV1::X, &y, f)
+    }
+
     fn filter_one(&self, f: &mut [f64]) -> Result<(), PluginError> {
+        if let Some(global) = self.pencils {
+            for _ in 0..self.steps {
+                self.step_on_block(f, global)?;
+            }
+            return Ok(());
+        }
         match self.config.realization {
             Realization::ImplicitDiffusion => {
                 for _ in 0..self.steps {
@@ -388,13 +439,14 @@ impl FilterModel for Gaussian {
 
     fn new(setup: &Setup<'_>) -> Result<Self, PluginError> {
         let raw: RawConfig = setup.parse_config()?;
-        if !setup.domain.is_whole(&setup.scene.mesh) {
-            return Err(PluginError::new(
-                "the gaussian filter sweeps whole periodic lines: a distributed block is not supported",
-            ));
-        }
         let realization = raw.realization.unwrap_or(Realization::ImplicitDiffusion);
         let implicit = realization == Realization::ImplicitDiffusion;
+        let whole = setup.domain.is_whole(&setup.scene.mesh);
+        if !(whole || implicit && raw.solver.unwrap_or(SolverKind::Thomas) == SolverKind::Thomas) {
+            return Err(PluginError::new(
+                "on a block of a distributed box the gaussian filter runs realization = \"implicit-diffusion\" with solver = \"thomas\" only (its y and z lines are solved whole in pencils)",
+            ));
+        }
         if !implicit && raw.pseudo_steps.is_some() {
             return Err(PluginError::at_key(
                 "pseudo_steps",
@@ -426,7 +478,7 @@ impl FilterModel for Gaussian {
         let sigma2 = fwhm * fwhm / (8.0 * 2f64.ln());
         let mut var = [0.0; 3];
         for d in 0..3 {
-            if mesh.cells[d] == 1 {
+            if setup.domain.cells[d] == 1 {
                 continue;
             }
             let h = mesh.spacing[d];
@@ -446,6 +498,7 @@ impl FilterModel for Gaussian {
             config,
             host: setup.host,
             n: mesh.cells,
+            pencils: (!whole).then_some(setup.domain.cells),
             h: mesh.spacing,
             var,
             steps,
@@ -459,7 +512,8 @@ impl FilterModel for Gaussian {
                 let faer = me.config.solver == Some(SolverKind::Faer);
                 for d in 0..3 {
                     let c = var[d] / 2.0 / (steps as f64 * me.h[d] * me.h[d]);
-                    me.cyc.push(Cyclic::new(mesh.cells[d], c, faer)?);
+                    // Whole lines: the box's cells (x is whole on a block).
+                    me.cyc.push(Cyclic::new(setup.domain.cells[d], c, faer)?);
                 }
             }
             Realization::Spectral => {

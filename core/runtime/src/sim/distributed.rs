@@ -34,7 +34,12 @@ use crate::parallel::{
 
 /// A rank's part of a distributed run.
 pub struct Distributed {
-    cart: Cart<'static>,
+    cart: &'static Cart<'static>,
+    /// The coupling filter on this rank's block (its y and z lines
+    /// solved whole through the host's transposes), when the case's
+    /// filter model takes a block; none: the filter runs on the assembled
+    /// deposit, the whole box on every rank.
+    block_filter: Option<FilterV1Box>,
     owners: Owners,
     /// Each own particle's key: the cell of the last sort (or 0) and its
     /// place there (or in the whole array).
@@ -76,8 +81,8 @@ pub struct Distributed {
 
 impl Distributed {
     /// The ranks' grid and this rank's place on it.
-    pub fn cart(&self) -> &Cart<'static> {
-        &self.cart
+    pub fn cart(&self) -> &'static Cart<'static> {
+        self.cart
     }
 
     fn columns(&self, p: &Particles) -> Columns {
@@ -101,7 +106,7 @@ impl Distributed {
     /// refresh the ghosts and where each particle of `ext` comes from.
     fn choose_ghosts(&mut self, mesh: &MeshV1, p: &Particles, reach: f64, rho: f64) {
         let own = self.columns(p);
-        let (g, plan) = ghosts_within(&self.cart, mesh, Reach::Distance(reach), &own);
+        let (g, plan) = ghosts_within(self.cart, mesh, Reach::Distance(reach), &own);
         let (all, from) = with_ghosts(&own, &g);
         let (owned, to_own) = ownership(&from);
         let mut ext = all.into_particles();
@@ -206,9 +211,14 @@ impl Simulation {
 
     /// Make this the rank of `cart` in a distributed run: keep the
     /// particles of its block (of the whole box's, which every rank has
-    /// built or restored alike) and their contacts.
-    pub fn distribute(&mut self, cart: Cart<'static>) -> Result<()> {
+    /// built or restored alike) and their contacts. The coupling filter
+    /// is built again through `registry` for the block, if its model
+    /// takes one (otherwise rank 0 says why and it filters the whole box).
+    pub fn distribute(&mut self, cart: Cart<'static>, registry: &Registry) -> Result<()> {
         Self::distributable(&self.case).map_err(anyhow::Error::msg)?;
+        // Kept for the run: the host's exchanges hold it too.
+        let cart: &'static Cart<'static> = Box::leak(Box::new(cart));
+        let block_filter = self.block_filter(cart, registry)?;
         let mesh = self.mesh;
         let n = self.particles.len();
         // The serial array's order is the key until the next sort.
@@ -218,6 +228,7 @@ impl Simulation {
         let d = Distributed {
             owners: Owners::new(&cart.decomp),
             cart,
+            block_filter,
             key_cell: Vec::new(),
             key_place: Vec::new(),
             d_max,
@@ -262,6 +273,34 @@ impl Simulation {
         // step (as `new` and `restore_checkpoint` leave them).
         self.interpolate()?;
         self.forces()
+    }
+
+    /// The case's filter built for `cart`'s block, with the host of the
+    /// rank's exchanges; none if the model refuses a block (rank 0 says
+    /// so: the filter then runs on the whole box on every rank).
+    fn block_filter(&self, cart: &'static Cart<'static>, registry: &Registry) -> Result<Option<FilterV1Box>> {
+        let Some(t) = &self.case.filter else { return Ok(None) };
+        let b = cart.block;
+        let mut setup = model_setup(&self.case, t, crate::host::host_on(self.host.n_threads, cart));
+        let whole = setup.scene.mesh;
+        setup.scene.mesh.cells = b.cells;
+        for d in 0..3 {
+            setup.scene.mesh.origin[d] = whole.origin[d] + b.offset[d] as f64 * whole.spacing[d];
+        }
+        setup.domain.offset = b.offset;
+        match registry.new_filter(&t.model, &setup) {
+            Ok((f, _)) => Ok(Some(f)),
+            Err(CreateError::Plugin { error, .. }) => {
+                if cart.rank == 0 {
+                    eprintln!(
+                        "mesoflow: the filter '{}' runs on the whole box on every rank (it does not take a block: {})",
+                        t.model, error.message
+                    );
+                }
+                Ok(None)
+            }
+            Err(e) => Err(super::setup::creation_error(&self.case, t, e)),
+        }
     }
 
     /// Hold the particles `cols` (this rank's, in the serial order), with
@@ -404,7 +443,7 @@ impl Simulation {
             col.carry(&map, &d.ext);
         } else if let Some(plan) = &d.plan {
             // The same ghosts, moved: only their motion travels.
-            plan.refresh_motion(&d.cart, p, &mut d.ghost_motion);
+            plan.refresh_motion(d.cart, p, &mut d.ghost_motion);
             let (ext, g) = (&mut d.ext, &d.ghost_motion);
             for (k, &(mine, i)) in d.ext_of.iter().enumerate() {
                 let i = i as usize;
@@ -464,7 +503,7 @@ impl Simulation {
             len: c.history_len,
             map: &mut c.history,
         });
-        migrate_with(&d.cart, &d.owners, &self.mesh, &mut cols, history, resort);
+        migrate_with(d.cart, &d.owners, &self.mesh, &mut cols, history, resort);
         let exch: Vec<Vec<f64>> = cols.val.drain(PARTICLE_VALUES..).collect();
         self.take_particles(cols);
         if two_way {
@@ -479,10 +518,12 @@ impl Simulation {
     /// `coupling.dep`) from the particles of every rank: each rank deposits
     /// into its block from its particles and the ghosts within one cell
     /// layer, in the serial order ([`crate::parallel::deposit_block`]: the
-    /// serial deposition's additions, cell by cell), and the blocks are
-    /// assembled on every rank, which advances the whole fluid.
-    pub(super) fn deposit_blocks(&mut self) {
-        let Some(d) = &self.dist else { return };
+    /// serial deposition's additions, cell by cell), filtered on the
+    /// block if the rank has a block filter, and the blocks are assembled
+    /// on every rank, which advances the whole fluid. Whether the blocks
+    /// were filtered.
+    pub(super) fn deposit_blocks(&mut self) -> Result<bool> {
+        let Some(d) = &self.dist else { return Ok(false) };
         let mesh = self.mesh;
         let s = &self.scratch;
         let mut own = Columns {
@@ -494,18 +535,22 @@ impl Simulation {
         own.val.extend(self.particles.x.iter().cloned());
         own.val.push(s.weight.clone());
         own.val.extend(s.exch.iter().cloned());
-        let ghosts = ghosts_within(&d.cart, &mesh, Reach::Layers(1), &own).0;
+        let ghosts = ghosts_within(d.cart, &mesh, Reach::Layers(1), &own).0;
         let (all, _) = with_ghosts(&own, &ghosts);
         let b = d.cart.block;
         let nb = b.len();
         let mut out = vec![0.0; 4 * nb];
         let values = [&all.val[4][..], &all.val[5][..], &all.val[6][..]];
         crate::parallel::deposit_block(&mesh, &b, &all, &all.val[3], &values, &mut out);
+        if let Some(f) = &d.block_filter {
+            rerr(f.apply(out.as_mut_slice().into(), 4), "stage project: filter")?;
+        }
         let nc = mesh.n_cells();
         for (f, part) in out.chunks_exact(nb).enumerate() {
             let whole = d.cart.assemble(part);
             self.coupling.dep[f * nc..(f + 1) * nc].copy_from_slice(&whole);
         }
+        Ok(d.block_filter.is_some())
     }
 
     /// Σ Vp/Vcell over every particle, summed as the serial run sums its

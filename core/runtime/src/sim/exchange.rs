@@ -8,8 +8,8 @@ impl Simulation {
             // One-way coupling: the fluid does not see the particles.
             return Ok(());
         }
-        if self.dist.is_some() {
-            self.deposit_blocks();
+        let filtered = if self.dist.is_some() {
+            self.deposit_blocks()?
         } else {
             let s = &self.scratch;
             let [e0, e1, e2] = &s.exch;
@@ -21,9 +21,10 @@ impl Simulation {
                 &mut self.coupling.dep,
             )
             .map_err(|e| anyhow!("stage project: {e}"))?;
-        }
+            false
+        };
         let c = &mut self.coupling;
-        if let Some(f) = &self.filter {
+        if let (false, Some(f)) = (filtered, &self.filter) {
             rerr(f.apply(c.dep.as_mut_slice().into(), 4), "stage project: filter")?;
         }
         let nc = self.mesh.n_cells();
