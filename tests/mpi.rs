@@ -419,34 +419,48 @@ fn a_coupled_colliding_filtered_run_with_statistics_on_1_to_4_ranks_is_the_seria
 #[test]
 fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_serial_run() {
     // The golden case's implicit filter takes the ranks' blocks (its y and
-    // z lines solved whole through the host's transposes): no note. The
-    // spectral realisation does not take a block: rank 0 says so once and
-    // the filter runs on the assembled box. Both equal their serial runs
-    // bit for bit on 2 x 2 ranks.
+    // z lines solved whole through the host's transposes): no note, on
+    // 2 x 2, and with two pseudo-steps on the uneven 3 x 1 and 1 x 4 grids
+    // (16 cells over 3 and 4 ranks). The spectral realisation does not take
+    // a block: rank 0 says so once and the filter runs on the assembled box.
+    // Each equals its serial run bit for bit.
     let dir = tempfile::tempdir().unwrap();
-    let spectral = |extra: &str| {
-        let text = GOLDEN_CASE.replace("width = 8.0\n", "width = 8.0\nrealization = \"spectral\"\n");
-        assert!(text.contains("\"spectral\""), "the golden case's filter table");
-        TempCase::new(&format!("{text}\n{extra}\n"))
+    let with = |line: &'static str| {
+        move |extra: &str| {
+            let text = GOLDEN_CASE.replace("width = 8.0\n", &format!("width = 8.0\n{line}\n"));
+            assert!(text.contains(line), "the golden case's filter table");
+            TempCase::new(&format!("{text}\n{extra}\n"))
+        }
     };
-    for (name, make) in [
-        ("implicit", &(|g: &str| coupled(20, g)) as &dyn Fn(&str) -> TempCase),
-        ("spectral", &spectral),
-    ] {
+    let implicit = |g: &str| coupled(20, g);
+    let two_steps = with("pseudo_steps = 2");
+    let spectral = with("realization = \"spectral\"");
+    let runs: [(&str, &dyn Fn(&str) -> TempCase, &[(usize, &str)]); 3] = [
+        ("implicit", &implicit, &[(4, "2, 2")]),
+        ("two pseudo-steps", &two_steps, &[(3, "3, 1"), (4, "1, 4")]),
+        ("spectral", &spectral, &[(4, "2, 2")]),
+    ];
+    for (name, make, grids) in runs {
         let s = run_alone(&make(""), &dir.path().join(name));
-        let out = dir.path().join(format!("{name}-2x2"));
-        let c = make("[parallel]\ngrid = [2, 2]");
-        let (file, out_s) = (c.file.display().to_string(), out.display().to_string());
-        let o = mpirun(4, &bin(), &["run", &file, "--out", &out_s, "-q"]);
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(o.status.success(), "{name}: {err}");
-        let notes = err.matches("runs on the whole box on every rank").count();
-        assert_eq!(
-            notes,
-            usize::from(name == "spectral"),
-            "{name}: the note, once or not at all: {err}"
-        );
-        same(&results_with_statistics(&s), &results_with_statistics(&out), name);
+        for &(np, grid) in grids {
+            let out = dir.path().join(format!("{name}-{}", grid.replace(", ", "x")));
+            let c = make(&format!("[parallel]\ngrid = [{grid}]"));
+            let (file, out_s) = (c.file.display().to_string(), out.display().to_string());
+            let o = mpirun(np, &bin(), &["run", &file, "--out", &out_s, "-q"]);
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(o.status.success(), "{name} on {grid}: {err}");
+            let notes = err.matches("runs on the whole box on every rank").count();
+            assert_eq!(
+                notes,
+                usize::from(name == "spectral"),
+                "{name} on {grid}: the note, once or not at all: {err}"
+            );
+            same(
+                &results_with_statistics(&s),
+                &results_with_statistics(&out),
+                &format!("{name} on {grid}"),
+            );
+        }
     }
 }
 

@@ -14,8 +14,9 @@
 //! them: halos and transposes only copy, and the sums add in an order
 //! fixed by the global index.
 //!
-//! `CommV1` is an `abi_stable` prefix type: later interface versions may
-//! append operations without breaking plugins built against this one.
+//! `CommV1` is an `abi_stable` prefix type: operations may be appended
+//! to it without a new interface version (the layout check accepts a
+//! longer prefix), and a plugin then sees the ones it was built with.
 
 use std::ffi::c_void;
 
@@ -123,10 +124,29 @@ pub struct ArrayV1 {
     pub width: usize,
 }
 
-/// The runtime's handle behind [`CommV1`]: opaque to plugins.
+/// The runtime's handle behind [`CommV1`]: opaque to plugins, which can
+/// copy it but not make one.
 #[repr(transparent)]
 #[derive(StableAbi, Debug, Clone, Copy)]
-pub struct CommCtx(pub *const c_void);
+pub struct CommCtx(*const c_void);
+
+impl CommCtx {
+    /// The handle of `ptr`.
+    ///
+    /// # Safety
+    ///
+    /// `ptr` must be what the functions of the [`CommV1`] it goes into
+    /// expect, for as long as that table is used (the runtime's own
+    /// hosts; null for exchanges that refuse every call).
+    pub unsafe fn new(ptr: *const c_void) -> Self {
+        CommCtx(ptr)
+    }
+
+    /// The pointer, for the runtime's functions.
+    pub fn as_ptr(self) -> *const c_void {
+        self.0
+    }
+}
 
 // SAFETY: the handle is only dereferenced by the runtime's own functions,
 // which check that they run on the thread that may talk to other ranks.

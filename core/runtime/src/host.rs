@@ -78,15 +78,24 @@ pub fn host_on(n_threads: usize, cart: &'static Cart<'static>) -> HostV2 {
     )
 }
 
-fn with_comm(n_threads: usize, ex: Exchanges) -> HostV2 {
-    let (rank, ranks, grid, coords) = match &ex {
-        Exchanges::Alone => (0, 1, [1, 1], [0, 0]),
-        Exchanges::Rank { cart, .. } => (cart.rank, cart.decomp.ranks(), cart.decomp.grid, cart.coords),
-    };
-    // Leaked: plugins keep copies of the host for as long as they live.
-    let ctx: &'static Exchanges = Box::leak(Box::new(ex));
-    let comm = CommV1 {
-        ctx: CommCtx(ctx as *const Exchanges as *const c_void),
+/// The one table of exchanges for models on the whole box (its handle
+/// points at [`ALONE`]).
+static ALONE_COMM: std::sync::OnceLock<mesoflow_abi::CommV1Ref> = std::sync::OnceLock::new();
+
+/// What the handle of a whole box's exchanges points at.
+static ALONE: u8 = 0;
+
+fn table(
+    ctx: *const c_void,
+    rank: usize,
+    ranks: usize,
+    grid: [usize; 2],
+    coords: [usize; 2],
+) -> mesoflow_abi::CommV1Ref {
+    CommV1 {
+        // SAFETY: `ctx` is ALONE or a leaked `Exchanges`, which the
+        // functions below tell apart (`exchanges`).
+        ctx: unsafe { CommCtx::new(ctx) },
         rank,
         ranks,
         grid,
@@ -97,7 +106,22 @@ fn with_comm(n_threads: usize, ex: Exchanges) -> HostV2 {
         pencil,
         transpose,
     }
-    .leak_into_prefix();
+    .leak_into_prefix()
+}
+
+fn with_comm(n_threads: usize, ex: Exchanges) -> HostV2 {
+    let comm = match ex {
+        Exchanges::Alone => {
+            *ALONE_COMM.get_or_init(|| table(&ALONE as *const u8 as *const c_void, 0, 1, [1, 1], [0, 0]))
+        }
+        Exchanges::Rank { cart, .. } => {
+            let (rank, ranks, grid, coords) = (cart.rank, cart.decomp.ranks(), cart.decomp.grid, cart.coords);
+            // Leaked: plugins keep copies of the host for as long as they live
+            // (one per rank of a run).
+            let ctx: &'static Exchanges = Box::leak(Box::new(ex));
+            table(ctx as *const Exchanges as *const c_void, rank, ranks, grid, coords)
+        }
+    };
     HostV2 {
         n_threads,
         log,
@@ -127,11 +151,16 @@ fn exchanges<'a>(ctx: CommCtx, what: &str) -> Result<&'a Exchanges, PluginError>
             "{what}: called from inside a parallel_for task; exchanges are called by every rank together, from the thread that called the model"
         )));
     }
-    if ctx.0.is_null() {
+    let ptr = ctx.as_ptr();
+    if ptr.is_null() {
         return Err(PluginError::new(format!("{what}: a host without exchanges")));
     }
-    // SAFETY: the runtime built `ctx` from a leaked `Exchanges` (with_comm).
-    let ex = unsafe { &*(ctx.0 as *const Exchanges) };
+    if std::ptr::eq(ptr, &ALONE as *const u8 as *const c_void) {
+        return Ok(&Exchanges::Alone);
+    }
+    // SAFETY: otherwise the runtime built `ctx` from a leaked `Exchanges`
+    // (with_comm); plugins cannot make a handle (`CommCtx::new` is unsafe).
+    let ex = unsafe { &*(ptr as *const Exchanges) };
     if let Exchanges::Rank { thread, .. } = ex {
         if *thread != std::thread::current().id() {
             return Err(PluginError::new(format!(
@@ -195,10 +224,20 @@ extern "C" fn exchange_halo(
                         layout.cells, cart.block.cells
                     )));
                 }
-                if let Some(d) = (0..3).find(|&d| layout.cells[d] < layout.halo) {
+                // Against the thinnest block of the grid, so that every
+                // rank refuses alike (none waits in the exchange).
+                let thinnest = |d: usize| match d {
+                    0 => cart.decomp.global[0],
+                    _ => (0..cart.decomp.grid[d - 1])
+                        .map(|c| cart.decomp.part(d, c).1)
+                        .min()
+                        .unwrap_or(0),
+                };
+                if let Some(d) = (0..3).find(|&d| thinnest(d) < layout.halo) {
                     return Err(PluginError::new(format!(
-                        "{WHAT}: {} ghost layers around this rank's {} cells along direction {d}",
-                        layout.halo, layout.cells[d]
+                        "{WHAT}: {} ghost layers around blocks of {} cells along direction {d} (the thinnest of the grid)",
+                        layout.halo,
+                        thinnest(d)
                     )));
                 }
                 g.exchange(cart, field.as_mut_slice());
@@ -236,20 +275,37 @@ extern "C" fn reduce(ctx: CommCtx, op: ReduceV1, mut values: RSliceMut<'_, f64>)
             )));
         }
         for (i, v) in values.iter_mut().enumerate() {
-            // NaN anywhere is the result (f64::max would drop it).
-            *v = all.iter().map(|a| a[i]).fold(*v, |acc, x| {
-                if acc.is_nan() || x.is_nan() {
-                    f64::NAN
-                } else {
-                    match op {
-                        ReduceV1::Max => acc.max(x),
-                        ReduceV1::Min => acc.min(x),
-                    }
-                }
-            });
+            *v = all.iter().map(|a| a[i]).fold(all[0][i], |acc, x| pick(op, acc, x));
         }
         Ok(())
     })
+}
+
+/// The larger (or smaller) of `a` and `b`, whatever their order: NaN if
+/// either is (`f64::max` would drop it), +0 over −0 for the largest and −0
+/// for the smallest (`f64::max` may return either).
+fn pick(op: ReduceV1, a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        return f64::NAN;
+    }
+    if a == b {
+        if a != 0.0 {
+            return a;
+        }
+        let (pos, neg) = (
+            a.is_sign_positive() || b.is_sign_positive(),
+            a.is_sign_negative() || b.is_sign_negative(),
+        );
+        return match op {
+            ReduceV1::Max if pos => 0.0,
+            ReduceV1::Min if neg => -0.0,
+            _ => a,
+        };
+    }
+    match op {
+        ReduceV1::Max => a.max(b),
+        ReduceV1::Min => a.min(b),
+    }
 }
 
 fn pencil_of(p: PencilV1) -> Pencil {
@@ -426,4 +482,35 @@ pub fn resident_bytes(key: &str) -> Option<u64> {
     let line = status.lines().find(|l| l.split(':').next() == Some(key))?;
     let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb * 1024)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The reduction's pick is the same bits in either order, keeps NaN,
+    /// and gives +0 as the largest and −0 as the smallest of the zeros:
+    /// so every rank, folding in rank order, has the serial answer.
+    #[test]
+    fn pick_is_order_independent_to_the_bit() {
+        let v = [-0.0, 0.0, 1.0, -1.0, f64::NAN, 2.5, f64::INFINITY];
+        for op in [ReduceV1::Max, ReduceV1::Min] {
+            for &a in &v {
+                for &b in &v {
+                    let (x, y) = (pick(op, a, b), pick(op, b, a));
+                    assert!(
+                        x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()),
+                        "{op:?} {a} {b}"
+                    );
+                    if a.is_nan() || b.is_nan() {
+                        assert!(x.is_nan());
+                    }
+                }
+            }
+        }
+        assert_eq!(pick(ReduceV1::Max, -0.0, 0.0).to_bits(), 0.0f64.to_bits());
+        assert_eq!(pick(ReduceV1::Min, 0.0, -0.0).to_bits(), (-0.0f64).to_bits());
+        assert_eq!(pick(ReduceV1::Max, -1.0, 2.5), 2.5);
+        assert_eq!(pick(ReduceV1::Min, -1.0, 2.5), -1.0);
+    }
 }

@@ -276,8 +276,9 @@ impl Simulation {
     }
 
     /// The case's filter built for `cart`'s block, with the host of the
-    /// rank's exchanges; none if the model refuses a block (rank 0 says
-    /// so: the filter then runs on the whole box on every rank).
+    /// rank's exchanges; none on every rank if the model refuses a block
+    /// on any (rank 0 says so: the filter then runs on the whole box on
+    /// every rank).
     fn block_filter(&self, cart: &'static Cart<'static>, registry: &Registry) -> Result<Option<FilterV1Box>> {
         let Some(t) = &self.case.filter else { return Ok(None) };
         let b = cart.block;
@@ -288,19 +289,30 @@ impl Simulation {
             setup.scene.mesh.origin[d] = whole.origin[d] + b.offset[d] as f64 * whole.spacing[d];
         }
         setup.domain.offset = b.offset;
-        match registry.new_filter(&t.model, &setup) {
-            Ok((f, _)) => Ok(Some(f)),
-            Err(CreateError::Plugin { error, .. }) => {
-                if cart.rank == 0 {
-                    eprintln!(
-                        "mesoflow: the filter '{}' runs on the whole box on every rank (it does not take a block: {})",
-                        t.model, error.message
-                    );
-                }
-                Ok(None)
-            }
-            Err(e) => Err(super::setup::creation_error(&self.case, t, e)),
+        let made = match registry.new_filter(&t.model, &setup) {
+            Ok((f, _)) => Ok(f),
+            Err(CreateError::Plugin { error, .. }) => Err(error.message.to_string()),
+            // The same on every rank (the same registry and case).
+            Err(e) => return Err(super::setup::creation_error(&self.case, t, e)),
+        };
+        // One choice for every rank: the block filter only if each rank
+        // has one (a rank without would skip the transposes the others
+        // wait in).
+        let refused = cart.all_gather(&[u64::from(made.is_err())]);
+        let Some(first) = refused.iter().position(|r| r[0] != 0) else {
+            return Ok(made.ok());
+        };
+        if cart.rank == 0 {
+            let why = match &made {
+                Err(m) => m.clone(),
+                Ok(_) => format!("rank {first} could not build it for its block"),
+            };
+            eprintln!(
+                "mesoflow: the filter '{}' runs on the whole box on every rank (its block was refused: {why})",
+                t.model
+            );
         }
+        Ok(None)
     }
 
     /// Hold the particles `cols` (this rank's, in the serial order), with
