@@ -435,8 +435,8 @@ fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_seri
     let implicit = |g: &str| coupled(20, g);
     let two_steps = with("pseudo_steps = 2");
     let spectral = with("realization = \"spectral\"");
-    type Make<'a> = &'a dyn Fn(&str) -> TempCase;
-    let runs: [(&str, Make<'_>, &[(usize, &str)]); 3] = [
+    type Run<'a> = (&'a str, &'a dyn Fn(&str) -> TempCase, &'a [(usize, &'a str)]);
+    let runs: [Run<'_>; 3] = [
         ("implicit", &implicit, &[(4, "2, 2")]),
         ("two pseudo-steps", &two_steps, &[(3, "3, 1"), (4, "1, 4")]),
         ("spectral", &spectral, &[(4, "2, 2")]),
