@@ -427,8 +427,13 @@ fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_seri
     let dir = tempfile::tempdir().unwrap();
     let with = |line: &'static str| {
         move |extra: &str| {
-            let text = GOLDEN_CASE.replace("width = 8.0\n", &format!("width = 8.0\n{line}\n"));
-            assert!(text.contains(line), "the golden case's filter table");
+            let text = GOLDEN_CASE
+                .replace("steps = 40", "steps = 20")
+                .replace("width = 8.0\n", &format!("width = 8.0\n{line}\n"));
+            assert!(
+                text.contains(line) && text.contains("steps = 20"),
+                "the golden case's tables"
+            );
             TempCase::new(&format!("{text}\n{extra}\n"))
         }
     };
@@ -460,6 +465,34 @@ fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_seri
                 &results_with_statistics(&s),
                 &results_with_statistics(&out),
                 &format!("{name} on {grid}"),
+            );
+            // Rank 0's bytes sent away by the filter's transposes, by hand:
+            // 20 steps of 4 filtered fields, each pseudo-step X -> Y -> Z
+            // -> Y -> X; what leaves a pencil is all but its overlap with
+            // the next one (16^3 cells, y split in statistics blocks of 4).
+            let summary: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+            let sent = summary["plugin_exchange_bytes"]["transposes"].as_u64();
+            let per_sweep = match (name, grid) {
+                // 2 x 2: a block of 16 x 8 x 8 and pencils of 8 x 16 x 8 and
+                // 8 x 8 x 16; each transpose keeps half of 1024 values:
+                // the traffic model's 2 (1/2 + 1/2) x 8 B x the block.
+                ("implicit", _) => 2.0 * (0.5 + 0.5) * 8.0 * 1024.0,
+                // 3 x 1: a block of 16 x 8 x 16 (2048) and a y pencil of
+                // 6 x 16 x 16 (1536) sharing 6 x 8 x 16 (768); z whole in
+                // both, so y <-> z stays on the rank.
+                (_, "3, 1") => 8.0 * ((2048 - 768) + (1536 - 768)) as f64,
+                // 1 x 4: a block of 16 x 16 x 4; x <-> y stays on the rank;
+                // y pencil 16 x 16 x 4, z pencil 16 x 4 x 16, sharing
+                // 16 x 4 x 4 (256) of 1024, twice.
+                (_, "1, 4") => 8.0 * 2.0 * (1024 - 256) as f64,
+                _ => 0.0,
+            };
+            let pseudo = if name == "two pseudo-steps" { 2.0 } else { 1.0 };
+            assert_eq!(
+                sent,
+                Some((20.0 * 4.0 * pseudo * per_sweep) as u64),
+                "{name} on {grid}: bytes the filter's transposes sent"
             );
         }
     }

@@ -74,6 +74,7 @@ pub fn host_on(n_threads: usize, cart: &'static Cart<'static>) -> HostV2 {
             cart,
             thread: std::thread::current().id(),
             pencils: RefCell::new(Vec::new()),
+            sent: Cell::new([0; 2]),
         },
     )
 }
@@ -141,7 +142,27 @@ enum Exchanges {
         cart: &'static Cart<'static>,
         thread: ThreadId,
         pencils: RefCell<Vec<Pencils>>,
+        /// Bytes sent to other ranks so far: by halo exchanges, by
+        /// transposes.
+        sent: Cell<[u64; 2]>,
     },
+}
+
+/// The bytes `host`'s exchanges have sent to other ranks so far, `[halo
+/// exchanges, transposes]` (what stays on the rank is not counted); none
+/// for a host of a whole box. Call it from the thread that steps.
+pub fn sent_away(host: &HostV2) -> Option<[u64; 2]> {
+    match exchanges(host.comm.ctx(), "sent_away").ok()? {
+        Exchanges::Rank { sent, .. } => Some(sent.get()),
+        Exchanges::Alone => None,
+    }
+}
+
+/// Add `bytes` to counter `which` of `sent`.
+fn count(sent: &Cell<[u64; 2]>, which: usize, bytes: usize) {
+    let mut v = sent.get();
+    v[which] += bytes as u64;
+    sent.set(v);
 }
 
 /// The exchanges behind `ctx`, if this thread may call them.
@@ -241,6 +262,16 @@ extern "C" fn exchange_halo(
                     )));
                 }
                 g.exchange(cart, field.as_mut_slice());
+                if let Exchanges::Rank { sent, .. } = ex {
+                    // Ghosted::exchange's slabs: h layers of whole x rows
+                    // each way along y, then h whole planes each way along z.
+                    let [dx, dy, _] = g.dims();
+                    let h = layout.halo;
+                    let [p1, p2] = cart.decomp.grid;
+                    let y = if p1 > 1 { 2 * h * layout.cells[2] * dx } else { 0 };
+                    let z = if p2 > 1 { 2 * h * dx * dy } else { 0 };
+                    count(sent, 0, 8 * (y + z));
+                }
             }
         }
         Ok(())
@@ -395,19 +426,24 @@ extern "C" fn transpose(
                     WHAT,
                 )
             }
-            Exchanges::Rank { cart, pencils, .. } => {
+            Exchanges::Rank {
+                cart, pencils, sent, ..
+            } => {
                 let mut cache = pencils.borrow_mut();
                 let i = pencils_for(cart, &mut cache, array, WHAT)?;
-                run_transpose(
-                    &cache[i],
-                    cart,
-                    array.width,
-                    from,
-                    to,
-                    src.as_slice(),
-                    dst.as_mut_slice(),
-                    WHAT,
-                )
+                let p = &cache[i];
+                let (s, d) = (src.as_slice(), dst.as_mut_slice());
+                run_transpose(p, cart, array.width, from, to, s, d, WHAT)?;
+                // What leaves: all but the elements in both this rank's
+                // parts (the piece for itself).
+                let (a, b) = (p.extent(pencil_of(from)), p.extent(pencil_of(to)));
+                let overlap = |d: usize| {
+                    let (lo, hi) = (a[d].0.max(b[d].0), (a[d].0 + a[d].1).min(b[d].0 + b[d].1));
+                    hi.saturating_sub(lo)
+                };
+                let kept: usize = (0..3).map(overlap).product();
+                count(sent, 1, 8 * array.width * (p.len(pencil_of(from)) - kept));
+                Ok(())
             }
         }
     })

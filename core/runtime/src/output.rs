@@ -631,6 +631,13 @@ fn write_summary(
         "neighbour_list_builds": sim.collider.as_ref().map(|c| c.builds),
         "neighbour_list_carries": sim.collider.as_ref().map(|c| c.carries),
         "neighbour_list_build_s": sim.collider.as_ref().map(|c| c.build_time.as_secs_f64()),
+        // Rank 0's: the bytes its block models' exchanges (the filter's
+        // transposes) sent to other ranks, over this process's steps (a
+        // restarted run counts from its restart).
+        "plugin_exchange_bytes": sim.plugin_traffic().map(|[halo, transposes]| serde_json::json!({
+            "halo": halo,
+            "transposes": transposes,
+        })),
         "checkpoints": sim.timers.checkpoints,
         "checkpoint_s": sim.timers.checkpoint.as_secs_f64(),
         "stages": stages,

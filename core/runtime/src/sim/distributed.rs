@@ -40,6 +40,8 @@ pub struct Distributed {
     /// filter model takes a block; none: the filter runs on the assembled
     /// deposit, the whole box on every rank.
     block_filter: Option<FilterV1Box>,
+    /// The host the block filter was built with (its exchanges' counts).
+    block_host: HostV2,
     owners: Owners,
     /// Each own particle's key: the cell of the last sort (or 0) and its
     /// place there (or in the whole array).
@@ -218,7 +220,8 @@ impl Simulation {
         Self::distributable(&self.case).map_err(anyhow::Error::msg)?;
         // Kept for the run: the host's exchanges hold it too.
         let cart: &'static Cart<'static> = Box::leak(Box::new(cart));
-        let block_filter = self.block_filter(cart, registry)?;
+        let block_host = crate::host::host_on(self.host.n_threads, cart);
+        let block_filter = self.block_filter(cart, registry, block_host)?;
         let mesh = self.mesh;
         let n = self.particles.len();
         // The serial array's order is the key until the next sort.
@@ -229,6 +232,7 @@ impl Simulation {
             owners: Owners::new(&cart.decomp),
             cart,
             block_filter,
+            block_host,
             key_cell: Vec::new(),
             key_place: Vec::new(),
             d_max,
@@ -279,10 +283,15 @@ impl Simulation {
     /// rank's exchanges; none on every rank if the model refuses a block
     /// on any (rank 0 says so: the filter then runs on the whole box on
     /// every rank).
-    fn block_filter(&self, cart: &'static Cart<'static>, registry: &Registry) -> Result<Option<FilterV1Box>> {
+    fn block_filter(
+        &self,
+        cart: &'static Cart<'static>,
+        registry: &Registry,
+        host: HostV2,
+    ) -> Result<Option<FilterV1Box>> {
         let Some(t) = &self.case.filter else { return Ok(None) };
         let b = cart.block;
-        let mut setup = model_setup(&self.case, t, crate::host::host_on(self.host.n_threads, cart));
+        let mut setup = model_setup(&self.case, t, host);
         let whole = setup.scene.mesh;
         setup.scene.mesh.cells = b.cells;
         for d in 0..3 {
@@ -313,6 +322,12 @@ impl Simulation {
             );
         }
         Ok(None)
+    }
+
+    /// The bytes the block models' exchanges sent to other ranks so far,
+    /// `[halo exchanges, transposes]`.
+    pub fn plugin_traffic(&self) -> Option<[u64; 2]> {
+        self.dist.as_ref().and_then(|d| crate::host::sent_away(&d.block_host))
     }
 
     /// Hold the particles `cols` (this rank's, in the serial order), with
