@@ -421,9 +421,11 @@ fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_seri
     // The golden case's implicit filter takes the ranks' blocks (its y and
     // z lines solved whole through the host's transposes): no note, on
     // 2 x 2, and with two pseudo-steps on the uneven 3 x 1 and 1 x 4 grids
-    // (16 cells over 3 and 4 ranks). The spectral realisation does not take
-    // a block: rank 0 says so once and the filter runs on the assembled box.
-    // Each equals its serial run bit for bit.
+    // (16 cells over 3 and 4 ranks); so does the spectral realisation (its
+    // y and z transforms on whole lines of the transposed spectrum). The
+    // direct convolution does not take a block: rank 0 says so once and the
+    // filter runs on the assembled box. Each equals its serial run bit for
+    // bit.
     let dir = tempfile::tempdir().unwrap();
     let with = |line: &'static str| {
         move |extra: &str| {
@@ -440,11 +442,13 @@ fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_seri
     let implicit = |g: &str| coupled(20, g);
     let two_steps = with("pseudo_steps = 2");
     let spectral = with("realization = \"spectral\"");
+    let direct = with("realization = \"direct\"");
     type Run<'a> = (&'a str, &'a dyn Fn(&str) -> TempCase, &'a [(usize, &'a str)]);
-    let runs: [Run<'_>; 3] = [
+    let runs: [Run<'_>; 4] = [
         ("implicit", &implicit, &[(4, "2, 2")]),
         ("two pseudo-steps", &two_steps, &[(3, "3, 1"), (4, "1, 4")]),
         ("spectral", &spectral, &[(4, "2, 2")]),
+        ("direct", &direct, &[(4, "2, 2")]),
     ];
     for (name, make, grids) in runs {
         let s = run_alone(&make(""), &dir.path().join(name));
@@ -458,7 +462,7 @@ fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_seri
             let notes = err.matches("runs on the whole box on every rank").count();
             assert_eq!(
                 notes,
-                usize::from(name == "spectral"),
+                usize::from(name == "direct"),
                 "{name} on {grid}: the note, once or not at all: {err}"
             );
             same(
@@ -486,6 +490,11 @@ fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_seri
                 // y pencil 16 x 16 x 4, z pencil 16 x 4 x 16, sharing
                 // 16 x 4 x 4 (256) of 1024, twice.
                 (_, "1, 4") => 8.0 * 2.0 * (1024 - 256) as f64,
+                // The spectral filter's half spectrum (9 x 16 x 16, 16 B a
+                // value) on 2 x 2: a block of 9 x 8 x 8 (576), y and z
+                // pencils of 5 x 16 x 8 and 5 x 8 x 16 (640 each); each pair
+                // shares 5 x 8 x 8 (320). One round per field.
+                ("spectral", _) => 16.0 * ((576 - 320) + 3 * (640 - 320)) as f64,
                 _ => 0.0,
             };
             let pseudo = if name == "two pseudo-steps" { 2.0 } else { 1.0 };

@@ -38,7 +38,7 @@ use faer::linalg::solvers::Solve;
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Mat, Side};
 use mesoflow_abi::{ArrayV1, FilterModel, FootprintV1, HostV2, PencilV1, PluginError, Registration, Setup};
-use mesoflow_fft::{signed, Complex64, Fft3, Shared};
+use mesoflow_fft::{pairs, pairs_mut, signed, Complex64, Fft3, Shared};
 use serde::{Deserialize, Serialize};
 
 #[derive(Deserialize, Serialize, Clone, Copy, PartialEq, Debug)]
@@ -385,8 +385,68 @@ impl Gaussian {
         h.transpose(a, PencilV1::Y, PencilV1::X, &y, f)
     }
 
+    /// The spectral filter on a block: the x transforms on the block, the
+    /// y and z ones on whole lines in the spectrum's y and z pencils, the
+    /// factor there, and back — the passes of `Fft3::forward` and
+    /// `Fft3::inverse` line by line, so the same bits.
+    fn spectral_on_block(&self, f: &mut [f64], global: [usize; 3]) -> Result<(), PluginError> {
+        let Some(fft) = self.fft.as_ref() else {
+            return Err(PluginError::new("spectral filter without an FFT plan"));
+        };
+        let h = &self.host;
+        let a = ArrayV1 {
+            n: [fft.nxh, global[1], global[2]],
+            width: 2,
+        };
+        let zero = Complex64::new(0.0, 0.0);
+        let mut xs = vec![zero; fft.nxh * self.n[1] * self.n[2]];
+        let mut ys = vec![zero; h.pencil(a, PencilV1::Y)?.count()];
+        let mut zs = vec![zero; h.pencil(a, PencilV1::Z)?.count()];
+        fft.x_lines(f, &mut xs);
+        h.transpose(
+            a,
+            PencilV1::X,
+            PencilV1::Y,
+            pairs(&xs).as_flattened(),
+            pairs_mut(&mut ys).as_flattened_mut(),
+        )?;
+        fft.lines(1, true, &mut ys);
+        h.transpose(
+            a,
+            PencilV1::Y,
+            PencilV1::Z,
+            pairs(&ys).as_flattened(),
+            pairs_mut(&mut zs).as_flattened_mut(),
+        )?;
+        fft.lines(2, true, &mut zs);
+        for (s, w) in zs.iter_mut().zip(&self.spectral_factor) {
+            *s *= *w;
+        }
+        fft.lines(2, false, &mut zs);
+        h.transpose(
+            a,
+            PencilV1::Z,
+            PencilV1::Y,
+            pairs(&zs).as_flattened(),
+            pairs_mut(&mut ys).as_flattened_mut(),
+        )?;
+        fft.lines(1, false, &mut ys);
+        h.transpose(
+            a,
+            PencilV1::Y,
+            PencilV1::X,
+            pairs(&ys).as_flattened(),
+            pairs_mut(&mut xs).as_flattened_mut(),
+        )?;
+        fft.x_lines_inverse(&mut xs, f);
+        Ok(())
+    }
+
     fn filter_one(&self, f: &mut [f64]) -> Result<(), PluginError> {
         if let Some(global) = self.pencils {
+            if self.config.realization == Realization::Spectral {
+                return self.spectral_on_block(f, global);
+            }
             for _ in 0..self.steps {
                 self.step_on_block(f, global)?;
             }
@@ -442,9 +502,10 @@ impl FilterModel for Gaussian {
         let realization = raw.realization.unwrap_or(Realization::ImplicitDiffusion);
         let implicit = realization == Realization::ImplicitDiffusion;
         let whole = setup.domain.is_whole(&setup.scene.mesh);
-        if !(whole || implicit && raw.solver.unwrap_or(SolverKind::Thomas) == SolverKind::Thomas) {
+        let thomas = implicit && raw.solver.unwrap_or(SolverKind::Thomas) == SolverKind::Thomas;
+        if !(whole || thomas || realization == Realization::Spectral) {
             return Err(PluginError::new(
-                "on a block of a distributed box the gaussian filter runs realization = \"implicit-diffusion\" with solver = \"thomas\" only (its y and z lines are solved whole in pencils)",
+                "on a block of a distributed box the gaussian filter runs realization = \"implicit-diffusion\" with solver = \"thomas\", or \"spectral\" (their y and z passes run on whole lines in pencils)",
             ));
         }
         if !implicit && raw.pseudo_steps.is_some() {
@@ -517,24 +578,50 @@ impl FilterModel for Gaussian {
                 }
             }
             Realization::Spectral => {
-                let fft = Fft3::new(mesh.cells);
-                let l = mesh.lengths();
+                // Planned for the whole box; on a block the factor is kept
+                // for this rank's part of the z pencil only, in its layout.
+                let cells = setup.domain.cells;
+                let fft = Fft3::new(cells);
+                let l = setup.domain.lengths(mesh.spacing);
                 let nxh = fft.nxh;
-                let mut w = vec![0.0; fft.spectral_len()];
-                for k in 0..mesh.cells[2] {
-                    for j in 0..mesh.cells[1] {
-                        for i in 0..nxh {
-                            let kk = [
-                                2.0 * PI * i as f64 / l[0],
-                                2.0 * PI * signed(j, mesh.cells[1]) / l[1],
-                                2.0 * PI * signed(k, mesh.cells[2]) / l[2],
-                            ];
-                            let e: f64 = (0..3).map(|d| var[d] * kk[d] * kk[d]).sum();
-                            // Normalised by 1/N for the unnormalised inverse.
-                            w[i + nxh * (j + mesh.cells[1] * k)] = (-0.5 * e).exp() / mesh.n_cells() as f64;
+                let n_all = cells.iter().product::<usize>() as f64;
+                let factor = |i: usize, j: usize, k: usize| {
+                    let kk = [
+                        2.0 * PI * i as f64 / l[0],
+                        2.0 * PI * signed(j, cells[1]) / l[1],
+                        2.0 * PI * signed(k, cells[2]) / l[2],
+                    ];
+                    let e: f64 = (0..3).map(|d| var[d] * kk[d] * kk[d]).sum();
+                    // Normalised by 1/N for the unnormalised inverse.
+                    (-0.5 * e).exp() / n_all
+                };
+                let w = if whole {
+                    let mut w = vec![0.0; fft.spectral_len()];
+                    for k in 0..cells[2] {
+                        for j in 0..cells[1] {
+                            for i in 0..nxh {
+                                w[i + nxh * (j + cells[1] * k)] = factor(i, j, k);
+                            }
                         }
                     }
-                }
+                    w
+                } else {
+                    let a = ArrayV1 {
+                        n: [nxh, cells[1], cells[2]],
+                        width: 2,
+                    };
+                    let ez = setup.host.pencil(a, PencilV1::Z)?;
+                    let ([ox, oy, _], [bx, by, nz]) = (ez.offset, ez.len);
+                    let mut w = vec![0.0; ez.count()];
+                    for j in 0..by {
+                        for i in 0..bx {
+                            for k in 0..nz {
+                                w[k + nz * (i + bx * j)] = factor(ox + i, oy + j, k);
+                            }
+                        }
+                    }
+                    w
+                };
                 me.fft = Some(fft);
                 me.spectral_factor = w;
             }
