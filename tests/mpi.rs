@@ -58,7 +58,9 @@ fn check(np: usize, args: &[&str]) -> String {
         out.status,
         String::from_utf8_lossy(&out.stderr)
     );
-    assert_eq!(text.lines().filter(|l| l.starts_with("ok ")).count(), 10, "{text}");
+    // The runtime's own primitives (10 checks) and the host's exchanges a
+    // plugin calls (8).
+    assert_eq!(text.lines().filter(|l| l.starts_with("ok ")).count(), 18, "{text}");
     sum_line(&text)
 }
 
