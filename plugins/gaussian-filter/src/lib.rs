@@ -353,11 +353,24 @@ impl Gaussian {
         let sh = Shared::new(f);
         self.host.par_for(tasks, |t| {
             let (l0, l1) = (t * BLOCK, ((t + 1) * BLOCK).min(lines));
+            let w = l1 - l0;
             // SAFETY: task t owns lines l0..l1.
-            let part = unsafe { sh.slice(l0 * n, (l1 - l0) * n) };
-            let mut coef = [0.0];
-            for line in part.chunks_exact_mut(n) {
-                cyc.solve_interleaved(line, 0, 1, 1, &mut coef);
+            let part = unsafe { sh.slice(l0 * n, w * n) };
+            // The lines interleaved (element i of line l at i w + l), so
+            // that the recurrence runs over w lanes at once, as in the
+            // serial sweeps; each lane's arithmetic is that of its line.
+            let mut buf = vec![0.0; n * w];
+            let mut coef = vec![0.0; w];
+            for (l, line) in part.chunks_exact(n).enumerate() {
+                for (i, v) in line.iter().enumerate() {
+                    buf[i * w + l] = *v;
+                }
+            }
+            cyc.solve_interleaved(&mut buf, 0, w, w, &mut coef);
+            for (l, line) in part.chunks_exact_mut(n).enumerate() {
+                for (i, v) in line.iter_mut().enumerate() {
+                    *v = buf[i * w + l];
+                }
             }
         })
     }
