@@ -11,6 +11,10 @@
 
 use mesoflow_abi::{HostV2, PluginError};
 
+/// The tasks per axis of the pair loop (ranges of columns; fixed, so the
+/// sums do not depend on the threads).
+const CHUNKS: usize = 16;
+
 /// Accumulated two-point statistics for the three axes.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct TwoPoint {
@@ -61,30 +65,62 @@ impl TwoPoint {
         let vol = lengths[0] * lengths[1] * lengths[2];
         let rho2 = self.rho * self.rho;
         let (rho, dr, bins) = (self.rho, self.dr, self.bins);
-        // The three axes are independent (each accumulates into its own
-        // bins in the same order as one after the other): one task each.
-        let [p0, p1, p2] = &mut self.pairs;
-        let [u0, u1, u2] = &mut self.uu;
-        let slots = [(p0, u0), (p1, u1), (p2, u2)].map(std::sync::Mutex::new);
-        let run = |axis: usize| {
-            let Ok(mut slot) = slots[axis].lock() else { return };
-            let (pairs, uu) = &mut *slot;
+        // Per axis, the particles in columns across it, at least ρ wide.
+        let grid = |axis: usize| {
             let (p, q) = ((axis + 1) % 3, (axis + 2) % 3);
-            // Columns across the axis, at least ρ wide.
             let nc = [p, q].map(|d| ((lengths[d] / rho).floor() as usize).max(1));
-            let col = |i: usize| {
+            (p, q, nc)
+        };
+        let columns = |axis: usize| {
+            let (p, q, nc) = grid(axis);
+            let mut members: Vec<Vec<u32>> = vec![Vec::new(); nc[0] * nc[1]];
+            for i in 0..n {
                 let c = [p, q].map(|d| (x[d][i] - origin[d]) / lengths[d]);
                 let a = ((c[0] * nc[0] as f64).floor().max(0.0) as usize).min(nc[0] - 1);
                 let b = ((c[1] * nc[1] as f64).floor().max(0.0) as usize).min(nc[1] - 1);
-                a + nc[0] * b
-            };
-            let mut members: Vec<Vec<u32>> = vec![Vec::new(); nc[0] * nc[1]];
-            for i in 0..n {
-                members[col(i)].push(i as u32);
+                members[a + nc[0] * b].push(i as u32);
             }
+            members
+        };
+        let members: [std::sync::Mutex<Vec<Vec<u32>>>; 3] = Default::default();
+        let build = |axis: usize| {
+            if let Ok(mut m) = members[axis].lock() {
+                *m = columns(axis);
+            }
+        };
+        match host {
+            Some(h) => h.par_for(3, build)?,
+            None => (0..3).for_each(build),
+        }
+        if members.iter().any(|m| m.is_poisoned()) {
+            return Err(PluginError::new("two-point statistics: a task failed"));
+        }
+        let members = members.map(|m| m.into_inner().unwrap_or_default());
+        // Each axis's columns are cut into CHUNKS ranges of the first
+        // column index, one task each with its own bins; the long axis of
+        // an elongated box then no longer keeps one thread busy alone. The
+        // chunks' bins are added in chunk order, a count that does not
+        // depend on the threads.
+        let chunks: Vec<(usize, std::ops::Range<usize>)> = (0..3)
+            .flat_map(|axis| {
+                let nc0 = grid(axis).2[0];
+                let k = CHUNKS.min(nc0);
+                (0..k).map(move |c| (axis, c * nc0 / k..(c + 1) * nc0 / k))
+            })
+            .collect();
+        let parts: Vec<std::sync::Mutex<(Vec<f64>, Vec<f64>)>> = chunks
+            .iter()
+            .map(|_| std::sync::Mutex::new((vec![0.0; bins], vec![0.0; bins])))
+            .collect();
+        let run = |task: usize| {
+            let (axis, ref range) = chunks[task];
+            let Ok(mut slot) = parts[task].lock() else { return };
+            let (pairs, uu) = &mut *slot;
+            let (p, q, nc) = grid(axis);
+            let members = &members[axis];
             let rmax = dr[axis] * bins as f64;
             let (oa, ob) = (crate::stencil(nc[0]), crate::stencil(nc[1]));
-            for ca in 0..nc[0] {
+            for ca in range.clone() {
                 for cb in 0..nc[1] {
                     let here = &members[ca + nc[0] * cb];
                     for &da in &oa {
@@ -116,11 +152,18 @@ impl TwoPoint {
             }
         };
         match host {
-            Some(h) => h.par_for(3, run)?,
-            None => (0..3).for_each(run),
+            Some(h) => h.par_for(chunks.len(), run)?,
+            None => (0..chunks.len()).for_each(run),
         }
-        if slots.iter().any(|s| s.is_poisoned()) {
+        if parts.iter().any(|s| s.is_poisoned()) {
             return Err(PluginError::new("two-point statistics: a task failed"));
+        }
+        for ((axis, _), part) in chunks.iter().zip(parts) {
+            let (pairs, uu) = part.into_inner().unwrap_or_default();
+            for b in 0..bins {
+                self.pairs[*axis][b] += pairs[b];
+                self.uu[*axis][b] += uu[b];
+            }
         }
         for axis in 0..3 {
             let per_bin = 0.5 * (n as f64) * (n as f64 - 1.0) * 2.0 * self.dr[axis] * std::f64::consts::PI * rho2 / vol;
