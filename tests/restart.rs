@@ -586,3 +586,102 @@ fn restarts_with_the_local_fluid_response_from_every_checkpoint_are_bitwise() {
     assert!(case.contains("fluid_response") && case.contains("steps = 2000"));
     restarts_from_every_checkpoint("local response", &case);
 }
+
+/// The (step, time) rows of a run's monitor.
+fn monitor_times(dir: &Path) -> Vec<(u64, f64)> {
+    let text = std::fs::read_to_string(dir.join("monitor.csv")).unwrap();
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let mut f = l.split(',');
+            (f.next().unwrap().parse().unwrap(), f.next().unwrap().parse().unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn a_refused_step_keeps_the_state_and_the_run_continues_with_a_new_step() {
+    // A fixed step between the viscous limit at t = 0 (0.015727) and its
+    // lows over the first steps (0.015717 at step 4): accepted at the
+    // start, refused once αf has moved.
+    let fixed = CASE.replace("cfl = 0.5", "dt = 0.015722");
+    let d = Dir::new(&fixed);
+    let o = d.try_run("src", &["--steps", "300", "--threads", "2"]);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+    assert!(err.contains("exceeds the stability limit"), "{err}");
+    assert!(err.contains("--new-time-step"), "{err}");
+    let dir = d.run_dir("src");
+    let kept = checkpoint::list(&dir).pop().expect("a checkpoint at the refusal");
+    assert!(err.contains(&kept.display().to_string()), "{err}");
+    let at = state(&kept);
+    assert!(at.step > 0 && at.step < 300, "refused at step {}", at.step);
+    // The kept state is the one a run that stops at that step ends with:
+    // the refusal moved nothing.
+    d.run("ref", &["--steps", &at.step.to_string(), "--threads", "2"]);
+    let end = checkpoint::list(&d.run_dir("ref")).pop().unwrap();
+    same_state(&state(&end), &at, "kept at the refusal");
+
+    let dir_s = dir.display().to_string();
+    let variant = |name: &str, text: String| {
+        let p = d.0.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        p.display().to_string()
+    };
+    let restart = |case: &str, extra: &[&str]| {
+        let mut a = vec!["run", case, "--out", dir_s.as_str(), "-q", "--restart", dir_s.as_str()];
+        a.extend_from_slice(extra);
+        cli(&a)
+    };
+    let one_line_error = |o: &std::process::Output, want: &str| {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+        assert!(err.contains(want), "expected '{want}' in: {err}");
+    };
+    let dt = 0.012;
+    let small = variant("small.toml", small_with(&fixed, dt));
+    // Without the flag another step is another case; other physics than
+    // the step, or the same step, are refused with the flag, naming why.
+    one_line_error(&restart(&small, &[]), "another case");
+    let other = variant(
+        "other.toml",
+        small_with(&fixed, dt).replace("restitution = 0.9", "restitution = 0.8"),
+    );
+    one_line_error(&restart(&other, &["--new-time-step"]), "beyond [time] dt and cfl");
+    one_line_error(
+        &restart(&d.case(), &["--new-time-step"]),
+        "restart without --new-time-step",
+    );
+    // With it the run goes on from the kept step on the grid
+    // t = t_k + (n − k) dt, every row exactly, and says that the step changed.
+    let k = at.step;
+    let until = (k + 25).to_string();
+    let o = restart(&small, &["--new-time-step", "--steps", &until]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains(&format!("the step changes at step {k}")), "{err}");
+    let rows = monitor_times(&dir);
+    let after: Vec<_> = rows.iter().filter(|(n, _)| *n > k).collect();
+    assert!(after.len() >= 8, "{rows:?}");
+    for (n, t) in after {
+        assert_eq!(*t, at.time + (n - k) as f64 * dt, "step {n}");
+    }
+    // A plain restart of the continued run (its case.toml now the new
+    // step's) from its last checkpoint before the end is bit for bit.
+    let last = checkpoint::list(&dir).pop().unwrap();
+    let mid = checkpoint::list(&dir)
+        .into_iter()
+        .rfind(|p| state(p).step > k && state(p).step < k + 25)
+        .expect("a checkpoint between the restart and the end");
+    let want = state(&last);
+    let o = cli(&["run", "--restart", &mid.display().to_string(), "-q", "--steps", &until]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    same_state(&want, &state(&last), "restart after the step change");
+}
+
+/// `case` with its fixed step replaced by `dt`.
+fn small_with(case: &str, dt: f64) -> String {
+    case.replace("dt = 0.015722", &format!("dt = {dt}"))
+}

@@ -23,7 +23,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context, Result};
 
 /// The checkpoint format this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
+
+/// Format 1 (before the time grid's epoch) is read too.
+const FORMAT_READ: [u32; 2] = [1, 2];
 
 /// The `format` attribute of every checkpoint file.
 const FORMAT_TAG: &str = "mesoflow-checkpoint";
@@ -56,6 +59,9 @@ pub struct SimState {
     /// built their lists at different steps hold different values here
     /// and the same state otherwise.
     pub motion: [f64; 2],
+    /// Where a fixed step's time grid starts: (n₀, t₀) (format 2; (0, 0)
+    /// in format 1, which had no other).
+    pub epoch: (u64, f64),
     /// Particles, in their current order.
     pub id: Vec<u64>,
     /// Positions.
@@ -171,6 +177,38 @@ pub fn case_digest(case_toml: &str) -> Result<u32> {
     Ok(crc32fast::hash(toml::to_string(&t)?.as_bytes()))
 }
 
+/// The digest a checkpoint of the run in `dir` carries, for a restart
+/// that changes the step (`--new-time-step`): the run's case as run
+/// (`dir/case.toml`), which may differ from `case_toml` in `[time]`'s `dt`
+/// and `cfl` only, and must differ there.
+pub fn digest_before_step_change(dir: &Path, case_toml: &str) -> Result<u32> {
+    let path = dir.join("case.toml");
+    let old = std::fs::read_to_string(&path)
+        .with_context(|| format!("--new-time-step: cannot read the run's case {}", path.display()))?;
+    let stepless = |text: &str| -> Result<u32> {
+        let mut t: toml::Table = toml::from_str(text).map_err(|e| anyhow!("case as run: {}", e.message()))?;
+        if let Some(time) = t.get_mut("time").and_then(|v| v.as_table_mut()) {
+            time.remove("dt");
+            time.remove("cfl");
+        }
+        case_digest(&toml::to_string(&t)?)
+    };
+    if stepless(&old).with_context(|| path.display().to_string())? != stepless(case_toml)? {
+        bail!(
+            "--new-time-step: the case differs from the run's ({}) beyond [time] dt and cfl; only the step (and [output], the end time) may change",
+            path.display()
+        );
+    }
+    let digest = case_digest(&old).with_context(|| path.display().to_string())?;
+    if digest == case_digest(case_toml)? {
+        bail!(
+            "--new-time-step: the case's [time] dt and cfl are the run's ({}); restart without --new-time-step",
+            path.display()
+        );
+    }
+    Ok(digest)
+}
+
 /// The name of the checkpoint of `step` in the run directory `dir`.
 pub fn file_name(dir: &Path, step: u64) -> PathBuf {
     dir.join("checkpoints").join(format!("{step:09}.h5"))
@@ -270,6 +308,8 @@ impl<'a> WriteBlobs<'a> {
         let mut scalars = vec![s.time, s.dt, s.dt_sub, s.limit_dt, s.motion[0], s.motion[1]];
         scalars.extend(s.g_mean);
         scalars.push(s.alpha_f_min_seen);
+        // Format 2: the epoch (n₀ exact as f64 below 2⁵³).
+        scalars.extend([s.epoch.0 as f64, s.epoch.1]);
         scalars.extend(&s.fluid_monitors);
         let mut counters = vec![
             s.step,
@@ -492,10 +532,11 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
         bail!("{p}: not a mesoflow checkpoint (no format = \"{FORMAT_TAG}\" attribute)");
     }
     let version = attr_str("mesoflow_version").unwrap_or_else(|| "?".into());
-    match attr_u32("format_version") {
-        Some(FORMAT_VERSION) => {}
+    let format = attr_u32("format_version");
+    match format {
+        Some(v) if FORMAT_READ.contains(&v) => {}
         Some(v) => bail!(
-            "{p}: checkpoint format {v} (written by mesoflow {version}); this mesoflow ({}) reads format {FORMAT_VERSION}",
+            "{p}: checkpoint format {v} (written by mesoflow {version}); this mesoflow ({}) reads formats 1 and {FORMAT_VERSION}",
             env!("CARGO_PKG_VERSION")
         ),
         None => bail!("{p}: checkpoint has no format_version"),
@@ -527,7 +568,7 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
     if got != want {
         bail!("{p}: checksum mismatch (stored {want:08x}, computed {got:08x}): the checkpoint is corrupted");
     }
-    let sim = decode(&blobs).map_err(|e| anyhow!("{p}: {e}"))?;
+    let sim = decode(&blobs, format.unwrap_or(FORMAT_VERSION)).map_err(|e| anyhow!("{p}: {e}"))?;
     if let Some(n) = n_particles.filter(|n| *n != sim.id.len()) {
         bail!("{p}: checkpoint holds {} particles; the case has {n}", sim.id.len());
     }
@@ -539,16 +580,23 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
 }
 
 /// The state from its (checksum-verified) blobs.
-fn decode(b: &Blobs) -> Result<SimState> {
+fn decode(b: &Blobs, format: u32) -> Result<SimState> {
     let counters = u64s(b.get("counters"));
     if counters.len() < 9 {
         bail!("counters: {} values, expected at least 9", counters.len());
     }
     let (n, ncell, nmon) = (counters[6] as usize, counters[7] as usize, counters[8] as usize);
     let scalars = f64s(b.get("scalars"));
-    if scalars.len() != 10 + nmon {
-        bail!("scalars: {} values, expected {}", scalars.len(), 10 + nmon);
+    // Format 2 has the epoch after the 10 scalars of format 1.
+    let fixed = if format >= 2 { 12 } else { 10 };
+    if scalars.len() != fixed + nmon {
+        bail!("scalars: {} values, expected {}", scalars.len(), fixed + nmon);
     }
+    let epoch = if format >= 2 {
+        (scalars[10] as u64, scalars[11])
+    } else {
+        (0, 0.0)
+    };
     let strings: Vec<String> = serde_json::from_slice(b.get("strings")).map_err(|e| anyhow!("strings: {e}"))?;
     if strings.len() != 2 {
         bail!("strings: {} values, expected 2", strings.len());
@@ -605,7 +653,8 @@ fn decode(b: &Blobs) -> Result<SimState> {
         motion: [scalars[4], scalars[5]],
         g_mean: [scalars[6], scalars[7], scalars[8]],
         alpha_f_min_seen: scalars[9],
-        fluid_monitors: scalars[10..].to_vec(),
+        fluid_monitors: scalars[fixed..].to_vec(),
+        epoch,
         limit_name: strings[0].clone(),
         dt_source: strings[1].clone(),
         x: split3("particles/x")?,
@@ -640,6 +689,7 @@ mod tests {
             limit_name: "cfl".into(),
             dt_source: "cfl x fluid".into(),
             motion: [0.1, 0.2],
+            epoch: (40, 0.1225),
             id: vec![3, 1, 2],
             x: [vec![0.1, 0.2, 0.3], vec![1.0, 2.0, 3.0], vec![-1.0, -2.0, -3.0]],
             u: [vec![1.5; 3], vec![2.5; 3], vec![3.5; 3]],

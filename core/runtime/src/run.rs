@@ -43,6 +43,9 @@ pub struct RunOptions {
     /// Continue from this checkpoint file or run directory (its latest
     /// checkpoint).
     pub restart: Option<PathBuf>,
+    /// With `restart`: the case's `[time]` step (`dt`, `cfl`) differs from
+    /// the run's; it continues with the new step from the checkpoint.
+    pub new_time_step: bool,
 }
 
 /// What a finished run reports.
@@ -224,7 +227,11 @@ fn run_in(
         Ok(match &opts.restart {
             Some(from) => {
                 let path = checkpoint::resolve(from)?;
-                let ck = checkpoint::read(&path, Some((digest, sim.particles.len())))?;
+                let expect = match opts.new_time_step {
+                    true => checkpoint::digest_before_step_change(&dir, &case_text)?,
+                    false => digest,
+                };
+                let ck = checkpoint::read(&path, Some((expect, sim.particles.len())))?;
                 sim.restore_checkpoint(ck.sim)
                     .map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
                 if !dir.join("monitor.csv").exists() {
@@ -241,6 +248,23 @@ fn run_in(
                         sim.clock.step,
                         sim.clock.time
                     );
+                }
+                if opts.new_time_step {
+                    let before = sim.clock.dt;
+                    sim.clock.epoch = (sim.clock.step, sim.clock.time);
+                    if root {
+                        // Said even with --quiet: the run is no longer the
+                        // bits of one without the restart.
+                        eprintln!(
+                            "mesoflow: the step changes at step {} (t = {}): the last was {before}, now {}; from here the run is not the one the old step would have given",
+                            sim.clock.step,
+                            sim.clock.time,
+                            match sim.case.dt {
+                                Some(dt) => format!("time.dt = {dt}"),
+                                None => format!("cfl = {} of the limits", sim.case.spec.time.cfl),
+                            }
+                        );
+                    }
                 }
                 Some(ck.outputs)
             }
@@ -293,6 +317,9 @@ fn run_in(
     };
     let mut interrupted = None;
     let mut checkpointed_at = None;
+    // A fixed step the limits refused: the state it would have started
+    // from, kept (serial runs).
+    let mut refused_kept = None;
     let result = (|| -> Result<()> {
         loop {
             let max_dt = match end {
@@ -302,9 +329,21 @@ fn run_in(
                 End::Time(t) if sim.clock.time >= t * (1.0 - 1e-12) => break,
                 End::Time(t) => t - sim.clock.time,
             };
-            match &mut out {
-                Some(o) => sim.step(max_dt, o)?,
-                None => sim.step(max_dt, &mut ())?,
+            let stepped = match &mut out {
+                Some(o) => sim.step(max_dt, o),
+                None => sim.step(max_dt, &mut ()),
+            };
+            if let Err(e) = stepped {
+                // Refused before anything moved: the last step's end is
+                // still the state. (Serial only: a distributed checkpoint
+                // needs every rank, and not every rank need have refused.)
+                if e.is::<crate::sim::StepRefused>()
+                    && sim.distributed().is_none()
+                    && checkpointed_at != Some(sim.clock.step)
+                {
+                    refused_kept = Some(write_checkpoint(&mut sim, &out)?);
+                }
+                return Err(e);
             }
             progress.update(sim.clock.step, sim.clock.time, unit);
             // Every rank stops, and checkpoints, at the same step.
@@ -381,8 +420,16 @@ fn run_in(
                 Ok(()) => e,
                 Err(e2) => e.context(format!("(and summary.json could not be written: {e2:#})")),
             };
+            let kept = match &refused_kept {
+                Some(p) => format!(
+                    "; its state is in {}: continue with a smaller step by `mesoflow run CASE --restart {} --new-time-step`",
+                    p.display(),
+                    dir.display()
+                ),
+                None => String::new(),
+            };
             Err(e.context(format!(
-                "run stopped at step {} (t = {}); outputs so far in {}",
+                "run stopped at step {} (t = {}); outputs so far in {}{kept}",
                 sim.clock.step,
                 sim.clock.time,
                 dir.display()

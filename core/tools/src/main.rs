@@ -46,6 +46,12 @@ enum Command {
         /// [output] and the end time may change).
         #[arg(long, value_name = "CHECKPOINT_OR_RUN_DIR")]
         restart: Option<PathBuf>,
+        /// With --restart and CASE: continue from the checkpoint with the
+        /// case's new [time] dt or cfl (the rest of the case must be the
+        /// run's). The run is then no longer the bits of one without the
+        /// restart, and says so.
+        #[arg(long, requires_all = ["restart", "case"])]
+        new_time_step: bool,
     },
     /// Validate a case and describe its scene.
     Check {
@@ -309,6 +315,7 @@ fn main() -> ExitCode {
             overwrite,
             quiet,
             restart,
+            new_time_step,
         } => {
             set_thread_env(threads);
             let (case, out) = match (case, &restart) {
@@ -339,6 +346,7 @@ fn main() -> ExitCode {
                 quiet,
                 search: None,
                 restart,
+                new_time_step,
             };
             if launch.several() {
                 return run_distributed(&opts);

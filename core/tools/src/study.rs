@@ -627,6 +627,7 @@ pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
                             quiet: true,
                             search: opts.search.clone(),
                             restart: None,
+                            new_time_step: false,
                         })
                         .map_err(|e| {
                             let msg = format!("{e:#}");

@@ -2,6 +2,20 @@
 
 use super::*;
 
+/// A fixed step the limits refuse before it is taken: the state is still
+/// the last step's end, which the run keeps in a checkpoint so that it can
+/// continue with a smaller step (`--new-time-step`).
+#[derive(Debug)]
+pub struct StepRefused(pub String);
+
+impl std::fmt::Display for StepRefused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for StepRefused {}
+
 impl Simulation {
     /// The largest drag rate β over the particles (zero without drag,
     /// where β stays at its initial zeros; any order gives the same
@@ -190,7 +204,7 @@ impl Simulation {
         match self.case.dt {
             Some(dt) => {
                 if dt > tight.dt {
-                    bail!(CaseError(format!(
+                    bail!(StepRefused(format!(
                         "{}: time.dt: {dt} exceeds the stability limit {} set by {} at t = {}{}",
                         self.case.locate(&["time", "dt"], Part::Value),
                         tight.dt,
@@ -209,7 +223,7 @@ impl Simulation {
                     let one_plus_phi = 1.0 / -(-bmax * a.dt).exp_m1();
                     let x = one_plus_phi * -(-bmax * dt).exp_m1();
                     let exact = (-one_plus_phi * bmax * dt).exp();
-                    bail!(CaseError(format!(
+                    bail!(StepRefused(format!(
                         "{}: time.dt: {dt} exceeds {} set by {} at t = {}: the slip between gas and particles would overshoot, flipping sign every step (amplification {:.3} per step where the exact one is {:.3}); use dt <= {} or drop dt for the cfl rule",
                         self.case.locate(&["time", "dt"], Part::Value),
                         a.dt,

@@ -83,6 +83,7 @@ mod state;
 
 pub use advance::phi12;
 pub(crate) use advance::wrap;
+pub use limits::StepRefused;
 pub use setup::model_setup;
 
 /// The named stages of a step, in order.
@@ -222,6 +223,9 @@ pub struct Clock {
     pub dt_source: String,
     /// The last sub-step's displacement bound and largest speed.
     pub motion: (f64, f64),
+    /// Where a fixed step's time grid starts, (n₀, t₀): t = t₀ + (n − n₀) Δt.
+    /// (0, 0) unless a restart changed the step (`--new-time-step`).
+    pub epoch: (u64, f64),
 }
 
 /// The Eulerian side of two-way coupling.
@@ -399,7 +403,8 @@ impl Simulation {
         // With a fixed Δt, t = n Δt exactly (no drift from summing), except
         // for a last step shortened to land on the end time.
         self.clock.time = match self.case.dt {
-            Some(dt) if self.clock.dt == dt => self.clock.step as f64 * dt,
+            // (t₀ = 0 adds nothing: the bits of n Δt.)
+            Some(dt) if self.clock.dt == dt => self.clock.epoch.1 + (self.clock.step - self.clock.epoch.0) as f64 * dt,
             _ => self.clock.time + self.clock.dt,
         };
         let o = &self.case.spec.output;

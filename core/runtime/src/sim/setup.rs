@@ -225,6 +225,7 @@ impl Simulation {
                 },
                 dt_source: String::new(),
                 motion: (0.0, f64::INFINITY),
+                epoch: (0, 0.0),
             },
             timers: Timers::default(),
             host,

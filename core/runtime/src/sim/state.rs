@@ -56,6 +56,7 @@ impl Simulation {
             limit_name: self.clock.limit.name.clone(),
             dt_source: self.clock.dt_source.clone(),
             motion: [self.clock.motion.0, self.clock.motion.1],
+            epoch: self.clock.epoch,
             // The particle and coupling arrays are written from where they
             // live (`checkpoint_arrays`), not copied here.
             id: Vec::new(),
@@ -166,6 +167,7 @@ impl Simulation {
         }
         self.clock.step = st.step;
         self.clock.time = st.time;
+        self.clock.epoch = st.epoch;
         self.clock.dt = st.dt;
         self.clock.dt_sub = st.dt_sub;
         self.clock.n_sub = st.n_sub;
