@@ -14,7 +14,7 @@ use mesoflow_abi::{
 };
 use rayon::prelude::*;
 
-use crate::parallel::{Cart, Ghosted, Pencil, Pencils};
+use crate::parallel::{Cart, Ghosted, GhostedField, Pencil, Pencils};
 
 extern "C" fn log(level: LogLevel, msg: RStr<'_>) {
     use std::io::Write;
@@ -220,10 +220,7 @@ extern "C" fn exchange_halo(
     boundary(WHAT, || {
         let ex = exchanges(ctx, WHAT)?;
         check_len(WHAT, "the field", field.len(), layout.len())?;
-        let g = Ghosted {
-            cells: layout.cells,
-            halo: layout.halo,
-        };
+        let g: Ghosted = layout;
         match ex {
             Exchanges::Alone => {
                 if let Some(d) = (0..3).find(|&d| layout.cells[d] < layout.halo) {

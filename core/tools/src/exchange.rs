@@ -14,7 +14,7 @@ use std::fmt::Write;
 use std::time::Instant;
 
 use anyhow::Result;
-use mesoflow::parallel::{Cart, Comm, Decomposition, Ghosted, Limits, Pencil, Pencils, HALO};
+use mesoflow::parallel::{Cart, Comm, Decomposition, Ghosted, GhostedField, Limits, Pencil, Pencils, HALO};
 use mesoflow_fft::{pairs, pairs_mut, serial, Complex64, Fft3};
 
 /// The median of the slowest rank's times.
@@ -59,7 +59,7 @@ pub fn bench_exchange(n: [usize; 3], repeats: usize) -> Result<String> {
         cells: b.cells,
         halo: HALO,
     };
-    let mut field = g.from_interior(&interior);
+    let mut field = g.ghosted_copy(&interior);
     let t = time(repeats, || g.exchange(&cart, &mut field));
     let ghosts = (g.len() - b.len()) as f64;
     rows.push((

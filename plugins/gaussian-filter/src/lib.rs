@@ -227,6 +227,48 @@ impl Cyclic {
 /// Lines solved together in one task.
 const BLOCK: usize = 64;
 
+/// The scratch of an interleaved solve of up to [`BLOCK`] lines `n` long.
+struct Lanes {
+    n: usize,
+    buf: Vec<f64>,
+    coef: Vec<f64>,
+    mat: Mat<f64>,
+}
+
+impl Lanes {
+    fn new(n: usize) -> Lanes {
+        Lanes {
+            n,
+            buf: vec![0.0; n * BLOCK],
+            coef: vec![0.0; BLOCK],
+            mat: Mat::zeros(0, 0),
+        }
+    }
+
+    /// Solve the `w` lines of `data` (element i of line l at
+    /// `l * stride + i`) interleaved (at `i * w + l`), so that the
+    /// recurrence runs over w lanes at once; each lane's arithmetic is
+    /// that of its line alone.
+    fn solve(&mut self, cyc: &Cyclic, data: &mut [f64], stride: usize, w: usize, faer: bool) {
+        let (n, buf) = (self.n, &mut self.buf[..self.n * w]);
+        for l in 0..w {
+            for (i, v) in data[l * stride..l * stride + n].iter().enumerate() {
+                buf[i * w + l] = *v;
+            }
+        }
+        if faer {
+            cyc.solve_faer(buf, 0, w, w, &mut self.mat);
+        } else {
+            cyc.solve_interleaved(buf, 0, w, w, &mut self.coef);
+        }
+        for l in 0..w {
+            for (i, v) in data[l * stride..l * stride + n].iter_mut().enumerate() {
+                *v = buf[i * w + l];
+            }
+        }
+    }
+}
+
 /// The filter.
 pub struct Gaussian {
     config: Config,
@@ -263,26 +305,10 @@ impl Gaussian {
                 // with the rows interleaved.
                 // SAFETY: task k owns plane k.
                 let p = unsafe { sh.slice(k * plane, plane) };
-                let mut buf = vec![0.0; nx * BLOCK];
-                let mut coef = vec![0.0; BLOCK];
-                let mut mat = Mat::zeros(0, 0);
+                let mut scratch = Lanes::new(nx);
                 for j0 in (0..ny).step_by(BLOCK) {
                     let w = BLOCK.min(ny - j0);
-                    for i in 0..nx {
-                        for l in 0..w {
-                            buf[i * w + l] = p[i + nx * (j0 + l)];
-                        }
-                    }
-                    if faer {
-                        cyc.solve_faer(&mut buf, 0, w, w, &mut mat);
-                    } else {
-                        cyc.solve_interleaved(&mut buf, 0, w, w, &mut coef);
-                    }
-                    for i in 0..nx {
-                        for l in 0..w {
-                            p[i + nx * (j0 + l)] = buf[i * w + l];
-                        }
-                    }
+                    scratch.solve(cyc, &mut p[nx * j0..], nx, w, faer);
                 }
             }),
             1 => self.host.par_for(nz, |k| {
@@ -356,22 +382,7 @@ impl Gaussian {
             let w = l1 - l0;
             // SAFETY: task t owns lines l0..l1.
             let part = unsafe { sh.slice(l0 * n, w * n) };
-            // The lines interleaved (element i of line l at i w + l), so
-            // that the recurrence runs over w lanes at once, as in the
-            // serial sweeps; each lane's arithmetic is that of its line.
-            let mut buf = vec![0.0; n * w];
-            let mut coef = vec![0.0; w];
-            for (l, line) in part.chunks_exact(n).enumerate() {
-                for (i, v) in line.iter().enumerate() {
-                    buf[i * w + l] = *v;
-                }
-            }
-            cyc.solve_interleaved(&mut buf, 0, w, w, &mut coef);
-            for (l, line) in part.chunks_exact_mut(n).enumerate() {
-                for (i, v) in line.iter_mut().enumerate() {
-                    *v = buf[i * w + l];
-                }
-            }
+            Lanes::new(n).solve(cyc, part, n, w, false);
         })
     }
 
@@ -415,42 +426,28 @@ impl Gaussian {
         let mut xs = vec![zero; fft.nxh * self.n[1] * self.n[2]];
         let mut ys = vec![zero; h.pencil(a, PencilV1::Y)?.count()];
         let mut zs = vec![zero; h.pencil(a, PencilV1::Z)?.count()];
+        // A transpose of complex values, as (re, im) pairs.
+        let tr = |from: PencilV1, to: PencilV1, src: &[Complex64], dst: &mut [Complex64]| {
+            h.transpose(
+                a,
+                from,
+                to,
+                pairs(src).as_flattened(),
+                pairs_mut(dst).as_flattened_mut(),
+            )
+        };
         fft.x_lines(f, &mut xs);
-        h.transpose(
-            a,
-            PencilV1::X,
-            PencilV1::Y,
-            pairs(&xs).as_flattened(),
-            pairs_mut(&mut ys).as_flattened_mut(),
-        )?;
+        tr(PencilV1::X, PencilV1::Y, &xs, &mut ys)?;
         fft.lines(1, true, &mut ys);
-        h.transpose(
-            a,
-            PencilV1::Y,
-            PencilV1::Z,
-            pairs(&ys).as_flattened(),
-            pairs_mut(&mut zs).as_flattened_mut(),
-        )?;
+        tr(PencilV1::Y, PencilV1::Z, &ys, &mut zs)?;
         fft.lines(2, true, &mut zs);
         for (s, w) in zs.iter_mut().zip(&self.spectral_factor) {
             *s *= *w;
         }
         fft.lines(2, false, &mut zs);
-        h.transpose(
-            a,
-            PencilV1::Z,
-            PencilV1::Y,
-            pairs(&zs).as_flattened(),
-            pairs_mut(&mut ys).as_flattened_mut(),
-        )?;
+        tr(PencilV1::Z, PencilV1::Y, &zs, &mut ys)?;
         fft.lines(1, false, &mut ys);
-        h.transpose(
-            a,
-            PencilV1::Y,
-            PencilV1::X,
-            pairs(&ys).as_flattened(),
-            pairs_mut(&mut xs).as_flattened_mut(),
-        )?;
+        tr(PencilV1::Y, PencilV1::X, &ys, &mut xs)?;
         fft.x_lines_inverse(&mut xs, f);
         Ok(())
     }

@@ -12,41 +12,21 @@
 
 use super::comm::{Cart, Plain};
 
-/// The ghosted layout of a block.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Ghosted {
-    /// Interior cells per direction.
-    pub cells: [usize; 3],
-    /// Ghost layers on each side.
-    pub halo: usize,
+/// The ghosted layout of a block: the interface's [`GhostedV1`](mesoflow_abi::GhostedV1) (its
+/// `dims`, `len` and `at`), which plugins hand to the host's halo exchange.
+pub use mesoflow_abi::GhostedV1 as Ghosted;
+
+/// What the runtime does with a ghosted layout beyond indexing it.
+pub trait GhostedField {
+    /// Copy an interior block field (x fastest, no ghosts) in.
+    fn ghosted_copy<T: Plain + Default>(&self, interior: &[T]) -> Vec<T>;
+    /// Fill the ghosts of `field` from the neighbouring blocks (every rank
+    /// of `cart` calls this together, with the same layout).
+    fn exchange<T: Plain + Default>(&self, cart: &Cart<'_>, field: &mut [T]);
 }
 
-impl Ghosted {
-    /// Cells per direction, ghosts included.
-    pub fn dims(&self) -> [usize; 3] {
-        self.cells.map(|n| n + 2 * self.halo)
-    }
-
-    /// Length of the array.
-    pub fn len(&self) -> usize {
-        self.dims().iter().product()
-    }
-
-    /// Whether the array is empty (never, for a block of cells).
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    /// Index of cell `(i, j, k)`, each in `−h ..= n + h − 1`.
-    pub fn at(&self, i: isize, j: isize, k: isize) -> usize {
-        let h = self.halo as isize;
-        let [dx, dy, _] = self.dims();
-        let (i, j, k) = ((i + h) as usize, (j + h) as usize, (k + h) as usize);
-        i + dx * (j + dy * k)
-    }
-
-    /// Copy an interior block field (x fastest, no ghosts) in.
-    pub fn from_interior<T: Plain + Default>(&self, interior: &[T]) -> Vec<T> {
+impl GhostedField for Ghosted {
+    fn ghosted_copy<T: Plain + Default>(&self, interior: &[T]) -> Vec<T> {
         let [nx, ny, nz] = self.cells;
         assert_eq!(interior.len(), nx * ny * nz, "interior length");
         let mut out = vec![T::default(); self.len()];
@@ -59,9 +39,7 @@ impl Ghosted {
         out
     }
 
-    /// Fill the ghosts of `field` from the neighbouring blocks (every rank
-    /// of `cart` calls this together, with the same layout).
-    pub fn exchange<T: Plain + Default>(&self, cart: &Cart<'_>, field: &mut [T]) {
+    fn exchange<T: Plain + Default>(&self, cart: &Cart<'_>, field: &mut [T]) {
         assert_eq!(field.len(), self.len(), "ghosted field length");
         let h = self.halo;
         if h == 0 {

@@ -18,7 +18,7 @@ pub mod transpose;
 pub use comm::{Cart, Comm, Group, Launch, Plain};
 pub use decomp::{Block, Decomposition, Limits};
 pub use deposit::deposit_block;
-pub use halo::Ghosted;
+pub use halo::{Ghosted, GhostedField};
 pub use particles::{
     ghosts, ghosts_within, migrate, migrate_with, ownership, with_ghosts, Columns, Contacts, GhostPlan, Owners, Reach,
     PARTICLE_VALUES,
