@@ -685,3 +685,67 @@ fn a_refused_step_keeps_the_state_and_the_run_continues_with_a_new_step() {
 fn small_with(case: &str, dt: f64) -> String {
     case.replace("dt = 0.015722", &format!("dt = {dt}"))
 }
+
+/// The `stats/` tables of a run directory, by name.
+fn stats_tables(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn statistics_started_again_at_a_restart_are_a_run_sampled_from_there() {
+    // A run sampled from the start to step 20; restarted from its step-10
+    // checkpoint with the statistics started again and statistics_start
+    // moved past step 10: its tables are, byte for byte, those of a run
+    // sampled from that start alone (the statistics do not act on the
+    // flow), and the tables it replaced are kept.
+    let d = Dir::new(CASE);
+    d.run("src", &["--steps", "20", "--threads", "2"]);
+    let dir = d.run_dir("src");
+    let before = stats_tables(&dir.join("stats"));
+    let at10 = state(&dir.join("checkpoints/000000010.h5"));
+    assert!(at10.statistics_samples > 0);
+    let start = at10.time + 0.5 * at10.dt;
+    let later = CASE.replace("[output]\n", &format!("[output]\nstatistics_start = {start}\n"));
+    let p = d.0.path().join("later.toml");
+    std::fs::write(&p, &later).unwrap();
+    let (case, dir_s) = (p.display().to_string(), dir.display().to_string());
+    let ck = dir.join("checkpoints/000000010.h5").display().to_string();
+    let o = cli(&[
+        "run",
+        &case,
+        "--out",
+        &dir_s,
+        "-q",
+        "--restart",
+        &ck,
+        "--reset-statistics",
+        "--steps",
+        "20",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let reference = Dir::new(&later);
+    reference.run("ref", &["--steps", "20", "--threads", "2"]);
+    let want = stats_tables(&reference.run_dir("ref").join("stats"));
+    assert!(!want.is_empty());
+    assert_eq!(stats_tables(&dir.join("stats")), want, "the restarted statistics");
+    assert_eq!(
+        stats_tables(&dir.join("stats-replaced-at-000000010")),
+        before,
+        "the tables replaced"
+    );
+    assert_ne!(
+        before, want,
+        "the two windows must differ for this test to mean anything"
+    );
+}

@@ -399,6 +399,28 @@ impl Outputs {
         Ok(())
     }
 
+    /// Start the statistics again at a restart from step STEP: the tables
+    /// in `stats/` move to `stats-replaced-at-STEP/` (nothing is lost), and
+    /// the next sample writes new ones.
+    pub fn restart_statistics(&mut self, sim: &Simulation) -> Result<()> {
+        let (from, to) = (
+            self.dir.join("stats"),
+            self.dir.join(format!("stats-replaced-at-{:09}", sim.clock.step)),
+        );
+        if to.exists() {
+            bail!(
+                "--reset-statistics: {} exists (the statistics were already restarted at this step)",
+                to.display()
+            );
+        }
+        if from.exists() {
+            std::fs::rename(&from, &to)
+                .with_context(|| format!("cannot rename {} to {}", from.display(), to.display()))?;
+        }
+        self.statistics_written = 0;
+        Ok(())
+    }
+
     /// The statistics model's tables as `stats/NAME.csv` (each written to a
     /// temporary name, then renamed).
     fn write_statistics(&mut self, sim: &Simulation) -> Result<()> {

@@ -46,6 +46,9 @@ pub struct RunOptions {
     /// With `restart`: the case's `[time]` step (`dt`, `cfl`) differs from
     /// the run's; it continues with the new step from the checkpoint.
     pub new_time_step: bool,
+    /// With `restart`: the statistics start again (the tables in `stats/`
+    /// move to `stats-replaced-at-STEP/`).
+    pub reset_statistics: bool,
 }
 
 /// What a finished run reports.
@@ -231,7 +234,12 @@ fn run_in(
                     true => checkpoint::digest_before_step_change(&dir, &case_text)?,
                     false => digest,
                 };
-                let ck = checkpoint::read(&path, Some((expect, sim.particles.len())))?;
+                let mut ck = checkpoint::read(&path, Some((expect, sim.particles.len())))?;
+                if opts.reset_statistics {
+                    // The statistics model then stays as `new` made it.
+                    ck.sim.statistics = Default::default();
+                    ck.sim.statistics_samples = 0;
+                }
                 sim.restore_checkpoint(ck.sim)
                     .map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
                 if !dir.join("monitor.csv").exists() {
@@ -283,7 +291,13 @@ fn run_in(
     }
     // Rank 0's outputs (alone: the run's).
     let out = sim.global(|g| match &restored {
-        Some(state) => Outputs::resume(&dir, g, state),
+        Some(state) => {
+            let mut out = Outputs::resume(&dir, g, state)?;
+            if opts.reset_statistics {
+                out.restart_statistics(g)?;
+            }
+            Ok(out)
+        }
         None => Outputs::create(&dir, g),
     });
     let failed = sim.any_rank(out.is_err());

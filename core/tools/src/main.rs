@@ -52,6 +52,12 @@ enum Command {
         /// restart, and says so.
         #[arg(long, requires_all = ["restart", "case"])]
         new_time_step: bool,
+        /// With --restart: start the statistics again from the checkpoint
+        /// (sampled from [output] statistics_start on, which may be moved
+        /// later); the tables in RUN_DIR/stats/ move to
+        /// RUN_DIR/stats-replaced-at-STEP/.
+        #[arg(long, requires = "restart")]
+        reset_statistics: bool,
     },
     /// Validate a case and describe its scene.
     Check {
@@ -316,6 +322,7 @@ fn main() -> ExitCode {
             quiet,
             restart,
             new_time_step,
+            reset_statistics,
         } => {
             set_thread_env(threads);
             let (case, out) = match (case, &restart) {
@@ -347,6 +354,7 @@ fn main() -> ExitCode {
                 search: None,
                 restart,
                 new_time_step,
+                reset_statistics,
             };
             if launch.several() {
                 return run_distributed(&opts);

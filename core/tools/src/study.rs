@@ -628,6 +628,7 @@ pub fn study(opts: &StudyOptions) -> Result<StudyReport> {
                             search: opts.search.clone(),
                             restart: None,
                             new_time_step: false,
+                            reset_statistics: false,
                         })
                         .map_err(|e| {
                             let msg = format!("{e:#}");
