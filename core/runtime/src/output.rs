@@ -576,8 +576,16 @@ pub fn case_toml(sim: &Simulation) -> Result<String> {
         t.insert(section.clone(), m.into());
     }
     let mut derived = case.derived();
-    derived.insert("dt_initial".into(), sim.clock.dt.into());
-    derived.insert("dt_source".into(), sim.clock.dt_source.clone().into());
+    if sim.clock.step == 0 {
+        derived.insert("dt_initial".into(), sim.clock.dt.into());
+        derived.insert("dt_source".into(), sim.clock.dt_source.clone().into());
+    } else {
+        // Written at a restart: the clock holds the last step's, not the
+        // first's (which the run's first case.toml had).
+        derived.insert("restarted_at_step".into(), (sim.clock.step as i64).into());
+        derived.insert("dt_before_restart".into(), sim.clock.dt.into());
+        derived.insert("dt_source_before_restart".into(), sim.clock.dt_source.clone().into());
+    }
     t.insert("derived".into(), derived.into());
     let head = format!(
         "# The case as run by mesoflow {} from {}: every default filled in.\n# [derived] is written for reference and ignored on input.\n",
