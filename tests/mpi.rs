@@ -906,3 +906,53 @@ fn one_rank_under_mpirun_is_the_serial_run() {
     assert!(!ma.1.is_empty());
     assert_eq!(ma, mb);
 }
+
+#[test]
+fn a_step_refused_on_2_ranks_keeps_the_state_the_serial_run_keeps() {
+    // The fixed step of tests/cases/refused-step.toml is refused at step 4
+    // (tests/restart.rs). The limits are reduced over the ranks, so both
+    // ranks refuse it, and the checkpoint they keep holds the serial
+    // run's state.
+    let dir = tempfile::tempdir().unwrap();
+    let case = format!("{}/tests/cases/refused-step.toml", env!("CARGO_MANIFEST_DIR"));
+    let (serial, ranks) = (dir.path().join("serial"), dir.path().join("ranks"));
+    let run = |out: &std::path::Path, np: Option<usize>| {
+        let out = out.display().to_string();
+        let a = [
+            "run",
+            case.as_str(),
+            "--out",
+            out.as_str(),
+            "-q",
+            "--steps",
+            "300",
+            "--threads",
+            "1",
+        ];
+        let o = match np {
+            Some(np) => mpirun(np, &bin(), &a),
+            None => cli(&a),
+        };
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(!o.status.success(), "{err}");
+        assert!(err.contains("exceeds the stability limit"), "{err}");
+    };
+    run(&serial, None);
+    run(&ranks, Some(2));
+    let kept = |d: &std::path::Path| {
+        let p = mesoflow::checkpoint::list(d)
+            .pop()
+            .expect("a checkpoint at the refusal");
+        let mut s = mesoflow::checkpoint::read(&p, None)
+            .unwrap_or_else(|e| panic!("{e:#}"))
+            .sim;
+        // Wall-clock timers; the neighbour list's motion bound (rewritten
+        // before it is read; see tests/restart.rs).
+        s.timers.clear();
+        s.motion = [0.0; 2];
+        s
+    };
+    let (a, b) = (kept(&serial), kept(&ranks));
+    assert_eq!(a.step, 4);
+    assert!(a == b, "the state kept on 2 ranks differs from the serial one");
+}

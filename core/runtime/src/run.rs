@@ -332,7 +332,7 @@ fn run_in(
     let mut interrupted = None;
     let mut checkpointed_at = None;
     // A fixed step the limits refused: the state it would have started
-    // from, kept (serial runs).
+    // from, kept.
     let mut refused_kept = None;
     let result = (|| -> Result<()> {
         loop {
@@ -349,12 +349,10 @@ fn run_in(
             };
             if let Err(e) = stepped {
                 // Refused before anything moved: the last step's end is
-                // still the state. (Serial only: a distributed checkpoint
-                // needs every rank, and not every rank need have refused.)
-                if e.is::<crate::sim::StepRefused>()
-                    && sim.distributed().is_none()
-                    && checkpointed_at != Some(sim.clock.step)
-                {
+                // still the state. The limits are reduced over the ranks,
+                // so every rank refuses the same step and all of them
+                // write the (collective) checkpoint here.
+                if e.is::<crate::sim::StepRefused>() && checkpointed_at != Some(sim.clock.step) {
                     refused_kept = Some(write_checkpoint(&mut sim, &out)?);
                 }
                 return Err(e);
