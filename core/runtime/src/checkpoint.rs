@@ -167,12 +167,19 @@ pub struct Checkpoint {
 /// The case's digest: a CRC-32 of the case as run (`case.toml`) without
 /// `[output]`, `[derived]` and the end of `[time]`.
 pub fn case_digest(case_toml: &str) -> Result<u32> {
+    digest_without(case_toml, &["end", "steps"])
+}
+
+/// The digest of a case as run without `[output]`, `[derived]` and the
+/// given keys of `[time]`.
+fn digest_without(case_toml: &str, time_keys: &[&str]) -> Result<u32> {
     let mut t: toml::Table = toml::from_str(case_toml).map_err(|e| anyhow!("case as run: {}", e.message()))?;
     t.remove("output");
     t.remove("derived");
     if let Some(time) = t.get_mut("time").and_then(|v| v.as_table_mut()) {
-        time.remove("end");
-        time.remove("steps");
+        for k in time_keys {
+            time.remove(*k);
+        }
     }
     Ok(crc32fast::hash(toml::to_string(&t)?.as_bytes()))
 }
@@ -185,14 +192,7 @@ pub fn digest_before_step_change(dir: &Path, case_toml: &str) -> Result<u32> {
     let path = dir.join("case.toml");
     let old = std::fs::read_to_string(&path)
         .with_context(|| format!("--new-time-step: cannot read the run's case {}", path.display()))?;
-    let stepless = |text: &str| -> Result<u32> {
-        let mut t: toml::Table = toml::from_str(text).map_err(|e| anyhow!("case as run: {}", e.message()))?;
-        if let Some(time) = t.get_mut("time").and_then(|v| v.as_table_mut()) {
-            time.remove("dt");
-            time.remove("cfl");
-        }
-        case_digest(&toml::to_string(&t)?)
-    };
+    let stepless = |text: &str| digest_without(text, &["end", "steps", "dt", "cfl"]);
     if stepless(&old).with_context(|| path.display().to_string())? != stepless(case_toml)? {
         bail!(
             "--new-time-step: the case differs from the run's ({}) beyond [time] dt and cfl; only the step (and [output], the end time) may change",

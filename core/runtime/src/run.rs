@@ -352,8 +352,11 @@ fn run_in(
                 // still the state. The limits are reduced over the ranks,
                 // so every rank refuses the same step and all of them
                 // write the (collective) checkpoint here.
-                if e.is::<crate::sim::StepRefused>() && checkpointed_at != Some(sim.clock.step) {
-                    refused_kept = Some(write_checkpoint(&mut sim, &out)?);
+                if e.is::<crate::sim::StepRefused>() {
+                    refused_kept = Some(match checkpointed_at == Some(sim.clock.step) {
+                        true => checkpoint::file_name(&dir, sim.clock.step),
+                        false => write_checkpoint(&mut sim, &out)?,
+                    });
                 }
                 return Err(e);
             }
