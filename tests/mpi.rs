@@ -936,6 +936,12 @@ fn a_step_refused_on_2_ranks_keeps_the_state_the_serial_run_keeps() {
         let err = String::from_utf8_lossy(&o.stderr).into_owned();
         assert!(!o.status.success(), "{err}");
         assert!(err.contains("exceeds the stability limit"), "{err}");
+        // Said once (by rank 0 on 2 ranks), with the way on, and the run's
+        // summary written: every rank refused the same step.
+        assert_eq!(err.matches("exceeds the stability limit").count(), 1, "{err}");
+        assert!(err.contains("--new-time-step"), "{err}");
+        let summary = std::fs::read_to_string(std::path::Path::new(&out).join("summary.json")).expect("summary.json");
+        assert!(summary.contains("failed: "), "{summary}");
     };
     run(&serial, None);
     run(&ranks, Some(2));

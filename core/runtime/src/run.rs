@@ -389,9 +389,12 @@ fn run_in(
         }
         Ok(())
     })();
-    // A distributed rank that failed here may be alone in failing.
+    // A distributed rank that failed here may be alone in failing; a
+    // refused step is refused by every rank (the limits are reduced over
+    // them), which end together with its state kept and the hint, as one
+    // rank does.
     let result = match result {
-        Err(e) if sim.distributed().is_some() => Err(e.context(StepFailure)),
+        Err(e) if sim.distributed().is_some() && refused_kept.is_none() => Err(e.context(StepFailure)),
         r => r,
     };
     progress.finish();
