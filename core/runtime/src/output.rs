@@ -212,6 +212,17 @@ fn fmt_f(v: f64) -> String {
     format!("{v:e}")
 }
 
+/// A statistics table's value: whole numbers below 1e15 (counts, axis
+/// indices, bin indices) as integers (`135`, `0`), everything else as
+/// [`fmt_f`] writes it; both parse back to the same bits.
+fn fmt_table(v: f64) -> String {
+    if v.is_finite() && v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{v}")
+    } else {
+        fmt_f(v)
+    }
+}
+
 impl Outputs {
     /// Create the outputs in `dir` (already prepared): `case.toml`, the
     /// monitor header, and the snapshots of the initial state.
@@ -439,7 +450,7 @@ impl Outputs {
             let mut text = t.columns.iter().map(|c| c.as_str()).collect::<Vec<_>>().join(",");
             text.push('\n');
             for row in t.values.chunks(cols) {
-                let line: Vec<String> = row.iter().map(|v| fmt_f(*v)).collect();
+                let line: Vec<String> = row.iter().map(|v| fmt_table(*v)).collect();
                 text.push_str(&line.join(","));
                 text.push('\n');
             }
@@ -677,4 +688,34 @@ fn write_summary(
         &dir.join("summary.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::fmt_table;
+
+    #[test]
+    fn table_values_read_back_to_the_same_bits() {
+        for v in [
+            0.0,
+            -0.0,
+            1.0,
+            135.0,
+            4.5186664e8,
+            -3.0,
+            1e15,
+            2e15,
+            0.1,
+            5.00715e1,
+            1e-300,
+            f64::MAX,
+        ] {
+            let s = fmt_table(v);
+            assert_eq!(s.parse::<f64>().unwrap().to_bits(), v.to_bits(), "{v} written as {s}");
+        }
+        assert_eq!(fmt_table(0.0), "0");
+        assert_eq!(fmt_table(135.0), "135");
+        assert_eq!(fmt_table(4.5186664e8), "451866640");
+        assert_eq!(fmt_table(0.1), "1e-1");
+    }
 }

@@ -72,7 +72,8 @@ where
     let fmt = |v: &f64| {
         if log_y {
             format!("{:.0e}", 10f64.powf(*v))
-        } else if *v == 0.0 {
+        } else if v.abs() <= 1e-9 * (y1 - y0).abs() {
+            // Zero, up to the round-off of the tick positions (3.5e-18 drawn otherwise).
             "0".into()
         } else if v.abs() < 1e-2 || v.abs() >= 1e4 {
             format!("{v:.1e}")
