@@ -22,6 +22,12 @@ use mesoflow::sim::Simulation;
 /// Statistics sampling is not included (it depends on the model and its
 /// interval; `cit` at its defaults adds ~25% to cit-smoke).
 const CELL_STEPS_PER_S: f64 = 0.5 / 136e-9;
+/// What the estimate leaves out, measured: at Δt 0.005 (3 particle
+/// sub-steps) the estimate for cases/cit-boxes/cit-16L.toml is 0.70 s a
+/// step; its run (docs/cit-findings.md) took 1.3-1.7 s a step in the
+/// developed flow and 1.68 s on average over 80 τp (`summary.json`
+/// stages, sampling excluded).
+const ESTIMATE_CAVEAT: &str = "a developed CIT flow costs more: 1.9-2.4x this per step in cit-16L's clusters";
 const PARTICLE_SUBSTEPS_PER_S: f64 = 0.5 / 220e-9;
 
 /// Wall-time estimate of `steps` steps of `substeps` particle sub-steps
@@ -247,7 +253,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, ranks: Option<usize>, sea
     };
     writeln!(
         o,
-        "time estimate: {steps} steps, about {:.3e} s of wall time on {threads} thread(s) (at this machine's measured throughput for CIT)",
+        "time estimate: {steps} steps, about {:.3e} s of wall time on {threads} thread(s) (at this machine's measured throughput for CIT at its start, statistics sampling not included; {ESTIMATE_CAVEAT})",
         estimate(&case, steps, sim.substeps()? as f64, threads)
     )?;
     if let Some(n) = ranks.or(mesoflow::parallel::grid_ranks(&case)?) {
