@@ -209,7 +209,7 @@ pub fn filter_chunked(
             let norm;
             (w, (norm, e)) = (width, kernel(width));
             for q in nb {
-                let (r, k) = (q.r, norm * (e * q.r2).exp());
+                let (r, k) = (cells.separation(q.k, p), norm * (e * q.r2).exp());
                 let xv = [1.0, r[0], r[1], r[2]];
                 let uq = [us[0][q.k], us[1][q.k], us[2][q.k]];
                 for a in 0..4 {
@@ -397,13 +397,28 @@ thread_local! {
     static SCRATCH: std::cell::RefCell<(Vec<Nb>, Vec<Nb>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
 }
 
-/// A neighbour of a query point: its place in cell order, r = x − p
-/// (nearest image) and |r|².
+/// A neighbour of a query point: its place in cell order and |r|², r =
+/// x − p (nearest image). r itself is not kept: 40 bytes a candidate
+/// instead of 16 made the gather ~10% slower, and the fit recomputes it
+/// ([`Cells::separation`]) with the same bits.
 #[derive(Clone, Copy, Default)]
 struct Nb {
     k: usize,
-    r: [f64; 3],
     r2: f64,
+}
+
+/// `min_image(dx, l)` as two selects (the same bits: dx − l > −l/2
+/// rounds to no less than −l/2, so the second never undoes the first),
+/// which the compiler can evaluate for several candidates at once.
+#[inline(always)]
+fn nearest(dx: f64, l: f64) -> f64 {
+    let h = 0.5 * l;
+    let a = if dx > h { dx - l } else { dx };
+    if a < -h {
+        a + l
+    } else {
+        a
+    }
 }
 
 /// ⌊v⌋ for |v| < 2⁶³ (`f64::floor` is a library call on baseline x86-64).
@@ -418,6 +433,17 @@ fn floor_i64(v: f64) -> i64 {
 }
 
 impl Cells<'_> {
+    /// r = x_k − p (nearest image), the same bits as the gather computes.
+    #[inline(always)]
+    fn separation(&self, k: usize, p: [f64; 3]) -> [f64; 3] {
+        let [lx, ly, lz] = self.lengths;
+        [
+            nearest(self.xs[0][k] - p[0], lx),
+            nearest(self.xs[1][k] - p[1], ly),
+            nearest(self.xs[2][k] - p[2], lz),
+        ]
+    }
+
     /// The slabs of axis d within `reach` of p[d], in increasing wrapped
     /// index, as pieces (offset, first, last): the slabs first..=last,
     /// at unwrapped index offset + w; one or two pieces, or every slab
@@ -507,16 +533,34 @@ impl Cells<'_> {
                         out.resize(2 * (n + k1 - k0), Nb::default());
                     }
                     let (xs, ys, zs) = (&self.xs[0][k0..k1], &self.xs[1][k0..k1], &self.xs[2][k0..k1]);
-                    for (j, ((x, y), z)) in xs.iter().zip(ys).zip(zs).enumerate() {
-                        let r = [
-                            crate::min_image(x - p[0], lx),
-                            crate::min_image(y - p[1], ly),
-                            crate::min_image(z - p[2], lz),
-                        ];
-                        let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
-                        out[n] = Nb { k: k0 + j, r, r2 };
-                        n += usize::from(r2 < r2max);
+                    // The row's slots: at most one per candidate.
+                    let dst = &mut out[n..n + (k1 - k0)];
+                    let mut m = 0;
+                    // In pieces of up to 64: first every |r|² (a loop
+                    // without dependences between candidates), then those
+                    // within the radius kept in order.
+                    let mut j0 = 0;
+                    while j0 < xs.len() {
+                        let c = (xs.len() - j0).min(64);
+                        let mut r2s = [0.0f64; 64];
+                        for (t, slot) in r2s[..c].iter_mut().enumerate() {
+                            let j = j0 + t;
+                            let r = [
+                                nearest(xs[j] - p[0], lx),
+                                nearest(ys[j] - p[1], ly),
+                                nearest(zs[j] - p[2], lz),
+                            ];
+                            *slot = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                        }
+                        for (t, &r2) in r2s[..c].iter().enumerate() {
+                            if let Some(slot) = dst.get_mut(m) {
+                                *slot = Nb { k: k0 + j0 + t, r2 };
+                            }
+                            m += usize::from(r2 < r2max);
+                        }
+                        j0 += c;
                     }
+                    n += m;
                 }
             }
         }
@@ -577,7 +621,30 @@ fn eliminate<const W: usize>(m: &mut [[f64; W]; 4]) -> Option<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::{CellList, Nb};
+    use super::{nearest, CellList, Nb};
+
+    /// The select form of the nearest image has min_image's bits, at the
+    /// half-period, next to it, at zero of either sign and at random.
+    #[test]
+    fn the_nearest_image_without_branches_is_min_image_bit_for_bit() {
+        let mut rng = crate::tests::Rng(7);
+        for l in [1.0f64, 4.0, 0.3, 55.6] {
+            let h = 0.5 * l;
+            let mut cases = vec![0.0, -0.0, h, -h, l, -l, 0.99 * l, -0.99 * l];
+            for v in [h, -h, l, -l] {
+                cases.push(f64::from_bits(v.to_bits() + 1));
+                cases.push(f64::from_bits(v.to_bits() - 1));
+            }
+            cases.extend((0..10_000).map(|_| (2.0 * rng.next() - 1.0) * l));
+            for dx in cases {
+                assert_eq!(
+                    nearest(dx, l).to_bits(),
+                    crate::min_image(dx, l).to_bits(),
+                    "dx {dx:e}, l {l}"
+                );
+            }
+        }
+    }
 
     /// The gather finds exactly the particles within the radius (against
     /// a pass over all of them, nearest images), and the neighbours within
@@ -612,10 +679,7 @@ mod tests {
             let sub: Vec<Nb> = big[..n].iter().copied().filter(|q| q.r2 < smaller * smaller).collect();
             assert_eq!(sub.len(), m, "trial {trial}");
             for (a, b) in sub.iter().zip(&small[..m]) {
-                assert!(
-                    a.k == b.k && a.r == b.r && a.r2 == b.r2,
-                    "trial {trial}: order or bits differ"
-                );
+                assert!(a.k == b.k && a.r2 == b.r2, "trial {trial}: order or bits differ");
             }
         }
     }
