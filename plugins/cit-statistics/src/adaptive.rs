@@ -136,12 +136,12 @@ pub fn filter_chunked(
     };
     let (norm0, e0) = kernel(width0);
     let r0 = 1.5 * width0;
-    // Eq. 3.4 at p, one iteration from δf0, from the neighbours within
-    // 1.5 δf0.
-    let width_of = |nb: &[Nb]| -> f64 {
+    // Eq. 3.4 at p, one iteration from δf0, from the Gaussian's values
+    // exp(e0 r²) at the neighbours within 1.5 δf0.
+    let width_of = |g0: &[f64]| -> f64 {
         let mut a0 = 0.0;
-        for q in nb {
-            a0 += (e0 * q.r2).exp();
+        for v in g0 {
+            a0 += v;
         }
         a0 *= vp * norm0;
         if a0 > 0.0 {
@@ -150,51 +150,47 @@ pub fn filter_chunked(
             wmax
         }
     };
-    // The width at p and its neighbours within 1.5 δf (scratch reused per
-    // thread): one gather when δf <= δf0 (a gather's order does not
-    // depend on its radius, so those within 1.5 δf are a subsequence of
-    // it, in the order a gather at 1.5 δf gives), two otherwise.
-    fn neighbours<R>(
-        cells: &Cells<'_>,
-        p: [f64; 3],
-        r0: f64,
-        width_of: impl Fn(&[Nb]) -> f64,
-        visit: impl FnOnce(f64, &[Nb]) -> R,
-    ) -> R {
+    // The width at p, its neighbours within 1.5 δf and their kernel
+    // weights (scratch reused per thread): one gather when δf <= δf0 (a
+    // gather's order does not depend on its radius, so those within
+    // 1.5 δf are a subsequence of it, in the order a gather at 1.5 δf
+    // gives), two otherwise.
+    let neighbours = |p: [f64; 3], visit: &mut Visit<'_>| {
         SCRATCH.with(|s| {
-            let (first, second) = &mut *s.borrow_mut();
+            let (first, second, ks) = &mut *s.borrow_mut();
             let n = cells.gather(p, r0, first);
-            let w = width_of(&first[..n]);
+            gaussian(&first[..n], 1.0, e0, ks);
+            let w = width_of(ks);
+            let (norm, e) = kernel(w);
             let rw = 1.5 * w;
-            if rw <= r0 {
+            let nb = if rw <= r0 {
                 // Those within 1.5 δf, in order (kept without a branch).
                 let mut m = 0;
                 for j in 0..n {
                     first[m] = first[j];
                     m += usize::from(first[j].r2 < rw * rw);
                 }
-                visit(w, &first[..m])
+                &first[..m]
             } else {
                 let n = cells.gather(p, rw, second);
-                visit(w, &second[..n])
-            }
+                &second[..n]
+            };
+            gaussian(nb, norm, e, ks);
+            visit(w, e, nb, ks);
         })
-    }
+    };
     // Eq. 3.3's residual |u_j − ũ(x_j)|² at every particle (cell order),
     // ũ(x_j) the zero-order mean at the particle's own width.
     let du2 = par_map(n, host, |k| {
         let p = [xs[0][k], xs[1][k], xs[2][k]];
-        let (s0, s1) = neighbours(&cells, p, r0, width_of, |w, nb| {
-            let (norm, e) = kernel(w);
-            let (mut s0, mut s1) = (0.0, [0.0; 3]);
-            for q in nb {
-                let kq = norm * (e * q.r2).exp();
+        let (mut s0, mut s1) = (0.0, [0.0; 3]);
+        neighbours(p, &mut |_, _, nb, ks| {
+            for (q, &kq) in nb.iter().zip(ks) {
                 s0 += kq;
                 for c in 0..3 {
                     s1[c] += kq * us[c][q.k];
                 }
             }
-            (s0, s1)
         });
         let d = [0, 1, 2].map(|c| us[c][k] - s1[c] / s0);
         d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
@@ -205,11 +201,10 @@ pub fn filter_chunked(
         let (mut m1, mut m2) = ([[0.0; 4]; 4], [[0.0; 4]; 4]);
         let (mut mxu, mut suu, mut sdu) = ([[0.0; 3]; 4], 0.0, 0.0);
         let (mut w, mut e) = (0.0, 0.0);
-        neighbours(&cells, p, r0, width_of, |width, nb| {
-            let norm;
-            (w, (norm, e)) = (width, kernel(width));
-            for q in nb {
-                let (r, k) = (cells.separation(q.k, p), norm * (e * q.r2).exp());
+        neighbours(p, &mut |width, ew, nb, ks| {
+            (w, e) = (width, ew);
+            for (q, &k) in nb.iter().zip(ks) {
+                let r = cells.separation(q.k, p);
                 let xv = [1.0, r[0], r[1], r[2]];
                 let uq = [us[0][q.k], us[1][q.k], us[2][q.k]];
                 for a in 0..4 {
@@ -391,10 +386,14 @@ struct Cells<'a> {
     xs: &'a [Vec<f64>; 3],
 }
 
+/// What a query does with its width δf, the kernel's exponent
+/// −1/(2σ²) at it, its neighbours within 1.5 δf and their weights.
+type Visit<'v> = dyn FnMut(f64, f64, &[Nb], &[f64]) + 'v;
+
 thread_local! {
     /// Each thread's gather buffers (the neighbours within 1.5 δf0, and
-    /// within 1.5 δf when that is wider).
-    static SCRATCH: std::cell::RefCell<(Vec<Nb>, Vec<Nb>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+    /// within 1.5 δf when that is wider) and the kernel's values at them.
+    static SCRATCH: std::cell::RefCell<(Vec<Nb>, Vec<Nb>, Vec<f64>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new(), Vec::new())) };
 }
 
 /// A neighbour of a query point: its place in cell order and |r|², r =
@@ -419,6 +418,61 @@ fn nearest(dx: f64, l: f64) -> f64 {
     } else {
         a
     }
+}
+
+/// `out[j]` = norm · e^(e r²) at the neighbours `nb` (e < 0), in a loop
+/// the compiler evaluates several at a time.
+fn gaussian(nb: &[Nb], norm: f64, e: f64, out: &mut Vec<f64>) {
+    out.clear();
+    out.extend(nb.iter().map(|q| norm * exp_neg(e * q.r2)));
+}
+
+/// e^a for a in [−700, 0] within one unit in the last place (tested
+/// against the library's exp), in plain arithmetic: no branch and no
+/// table, so that a loop of them runs several lanes at a time (the
+/// library's exp is one call per value, and the kernel sums' largest
+/// cost after the gather). The kernel's arguments lie in (−9 ln 2, 0]:
+/// r² < (1.5 δf)² and e = −4 ln 2 / δf². a = k ln 2 + r with k the
+/// nearest integer (the 1.5·2⁵² shift rounds to it) and |r| ≤ ln 2 / 2
+/// (ln 2 split in two, so that k ln2_hi is exact), e^r by its Taylor
+/// series to r¹³/13! (the remainder is below 5e-18 of it), and 2^k
+/// added to the exponent. No fused multiply-add: the same bits on every
+/// x86-64.
+#[inline(always)]
+fn exp_neg(a: f64) -> f64 {
+    const SHIFT: f64 = 6755399441055744.0;
+    const LN2_HI: f64 = 0.6931471803691238; // 0x3fe62e42fee00000: 32 trailing zero bits
+    const LN2_LO: f64 = 1.9082149292705877e-10; // ln 2 − LN2_HI
+                                                // 1/n! for n = 2..=13.
+    const C: [f64; 12] = [
+        0.5,
+        0.16666666666666666,
+        0.041666666666666664,
+        0.008333333333333333,
+        0.001388888888888889,
+        0.0001984126984126984,
+        2.48015873015873e-05,
+        2.7557319223985893e-06,
+        2.755731922398589e-07,
+        2.505210838544172e-08,
+        2.08767569878681e-09,
+        1.6059043836821613e-10,
+    ];
+    debug_assert!((-700.0..=0.0).contains(&a), "exp_neg({a}) out of its range");
+    let t = a * std::f64::consts::LOG2_E + SHIFT;
+    let kf = t - SHIFT;
+    let r = (a - kf * LN2_HI) - kf * LN2_LO;
+    // q = Σ_{n=2}^{13} r^(n−2)/n! by Estrin's scheme (pairs, then pairs
+    // of pairs: a dependence chain of 4 steps instead of Horner's 12,
+    // which bounded the loop), then e^r = 1 + (r + r² q), which keeps
+    // the rounding of the small terms away from the leading ones.
+    let (r2, r4) = (r * r, r * r * (r * r));
+    let r8 = r4 * r4;
+    let pair = |i: usize| C[i] + C[i + 1] * r;
+    let q = (pair(0) + pair(2) * r2) + (pair(4) + pair(6) * r2) * r4 + (pair(8) + pair(10) * r2) * r8;
+    let p = 1.0 + (r + r2 * q);
+    let k = (t.to_bits() as i64).wrapping_sub(SHIFT.to_bits() as i64);
+    f64::from_bits((p.to_bits() as i64).wrapping_add(k << 52) as u64)
 }
 
 /// ⌊v⌋ for |v| < 2⁶³ (`f64::floor` is a library call on baseline x86-64).
@@ -527,12 +581,19 @@ impl Cells<'_> {
                     continue;
                 }
                 let row = self.g[0] * (wy + self.g[1] * wz);
-                for (_, a, b) in self.pieces(0, p[0], rest.sqrt()).into_iter().flatten() {
+                for (mx, a, b) in self.pieces(0, p[0], rest.sqrt()).into_iter().flatten() {
                     let (k0, k1) = (self.start[row + a], self.start[row + b + 1]);
                     if out.len() < n + (k1 - k0) {
                         out.resize(2 * (n + k1 - k0), Nb::default());
                     }
                     let (xs, ys, zs) = (&self.xs[0][k0..k1], &self.xs[1][k0..k1], &self.xs[2][k0..k1]);
+                    // The image of the row's particles, when no axis spans
+                    // the box: one shift per axis, (x − p) + shift
+                    // (min_image's bits wherever the candidate is within
+                    // the radius, where it is the nearest image; those
+                    // beyond it are not kept).
+                    let shift = |m: Option<i64>, d: usize| m.map(|m| (m / self.g[d] as i64) as f64 * self.lengths[d]);
+                    let shifts = [shift(mx, 0), shift(my, 1), shift(mz, 2)];
                     // The row's slots: at most one per candidate.
                     let dst = &mut out[n..n + (k1 - k0)];
                     let mut m = 0;
@@ -543,14 +604,21 @@ impl Cells<'_> {
                     while j0 < xs.len() {
                         let c = (xs.len() - j0).min(64);
                         let mut r2s = [0.0f64; 64];
-                        for (t, slot) in r2s[..c].iter_mut().enumerate() {
-                            let j = j0 + t;
-                            let r = [
-                                nearest(xs[j] - p[0], lx),
-                                nearest(ys[j] - p[1], ly),
-                                nearest(zs[j] - p[2], lz),
-                            ];
-                            *slot = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                        let (xs, ys, zs) = (&xs[j0..j0 + c], &ys[j0..j0 + c], &zs[j0..j0 + c]);
+                        if let [Some(sx), Some(sy), Some(sz)] = shifts {
+                            for (t, slot) in r2s[..c].iter_mut().enumerate() {
+                                let r = [(xs[t] - p[0]) + sx, (ys[t] - p[1]) + sy, (zs[t] - p[2]) + sz];
+                                *slot = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                            }
+                        } else {
+                            for (t, slot) in r2s[..c].iter_mut().enumerate() {
+                                let r = [
+                                    nearest(xs[t] - p[0], lx),
+                                    nearest(ys[t] - p[1], ly),
+                                    nearest(zs[t] - p[2], lz),
+                                ];
+                                *slot = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                            }
                         }
                         for (t, &r2) in r2s[..c].iter().enumerate() {
                             if let Some(slot) = dst.get_mut(m) {
@@ -621,7 +689,39 @@ fn eliminate<const W: usize>(m: &mut [[f64; W]; 4]) -> Option<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::{nearest, CellList, Nb};
+    use super::{exp_neg, nearest, CellList, Nb};
+
+    /// The kernel's exp within one unit in the last place of the
+    /// library's over the kernel's range (−9 ln 2, 0], uniformly and near
+    /// the points where k changes, and down to −700.
+    #[test]
+    fn the_kernel_exp_is_within_an_ulp_of_the_library_exp() {
+        let mut rng = crate::tests::Rng(11);
+        let lo = -9.0 * std::f64::consts::LN_2;
+        let mut worst = 0u64;
+        let mut check = |a: f64| {
+            let (got, want) = (exp_neg(a), a.exp());
+            let ulps = got.to_bits().abs_diff(want.to_bits());
+            assert!(ulps <= 1, "exp_neg({a:e}) = {got:e}, library {want:e}: {ulps} ulp");
+            worst = worst.max(ulps);
+        };
+        for _ in 0..1_000_000 {
+            check(lo * rng.next());
+        }
+        for k in 0..=10 {
+            let c = -(k as f64 + 0.5) * std::f64::consts::LN_2;
+            for i in -50..=50 {
+                check((c + i as f64 * 1e-12).min(0.0));
+            }
+        }
+        for _ in 0..100_000 {
+            check(-700.0 * rng.next());
+        }
+        check(0.0);
+        check(-0.0);
+        assert_eq!(exp_neg(0.0), 1.0);
+        eprintln!("exp_neg: at most {worst} ulp from the library's exp");
+    }
 
     /// The select form of the nearest image has min_image's bits, at the
     /// half-period, next to it, at zero of either sign and at random.
