@@ -295,36 +295,40 @@ fn the_pair_loop_counts_every_pair_a_brute_force_scan_counts() {
     // counted by the column scan and its chunks is one an all-pairs scan
     // of the same cylinders counts (the counts exactly; Σ u·u′ to
     // rounding, summed in another order).
-    let (lengths, origin) = ([8.0, 2.0, 3.0], [-1.0, 0.5, 0.0]);
-    let mut rng = Rng(5);
-    let n = 3000;
-    let x: [Vec<f64>; 3] = std::array::from_fn(|d| (0..n).map(|_| origin[d] + lengths[d] * rng.next()).collect());
-    let u: [Vec<f64>; 3] = std::array::from_fn(|_| (0..n).map(|_| rng.gauss()).collect());
-    let (rho, bins) = (0.15, 5);
-    let mut t = twopoint::TwoPoint::new(rho, bins, lengths, [8, 2, 3]);
-    t.sample_particles([&x[0], &x[1], &x[2]], [&u[0], &u[1], &u[2]], origin, lengths, None)
-        .unwrap();
-    for axis in 0..3 {
-        let (p, q) = ((axis + 1) % 3, (axis + 2) % 3);
-        let dr = 0.5 * lengths[axis] / bins as f64;
-        let (mut pairs, mut uu, mut scale) = (vec![0.0; bins], vec![0.0; bins], vec![0.0; bins]);
-        for i in 0..n {
-            for j in i + 1..n {
-                let d = |c: usize| crate::min_image(x[c][j] - x[c][i], lengths[c]);
-                if d(p).powi(2) + d(q).powi(2) >= rho * rho {
-                    continue;
+    // The second box is thin across x: 3 and 2 columns of ρ along y and
+    // z, where the loop takes the nearest image pair by pair instead of
+    // one image per neighbouring column.
+    for (lengths, origin) in [([8.0, 2.0, 3.0], [-1.0, 0.5, 0.0]), ([2.0, 0.5, 0.4], [0.0, -0.2, 0.1])] {
+        let mut rng = Rng(5);
+        let n = 3000;
+        let x: [Vec<f64>; 3] = std::array::from_fn(|d| (0..n).map(|_| origin[d] + lengths[d] * rng.next()).collect());
+        let u: [Vec<f64>; 3] = std::array::from_fn(|_| (0..n).map(|_| rng.gauss()).collect());
+        let (rho, bins) = (0.15, 5);
+        let mut t = twopoint::TwoPoint::new(rho, bins, lengths, [8, 2, 2]);
+        t.sample_particles([&x[0], &x[1], &x[2]], [&u[0], &u[1], &u[2]], origin, lengths, None)
+            .unwrap();
+        for axis in 0..3 {
+            let (p, q) = ((axis + 1) % 3, (axis + 2) % 3);
+            let dr = 0.5 * lengths[axis] / bins as f64;
+            let (mut pairs, mut uu, mut scale) = (vec![0.0; bins], vec![0.0; bins], vec![0.0; bins]);
+            for i in 0..n {
+                for j in i + 1..n {
+                    let d = |c: usize| crate::min_image(x[c][j] - x[c][i], lengths[c]);
+                    if d(p).powi(2) + d(q).powi(2) >= rho * rho {
+                        continue;
+                    }
+                    let b = ((d(axis).abs() / dr) as usize).min(bins - 1);
+                    let w = u[0][i] * u[0][j] + u[1][i] * u[1][j] + u[2][i] * u[2][j];
+                    pairs[b] += 1.0;
+                    uu[b] += w;
+                    scale[b] += w.abs();
                 }
-                let b = ((d(axis).abs() / dr) as usize).min(bins - 1);
-                let w = u[0][i] * u[0][j] + u[1][i] * u[1][j] + u[2][i] * u[2][j];
-                pairs[b] += 1.0;
-                uu[b] += w;
-                scale[b] += w.abs();
             }
-        }
-        for b in 0..bins {
-            assert!(pairs[b] > 50.0, "axis {axis} bin {b}: {} pairs", pairs[b]);
-            assert_eq!(t.pairs[axis][b], pairs[b], "axis {axis} bin {b}");
-            assert!((t.uu[axis][b] - uu[b]).abs() <= 1e-13 * scale[b], "axis {axis} bin {b}");
+            for b in 0..bins {
+                assert!(pairs[b] > 50.0, "axis {axis} bin {b}: {} pairs", pairs[b]);
+                assert_eq!(t.pairs[axis][b], pairs[b], "axis {axis} bin {b}");
+                assert!((t.uu[axis][b] - uu[b]).abs() <= 1e-13 * scale[b], "axis {axis} bin {b}");
+            }
         }
     }
 }

@@ -112,43 +112,113 @@ impl TwoPoint {
             .iter()
             .map(|_| std::sync::Mutex::new((vec![0.0; bins], vec![0.0; bins])))
             .collect();
+        // Each axis's particles in column order (ids increasing within a
+        // column), their coordinates and velocities side by side, so that
+        // a column's partners are one contiguous run.
+        let sorted: [Columns; 3] = std::array::from_fn(|axis| Columns::new(&members[axis], x, u, grid(axis)));
         let run = |task: usize| {
             let (axis, ref range) = chunks[task];
             let Ok(mut slot) = parts[task].lock() else { return };
             let (pairs, uu) = &mut *slot;
             let (p, q, nc) = grid(axis);
-            let members = &members[axis];
+            let cols = &sorted[axis];
             let rmax = dr[axis] * bins as f64;
             let (oa, ob) = (crate::stencil(nc[0]), crate::stencil(nc[1]));
+            // The image of a neighbouring column across the box: with at
+            // least 4 columns a pair within the cylinder (|d| < ρ, at most
+            // a column's width) has its nearest image in the neighbouring
+            // column's own image, so (xⱼ − xᵢ) + shift has min_image's
+            // bits wherever the pair is kept. Fewer columns: min_image.
+            let image = |c: usize, o: usize, k: usize, l: f64| -> Option<f64> {
+                if k < 4 {
+                    None
+                } else if o == k - 1 && c == 0 {
+                    Some(-l)
+                } else if o == 1 && c == k - 1 {
+                    Some(l)
+                } else {
+                    Some(0.0)
+                }
+            };
+            let (lp, lq, la) = (lengths[p], lengths[q], lengths[axis]);
+            let mut near = [0.0f64; 64];
+            let mut kept = [0u32; 64];
+            let (mut bin, mut dot) = ([0usize; 64], [0.0f64; 64]);
+            // Counts as integers (exact in any order) and the sums, with
+            // a last bin that takes the pairs beyond half the box.
+            let (mut count, mut sums) = (vec![0u64; bins + 1], vec![0.0f64; bins + 1]);
             for ca in range.clone() {
                 for cb in 0..nc[1] {
-                    let here = &members[ca + nc[0] * cb];
+                    let here = ca + nc[0] * cb;
+                    let hr = cols.start[here]..cols.start[here + 1];
                     for &da in &oa {
                         for &db in &ob {
-                            let there = &members[(ca + da) % nc[0] + nc[0] * ((cb + db) % nc[1])];
-                            for &i in here {
-                                for &j in there {
-                                    if j <= i {
-                                        continue;
+                            let there = (ca + da) % nc[0] + nc[0] * ((cb + db) % nc[1]);
+                            let (sp, sq) = (image(ca, da, nc[0], lp), image(cb, db, nc[1], lq));
+                            let (t0, t1) = (cols.start[there], cols.start[there + 1]);
+                            // The partners j > i: a suffix of the column
+                            // (ids increase along both columns, so its start
+                            // only moves on).
+                            let mut after = t0;
+                            for a in hr.clone() {
+                                let i = cols.id[a];
+                                while after < t1 && cols.id[after] <= i {
+                                    after += 1;
+                                }
+                                let first = after;
+                                let (xpi, xqi, xai) = (cols.xp[a], cols.xq[a], cols.xa[a]);
+                                let ui = [cols.u[0][a], cols.u[1][a], cols.u[2][a]];
+                                let mut b0 = first;
+                                while b0 < t1 {
+                                    let c = (t1 - b0).min(64);
+                                    let (xp, xq) = (&cols.xp[b0..b0 + c], &cols.xq[b0..b0 + c]);
+                                    // |d|² across the axis of up to 64
+                                    // partners (a loop without dependences),
+                                    // then those within the cylinder.
+                                    if let (Some(sp), Some(sq)) = (sp, sq) {
+                                        for (t, v) in near[..c].iter_mut().enumerate() {
+                                            let (dp, dq) = ((xp[t] - xpi) + sp, (xq[t] - xqi) + sq);
+                                            *v = dp * dp + dq * dq;
+                                        }
+                                    } else {
+                                        for (t, v) in near[..c].iter_mut().enumerate() {
+                                            let dp = crate::min_image(xp[t] - xpi, lp);
+                                            let dq = crate::min_image(xq[t] - xqi, lq);
+                                            *v = dp * dp + dq * dq;
+                                        }
                                     }
-                                    let (i, j) = (i as usize, j as usize);
-                                    let dp = crate::min_image(x[p][j] - x[p][i], lengths[p]);
-                                    let dq = crate::min_image(x[q][j] - x[q][i], lengths[q]);
-                                    if dp * dp + dq * dq >= rho2 {
-                                        continue;
+                                    let mut m = 0;
+                                    for (t, &v) in near[..c].iter().enumerate() {
+                                        kept[m] = t as u32;
+                                        m += usize::from(v < rho2);
                                     }
-                                    let r = crate::min_image(x[axis][j] - x[axis][i], lengths[axis]).abs();
-                                    if r >= rmax {
-                                        continue;
+                                    // Their bins (the last, `bins`, for
+                                    // those beyond half the box) and u·u′,
+                                    // then added in order.
+                                    for (k, &t) in kept[..m].iter().enumerate() {
+                                        let bj = b0 + t as usize;
+                                        let r = crate::min_image(cols.xa[bj] - xai, la).abs();
+                                        bin[k] = if r >= rmax {
+                                            bins
+                                        } else {
+                                            ((r / dr[axis]) as usize).min(bins - 1)
+                                        };
+                                        dot[k] = ui[0] * cols.u[0][bj] + ui[1] * cols.u[1][bj] + ui[2] * cols.u[2][bj];
                                     }
-                                    let b = ((r / dr[axis]) as usize).min(bins - 1);
-                                    pairs[b] += 1.0;
-                                    uu[b] += u[0][i] * u[0][j] + u[1][i] * u[1][j] + u[2][i] * u[2][j];
+                                    for k in 0..m {
+                                        count[bin[k]] += 1;
+                                        sums[bin[k]] += dot[k];
+                                    }
+                                    b0 += c;
                                 }
                             }
                         }
                     }
                 }
+            }
+            for b in 0..bins {
+                pairs[b] += count[b] as f64;
+                uu[b] += sums[b];
             }
         };
         match host {
@@ -333,5 +403,39 @@ impl FieldCorrelation {
             }
         }
         v
+    }
+}
+
+/// One axis's particles in column order: column c holds places
+/// `start[c]..start[c + 1]`, ids increasing; the coordinates across the
+/// axis (`xp`, `xq`), along it (`xa`) and the velocity, by place.
+struct Columns {
+    start: Vec<usize>,
+    id: Vec<u32>,
+    xp: Vec<f64>,
+    xq: Vec<f64>,
+    xa: Vec<f64>,
+    u: [Vec<f64>; 3],
+}
+
+impl Columns {
+    fn new(members: &[Vec<u32>], x: [&[f64]; 3], u: [&[f64]; 3], grid: (usize, usize, [usize; 2])) -> Columns {
+        let (p, q, _) = grid;
+        let axis = 3 - p - q;
+        let mut start = Vec::with_capacity(members.len() + 1);
+        start.push(0);
+        for m in members {
+            start.push(start.last().copied().unwrap_or(0) + m.len());
+        }
+        let id: Vec<u32> = members.iter().flatten().copied().collect();
+        let by = |v: &[f64]| id.iter().map(|&i| v[i as usize]).collect::<Vec<f64>>();
+        Columns {
+            xp: by(x[p]),
+            xq: by(x[q]),
+            xa: by(x[axis]),
+            u: [by(u[0]), by(u[1]), by(u[2])],
+            start,
+            id,
+        }
     }
 }
