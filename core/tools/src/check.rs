@@ -14,21 +14,24 @@ use mesoflow::run::{load, thread_count};
 use mesoflow::sim::Simulation;
 
 /// Per-core throughput used for the time estimate, measured on this
-/// project's 2-core machine with `cases/cit-smoke.toml` (2026-12-13,
-/// session 3, two threads, `scripts/bench-cit`, BENCHMARKS.md): a two-way
-/// fluid step (vfns, filter, deposition) at 136 ns per cell, the particle
-/// stages (interpolation, drag, colliding sub-steps) at 441 ns per particle
-/// and fluid step of 2 sub-steps, i.e. 220 ns per particle sub-step.
-/// Statistics sampling is not included (it depends on the model and its
-/// interval; `cit` at its defaults adds ~25% to cit-smoke).
+/// project's 2-core machine with the main job, `cases/cit-smoke.toml`
+/// (2026-12-18, session 21, two threads, the fastest of six runs in one
+/// invocation; the others ran under the shared machine's load, up to
+/// 1.4x slower; `summary.json` stages): the mesh stages (fluid, project)
+/// at 136 ns per cell and step (136 in session 3), the particle stages
+/// (interpolation, forces, colliding sub-steps, advance) at 259 ns per
+/// particle sub-step (3 per step there; 220 in session 3, when the
+/// collisions were cheaper and the case had 2). Statistics sampling is
+/// not included (it depends on the model and its interval; `cit` at its
+/// defaults adds ~20% to cit-smoke).
 const CELL_STEPS_PER_S: f64 = 0.5 / 136e-9;
 /// What the estimate leaves out, measured: at Δt 0.005 (3 particle
-/// sub-steps) the estimate for cases/cit-boxes/cit-16L.toml is 0.70 s a
+/// sub-steps) the estimate for cases/cit-boxes/cit-16L.toml is 0.79 s a
 /// step; its run (docs/cit-findings.md) took 1.3-1.7 s a step in the
 /// developed flow and 1.68 s on average over 80 τp (`summary.json`
 /// stages, sampling excluded).
-const ESTIMATE_CAVEAT: &str = "a developed CIT flow costs more: 1.9-2.4x this per step in cit-16L's clusters";
-const PARTICLE_SUBSTEPS_PER_S: f64 = 0.5 / 220e-9;
+const ESTIMATE_CAVEAT: &str = "a developed CIT flow costs more: 1.6-2.2x this per step in cit-16L's clusters";
+const PARTICLE_SUBSTEPS_PER_S: f64 = 0.5 / 259e-9;
 
 /// Wall-time estimate of `steps` steps of `substeps` particle sub-steps
 /// each on `threads` threads.
