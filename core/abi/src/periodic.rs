@@ -19,21 +19,57 @@ pub fn wrap(x: f64, o: f64, l: f64) -> f64 {
 
 /// The minimum periodic image of a separation `dx` along a side of length
 /// `l`, for |dx| < l (positions in the box): no division or rounding call,
-/// for the hot loops of contact search and pair statistics.
+/// for the hot loops of contact search and pair statistics. dx − l, dx + l
+/// or dx, written as two selects rather than branches, so that a loop of
+/// them can run several lanes at a time (the adaptive filter's gather);
+/// dx − l > −l/2 rounds to no less than −l/2, so the second select never
+/// undoes the first.
 #[inline]
 pub fn min_image(dx: f64, l: f64) -> f64 {
-    if dx > 0.5 * l {
-        dx - l
-    } else if dx < -0.5 * l {
-        dx + l
+    let h = 0.5 * l;
+    let a = if dx > h { dx - l } else { dx };
+    if a < -h {
+        a + l
     } else {
-        dx
+        a
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// min_image as it was first written, with branches: the select form
+    /// has its bits at the half-period, next to it, at zero of either sign
+    /// and across the range.
+    #[test]
+    fn min_image_as_selects_has_the_branches_bits() {
+        fn branches(dx: f64, l: f64) -> f64 {
+            if dx > 0.5 * l {
+                dx - l
+            } else if dx < -0.5 * l {
+                dx + l
+            } else {
+                dx
+            }
+        }
+        for l in [1.0f64, 4.0, 0.3, 55.6] {
+            let h = 0.5 * l;
+            let mut cases = vec![0.0, -0.0, h, -h, l, -l, 0.99 * l, -0.99 * l];
+            for v in [h, -h, l, -l] {
+                cases.push(f64::from_bits(v.to_bits() + 1));
+                cases.push(f64::from_bits(v.to_bits() - 1));
+            }
+            cases.extend((1..20_000).map(|i| (i as f64 / 10_000.0 - 1.0) * l * 0.999_999));
+            for dx in cases {
+                assert_eq!(
+                    min_image(dx, l).to_bits(),
+                    branches(dx, l).to_bits(),
+                    "dx {dx:e}, l {l}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn wrap_and_min_image_stay_in_their_ranges() {

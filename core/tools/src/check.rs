@@ -25,13 +25,13 @@ use mesoflow::sim::Simulation;
 /// not included (it depends on the model and its interval; `cit` at its
 /// defaults adds ~20% to cit-smoke).
 const CELL_STEPS_PER_S: f64 = 0.5 / 136e-9;
+const PARTICLE_SUBSTEPS_PER_S: f64 = 0.5 / 259e-9;
 /// What the estimate leaves out, measured: at Δt 0.005 (3 particle
 /// sub-steps) the estimate for cases/cit-boxes/cit-16L.toml is 0.79 s a
 /// step; its run (docs/cit-findings.md) took 1.3-1.7 s a step in the
 /// developed flow and 1.68 s on average over 80 τp (`summary.json`
 /// stages, sampling excluded).
 const ESTIMATE_CAVEAT: &str = "a developed CIT flow costs more: 1.6-2.2x this per step in cit-16L's clusters";
-const PARTICLE_SUBSTEPS_PER_S: f64 = 0.5 / 259e-9;
 
 /// Wall-time estimate of `steps` steps of `substeps` particle sub-steps
 /// each on `threads` threads.

@@ -406,20 +406,6 @@ struct Nb {
     r2: f64,
 }
 
-/// `min_image(dx, l)` as two selects (the same bits: dx − l > −l/2
-/// rounds to no less than −l/2, so the second never undoes the first),
-/// which the compiler can evaluate for several candidates at once.
-#[inline(always)]
-fn nearest(dx: f64, l: f64) -> f64 {
-    let h = 0.5 * l;
-    let a = if dx > h { dx - l } else { dx };
-    if a < -h {
-        a + l
-    } else {
-        a
-    }
-}
-
 /// `out[j]` = norm · e^(e r²) at the neighbours `nb` (e < 0), in a loop
 /// the compiler evaluates several at a time.
 fn gaussian(nb: &[Nb], norm: f64, e: f64, out: &mut Vec<f64>) {
@@ -466,7 +452,8 @@ fn exp_neg(a: f64) -> f64 {
     // of pairs: a dependence chain of 4 steps instead of Horner's 12,
     // which bounded the loop), then e^r = 1 + (r + r² q), which keeps
     // the rounding of the small terms away from the leading ones.
-    let (r2, r4) = (r * r, r * r * (r * r));
+    let r2 = r * r;
+    let r4 = r2 * r2;
     let r8 = r4 * r4;
     let pair = |i: usize| C[i] + C[i + 1] * r;
     let q = (pair(0) + pair(2) * r2) + (pair(4) + pair(6) * r2) * r4 + (pair(8) + pair(10) * r2) * r8;
@@ -492,9 +479,9 @@ impl Cells<'_> {
     fn separation(&self, k: usize, p: [f64; 3]) -> [f64; 3] {
         let [lx, ly, lz] = self.lengths;
         [
-            nearest(self.xs[0][k] - p[0], lx),
-            nearest(self.xs[1][k] - p[1], ly),
-            nearest(self.xs[2][k] - p[2], lz),
+            crate::min_image(self.xs[0][k] - p[0], lx),
+            crate::min_image(self.xs[1][k] - p[1], ly),
+            crate::min_image(self.xs[2][k] - p[2], lz),
         ]
     }
 
@@ -613,9 +600,9 @@ impl Cells<'_> {
                         } else {
                             for (t, slot) in r2s[..c].iter_mut().enumerate() {
                                 let r = [
-                                    nearest(xs[t] - p[0], lx),
-                                    nearest(ys[t] - p[1], ly),
-                                    nearest(zs[t] - p[2], lz),
+                                    crate::min_image(xs[t] - p[0], lx),
+                                    crate::min_image(ys[t] - p[1], ly),
+                                    crate::min_image(zs[t] - p[2], lz),
                                 ];
                                 *slot = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
                             }
@@ -689,7 +676,7 @@ fn eliminate<const W: usize>(m: &mut [[f64; W]; 4]) -> Option<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::{exp_neg, nearest, CellList, Nb};
+    use super::{exp_neg, CellList, Nb};
 
     /// The kernel's exp within one unit in the last place of the
     /// library's over the kernel's range (−9 ln 2, 0], uniformly and near
@@ -721,29 +708,6 @@ mod tests {
         check(-0.0);
         assert_eq!(exp_neg(0.0), 1.0);
         eprintln!("exp_neg: at most {worst} ulp from the library's exp");
-    }
-
-    /// The select form of the nearest image has min_image's bits, at the
-    /// half-period, next to it, at zero of either sign and at random.
-    #[test]
-    fn the_nearest_image_without_branches_is_min_image_bit_for_bit() {
-        let mut rng = crate::tests::Rng(7);
-        for l in [1.0f64, 4.0, 0.3, 55.6] {
-            let h = 0.5 * l;
-            let mut cases = vec![0.0, -0.0, h, -h, l, -l, 0.99 * l, -0.99 * l];
-            for v in [h, -h, l, -l] {
-                cases.push(f64::from_bits(v.to_bits() + 1));
-                cases.push(f64::from_bits(v.to_bits() - 1));
-            }
-            cases.extend((0..10_000).map(|_| (2.0 * rng.next() - 1.0) * l));
-            for dx in cases {
-                assert_eq!(
-                    nearest(dx, l).to_bits(),
-                    crate::min_image(dx, l).to_bits(),
-                    "dx {dx:e}, l {l}"
-                );
-            }
-        }
     }
 
     /// The gather finds exactly the particles within the radius (against

@@ -80,22 +80,26 @@ impl TwoPoint {
                 let b = ((c[1] * nc[1] as f64).floor().max(0.0) as usize).min(nc[1] - 1);
                 members[a + nc[0] * b].push(i as u32);
             }
-            members
+            // In column order (ids increasing within a column), the
+            // coordinates and velocities side by side, so that a column's
+            // partners are one contiguous run.
+            Columns::new(&members, x, u, (p, q))
         };
-        let members: [std::sync::Mutex<Vec<Vec<u32>>>; 3] = Default::default();
+        let sorted: [std::sync::Mutex<Option<Columns>>; 3] = Default::default();
         let build = |axis: usize| {
-            if let Ok(mut m) = members[axis].lock() {
-                *m = columns(axis);
+            if let Ok(mut m) = sorted[axis].lock() {
+                *m = Some(columns(axis));
             }
         };
         match host {
             Some(h) => h.par_for(3, build)?,
             None => (0..3).for_each(build),
         }
-        if members.iter().any(|m| m.is_poisoned()) {
-            return Err(PluginError::new("two-point statistics: a task failed"));
-        }
-        let members = members.map(|m| m.into_inner().unwrap_or_default());
+        let sorted: Vec<Columns> = sorted
+            .into_iter()
+            .map(|m| m.into_inner().ok().flatten())
+            .collect::<Option<_>>()
+            .ok_or_else(|| PluginError::new("two-point statistics: a task failed"))?;
         // Each axis's columns are cut into CHUNKS ranges of the first
         // column index, one task each with its own bins; the long axis of
         // an elongated box then no longer keeps one thread busy alone. The
@@ -112,10 +116,6 @@ impl TwoPoint {
             .iter()
             .map(|_| std::sync::Mutex::new((vec![0.0; bins], vec![0.0; bins])))
             .collect();
-        // Each axis's particles in column order (ids increasing within a
-        // column), their coordinates and velocities side by side, so that
-        // a column's partners are one contiguous run.
-        let sorted: [Columns; 3] = std::array::from_fn(|axis| Columns::new(&members[axis], x, u, grid(axis)));
         let run = |task: usize| {
             let (axis, ref range) = chunks[task];
             let Ok(mut slot) = parts[task].lock() else { return };
@@ -419,8 +419,7 @@ struct Columns {
 }
 
 impl Columns {
-    fn new(members: &[Vec<u32>], x: [&[f64]; 3], u: [&[f64]; 3], grid: (usize, usize, [usize; 2])) -> Columns {
-        let (p, q, _) = grid;
+    fn new(members: &[Vec<u32>], x: [&[f64]; 3], u: [&[f64]; 3], (p, q): (usize, usize)) -> Columns {
         let axis = 3 - p - q;
         let mut start = Vec::with_capacity(members.len() + 1);
         start.push(0);
