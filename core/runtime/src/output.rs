@@ -162,6 +162,8 @@ pub struct Outputs {
     last_row: Vec<(String, String)>,
     /// `Simulation::statistics_samples` at the last tables written.
     statistics_written: u64,
+    /// When the tables were last written (None: not yet by this process).
+    tables_written_at: Option<std::time::Instant>,
     /// Stationarity detection over the monitor rows.
     pub stationarity: Stationarity,
     monitor_every: u64,
@@ -244,6 +246,7 @@ impl Outputs {
             particles: Vec::new(),
             last_row: Vec::new(),
             statistics_written: 0,
+            tables_written_at: None,
             stationarity: Stationarity::new(
                 sim.case.spec.output.stationarity_window,
                 sim.case.spec.output.stationarity_tolerance,
@@ -339,6 +342,7 @@ impl Outputs {
             particles: st.particles.into_iter().map(SnapState::into_snap).collect(),
             last_row: st.last_row,
             statistics_written: st.statistics_written,
+            tables_written_at: None,
             stationarity,
             monitor_every: o.monitor_every,
             fields_every: o.fields_every,
@@ -457,6 +461,17 @@ impl Outputs {
             write_atomic(&dir.join(format!("{}.csv", t.name)), text.as_bytes())?;
         }
         self.statistics_written = sim.statistics_samples;
+        self.tables_written_at = Some(std::time::Instant::now());
+        Ok(())
+    }
+
+    /// Write the statistics tables if samples were taken since they were
+    /// last written: at every checkpoint (so that a checkpoint's record
+    /// of them does not depend on the wall clock) and when the run ends.
+    pub fn flush_statistics(&mut self, sim: &Simulation) -> Result<()> {
+        if sim.statistics_samples > self.statistics_written {
+            self.write_statistics(sim)?;
+        }
         Ok(())
     }
 
@@ -477,6 +492,7 @@ impl Outputs {
     /// Write the final state's snapshots if the last step did not, and
     /// `summary.json`.
     pub fn finish(&mut self, sim: &Simulation, wall: Duration, threads: usize, status: &str) -> Result<()> {
+        self.flush_statistics(sim)?;
         if self.last_row.first().map(|(_, v)| v.as_str()) != Some(sim.clock.step.to_string().as_str()) {
             self.monitor_row(sim)?;
         }
@@ -545,12 +561,24 @@ impl Sampler for Outputs {
         if Self::due(self.particles_every, sim.clock.step) {
             self.write_particles(sim)?;
         }
-        if sim.statistics_samples > self.statistics_written {
+        // The tables hold every sample so far, so rewriting them after
+        // each sample costs the run the square of the samples: they are
+        // written at the first sample, then at most every
+        // TABLES_SECONDS of wall time, at checkpoints and at the end.
+        let due = self
+            .tables_written_at
+            .is_none_or(|t| t.elapsed().as_secs_f64() >= TABLES_SECONDS);
+        if sim.statistics_samples > self.statistics_written && due {
             self.write_statistics(sim)?;
         }
         Ok(())
     }
 }
+
+/// The longest wall time the statistics tables on disk lag the samples
+/// while a run goes on (a run that dies keeps its last checkpoint, which
+/// holds every sample up to it).
+const TABLES_SECONDS: f64 = 10.0;
 
 /// The case as run: every section with defaults filled, the models'
 /// resolved configurations, and `[derived]`.

@@ -313,10 +313,11 @@ fn run_in(
     let unit = sim.case.time_unit();
     let o = sim.case.spec.output.clone();
     let mut last_checkpoint = Instant::now();
-    let write_checkpoint = |sim: &mut Simulation, out: &Option<Outputs>| -> Result<PathBuf> {
+    let write_checkpoint = |sim: &mut Simulation, out: &mut Option<Outputs>| -> Result<PathBuf> {
         let path = checkpoint::file_name(&dir, sim.clock.step);
         sim.global(|g| {
             let Some(out) = out else { return Ok(()) };
+            out.flush_statistics(g)?;
             checkpoint::write(
                 &path,
                 &g.checkpoint_state()?,
@@ -355,7 +356,7 @@ fn run_in(
                 if e.is::<crate::sim::StepRefused>() {
                     refused_kept = Some(match checkpointed_at == Some(sim.clock.step) {
                         true => checkpoint::file_name(&dir, sim.clock.step),
-                        false => write_checkpoint(&mut sim, &out)?,
+                        false => write_checkpoint(&mut sim, &mut out)?,
                     });
                 }
                 return Err(e);
@@ -369,7 +370,7 @@ fn run_in(
                 );
             if due || signalled {
                 let t0 = Instant::now();
-                let path = write_checkpoint(&mut sim, &out)?;
+                let path = write_checkpoint(&mut sim, &mut out)?;
                 sim.timers.checkpoint += t0.elapsed();
                 sim.timers.checkpoints += 1;
                 last_checkpoint = Instant::now();
@@ -383,7 +384,7 @@ fn run_in(
         // The final state, unless the last step just wrote it.
         if interrupted.is_none() && checkpointed_at != Some(sim.clock.step) {
             let t0 = Instant::now();
-            write_checkpoint(&mut sim, &out)?;
+            write_checkpoint(&mut sim, &mut out)?;
             sim.timers.checkpoint += t0.elapsed();
             sim.timers.checkpoints += 1;
         }
