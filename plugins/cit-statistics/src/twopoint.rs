@@ -264,27 +264,45 @@ impl TwoPoint {
             .collect();
         let sums: Vec<std::sync::Mutex<[f64; GROUP]>> =
             groups.iter().map(|_| std::sync::Mutex::new([0.0; GROUP])).collect();
-        let stride = [1, nx, nx * ny];
         let run = |t: usize| {
             let (axis, s0) = groups[t];
-            let m = (self.euler[axis].len() - s0).min(GROUP);
-            let (n_axis, st) = (cells[axis], stride[axis]);
             let mut acc = [0.0; GROUP];
+            // The partners along each row x fastest, without a wrap test
+            // per cell: along x from the row and its periodic extension,
+            // along y and z from the rows the shifts land on (found once
+            // per row). The products and their order are those of one
+            // pass over the cells in storage order per shift.
+            let mut ext = vec![0.0; if axis == 0 { nx + s0 + GROUP } else { 0 }];
             for k in 0..nz {
                 for j in 0..ny {
-                    for i in 0..nx {
-                        let a = i + nx * (j + ny * k);
-                        let c = [i, j, k][axis];
-                        let here = alpha[a];
-                        for (q, sum) in acc.iter_mut().enumerate().take(m) {
-                            // The partner at c + s along the axis, wrapped.
-                            let s = s0 + q;
-                            let b = if c + s < n_axis {
-                                a + s * st
+                    let row = &alpha[nx * (j + ny * k)..][..nx];
+                    if axis == 0 {
+                        for (i, e) in ext.iter_mut().enumerate() {
+                            *e = row[i % nx];
+                        }
+                        for i in 0..nx {
+                            // All GROUP sums, a loop of fixed length (those
+                            // past the axis's last shift are not used).
+                            let (here, after) = (ext[i], &ext[i + s0..i + s0 + GROUP]);
+                            for (sum, &there) in acc.iter_mut().zip(after) {
+                                *sum += here * there;
+                            }
+                        }
+                    } else {
+                        let partner: [&[f64]; GROUP] = std::array::from_fn(|q| {
+                            let (mut jj, mut kk) = (j, k);
+                            if axis == 1 {
+                                jj = (j + s0 + q) % ny;
                             } else {
-                                a + s * st - n_axis * st
-                            };
-                            *sum += here * alpha[b];
+                                kk = (k + s0 + q) % nz;
+                            }
+                            &alpha[nx * (jj + ny * kk)..][..nx]
+                        });
+                        for i in 0..nx {
+                            let here = row[i];
+                            for (sum, there) in acc.iter_mut().zip(&partner) {
+                                *sum += here * there[i];
+                            }
                         }
                     }
                 }
