@@ -123,23 +123,6 @@ impl TwoPoint {
             let (p, q, nc) = grid(axis);
             let cols = &sorted[axis];
             let rmax = dr[axis] * bins as f64;
-            let (oa, ob) = (crate::stencil(nc[0]), crate::stencil(nc[1]));
-            // The image of a neighbouring column across the box: with at
-            // least 4 columns a pair within the cylinder (|d| < ρ, at most
-            // a column's width) has its nearest image in the neighbouring
-            // column's own image, so (xⱼ − xᵢ) + shift has min_image's
-            // bits wherever the pair is kept. Fewer columns: min_image.
-            let image = |c: usize, o: usize, k: usize, l: f64| -> Option<f64> {
-                if k < 4 {
-                    None
-                } else if o == k - 1 && c == 0 {
-                    Some(-l)
-                } else if o == 1 && c == k - 1 {
-                    Some(l)
-                } else {
-                    Some(0.0)
-                }
-            };
             let (lp, lq, la) = (lengths[p], lengths[q], lengths[axis]);
             let mut near = [0.0f64; 64];
             let mut kept = [0u32; 64];
@@ -147,69 +130,113 @@ impl TwoPoint {
             // Counts as integers (exact in any order) and the sums, with
             // a last bin that takes the pairs beyond half the box.
             let (mut count, mut sums) = (vec![0u64; bins + 1], vec![0.0f64; bins + 1]);
-            for ca in range.clone() {
-                for cb in 0..nc[1] {
-                    let here = ca + nc[0] * cb;
-                    let hr = cols.start[here]..cols.start[here + 1];
-                    for &da in &oa {
-                        for &db in &ob {
-                            let there = (ca + da) % nc[0] + nc[0] * ((cb + db) % nc[1]);
-                            let (sp, sq) = (image(ca, da, nc[0], lp), image(cb, db, nc[1], lq));
-                            let (t0, t1) = (cols.start[there], cols.start[there + 1]);
-                            // The partners j > i: a suffix of the column
-                            // (ids increase along both columns, so its start
-                            // only moves on).
-                            let mut after = t0;
-                            for a in hr.clone() {
-                                let i = cols.id[a];
-                                while after < t1 && cols.id[after] <= i {
-                                    after += 1;
-                                }
-                                let first = after;
-                                let (xpi, xqi, xai) = (cols.xp[a], cols.xq[a], cols.xa[a]);
-                                let ui = [cols.u[0][a], cols.u[1][a], cols.u[2][a]];
-                                let mut b0 = first;
-                                while b0 < t1 {
-                                    let c = (t1 - b0).min(64);
-                                    let (xp, xq) = (&cols.xp[b0..b0 + c], &cols.xq[b0..b0 + c]);
-                                    // |d|² across the axis of up to 64
-                                    // partners (a loop without dependences),
-                                    // then those within the cylinder.
-                                    if let (Some(sp), Some(sq)) = (sp, sq) {
-                                        for (t, v) in near[..c].iter_mut().enumerate() {
-                                            let (dp, dq) = ((xp[t] - xpi) + sp, (xq[t] - xqi) + sq);
-                                            *v = dp * dp + dq * dq;
-                                        }
-                                    } else {
-                                        for (t, v) in near[..c].iter_mut().enumerate() {
-                                            let dp = crate::min_image(xp[t] - xpi, lp);
-                                            let dq = crate::min_image(xq[t] - xqi, lq);
-                                            *v = dp * dp + dq * dq;
-                                        }
+            // The pairs of particle `a` with the places `run` (images
+            // `shift` across the axis; None: each pair's nearest image),
+            // up to 64 partners at a time: first |d|² across the axis (a
+            // loop without dependences), then those within the cylinder,
+            // their bins (the last, `bins`, for those beyond half the box)
+            // and u·u′, then added in order.
+            let mut scan = |a: usize, run: std::ops::Range<usize>, shift: Option<(f64, f64)>| {
+                let (xpi, xqi, xai) = (cols.xp[a], cols.xq[a], cols.xa[a]);
+                let ui = [cols.u[0][a], cols.u[1][a], cols.u[2][a]];
+                let mut b0 = run.start;
+                while b0 < run.end {
+                    let c = (run.end - b0).min(64);
+                    let (xp, xq) = (&cols.xp[b0..b0 + c], &cols.xq[b0..b0 + c]);
+                    if let Some((sp, sq)) = shift {
+                        for (t, v) in near[..c].iter_mut().enumerate() {
+                            let (dp, dq) = ((xp[t] - xpi) + sp, (xq[t] - xqi) + sq);
+                            *v = dp * dp + dq * dq;
+                        }
+                    } else {
+                        for (t, v) in near[..c].iter_mut().enumerate() {
+                            let dp = crate::min_image(xp[t] - xpi, lp);
+                            let dq = crate::min_image(xq[t] - xqi, lq);
+                            *v = dp * dp + dq * dq;
+                        }
+                    }
+                    let mut m = 0;
+                    for (t, &v) in near[..c].iter().enumerate() {
+                        kept[m] = t as u32;
+                        m += usize::from(v < rho2);
+                    }
+                    for (k, &t) in kept[..m].iter().enumerate() {
+                        let bj = b0 + t as usize;
+                        let r = crate::min_image(cols.xa[bj] - xai, la).abs();
+                        bin[k] = if r >= rmax {
+                            bins
+                        } else {
+                            ((r / dr[axis]) as usize).min(bins - 1)
+                        };
+                        dot[k] = ui[0] * cols.u[0][bj] + ui[1] * cols.u[1][bj] + ui[2] * cols.u[2][bj];
+                    }
+                    for k in 0..m {
+                        count[bin[k]] += 1;
+                        sums[bin[k]] += dot[k];
+                    }
+                    b0 += c;
+                }
+            };
+            let col = |a: usize, b: usize| a + nc[0] * b;
+            if nc[0] >= 4 && nc[1] >= 4 {
+                // Half the neighbouring columns, so that every pair of
+                // columns is visited once: the column itself after a's
+                // place and the next one along p, which follows it in
+                // memory (one run), then the three columns of the next row
+                // along q (one run, two across the box's faces). Columns
+                // at least ρ wide and at least 4 of them: a pair within
+                // the cylinder has its nearest image in the neighbouring
+                // column's own image (shift ±L across a face), so
+                // (xⱼ − xᵢ) + shift has min_image's bits wherever the
+                // pair is kept.
+                let mut runs: Vec<(std::ops::Range<usize>, (f64, f64))> = Vec::with_capacity(4);
+                for ca in range.clone() {
+                    for cb in 0..nc[1] {
+                        let here = col(ca, cb);
+                        let places = |c0: usize, c1: usize| cols.start[c0]..cols.start[c1 + 1];
+                        runs.clear();
+                        let (next, sq) = if cb + 1 == nc[1] { (0, lq) } else { (cb + 1, 0.0) };
+                        if ca + 1 == nc[0] {
+                            runs.push((places(col(0, cb), col(0, cb)), (lp, 0.0)));
+                            runs.push((places(col(ca - 1, next), col(ca, next)), (0.0, sq)));
+                            runs.push((places(col(0, next), col(0, next)), (lp, sq)));
+                        } else if ca == 0 {
+                            runs.push((places(col(nc[0] - 1, next), col(nc[0] - 1, next)), (-lp, sq)));
+                            runs.push((places(col(0, next), col(1, next)), (0.0, sq)));
+                        } else {
+                            runs.push((places(col(ca - 1, next), col(ca + 1, next)), (0.0, sq)));
+                        }
+                        // The own column's places after a, and the next
+                        // column when it follows in memory.
+                        let own_end = if ca + 1 < nc[0] { cols.start[here + 2] } else { cols.start[here + 1] };
+                        for a in cols.start[here]..cols.start[here + 1] {
+                            scan(a, a + 1..own_end, Some((0.0, 0.0)));
+                            for (run, shift) in &runs {
+                                scan(a, run.clone(), Some(*shift));
+                            }
+                        }
+                    }
+                }
+            } else {
+                // Fewer columns: every neighbouring column (without
+                // repeats), the partners j > i (ids increase along both
+                // columns, so the suffix's start only moves on), nearest
+                // images pair by pair.
+                let (oa, ob) = (crate::stencil(nc[0]), crate::stencil(nc[1]));
+                for ca in range.clone() {
+                    for cb in 0..nc[1] {
+                        let here = col(ca, cb);
+                        for &da in &oa {
+                            for &db in &ob {
+                                let there = col((ca + da) % nc[0], (cb + db) % nc[1]);
+                                let (t0, t1) = (cols.start[there], cols.start[there + 1]);
+                                let mut after = t0;
+                                for a in cols.start[here]..cols.start[here + 1] {
+                                    let i = cols.id[a];
+                                    while after < t1 && cols.id[after] <= i {
+                                        after += 1;
                                     }
-                                    let mut m = 0;
-                                    for (t, &v) in near[..c].iter().enumerate() {
-                                        kept[m] = t as u32;
-                                        m += usize::from(v < rho2);
-                                    }
-                                    // Their bins (the last, `bins`, for
-                                    // those beyond half the box) and u·u′,
-                                    // then added in order.
-                                    for (k, &t) in kept[..m].iter().enumerate() {
-                                        let bj = b0 + t as usize;
-                                        let r = crate::min_image(cols.xa[bj] - xai, la).abs();
-                                        bin[k] = if r >= rmax {
-                                            bins
-                                        } else {
-                                            ((r / dr[axis]) as usize).min(bins - 1)
-                                        };
-                                        dot[k] = ui[0] * cols.u[0][bj] + ui[1] * cols.u[1][bj] + ui[2] * cols.u[2][bj];
-                                    }
-                                    for k in 0..m {
-                                        count[bin[k]] += 1;
-                                        sums[bin[k]] += dot[k];
-                                    }
-                                    b0 += c;
+                                    scan(a, after..t1, None);
                                 }
                             }
                         }
