@@ -88,23 +88,37 @@ pub fn filter(
     host: Option<&HostV2>,
 ) -> Result<Vec<Point>, PluginError> {
     let mut out = Vec::with_capacity(at.len());
-    filter_chunked(x, u, (at.len(), &|i| at[i]), at.len().max(1), prm, host, &mut |_, p| {
-        out.extend(p);
-        Ok(())
-    })?;
+    filter_chunked(
+        x,
+        u,
+        (at.len(), &|i| at[i]),
+        at.len().max(1),
+        prm,
+        true,
+        host,
+        &mut |_, p| {
+            out.extend(p);
+            Ok(())
+        },
+    )?;
     Ok(out)
 }
 
 /// [`filter`] at `points.0` points, the i-th at `points.1(i)`, evaluated
 /// `chunk` at a time and handed to `sink(first, results)` in order (the
 /// particles' cell list and eq. 3.3 residuals are made once), so that
-/// the results need not all be held at once.
+/// the results need not all be held at once. Without `fit`, the linear
+/// fit and the local variance are not formed (`u_fit`, `div_fit`,
+/// `theta_fit` and `theta_local` are NaN; the other results have the bits
+/// they have with it).
+#[allow(clippy::too_many_arguments)]
 pub fn filter_chunked(
     x: [&[f64]; 3],
     u: [&[f64]; 3],
     points: (usize, &(dyn Fn(usize) -> [f64; 3] + Sync)),
     chunk: usize,
     prm: Params,
+    fit: bool,
     host: Option<&HostV2>,
     sink: &mut dyn FnMut(usize, Vec<Point>) -> Result<(), PluginError>,
 ) -> Result<(), PluginError> {
@@ -203,6 +217,23 @@ pub fn filter_chunked(
         let (mut w, mut e) = (0.0, 0.0);
         neighbours(p, &mut |width, ew, nb, ks| {
             (w, e) = (width, ew);
+            if !fit {
+                // The zero-order mean's sums alone: Σ k, Σ k r, Σ k u,
+                // Σ k r_d u_d and Σ k |δu|², each as the full pass below
+                // forms it (k · 1 = k exactly).
+                for (q, &k) in nb.iter().zip(ks) {
+                    let r = cells.separation(q.k, p);
+                    m1[0][0] += k;
+                    for d in 0..3 {
+                        let uq = us[d][q.k];
+                        m1[0][d + 1] += k * r[d];
+                        mxu[0][d] += k * uq;
+                        mxu[d + 1][d] += k * r[d] * uq;
+                    }
+                    sdu += k * du2[q.k];
+                }
+                return;
+            }
             for (q, &k) in nb.iter().zip(ks) {
                 let r = cells.separation(q.k, p);
                 let xv = [1.0, r[0], r[1], r[2]];
@@ -250,6 +281,9 @@ pub fn filter_chunked(
         out.u_mean = um;
         out.div_mean = -2.0 * e * ru / sw;
         out.theta_eq33 = sdu / (3.0 * sw);
+        if !fit {
+            return out;
+        }
         // Rounding can leave the variance a few ulps below 0.
         out.theta_local = ((suu / sw - (um[0] * um[0] + um[1] * um[1] + um[2] * um[2])) / 3.0).max(0.0);
         match solve4(m1, &mxu) {

@@ -534,6 +534,7 @@ impl StatisticsModel for CitStatistics {
             (n, &centre),
             FIELD_CHUNK,
             self.adaptive_params(),
+            false,
             Some(&self.host),
             &mut |_, pts| {
                 for p in pts {

@@ -400,6 +400,52 @@ fn the_adaptive_filter_reproduces_linear_fields_and_their_divergence() {
     assert!(checked > 1000, "{checked}");
 }
 
+#[test]
+fn the_adaptive_filter_without_the_fit_gives_the_bits_it_gives_with_it() {
+    // The field snapshots take the zero-order mean alone: αp, the width,
+    // ũ, ∇·ũ and eq. 3.3's Θ bit for bit as the full evaluation gives
+    // them, and NaN where the fit or the local variance would stand.
+    let mut rng = Rng(23);
+    let p = uniform(6000, &mut rng, |x, r| {
+        [0.3 * x[1].sin() + r.gauss(), r.gauss(), 0.1 * x[0] + r.gauss()]
+    });
+    let at = centres();
+    let (x, u) = ([&p.x[0][..], &p.x[1], &p.x[2]], [&p.u[0][..], &p.u[1], &p.u[2]]);
+    let run = |fit: bool| {
+        let mut out = Vec::new();
+        adaptive::filter_chunked(
+            x,
+            u,
+            (at.len(), &|i| at[i]),
+            1000,
+            params(0.5),
+            fit,
+            None,
+            &mut |first, pts| {
+                assert_eq!(first, out.len());
+                out.extend(pts);
+                Ok(())
+            },
+        )
+        .unwrap();
+        out
+    };
+    let (full, lean) = (run(true), run(false));
+    assert_eq!(full.len(), at.len());
+    for (a, b) in full.iter().zip(&lean) {
+        let same = |x: f64, y: f64| x.to_bits() == y.to_bits();
+        assert!(same(a.alpha, b.alpha) && same(a.width, b.width) && same(a.div_mean, b.div_mean));
+        assert!(same(a.theta_eq33, b.theta_eq33) && (0..3).all(|c| same(a.u_mean[c], b.u_mean[c])));
+        assert!(b.theta_local.is_nan() && b.theta_fit.is_nan() && b.div_fit.is_nan() && b.u_fit[0].is_nan());
+    }
+    assert!(
+        full.iter()
+            .filter(|a| a.theta_eq33.is_finite() && a.theta_eq33 > 0.0)
+            .count()
+            > at.len() / 2
+    );
+}
+
 /// The adaptive filter's parameters of CDF 2014 (δf0 = 8 dp, Np = 10) in
 /// the 32³ box.
 pub(crate) fn params(dp: f64) -> adaptive::Params {

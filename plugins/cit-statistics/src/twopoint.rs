@@ -208,7 +208,11 @@ impl TwoPoint {
                         }
                         // The own column's places after a, and the next
                         // column when it follows in memory.
-                        let own_end = if ca + 1 < nc[0] { cols.start[here + 2] } else { cols.start[here + 1] };
+                        let own_end = if ca + 1 < nc[0] {
+                            cols.start[here + 2]
+                        } else {
+                            cols.start[here + 1]
+                        };
                         for a in cols.start[here]..cols.start[here + 1] {
                             scan(a, a + 1..own_end, Some((0.0, 0.0)));
                             for (run, shift) in &runs {
