@@ -186,6 +186,7 @@ pub(crate) fn pareto_figure(
             .map_err(|e| anyhow!("{e}"))?;
         let mut front: Vec<(f64, f64)> = pts.iter().filter(|p| p.3).map(|p| (p.1, p.2)).collect();
         front.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let front_line = front.clone();
         let red = RGBColor(200, 30, 30);
         c.draw_series(LineSeries::new(front, red.stroke_width(2)))
             .map_err(|e| anyhow!("{e}"))?
@@ -215,7 +216,11 @@ pub(crate) fn pareto_figure(
             )))
             .map_err(|e| anyhow!("{e}"))?;
         }
+        // The labelled points as symbols, the front as a line.
+        let data = [pts.iter().map(|p| (p.1, p.2)).collect(), front_line];
+        let (pos, _) = crate::charts::legend_position(&c, &data, &["Pareto front"], 1);
         c.configure_series_labels()
+            .position(pos)
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .label_font(("sans-serif", 14))
