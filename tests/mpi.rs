@@ -552,6 +552,55 @@ fn cit_smoke_on_4_ranks_is_the_serial_run_for_100_steps() {
 }
 
 #[test]
+fn the_gas_s_local_response_on_2_and_4_ranks_is_the_serial_run_bit_for_bit() {
+    // The golden case with the gas's local response over a step
+    // (`fluid_response = "local"`): the deposit of the particles' fluid
+    // forces on the ranks' blocks and the gas-weighted means of the
+    // responses (the mean gas momentum is held) over every rank's
+    // particles, both in the serial order. For 60 steps on 1 x 2 and 2 x 2,
+    // and 2 x 2 with 2 threads per rank, the monitor, the snapshots and
+    // every statistics table are the serial run's bytes; the response is
+    // on (the run differs from the frozen gas's). A checkpoint of it from 2
+    // ranks continues on 4 and on 1.
+    let local = |extra: &str| {
+        let text = GOLDEN_CASE.replace("steps = 40", "steps = 60").replace(
+            "body_force = \"fluid\"",
+            "body_force = \"fluid\"\nfluid_response = \"local\"",
+        );
+        assert!(text.contains("\"local\"") && text.contains("steps = 60"));
+        TempCase::new(&format!("{text}\n{extra}\n"))
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let s = run_alone(&local(""), &dir.path().join("serial"));
+    let frozen = run_alone(&coupled(60, ""), &dir.path().join("frozen"));
+    let col = |d: &std::path::Path| mesoflow_suite::column(d, "uf_at_p_mean_x");
+    assert_ne!(
+        col(&s),
+        col(&frozen),
+        "the local response changes what the particles see"
+    );
+    let want = results_with_statistics(&s);
+    for (np, grid, threads) in [(2, "1, 2", "1"), (4, "2, 2", "1"), (4, "2, 2", "2")] {
+        let out = dir.path().join(format!("r{np}-{}-{threads}", grid.replace(", ", "x")));
+        run_on(
+            np,
+            &local(&format!("[parallel]\ngrid = [{grid}]")),
+            &out,
+            &["--threads", threads],
+        );
+        same(
+            &want,
+            &results_with_statistics(&out),
+            &format!("local response, {np} ranks on {grid}, {threads} threads each"),
+        );
+    }
+    // Its state (the gas's acceleration over the last step) in the
+    // checkpoint: stopped at step 31 on 2 ranks, continued to 60 on 4 and on
+    // 1, as the uninterrupted run.
+    continues_as_uninterrupted(&local(""), 31, 60, results_with_statistics);
+}
+
+#[test]
 fn a_gas_drifting_across_the_ranks_is_the_serial_run() {
     // The gas with a mean velocity of 20 along y and z (twice its
     // fluctuation): the particles cross the blocks' faces all the time,
@@ -779,15 +828,9 @@ fn a_rank_that_fails_while_stepping_stops_every_rank_with_its_error() {
 fn a_run_on_several_ranks_is_refused_before_it_writes_anything() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    // cit-smoke with the gas's local response over a step, which the
-    // distributed step does not do yet.
+    // cit-smoke with a grid of 4 ranks, started on 2.
     let smoke = std::fs::read_to_string(case("cit-smoke.toml")).unwrap();
-    let local = smoke.replace(
-        "body_force = \"fluid\"",
-        "body_force = \"fluid\"\nfluid_response = \"local\"",
-    );
-    assert_ne!(local, smoke);
-    let c = TempCase::new(&local);
+    let c = TempCase::new(&format!("{smoke}\n[parallel]\ngrid = [2, 2]\n"));
     let o = mpirun(
         2,
         &bin(),
@@ -803,12 +846,7 @@ fn a_run_on_several_ranks_is_refused_before_it_writes_anything() {
     let err = String::from_utf8_lossy(&o.stderr);
     // Rank 0 alone explains.
     assert_eq!(err.matches("error: ").count(), 1, "{err}");
-    assert!(
-        err.contains(
-            "this case uses the gas's local response over a step (`[coupling] fluid_response = \"local\"`), which a distributed run does not do yet"
-        ),
-        "{err}"
-    );
+    assert!(err.contains("parallel.grid: [2, 2] is 4 ranks; the run has 2"), "{err}");
     assert!(!out.exists(), "a refused run wrote {}", out.display());
     // Commands other than `run` and `bench exchange` are refused on
     // several ranks.

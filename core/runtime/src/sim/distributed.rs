@@ -14,11 +14,12 @@
 //!
 //! Two-way coupling deposits each rank's block from its particles and the
 //! ghosts one cell around it, and assembles the blocks on every rank
-//! ([`Simulation::deposit_blocks`]). What a rank does not distribute yet:
-//! the gas, advanced whole on every rank from the assembled deposit (the
-//! same bits everywhere); the statistics, sampled by rank 0 from the whole
-//! state; the gas's local response, refused when the run starts
-//! ([`Simulation::distributable`]). Outputs and checkpoints are written by
+//! ([`Simulation::deposit_blocks`]); the gas's local response deposits
+//! its particles' fluid forces the same way and sums its gas-weighted
+//! means over every rank's particles in the serial order. What a rank
+//! does not distribute yet: the gas, advanced whole on every rank from the
+//! assembled deposit (the same bits everywhere); the statistics, sampled
+//! by rank 0 from the whole state. Outputs and checkpoints are written by
 //! rank 0 from the whole state gathered in the serial order
 //! ([`Simulation::global`]): the same files as the serial run.
 
@@ -188,17 +189,11 @@ impl Distributed {
 
 impl Simulation {
     /// Whether a run of `case` can be distributed over ranks now: what it
-    /// uses that the distributed step does not do yet, named.
-    pub fn distributable(case: &Case) -> std::result::Result<(), String> {
-        let c = &case.spec.coupling;
-        if c.mode == CouplingMode::TwoWay && c.fluid_response == FluidResponse::Local {
-            Err(format!(
-                "{}: this case uses the gas's local response over a step (`[coupling] fluid_response = \"local\"`), which a distributed run does not do yet (docs/distributed.md); run it on one rank, or with fluid_response = \"frozen\"",
-                case.file
-            ))
-        } else {
-            Ok(())
-        }
+    /// uses that the distributed step does not do yet, named. Every case
+    /// can be today (the gas's local response was the last one refused);
+    /// this stays the one place a run or `check` asks.
+    pub fn distributable(_case: &Case) -> std::result::Result<(), String> {
+        Ok(())
     }
 
     /// The part of the distributed run this process holds, if it is one.
@@ -542,17 +537,30 @@ impl Simulation {
     }
 
     /// The deposit of two-way coupling (αp and αp Ã, trilinear, into
-    /// `coupling.dep`) from the particles of every rank: each rank deposits
-    /// into its block from its particles and the ghosts within one cell
-    /// layer, in the serial order ([`crate::parallel::deposit_block`]: the
-    /// serial deposition's additions, cell by cell), filtered on the
-    /// block if the rank has a block filter, and the blocks are assembled
-    /// on every rank, which advances the whole fluid. Whether the blocks
-    /// were filtered.
+    /// `coupling.dep`) from the particles of every rank
+    /// ([`Simulation::deposit_values_on_blocks`]). Whether the blocks were
+    /// filtered.
     pub(super) fn deposit_blocks(&mut self) -> Result<bool> {
+        let mut dep = std::mem::take(&mut self.coupling.dep);
+        let [e0, e1, e2] = &self.scratch.exch;
+        let r = self.deposit_values_on_blocks([e0, e1, e2], &mut dep, "stage project: filter");
+        self.coupling.dep = dep;
+        r
+    }
+
+    /// The deposit of αp and αp v (trilinear, into `out`: 4 fields of
+    /// n_cells) for the per-particle `values` v from the particles of every
+    /// rank: each rank deposits into its block from its particles and the
+    /// ghosts within one cell layer (which bring their values), in the
+    /// serial order ([`crate::parallel::deposit_block`]: the serial
+    /// deposition's additions, cell by cell), filtered on the block if the
+    /// rank has a block filter (`what` names it in an error), and the
+    /// blocks are assembled on every rank, which advances the whole fluid.
+    /// Whether the blocks were filtered (if not, the caller filters the
+    /// whole deposit, as the serial run does).
+    pub(super) fn deposit_values_on_blocks(&self, values: [&[f64]; 3], out: &mut [f64], what: &str) -> Result<bool> {
         let Some(d) = &self.dist else { return Ok(false) };
         let mesh = self.mesh;
-        let s = &self.scratch;
         let mut own = Columns {
             id: self.particles.id.clone(),
             val: Vec::with_capacity(7),
@@ -560,22 +568,22 @@ impl Simulation {
             prev_place: d.key_place.clone(),
         };
         own.val.extend(self.particles.x.iter().cloned());
-        own.val.push(s.weight.clone());
-        own.val.extend(s.exch.iter().cloned());
+        own.val.push(self.scratch.weight.clone());
+        own.val.extend(values.iter().map(|v| v.to_vec()));
         let ghosts = ghosts_within(d.cart, &mesh, Reach::Layers(1), &own).0;
         let (all, _) = with_ghosts(&own, &ghosts);
         let b = d.cart.block;
         let nb = b.len();
-        let mut out = vec![0.0; 4 * nb];
-        let values = [&all.val[4][..], &all.val[5][..], &all.val[6][..]];
-        crate::parallel::deposit_block(&mesh, &b, &all, &all.val[3], &values, &mut out);
+        let mut block = vec![0.0; 4 * nb];
+        let vals = [&all.val[4][..], &all.val[5][..], &all.val[6][..]];
+        crate::parallel::deposit_block(&mesh, &b, &all, &all.val[3], &vals, &mut block);
         if let Some(f) = &d.block_filter {
-            rerr(f.apply(out.as_mut_slice().into(), 4), "stage project: filter")?;
+            rerr(f.apply(block.as_mut_slice().into(), 4), what)?;
         }
         let nc = mesh.n_cells();
-        for (f, part) in out.chunks_exact(nb).enumerate() {
+        for (f, part) in block.chunks_exact(nb).enumerate() {
             let whole = d.cart.assemble(part);
-            self.coupling.dep[f * nc..(f + 1) * nc].copy_from_slice(&whole);
+            out[f * nc..(f + 1) * nc].copy_from_slice(&whole);
         }
         Ok(d.block_filter.is_some())
     }
@@ -583,18 +591,32 @@ impl Simulation {
     /// Σ Vp/Vcell over every particle, summed as the serial run sums its
     /// array ([`det_sum`] in the serial order).
     pub(super) fn weight_sum(&self) -> f64 {
+        self.serial_sums(&[&self.scratch.weight])[0]
+    }
+
+    /// The sum over every rank's particles of each of the per-particle
+    /// `columns`, as the serial run sums its array ([`det_sum`] over the
+    /// particles in the serial order: each rank's values gathered with
+    /// their keys, then summed alike on every rank). Alone: [`det_sum`].
+    pub(super) fn serial_sums(&self, columns: &[&[f64]]) -> Vec<f64> {
         let Some(d) = &self.dist else {
-            return det_sum(&self.scratch.weight);
+            return columns.iter().map(|c| det_sum(c)).collect();
         };
-        let mut rec = Vec::with_capacity(3 * self.particles.len());
-        for (i, w) in self.scratch.weight.iter().enumerate() {
-            rec.extend([d.key_cell[i], d.key_place[i], w.to_bits()]);
+        let k = columns.len();
+        let mut rec = Vec::with_capacity((2 + k) * self.particles.len());
+        for i in 0..self.particles.len() {
+            rec.extend([d.key_cell[i], d.key_place[i]]);
+            rec.extend(columns.iter().map(|c| c[i].to_bits()));
         }
         let all = d.cart.all_gather(&rec).concat();
-        let mut order: Vec<&[u64]> = all.chunks_exact(3).collect();
+        let mut order: Vec<&[u64]> = all.chunks_exact(2 + k).collect();
         order.sort_unstable_by_key(|r| (r[0], r[1]));
-        let w: Vec<f64> = order.iter().map(|r| f64::from_bits(r[2])).collect();
-        det_sum(&w)
+        (0..k)
+            .map(|c| {
+                let v: Vec<f64> = order.iter().map(|r| f64::from_bits(r[2 + c])).collect();
+                det_sum(&v)
+            })
+            .collect()
     }
 
     /// The largest of `v` over every rank (alone: `v`).

@@ -81,9 +81,19 @@ impl Simulation {
     /// The model of this step at each particle, from the state at its
     /// start (after the first forces stage).
     pub(super) fn response_setup(&mut self) -> Result<()> {
-        let Some(r) = &mut self.coupling.response else {
+        let Some(mut r) = self.coupling.response.take() else {
             return Ok(());
         };
+        let done = self.response_setup_in(&mut r);
+        self.coupling.response = Some(r);
+        done
+    }
+
+    /// [`Simulation::response_setup`] into `r` (taken out of the coupling
+    /// meanwhile). On several ranks the deposit is made on the ranks'
+    /// blocks and the gas-weighted means summed over every rank's
+    /// particles, both in the serial order: the serial run's bits.
+    fn response_setup_in(&self, r: &mut Response) -> Result<()> {
         let nc = self.mesh.n_cells();
         r.active = r.rate[0].len() == nc;
         if !r.active {
@@ -107,12 +117,18 @@ impl Simulation {
                 .for_each(|(i, f)| *f = s.fluid_force(u, c, i));
         }
         r.dep.resize(4 * nc, 0.0);
-        {
+        let filtered = {
             let [f0, f1, f2] = &r.a;
-            deposit(&self.mesh, &self.particles, &s.weight, &[f0, f1, f2], &mut r.dep)
-                .map_err(|e| anyhow!("stage project (fluid response): {e}"))?;
-        }
-        if let Some(f) = &self.filter {
+            if self.dist.is_some() {
+                let what = "stage project (fluid response): filter";
+                self.deposit_values_on_blocks([f0, f1, f2], &mut r.dep, what)?
+            } else {
+                deposit(&self.mesh, &self.particles, &s.weight, &[f0, f1, f2], &mut r.dep)
+                    .map_err(|e| anyhow!("stage project (fluid response): {e}"))?;
+                false
+            }
+        };
+        if let (false, Some(f)) = (filtered, &self.filter) {
             rerr(
                 f.apply(r.dep.as_mut_slice().into(), 4),
                 "stage project (fluid response): filter",
@@ -195,10 +211,26 @@ impl Simulation {
             let (w, ph) = (&self.scratch.weight, &r.phi);
             // Particle i's mass (ρp w_i Vcell) over its φ.
             let share = |i: usize| if ph[i] > 0.0 { rho_p * w[i] * cell / ph[i] } else { 0.0 };
+            // Σ share·A and Σ share·B per component, over every rank's
+            // particles on several (in the serial order).
+            let sums: Vec<f64> = if self.dist.is_some() {
+                let cols: Vec<Vec<f64>> = (0..6)
+                    .map(|k| {
+                        let v = if k < 3 { &r.a[k] } else { &r.b[k - 3] };
+                        (0..n).map(|i| share(i) * v[i]).collect()
+                    })
+                    .collect();
+                self.serial_sums(&cols.iter().map(|c| c.as_slice()).collect::<Vec<_>>())
+            } else {
+                (0..6)
+                    .map(|k| {
+                        let v = if k < 3 { &r.a[k] } else { &r.b[k - 3] };
+                        det_sum_by(n, |i| share(i) * v[i])
+                    })
+                    .collect()
+            };
             for c in 0..3 {
-                let (ac, bc) = (&r.a[c], &r.b[c]);
-                let ma = det_sum_by(n, |i| share(i) * ac[i]) / gas;
-                let mb = det_sum_by(n, |i| share(i) * bc[i]) / gas;
+                let (ma, mb) = (sums[c] / gas, sums[3 + c] / gas);
                 r.a[c].par_iter_mut().with_min_len(CHUNK).for_each(|v| *v -= ma);
                 r.b[c].par_iter_mut().with_min_len(CHUNK).for_each(|v| *v -= mb);
             }
