@@ -45,6 +45,16 @@ fn estimate(case: &mesoflow::case::Case, steps: f64, substeps: f64, threads: usi
 }
 
 /// Build the report of `mesoflow check`.
+/// What a running process holds beyond `check`'s own resident set before
+/// any array: the rayon pool's threads, the HDF5 library's state, the
+/// output files' buffers, the plugins' first calls. Measured on this
+/// machine with 20 steps of the smallest mesh cases, whose arrays are a
+/// few hundred kB (peak resident set of the run less the estimate without
+/// it): cases/settling.toml 5.4 MiB, cases/taylor-green.toml 6.0 MiB;
+/// cit-smoke with statistics off 8 MiB. Without it cit-smoke's estimate
+/// stood at 0.85-0.90 of its resident set.
+const RUN_OVERHEAD: u64 = 5 << 20;
+
 pub fn check(case_path: &Path, threads: Option<usize>, ranks: Option<usize>, search: Option<Search>) -> Result<String> {
     let (case, registry) = load(case_path, search)?;
     let s = case.scene;
@@ -130,7 +140,7 @@ pub fn check(case_path: &Path, threads: Option<usize>, ranks: Option<usize>, sea
     // stands (the binary, its libraries and the plugins loaded).
     let threads = thread_count(threads);
     let fp = mesoflow::sim::footprint::footprint(&case, &registry, host(threads))?;
-    let base = mesoflow::host::resident_bytes("VmRSS").unwrap_or(0);
+    let base = mesoflow::host::resident_bytes("VmRSS").unwrap_or(0) + RUN_OVERHEAD;
     let total = (fp.peak() + base) as f64;
     let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
     writeln!(
@@ -153,7 +163,12 @@ pub fn check(case_path: &Path, threads: Option<usize>, ranks: Option<usize>, sea
             }
         )?;
     }
-    writeln!(o, "  {:.3} GiB: this process (binary, libraries, plugins)", gib(base))?;
+    writeln!(
+        o,
+        "  {:.3} GiB: this process (binary, libraries, plugins) and a run's own {:.0} MiB (thread pool, HDF5, outputs)",
+        gib(base),
+        RUN_OVERHEAD as f64 / (1u64 << 20) as f64
+    )?;
     if !fp.unreported.is_empty() {
         writeln!(
             o,
