@@ -87,6 +87,60 @@ fn halos_transposes_the_fft_and_sums_are_the_serial_bits_on_every_grid() {
     }
 }
 
+/// `mesoflow-mpi-fluid` on `np` ranks (none: one process without mpirun):
+/// every check passed; its summary line.
+fn fluid(np: Option<usize>, args: &[&str]) -> String {
+    let out = match np {
+        Some(np) => mpirun(np, &program("mesoflow-mpi-fluid"), args),
+        None => {
+            let mut c = std::process::Command::new(program("mesoflow-mpi-fluid"));
+            c.args(args);
+            for v in mesoflow::parallel::Launch::VARIABLES {
+                c.env_remove(v);
+            }
+            c.output().unwrap()
+        }
+    };
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success() && !text.contains("FAILED"),
+        "mesoflow-mpi-fluid on {np:?} ranks {}: {}\n{text}{}",
+        args.join(" "),
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    text.lines().last().unwrap_or_default().to_string()
+}
+
+/// The `vfns` fluid solver on each rank's block (ghosted, its FFT
+/// projection and implicit viscous filter through the host's transposes,
+/// its sums, maxima and minima through the host's reductions) against the
+/// solver on the whole box, every step: velocity, momentum, pressure
+/// gradient and viscous stress (interior and ghosts), the monitors, the
+/// body force applied and the time-step limit, bit for bit. Explicit
+/// Heun, Heun with the implicit viscous filter and RK3, with varying αf
+/// and exchange source, the mean momentum held or not, on 1 to 4 ranks
+/// with uneven splits (12 × 10 × 9 cells).
+#[test]
+fn the_fluid_on_each_rank_s_block_is_the_whole_box_s_fluid_bit_for_bit() {
+    let runs: &[(Option<usize>, &str, &str)] = &[
+        (None, "1,1", "implicit-mean"),
+        (Some(2), "1,2", "heun-mean"),
+        (Some(2), "2,1", "implicit-mean"),
+        (Some(3), "3,1", "rk3-mean"),
+        (Some(3), "1,3", "heun"),
+        (Some(4), "2,2", "implicit-mean"),
+        (Some(4), "1,4", "rk3"),
+    ];
+    for &(np, grid, scheme) in runs {
+        let summary = fluid(np, &["12,10,9", grid, "4", scheme]);
+        assert!(
+            summary.ends_with(", 0 failed") && summary.contains("80 checks"),
+            "{summary}"
+        );
+    }
+}
+
 /// `mesoflow-mpi-contacts` on `np` ranks: every check passed; its
 /// account of what the run exercised.
 fn contacts(np: usize, args: &[&str]) -> String {

@@ -1,7 +1,7 @@
 //! The periodic mesh as the solver walks it: cells, spacing, neighbour
 //! offsets, plane-parallel loops, and the projection's target divergence.
 
-use mesoflow_abi::{HostV2, MeshV1, PluginError};
+use mesoflow_abi::{DomainV1, GhostedV1, HostV2, MeshV1, PluginError, ReduceV1};
 use mesoflow_fft::Shared;
 
 use crate::kernel::{Around, Face};
@@ -12,11 +12,22 @@ pub(crate) fn zeros3(n: usize) -> V3 {
     [vec![0.0; n], vec![0.0; n], vec![0.0; n]]
 }
 
-/// The periodic mesh: cells and spacing; neighbours by index offsets.
+/// The mesh as the solver stores it: the whole periodic box, whose
+/// neighbours wrap (`halo` 0), or a block of a distributed box in the
+/// ghosted layout of [`GhostedV1`] (`halo` layers on every side, filled by
+/// the host's halo exchange), whose neighbours are its ghosts. Cells
+/// `(i, j, k)` count from the block's first interior cell.
 #[derive(Clone)]
 pub(crate) struct Grid {
+    /// Interior cells per direction.
     pub(crate) n: [usize; 3],
     pub(crate) h: [f64; 3],
+    /// Ghost layers on every side (0: the whole box).
+    pub(crate) halo: usize,
+    /// Cells of the whole box.
+    pub(crate) global: [usize; 3],
+    /// Global index of the first interior cell per direction.
+    pub(crate) offset: [usize; 3],
 }
 
 impl Grid {
@@ -24,26 +35,88 @@ impl Grid {
         Grid {
             n: m.cells,
             h: m.spacing,
+            halo: 0,
+            global: m.cells,
+            offset: [0; 3],
         }
+    }
+
+    /// The block `m` (its interior cells) of the box `domain`, stored with
+    /// `domain.halo` ghost layers.
+    pub(crate) fn block(m: &MeshV1, domain: &DomainV1) -> Grid {
+        Grid {
+            n: m.cells,
+            h: m.spacing,
+            halo: domain.halo,
+            global: domain.cells,
+            offset: domain.offset,
+        }
+    }
+
+    /// Whether this is a block of a distributed box (ghosts, no wrap).
+    #[inline]
+    pub(crate) fn is_block(&self) -> bool {
+        self.halo > 0
+    }
+
+    /// The ghosted layout of the host's halo exchange.
+    pub(crate) fn layout(&self) -> GhostedV1 {
+        GhostedV1 {
+            cells: self.n,
+            halo: self.halo,
+        }
+    }
+
+    /// Stored cells per direction, ghosts included.
+    #[inline]
+    pub(crate) fn dims(&self) -> [usize; 3] {
+        self.n.map(|n| n + 2 * self.halo)
     }
 
     #[inline]
     pub(crate) fn idx(&self, i: usize, j: usize, k: usize) -> usize {
-        i + self.n[0] * (j + self.n[1] * k)
+        let (g, d) = (self.halo, self.dims());
+        (i + g) + d[0] * ((j + g) + d[1] * (k + g))
     }
 
+    /// Stored values per array (ghosts included).
     pub(crate) fn len(&self) -> usize {
-        self.n[0] * self.n[1] * self.n[2]
+        self.dims().iter().product()
+    }
+
+    /// Interior cells.
+    pub(crate) fn cells(&self) -> usize {
+        self.n.iter().product()
+    }
+
+    /// The index ranges of plane k's interior cells, in order: the plane
+    /// on the whole box, its rows on a block.
+    #[inline]
+    pub(crate) fn runs(&self, k: usize) -> impl Iterator<Item = std::ops::Range<usize>> + '_ {
+        let (count, len) = if self.is_block() {
+            (self.n[1], self.n[0])
+        } else {
+            (1, self.n[0] * self.n[1])
+        };
+        (0..count).map(move |j| {
+            let s = self.idx(0, j, k);
+            s..s + len
+        })
     }
 
     /// Index offsets from cell (i, j, k) to its periodic neighbours along
     /// each axis, (up, down). Offsets along different axes add (the axes
     /// wrap independently): id + up[d] + down[c] is the cell one up along d
-    /// and one down along c.
+    /// and one down along c. On a block the neighbours of interior cells
+    /// are stored (ghosts at the edges): no wrap.
     #[inline]
     pub(crate) fn deltas(&self, i: usize, j: usize, k: usize) -> ([isize; 3], [isize; 3]) {
+        let d = self.dims();
+        let s = [1, d[0] as isize, (d[0] * d[1]) as isize];
+        if self.is_block() {
+            return (s, s.map(|v| -v));
+        }
         let n = self.n;
-        let s = [1, n[0] as isize, (n[0] * n[1]) as isize];
         let v = [i, j, k];
         let up = |d: usize| {
             if v[d] + 1 == n[d] {
@@ -60,11 +133,45 @@ impl Grid {
     /// first cell (0, j, k): along a row only the x offsets change.
     #[inline]
     pub(crate) fn deltas_along(&self, i: usize, row: ([isize; 3], [isize; 3])) -> ([isize; 3], [isize; 3]) {
+        if self.is_block() {
+            return row;
+        }
         let n0 = self.n[0] as isize;
         let (mut p, mut m) = row;
         p[0] = if i as isize + 1 == n0 { -(n0 - 1) } else { 1 };
         m[0] = if i == 0 { n0 - 1 } else { -1 };
         (p, m)
+    }
+
+    /// Fill the ghosts of `a` on a block (nothing on the whole box).
+    pub(crate) fn exchange(&self, host: &HostV2, a: &mut [f64]) -> Result<(), PluginError> {
+        if self.is_block() {
+            host.exchange_halo(self.layout(), a)?;
+        }
+        Ok(())
+    }
+
+    /// The interior of `a` into `out` (the block's cells, x fastest).
+    pub(crate) fn interior_of(&self, a: &[f64], out: &mut [f64]) {
+        let mut o = 0;
+        for k in 0..self.n[2] {
+            for r in self.runs(k) {
+                out[o..o + r.len()].copy_from_slice(&a[r.clone()]);
+                o += r.len();
+            }
+        }
+    }
+
+    /// `a`'s interior from `src` (the block's cells, x fastest).
+    pub(crate) fn set_interior(&self, src: &[f64], a: &mut [f64]) {
+        let mut o = 0;
+        for k in 0..self.n[2] {
+            for r in self.runs(k) {
+                let l = r.len();
+                a[r].copy_from_slice(&src[o..o + l]);
+                o += l;
+            }
+        }
     }
 }
 
@@ -82,13 +189,13 @@ pub(crate) fn by_plane<V: Face, M: Fn(usize) -> V + Sync>(
     make: M,
 ) -> Result<(), PluginError> {
     let o = Shared::new(out);
-    let (n0, plane) = (g.n[0], g.n[0] * g.n[1]);
+    let n0 = g.n[0];
     planes(host, g, &|k| {
-        // SAFETY: plane k is this task's.
-        let out = unsafe { o.slice(k * plane, plane) };
         let mut v = make(k);
         let wide = wide_simd();
-        for (j, r) in out.chunks_exact_mut(n0).enumerate() {
+        for j in 0..g.n[1] {
+            // SAFETY: the rows of plane k are this task's.
+            let r = unsafe { o.slice(g.idx(0, j, k), n0) };
             if wide {
                 // SAFETY: the CPU has AVX2 (checked at run time).
                 unsafe { row_avx2(g, j, k, &mut v, r) };
@@ -99,9 +206,10 @@ pub(crate) fn by_plane<V: Face, M: Fn(usize) -> V + Sync>(
     })
 }
 
-/// `out[i] = f(out[i], [ins[0][i], …])` for every cell (or face) of the
-/// mesh, plane by plane on the runtime's pool: an element-wise pass, so
-/// the same bits as the serial loop.
+/// `out[i] = f(out[i], [ins[0][i], …])` for every stored cell (or face)
+/// of the mesh, ghosts included (consistent ghosts stay consistent), plane
+/// by plane on the runtime's pool: an element-wise pass, so the same bits
+/// as the serial loop.
 pub(crate) fn cellwise<const N: usize, F: Fn(f64, [f64; N]) -> f64 + Sync>(
     host: &HostV2,
     g: &Grid,
@@ -109,10 +217,11 @@ pub(crate) fn cellwise<const N: usize, F: Fn(f64, [f64; N]) -> f64 + Sync>(
     ins: [&[f64]; N],
     f: F,
 ) -> Result<(), PluginError> {
-    let plane = g.n[0] * g.n[1];
-    assert!(out.len() == plane * g.n[2] && ins.iter().all(|a| a.len() == out.len()));
+    let d = g.dims();
+    let plane = d[0] * d[1];
+    assert!(out.len() == plane * d[2] && ins.iter().all(|a| a.len() == out.len()));
     let o = Shared::new(out);
-    planes(host, g, &|k| {
+    host.par_for(d[2], |k| {
         let r = k * plane..(k + 1) * plane;
         // SAFETY: plane k is this task's.
         let out = unsafe { o.slice(r.start, plane) };
@@ -223,17 +332,71 @@ pub(crate) fn per_plane<T: Send + Copy + Default, F: Fn(usize) -> T + Sync>(
 /// The largest |a| over every cell, on the runtime's pool
 /// (the same values as a serial pass: neither depends on the order).
 pub(crate) fn abs_max(host: &HostV2, g: &Grid, a: &[f64]) -> Result<f64, PluginError> {
-    let plane = g.n[0] * g.n[1];
     let parts = per_plane(host, g, |k| {
-        a[k * plane..(k + 1) * plane].iter().fold(0.0f64, |m, v| m.max(v.abs()))
+        g.runs(k)
+            .fold(0.0f64, |m, r| a[r].iter().fold(m, |m, v| m.max(v.abs())))
     })?;
     Ok(parts.into_iter().fold(0.0f64, f64::max))
+}
+
+/// `v` reduced over the ranks on a block (as it is on the whole box).
+pub(crate) fn over_ranks(host: &HostV2, g: &Grid, op: ReduceV1, v: f64) -> Result<f64, PluginError> {
+    if !g.is_block() {
+        return Ok(v);
+    }
+    let mut a = [v];
+    host.reduce(op, &mut a)?;
+    Ok(a[0])
+}
+
+/// The box's sum of `f(i)` over the interior cells: each x line's sum,
+/// then the lines' sums in the global line order `j + ny k` (on a block,
+/// the host's `sum_lines`): the same bits on the whole box and on any
+/// grid of blocks.
+pub(crate) fn box_sum(host: &HostV2, g: &Grid, f: impl Fn(usize) -> f64) -> Result<f64, PluginError> {
+    let mut lines = Vec::with_capacity(g.n[1] * g.n[2]);
+    for k in 0..g.n[2] {
+        for j in 0..g.n[1] {
+            let r = g.idx(0, j, k);
+            let mut s = 0.0;
+            for i in r..r + g.n[0] {
+                s += f(i);
+            }
+            lines.push(s);
+        }
+    }
+    if g.is_block() {
+        host.sum_lines(&lines)
+    } else {
+        Ok(lines.iter().sum())
+    }
 }
 
 /// The smallest and largest face mean ½ (a[id] + a[lo]) over the faces of
 /// component `c`, plane by plane on the runtime's pool (min and max do not
 /// depend on the order they are taken in).
 pub(crate) fn face_extrema(host: &HostV2, g: &Grid, c: usize, a: &[f64]) -> Result<(f64, f64), PluginError> {
+    if g.is_block() {
+        // Each face and the cell below it (a ghost at the block's lower
+        // edges, which must be filled).
+        let below = g.deltas(0, 0, 0).1[c];
+        let parts = per_plane(host, g, |k| {
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for r in g.runs(k) {
+                for i in r {
+                    let v = 0.5 * (a[i] + a[i.wrapping_add_signed(below)]);
+                    lo = lo.min(v);
+                    hi = hi.max(v);
+                }
+            }
+            (lo, hi)
+        })?;
+        return Ok(parts
+            .into_iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (l, h)| {
+                (lo.min(l), hi.max(h))
+            }));
+    }
     let (n0, plane) = (g.n[0], g.n[0] * g.n[1]);
     let parts = per_plane(host, g, |k| {
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -333,6 +496,9 @@ mod tests {
         let g = Grid {
             n: [5, 3, 7],
             h: [1.0; 3],
+            halo: 0,
+            global: [5, 3, 7],
+            offset: [0; 3],
         };
         let a: Vec<f64> = (0..g.len()).map(|i| ((i * 37) % 101) as f64 * 0.01 - 0.3).collect();
         for c in 0..3 {

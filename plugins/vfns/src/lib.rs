@@ -39,6 +39,20 @@
 //!   thread, `cargo bench -p mesoflow-vfns --bench cit_mesh`: 238–246
 //!   ns per cell and Heun step against 171–183 explicit).
 //!
+//! * On a block of a distributed box (the setup's domain has ghost
+//!   layers): every array in the block's ghosted layout (`GhostedV1`, the
+//!   domain's halo), the arrays a step is given with their ghosts filled,
+//!   and the fields it returns too. Each stencil pass reads ghosts the
+//!   host's halo exchange filled; the projection's and the implicit
+//!   filter's transforms run x on the block and y and z on whole lines in
+//!   the host's pencils, the passes of the whole box's transforms line by
+//!   line; sums (the kinetic energy, the held mean momentum) are x-line
+//!   sums added in the global line order on the whole box too, and maxima
+//!   and minima are reduced over the ranks. So a block's values are the
+//!   whole box's, bit for bit (`tests/mpi.rs`,
+//!   `the_fluid_on_each_rank_s_block_is_the_whole_box_s_fluid_bit_for_bit`).
+//!   A checkpoint of a block restores that block.
+//!
 //! The step is bounded by the scheme's stability for central convection
 //! and diffusion together: the largest Δt at which no Fourier mode of the
 //! linearised scheme grows, with the largest face velocity per direction
@@ -61,7 +75,8 @@
 use std::f64::consts::PI;
 
 use mesoflow_abi::{
-    FluidFieldsV1, FluidModel, FluidStepV1, FootprintV1, HostV2, PluginError, Registration, SceneV1, Setup, Vec3Ref,
+    ArrayV1, ExtentV1, FluidFieldsV1, FluidModel, FluidStepV1, FootprintV1, HostV2, PencilV1, PluginError, ReduceV1,
+    Registration, SceneV1, Setup, Vec3Ref,
 };
 use mesoflow_fft::{Complex64, Fft3};
 use serde::{Deserialize, Serialize};
@@ -168,10 +183,30 @@ pub struct Vfns {
     scal2: Vec<f64>,
     phi1: Vec<f64>,
     spec: Vec<Complex64>,
+    /// On a block: the y and z pencils of the spectrum.
+    pencils: Option<BlockSpectrum>,
     max_div: f64,
     /// Wall time spent in projections and, within them, in the Poisson
     /// solve (FFT, divide, inverse FFT), in seconds: for benchmarks.
     pub timing: Timing,
+}
+
+/// A block's transforms: its interior as one real array, the spectrum's
+/// y and z pencils, and where this rank's part of the z pencil lies.
+struct BlockSpectrum {
+    real: Vec<f64>,
+    ys: Vec<Complex64>,
+    zs: Vec<Complex64>,
+    z: ExtentV1,
+}
+
+/// The half spectrum of the box `cells` as the host's transposes see it:
+/// complex values as (re, im) pairs.
+fn spectral_array(fft: &Fft3, cells: [usize; 3]) -> ArrayV1 {
+    ArrayV1 {
+        n: [fft.nxh, cells[1], cells[2]],
+        width: 2,
+    }
 }
 
 /// The checkpointed state (see `save_state`), read back.
@@ -265,6 +300,7 @@ impl Vfns {
     fn add_viscous(&mut self, scale: f64) -> Result<(), PluginError> {
         let g = self.g.clone();
         Self::divergence(&self.host, &g, &self.u, &mut self.scal)?;
+        g.exchange(&self.host, &mut self.scal)?;
         // The component as a constant (see `velocity_from`).
         struct Add<'a, const C: usize> {
             uc: &'a [f64],
@@ -296,7 +332,15 @@ impl Vfns {
             let Vfns {
                 m, m1, m2, host, scal, ..
             } = self;
-            Self::divergence(host, &g, into.of(m, m1, m2), scal)?;
+            let target = match into {
+                Slot::M => m,
+                Slot::M1 => m1,
+                Slot::M2 => m2,
+            };
+            for t in target.iter_mut() {
+                g.exchange(host, t)?;
+            }
+            Self::divergence(host, &g, target, scal)?;
         }
         if d_target.new.is_empty() {
             grid::cellwise(&self.host, &g, &mut self.scal, [], |s, []| (s - 0.0) / dt)?;
@@ -319,6 +363,7 @@ impl Vfns {
         };
         for (c, t) in target.iter_mut().enumerate() {
             each_face(&self.host, &g, c, t, true, [phi], |a, l| -(dt * (a[0] - l[0]) / g.h[c]))?;
+            g.exchange(&self.host, t)?;
         }
         self.timing.solve_s += solve;
         self.timing.project_s += t0.elapsed().as_secs_f64();
@@ -329,27 +374,39 @@ impl Vfns {
     /// The mean kinetic energy ½⟨m·u⟩ and the largest |u|/h (the largest
     /// |u| over h: division is monotonic, so the same value).
     fn ke_and_rate(&self) -> Result<(f64, f64), PluginError> {
-        // The sum in its serial order (its round-off is the monitor's);
-        // the maximum on the pool (it does not depend on the order).
+        // Each component's sum from its x-line sums in the global line
+        // order (the same bits on a block and on the whole box); the
+        // maximum on the pool (it does not depend on the order).
+        let g = &self.g;
         let mut ke = 0.0;
         let mut umax: f64 = 0.0;
         for c in 0..3 {
-            for (m, u) in self.m[c].iter().zip(&self.u[c]) {
-                ke += 0.5 * m * u;
-            }
-            umax = umax.max(grid::abs_max(&self.host, &self.g, &self.u[c])? / self.g.h[c]);
+            let (m, u) = (&self.m[c], &self.u[c]);
+            ke += grid::box_sum(&self.host, g, |i| 0.5 * m[i] * u[i])?;
+            let local = grid::abs_max(&self.host, g, u)?;
+            umax = umax.max(grid::over_ranks(&self.host, g, ReduceV1::Max, local)? / g.h[c]);
         }
-        Ok((ke / self.g.len() as f64, umax))
+        Ok((ke / g.global.iter().product::<usize>() as f64, umax))
+    }
+
+    /// Fill the velocity's ghosts on a block.
+    fn exchange_u(&mut self) -> Result<(), PluginError> {
+        for c in 0..3 {
+            self.g.exchange(&self.host, &mut self.u[c])?;
+        }
+        Ok(())
     }
 
     fn max_divergence_error(&mut self, d_target: Target<'_>) -> Result<f64, PluginError> {
         let g = self.g.clone();
         Self::divergence(&self.host, &g, &self.m, &mut self.scal)?;
-        let (scal, plane) = (&self.scal, g.n[0] * g.n[1]);
+        let scal = &self.scal;
         let parts = grid::per_plane(&self.host, &g, |k| {
-            (k * plane..(k + 1) * plane).fold(0.0, |m, i| f64::max(m, (scal[i] - d_target.at(i)).abs()))
+            g.runs(k)
+                .flatten()
+                .fold(0.0, |m, i| f64::max(m, (scal[i] - d_target.at(i)).abs()))
         })?;
-        Ok(parts.into_iter().fold(0.0, f64::max))
+        grid::over_ranks(&self.host, &g, ReduceV1::Max, parts.into_iter().fold(0.0, f64::max))
     }
 }
 
@@ -360,9 +417,12 @@ impl FluidModel for Vfns {
 
     fn new(setup: &Setup<'_>) -> Result<Self, PluginError> {
         let raw: RawConfig = setup.parse_config()?;
-        if !setup.domain.is_whole(&setup.scene.mesh) {
+        // Ghost layers mean the ghosted layout of a block (one rank's
+        // block may be the whole box); none, the whole box alone.
+        let whole = setup.domain.halo == 0;
+        if whole && !setup.domain.is_whole(&setup.scene.mesh) {
             return Err(PluginError::new(
-                "vfns solves the pressure by FFT over the whole box: a distributed block is not supported",
+                "vfns on a block of a distributed box needs at least one ghost layer (the domain's halo is 0)",
             ));
         }
         let initial = raw.initial.unwrap_or(Initial::Rest);
@@ -392,20 +452,40 @@ impl FluidModel for Vfns {
             viscous: raw.viscous.unwrap_or(DEFAULT_VISCOUS),
         };
         let mesh = setup.scene.mesh;
-        let g = Grid::new(&mesh);
+        let g = if whole {
+            Grid::new(&mesh)
+        } else {
+            Grid::block(&mesh, &setup.domain)
+        };
         let n = g.len();
         let (m2, gacc) = optional_arrays(&config, n);
+        let cells = g.global;
         let eig = [0, 1, 2].map(|d| {
-            let len = if d == 0 { mesh.cells[0] / 2 + 1 } else { mesh.cells[d] };
+            let len = if d == 0 { cells[0] / 2 + 1 } else { cells[d] };
             (0..len)
                 .map(|i| {
-                    let s = (PI * i as f64 / mesh.cells[d] as f64).sin();
+                    let s = (PI * i as f64 / cells[d] as f64).sin();
                     -4.0 * s * s / (mesh.spacing[d] * mesh.spacing[d])
                 })
                 .collect()
         });
-        let fft = Fft3::new(mesh.cells);
-        let spec = vec![Complex64::new(0.0, 0.0); fft.spectral_len()];
+        let fft = Fft3::new(cells);
+        let zero = Complex64::new(0.0, 0.0);
+        // The whole box's half spectrum, or on a block its x pencil's and
+        // the buffers of its y and z pencils.
+        let (spec, pencils) = if whole {
+            (vec![zero; fft.spectral_len()], None)
+        } else {
+            let a = spectral_array(&fft, cells);
+            let (ey, ez) = (setup.host.pencil(a, PencilV1::Y)?, setup.host.pencil(a, PencilV1::Z)?);
+            let pencils = BlockSpectrum {
+                real: vec![0.0; g.cells()],
+                ys: vec![zero; ey.count()],
+                zs: vec![zero; ez.count()],
+                z: ez,
+            };
+            (vec![zero; fft.nxh * g.n[1] * g.n[2]], Some(pencils))
+        };
         let mut me = Vfns {
             config,
             scene: setup.scene,
@@ -425,6 +505,7 @@ impl FluidModel for Vfns {
             scal2: vec![0.0; n],
             phi1: vec![0.0; n],
             spec,
+            pencils,
             max_div: 0.0,
             timing: Timing::default(),
         };
@@ -437,15 +518,18 @@ impl FluidModel for Vfns {
                 }
             }
             Initial::TaylorGreen => {
-                let l = mesh.lengths();
+                let l = setup.domain.lengths(mesh.spacing);
                 let (a, b) = (2.0 * PI / l[0], 2.0 * PI / l[1]);
                 let u0 = me.config.amplitude.unwrap_or(1.0);
+                let o = me.g.offset;
                 for k in 0..mesh.cells[2] {
                     for j in 0..mesh.cells[1] {
                         for i in 0..mesh.cells[0] {
                             let id = me.g.idx(i, j, k);
-                            let (xf, yc) = (i as f64 * mesh.spacing[0], (j as f64 + 0.5) * mesh.spacing[1]);
-                            let (xc, yf) = ((i as f64 + 0.5) * mesh.spacing[0], j as f64 * mesh.spacing[1]);
+                            // Global indices: the same values on a block.
+                            let (gi, gj) = ((o[0] + i) as f64, (o[1] + j) as f64);
+                            let (xf, yc) = (gi * mesh.spacing[0], (gj + 0.5) * mesh.spacing[1]);
+                            let (xc, yf) = ((gi + 0.5) * mesh.spacing[0], gj * mesh.spacing[1]);
                             me.m[0][id] = u0 * (a * xf).sin() * (b * yc).cos();
                             me.m[1][id] = -u0 * (a / b) * (a * xc).cos() * (b * yf).sin();
                         }
@@ -454,9 +538,15 @@ impl FluidModel for Vfns {
             }
         }
         for c in 0..3 {
+            let g = me.g.clone();
+            g.exchange(&me.host, &mut me.m[c])?;
             me.u[c].clone_from(&me.m[c]);
         }
         me.add_viscous(1.0)?;
+        for c in 0..3 {
+            let g = me.g.clone();
+            g.exchange(&me.host, &mut me.div_sigma[c])?;
+        }
         // The initial field's divergence error (target zero), for the
         // monitor's row of step 0.
         me.max_div = me.max_divergence_error(Target::ZERO)?;
@@ -512,7 +602,8 @@ impl FluidModel for Vfns {
             new: &self.af,
             w: 1.0,
         };
-        Self::velocity_from(&self.host, &self.g, &self.m, faf, &mut self.u)
+        Self::velocity_from(&self.host, &self.g, &self.m, faf, &mut self.u)?;
+        self.exchange_u()
     }
 
     fn accepts_exchange(&self) -> bool {
@@ -545,8 +636,12 @@ impl FluidModel for Vfns {
         let integrator = raw.integrator.unwrap_or(DEFAULT_INTEGRATOR);
         let viscous = raw.viscous.unwrap_or(DEFAULT_VISCOUS);
         let c = setup.scene.mesh.cells;
-        let n = c[0] * c[1] * c[2];
-        let spectral = (c[0] / 2 + 1) * c[1] * c[2];
+        // On a block: its ghosted arrays, its x pencil's spectrum and as
+        // much again for the y and z pencils, and its interior once more
+        // for the transforms.
+        let (halo, block) = (setup.domain.halo, usize::from(setup.domain.halo > 0));
+        let n = c.iter().map(|n| n + 2 * halo).product::<usize>() + block * c.iter().product::<usize>();
+        let spectral = (1 + block) * (setup.domain.cells[0] / 2 + 1) * c[1] * c[2];
         let mut arrays = 19;
         if integrator == Integrator::Rk3 {
             arrays += 3;
@@ -658,6 +753,14 @@ impl FluidModel for Vfns {
             let (lo, hi) = face_extrema(&self.host, g, c, af).expect(failed);
             af_min = af_min.min(lo);
             af_max = af_max.max(hi);
+        }
+        if g.is_block() {
+            // Every rank's extremes: the ranks take one step.
+            let mut hi = [umax[0], umax[1], umax[2], af_max];
+            self.host.reduce(ReduceV1::Max, &mut hi).expect(failed);
+            let mut lo = [af_min];
+            self.host.reduce(ReduceV1::Min, &mut lo).expect(failed);
+            (umax, af_max, af_min) = ([hi[0], hi[1], hi[2]], hi[3], lo[0]);
         }
         let nu = self.scene.nu;
         let a_at = |af: f64| -> [f64; 3] { std::array::from_fn(|c| 2.0 * (nu / af) / (h[c] * h[c])) };

@@ -3,13 +3,13 @@
 //! multipliers it shares with the projection), and the step that runs the
 //! integrator's stages with a projection each.
 
-use mesoflow_abi::{HostV2, PluginError};
-use mesoflow_fft::Complex64;
+use mesoflow_abi::{HostV2, PencilV1, PluginError, ReduceV1};
+use mesoflow_fft::{pairs, pairs_mut, Complex64};
 
 use crate::grid::{by_plane, cellwise, each_face, Grid, Target, V3};
 use crate::kernel::{self, Around, Face, FaceAf, StageIn};
 use crate::scheme::{stabiliser, Combine, Viscous};
-use crate::{Slot, Vfns};
+use crate::{BlockSpectrum, Slot, Vfns};
 
 impl Vfns {
     /// One stage of the integrator (see [`scheme`]) in one pass per
@@ -37,6 +37,7 @@ impl Vfns {
         let grav = self.scene.gravity;
         let nu = self.scene.nu;
         Self::divergence(&self.host, &g, &self.u, &mut self.scal)?;
+        g.exchange(&self.host, &mut self.scal)?;
         let Vfns {
             m: m0,
             m1,
@@ -75,6 +76,9 @@ impl Vfns {
     /// the Laplacian eigenvalue λ is `mult(λ, 1/N)` (None: zero), applied
     /// to `self.scal` (overwritten: the transform's scratch).
     pub(crate) fn spectral<F: Fn(f64, f64) -> Option<f64> + Sync>(&mut self, mult: F) -> Result<(), PluginError> {
+        if self.g.is_block() {
+            return self.spectral_on_block(mult);
+        }
         // A failed task (a panic caught by par_for) is reported, not lost.
         let failed = std::sync::atomic::AtomicBool::new(false);
         let par = |n: usize, f: &(dyn Fn(usize) + Sync)| {
@@ -97,6 +101,64 @@ impl Vfns {
             return Err(PluginError::new("the fluid's FFT failed"));
         }
         Ok(())
+    }
+
+    /// [`Vfns::spectral`] on a block: the x transforms of its interior,
+    /// the y and z transforms on whole lines in the spectrum's y and z
+    /// pencils (the host's transposes), the multiplier there, and back:
+    /// the passes of the whole box's `Fft3::convolve` line by line, the
+    /// same products, so the same bits. `self.scal2`'s ghosts are filled.
+    fn spectral_on_block<F: Fn(f64, f64) -> Option<f64>>(&mut self, mult: F) -> Result<(), PluginError> {
+        let Vfns {
+            g,
+            host,
+            fft,
+            eig,
+            scal,
+            scal2,
+            spec,
+            pencils,
+            ..
+        } = self;
+        let Some(BlockSpectrum { real, ys, zs, z }) = pencils.as_mut() else {
+            return Err(PluginError::new("a block without its pencils"));
+        };
+        let a = crate::spectral_array(fft, g.global);
+        let tr = |from: PencilV1, to: PencilV1, src: &[Complex64], dst: &mut [Complex64]| {
+            host.transpose(
+                a,
+                from,
+                to,
+                pairs(src).as_flattened(),
+                pairs_mut(dst).as_flattened_mut(),
+            )
+        };
+        let norm = 1.0 / g.global.iter().product::<usize>() as f64;
+        g.interior_of(scal, real);
+        fft.x_lines(real, spec);
+        tr(PencilV1::X, PencilV1::Y, spec, ys)?;
+        fft.lines(1, true, ys);
+        tr(PencilV1::Y, PencilV1::Z, ys, zs)?;
+        fft.lines(2, true, zs);
+        // This rank's part of the z pencil: (x, y) columns of whole z lines.
+        let ([ox, oy, _], [bx, _, nz]) = (z.offset, z.len);
+        for (col, line) in zs.chunks_exact_mut(nz.max(1)).enumerate() {
+            let (i, j) = (ox + col % bx.max(1), oy + col / bx.max(1));
+            for (k, v) in line.iter_mut().enumerate() {
+                let lam = eig[0][i] + eig[1][j] + eig[2][k];
+                *v = match mult(lam, norm) {
+                    None => Complex64::new(0.0, 0.0),
+                    Some(f) => *v * f,
+                };
+            }
+        }
+        fft.lines(2, false, zs);
+        tr(PencilV1::Z, PencilV1::Y, zs, ys)?;
+        fft.lines(1, false, ys);
+        tr(PencilV1::Y, PencilV1::X, ys, spec)?;
+        fft.x_lines_inverse(spec, real);
+        g.set_interior(real, scal2);
+        g.exchange(host, scal2)
     }
 
     /// `self.scal2` = H `self.scal`, the implicit viscous filter
@@ -152,7 +214,6 @@ impl Vfns {
         dt: f64,
         remove_mean_momentum: bool,
     ) -> Result<(Vec<f64>, [f64; 3]), PluginError> {
-        let n = self.g.len();
         let g = self.g.clone();
         let stages = self.config.integrator.stages();
         let implicit = self.config.viscous == Viscous::Implicit;
@@ -161,15 +222,13 @@ impl Vfns {
         // least the diffusivity ν/αf of every face, so every diffusive mode
         // is damped.
         let c = if implicit {
-            let plane = g.n[0] * g.n[1];
             let parts = crate::grid::per_plane(&self.host, &g, |k| {
-                let r = k * plane..(k + 1) * plane;
-                af_old[r.clone()]
-                    .iter()
-                    .chain(&af_new[r])
-                    .fold(f64::INFINITY, |m, a| m.min(*a))
+                g.runs(k).fold(f64::INFINITY, |m, r| {
+                    af_old[r.clone()].iter().chain(&af_new[r]).fold(m, |m, a| m.min(*a))
+                })
             })?;
             let af_min = parts.into_iter().fold(f64::INFINITY, f64::min);
+            let af_min = crate::grid::over_ranks(&self.host, &g, ReduceV1::Min, af_min)?;
             dt * self.scene.nu / af_min
         } else {
             0.0
@@ -189,6 +248,7 @@ impl Vfns {
                 w: st.reads_at,
             };
             Self::velocity_from(&self.host, &g, from.of(&self.m, &self.m1, &self.m2), faf, &mut self.u)?;
+            self.exchange_u()?;
             self.stage(from, to, st.combine, body, ex, faf, dt)?;
             let reference = if k == 0 { Slot::M } else { Slot::M1 };
             if implicit {
@@ -230,7 +290,8 @@ impl Vfns {
         let mut applied = body;
         if remove_mean_momentum {
             for c in 0..3 {
-                let mean = self.m[c].iter().sum::<f64>() / n as f64;
+                let mc = &self.m[c];
+                let mean = crate::grid::box_sum(&self.host, &g, |i| mc[i])? / g.global.iter().product::<usize>() as f64;
                 cellwise(&self.host, &g, &mut self.m[c], [], |v, []| v - mean)?;
                 applied[c] -= mean / dt;
             }
@@ -241,6 +302,7 @@ impl Vfns {
             w: 1.0,
         };
         Self::velocity_from(&self.host, &g, &self.m, faf, &mut self.u)?;
+        self.exchange_u()?;
 
         // Effective pressure gradient over the step: ρf ∇P, which for
         // explicit Heun is ρf (½ ∇φ1 + ∇ψ/Δt).
@@ -262,6 +324,11 @@ impl Vfns {
             self.div_sigma[c].fill(0.0);
         }
         self.add_viscous(rf)?;
+        // The fields the particles read, with their ghosts on a block.
+        for c in 0..3 {
+            g.exchange(&self.host, &mut self.grad_p[c])?;
+            g.exchange(&self.host, &mut self.div_sigma[c])?;
+        }
         self.max_div = self.max_divergence_error(d_target)?;
         let (ke, umax) = self.ke_and_rate()?;
         Ok((vec![ke, self.max_div, umax * dt], applied))
