@@ -563,6 +563,104 @@ fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_seri
     }
 }
 
+/// Whether the run in `dir` advanced the gas on the ranks' blocks (its
+/// fluid's exchanges counted in `summary.json`).
+fn fluid_on_blocks(dir: &std::path::Path) -> bool {
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    s["fluid_exchange_bytes"]["halo"].as_u64().is_some_and(|b| b > 0)
+}
+
+#[test]
+fn the_gas_on_the_ranks_blocks_is_the_serial_run_bit_for_bit() {
+    // `[parallel] fluid = "blocks"`: each rank advances its block of the
+    // gas (vfns), and its fields are assembled on every rank after each
+    // step. The coupled, colliding, filtered case with statistics for 100
+    // steps on 1 x 2, 3 x 1 and 2 x 2 with 2 threads per rank; the golden
+    // run's digests on 2 x 2; cit-smoke (the implicit viscous filter) on
+    // 2 x 2; a checkpoint of 2 ranks continued on 4 (blocks) and on 1.
+    let dir = tempfile::tempdir().unwrap();
+    let blocks = "fluid = \"blocks\"";
+    let s = run_alone(&coupled(100, ""), dir.path());
+    let want = results_with_statistics(&s);
+    for (np, grid, threads) in [(2, "1, 2", "1"), (3, "3, 1", "1"), (4, "2, 2", "2")] {
+        let c = coupled(100, &format!("[parallel]\ngrid = [{grid}]\n{blocks}"));
+        let out = dir.path().join(format!("b{np}-{threads}"));
+        run_on(np, &c, &out, &["--threads", threads]);
+        assert!(fluid_on_blocks(&out), "the gas ran on the blocks ({np} ranks)");
+        same(
+            &want,
+            &results_with_statistics(&out),
+            &format!("gas on blocks, {np} ranks on {grid}"),
+        );
+    }
+    // Without the option the gas is whole on every rank.
+    let out = dir.path().join("whole2");
+    run_on(2, &coupled(20, "[parallel]\ngrid = [1, 2]"), &out, &[]);
+    assert!(!fluid_on_blocks(&out), "the gas is whole without the option");
+
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/reference.txt");
+    let golden = std::fs::read_to_string(file).unwrap();
+    let c = TempCase::new(&format!("{GOLDEN_CASE}\n[parallel]\ngrid = [2, 2]\n{blocks}\n"));
+    let out = dir.path().join("golden");
+    run_on(4, &c, &out, &[]);
+    let got: String = golden_digests(&out)
+        .iter()
+        .map(|(n, d)| format!("{n} {d:016x}\n"))
+        .collect();
+    assert_eq!(got, golden, "the golden run with the gas on 2 x 2 blocks");
+
+    let smoke = std::fs::read_to_string(case("cit-smoke.toml")).unwrap();
+    let mut text = smoke.replace("end = 40.0", "end = 0.65");
+    text = text.replace("statistics_start = 10.0", "statistics_start = 0.0");
+    assert!(text.contains("end = 0.65") && text.contains("statistics_start = 0.0"));
+    let s = run_alone(&TempCase::new(&text), &dir.path().join("smoke"));
+    let out = dir.path().join("smoke-b4");
+    run_on(4, &TempCase::new(&format!("{text}\n[parallel]\n{blocks}\n")), &out, &[]);
+    assert!(fluid_on_blocks(&out), "cit-smoke's gas ran on the blocks");
+    same(
+        &results_with_statistics(&s),
+        &results_with_statistics(&out),
+        "cit-smoke with the gas on 4 blocks",
+    );
+
+    continues_as_uninterrupted(
+        &coupled(60, &format!("[parallel]\n{blocks}")),
+        31,
+        60,
+        results_with_statistics,
+    );
+}
+
+#[test]
+fn a_fluid_that_cannot_run_on_blocks_runs_whole_and_says_so() {
+    // The prescribed flow's state is not a cell state: with `fluid =
+    // "blocks"` rank 0 says the gas advances whole, and the run is the
+    // serial one.
+    let fluid = "flow = \"taylor-green\"\namplitude = 10.0";
+    let dir = tempfile::tempdir().unwrap();
+    let s = run_alone(&gas_in(fluid, "[drag]\nmodel = \"stokes\""), dir.path());
+    let c = gas_in(fluid, "[drag]\nmodel = \"stokes\"\n[parallel]\nfluid = \"blocks\"");
+    let out = dir.path().join("r2");
+    let file = c.file.display().to_string();
+    let out_s = out.display().to_string();
+    let o = mpirun(2, &bin(), &["run", &file, "--out", &out_s, "-q"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert_eq!(
+        err.matches("advances the whole box on every rank").count(),
+        1,
+        "one message, from rank 0: {err}"
+    );
+    assert!(err.contains("not a cell state"), "{err}");
+    assert!(!fluid_on_blocks(&out));
+    same(
+        &results(&s),
+        &results(&out),
+        "the prescribed flow asked for blocks, on 2 ranks",
+    );
+}
+
 #[test]
 fn the_golden_run_on_several_ranks_has_the_committed_digests() {
     // The digests of tests/golden/reference.txt (the serial run's), from

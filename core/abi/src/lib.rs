@@ -48,6 +48,7 @@
 // `#[sabi_trait]` (abi_stable 0.11) generates impls inside a const block.
 #![allow(non_local_definitions)]
 
+pub mod cell_state;
 mod collision;
 mod comm;
 mod drag;
@@ -60,6 +61,7 @@ mod statistics;
 mod types;
 
 pub use abi_stable;
+pub use cell_state::{encode_cells, CellState};
 pub use collision::*;
 pub use comm::*;
 pub use drag::*;

@@ -707,6 +707,12 @@ fn write_summary(
             "halo": halo,
             "transposes": transposes,
         })),
+        // The same for the fluid on rank 0's block (its halo exchanges and
+        // its transforms' transposes), when the gas runs on blocks.
+        "fluid_exchange_bytes": sim.fluid_traffic().map(|[halo, transposes]| serde_json::json!({
+            "halo": halo,
+            "transposes": transposes,
+        })),
         "checkpoints": sim.timers.checkpoints,
         "checkpoint_s": sim.timers.checkpoint.as_secs_f64(),
         "stages": stages,

@@ -315,12 +315,15 @@ fn run_in(
     let mut last_checkpoint = Instant::now();
     let write_checkpoint = |sim: &mut Simulation, out: &mut Option<Outputs>| -> Result<PathBuf> {
         let path = checkpoint::file_name(&dir, sim.clock.step);
+        // The gas's state gathered from the ranks' blocks (every rank
+        // together), or the model's own.
+        let mut fluid = sim.fluid_state_gathered()?;
         sim.global(|g| {
             let Some(out) = out else { return Ok(()) };
             out.flush_statistics(g)?;
             checkpoint::write(
                 &path,
-                &g.checkpoint_state()?,
+                &g.checkpoint_state(fluid.take())?,
                 &g.checkpoint_arrays(),
                 &out.save_state(),
                 digest,

@@ -403,21 +403,34 @@ fn distributed(
     // output and statistics sample it sends its particles' records (id,
     // key, 14 values) to rank 0, which receives everyone's and builds the
     // whole particle arrays (14 values) and their order (2 words).
+    // The gas on the ranks' blocks (a fluid model that takes a block, as
+    // vfns does): the fluid's arrays in proportion to the block, its 12
+    // field arrays assembled whole on every rank after each step, and the
+    // block's ghosted αf (2) and exchange source (3).
     let per_particle: u64 = fp.shares.iter().map(|s| s.particle_bytes).sum();
-    let whole = |b: u64| b.saturating_sub(per_particle) as f64 + per_particle as f64 * share + base as f64;
+    let fluid: u64 = fp
+        .shares
+        .iter()
+        .filter(|s| s.what.starts_with("[fluid]"))
+        .map(|s| s.bytes)
+        .sum();
+    let n_cells = cells.iter().product::<usize>() as f64;
+    let gas = fluid as f64 * share + 8.0 * n_cells * (12.0 + 5.0 * share);
+    let whole =
+        |b: u64| b.saturating_sub(per_particle + fluid) as f64 + per_particle as f64 * share + gas + base as f64;
     let record = (3 + PARTICLE_VALUES + 4) as f64;
     let gathered = case.scene.n_particles as f64 * 8.0 * (record * (1.0 + share) + 14.0 + 2.0);
     let g = |b: f64| b / (1u64 << 30) as f64;
     writeln!(
         o,
-        "  today (the gas not yet distributed): about {:.3} GiB per rank while stepping (the particles' arrays divided, the gas's and the coupling's whole on every rank), {:.3} GiB on rank 0 at an output or statistics sample (every particle gathered, the statistics model's scratch)",
+        "  today (the gas on blocks, its fields assembled whole): about {:.3} GiB per rank while stepping (the particles' and the fluid model's arrays divided; the fluid's 12 fields, assembled on every rank after each step, and the coupling's whole), {:.3} GiB on rank 0 at an output or statistics sample (every particle gathered, the statistics model's scratch)",
         g(whole(stepping)),
         g(whole(peak) + gathered)
     )?;
     match mesoflow::Simulation::distributable(case) {
         Ok(()) => writeln!(
             o,
-            "  runs distributed: `mpirun -np {n} mesoflow run {}` (the same results as on one rank, bit for bit; so far every rank also advances the whole gas and builds the whole particle set when the run starts, and rank 0 gathers it at each output and statistics sample)",
+            "  runs distributed: `mpirun -np {n} mesoflow run {}` (the same results as on one rank, bit for bit; so far every rank also holds the gas's fields whole, builds the whole particle set and the whole gas when the run starts, and rank 0 gathers the particles at each output and statistics sample)",
             case.file
         )?,
         Err(e) => writeln!(o, "  not runnable on several ranks yet: {e}")?,

@@ -209,7 +209,8 @@ fn spectral_array(fft: &Fft3, cells: [usize; 3]) -> ArrayV1 {
     }
 }
 
-/// The checkpointed state (see `save_state`), read back.
+/// The state of a checkpoint written before cell states, read back
+/// (postcard of these fields).
 #[derive(serde::Deserialize)]
 struct State {
     n: u64,
@@ -217,21 +218,6 @@ struct State {
     af: Vec<f64>,
     grad_p: V3,
     div_sigma: V3,
-    max_div: f64,
-}
-
-/// The checkpointed state as written: the same fields in the same order as
-/// [`State`] (so the same bytes), borrowed, so that saving holds one
-/// encoded copy and not a clone besides. The face αf and the velocity are
-/// not stored: they are αf's face means and m over them at the end of
-/// every step, recomputed on restore to the same bits.
-#[derive(serde::Serialize)]
-struct StateRef<'a> {
-    n: u64,
-    m: [&'a [f64]; 3],
-    af: &'a [f64],
-    grad_p: [&'a [f64]; 3],
-    div_sigma: [&'a [f64]; 3],
     max_div: f64,
 }
 
@@ -387,6 +373,37 @@ impl Vfns {
             umax = umax.max(grid::over_ranks(&self.host, g, ReduceV1::Max, local)? / g.h[c]);
         }
         Ok((ke / g.global.iter().product::<usize>() as f64, umax))
+    }
+
+    /// The state of a checkpoint written before cell states (postcard).
+    fn restore_postcard(&mut self, bytes: &[u8]) -> Result<(), PluginError> {
+        let st: State = postcard::from_bytes(bytes)
+            .map_err(|e| PluginError::new(format!("the checkpointed state is unreadable: {e}")))?;
+        let n = self.g.len();
+        let fits = |v: &V3| v.iter().all(|c| c.len() == n);
+        if st.n != n as u64 || st.af.len() != n || ![&st.m, &st.grad_p, &st.div_sigma].iter().all(|v| fits(v)) {
+            return Err(PluginError::new(format!(
+                "the checkpointed state is for {} cells; this mesh has {n}",
+                st.n
+            )));
+        }
+        self.m = st.m;
+        self.af = st.af;
+        self.grad_p = st.grad_p;
+        self.div_sigma = st.div_sigma;
+        self.max_div = st.max_div;
+        self.velocity_after_restore()
+    }
+
+    /// u = m over the face αf of the restored state (ghosts filled).
+    fn velocity_after_restore(&mut self) -> Result<(), PluginError> {
+        let faf = FaceAf {
+            old: &self.af,
+            new: &self.af,
+            w: 1.0,
+        };
+        Self::velocity_from(&self.host, &self.g, &self.m, faf, &mut self.u)?;
+        self.exchange_u()
     }
 
     /// Fill the velocity's ghosts on a block.
@@ -564,46 +581,84 @@ impl FluidModel for Vfns {
     /// Everything a step reads that the previous one left: the momentum,
     /// αf, the pressure gradient and viscous stress the particles see, and
     /// the divergence monitor (the velocity and the face αf follow from m
-    /// and αf, and are recomputed on restore).
+    /// and αf, and are recomputed on restore), as a cell state
+    /// ([`mesoflow_abi::CellState`]: the header the divergence monitor,
+    /// then 10 arrays of the interior cells), which the runtime assembles
+    /// from the ranks' blocks into the whole box's.
     fn save_state(&self) -> Result<Vec<u8>, PluginError> {
-        let st = StateRef {
-            n: self.g.len() as u64,
-            m: r3(&self.m),
-            af: &self.af,
-            grad_p: r3(&self.grad_p),
-            div_sigma: r3(&self.div_sigma),
-            max_div: self.max_div,
-        };
-        // Sized up front (16 arrays and a few words) so the buffer never
-        // doubles past the state.
-        let cap = 10 * 8 * self.g.len() + 256;
-        postcard::to_extend(&st, Vec::with_capacity(cap))
-            .map_err(|e| PluginError::new(format!("cannot encode the state: {e}")))
+        let g = &self.g;
+        let arrays: [&[f64]; 10] = [
+            &self.m[0],
+            &self.m[1],
+            &self.m[2],
+            &self.af,
+            &self.grad_p[0],
+            &self.grad_p[1],
+            &self.grad_p[2],
+            &self.div_sigma[0],
+            &self.div_sigma[1],
+            &self.div_sigma[2],
+        ];
+        let header = self.max_div.to_le_bytes();
+        if !g.is_block() {
+            return Ok(mesoflow_abi::encode_cells(&header, &arrays));
+        }
+        let interior: Vec<Vec<f64>> = arrays
+            .iter()
+            .map(|a| {
+                let mut v = vec![0.0; g.cells()];
+                g.interior_of(a, &mut v);
+                v
+            })
+            .collect();
+        let views: Vec<&[f64]> = interior.iter().map(|v| v.as_slice()).collect();
+        Ok(mesoflow_abi::encode_cells(&header, &views))
     }
 
     fn restore_state(&mut self, bytes: &[u8]) -> Result<(), PluginError> {
-        let st: State = postcard::from_bytes(bytes)
+        let g = self.g.clone();
+        if !mesoflow_abi::CellState::is_cell_state(bytes) {
+            // A checkpoint of an earlier version (postcard), whole box only.
+            if g.is_block() {
+                return Err(PluginError::new(
+                    "the checkpointed state is not a cell state: a block restores from one",
+                ));
+            }
+            return self.restore_postcard(bytes);
+        }
+        let st = mesoflow_abi::CellState::decode(bytes)
             .map_err(|e| PluginError::new(format!("the checkpointed state is unreadable: {e}")))?;
-        let n = self.g.len();
-        let fits = |v: &V3| v.iter().all(|c| c.len() == n);
-        if st.n != n as u64 || st.af.len() != n || ![&st.m, &st.grad_p, &st.div_sigma].iter().all(|v| fits(v)) {
+        let n = g.cells();
+        if st.arrays.len() != 10 || st.header.len() != 8 || st.arrays.iter().any(|a| a.len() != n) {
             return Err(PluginError::new(format!(
-                "the checkpointed state is for {} cells; this mesh has {n}",
-                st.n
+                "the checkpointed state is {} arrays of {} cells and {} header bytes; this mesh has 10 of {n} and 8",
+                st.arrays.len(),
+                st.arrays.first().map_or(0, |a| a.len()),
+                st.header.len()
             )));
         }
-        self.m = st.m;
-        self.af = st.af;
-        self.grad_p = st.grad_p;
-        self.div_sigma = st.div_sigma;
-        self.max_div = st.max_div;
-        let faf = FaceAf {
-            old: &self.af,
-            new: &self.af,
-            w: 1.0,
+        let mut it = st.arrays.iter();
+        let targets: [&mut Vec<f64>; 10] = {
+            let Vfns {
+                m,
+                af,
+                grad_p,
+                div_sigma,
+                ..
+            } = self;
+            let [m0, m1, m2] = m;
+            let [g0, g1, g2] = grad_p;
+            let [s0, s1, s2] = div_sigma;
+            [m0, m1, m2, af, g0, g1, g2, s0, s1, s2]
         };
-        Self::velocity_from(&self.host, &self.g, &self.m, faf, &mut self.u)?;
-        self.exchange_u()
+        for t in targets {
+            if let Some(a) = it.next() {
+                g.set_interior(a, t);
+                g.exchange(&self.host, t)?;
+            }
+        }
+        self.max_div = f64::from_le_bytes(st.header.as_slice().try_into().unwrap_or([0; 8]));
+        self.velocity_after_restore()
     }
 
     fn accepts_exchange(&self) -> bool {
@@ -651,7 +706,9 @@ impl FluidModel for Vfns {
         }
         Ok(Some(FootprintV1 {
             bytes: (arrays * 8 * n + 16 * spectral + 8 * (c[0] + c[1] + c[2])) as u64,
-            checkpoint_bytes: (10 * 8 * n) as u64,
+            // Encoded from the arrays (on a block, from copies of their
+            // interiors).
+            checkpoint_bytes: ((10 + 10 * block) * 8 * c.iter().product::<usize>()) as u64,
         }))
     }
 

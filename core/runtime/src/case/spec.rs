@@ -402,6 +402,22 @@ pub struct ParallelSpec {
     /// on every rank). Absent: chosen for the number of ranks (the least
     /// ghost volume).
     pub grid: Option<[u64; 2]>,
+    /// Where the gas is advanced: `"whole"` (the default: every rank
+    /// advances the whole box) or `"blocks"` (each rank its block, when
+    /// the fluid model takes one; its fields assembled on every rank after
+    /// each step). The same results either way, bit for bit.
+    pub fluid: Option<FluidPlacement>,
+}
+
+/// `[parallel] fluid`: where a distributed run advances the gas.
+#[derive(Deserialize, Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum FluidPlacement {
+    /// Every rank advances the whole box.
+    #[default]
+    Whole,
+    /// Each rank advances its block.
+    Blocks,
 }
 
 /// The whole case file as written.

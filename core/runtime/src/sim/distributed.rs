@@ -43,6 +43,12 @@ pub struct Distributed {
     block_filter: Option<FilterV1Box>,
     /// The host the block filter was built with (its exchanges' counts).
     block_host: HostV2,
+    /// The gas on this rank's block, when the fluid model takes one
+    /// (none: every rank advances the whole box).
+    pub(super) fluid_block: Option<super::fluid_blocks::FluidOnBlock>,
+    /// The host the fluid on the block was built with (its exchanges'
+    /// counts).
+    fluid_host: HostV2,
     owners: Owners,
     /// Each own particle's key: the cell of the last sort (or 0) and its
     /// place there (or in the whole array).
@@ -217,6 +223,13 @@ impl Simulation {
         let cart: &'static Cart<'static> = Box::leak(Box::new(cart));
         let block_host = crate::host::host_on(self.host.n_threads, cart);
         let block_filter = self.block_filter(cart, registry, block_host)?;
+        // The fluid's own host: the block filter's counts stay its own.
+        let fluid_host = crate::host::host_on(self.host.n_threads, cart);
+        let fluid_block = if self.case.spec.parallel.fluid == Some(crate::case::FluidPlacement::Blocks) {
+            self.fluid_on_block(cart, registry, fluid_host)?
+        } else {
+            None
+        };
         let mesh = self.mesh;
         let n = self.particles.len();
         // The serial array's order is the key until the next sort.
@@ -228,6 +241,8 @@ impl Simulation {
             cart,
             block_filter,
             block_host,
+            fluid_block,
+            fluid_host,
             key_cell: Vec::new(),
             key_place: Vec::new(),
             d_max,
@@ -323,6 +338,15 @@ impl Simulation {
     /// `[halo exchanges, transposes]`.
     pub fn plugin_traffic(&self) -> Option<[u64; 2]> {
         self.dist.as_ref().and_then(|d| crate::host::sent_away(&d.block_host))
+    }
+
+    /// The bytes the fluid's exchanges on the block sent to other ranks so
+    /// far, `[halo exchanges, transposes]` (none: no fluid on blocks).
+    pub fn fluid_traffic(&self) -> Option<[u64; 2]> {
+        self.dist
+            .as_ref()
+            .filter(|d| d.fluid_block.is_some())
+            .and_then(|d| crate::host::sent_away(&d.fluid_host))
     }
 
     /// Hold the particles `cols` (this rank's, in the serial order), with

@@ -124,7 +124,11 @@ impl Simulation {
                 remove_mean_momentum: false,
             }
         };
-        let report = rerr(self.fluid.advance(step), "stage fluid")?;
+        let report = if self.fluid_block().is_some() {
+            super::fluid_blocks::advance_on_block(&mut self.fluid, &mut self.dist, &step)?
+        } else {
+            rerr(self.fluid.advance(step), "stage fluid")?
+        };
         if report.monitors.len() != self.fluid_monitor_names.len() {
             bail!(
                 "stage fluid: the fluid solver reported {} monitor values for {} names",

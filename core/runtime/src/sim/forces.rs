@@ -24,12 +24,15 @@ pub(super) fn validated_fields<'a>(fluid: &'a FluidV2Box, n: usize, model: &str)
 
 impl Simulation {
     /// The fluid's current fields.
+    /// The fluid's current fields (the whole box's: on the ranks' blocks,
+    /// assembled from them after every step).
     pub fn fluid_fields(&self) -> Result<FluidFieldsV1<'_>> {
-        validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)
+        super::fluid_blocks::fields_of(&self.fluid, &self.dist, self.mesh.n_cells(), &self.case.fluid.model)
     }
 
     pub(super) fn interpolate(&mut self) -> Result<()> {
-        let fields = validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?;
+        let fields =
+            super::fluid_blocks::fields_of(&self.fluid, &self.dist, self.mesh.n_cells(), &self.case.fluid.model)?;
         let mesh = self.mesh;
         let p = &self.particles;
         let pos = [p.x[0].as_slice(), p.x[1].as_slice(), p.x[2].as_slice()];

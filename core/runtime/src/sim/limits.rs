@@ -53,7 +53,10 @@ impl Simulation {
         } else {
             &[]
         };
-        let f = rerr(self.fluid.time_step_limit(1.0, alpha_f.into()), "fluid")?;
+        let f = match self.fluid_block() {
+            Some(on) => self.fluid_limit_on_block(on, alpha_f)?,
+            None => rerr(self.fluid.time_step_limit(1.0, alpha_f.into()), "fluid")?,
+        };
         let mut v = vec![Limit {
             dt: f.dt,
             name: f.name.into_string(),

@@ -56,8 +56,8 @@ use abi_stable::std_types::RResult;
 use anyhow::{anyhow, bail, Result};
 use mesoflow_abi::{
     CollisionScalesV1, DomainV1, DragInputV1, DragOutputV1, DragV1Box, FieldV1, FilterV1Box, FluidFieldsV1,
-    FluidStepV1, FluidV2Box, HostV2, MeshV1, ModelSetupV3, PluginError, SnapshotV1, StatisticsV1Box, TableV1, Vec3Mut,
-    Vec3Ref,
+    FluidReportV1, FluidStepV1, FluidV2Box, HostV2, MeshV1, ModelSetupV3, PluginError, SnapshotV1, StatisticsV1Box,
+    TableV1, TimeLimitV1, Vec3Mut, Vec3Ref,
 };
 use rayon::prelude::*;
 
@@ -72,6 +72,7 @@ use crate::spans::Part;
 mod advance;
 pub mod distributed;
 mod exchange;
+mod fluid_blocks;
 mod response;
 pub use response::{phi3, Response};
 pub mod footprint;

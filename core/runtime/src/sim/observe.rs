@@ -1,6 +1,5 @@
 //! What the outputs, monitors and statistics read from the state.
 
-use super::forces::validated_fields;
 use super::*;
 
 impl Simulation {
@@ -43,7 +42,8 @@ impl Simulation {
 
     /// The state as the statistics model sees it.
     pub(super) fn snapshot(&self) -> Result<SnapshotV1<'_>> {
-        let fluid = validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?;
+        let fluid =
+            super::fluid_blocks::fields_of(&self.fluid, &self.dist, self.mesh.n_cells(), &self.case.fluid.model)?;
         let p = &self.particles;
         Ok(SnapshotV1 {
             time: self.clock.time,

@@ -29,7 +29,6 @@
 //! mass over φ) is taken out of every particle's A and B.
 
 use super::advance::phi12;
-use super::forces::validated_fields;
 use super::*;
 
 /// φ₃(z) = (z²/2 − z + 1 − e^(−z))/z³, accurate for all z ≥ 0 (a series
@@ -235,7 +234,7 @@ impl Simulation {
         if self.coupling.response.is_none() {
             return Ok(());
         }
-        let f = validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?;
+        let f = super::fluid_blocks::fields_of(&self.fluid, &self.dist, self.mesh.n_cells(), &self.case.fluid.model)?;
         if let Some(r) = &mut self.coupling.response {
             // Into the rate's own arrays (no allocation per step).
             for (dst, src) in r.rate.iter_mut().zip(f.velocity.slices()) {
@@ -258,7 +257,7 @@ impl Simulation {
         else {
             return Ok(());
         };
-        let f = validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?;
+        let f = super::fluid_blocks::fields_of(&self.fluid, &self.dist, self.mesh.n_cells(), &self.case.fluid.model)?;
         let nc = self.mesh.n_cells();
         let [nx, ny, _] = self.mesh.cells;
         let dt = self.clock.dt;

@@ -25,8 +25,10 @@ impl Simulation {
     }
 
     /// The rest of the state at a step boundary, for a checkpoint (with
-    /// [`Simulation::checkpoint_arrays`], the complete state).
-    pub fn checkpoint_state(&self) -> Result<crate::checkpoint::SimState> {
+    /// [`Simulation::checkpoint_arrays`], the complete state); `fluid`, the
+    /// fluid's state when it was gathered from the ranks' blocks
+    /// ([`Simulation::fluid_state_gathered`]; none: the model's own).
+    pub fn checkpoint_state(&self, fluid: Option<Vec<u8>>) -> Result<crate::checkpoint::SimState> {
         let c = &self.coupling;
         let mut contacts = Vec::new();
         let mut history = Vec::new();
@@ -75,7 +77,10 @@ impl Simulation {
             contacts,
             history_len: history_len as u64,
             history,
-            fluid: rerr(self.fluid.save_state(), "checkpoint: fluid")?,
+            fluid: match fluid {
+                Some(bytes) => bytes.into(),
+                None => rerr(self.fluid.save_state(), "checkpoint: fluid")?,
+            },
             statistics,
             fluid_monitors: self.fluid_monitors.clone(),
             timers: std::iter::once(self.timers.stepping)

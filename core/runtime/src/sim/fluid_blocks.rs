@@ -1,0 +1,332 @@
+//! The gas on the ranks' blocks: in a distributed run, a fluid model that
+//! takes a block (a setup whose domain has ghost layers) and whose state
+//! is a [`CellState`] advances only its rank's block. The runtime hands it
+//! the block's αf and exchange source with their ghosts (periodic images
+//! from the assembled deposit), assembles its fields from every rank's
+//! block after each step — so interpolation, outputs and statistics read
+//! the whole fluid as before — and, for a checkpoint, gathers its state
+//! to rank 0 as the whole box's cell state, the state the same model saves
+//! on one process. A fluid model that refuses a block, or whose state is
+//! not a cell state, advances the whole box on every rank, as before (rank
+//! 0 says why).
+
+use mesoflow_abi::{encode_cells, CellState, GhostedV1};
+
+use send_wrapper::SendWrapper;
+
+use super::distributed::Distributed;
+use super::*;
+use crate::parallel::Cart;
+
+/// A rank's gas on its block.
+pub struct FluidOnBlock {
+    /// The block's ghosted layout (the decomposition's halo).
+    layout: GhostedV1,
+    /// The whole box's cell behind each stored cell of the block (ghosts:
+    /// their periodic images).
+    image: Vec<usize>,
+    /// The whole box's cell of each interior cell of the block, in order.
+    interior: Vec<usize>,
+    /// The fields assembled from the blocks: velocity, momentum, pressure
+    /// gradient and viscous stress, 3 components each (empty as the model
+    /// leaves them).
+    fields: [Vec<f64>; 12],
+    /// The block's αf at the step's start and end, and its exchange
+    /// source, with ghosts (kept between steps).
+    inputs: [Vec<f64>; 5],
+}
+
+impl FluidOnBlock {
+    fn new(cart: &Cart<'_>) -> FluidOnBlock {
+        let b = cart.block;
+        let n = cart.decomp.global;
+        let layout = GhostedV1 {
+            cells: b.cells,
+            halo: cart.decomp.limits.halo,
+        };
+        let h = layout.halo as isize;
+        let wrap = |v: isize, d: usize| (v + b.offset[d] as isize).rem_euclid(n[d] as isize) as usize;
+        let mut image = Vec::with_capacity(layout.len());
+        for k in -h..b.cells[2] as isize + h {
+            for j in -h..b.cells[1] as isize + h {
+                for i in -h..b.cells[0] as isize + h {
+                    image.push(wrap(i, 0) + n[0] * (wrap(j, 1) + n[1] * wrap(k, 2)));
+                }
+            }
+        }
+        let mut interior = Vec::with_capacity(b.len());
+        for k in 0..b.cells[2] as isize {
+            for j in 0..b.cells[1] as isize {
+                for i in 0..b.cells[0] as isize {
+                    interior.push(image[layout.at(i, j, k)]);
+                }
+            }
+        }
+        FluidOnBlock {
+            layout,
+            image,
+            interior,
+            fields: Default::default(),
+            inputs: Default::default(),
+        }
+    }
+
+    /// The interior values of the ghosted block field `a`.
+    fn interior_of(&self, a: &[f64]) -> Vec<f64> {
+        let b = self.layout.cells;
+        let mut out = Vec::with_capacity(b.iter().product());
+        for k in 0..b[2] as isize {
+            for j in 0..b[1] as isize {
+                let s = self.layout.at(0, j, k);
+                out.extend_from_slice(&a[s..s + b[0]]);
+            }
+        }
+        out
+    }
+
+    /// The block's ghosted copy of the whole box's `whole` into `out`
+    /// (empty stays empty).
+    fn ghosted(&self, whole: &[f64], out: &mut Vec<f64>) {
+        out.clear();
+        if !whole.is_empty() {
+            out.extend(self.image.iter().map(|&g| whole[g]));
+        }
+    }
+
+    /// The whole box's fields, assembled on every rank from each rank's
+    /// block of `f`.
+    fn assemble(&mut self, cart: &Cart<'_>, f: &FluidFieldsV1<'_>) -> Result<()> {
+        let parts = [f.velocity, f.momentum, f.grad_p, f.div_sigma];
+        for (k, v) in parts.iter().enumerate() {
+            for (c, a) in v.slices().iter().enumerate() {
+                // Whether a component is empty is the model's, the same on
+                // every rank.
+                if a.is_empty() {
+                    self.fields[3 * k + c].clear();
+                    continue;
+                }
+                if a.len() != self.layout.len() {
+                    bail!(
+                        "a field of the fluid model on this rank's block has {} values; its ghosted block has {}",
+                        a.len(),
+                        self.layout.len()
+                    );
+                }
+                let own = self.interior_of(a);
+                self.fields[3 * k + c] = cart.assemble(&own);
+            }
+        }
+        Ok(())
+    }
+
+    /// The assembled fields, as the model's are read.
+    pub fn fields(&self) -> FluidFieldsV1<'_> {
+        let v = |k: usize| Vec3Ref::new(&self.fields[3 * k], &self.fields[3 * k + 1], &self.fields[3 * k + 2]);
+        FluidFieldsV1 {
+            velocity: v(0),
+            momentum: v(1),
+            grad_p: v(2),
+            div_sigma: v(3),
+        }
+    }
+}
+
+/// The gas on this rank's block of `dist`, if it is there.
+pub(super) fn on_block(dist: &Option<SendWrapper<Distributed>>) -> Option<&FluidOnBlock> {
+    dist.as_ref().and_then(|d| d.fluid_block.as_ref())
+}
+
+/// The fluid's fields: on this rank's block of `dist`, those assembled
+/// from the blocks; otherwise `fluid`'s own, checked against the `n`
+/// cells of the mesh.
+pub(super) fn fields_of<'a>(
+    fluid: &'a FluidV2Box,
+    dist: &'a Option<SendWrapper<Distributed>>,
+    n: usize,
+    model: &str,
+) -> Result<FluidFieldsV1<'a>> {
+    match on_block(dist) {
+        Some(on) => Ok(on.fields()),
+        None => super::forces::validated_fields(fluid, n, model),
+    }
+}
+
+/// The fluid step of `fluid` on this rank's block of `dist`: its inputs
+/// with their ghosts, the step, and the fields assembled after it.
+/// `step`'s arrays are the whole box's.
+pub(super) fn advance_on_block(
+    fluid: &mut FluidV2Box,
+    dist: &mut Option<SendWrapper<Distributed>>,
+    step: &FluidStepV1<'_>,
+) -> Result<FluidReportV1> {
+    let Some(d) = dist.as_mut() else {
+        bail!("no block to advance the fluid on")
+    };
+    let cart = d.cart();
+    let Some(on) = d.fluid_block.as_mut() else {
+        bail!("no block to advance the fluid on")
+    };
+    let mut inputs = std::mem::take(&mut on.inputs);
+    on.ghosted(step.alpha_f_old.as_slice(), &mut inputs[0]);
+    on.ghosted(step.alpha_f_new.as_slice(), &mut inputs[1]);
+    let ex = step.exchange.slices();
+    for c in 0..3 {
+        on.ghosted(ex[c], &mut inputs[2 + c]);
+    }
+    let local = FluidStepV1 {
+        alpha_f_old: inputs[0].as_slice().into(),
+        alpha_f_new: inputs[1].as_slice().into(),
+        exchange: Vec3Ref::new(&inputs[2], &inputs[3], &inputs[4]),
+        ..*step
+    };
+    let report = rerr(fluid.advance(local), "stage fluid");
+    on.inputs = inputs;
+    let report = report?;
+    on.assemble(cart, &rerr(fluid.fields(), "fluid")?)?;
+    Ok(report)
+}
+
+impl Simulation {
+    /// The case's fluid built for `cart`'s block with `host`, in place of
+    /// the whole box's, its state the block's part of the whole fluid's;
+    /// none on every rank if the model refuses a block or its state is not
+    /// a cell state on any rank (rank 0 says why: the gas then advances
+    /// whole on every rank).
+    pub(super) fn fluid_on_block(
+        &mut self,
+        cart: &'static Cart<'static>,
+        registry: &Registry,
+        host: HostV2,
+    ) -> Result<Option<FluidOnBlock>> {
+        let t = &self.case.fluid;
+        let b = cart.block;
+        let mut setup = model_setup(&self.case, t, host);
+        let whole = setup.scene.mesh;
+        setup.scene.mesh.cells = b.cells;
+        for d in 0..3 {
+            setup.scene.mesh.origin[d] = whole.origin[d] + b.offset[d] as f64 * whole.spacing[d];
+        }
+        setup.domain.offset = b.offset;
+        setup.domain.halo = cart.decomp.limits.halo;
+        // A probe of the whole fluid's state: whether it is a cell state.
+        let is_cells = match self.fluid.save_state() {
+            RResult::ROk(state) => CellState::is_cell_state(&state),
+            RResult::RErr(_) => false,
+        };
+        let made = if !is_cells {
+            Err("its state is not a cell state, which the runtime could assemble from blocks".to_string())
+        } else {
+            match registry.new_fluid(&t.model, &setup) {
+                Ok((f, _)) => Ok(f),
+                Err(CreateError::Plugin { error, .. }) => Err(error.message.to_string()),
+                Err(e) => return Err(super::setup::creation_error(&self.case, t, e)),
+            }
+        };
+        let refused = cart.all_gather(&[u64::from(made.is_err())]);
+        if let Some(first) = refused.iter().position(|r| r[0] != 0) {
+            if cart.rank == 0 {
+                let why = match &made {
+                    Err(m) => m.clone(),
+                    Ok(_) => format!("rank {first} could not build it for its block"),
+                };
+                eprintln!(
+                    "mesoflow: the fluid '{}' advances the whole box on every rank (its block was refused: {why})",
+                    t.model
+                );
+            }
+            return Ok(None);
+        }
+        let Ok(block) = made else { return Ok(None) };
+        let on = FluidOnBlock::new(cart);
+        // The block's part of the whole fluid's state, read from its bytes
+        // (the whole solver dropped first: one copy of the state at a time).
+        let state = rerr(self.fluid.save_state(), "fluid: its state on the whole box")?;
+        self.fluid = block;
+        let block_state = {
+            let (header, arrays) = CellState::parse(&state).map_err(|e| anyhow!("fluid: its state: {e}"))?;
+            let total = cart.decomp.global.iter().product::<usize>();
+            if let Some(a) = arrays.iter().find(|a| a.len() != 8 * total) {
+                bail!(
+                    "fluid '{}': an array of its state has {} values, not one per cell ({total})",
+                    t.model,
+                    a.len() / 8
+                );
+            }
+            let parts: Vec<Vec<f64>> = arrays
+                .iter()
+                .map(|a| {
+                    on.interior
+                        .iter()
+                        .map(|&g| mesoflow_abi::cell_state::value_at(a, g))
+                        .collect()
+                })
+                .collect();
+            let views: Vec<&[f64]> = parts.iter().map(|v| v.as_slice()).collect();
+            encode_cells(header, &views)
+        };
+        drop(state);
+        rerr(
+            self.fluid.restore_state(block_state.as_slice().into()),
+            "fluid: its state on this rank's block",
+        )?;
+        drop(block_state);
+        let mut on = on;
+        on.assemble(cart, &rerr(self.fluid.fields(), "fluid")?)?;
+        Ok(Some(on))
+    }
+
+    /// The gas on this rank's block, if it is there.
+    pub(super) fn fluid_block(&self) -> Option<&FluidOnBlock> {
+        on_block(&self.dist)
+    }
+
+    /// The fluid's time-step limit on this rank's block, from the whole
+    /// box's αf (empty: αf = 1).
+    pub(super) fn fluid_limit_on_block(&self, on: &FluidOnBlock, alpha_f: &[f64]) -> Result<TimeLimitV1> {
+        let mut af = Vec::new();
+        on.ghosted(alpha_f, &mut af);
+        rerr(self.fluid.time_step_limit(1.0, af.as_slice().into()), "fluid")
+    }
+
+    /// For a checkpoint: the whole box's fluid state, gathered from every
+    /// rank's block to rank 0 (every rank calls this together; rank 0 gets
+    /// it). None alone or with the gas whole on every rank: the model
+    /// saves its own.
+    pub fn fluid_state_gathered(&self) -> Result<Option<Vec<u8>>> {
+        let (Some(d), Some(on)) = (self.dist.as_ref(), self.fluid_block()) else {
+            return Ok(None);
+        };
+        let cart = d.cart();
+        let bytes = rerr(self.fluid.save_state(), "checkpoint: fluid")?;
+        let st = CellState::decode(&bytes).map_err(|e| anyhow!("checkpoint: fluid: its state on the block: {e}"))?;
+        drop(bytes);
+        let total: usize = cart.decomp.global.iter().product();
+        let mut arrays = Vec::with_capacity(st.arrays.len());
+        for a in &st.arrays {
+            let parts = cart.gather(a);
+            if cart.rank != 0 {
+                continue;
+            }
+            let mut whole = vec![0.0; total];
+            for (r, part) in parts.iter().enumerate() {
+                let b = cart.decomp.block(r);
+                let mut at = 0;
+                for k in 0..b.cells[2] {
+                    for j in 0..b.cells[1] {
+                        let [nx, ny, _] = cart.decomp.global;
+                        let s = nx * ((b.offset[1] + j) + ny * (b.offset[2] + k));
+                        whole[s..s + b.cells[0]].copy_from_slice(&part[at..at + b.cells[0]]);
+                        at += b.cells[0];
+                    }
+                }
+            }
+            arrays.push(whole);
+        }
+        debug_assert_eq!(on.interior.len(), st.arrays.first().map_or(0, |a| a.len()));
+        if cart.rank != 0 {
+            return Ok(None);
+        }
+        let views: Vec<&[f64]> = arrays.iter().map(|v| v.as_slice()).collect();
+        Ok(Some(encode_cells(&st.header, &views)))
+    }
+}
