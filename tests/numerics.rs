@@ -432,11 +432,26 @@ fn the_implicit_viscous_term_is_stable_far_above_the_explicit_limit() {
             // would bring convection's limit down to this step.
             advance_with(&mut f, dt, &a, None, true);
             let e = fluctuation(&f);
-            assert!(
-                e <= prev,
-                "{int}: fluctuation energy grew {:.3e}x in step {step} at dt = {dt}",
-                e / prev
-            );
+            // Every step decays the field until it reaches a round-off
+            // floor: measured, the energy settles near 3.1e-20 of the
+            // kick's after ~38 steps, where it moves by parts in 1e4 from
+            // step to step with the order the held mean is summed in.
+            // Once below FLOOR (far above that floor, far below the 1e-3
+            // asked for) it must stay there.
+            const FLOOR: f64 = 1e-15;
+            if prev > FLOOR * e0 {
+                assert!(
+                    e <= prev,
+                    "{int}: fluctuation energy grew {:.3e}x in step {step} at dt = {dt}",
+                    e / prev
+                );
+            } else {
+                assert!(
+                    e <= FLOOR * e0,
+                    "{int}: fluctuation energy rose from the round-off floor to {:.3e} of the kick's in step {step}",
+                    e / e0
+                );
+            }
             prev = e;
         }
         assert!(
