@@ -353,17 +353,37 @@ pub(crate) fn over_ranks(host: &HostV2, g: &Grid, op: ReduceV1, v: f64) -> Resul
 /// then the lines' sums in the global line order `j + ny k` (on a block,
 /// the host's `sum_lines`): the same bits on the whole box and on any
 /// grid of blocks.
-pub(crate) fn box_sum(host: &HostV2, g: &Grid, f: impl Fn(usize) -> f64) -> Result<f64, PluginError> {
-    let mut lines = Vec::with_capacity(g.n[1] * g.n[2]);
-    for k in 0..g.n[2] {
-        for j in 0..g.n[1] {
-            let r = g.idx(0, j, k);
-            let mut s = 0.0;
-            for i in r..r + g.n[0] {
-                s += f(i);
+pub(crate) fn box_sum(host: &HostV2, g: &Grid, f: impl Fn(usize) -> f64 + Sync) -> Result<f64, PluginError> {
+    let [n0, n1, n2] = g.n;
+    let mut lines = vec![0.0; n1 * n2];
+    {
+        let out = Shared::new(&mut lines);
+        // Each line's sum in its order; four lines at a time, so that four
+        // independent chains of additions overlap (the same sums).
+        host.par_for(n2, |k| {
+            // SAFETY: plane k's line sums are this task's.
+            let own = unsafe { out.slice(k * n1, n1) };
+            let mut j = 0;
+            while j + 4 <= n1 {
+                let r = [0, 1, 2, 3].map(|q| g.idx(0, j + q, k));
+                let mut acc = [0.0f64; 4];
+                for i in 0..n0 {
+                    for q in 0..4 {
+                        acc[q] += f(r[q] + i);
+                    }
+                }
+                own[j..j + 4].copy_from_slice(&acc);
+                j += 4;
             }
-            lines.push(s);
-        }
+            for (j, o) in own.iter_mut().enumerate().skip(j) {
+                let r = g.idx(0, j, k);
+                let mut acc = 0.0;
+                for i in r..r + n0 {
+                    acc += f(i);
+                }
+                *o = acc;
+            }
+        })?;
     }
     if g.is_block() {
         host.sum_lines(&lines)
