@@ -563,9 +563,21 @@ impl Cart<'_> {
     /// every rank from each rank's block (`block_field`, x fastest, no
     /// ghosts) — for outputs and tests, not for stepping.
     pub fn assemble<T: Plain + Default>(&self, block_field: &[T]) -> Vec<T> {
-        let g = self.decomp.global;
         assert_eq!(block_field.len(), self.block.len(), "one value per cell of the block");
-        let all = self.all_gather(block_field);
+        self.place(&self.all_gather(block_field))
+    }
+
+    /// [`Cart::assemble`] on rank 0 alone (every rank calls it together;
+    /// the others get `None`): for a checkpoint.
+    pub fn assemble_on_root<T: Plain + Default>(&self, block_field: &[T]) -> Option<Vec<T>> {
+        assert_eq!(block_field.len(), self.block.len(), "one value per cell of the block");
+        let parts = self.gather(block_field);
+        (self.rank == 0).then(|| self.place(&parts))
+    }
+
+    /// The whole box's field from every rank's block, rank after rank.
+    fn place<T: Plain + Default>(&self, all: &[Vec<T>]) -> Vec<T> {
+        let g = self.decomp.global;
         let mut out = vec![T::default(); g.iter().product()];
         for (r, part) in all.iter().enumerate() {
             let b = self.decomp.block(r);

@@ -20,6 +20,9 @@ pub use mesoflow_abi::GhostedV1 as Ghosted;
 pub trait GhostedField {
     /// Copy an interior block field (x fastest, no ghosts) in.
     fn ghosted_copy<T: Plain + Default>(&self, interior: &[T]) -> Vec<T>;
+    /// The interior of a ghosted field (x fastest, no ghosts): the inverse
+    /// of [`GhostedField::ghosted_copy`].
+    fn interior_of<T: Plain + Default>(&self, field: &[T]) -> Vec<T>;
     /// Fill the ghosts of `field` from the neighbouring blocks (every rank
     /// of `cart` calls this together, with the same layout).
     fn exchange<T: Plain + Default>(&self, cart: &Cart<'_>, field: &mut [T]);
@@ -34,6 +37,19 @@ impl GhostedField for Ghosted {
             for j in 0..ny {
                 let at = self.at(0, j as isize, k as isize);
                 out[at..at + nx].copy_from_slice(&interior[nx * (j + ny * k)..][..nx]);
+            }
+        }
+        out
+    }
+
+    fn interior_of<T: Plain + Default>(&self, field: &[T]) -> Vec<T> {
+        let [nx, ny, nz] = self.cells;
+        assert_eq!(field.len(), self.len(), "ghosted field length");
+        let mut out = Vec::with_capacity(nx * ny * nz);
+        for k in 0..nz {
+            for j in 0..ny {
+                let at = self.at(0, j as isize, k as isize);
+                out.extend_from_slice(&field[at..at + nx]);
             }
         }
         out

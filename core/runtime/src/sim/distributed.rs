@@ -33,6 +33,45 @@ use crate::parallel::{
     PARTICLE_VALUES,
 };
 
+/// The setup of model `t` for `cart`'s block with `host`: the block's
+/// mesh, where it sits in the box, and `halo` ghost layers.
+pub(super) fn block_setup<'a>(
+    case: &'a Case,
+    t: &'a ModelTable,
+    cart: &Cart<'_>,
+    host: HostV2,
+    halo: usize,
+) -> ModelSetupV3<'a> {
+    let b = cart.block;
+    let mut setup = model_setup(case, t, host);
+    let whole = setup.scene.mesh;
+    setup.scene.mesh.cells = b.cells;
+    for d in 0..3 {
+        setup.scene.mesh.origin[d] = whole.origin[d] + b.offset[d] as f64 * whole.spacing[d];
+    }
+    setup.domain.offset = b.offset;
+    setup.domain.halo = halo;
+    setup
+}
+
+/// One choice for every rank: a model on the blocks only if each rank
+/// built its own (a rank without one would skip the exchanges the others
+/// wait in). Otherwise none, and rank 0 says `instead` and why.
+pub(super) fn agreed_on_blocks<T>(cart: &Cart<'_>, made: std::result::Result<T, String>, instead: &str) -> Option<T> {
+    let refused = cart.all_gather(&[u64::from(made.is_err())]);
+    let Some(first) = refused.iter().position(|r| r[0] != 0) else {
+        return made.ok();
+    };
+    if cart.rank == 0 {
+        let why = match &made {
+            Err(m) => m.clone(),
+            Ok(_) => format!("rank {first} could not build it for its block"),
+        };
+        eprintln!("mesoflow: {instead} (its block was refused: {why})");
+    }
+    None
+}
+
 /// A rank's part of a distributed run.
 pub struct Distributed {
     cart: &'static Cart<'static>,
@@ -300,38 +339,18 @@ impl Simulation {
         host: HostV2,
     ) -> Result<Option<FilterV1Box>> {
         let Some(t) = &self.case.filter else { return Ok(None) };
-        let b = cart.block;
-        let mut setup = model_setup(&self.case, t, host);
-        let whole = setup.scene.mesh;
-        setup.scene.mesh.cells = b.cells;
-        for d in 0..3 {
-            setup.scene.mesh.origin[d] = whole.origin[d] + b.offset[d] as f64 * whole.spacing[d];
-        }
-        setup.domain.offset = b.offset;
+        let setup = block_setup(&self.case, t, cart, host, 0);
         let made = match registry.new_filter(&t.model, &setup) {
             Ok((f, _)) => Ok(f),
             Err(CreateError::Plugin { error, .. }) => Err(error.message.to_string()),
             // The same on every rank (the same registry and case).
             Err(e) => return Err(super::setup::creation_error(&self.case, t, e)),
         };
-        // One choice for every rank: the block filter only if each rank
-        // has one (a rank without would skip the transposes the others
-        // wait in).
-        let refused = cart.all_gather(&[u64::from(made.is_err())]);
-        let Some(first) = refused.iter().position(|r| r[0] != 0) else {
-            return Ok(made.ok());
-        };
-        if cart.rank == 0 {
-            let why = match &made {
-                Err(m) => m.clone(),
-                Ok(_) => format!("rank {first} could not build it for its block"),
-            };
-            eprintln!(
-                "mesoflow: the filter '{}' runs on the whole box on every rank (its block was refused: {why})",
-                t.model
-            );
-        }
-        Ok(None)
+        Ok(agreed_on_blocks(
+            cart,
+            made,
+            &format!("the filter '{}' runs on the whole box on every rank", t.model),
+        ))
     }
 
     /// The bytes the block models' exchanges sent to other ranks so far,

@@ -16,7 +16,7 @@ use send_wrapper::SendWrapper;
 
 use super::distributed::Distributed;
 use super::*;
-use crate::parallel::Cart;
+use crate::parallel::{Cart, GhostedField};
 
 /// A rank's gas on its block.
 pub struct FluidOnBlock {
@@ -71,19 +71,6 @@ impl FluidOnBlock {
         }
     }
 
-    /// The interior values of the ghosted block field `a`.
-    fn interior_of(&self, a: &[f64]) -> Vec<f64> {
-        let b = self.layout.cells;
-        let mut out = Vec::with_capacity(b.iter().product());
-        for k in 0..b[2] as isize {
-            for j in 0..b[1] as isize {
-                let s = self.layout.at(0, j, k);
-                out.extend_from_slice(&a[s..s + b[0]]);
-            }
-        }
-        out
-    }
-
     /// The block's ghosted copy of the whole box's `whole` into `out`
     /// (empty stays empty).
     fn ghosted(&self, whole: &[f64], out: &mut Vec<f64>) {
@@ -112,7 +99,7 @@ impl FluidOnBlock {
                         self.layout.len()
                     );
                 }
-                let own = self.interior_of(a);
+                let own = self.layout.interior_of(a);
                 self.fields[3 * k + c] = cart.assemble(&own);
             }
         }
@@ -199,48 +186,27 @@ impl Simulation {
         host: HostV2,
     ) -> Result<Option<FluidOnBlock>> {
         let t = &self.case.fluid;
-        let b = cart.block;
-        let mut setup = model_setup(&self.case, t, host);
-        let whole = setup.scene.mesh;
-        setup.scene.mesh.cells = b.cells;
-        for d in 0..3 {
-            setup.scene.mesh.origin[d] = whole.origin[d] + b.offset[d] as f64 * whole.spacing[d];
-        }
-        setup.domain.offset = b.offset;
-        setup.domain.halo = cart.decomp.limits.halo;
-        // A probe of the whole fluid's state: whether it is a cell state.
-        let is_cells = match self.fluid.save_state() {
-            RResult::ROk(state) => CellState::is_cell_state(&state),
-            RResult::RErr(_) => false,
+        let setup = super::distributed::block_setup(&self.case, t, cart, host, cart.decomp.limits.halo);
+        // The whole fluid's state, kept for the block's part of it: a cell
+        // state or nothing to split.
+        let state = match self.fluid.save_state() {
+            RResult::ROk(state) if CellState::is_cell_state(&state) => Some(state),
+            _ => None,
         };
-        let made = if !is_cells {
-            Err("its state is not a cell state, which the runtime could assemble from blocks".to_string())
-        } else {
-            match registry.new_fluid(&t.model, &setup) {
+        let made = match state {
+            None => Err("its state is not a cell state, which the runtime could assemble from blocks".to_string()),
+            Some(_) => match registry.new_fluid(&t.model, &setup) {
                 Ok((f, _)) => Ok(f),
                 Err(CreateError::Plugin { error, .. }) => Err(error.message.to_string()),
                 Err(e) => return Err(super::setup::creation_error(&self.case, t, e)),
-            }
+            },
         };
-        let refused = cart.all_gather(&[u64::from(made.is_err())]);
-        if let Some(first) = refused.iter().position(|r| r[0] != 0) {
-            if cart.rank == 0 {
-                let why = match &made {
-                    Err(m) => m.clone(),
-                    Ok(_) => format!("rank {first} could not build it for its block"),
-                };
-                eprintln!(
-                    "mesoflow: the fluid '{}' advances the whole box on every rank (its block was refused: {why})",
-                    t.model
-                );
-            }
+        let instead = format!("the fluid '{}' advances the whole box on every rank", t.model);
+        let (Some(block), Some(state)) = (super::distributed::agreed_on_blocks(cart, made, &instead), state) else {
             return Ok(None);
-        }
-        let Ok(block) = made else { return Ok(None) };
+        };
         let on = FluidOnBlock::new(cart);
-        // The block's part of the whole fluid's state, read from its bytes
-        // (the whole solver dropped first: one copy of the state at a time).
-        let state = rerr(self.fluid.save_state(), "fluid: its state on the whole box")?;
+        // The whole solver dropped before the block's part is formed.
         self.fluid = block;
         let block_state = {
             let (header, arrays) = CellState::parse(&state).map_err(|e| anyhow!("fluid: its state: {e}"))?;
@@ -300,29 +266,11 @@ impl Simulation {
         let bytes = rerr(self.fluid.save_state(), "checkpoint: fluid")?;
         let st = CellState::decode(&bytes).map_err(|e| anyhow!("checkpoint: fluid: its state on the block: {e}"))?;
         drop(bytes);
-        let total: usize = cart.decomp.global.iter().product();
+        debug_assert_eq!(on.interior.len(), st.arrays.first().map_or(0, |a| a.len()));
         let mut arrays = Vec::with_capacity(st.arrays.len());
         for a in &st.arrays {
-            let parts = cart.gather(a);
-            if cart.rank != 0 {
-                continue;
-            }
-            let mut whole = vec![0.0; total];
-            for (r, part) in parts.iter().enumerate() {
-                let b = cart.decomp.block(r);
-                let mut at = 0;
-                for k in 0..b.cells[2] {
-                    for j in 0..b.cells[1] {
-                        let [nx, ny, _] = cart.decomp.global;
-                        let s = nx * ((b.offset[1] + j) + ny * (b.offset[2] + k));
-                        whole[s..s + b.cells[0]].copy_from_slice(&part[at..at + b.cells[0]]);
-                        at += b.cells[0];
-                    }
-                }
-            }
-            arrays.push(whole);
+            arrays.extend(cart.assemble_on_root(a));
         }
-        debug_assert_eq!(on.interior.len(), st.arrays.first().map_or(0, |a| a.len()));
         if cart.rank != 0 {
             return Ok(None);
         }
