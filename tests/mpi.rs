@@ -566,16 +566,29 @@ fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_seri
 /// Whether the run in `dir` advanced the gas on the ranks' blocks (its
 /// fluid's exchanges counted in `summary.json`).
 fn fluid_on_blocks(dir: &std::path::Path) -> bool {
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    s["fluid_exchange_bytes"]["halo"].as_u64().is_some_and(|b| b > 0)
+    summary(dir)["fluid_exchange_bytes"]["halo"]
+        .as_u64()
+        .is_some_and(|b| b > 0)
+}
+
+fn summary(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// Rank 0's counts of the gas on its block: `[assemblies, interpolations
+/// from the block, interpolations from the assembled box]`.
+fn block_counts(dir: &std::path::Path) -> [u64; 3] {
+    let s = summary(dir);
+    let c = &s["fluid_on_blocks"];
+    ["assemblies", "interpolations_on_block", "interpolations_whole"].map(|k| c[k].as_u64().unwrap())
 }
 
 #[test]
 fn the_gas_on_the_ranks_blocks_is_the_serial_run_bit_for_bit() {
     // `[parallel] fluid = "blocks"`: each rank advances its block of the
-    // gas (vfns), and its fields are assembled on every rank after each
-    // step. The coupled, colliding, filtered case with statistics for 100
+    // gas (vfns); the particles take the fluid from the block's ghosted
+    // fields, which are assembled only where the whole gas is read (here
+    // the monitors of every step, and cit-smoke's every 20). The coupled, colliding, filtered case with statistics for 100
     // steps on 1 x 2, 3 x 1 and 2 x 2 with 2 threads per rank; the golden
     // run's digests on 2 x 2; cit-smoke (the implicit viscous filter) on
     // 2 x 2; a checkpoint of 2 ranks continued on 4 (blocks) and on 1.
@@ -618,6 +631,18 @@ fn the_gas_on_the_ranks_blocks_is_the_serial_run_bit_for_bit() {
     let out = dir.path().join("smoke-b4");
     run_on(4, &TempCase::new(&format!("{text}\n[parallel]\n{blocks}\n")), &out, &[]);
     assert!(fluid_on_blocks(&out), "cit-smoke's gas ran on the blocks");
+    // Every interpolation of cit-smoke's (at the sub-steps too) from the
+    // blocks; the gas assembled at the setup and then only where the
+    // statistics sample it, every 10 steps (its monitors, every 20, and
+    // the final state's outputs fall on those steps).
+    let [assembled, on_block, whole] = block_counts(&out);
+    let steps = summary(&out)["steps"].as_u64().unwrap();
+    assert!(
+        on_block > steps && whole == 0,
+        "cit-smoke's interpolations: {on_block} from the blocks, {whole} whole"
+    );
+    assert_eq!(steps % 10, 0, "cit-smoke's steps to 0.65 tau_p");
+    assert_eq!(assembled, 1 + steps / 10, "cit-smoke's gas assembled in {steps} steps");
     same(
         &results_with_statistics(&s),
         &results_with_statistics(&out),
@@ -732,13 +757,27 @@ fn the_gas_s_local_response_on_2_and_4_ranks_is_the_serial_run_bit_for_bit() {
         "the local response changes what the particles see"
     );
     let want = results_with_statistics(&s);
-    for (np, grid, threads) in [(2, "1, 2", "1"), (4, "2, 2", "1"), (4, "2, 2", "2")] {
-        let out = dir.path().join(format!("r{np}-{}-{threads}", grid.replace(", ", "x")));
+    // The last with the gas on the blocks: the response reads the whole
+    // gas velocity, assembled on every rank before and after each step.
+    for (np, grid, threads, fluid) in [
+        (2, "1, 2", "1", ""),
+        (4, "2, 2", "1", ""),
+        (4, "2, 2", "2", ""),
+        (2, "1, 2", "1", "fluid = \"blocks\""),
+    ] {
+        let out = dir
+            .path()
+            .join(format!("r{np}-{}-{threads}{}", grid.replace(", ", "x"), fluid.len()));
         run_on(
             np,
-            &local(&format!("[parallel]\ngrid = [{grid}]")),
+            &local(&format!("[parallel]\ngrid = [{grid}]\n{fluid}")),
             &out,
             &["--threads", threads],
+        );
+        assert_eq!(
+            fluid_on_blocks(&out),
+            !fluid.is_empty(),
+            "the gas on blocks with the local response"
         );
         same(
             &want,

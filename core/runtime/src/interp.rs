@@ -26,6 +26,137 @@ impl Stagger {
     }
 }
 
+/// Where a grid's samples are stored: the whole periodic box (x fastest)
+/// or one block of it with ghost layers. The stencil's weights and its
+/// samples' global indices come from the whole box either way, so a field
+/// interpolated from a block's ghosted copy takes the whole box's bits.
+pub trait Addressing: Sync {
+    /// The stored indices, along axis `d`, of a stencil's samples `lo` and
+    /// `hi` (the whole box's, periodic: `hi` follows `lo`), if
+    /// [`Addressing::holds`] them.
+    fn pair(&self, d: usize, lo: usize, hi: usize) -> (usize, usize);
+    /// The strides of the stored y and z indices.
+    fn strides(&self) -> [usize; 2];
+    /// Whether the samples `lo` and the one after it along `d` are stored.
+    fn holds(&self, d: usize, lo: usize) -> bool;
+}
+
+/// The samples of the whole box, x fastest.
+#[derive(Clone, Copy, Debug)]
+pub struct Whole {
+    strides: [usize; 2],
+}
+
+impl Whole {
+    /// The whole box of `mesh`.
+    pub fn of(mesh: &MeshV1) -> Whole {
+        let n = mesh.cells;
+        Whole {
+            strides: [n[0], n[0] * n[1]],
+        }
+    }
+}
+
+impl Addressing for Whole {
+    #[inline(always)]
+    fn pair(&self, _d: usize, lo: usize, hi: usize) -> (usize, usize) {
+        (lo, hi)
+    }
+
+    #[inline(always)]
+    fn strides(&self) -> [usize; 2] {
+        self.strides
+    }
+
+    #[inline(always)]
+    fn holds(&self, _d: usize, _lo: usize) -> bool {
+        true
+    }
+}
+
+/// The samples of one block of the periodic box, stored with `halo`
+/// ghost layers on every side (the ghosted layout, x fastest): a sample
+/// the whole box holds at global index `g` along an axis is stored at
+/// `g − offset + halo`, or at its periodic image's place in the ghosts.
+#[derive(Clone, Debug)]
+pub struct BlockSamples {
+    /// Per axis and global sample: its stored index, if it and the sample
+    /// after it are both stored (`u32::MAX` if not).
+    local: [Vec<u32>; 3],
+    strides: [usize; 2],
+}
+
+impl BlockSamples {
+    /// The block of `cells` at `offset` in a periodic box of `global`
+    /// cells, with `halo` ghost layers.
+    pub fn new(global: [usize; 3], offset: [usize; 3], cells: [usize; 3], halo: usize) -> BlockSamples {
+        let local = std::array::from_fn(|d| {
+            let (n, h, b) = (global[d] as isize, halo as isize, cells[d] as isize);
+            (0..n)
+                .map(|g| {
+                    let mut t = g - offset[d] as isize;
+                    if t < -h {
+                        t += n;
+                    } else if t >= b + h {
+                        t -= n;
+                    }
+                    if t >= -h && t + 1 < b + h {
+                        (t + h) as u32
+                    } else {
+                        u32::MAX
+                    }
+                })
+                .collect()
+        });
+        let dx = cells[0] + 2 * halo;
+        BlockSamples {
+            local,
+            strides: [dx, dx * (cells[1] + 2 * halo)],
+        }
+    }
+
+    /// Whether every stencil of each point `(x, y, z)` of `mesh` (the
+    /// whole box) — on the faces and at the centres — has its samples
+    /// stored in the block.
+    pub fn holds_points(&self, mesh: &MeshV1, pos: [&[f64]; 3]) -> bool {
+        (0..pos[0].len()).all(|i| held(self, &axes_at(mesh, pos, i)))
+    }
+}
+
+impl Addressing for BlockSamples {
+    #[inline(always)]
+    fn pair(&self, d: usize, lo: usize, _hi: usize) -> (usize, usize) {
+        let l = self.local[d][lo] as usize;
+        (l, l + 1)
+    }
+
+    #[inline(always)]
+    fn strides(&self) -> [usize; 2] {
+        self.strides
+    }
+
+    #[inline(always)]
+    fn holds(&self, d: usize, lo: usize) -> bool {
+        self.local[d][lo] != u32::MAX
+    }
+}
+
+/// Per axis, the faces' stencil (shift 0) and the centres' (½) of point
+/// `i`.
+#[inline(always)]
+fn axes_at(mesh: &MeshV1, pos: [&[f64]; 3], i: usize) -> [[Axis; 2]; 3] {
+    std::array::from_fn(|d| {
+        let s = (pos[d][i] - mesh.origin[d]) / mesh.spacing[d];
+        [Axis::at(s, mesh.cells[d]), Axis::at(s - 0.5, mesh.cells[d])]
+    })
+}
+
+/// Whether `addr` stores every sample of the stencils `axes`.
+#[inline(always)]
+fn held<A: Addressing>(addr: &A, axes: &[[Axis; 2]; 3]) -> bool {
+    (0..3).all(|d| addr.holds(d, axes[d][0].lo) && addr.holds(d, axes[d][1].lo))
+}
+
 /// Interpolate `field` (on `mesh`, sampled at `stagger`) at the points
 /// `(x, y, z)` into `out`, scaled by `scale`.
 pub fn interpolate(mesh: &MeshV1, field: &[f64], stagger: Stagger, pos: [&[f64]; 3], out: &mut [f64], scale: f64) {
@@ -33,7 +164,7 @@ pub fn interpolate(mesh: &MeshV1, field: &[f64], stagger: Stagger, pos: [&[f64];
         let base = k * FLUID_CHUNK;
         for (m, o) in chunk.iter_mut().enumerate() {
             let st = Stencil::at(mesh, stagger, pos, base + m);
-            *o = scale * st.apply(mesh, field);
+            *o = scale * st.apply_at(&st.offsets(&Whole::of(mesh)), field);
         }
     });
 }
@@ -55,7 +186,7 @@ pub fn interpolate_many(mesh: &MeshV1, pos: [&[f64]; 3], fields: &[(&[f64], Stag
             for (j, (field, stagger)) in fields.iter().enumerate() {
                 if stagger.0 != key {
                     st = Stencil::at(mesh, *stagger, pos, b + m);
-                    off = st.offsets(mesh);
+                    off = st.offsets(&Whole::of(mesh));
                     key = stagger.0;
                 }
                 if let Some(o) = o[j].as_deref_mut() {
@@ -157,25 +288,21 @@ impl Stencil {
     /// The linear indices of the 8 samples, in the order [`Stencil::apply`]
     /// reads them.
     #[inline]
-    fn offsets(&self, mesh: &MeshV1) -> [usize; 8] {
-        let n = mesh.cells;
-        let (lo, hi) = (self.lo, self.hi);
-        let at = |a: usize, b: usize, c: usize| a + n[0] * (b + n[1] * c);
+    fn offsets<A: Addressing>(&self, addr: &A) -> [usize; 8] {
+        let [s1, s2] = addr.strides();
+        let ax = |d: usize| addr.pair(d, self.lo[d], self.hi[d]);
+        let ((lx, hx), (ly, hy), (lz, hz)) = (ax(0), ax(1), ax(2));
+        let at = |a: usize, b: usize, c: usize| a + s1 * b + s2 * c;
         [
-            at(lo[0], lo[1], lo[2]),
-            at(hi[0], lo[1], lo[2]),
-            at(lo[0], hi[1], lo[2]),
-            at(hi[0], hi[1], lo[2]),
-            at(lo[0], lo[1], hi[2]),
-            at(hi[0], lo[1], hi[2]),
-            at(lo[0], hi[1], hi[2]),
-            at(hi[0], hi[1], hi[2]),
+            at(lx, ly, lz),
+            at(hx, ly, lz),
+            at(lx, hy, lz),
+            at(hx, hy, lz),
+            at(lx, ly, hz),
+            at(hx, ly, hz),
+            at(lx, hy, hz),
+            at(hx, hy, hz),
         ]
-    }
-
-    #[inline]
-    fn apply(&self, mesh: &MeshV1, field: &[f64]) -> f64 {
-        self.apply_at(&self.offsets(mesh), field)
     }
 
     /// The trilinear sum at the samples `o` (from [`Stencil::offsets`]).
@@ -212,14 +339,17 @@ const AHEAD: usize = 8;
 /// per axis), the lower x sample of each of its four (y, z) rows in every
 /// field it reads (empty fields skipped). A hint only: no value changes.
 #[inline(always)]
-fn prefetch_rows(mesh: &MeshV1, axes: &[[Axis; 2]; 3], read: &[[&[f64]; 3]; 4]) {
-    let n = mesh.cells;
+fn prefetch_rows<A: Addressing>(addr: &A, axes: &[[Axis; 2]; 3], read: &[[&[f64]; 3]; 4]) {
+    let [s1, s2] = addr.strides();
     for (c, fields) in read.iter().enumerate() {
         // Stencil c: faces along c (c < 3), centres elsewhere.
-        let ax = |d: usize| axes[d][usize::from(d != c)];
+        let ax = |d: usize| {
+            let a = axes[d][usize::from(d != c)];
+            addr.pair(d, a.lo, a.hi)
+        };
         let (x, y, z) = (ax(0), ax(1), ax(2));
-        for (j, kk) in [(y.lo, z.lo), (y.hi, z.lo), (y.lo, z.hi), (y.hi, z.hi)] {
-            let at = x.lo + n[0] * (j + n[1] * kk);
+        for (j, kk) in [(y.0, z.0), (y.1, z.0), (y.0, z.1), (y.1, z.1)] {
+            let at = x.0 + s1 * j + s2 * kk;
             for field in fields.iter().filter(|f| !f.is_empty()) {
                 prefetch(field, at);
             }
@@ -294,19 +424,26 @@ fn split_outputs<'a>(
 /// and the centred field. The same sums, in the same order, as one
 /// [`interpolate`] call per field (for the stresses, `base` plus each
 /// term in order). Outputs for an empty field are left untouched.
-pub fn interpolate_fluid(
+/// `addr` says where the fields' samples are stored: the whole box or a
+/// block, with the same bits. False if the block does not hold every
+/// stencil: the particles whose stencils it does not hold are skipped (a
+/// task may stop at the first), and the outputs are to be made again from
+/// the whole box.
+#[must_use]
+pub fn interpolate_fluid<A: Addressing>(
     mesh: &MeshV1,
+    addr: &A,
     pos: [&[f64]; 3],
     f: &FluidFields<'_>,
     uf: &mut [Vec<f64>; 3],
     stress: &mut [Vec<f64>; 3],
     centre: &mut [f64],
-) {
+) -> bool {
     let n = pos[0].len();
     let has_stress = f.stress.is_some();
     if !has_stress && f.centre.is_empty() && f.velocity.iter().all(|v| v.is_empty()) {
         // Nothing to interpolate (a gas at rest, no coupling): no pass.
-        return;
+        return true;
     }
     let [u0, u1, u2] = uf;
     let [s0, s1, s2] = stress;
@@ -323,12 +460,7 @@ pub fn interpolate_fluid(
         n,
     );
     // Per axis: the faces' stencil (shift 0) and the centres' (½).
-    let axes_of = |i: usize| -> [[Axis; 2]; 3] {
-        std::array::from_fn(|d| {
-            let s = (pos[d][i] - mesh.origin[d]) / mesh.spacing[d];
-            [Axis::at(s, mesh.cells[d]), Axis::at(s - 0.5, mesh.cells[d])]
-        })
-    };
+    let axes_of = |i: usize| axes_at(mesh, pos, i);
     // The fields each stencil reads: per face direction its velocity
     // component and stress terms, then the centred field.
     let read: [[&[f64]; 3]; 4] = std::array::from_fn(|c| {
@@ -343,7 +475,7 @@ pub fn interpolate_fluid(
             ]
         }
     });
-    outs.into_par_iter().enumerate().for_each(|(k, mut o)| {
+    outs.into_par_iter().enumerate().all(|(k, mut o)| {
         let b = k * FLUID_CHUNK;
         let len = (n - b).min(FLUID_CHUNK);
         // The stencils of the next AHEAD particles, located early and
@@ -357,7 +489,7 @@ pub fn interpolate_fluid(
             *slot = axes_of(i);
             let key = lines_of(slot);
             if last != Some(key) {
-                prefetch_rows(mesh, slot, &read);
+                prefetch_rows(addr, slot, &read);
                 last = Some(key);
             }
         };
@@ -369,13 +501,16 @@ pub fn interpolate_fluid(
             if m + AHEAD < len {
                 ahead(&mut ring[m % AHEAD], b + m + AHEAD);
             }
+            if !held(addr, &axes) {
+                return false;
+            }
             for c in 0..3 {
                 let want_u = !f.velocity[c].is_empty();
                 if !want_u && !has_stress {
                     continue;
                 }
                 let st = Stencil::of(std::array::from_fn(|d| axes[d][usize::from(d != c)]));
-                let off = st.offsets(mesh);
+                let off = st.offsets(addr);
                 if let Some(u) = o[c].as_deref_mut() {
                     u[m] = st.apply_at(&off, f.velocity[c]);
                 }
@@ -391,10 +526,11 @@ pub fn interpolate_fluid(
             }
             if let Some(a) = o[6].as_deref_mut() {
                 let st = Stencil::of(std::array::from_fn(|d| axes[d][1]));
-                a[m] = st.apply(mesh, f.centre);
+                a[m] = st.apply_at(&st.offsets(addr), f.centre);
             }
         }
-    });
+        true
+    })
 }
 
 #[cfg(test)]
@@ -534,7 +670,15 @@ mod tests {
             std::array::from_fn(|_| vec![0.0; n]),
             vec![0.0; n],
         );
-        interpolate_fluid(&mesh, pos, &wanted, &mut uf, &mut stress, &mut alpha);
+        assert!(interpolate_fluid(
+            &mesh,
+            &Whole::of(&mesh),
+            pos,
+            &wanted,
+            &mut uf,
+            &mut stress,
+            &mut alpha
+        ));
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         for c in 0..3 {
             assert_eq!(bits(&uf[c]), bits(&one(&vel[c], Stagger::face(c), 1.0)), "velocity {c}");
@@ -554,6 +698,125 @@ mod tests {
         interpolate_many(&mesh, pos, &fields, &mut refs);
         for (j, (f, st)) in fields.iter().enumerate() {
             assert_eq!(bits(&outs[j]), bits(&one(f, *st, 1.0)), "field {j}");
+        }
+    }
+
+    /// One interpolation of the fields into the outputs (uf, stress, αf).
+    type Interpolator<'a> = dyn Fn(&FluidFields<'_>, &mut [Vec<f64>; 3], &mut [Vec<f64>; 3], &mut [f64]) -> bool + 'a;
+
+    /// A block's ghosted copy gives the whole box's bits at every point
+    /// whose stencils it holds — points in the block, on its faces, in its
+    /// ghosts and across the box's periodic faces — and `holds` refuses
+    /// the points beyond the ghosts.
+    #[test]
+    fn a_block_s_ghosted_copy_interpolates_as_the_whole_box() {
+        let mesh = MeshV1 {
+            cells: [6, 8, 5],
+            spacing: [0.5, 0.8, 1.3],
+            origin: [-1.0, 0.5, 2.0],
+        };
+        let n = mesh.cells;
+        let nc = n.iter().product::<usize>();
+        let field = |k: usize| -> Vec<f64> { (0..nc).map(|i| ((i * 7 + k * 13) % 17) as f64 * 0.37 - 2.0).collect() };
+        let whole: Vec<Vec<f64>> = (0..10).map(field).collect();
+        let l: Vec<f64> = (0..3).map(|d| n[d] as f64 * mesh.spacing[d]).collect();
+        // Blocks split along y and z, the first at the box's corner, the
+        // second straddling nothing, with 1 and 2 ghost layers.
+        for (offset, cells, halo) in [
+            ([0, 0, 0], [6, 3, 2], 1),
+            ([0, 5, 2], [6, 3, 3], 2),
+            ([0, 2, 0], [6, 4, 5], 1),
+        ] {
+            let b = BlockSamples::new(n, offset, cells, halo);
+            let [s1, s2] = b.strides();
+            assert_eq!(
+                [s1, s2],
+                [cells[0] + 2 * halo, (cells[0] + 2 * halo) * (cells[1] + 2 * halo)]
+            );
+            let dims = [cells[0] + 2 * halo, cells[1] + 2 * halo, cells[2] + 2 * halo];
+            let ghosted = |f: &[f64]| -> Vec<f64> {
+                let mut out = vec![f64::NAN; dims[0] * dims[1] * dims[2]];
+                for k in 0..dims[2] {
+                    for j in 0..dims[1] {
+                        for i in 0..dims[0] {
+                            let g = |v: usize, d: usize| {
+                                (v as isize - halo as isize + offset[d] as isize).rem_euclid(n[d] as isize) as usize
+                            };
+                            out[i + s1 * j + s2 * k] = f[g(i, 0) + n[0] * (g(j, 1) + n[1] * g(k, 2))];
+                        }
+                    }
+                }
+                out
+            };
+            let local: Vec<Vec<f64>> = whole.iter().map(|f| ghosted(f)).collect();
+            // Points over the block and up to 1.5 cells beyond it, each
+            // coordinate also shifted by a whole period.
+            let m = 900;
+            let pos: [Vec<f64>; 3] = std::array::from_fn(|d| {
+                (0..m)
+                    .map(|i| {
+                        let h = mesh.spacing[d];
+                        let lo = mesh.origin[d] + offset[d] as f64 * h - 1.5 * h;
+                        let w = (cells[d] as f64 + 3.0) * h;
+                        let t = ((i * (3 + d) * 7919) % 1000) as f64 / 1000.0;
+                        lo + t * w + [0.0, l[d], -l[d]][(i / (5 + d)) % 3]
+                    })
+                    .collect()
+            });
+            let (mut inside, mut beyond) = (0, 0);
+            // Held: along every axis, each stencil's lower sample and the
+            // next lie in the block or its ghosts, periodically.
+            let expect_held = |i: usize| {
+                (0..3).all(|d| {
+                    [0.0, 0.5].iter().all(|shift| {
+                        let f = ((pos[d][i] - mesh.origin[d]) / mesh.spacing[d] - shift).floor() as i64;
+                        let (n, o, h, c) = (n[d] as i64, offset[d] as i64, halo as i64, cells[d] as i64);
+                        let t = (f - o).rem_euclid(n);
+                        [t, t - n].iter().any(|&t| t >= -h && t + 1 < c + h)
+                    })
+                })
+            };
+            for i in 0..m {
+                let p = [&pos[0][i..=i], &pos[1][i..=i], &pos[2][i..=i]];
+                let run = |fields: &[Vec<f64>], addr: &Interpolator<'_>| {
+                    let wanted = FluidFields {
+                        velocity: [&fields[0], &fields[1], &fields[2]],
+                        stress: Some((
+                            [0.1, -0.2, 0.3],
+                            std::array::from_fn(|c| [(&fields[3 + c][..], -0.7), (&fields[6 + c][..], 1.3)]),
+                        )),
+                        centre: &fields[9],
+                    };
+                    let (mut uf, mut st, mut a) = (
+                        std::array::from_fn(|_| vec![0.0; 1]),
+                        std::array::from_fn(|_| vec![0.0; 1]),
+                        vec![0.0; 1],
+                    );
+                    let held = addr(&wanted, &mut uf, &mut st, &mut a);
+                    let mut bits: Vec<u64> = uf.iter().chain(st.iter()).map(|v| v[0].to_bits()).collect();
+                    bits.push(a[0].to_bits());
+                    (held, bits)
+                };
+                let (all, w) = run(&whole, &|f, uf, st, a| {
+                    interpolate_fluid(&mesh, &Whole::of(&mesh), p, f, uf, st, a)
+                });
+                let (held, g) = run(&local, &|f, uf, st, a| interpolate_fluid(&mesh, &b, p, f, uf, st, a));
+                assert!(all, "the whole box holds every point");
+                assert_eq!(held, expect_held(i), "block at {offset:?}, point {i}: held");
+                assert_eq!(
+                    held,
+                    b.holds_points(&mesh, p),
+                    "block at {offset:?}, point {i}: holds_points"
+                );
+                if !held {
+                    beyond += 1;
+                    continue;
+                }
+                inside += 1;
+                assert_eq!(w, g, "block at {offset:?}, point {i}");
+                assert!(f64::from_bits(g[0]).is_finite());
+            }
+            assert!(inside > 100 && beyond > 50, "{inside} held, {beyond} beyond");
         }
     }
 }

@@ -713,6 +713,14 @@ fn write_summary(
             "halo": halo,
             "transposes": transposes,
         })),
+        // Rank 0's gas on its block: how often its fields were assembled
+        // whole, and how the particles took the fluid (from the block, or
+        // from the assembled box when a stencil reached beyond the ghosts).
+        "fluid_on_blocks": sim.fluid_block_counts().map(|c| serde_json::json!({
+            "assemblies": c.assemblies,
+            "interpolations_on_block": c.on_block,
+            "interpolations_whole": c.whole,
+        })),
         "checkpoints": sim.timers.checkpoints,
         "checkpoint_s": sim.timers.checkpoint.as_secs_f64(),
         "stages": stages,

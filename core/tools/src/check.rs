@@ -405,8 +405,11 @@ fn distributed(
     // whole particle arrays (14 values) and their order (2 words).
     // The gas on the ranks' blocks (a fluid model that takes a block, as
     // vfns does): the fluid's arrays in proportion to the block, its 12
-    // field arrays assembled whole on every rank after each step, and the
-    // block's ghosted αf (2) and exchange source (3).
+    // field arrays assembled whole on rank 0 for its outputs (on every
+    // rank with the gas's local response; the other ranks' particles read
+    // the block's), and the block's ghosted αf (2, and the copy the
+    // particles' stencils read) and exchange source (3). Rank 0, the
+    // largest, is the one counted.
     let per_particle: u64 = fp.shares.iter().map(|s| s.particle_bytes).sum();
     let fluid: u64 = fp
         .shares
@@ -415,7 +418,7 @@ fn distributed(
         .map(|s| s.bytes)
         .sum();
     let n_cells = cells.iter().product::<usize>() as f64;
-    let gas = fluid as f64 * share + 8.0 * n_cells * (12.0 + 5.0 * share);
+    let gas = fluid as f64 * share + 8.0 * n_cells * (12.0 + 6.0 * share);
     let whole =
         |b: u64| b.saturating_sub(per_particle + fluid) as f64 + per_particle as f64 * share + gas + base as f64;
     let record = (3 + PARTICLE_VALUES + 4) as f64;
@@ -423,7 +426,7 @@ fn distributed(
     let g = |b: f64| b / (1u64 << 30) as f64;
     writeln!(
         o,
-        "  today (the gas on blocks, its fields assembled whole): about {:.3} GiB per rank while stepping (the particles' and the fluid model's arrays divided; the fluid's 12 fields, assembled on every rank after each step, and the coupling's whole), {:.3} GiB on rank 0 at an output or statistics sample (every particle gathered, the statistics model's scratch)",
+        "  today (the gas on blocks, its fields assembled whole): about {:.3} GiB per rank while stepping (the particles' and the fluid model's arrays divided; the fluid's 12 fields, assembled whole on rank 0 for its outputs and on every rank with the gas's local response, and the coupling's whole), {:.3} GiB on rank 0 at an output or statistics sample (every particle gathered, the statistics model's scratch)",
         g(whole(stepping)),
         g(whole(peak) + gathered)
     )?;

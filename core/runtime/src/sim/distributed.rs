@@ -677,6 +677,8 @@ impl Simulation {
     /// `f` sees the state as it is. Every rank calls this together and
     /// sends its part to rank 0; the others get `None`.
     pub fn global<R>(&mut self, f: impl FnOnce(&mut Simulation) -> Result<R>) -> Result<Option<R>> {
+        // The whole gas, for what rank 0 reads of it.
+        self.assemble_fluid(super::fluid_blocks::Assembled::OnRoot)?;
         let Some(d) = &self.dist else {
             return f(self).map(Some);
         };

@@ -137,34 +137,55 @@ impl Simulation {
             );
         }
         self.fluid_monitors = report.monitors.into_vec();
-        // A non-finite velocity stops the run here, naming the cell.
-        let f = self.fluid_fields()?;
-        for (c, v) in f.velocity.slices().iter().enumerate() {
-            let bad = (0..v.len().div_ceil(CHUNK))
-                .into_par_iter()
-                .find_first(|&k| {
-                    v[k * CHUNK..((k + 1) * CHUNK).min(v.len())]
-                        .iter()
-                        .any(|x| !x.is_finite())
-                })
-                .and_then(|k| (k * CHUNK..((k + 1) * CHUNK).min(v.len())).find(|&i| !v[i].is_finite()));
-            if let Some(i) = bad {
-                let [nx, ny, _] = self.mesh.cells;
-                bail!(
-                    "stage fluid: fluid model '{}' produced a non-finite velocity after the step to t = {}: {} = {} on the face of cell ({}, {}, {})",
-                    self.case.fluid.model,
-                    self.clock.time + self.clock.dt,
-                    ["u_x", "u_y", "u_z"][c],
-                    v[i],
-                    i % nx,
-                    (i / nx) % ny,
-                    i / (nx * ny)
-                );
+        // A non-finite velocity stops the run here, naming the cell (the
+        // first in the whole box's order, on the blocks too).
+        let bad = match self
+            .dist
+            .as_ref()
+            .and_then(|d| d.fluid_block.as_ref().map(|on| (d.cart(), on)))
+        {
+            Some((cart, on)) => {
+                let f = rerr(self.fluid.fields(), "fluid")?;
+                on.check_block_fields(&f)?;
+                on.first_non_finite(cart, f.velocity.slices())
             }
+            None => {
+                let f = self.fluid_fields()?;
+                first_non_finite(f.velocity.slices())
+            }
+        };
+        if let Some((c, i, v)) = bad {
+            let [nx, ny, _] = self.mesh.cells;
+            bail!(
+                "stage fluid: fluid model '{}' produced a non-finite velocity after the step to t = {}: {} = {} on the face of cell ({}, {}, {})",
+                self.case.fluid.model,
+                self.clock.time + self.clock.dt,
+                ["u_x", "u_y", "u_z"][c],
+                v,
+                i % nx,
+                (i / nx) % ny,
+                i / (nx * ny)
+            );
         }
         // The applied body acceleration −G/ρf gives G.
         let rf = self.case.scene.rho_f;
         self.coupling.g_mean = report.body_force.map(|b| -rf * b);
         Ok(())
     }
+}
+
+/// The first non-finite value of the components `v` (component, index,
+/// value), each component in order.
+pub(super) fn first_non_finite(v: [&[f64]; 3]) -> Option<(usize, usize, f64)> {
+    v.iter().enumerate().find_map(|(c, v)| {
+        (0..v.len().div_ceil(CHUNK))
+            .into_par_iter()
+            .find_first(|&k| {
+                v[k * CHUNK..((k + 1) * CHUNK).min(v.len())]
+                    .iter()
+                    .any(|x| !x.is_finite())
+            })
+            .and_then(|k| (k * CHUNK..((k + 1) * CHUNK).min(v.len())).find(|&i| !v[i].is_finite()))
+            .map(|i| (c, i, v[i]))
+    })
 }

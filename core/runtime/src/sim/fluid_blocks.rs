@@ -2,9 +2,11 @@
 //! takes a block (a setup whose domain has ghost layers) and whose state
 //! is a [`CellState`] advances only its rank's block. The runtime hands it
 //! the block's αf and exchange source with their ghosts (periodic images
-//! from the assembled deposit), assembles its fields from every rank's
-//! block after each step — so interpolation, outputs and statistics read
-//! the whole fluid as before — and, for a checkpoint, gathers its state
+//! from the assembled deposit). The particles take the fluid from the
+//! block's ghosted fields, when they hold every rank's stencils; the
+//! block's fields are assembled from every rank's only when something
+//! reads the whole fluid (outputs, monitors, statistics, the gas's local
+//! response, a particle beyond the ghosts) — and, for a checkpoint, it gathers its state
 //! to rank 0 as the whole box's cell state, the state the same model saves
 //! on one process. A fluid model that refuses a block, or whose state is
 //! not a cell state, advances the whole box on every rank, as before (rank
@@ -16,6 +18,7 @@ use send_wrapper::SendWrapper;
 
 use super::distributed::Distributed;
 use super::*;
+use crate::interp::BlockSamples;
 use crate::parallel::{Cart, GhostedField};
 
 /// A rank's gas on its block.
@@ -34,6 +37,43 @@ pub struct FluidOnBlock {
     /// The block's αf at the step's start and end, and its exchange
     /// source, with ghosts (kept between steps).
     inputs: [Vec<f64>; 5],
+    /// The αf the particles' stencils read, with ghosts.
+    alpha_f: Vec<f64>,
+    /// Where `fields` hold the model's current fields: the same on every
+    /// rank, so that every rank takes the same collective steps.
+    assembled: Assembled,
+    /// Where the block's samples sit in the whole box.
+    samples: BlockSamples,
+    /// This is rank 0.
+    root: bool,
+    /// Counts since the setup: the block's fields assembled whole, and the
+    /// particles' interpolations from the block and from the whole box.
+    pub counts: BlockCounts,
+}
+
+/// Where the fields assembled from the blocks are the model's current
+/// ones.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Assembled {
+    /// Nowhere: the model's fields have changed since.
+    Nowhere,
+    /// On rank 0 (for what it writes); the other ranks hold none.
+    OnRoot,
+    /// On every rank.
+    Everywhere,
+}
+
+/// What the gas on a rank's block did, counted since the setup.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BlockCounts {
+    /// The block's fields assembled into the whole box's.
+    pub assemblies: u64,
+    /// The fluid at the particles interpolated from the block's ghosted
+    /// fields.
+    pub on_block: u64,
+    /// The same from the assembled whole box's (a particle's stencil
+    /// beyond the ghosts on some rank).
+    pub whole: u64,
 }
 
 impl FluidOnBlock {
@@ -68,7 +108,63 @@ impl FluidOnBlock {
             interior,
             fields: Default::default(),
             inputs: Default::default(),
+            alpha_f: Vec::new(),
+            assembled: Assembled::Nowhere,
+            root: cart.rank == 0,
+            samples: BlockSamples::new(n, b.offset, b.cells, layout.halo),
+            counts: BlockCounts::default(),
         }
+    }
+
+    /// Where the particles' stencils read from: the block's samples and
+    /// its ghosted copy of the whole box's αf `whole` (empty: none).
+    pub fn stencil_inputs(&mut self, whole: &[f64]) -> (&BlockSamples, &[f64]) {
+        let mut af = std::mem::take(&mut self.alpha_f);
+        self.ghosted(whole, &mut af);
+        self.alpha_f = af;
+        (&self.samples, &self.alpha_f)
+    }
+
+    /// Every component of the model's block fields `f` empty or one value
+    /// per stored cell of the ghosted block.
+    pub fn check_block_fields(&self, f: &FluidFieldsV1<'_>) -> Result<()> {
+        for v in [f.velocity, f.momentum, f.grad_p, f.div_sigma] {
+            if let Some(a) = v
+                .slices()
+                .iter()
+                .find(|a| !a.is_empty() && a.len() != self.layout.len())
+            {
+                bail!(
+                    "a field of the fluid model on this rank's block has {} values; its ghosted block has {}",
+                    a.len(),
+                    self.layout.len()
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// The first non-finite value of the components `v` of the block's
+    /// ghosted fields, in the whole box's order over every rank's blocks
+    /// (component, whole box's cell, value): every rank calls this
+    /// together and gets the same answer.
+    pub fn first_non_finite(&self, cart: &Cart<'_>, v: [&[f64]; 3]) -> Option<(usize, usize, f64)> {
+        let interior: [Vec<f64>; 3] = std::array::from_fn(|c| {
+            if v[c].is_empty() {
+                Vec::new()
+            } else {
+                self.layout.interior_of(v[c])
+            }
+        });
+        let own = super::exchange::first_non_finite([&interior[0], &interior[1], &interior[2]])
+            .map(|(c, i, x)| [c as u64, self.interior[i] as u64, x.to_bits()]);
+        // The first over the ranks: the lowest component, then cell.
+        cart.all_gather(&own.unwrap_or([u64::MAX; 3]))
+            .into_iter()
+            .map(|r| [r[0], r[1], r[2]])
+            .filter(|r| r[0] != u64::MAX)
+            .min_by_key(|r| (r[0], r[1]))
+            .map(|r| (r[0] as usize, r[1] as usize, f64::from_bits(r[2])))
     }
 
     /// The block's ghosted copy of the whole box's `whole` into `out`
@@ -80,9 +176,9 @@ impl FluidOnBlock {
         }
     }
 
-    /// The whole box's fields, assembled on every rank from each rank's
-    /// block of `f`.
-    fn assemble(&mut self, cart: &Cart<'_>, f: &FluidFieldsV1<'_>) -> Result<()> {
+    /// The whole box's fields, assembled `to` every rank or rank 0 from
+    /// each rank's block of `f`.
+    fn assemble(&mut self, cart: &Cart<'_>, f: &FluidFieldsV1<'_>, to: Assembled) -> Result<()> {
         let parts = [f.velocity, f.momentum, f.grad_p, f.div_sigma];
         for (k, v) in parts.iter().enumerate() {
             for (c, a) in v.slices().iter().enumerate() {
@@ -100,9 +196,14 @@ impl FluidOnBlock {
                     );
                 }
                 let own = self.layout.interior_of(a);
-                self.fields[3 * k + c] = cart.assemble(&own);
+                self.fields[3 * k + c] = match to {
+                    Assembled::OnRoot => cart.assemble_on_root(&own).unwrap_or_default(),
+                    _ => cart.assemble(&own),
+                };
             }
         }
+        self.assembled = to;
+        self.counts.assemblies += 1;
         Ok(())
     }
 
@@ -124,8 +225,9 @@ pub(super) fn on_block(dist: &Option<SendWrapper<Distributed>>) -> Option<&Fluid
 }
 
 /// The fluid's fields: on this rank's block of `dist`, those assembled
-/// from the blocks; otherwise `fluid`'s own, checked against the `n`
-/// cells of the mesh.
+/// from the blocks (an error if the block's have changed since:
+/// [`Simulation::assemble_fluid`] comes first); otherwise `fluid`'s own,
+/// checked against the `n` cells of the mesh.
 pub(super) fn fields_of<'a>(
     fluid: &'a FluidV2Box,
     dist: &'a Option<SendWrapper<Distributed>>,
@@ -133,13 +235,16 @@ pub(super) fn fields_of<'a>(
     model: &str,
 ) -> Result<FluidFieldsV1<'a>> {
     match on_block(dist) {
+        Some(on) if on.assembled == Assembled::Nowhere || (on.assembled == Assembled::OnRoot && !on.root) => bail!(
+            "the fluid's whole fields were read before they were assembled from the ranks' blocks (a defect of the runtime)"
+        ),
         Some(on) => Ok(on.fields()),
         None => super::forces::validated_fields(fluid, n, model),
     }
 }
 
 /// The fluid step of `fluid` on this rank's block of `dist`: its inputs
-/// with their ghosts, the step, and the fields assembled after it.
+/// with their ghosts and the step (its fields assembled when read whole).
 /// `step`'s arrays are the whole box's.
 pub(super) fn advance_on_block(
     fluid: &mut FluidV2Box,
@@ -149,7 +254,6 @@ pub(super) fn advance_on_block(
     let Some(d) = dist.as_mut() else {
         bail!("no block to advance the fluid on")
     };
-    let cart = d.cart();
     let Some(on) = d.fluid_block.as_mut() else {
         bail!("no block to advance the fluid on")
     };
@@ -168,9 +272,8 @@ pub(super) fn advance_on_block(
     };
     let report = rerr(fluid.advance(local), "stage fluid");
     on.inputs = inputs;
-    let report = report?;
-    on.assemble(cart, &rerr(fluid.fields(), "fluid")?)?;
-    Ok(report)
+    on.assembled = Assembled::Nowhere;
+    report
 }
 
 impl Simulation {
@@ -236,14 +339,41 @@ impl Simulation {
             "fluid: its state on this rank's block",
         )?;
         drop(block_state);
-        let mut on = on;
-        on.assemble(cart, &rerr(self.fluid.fields(), "fluid")?)?;
+        // Its fields are assembled when first read whole (the particles
+        // read the block's).
         Ok(Some(on))
     }
 
     /// The gas on this rank's block, if it is there.
     pub(super) fn fluid_block(&self) -> Option<&FluidOnBlock> {
         on_block(&self.dist)
+    }
+
+    /// What the gas on this rank's block did (none: the gas is whole).
+    pub fn fluid_block_counts(&self) -> Option<BlockCounts> {
+        self.fluid_block().map(|on| on.counts)
+    }
+
+    /// With the gas on the ranks' blocks, assemble the whole box's fields
+    /// from them `to` every rank or to rank 0, unless they are there
+    /// already (every rank calls this together); nothing otherwise.
+    pub(super) fn assemble_fluid(&mut self, to: Assembled) -> Result<()> {
+        let Some(d) = self.dist.as_mut() else {
+            return Ok(());
+        };
+        let cart = d.cart();
+        let Some(on) = d.fluid_block.as_mut() else {
+            return Ok(());
+        };
+        let there = match to {
+            Assembled::Nowhere => true,
+            Assembled::OnRoot => on.assembled != Assembled::Nowhere,
+            Assembled::Everywhere => on.assembled == Assembled::Everywhere,
+        };
+        if !there {
+            on.assemble(cart, &rerr(self.fluid.fields(), "fluid")?, to)?;
+        }
+        Ok(())
     }
 
     /// The fluid's time-step limit on this rank's block, from the whole

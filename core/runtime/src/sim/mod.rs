@@ -73,6 +73,7 @@ mod advance;
 pub mod distributed;
 mod exchange;
 mod fluid_blocks;
+pub use fluid_blocks::BlockCounts;
 mod response;
 pub use response::{phi3, Response};
 pub mod footprint;

@@ -234,6 +234,8 @@ impl Simulation {
         if self.coupling.response.is_none() {
             return Ok(());
         }
+        // The response reads the whole gas velocity.
+        self.assemble_fluid(super::fluid_blocks::Assembled::Everywhere)?;
         let f = super::fluid_blocks::fields_of(&self.fluid, &self.dist, self.mesh.n_cells(), &self.case.fluid.model)?;
         if let Some(r) = &mut self.coupling.response {
             // Into the rate's own arrays (no allocation per step).
@@ -248,6 +250,9 @@ impl Simulation {
     /// After the fluid step: c = (uⁿ⁺¹ − uⁿ)/Δt − S/αf at each face, the
     /// gas's acceleration by everything but the particles' exchange S.
     pub(super) fn response_after_fluid(&mut self) -> Result<()> {
+        if self.coupling.response.is_some() {
+            self.assemble_fluid(super::fluid_blocks::Assembled::Everywhere)?;
+        }
         let Coupling {
             response: Some(r),
             dep,
