@@ -126,16 +126,7 @@ tau_col = 1.0
 #[test]
 fn a_nan_in_the_fluid_is_caught_after_the_fluid_step_naming_the_cell() {
     // Linear cell 37 of 4 x 4 x 4 is (1, 1, 2); the NaN appears at step 3.
-    let tiny = mesoflow_suite::TINY_CASE;
-    assert!(tiny.contains("steps = 3") && tiny.contains("model = \"prescribed\""));
-    let c = TempCase::new(&format!(
-        "plugins = [\"{}\"]\n{}",
-        library("fixture-nan").display(),
-        tiny.replace("steps = 3", "steps = 10").replace(
-            "model = \"prescribed\"",
-            "model = \"nan-fluid\"\ncell = 37\nat_step = 3"
-        )
-    ));
+    let c = mesoflow_suite::nan_fluid_case("");
     let err = run_failing(&c);
     eprintln!("{err}");
     assert!(

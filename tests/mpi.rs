@@ -687,6 +687,35 @@ fn a_fluid_that_cannot_run_on_blocks_runs_whole_and_says_so() {
 }
 
 #[test]
+fn a_nan_in_the_gas_on_blocks_names_the_serial_run_s_cell() {
+    // The nan-fluid fixture on the ranks' blocks (4 x 4 x 4 on 1 x 2): its
+    // NaN at cell (1, 1, 2) lies on rank 1's block and in rank 0's ghosts.
+    // The ranks agree on the first non-finite value in the whole box's
+    // order, and the run stops with the serial run's error.
+    let c = mesoflow_suite::nan_fluid_case("[parallel]\ngrid = [1, 2]\nfluid = \"blocks\"");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r2");
+    let (file, out_s) = (c.file.display().to_string(), out.display().to_string());
+    let o = mpirun(2, &bin(), &["run", &file, "--out", &out_s, "-q"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        !err.contains("advances the whole box"),
+        "the gas ran on the blocks: {err}"
+    );
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error: rank ")).collect();
+    assert!(!lines.is_empty(), "{err}");
+    for l in lines {
+        assert!(
+            l.contains(
+                "stage fluid: fluid model 'nan-fluid' produced a non-finite velocity after the step to t = 0.30000000000000004: u_x = NaN on the face of cell (1, 1, 2)"
+            ),
+            "{err}"
+        );
+    }
+}
+
+#[test]
 fn the_golden_run_on_several_ranks_has_the_committed_digests() {
     // The digests of tests/golden/reference.txt (the serial run's), from
     // runs on 2 x 2 ranks with 2 threads each and on 3 x 1.

@@ -297,6 +297,21 @@ model = "prescribed"
 model = "stokes"
 "#;
 
+/// The tiny case with the `nan-fluid` fixture, whose x-velocity turns NaN
+/// at linear cell 37 of 4 x 4 x 4 ((1, 1, 2)) at step 3, run for 10
+/// steps, with `extra` appended.
+pub fn nan_fluid_case(extra: &str) -> TempCase {
+    assert!(TINY_CASE.contains("steps = 3") && TINY_CASE.contains("model = \"prescribed\""));
+    TempCase::new(&format!(
+        "plugins = [\"{}\"]\n{}\n{extra}\n",
+        library("fixture-nan").display(),
+        TINY_CASE.replace("steps = 3", "steps = 10").replace(
+            "model = \"prescribed\"",
+            "model = \"nan-fluid\"\ncell = 37\nat_step = 3"
+        )
+    ))
+}
+
 /// `[scene]` and `[mesh]` of two unit spheres (d = 1, m = 1, SI) in a 10³
 /// box of 5³ cells, no gravity: the binary-collision cases (particles from
 /// a file, a prescribed fluid, no drag).

@@ -114,13 +114,6 @@ impl BlockSamples {
             strides: [dx, dx * (cells[1] + 2 * halo)],
         }
     }
-
-    /// Whether every stencil of each point `(x, y, z)` of `mesh` (the
-    /// whole box) — on the faces and at the centres — has its samples
-    /// stored in the block.
-    pub fn holds_points(&self, mesh: &MeshV1, pos: [&[f64]; 3]) -> bool {
-        (0..pos[0].len()).all(|i| held(self, &axes_at(mesh, pos, i)))
-    }
 }
 
 impl Addressing for BlockSamples {
@@ -160,11 +153,12 @@ fn held<A: Addressing>(addr: &A, axes: &[[Axis; 2]; 3]) -> bool {
 /// Interpolate `field` (on `mesh`, sampled at `stagger`) at the points
 /// `(x, y, z)` into `out`, scaled by `scale`.
 pub fn interpolate(mesh: &MeshV1, field: &[f64], stagger: Stagger, pos: [&[f64]; 3], out: &mut [f64], scale: f64) {
+    let whole = Whole::of(mesh);
     out.par_chunks_mut(FLUID_CHUNK).enumerate().for_each(|(k, chunk)| {
         let base = k * FLUID_CHUNK;
         for (m, o) in chunk.iter_mut().enumerate() {
             let st = Stencil::at(mesh, stagger, pos, base + m);
-            *o = scale * st.apply_at(&st.offsets(&Whole::of(mesh)), field);
+            *o = scale * st.apply_at(&st.offsets(&whole), field);
         }
     });
 }
@@ -177,6 +171,7 @@ pub fn interpolate_many(mesh: &MeshV1, pos: [&[f64]; 3], fields: &[(&[f64], Stag
     assert_eq!(fields.len(), outs.len(), "one output per field");
     let n = pos[0].len();
     let tasks = split_outputs(outs.iter_mut().map(|o| Some(&mut **o)), n);
+    let whole = Whole::of(mesh);
     tasks.into_par_iter().enumerate().for_each(|(k, mut o)| {
         let b = k * FLUID_CHUNK;
         for m in 0..(n - b).min(FLUID_CHUNK) {
@@ -186,7 +181,7 @@ pub fn interpolate_many(mesh: &MeshV1, pos: [&[f64]; 3], fields: &[(&[f64], Stag
             for (j, (field, stagger)) in fields.iter().enumerate() {
                 if stagger.0 != key {
                     st = Stencil::at(mesh, *stagger, pos, b + m);
-                    off = st.offsets(&Whole::of(mesh));
+                    off = st.offsets(&whole);
                     key = stagger.0;
                 }
                 if let Some(o) = o[j].as_deref_mut() {
@@ -803,11 +798,6 @@ mod tests {
                 let (held, g) = run(&local, &|f, uf, st, a| interpolate_fluid(&mesh, &b, p, f, uf, st, a));
                 assert!(all, "the whole box holds every point");
                 assert_eq!(held, expect_held(i), "block at {offset:?}, point {i}: held");
-                assert_eq!(
-                    held,
-                    b.holds_points(&mesh, p),
-                    "block at {offset:?}, point {i}: holds_points"
-                );
                 if !held {
                     beyond += 1;
                     continue;

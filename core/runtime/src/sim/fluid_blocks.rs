@@ -149,15 +149,25 @@ impl FluidOnBlock {
     /// (component, whole box's cell, value): every rank calls this
     /// together and gets the same answer.
     pub fn first_non_finite(&self, cart: &Cart<'_>, v: [&[f64]; 3]) -> Option<(usize, usize, f64)> {
-        let interior: [Vec<f64>; 3] = std::array::from_fn(|c| {
-            if v[c].is_empty() {
-                Vec::new()
-            } else {
-                self.layout.interior_of(v[c])
+        // The interior's x rows in place, in the block's (and so the whole
+        // box's) order.
+        let [nx, ny, nz] = self.layout.cells;
+        let own = v.iter().enumerate().find_map(|(c, a)| {
+            if a.is_empty() {
+                return None;
             }
+            (0..ny * nz)
+                .into_par_iter()
+                .find_first(|&r| {
+                    let at = self.layout.at(0, (r % ny) as isize, (r / ny) as isize);
+                    a[at..at + nx].iter().any(|x| !x.is_finite())
+                })
+                .and_then(|r| {
+                    let at = self.layout.at(0, (r % ny) as isize, (r / ny) as isize);
+                    let i = a[at..at + nx].iter().position(|x| !x.is_finite())?;
+                    Some([c as u64, self.interior[r * nx + i] as u64, a[at + i].to_bits()])
+                })
         });
-        let own = super::exchange::first_non_finite([&interior[0], &interior[1], &interior[2]])
-            .map(|(c, i, x)| [c as u64, self.interior[i] as u64, x.to_bits()]);
         // The first over the ranks: the lowest component, then cell.
         cart.all_gather(&own.unwrap_or([u64::MAX; 3]))
             .into_iter()
@@ -179,6 +189,7 @@ impl FluidOnBlock {
     /// The whole box's fields, assembled `to` every rank or rank 0 from
     /// each rank's block of `f`.
     fn assemble(&mut self, cart: &Cart<'_>, f: &FluidFieldsV1<'_>, to: Assembled) -> Result<()> {
+        self.check_block_fields(f)?;
         let parts = [f.velocity, f.momentum, f.grad_p, f.div_sigma];
         for (k, v) in parts.iter().enumerate() {
             for (c, a) in v.slices().iter().enumerate() {
@@ -187,13 +198,6 @@ impl FluidOnBlock {
                 if a.is_empty() {
                     self.fields[3 * k + c].clear();
                     continue;
-                }
-                if a.len() != self.layout.len() {
-                    bail!(
-                        "a field of the fluid model on this rank's block has {} values; its ghosted block has {}",
-                        a.len(),
-                        self.layout.len()
-                    );
                 }
                 let own = self.layout.interior_of(a);
                 self.fields[3 * k + c] = match to {
