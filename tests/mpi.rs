@@ -554,6 +554,24 @@ fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_seri
                 _ => 0.0,
             };
             let pseudo = if name == "two pseudo-steps" { 2.0 } else { 1.0 };
+            if name == "direct" {
+                // With the gas on the blocks too: the deposit assembled
+                // and filtered on every rank, and each block taking its
+                // part of αf and the exchange source.
+                let out = dir.path().join("direct-blocks");
+                run_on(
+                    np,
+                    &make(&format!("[parallel]\ngrid = [{grid}]\nfluid = \"blocks\"")),
+                    &out,
+                    &[],
+                );
+                assert!(fluid_on_blocks(&out), "direct: the gas ran on the blocks");
+                same(
+                    &results_with_statistics(&s),
+                    &results_with_statistics(&out),
+                    &format!("direct on {grid}, the gas on blocks"),
+                );
+            }
             assert_eq!(
                 sent,
                 Some((20.0 * 4.0 * pseudo * per_sweep) as u64),
@@ -575,12 +593,19 @@ fn summary(dir: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
 
-/// Rank 0's counts of the gas on its block: `[assemblies, interpolations
-/// from the block, interpolations from the assembled box]`.
-fn block_counts(dir: &std::path::Path) -> [u64; 3] {
+/// Rank 0's counts of the gas on its block: `[assemblies of its fields,
+/// interpolations from the block, interpolations from the assembled box,
+/// assemblies of its coupling]`.
+fn block_counts(dir: &std::path::Path) -> [u64; 4] {
     let s = summary(dir);
     let c = &s["fluid_on_blocks"];
-    ["assemblies", "interpolations_on_block", "interpolations_whole"].map(|k| c[k].as_u64().unwrap())
+    [
+        "assemblies",
+        "interpolations_on_block",
+        "interpolations_whole",
+        "coupling_assemblies",
+    ]
+    .map(|k| c[k].as_u64().unwrap())
 }
 
 #[test]
@@ -634,8 +659,11 @@ fn the_gas_on_the_ranks_blocks_is_the_serial_run_bit_for_bit() {
     // Every interpolation of cit-smoke's (at the sub-steps too) from the
     // blocks; the gas assembled at the setup and then only where the
     // statistics sample it, every 10 steps (its monitors, every 20, and
-    // the final state's outputs fall on those steps).
-    let [assembled, on_block, whole] = block_counts(&out);
+    // the final state's outputs fall on those steps). Its coupling (αf,
+    // αp, the exchange source) stays on the blocks too: assembled at the
+    // samples alone (the setup's is the whole box's until the first
+    // projection).
+    let [assembled, on_block, whole, coupling] = block_counts(&out);
     let steps = summary(&out)["steps"].as_u64().unwrap();
     assert!(
         on_block > steps && whole == 0,
@@ -643,6 +671,7 @@ fn the_gas_on_the_ranks_blocks_is_the_serial_run_bit_for_bit() {
     );
     assert_eq!(steps % 10, 0, "cit-smoke's steps to 0.65 tau_p");
     assert_eq!(assembled, 1 + steps / 10, "cit-smoke's gas assembled in {steps} steps");
+    assert_eq!(coupling, steps / 10, "cit-smoke's coupling assembled in {steps} steps");
     same(
         &results_with_statistics(&s),
         &results_with_statistics(&out),
@@ -654,6 +683,51 @@ fn the_gas_on_the_ranks_blocks_is_the_serial_run_bit_for_bit() {
         31,
         60,
         results_with_statistics,
+    );
+}
+
+#[test]
+fn the_alpha_f_guard_with_the_gas_on_blocks_is_the_serial_run_bit_for_bit() {
+    // The dense cluster (cases/hard: αp up to 0.49 on a 24^3 mesh, no
+    // filter) with `alpha_f_min = 0.447`: the smallest αf, 0.4478 at the
+    // start, falls below the bound after about ten steps. Until then each
+    // rank forms αf on its block; from then on the guard acts, the
+    // deposit is assembled and αf formed whole as one process forms it,
+    // and the block takes its part. On 1 x 2 blocks: the serial run's
+    // bytes and its one warning.
+    let text = std::fs::read_to_string(case("hard/dense-cluster.toml"))
+        .unwrap()
+        .replace(
+            "body_force = \"mixture\"",
+            "body_force = \"mixture\"\nalpha_f_min = 0.447",
+        )
+        .replace("end = 0.2", "end = 0.02")
+        .replace("monitor_every = 5", "monitor_every = 1");
+    assert!(text.contains("alpha_f_min = 0.447") && text.contains("end = 0.02"));
+    let with = |extra: &str| {
+        let c = TempCase::new(&format!("{text}\n{extra}\n"));
+        std::fs::copy(case("hard/dense-cluster.csv"), c.dir.path().join("dense-cluster.csv")).unwrap();
+        c
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let s = run_alone(&with(""), dir.path());
+    let guarded = mesoflow_suite::column(&s, "alpha_f_guarded");
+    assert!(
+        guarded[1..].contains(&0.0) && guarded.iter().any(|g| *g > 0.0),
+        "the guard idle in some steps and acting in others: {guarded:?}"
+    );
+    let c = with("[parallel]\ngrid = [1, 2]\nfluid = \"blocks\"");
+    let out = dir.path().join("b2");
+    let (file, out_s) = (c.file.display().to_string(), out.display().to_string());
+    let o = mpirun(2, &bin(), &["run", &file, "--out", &out_s, "-q"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert_eq!(err.matches("warning: alpha_f fell to").count(), 1, "one warning: {err}");
+    assert!(fluid_on_blocks(&out), "the gas ran on the blocks");
+    same(
+        &results(&s),
+        &results(&out),
+        "the guarded dense cluster on 1 x 2 blocks",
     );
 }
 

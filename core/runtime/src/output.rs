@@ -713,11 +713,12 @@ fn write_summary(
             "halo": halo,
             "transposes": transposes,
         })),
-        // Rank 0's gas on its block: how often its fields were assembled
-        // whole, and how the particles took the fluid (from the block, or
+        // Rank 0's gas on its block: how often its fields and its coupling
+        // (αf, αp, the exchange source) were assembled whole, and how the particles took the fluid (from the block, or
         // from the assembled box when a stencil reached beyond the ghosts).
         "fluid_on_blocks": sim.fluid_block_counts().map(|c| serde_json::json!({
             "assemblies": c.assemblies,
+            "coupling_assemblies": c.coupling_assemblies,
             "interpolations_on_block": c.on_block,
             "interpolations_whole": c.whole,
         })),

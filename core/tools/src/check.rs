@@ -407,9 +407,10 @@ fn distributed(
     // vfns does): the fluid's arrays in proportion to the block, its 12
     // field arrays assembled whole on rank 0 for its outputs (on every
     // rank with the gas's local response; the other ranks' particles read
-    // the block's), and the block's ghosted αf (2, and the copy the
-    // particles' stencils read) and exchange source (3). Rank 0, the
-    // largest, is the one counted.
+    // the block's), and the block's coupling: αf at a step's start and
+    // end and the exchange source with ghosts (5), αp (1). The coupling's
+    // 6 whole-box arrays are formed on rank 0 only at an output or
+    // statistics sample. Rank 0, the largest, is the one counted.
     let per_particle: u64 = fp.shares.iter().map(|s| s.particle_bytes).sum();
     let fluid: u64 = fp
         .shares
@@ -417,16 +418,23 @@ fn distributed(
         .filter(|s| s.what.starts_with("[fluid]"))
         .map(|s| s.bytes)
         .sum();
+    let coupling: u64 = fp
+        .shares
+        .iter()
+        .filter(|s| s.what.starts_with("runtime: coupling fields"))
+        .map(|s| s.bytes)
+        .sum();
     let n_cells = cells.iter().product::<usize>() as f64;
     let gas = fluid as f64 * share + 8.0 * n_cells * (12.0 + 6.0 * share);
-    let whole =
-        |b: u64| b.saturating_sub(per_particle + fluid) as f64 + per_particle as f64 * share + gas + base as f64;
+    let whole = |b: u64| {
+        b.saturating_sub(per_particle + fluid + coupling) as f64 + per_particle as f64 * share + gas + base as f64
+    };
     let record = (3 + PARTICLE_VALUES + 4) as f64;
-    let gathered = case.scene.n_particles as f64 * 8.0 * (record * (1.0 + share) + 14.0 + 2.0);
+    let gathered = case.scene.n_particles as f64 * 8.0 * (record * (1.0 + share) + 14.0 + 2.0) + coupling as f64;
     let g = |b: f64| b / (1u64 << 30) as f64;
     writeln!(
         o,
-        "  today (the gas on blocks, its fields assembled whole): about {:.3} GiB per rank while stepping (the particles' and the fluid model's arrays divided; the fluid's 12 fields, assembled whole on rank 0 for its outputs and on every rank with the gas's local response, and the coupling's whole), {:.3} GiB on rank 0 at an output or statistics sample (every particle gathered, the statistics model's scratch)",
+        "  today (the gas on blocks, its fields assembled whole): about {:.3} GiB per rank while stepping (the particles', the fluid model's and the coupling's arrays divided; the fluid's 12 fields, assembled whole on rank 0 for its outputs and on every rank with the gas's local response), {:.3} GiB on rank 0 at an output or statistics sample (every particle and the coupling's fields gathered, the statistics model's scratch)",
         g(whole(stepping)),
         g(whole(peak) + gathered)
     )?;

@@ -14,11 +14,14 @@
 //!
 //! Two-way coupling deposits each rank's block from its particles and the
 //! ghosts one cell around it, and assembles the blocks on every rank
-//! ([`Simulation::deposit_blocks`]); the gas's local response deposits
-//! its particles' fluid forces the same way and sums its gas-weighted
-//! means over every rank's particles in the serial order. What a rank
-//! does not distribute yet: the gas, advanced whole on every rank from the
-//! assembled deposit (the same bits everywhere); the statistics, sampled
+//! ([`Simulation::deposit_blocks`]), unless the gas runs on the blocks
+//! too (`[parallel] fluid = "blocks"`, `fluid_blocks.rs`), where the
+//! block's deposit, αf and exchange source stay on it; the gas's local
+//! response deposits its particles' fluid forces the same way and sums
+//! its gas-weighted means over every rank's particles in the serial
+//! order. What a rank does not distribute yet: by default the gas,
+//! advanced whole on every rank from the assembled deposit (the same bits
+//! everywhere); the statistics, sampled
 //! by rank 0 from the whole state. Outputs and checkpoints are written by
 //! rank 0 from the whole state gathered in the serial order
 //! ([`Simulation::global`]): the same files as the serial run.
@@ -593,16 +596,33 @@ impl Simulation {
 
     /// The deposit of αp and αp v (trilinear, into `out`: 4 fields of
     /// n_cells) for the per-particle `values` v from the particles of every
-    /// rank: each rank deposits into its block from its particles and the
-    /// ghosts within one cell layer (which bring their values), in the
-    /// serial order ([`crate::parallel::deposit_block`]: the serial
-    /// deposition's additions, cell by cell), filtered on the block if the
-    /// rank has a block filter (`what` names it in an error), and the
-    /// blocks are assembled on every rank, which advances the whole fluid.
-    /// Whether the blocks were filtered (if not, the caller filters the
-    /// whole deposit, as the serial run does).
+    /// rank ([`Simulation::deposit_on_block`]), the blocks assembled on
+    /// every rank, which advances the whole fluid. Whether the blocks were
+    /// filtered (if not, the caller filters the whole deposit, as the
+    /// serial run does).
     pub(super) fn deposit_values_on_blocks(&self, values: [&[f64]; 3], out: &mut [f64], what: &str) -> Result<bool> {
         let Some(d) = &self.dist else { return Ok(false) };
+        let (block, filtered) = self.deposit_on_block(values, what)?;
+        let nc = self.mesh.n_cells();
+        for (f, part) in block.chunks_exact(d.cart.block.len()).enumerate() {
+            let whole = d.cart.assemble(part);
+            out[f * nc..(f + 1) * nc].copy_from_slice(&whole);
+        }
+        Ok(filtered)
+    }
+
+    /// This rank's block of the deposit of αp and αp v (trilinear; 4
+    /// interior fields, x fastest) for the per-particle `values` v: each
+    /// rank deposits into its block from its particles and the ghosts
+    /// within one cell layer (which bring their values), in the serial
+    /// order ([`crate::parallel::deposit_block`]: the serial deposition's
+    /// additions, cell by cell), filtered on the block if the rank has a
+    /// block filter (`what` names it in an error). With whether it was
+    /// filtered. Every rank calls this together.
+    pub(super) fn deposit_on_block(&self, values: [&[f64]; 3], what: &str) -> Result<(Vec<f64>, bool)> {
+        let Some(d) = &self.dist else {
+            bail!("{what}: a deposit on blocks without ranks (a defect of the runtime)")
+        };
         let mesh = self.mesh;
         let mut own = Columns {
             id: self.particles.id.clone(),
@@ -616,19 +636,13 @@ impl Simulation {
         let ghosts = ghosts_within(d.cart, &mesh, Reach::Layers(1), &own).0;
         let (all, _) = with_ghosts(&own, &ghosts);
         let b = d.cart.block;
-        let nb = b.len();
-        let mut block = vec![0.0; 4 * nb];
+        let mut block = vec![0.0; 4 * b.len()];
         let vals = [&all.val[4][..], &all.val[5][..], &all.val[6][..]];
         crate::parallel::deposit_block(&mesh, &b, &all, &all.val[3], &vals, &mut block);
         if let Some(f) = &d.block_filter {
             rerr(f.apply(block.as_mut_slice().into(), 4), what)?;
         }
-        let nc = mesh.n_cells();
-        for (f, part) in block.chunks_exact(nb).enumerate() {
-            let whole = d.cart.assemble(part);
-            out[f * nc..(f + 1) * nc].copy_from_slice(&whole);
-        }
-        Ok(d.block_filter.is_some())
+        Ok((block, d.block_filter.is_some()))
     }
 
     /// Σ Vp/Vcell over every particle, summed as the serial run sums its
@@ -677,8 +691,9 @@ impl Simulation {
     /// `f` sees the state as it is. Every rank calls this together and
     /// sends its part to rank 0; the others get `None`.
     pub fn global<R>(&mut self, f: impl FnOnce(&mut Simulation) -> Result<R>) -> Result<Option<R>> {
-        // The whole gas, for what rank 0 reads of it.
+        // The whole gas and coupling, for what rank 0 reads of them.
         self.assemble_fluid(super::fluid_blocks::Assembled::OnRoot)?;
+        self.assemble_coupling(super::fluid_blocks::Assembled::OnRoot)?;
         let Some(d) = &self.dist else {
             return f(self).map(Some);
         };

@@ -8,6 +8,13 @@ impl Simulation {
             // One-way coupling: the fluid does not see the particles.
             return Ok(());
         }
+        let ratio = -self.case.scene.rho_p / self.case.scene.rho_f;
+        if self.fluid_block().is_some() {
+            // The gas on the ranks' blocks: the coupling stays there too.
+            let [e0, e1, e2] = &self.scratch.exch;
+            let (block, filtered) = self.deposit_on_block([e0, e1, e2], "stage project: filter")?;
+            return self.project_on_block(block, filtered, ratio);
+        }
         let filtered = if self.dist.is_some() {
             self.deposit_blocks()?
         } else {
@@ -23,13 +30,34 @@ impl Simulation {
             .map_err(|e| anyhow!("stage project: {e}"))?;
             false
         };
-        let c = &mut self.coupling;
-        if let (false, Some(f)) = (filtered, &self.filter) {
-            rerr(f.apply(c.dep.as_mut_slice().into(), 4), "stage project: filter")?;
+        if !filtered {
+            self.filter_whole_deposit()?;
         }
+        let c = &mut self.coupling;
+        std::mem::swap(&mut c.alpha_f_prev, &mut c.alpha_f);
+        self.fluid_fraction(ratio)
+    }
+
+    /// The case's filter (if any) on the whole box's deposit.
+    pub(super) fn filter_whole_deposit(&mut self) -> Result<()> {
+        if let Some(f) = &self.filter {
+            rerr(
+                f.apply(self.coupling.dep.as_mut_slice().into(), 4),
+                "stage project: filter",
+            )?;
+        }
+        Ok(())
+    }
+
+    /// From the filtered deposit (αp and the momentum), αf into
+    /// `coupling.alpha_f` (one value per cell) with its guard, and the
+    /// exchange source `ratio` × the momentum in place of the momentum.
+    pub(super) fn fluid_fraction(&mut self, ratio: f64) -> Result<()> {
+        // The warning from rank 0 alone (every rank forms the same αf).
+        let root = self.is_root();
+        let c = &mut self.coupling;
         let nc = self.mesh.n_cells();
         let amin = self.case.spec.coupling.alpha_f_min;
-        std::mem::swap(&mut c.alpha_f_prev, &mut c.alpha_f);
         let mut guarded = 0;
         let mut seen = f64::INFINITY;
         let mut added = 0.0;
@@ -63,7 +91,7 @@ impl Simulation {
                 *af = amin + (*af - amin) * keep;
             }
         }
-        if guarded > 0 && c.guarded_steps == 0 {
+        if guarded > 0 && c.guarded_steps == 0 && root {
             eprintln!(
                 "warning: alpha_f fell to {seen:.4} at t = {}: {guarded} cells raised to coupling.alpha_f_min = {amin}, the volume added taken from the other cells in proportion to their headroom (counted every step in monitor column alpha_f_guarded)",
                 self.clock.time
@@ -74,7 +102,6 @@ impl Simulation {
         }
         c.guarded = guarded;
         c.alpha_f_min_seen = seen;
-        let ratio = -self.case.scene.rho_p / self.case.scene.rho_f;
         // The exchange source, in place of the filtered momentum deposit.
         for v in &mut c.dep[nc..] {
             *v *= ratio;
@@ -100,7 +127,9 @@ impl Simulation {
     pub(super) fn fluid_step(&mut self) -> Result<()> {
         let c = &self.coupling;
         let empty: &[f64] = &[];
-        let step = if c.two_way {
+        // With the gas on the ranks' blocks its inputs are the block's
+        // coupling ([`super::fluid_blocks::advance_on_block`]).
+        let step = if c.two_way && self.fluid_block().is_none() {
             FluidStepV1 {
                 time: self.clock.time,
                 dt: self.clock.dt,
@@ -120,8 +149,8 @@ impl Simulation {
                 alpha_f_old: empty.into(),
                 alpha_f_new: empty.into(),
                 exchange: Vec3Ref::empty(),
-                body_force: [0.0; 3],
-                remove_mean_momentum: false,
+                body_force: if c.two_way { c.body } else { [0.0; 3] },
+                remove_mean_momentum: c.two_way && self.case.body_force == BodyForce::Fluid,
             }
         };
         let report = if self.fluid_block().is_some() {

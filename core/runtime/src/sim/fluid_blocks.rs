@@ -1,16 +1,19 @@
 //! The gas on the ranks' blocks: in a distributed run, a fluid model that
 //! takes a block (a setup whose domain has ghost layers) and whose state
-//! is a [`CellState`] advances only its rank's block. The runtime hands it
-//! the block's αf and exchange source with their ghosts (periodic images
-//! from the assembled deposit). The particles take the fluid from the
-//! block's ghosted fields, when they hold every rank's stencils; the
-//! block's fields are assembled from every rank's only when something
-//! reads the whole fluid (outputs, monitors, statistics, the gas's local
-//! response, a particle beyond the ghosts) — and, for a checkpoint, it gathers its state
-//! to rank 0 as the whole box's cell state, the state the same model saves
-//! on one process. A fluid model that refuses a block, or whose state is
-//! not a cell state, advances the whole box on every rank, as before (rank
-//! 0 says why).
+//! is a [`CellState`] advances only its rank's block. The coupling stays
+//! on the blocks with it: each rank deposits its block's αp and momentum,
+//! forms its block's αf and exchange source and fills their ghosts from
+//! the neighbouring blocks, which its fluid step and its particles'
+//! stencils read. The particles take the fluid from the block's ghosted
+//! fields, when they hold every rank's stencils. The block's fields and
+//! coupling are assembled from every rank's only when something reads the
+//! whole box (outputs, monitors, statistics, checkpoints, the gas's local
+//! response, a particle beyond the ghosts, the αf guard's rare
+//! redistribution) — and, for a checkpoint, the gas gathers its state to
+//! rank 0 as the whole box's cell state, the state the same model saves on
+//! one process. A fluid model that refuses a block, or whose state is not
+//! a cell state, advances the whole box on every rank, as before (rank 0
+//! says why).
 
 use mesoflow_abi::{encode_cells, CellState, GhostedV1};
 
@@ -34,14 +37,20 @@ pub struct FluidOnBlock {
     /// gradient and viscous stress, 3 components each (empty as the model
     /// leaves them).
     fields: [Vec<f64>; 12],
-    /// The block's αf at the step's start and end, and its exchange
-    /// source, with ghosts (kept between steps).
+    /// The coupling on the block (two-way; empty otherwise): αf at the
+    /// step's start and at its end (which the particles' stencils read) and
+    /// the exchange source, with ghosts: the fluid step's inputs.
     inputs: [Vec<f64>; 5],
-    /// The αf the particles' stencils read, with ghosts.
-    alpha_f: Vec<f64>,
+    /// The block's filtered αp, its interior (x fastest), for the whole
+    /// box's when assembled.
+    alpha_p: Vec<f64>,
     /// Where `fields` hold the model's current fields: the same on every
     /// rank, so that every rank takes the same collective steps.
     assembled: Assembled,
+    /// Where the simulation's whole-box coupling arrays (αf, αf at the
+    /// step's start, the deposit: [`Coupling`]) hold the block's current
+    /// ones; elsewhere they are empty.
+    coupling_at: Assembled,
     /// Where the block's samples sit in the whole box.
     samples: BlockSamples,
     /// This is rank 0.
@@ -68,6 +77,9 @@ pub enum Assembled {
 pub struct BlockCounts {
     /// The block's fields assembled into the whole box's.
     pub assemblies: u64,
+    /// The block's coupling (αf, αp, the exchange source) assembled into
+    /// the whole box's.
+    pub coupling_assemblies: u64,
     /// The fluid at the particles interpolated from the block's ghosted
     /// fields.
     pub on_block: u64,
@@ -108,8 +120,9 @@ impl FluidOnBlock {
             interior,
             fields: Default::default(),
             inputs: Default::default(),
-            alpha_f: Vec::new(),
+            alpha_p: Vec::new(),
             assembled: Assembled::Nowhere,
+            coupling_at: Assembled::Nowhere,
             root: cart.rank == 0,
             samples: BlockSamples::new(n, b.offset, b.cells, layout.halo),
             counts: BlockCounts::default(),
@@ -117,12 +130,79 @@ impl FluidOnBlock {
     }
 
     /// Where the particles' stencils read from: the block's samples and
-    /// its ghosted copy of the whole box's αf `whole` (empty: none).
-    pub fn stencil_inputs(&mut self, whole: &[f64]) -> (&BlockSamples, &[f64]) {
-        let mut af = std::mem::take(&mut self.alpha_f);
-        self.ghosted(whole, &mut af);
-        self.alpha_f = af;
-        (&self.samples, &self.alpha_f)
+    /// its αf with ghosts (empty in one-way coupling).
+    pub fn stencil_inputs(&self) -> (&BlockSamples, &[f64]) {
+        (&self.samples, &self.inputs[1])
+    }
+
+    /// The block's αf with ghosts, after the last projection (empty in
+    /// one-way coupling).
+    pub fn alpha_f(&self) -> &[f64] {
+        &self.inputs[1]
+    }
+
+    /// The block's coupling from the whole box's (the same on every rank):
+    /// αf and the 4 deposited fields `dep` (αp, then the exchange
+    /// source); αf at the step's start from `prev`, or, without it, the
+    /// block's αf so far. Empty arrays (one-way coupling) leave it empty.
+    fn coupling_from_whole(&mut self, prev: Option<&[f64]>, alpha_f: &[f64], dep: &[f64]) {
+        let mut inputs = std::mem::take(&mut self.inputs);
+        match prev {
+            Some(p) => self.ghosted(p, &mut inputs[0]),
+            None => inputs.swap(0, 1),
+        }
+        self.ghosted(alpha_f, &mut inputs[1]);
+        let nc = dep.len() / 4;
+        for c in 0..3 {
+            let from = if nc == 0 {
+                &[][..]
+            } else {
+                &dep[(1 + c) * nc..(2 + c) * nc]
+            };
+            self.ghosted(from, &mut inputs[2 + c]);
+        }
+        self.inputs = inputs;
+        self.alpha_p.clear();
+        if nc > 0 {
+            self.alpha_p.extend(self.interior.iter().map(|&g| dep[g]));
+        }
+    }
+
+    /// The projection on the block from its filtered deposit `block` (4
+    /// interior fields: αp and the momentum, x fastest), where no cell of
+    /// any rank's needs the αf guard: αf = 1 − αp and the exchange source
+    /// `ratio` × the momentum, cell by cell as the whole box forms them,
+    /// their ghosts then filled from the neighbouring blocks (every rank
+    /// calls this together). The αf so far becomes the step's start's.
+    fn project(&mut self, cart: &Cart<'_>, block: &[f64], ratio: f64) {
+        let nb = self.interior.len();
+        let len = self.layout.len();
+        self.inputs.swap(0, 1);
+        for v in &mut self.inputs[1..] {
+            v.resize(len, 0.0);
+        }
+        self.alpha_p.clear();
+        self.alpha_p.extend_from_slice(&block[..nb]);
+        let [nx, ny, nz] = self.layout.cells;
+        let [_, af, e0, e1, e2] = &mut self.inputs;
+        for k in 0..nz {
+            for j in 0..ny {
+                let at = self.layout.at(0, j as isize, k as isize);
+                let r = nx * (j + ny * k);
+                for (a, p) in af[at..at + nx].iter_mut().zip(&block[r..r + nx]) {
+                    *a = 1.0 - p;
+                }
+                for (c, e) in [&mut *e0, &mut *e1, &mut *e2].into_iter().enumerate() {
+                    let m = &block[(1 + c) * nb + r..][..nx];
+                    for (e, m) in e[at..at + nx].iter_mut().zip(m) {
+                        *e = m * ratio;
+                    }
+                }
+            }
+        }
+        for v in &mut self.inputs[1..] {
+            self.layout.exchange(cart, v);
+        }
     }
 
     /// Every component of the model's block fields `f` empty or one value
@@ -247,37 +327,36 @@ pub(super) fn fields_of<'a>(
     }
 }
 
-/// The fluid step of `fluid` on this rank's block of `dist`: its inputs
-/// with their ghosts and the step (its fields assembled when read whole).
-/// `step`'s arrays are the whole box's.
+/// The fluid step of `fluid` on this rank's block of `dist`, its inputs
+/// the block's coupling with its ghosts (its fields assembled when read
+/// whole). `step`'s arrays are not read: empty.
 pub(super) fn advance_on_block(
     fluid: &mut FluidV2Box,
     dist: &mut Option<SendWrapper<Distributed>>,
     step: &FluidStepV1<'_>,
 ) -> Result<FluidReportV1> {
-    let Some(d) = dist.as_mut() else {
+    let Some(on) = dist.as_mut().and_then(|d| d.fluid_block.as_mut()) else {
         bail!("no block to advance the fluid on")
     };
-    let Some(on) = d.fluid_block.as_mut() else {
-        bail!("no block to advance the fluid on")
-    };
-    let mut inputs = std::mem::take(&mut on.inputs);
-    on.ghosted(step.alpha_f_old.as_slice(), &mut inputs[0]);
-    on.ghosted(step.alpha_f_new.as_slice(), &mut inputs[1]);
-    let ex = step.exchange.slices();
-    for c in 0..3 {
-        on.ghosted(ex[c], &mut inputs[2 + c]);
-    }
+    let [a0, a1, e0, e1, e2] = &on.inputs;
     let local = FluidStepV1 {
-        alpha_f_old: inputs[0].as_slice().into(),
-        alpha_f_new: inputs[1].as_slice().into(),
-        exchange: Vec3Ref::new(&inputs[2], &inputs[3], &inputs[4]),
+        alpha_f_old: a0.as_slice().into(),
+        alpha_f_new: a1.as_slice().into(),
+        exchange: Vec3Ref::new(e0, e1, e2),
         ..*step
     };
     let report = rerr(fluid.advance(local), "stage fluid");
-    on.inputs = inputs;
     on.assembled = Assembled::Nowhere;
     report
+}
+
+/// Whether what is assembled `at` serves what is wanted `to`.
+fn holds(at: Assembled, to: Assembled) -> bool {
+    match to {
+        Assembled::Nowhere => true,
+        Assembled::OnRoot => at != Assembled::Nowhere,
+        Assembled::Everywhere => at == Assembled::Everywhere,
+    }
 }
 
 impl Simulation {
@@ -312,7 +391,12 @@ impl Simulation {
         let (Some(block), Some(state)) = (super::distributed::agreed_on_blocks(cart, made, &instead), state) else {
             return Ok(None);
         };
-        let on = FluidOnBlock::new(cart);
+        let mut on = FluidOnBlock::new(cart);
+        // The coupling's block from the whole box's, which stays valid
+        // until the first projection.
+        let c = &self.coupling;
+        on.coupling_from_whole(Some(&c.alpha_f_prev), &c.alpha_f, &c.dep);
+        on.coupling_at = Assembled::Everywhere;
         // The whole solver dropped before the block's part is formed.
         self.fluid = block;
         let block_state = {
@@ -369,23 +453,113 @@ impl Simulation {
         let Some(on) = d.fluid_block.as_mut() else {
             return Ok(());
         };
-        let there = match to {
-            Assembled::Nowhere => true,
-            Assembled::OnRoot => on.assembled != Assembled::Nowhere,
-            Assembled::Everywhere => on.assembled == Assembled::Everywhere,
-        };
-        if !there {
+        if !holds(on.assembled, to) {
             on.assemble(cart, &rerr(self.fluid.fields(), "fluid")?, to)?;
         }
         Ok(())
     }
 
-    /// The fluid's time-step limit on this rank's block, from the whole
-    /// box's αf (empty: αf = 1).
-    pub(super) fn fluid_limit_on_block(&self, on: &FluidOnBlock, alpha_f: &[f64]) -> Result<TimeLimitV1> {
-        let mut af = Vec::new();
-        on.ghosted(alpha_f, &mut af);
-        rerr(self.fluid.time_step_limit(1.0, af.as_slice().into()), "fluid")
+    /// With the gas on the ranks' blocks in two-way coupling, assemble the
+    /// whole box's coupling arrays (αf, αf at the step's start, the
+    /// deposit's αp and exchange source) from the blocks' `to` every rank
+    /// or to rank 0, unless they are there already (every rank calls this
+    /// together); nothing otherwise.
+    pub(super) fn assemble_coupling(&mut self, to: Assembled) -> Result<()> {
+        if !self.coupling.two_way {
+            return Ok(());
+        }
+        let Some(d) = self.dist.as_mut() else {
+            return Ok(());
+        };
+        let cart = d.cart();
+        let Some(on) = d.fluid_block.as_mut() else {
+            return Ok(());
+        };
+        if holds(on.coupling_at, to) {
+            return Ok(());
+        }
+        let whole = |part: &[f64]| match to {
+            Assembled::OnRoot => cart.assemble_on_root(part).unwrap_or_default(),
+            _ => cart.assemble(part),
+        };
+        let c = &mut self.coupling;
+        let [a0, a1, e0, e1, e2] = &on.inputs;
+        c.alpha_f_prev = whole(&on.layout.interior_of(a0));
+        c.alpha_f = whole(&on.layout.interior_of(a1));
+        c.dep = whole(&on.alpha_p);
+        for e in [e0, e1, e2] {
+            let part = whole(&on.layout.interior_of(e));
+            c.dep.extend_from_slice(&part);
+        }
+        on.coupling_at = to;
+        on.counts.coupling_assemblies += 1;
+        Ok(())
+    }
+
+    /// The projection with the gas on this rank's block, from its deposit
+    /// `block` (4 interior fields: αp and the momentum), `filtered` on the
+    /// block if the filter runs there: αf, its guard and the exchange
+    /// source `ratio` × the momentum on the block, the whole box's
+    /// coupling arrays then emptied (every rank calls this together). The
+    /// smallest αf before the guard and the cells it raised are the whole
+    /// box's, reduced over the ranks. Two cases take the whole box: a
+    /// filter that runs on the whole box, and the guard acting on any rank
+    /// (it moves volume between every cell of the box, in the whole box's
+    /// order). Then the deposit is assembled on every rank, αf formed
+    /// there as one process forms it, and the block takes its part.
+    pub(super) fn project_on_block(&mut self, block: Vec<f64>, filtered: bool, ratio: f64) -> Result<()> {
+        let amin = self.case.spec.coupling.alpha_f_min;
+        let whole_filter = !filtered && self.filter.is_some();
+        let Some(d) = self.dist.as_mut() else {
+            bail!("no block to project on")
+        };
+        let cart = d.cart();
+        let Some(on) = d.fluid_block.as_mut() else {
+            bail!("no block to project on")
+        };
+        let nb = on.interior.len();
+        let on_block = !whole_filter && {
+            let mut seen = f64::INFINITY;
+            let mut guarded = 0u64;
+            for ap in &block[..nb] {
+                let v = 1.0 - ap;
+                seen = seen.min(v);
+                guarded += u64::from(v < amin);
+            }
+            let all = cart.all_gather(&[guarded, seen.to_bits()]);
+            let c = &mut self.coupling;
+            c.guarded = all.iter().map(|r| r[0] as usize).sum();
+            c.alpha_f_min_seen = all.iter().map(|r| f64::from_bits(r[1])).fold(f64::INFINITY, f64::min);
+            c.guarded == 0
+        };
+        if on_block {
+            on.project(cart, &block, ratio);
+        } else {
+            let nc = self.mesh.n_cells();
+            let mut dep = Vec::with_capacity(4 * nc);
+            for part in block.chunks_exact(nb) {
+                dep.extend(cart.assemble(part));
+            }
+            drop(block);
+            self.coupling.dep = dep;
+            if whole_filter {
+                self.filter_whole_deposit()?;
+            }
+            self.coupling.alpha_f = vec![0.0; nc];
+            self.fluid_fraction(ratio)?;
+            let c = &self.coupling;
+            if let Some(on) = self.dist.as_mut().and_then(|d| d.fluid_block.as_mut()) {
+                on.coupling_from_whole(None, &c.alpha_f, &c.dep);
+            }
+        }
+        let c = &mut self.coupling;
+        for v in [&mut c.alpha_f, &mut c.alpha_f_prev, &mut c.dep] {
+            *v = Vec::new();
+        }
+        if let Some(on) = self.dist.as_mut().and_then(|d| d.fluid_block.as_mut()) {
+            on.coupling_at = Assembled::Nowhere;
+        }
+        Ok(())
     }
 
     /// For a checkpoint: the whole box's fluid state, gathered from every

@@ -40,6 +40,7 @@ impl Simulation {
                 return Ok(());
             }
             self.assemble_fluid(super::fluid_blocks::Assembled::Everywhere)?;
+            self.assemble_coupling(super::fluid_blocks::Assembled::Everywhere)?;
             if let Some(on) = self.dist.as_mut().and_then(|d| d.fluid_block.as_mut()) {
                 on.counts.whole += 1;
             }
@@ -79,12 +80,7 @@ impl Simulation {
         };
         let fields = rerr(self.fluid.fields(), "fluid")?;
         on.check_block_fields(&fields)?;
-        let whole_af: &[f64] = if self.coupling.two_way {
-            &self.coupling.alpha_f
-        } else {
-            &[]
-        };
-        let (samples, centre) = on.stencil_inputs(whole_af);
+        let (samples, centre) = on.stencil_inputs();
         let at = InterpolationAt {
             mesh: &mesh,
             particles: &self.particles,

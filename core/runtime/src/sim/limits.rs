@@ -48,15 +48,13 @@ impl Simulation {
     pub(super) fn limits_and_bound(&self) -> Result<(Vec<Limit>, Option<Limit>)> {
         // The αf the next step starts from (two-way; the fluid takes an
         // empty view as αf = 1).
-        let alpha_f: &[f64] = if self.coupling.two_way {
-            &self.coupling.alpha_f
-        } else {
-            &[]
+        // With the gas on the ranks' blocks: the block's, with ghosts.
+        let alpha_f: &[f64] = match self.fluid_block() {
+            Some(on) => on.alpha_f(),
+            None if self.coupling.two_way => &self.coupling.alpha_f,
+            None => &[],
         };
-        let f = match self.fluid_block() {
-            Some(on) => self.fluid_limit_on_block(on, alpha_f)?,
-            None => rerr(self.fluid.time_step_limit(1.0, alpha_f.into()), "fluid")?,
-        };
+        let f = rerr(self.fluid.time_step_limit(1.0, alpha_f.into()), "fluid")?;
         let mut v = vec![Limit {
             dt: f.dt,
             name: f.name.into_string(),
@@ -149,14 +147,20 @@ impl Simulation {
     }
 
     /// The densest cell's mass loading φ_loc = ρp αp/(ρf αf) (0 without
-    /// two-way coupling).
+    /// two-way coupling). With the gas on the ranks' blocks, over the
+    /// blocks' cells (their ghosts repeat other cells) and then the ranks
+    /// (every rank calls this together).
     pub fn local_mass_loading_max(&self) -> f64 {
         let s = &self.case.scene;
-        self.coupling
-            .alpha_f
-            .iter()
-            .map(|af| s.rho_p * (1.0 - af) / (s.rho_f * af))
-            .fold(0.0, f64::max)
+        let max = |af: &[f64]| {
+            af.iter()
+                .map(|af| s.rho_p * (1.0 - af) / (s.rho_f * af))
+                .fold(0.0, f64::max)
+        };
+        match self.fluid_block() {
+            Some(on) => self.max_over_ranks(max(on.alpha_f())),
+            None => max(&self.coupling.alpha_f),
+        }
     }
 
     pub(super) fn coupling_limits_for(&self, bmax: f64) -> Option<(Limit, Limit)> {

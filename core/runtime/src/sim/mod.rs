@@ -57,7 +57,7 @@ use anyhow::{anyhow, bail, Result};
 use mesoflow_abi::{
     CollisionScalesV1, DomainV1, DragInputV1, DragOutputV1, DragV1Box, FieldV1, FilterV1Box, FluidFieldsV1,
     FluidReportV1, FluidStepV1, FluidV2Box, HostV2, MeshV1, ModelSetupV3, PluginError, SnapshotV1, StatisticsV1Box,
-    TableV1, TimeLimitV1, Vec3Mut, Vec3Ref,
+    TableV1, Vec3Mut, Vec3Ref,
 };
 use rayon::prelude::*;
 
@@ -259,6 +259,8 @@ pub struct Coupling {
     /// over a step (none: frozen).
     pub response: Option<Response>,
 }
+
+thread_local! { pub static PT: std::cell::RefCell<[f64; 6]> = const { std::cell::RefCell::new([0.0; 6]) }; }
 
 impl Coupling {
     /// Filtered particle volume fraction at cell centres (empty in one-way

@@ -80,6 +80,11 @@ impl Simulation {
     /// The model of this step at each particle, from the state at its
     /// start (after the first forces stage).
     pub(super) fn response_setup(&mut self) -> Result<()> {
+        if self.coupling.response.is_none() {
+            return Ok(());
+        }
+        // The response reads the whole box's αf.
+        self.assemble_coupling(super::fluid_blocks::Assembled::Everywhere)?;
         let Some(mut r) = self.coupling.response.take() else {
             return Ok(());
         };
@@ -252,6 +257,7 @@ impl Simulation {
     pub(super) fn response_after_fluid(&mut self) -> Result<()> {
         if self.coupling.response.is_some() {
             self.assemble_fluid(super::fluid_blocks::Assembled::Everywhere)?;
+            self.assemble_coupling(super::fluid_blocks::Assembled::Everywhere)?;
         }
         let Coupling {
             response: Some(r),
