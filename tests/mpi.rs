@@ -660,9 +660,8 @@ fn the_gas_on_the_ranks_blocks_is_the_serial_run_bit_for_bit() {
     // blocks; the gas assembled at the setup and then only where the
     // statistics sample it, every 10 steps (its monitors, every 20, and
     // the final state's outputs fall on those steps). Its coupling (αf,
-    // αp, the exchange source) stays on the blocks too: assembled at the
-    // samples alone (the setup's is the whole box's until the first
-    // projection).
+    // αp, the exchange source) stays on the blocks too, from the setup's
+    // projection on: assembled at the same steps.
     let [assembled, on_block, whole, coupling] = block_counts(&out);
     let steps = summary(&out)["steps"].as_u64().unwrap();
     assert!(
@@ -671,7 +670,11 @@ fn the_gas_on_the_ranks_blocks_is_the_serial_run_bit_for_bit() {
     );
     assert_eq!(steps % 10, 0, "cit-smoke's steps to 0.65 tau_p");
     assert_eq!(assembled, 1 + steps / 10, "cit-smoke's gas assembled in {steps} steps");
-    assert_eq!(coupling, steps / 10, "cit-smoke's coupling assembled in {steps} steps");
+    assert_eq!(
+        coupling,
+        1 + steps / 10,
+        "cit-smoke's coupling assembled in {steps} steps"
+    );
     same(
         &results_with_statistics(&s),
         &results_with_statistics(&out),
@@ -729,6 +732,67 @@ fn the_alpha_f_guard_with_the_gas_on_blocks_is_the_serial_run_bit_for_bit() {
         &results(&out),
         "the guarded dense cluster on 1 x 2 blocks",
     );
+}
+
+#[test]
+fn a_moving_gas_under_fluid_body_force_on_blocks_is_refused_as_alone_before_anything_is_written() {
+    // The gas is built for the blocks alone, and its initial state is
+    // checked once the run is distributed: the mean momentum that
+    // `body_force = "fluid"` would remove is found from the blocks (the
+    // whole box's sums, on rank 0) and refused with the serial run's
+    // one-line error, and no run directory is made.
+    let text = |extra: &str| {
+        TempCase::new(&format!(
+            "[scene]\nunits = \"dimensionless\"\ndensity_ratio = 1000.0\nreynolds = 1.0\nn_particles = 8\n\
+             domain = [1.0, 1.0, 1.0]\n[mesh]\ncells = [8, 8, 8]\n[time]\ndt = 1e-3\nsteps = 1\n\
+             [coupling]\nmode = \"two-way\"\nbody_force = \"fluid\"\n\
+             [fluid]\nmodel = \"vfns\"\ninitial = \"uniform\"\nvelocity = [0.5, 0.0, 0.0]\n{extra}\n"
+        ))
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let alone = text("");
+    let o = cli(&[
+        "run",
+        &alone.file.display().to_string(),
+        "--out",
+        &dir.path().join("serial").display().to_string(),
+        "-q",
+    ]);
+    assert!(!o.status.success(), "the moving gas was accepted alone");
+    let want = String::from_utf8_lossy(&o.stderr).trim().to_string();
+    assert!(
+        want.contains("coupling.body_force") && want.contains("mean momentum"),
+        "{want}"
+    );
+    let c = text("[parallel]\ngrid = [1, 2]\nfluid = \"blocks\"");
+    let out = dir.path().join("r2");
+    let o = mpirun(
+        2,
+        &bin(),
+        &[
+            "run",
+            &c.file.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+            "-q",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "the moving gas was accepted on 2 ranks: {err}");
+    // The error names the case file, which differs: compare what follows it.
+    let tail = |e: &str| {
+        e.split_once("case.toml:")
+            .map(|(_, t)| t.to_string())
+            .unwrap_or_default()
+    };
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(lines.len(), 1, "one error line: {err}");
+    assert_eq!(
+        tail(lines[0]),
+        tail(want.lines().next().unwrap()),
+        "the serial run's error"
+    );
+    assert!(!out.exists(), "nothing written for a refused run");
 }
 
 #[test]

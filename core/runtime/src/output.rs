@@ -61,6 +61,21 @@ pub fn prepare_output_dir(dir: &Path, overwrite: bool, marker: &str, what: &str)
 /// Prepare a run directory: refuse one holding the case file or one that
 /// is not a run; replace an existing run only with `overwrite`.
 pub fn prepare_dir(dir: &Path, overwrite: bool, case_file: &Path) -> Result<()> {
+    if dir_takes_a_run(dir, overwrite, case_file)? {
+        fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))?;
+    }
+    for sub in ["", "fields", "particles"] {
+        fs::create_dir_all(dir.join(sub)).with_context(|| format!("cannot create {}", dir.join(sub).display()))?;
+    }
+    fs::write(dir.join(MARKER), "written by mesoflow run\n")
+        .with_context(|| format!("cannot write in {}", dir.display()))?;
+    Ok(())
+}
+
+/// Whether a new run can be written in `dir` (an error naming why not),
+/// nothing changed yet: true if a run there is to be replaced first
+/// (`overwrite`).
+pub fn dir_takes_a_run(dir: &Path, overwrite: bool, case_file: &Path) -> Result<bool> {
     if dir.exists() {
         if let (Ok(d), Ok(c)) = (dir.canonicalize(), case_file.canonicalize()) {
             if c.starts_with(&d) {
@@ -87,15 +102,10 @@ pub fn prepare_dir(dir: &Path, overwrite: bool, case_file: &Path) -> Result<()> 
                     dir.display()
                 );
             }
-            fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))?;
+            return Ok(true);
         }
     }
-    for sub in ["", "fields", "particles"] {
-        fs::create_dir_all(dir.join(sub)).with_context(|| format!("cannot create {}", dir.join(sub).display()))?;
-    }
-    fs::write(dir.join(MARKER), "written by mesoflow run\n")
-        .with_context(|| format!("cannot write in {}", dir.display()))?;
-    Ok(())
+    Ok(false)
 }
 
 /// The monitor columns (before the fluid solver's own).

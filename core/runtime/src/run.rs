@@ -221,8 +221,10 @@ fn run_in(
 ) -> Result<RunReport> {
     let dir = dir.to_path_buf();
     let start = Instant::now();
-    let mut sim = Simulation::new(case, registry, host(threads))?;
-    let root = cart.as_ref().is_none_or(|c| c.rank == 0);
+    // Kept for the run: the hosts' exchanges hold it.
+    let cart: Option<&'static crate::parallel::Cart<'static>> = cart.map(|c| &*Box::leak(Box::new(c)));
+    let mut sim = Simulation::new_on(case, registry, host(threads), cart)?;
+    let root = cart.is_none_or(|c| c.rank == 0);
     let quiet = opts.quiet || !root;
     let case_text = crate::output::case_toml(&sim)?;
     let digest = checkpoint::case_digest(&case_text)?;
@@ -277,17 +279,27 @@ fn run_in(
                 Some(ck.outputs)
             }
             None => {
+                // Checked now, written once the run is set up (with the gas
+                // on the ranks' blocks its initial state is formed then,
+                // and can still be refused).
                 if root {
-                    prepare_dir(&dir, opts.overwrite, &opts.case)?;
+                    crate::output::dir_takes_a_run(&dir, opts.overwrite, &opts.case)?;
                 }
                 None
             }
         })
     })();
     // Rank 0 alone prepares the run directory.
-    let restored = agree(cart.as_ref(), restored)?;
+    let restored = agree(cart, restored)?;
     if let Some(cart) = cart {
         sim.distribute(cart, registry)?;
+    }
+    if opts.restart.is_none() {
+        let prepared = match root {
+            true => prepare_dir(&dir, opts.overwrite, &opts.case),
+            false => Ok(()),
+        };
+        agree(cart, prepared)?;
     }
     // Rank 0's outputs (alone: the run's).
     let out = sim.global(|g| match &restored {

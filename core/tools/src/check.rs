@@ -441,7 +441,7 @@ fn distributed(
     match mesoflow::Simulation::distributable(case) {
         Ok(()) => writeln!(
             o,
-            "  runs distributed: `mpirun -np {n} mesoflow run {}` (the same results as on one rank, bit for bit; so far every rank also holds the gas's fields whole, builds the whole particle set and the whole gas when the run starts, and rank 0 gathers the particles at each output and statistics sample)",
+            "  runs distributed: `mpirun -np {n} mesoflow run {}` (the same results as on one rank, bit for bit; so far every rank holds the whole gas unless the case sets `[parallel] fluid = \"blocks\"`, builds the whole particle set and the whole coupling fields when the run starts, and rank 0 gathers the particles and the fields at each output and statistics sample)",
             case.file
         )?,
         Err(e) => writeln!(o, "  not runnable on several ranks yet: {e}")?,

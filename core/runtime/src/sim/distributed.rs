@@ -259,18 +259,17 @@ impl Simulation {
     /// built or restored alike) and their contacts. The coupling filter
     /// is built again through `registry` for the block, if its model
     /// takes one (otherwise rank 0 says why and it filters the whole box).
-    pub fn distribute(&mut self, cart: Cart<'static>, registry: &Registry) -> Result<()> {
+    pub fn distribute(&mut self, cart: &'static Cart<'static>, registry: &Registry) -> Result<()> {
         Self::distributable(&self.case).map_err(anyhow::Error::msg)?;
-        // Kept for the run: the host's exchanges hold it too.
-        let cart: &'static Cart<'static> = Box::leak(Box::new(cart));
         let block_host = crate::host::host_on(self.host.n_threads, cart);
         let block_filter = self.block_filter(cart, registry, block_host)?;
-        // The fluid's own host: the block filter's counts stay its own.
-        let fluid_host = crate::host::host_on(self.host.n_threads, cart);
-        let fluid_block = if self.case.spec.parallel.fluid == Some(crate::case::FluidPlacement::Blocks) {
-            self.fluid_on_block(cart, registry, fluid_host)?
-        } else {
-            None
+        // The gas built for the block at the setup (`new_on`), with its
+        // own host: the block filter's counts stay its own.
+        let gas = self.gas_on_block.take();
+        let fresh = gas.as_ref().is_some_and(|g| g.restored.is_none());
+        let fluid_host = match &gas {
+            Some(g) => g.host,
+            None => crate::host::host_on(self.host.n_threads, cart),
         };
         let mesh = self.mesh;
         let n = self.particles.len();
@@ -283,7 +282,7 @@ impl Simulation {
             cart,
             block_filter,
             block_host,
-            fluid_block,
+            fluid_block: None,
             fluid_host,
             key_cell: Vec::new(),
             key_place: Vec::new(),
@@ -325,10 +324,19 @@ impl Simulation {
             let kept = std::mem::take(&mut col.history);
             col.restore(kept);
         }
+        if let Some(g) = gas {
+            self.settle_gas_on_block(cart, g)?;
+        }
         // The fluid at the own particles, and their forces, for the first
         // step (as `new` and `restore_checkpoint` leave them).
         self.interpolate()?;
-        self.forces()
+        self.forces()?;
+        if fresh {
+            // What `new` forms last for the whole gas.
+            self.choose_dt(f64::INFINITY)?;
+            self.initial_fluid_monitors()?;
+        }
+        Ok(())
     }
 
     /// The case's filter built for `cart`'s block, with the host of the

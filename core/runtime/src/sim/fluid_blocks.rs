@@ -359,77 +359,131 @@ fn holds(at: Assembled, to: Assembled) -> bool {
     }
 }
 
+/// The case's gas built for a rank's block at the setup, before the
+/// particles are distributed.
+pub struct BlockGas {
+    /// The host it was built with (the exchanges' counts).
+    pub host: HostV2,
+    /// A checkpoint's whole cell state for it, kept until its block's
+    /// part is taken.
+    pub restored: Option<Vec<u8>>,
+}
+
+/// The case's fluid built for `cart`'s block (its domain with the
+/// decomposition's ghost layers) with `host`, if every rank's takes a
+/// block and saves a cell state, which the runtime can assemble and split;
+/// none on every rank otherwise (rank 0 says why: the gas then advances
+/// whole on every rank). Every rank calls this together.
+pub(super) fn build_on_block(
+    case: &Case,
+    registry: &Registry,
+    cart: &'static Cart<'static>,
+    host: HostV2,
+) -> Result<Option<FluidV2Box>> {
+    let t = &case.fluid;
+    let setup = super::distributed::block_setup(case, t, cart, host, cart.decomp.limits.halo);
+    let made = match registry.new_fluid(&t.model, &setup) {
+        Ok((f, _)) => match f.save_state() {
+            RResult::ROk(state) if CellState::is_cell_state(&state) => Ok(f),
+            _ => Err("its state is not a cell state, which the runtime could assemble from blocks".to_string()),
+        },
+        // An error in the case's keys is the case's (the same on every
+        // rank), not a refusal of the block.
+        Err(CreateError::Plugin { error, .. }) if error.key.is_none() => Err(error.message.to_string()),
+        Err(e) => return Err(super::setup::creation_error(case, t, e)),
+    };
+    let instead = format!("the fluid '{}' advances the whole box on every rank", t.model);
+    Ok(super::distributed::agreed_on_blocks(cart, made, &instead))
+}
+
+/// The block `on`'s part of the whole box's cell state `state` of fluid
+/// `model`, encoded as its state.
+fn block_state(on: &FluidOnBlock, state: &[u8], model: &str, cart: &Cart<'_>) -> Result<Vec<u8>> {
+    let (header, arrays) = CellState::parse(state).map_err(|e| anyhow!("restart: fluid: its state: {e}"))?;
+    let total = cart.decomp.global.iter().product::<usize>();
+    if let Some(a) = arrays.iter().find(|a| a.len() != 8 * total) {
+        bail!(
+            "restart: fluid '{model}': an array of its state has {} values, not one per cell ({total})",
+            a.len() / 8
+        );
+    }
+    let parts: Vec<Vec<f64>> = arrays
+        .iter()
+        .map(|a| {
+            on.interior
+                .iter()
+                .map(|&g| mesoflow_abi::cell_state::value_at(a, g))
+                .collect()
+        })
+        .collect();
+    let views: Vec<&[f64]> = parts.iter().map(|v| v.as_slice()).collect();
+    Ok(encode_cells(header, &views))
+}
+
 impl Simulation {
-    /// The case's fluid built for `cart`'s block with `host`, in place of
-    /// the whole box's, its state the block's part of the whole fluid's;
-    /// none on every rank if the model refuses a block or its state is not
-    /// a cell state on any rank (rank 0 says why: the gas then advances
-    /// whole on every rank).
-    pub(super) fn fluid_on_block(
-        &mut self,
-        cart: &'static Cart<'static>,
-        registry: &Registry,
-        host: HostV2,
-    ) -> Result<Option<FluidOnBlock>> {
-        let t = &self.case.fluid;
-        let setup = super::distributed::block_setup(&self.case, t, cart, host, cart.decomp.limits.halo);
-        // The whole fluid's state, kept for the block's part of it: a cell
-        // state or nothing to split.
-        let state = match self.fluid.save_state() {
-            RResult::ROk(state) if CellState::is_cell_state(&state) => Some(state),
-            _ => None,
-        };
-        let made = match state {
-            None => Err("its state is not a cell state, which the runtime could assemble from blocks".to_string()),
-            Some(_) => match registry.new_fluid(&t.model, &setup) {
-                Ok((f, _)) => Ok(f),
-                Err(CreateError::Plugin { error, .. }) => Err(error.message.to_string()),
-                Err(e) => return Err(super::setup::creation_error(&self.case, t, e)),
-            },
-        };
-        let instead = format!("the fluid '{}' advances the whole box on every rank", t.model);
-        let (Some(block), Some(state)) = (super::distributed::agreed_on_blocks(cart, made, &instead), state) else {
-            return Ok(None);
-        };
+    /// The gas on this rank's block, once the particles are distributed
+    /// (`distribute`): the block's coupling from the whole box's, then
+    /// the block's state from a checkpoint's whole one, or the initial
+    /// state's projection and body force formed on the blocks (what `new`
+    /// forms for the whole gas; the forces and Δt follow).
+    pub(super) fn settle_gas_on_block(&mut self, cart: &'static Cart<'static>, gas: BlockGas) -> Result<()> {
         let mut on = FluidOnBlock::new(cart);
-        // The coupling's block from the whole box's, which stays valid
-        // until the first projection.
         let c = &self.coupling;
         on.coupling_from_whole(Some(&c.alpha_f_prev), &c.alpha_f, &c.dep);
         on.coupling_at = Assembled::Everywhere;
-        // The whole solver dropped before the block's part is formed.
-        self.fluid = block;
-        let block_state = {
-            let (header, arrays) = CellState::parse(&state).map_err(|e| anyhow!("fluid: its state: {e}"))?;
-            let total = cart.decomp.global.iter().product::<usize>();
-            if let Some(a) = arrays.iter().find(|a| a.len() != 8 * total) {
-                bail!(
-                    "fluid '{}': an array of its state has {} values, not one per cell ({total})",
-                    t.model,
-                    a.len() / 8
-                );
-            }
-            let parts: Vec<Vec<f64>> = arrays
-                .iter()
-                .map(|a| {
-                    on.interior
-                        .iter()
-                        .map(|&g| mesoflow_abi::cell_state::value_at(a, g))
-                        .collect()
-                })
-                .collect();
-            let views: Vec<&[f64]> = parts.iter().map(|v| v.as_slice()).collect();
-            encode_cells(header, &views)
+        let Some(d) = self.dist.as_mut() else {
+            bail!("the gas on blocks without ranks (a defect of the runtime)")
         };
-        drop(state);
-        rerr(
-            self.fluid.restore_state(block_state.as_slice().into()),
-            "fluid: its state on this rank's block",
-        )?;
-        drop(block_state);
-        // Its fields are assembled when first read whole (the particles
-        // read the block's).
-        Ok(Some(on))
+        let on = d.fluid_block.insert(on);
+        if let Some(state) = gas.restored {
+            let part = block_state(on, &state, &self.case.fluid.model, cart)?;
+            drop(state);
+            return rerr(
+                self.fluid.restore_state(part.as_slice().into()),
+                "restart: fluid: its state on this rank's block",
+            );
+        }
+        if self.coupling.two_way {
+            self.project()?;
+            // αf at the first step's start: the initial αf.
+            if let Some(on) = self.dist.as_mut().and_then(|d| d.fluid_block.as_mut()) {
+                let [start, now, ..] = &mut on.inputs;
+                start.clone_from(now);
+            }
+            self.initial_body_force()?;
+        }
+        Ok(())
+    }
+
+    /// With the gas on the ranks' blocks: for each component of its
+    /// momentum (its velocity if it has none), the whole box's sum in the
+    /// serial order ([`det_sum`]) and its largest magnitude, formed on rank
+    /// 0 one assembled component at a time and shared (every rank calls
+    /// this together); none inside if the gas has neither. None: the gas
+    /// is not on blocks.
+    pub(super) fn momentum_sums_on_blocks(&self) -> Result<Option<Option<[[f64; 2]; 3]>>> {
+        let (Some(d), Some(on)) = (self.dist.as_ref(), self.fluid_block()) else {
+            return Ok(None);
+        };
+        let cart = d.cart();
+        let f = rerr(self.fluid.fields(), "fluid")?;
+        on.check_block_fields(&f)?;
+        let m = if f.momentum.is_empty() { f.velocity } else { f.momentum };
+        if m.is_empty() {
+            return Ok(Some(None));
+        }
+        let mut sums = [[0.0; 2]; 3];
+        // (Whether a component is empty is the model's, the same on every
+        // rank.)
+        for (c, v) in m.slices().iter().enumerate().filter(|(_, v)| !v.is_empty()) {
+            let own = on.layout.interior_of(v);
+            let at_root = cart
+                .assemble_on_root(&own)
+                .map(|w| [det_sum(&w), w.iter().fold(0.0f64, |a, v| a.max(v.abs()))])
+                .unwrap_or_default();
+            sums[c] = cart.all_gather(&at_root)[0][..2].try_into().unwrap_or_default();
+        }
+        Ok(Some(Some(sums)))
     }
 
     /// The gas on this rank's block, if it is there.

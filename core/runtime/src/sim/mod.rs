@@ -340,6 +340,9 @@ pub struct Simulation {
     /// This process's part of a distributed run (none: the whole run),
     /// usable only on the thread that started MPI.
     dist: Option<send_wrapper::SendWrapper<distributed::Distributed>>,
+    /// The gas built for this rank's block at the setup, until the run is
+    /// distributed (`fluid` is then the block's).
+    gas_on_block: Option<fluid_blocks::BlockGas>,
 }
 
 pub(super) fn rerr<T>(r: RResult<T, PluginError>, what: &str) -> Result<T> {

@@ -66,6 +66,22 @@ impl Simulation {
     /// Build a simulation: create the models through `registry`, place the
     /// particles, evaluate the initial forces and choose Δt.
     pub fn new(case: Case, registry: &Registry, host: HostV2) -> Result<Simulation> {
+        Self::new_on(case, registry, host, None)
+    }
+
+    /// [`Simulation::new`] for a run to be distributed over `cart`'s
+    /// ranks (none: alone). With `[parallel] fluid = "blocks"` and a fluid
+    /// that takes a block, the gas is built for this rank's block alone
+    /// (never for the whole box), and the initial state's projection,
+    /// forces, Δt and monitors are formed once the particles are
+    /// distributed ([`Simulation::distribute`]). Every rank calls this
+    /// together.
+    pub fn new_on(
+        case: Case,
+        registry: &Registry,
+        host: HostV2,
+        cart: Option<&'static crate::parallel::Cart<'static>>,
+    ) -> Result<Simulation> {
         let mut model_configs = Vec::new();
         // Create a model through the registry, with errors located in the
         // case, and record its resolved configuration.
@@ -86,14 +102,40 @@ impl Simulation {
             });
             Ok(m)
         }
-        let fluid = make(
-            &case,
-            &case.fluid,
-            host,
-            &mut model_configs,
-            |n, s| registry.new_fluid(n, s),
-            |m| m.config(),
-        )?;
+        // The gas on this rank's block, if the case asks and every rank's
+        // fluid takes one.
+        let blocks = cart.filter(|_| case.spec.parallel.fluid == Some(crate::case::FluidPlacement::Blocks));
+        let mut gas_on_block = None;
+        let mut on_block = None;
+        if let Some(cart) = blocks {
+            let fluid_host = crate::host::host_on(host.n_threads, cart);
+            on_block = super::fluid_blocks::build_on_block(&case, registry, cart, fluid_host)?;
+            if on_block.is_some() {
+                gas_on_block = Some(super::fluid_blocks::BlockGas {
+                    host: fluid_host,
+                    restored: None,
+                });
+            }
+        }
+        let fluid = match on_block {
+            Some(f) => {
+                let text = rerr(f.config(), &format!("fluid model '{}'", case.fluid.model))?;
+                model_configs.push(ModelConfig {
+                    section: case.fluid.section.clone(),
+                    model: case.fluid.model.clone(),
+                    config: text.into_string(),
+                });
+                f
+            }
+            None => make(
+                &case,
+                &case.fluid,
+                host,
+                &mut model_configs,
+                |n, s| registry.new_fluid(n, s),
+                |m| m.config(),
+            )?,
+        };
         let accepts = rerr(fluid.accepts_exchange(), &format!("fluid model '{}'", case.fluid.model))?;
         if case.spec.coupling.mode == CouplingMode::TwoWay && !accepts {
             bail!(CaseError(format!(
@@ -252,7 +294,14 @@ impl Simulation {
             collider,
             case,
             dist: None,
+            gas_on_block,
         };
+        if sim.gas_on_block.is_some() {
+            // Formed on the blocks once the particles are distributed; the
+            // monitors' row 0 then.
+            sim.fluid_monitors = vec![f64::NAN; sim.fluid_monitor_names.len()];
+            return Ok(sim);
+        }
         // The initial volume fraction (no exchange yet), then the initial
         // forces: the limits (and a bad Δt) are known before step 1.
         if two_way {
@@ -263,18 +312,23 @@ impl Simulation {
         sim.interpolate()?;
         sim.forces()?;
         sim.choose_dt(f64::INFINITY)?;
-        // The fluid's monitors of the initial state: the monitor's row 0.
-        let m = rerr(sim.fluid.monitors(sim.clock.dt), "fluid: monitors")?.into_vec();
-        if m.len() != sim.fluid_monitor_names.len() {
+        sim.initial_fluid_monitors()?;
+        Ok(sim)
+    }
+
+    /// The fluid's monitors of the initial state: the monitor's row 0.
+    pub(super) fn initial_fluid_monitors(&mut self) -> Result<()> {
+        let m = rerr(self.fluid.monitors(self.clock.dt), "fluid: monitors")?.into_vec();
+        if m.len() != self.fluid_monitor_names.len() {
             bail!(
                 "fluid model '{}': {} initial monitor values for {} monitor names",
-                sim.case.fluid.model,
+                self.case.fluid.model,
                 m.len(),
-                sim.fluid_monitor_names.len()
+                self.fluid_monitor_names.len()
             );
         }
-        sim.fluid_monitors = m;
-        Ok(sim)
+        self.fluid_monitors = m;
+        Ok(())
     }
 
     /// Before the first step of a two-way run: with `mixture`, G = ρmix g
@@ -289,18 +343,24 @@ impl Simulation {
                 self.coupling.g_mean = self.coupling.body.map(|b| -rf * b);
             }
             BodyForce::Fluid => {
-                let f = self.fluid_fields()?;
-                let m = if f.momentum.is_empty() { f.velocity } else { f.momentum };
-                if m.is_empty() {
+                // Each component's sum and largest magnitude.
+                let sums = match self.momentum_sums_on_blocks()? {
+                    Some(s) => s,
+                    None => {
+                        let f = self.fluid_fields()?;
+                        let m = if f.momentum.is_empty() { f.velocity } else { f.momentum };
+                        (!m.is_empty()).then(|| {
+                            m.slices()
+                                .map(|v| [det_sum(v), v.iter().fold(0.0f64, |a, v| a.max(v.abs()))])
+                        })
+                    }
+                };
+                let Some(sums) = sums else {
                     return Ok(());
-                }
+                };
                 let n = self.mesh.n_cells() as f64;
-                let mean = m.slices().map(|v| det_sum(v) / n);
-                let scale = m
-                    .slices()
-                    .iter()
-                    .flat_map(|v| v.iter())
-                    .fold(0.0f64, |a, v| a.max(v.abs()));
+                let mean = sums.map(|s| s[0] / n);
+                let scale = sums.iter().fold(0.0f64, |a, s| a.max(s[1]));
                 if mean.iter().any(|v| v.abs() > 1e-12 * scale) {
                     bail!(CaseError(format!(
                         "{}: coupling.body_force: \"fluid\" holds the mean fluid momentum at zero, but the initial gas of fluid model '{}' has mean momentum [{:e}, {:e}, {:e}], which the first step would remove; start the gas with zero mean, or use body_force = \"mixture\" or \"none\"",

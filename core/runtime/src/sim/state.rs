@@ -104,7 +104,12 @@ impl Simulation {
                 self.coupling.alpha_p().len()
             );
         }
-        rerr(self.fluid.restore_state(st.fluid.as_slice().into()), "restart: fluid")?;
+        match &mut self.gas_on_block {
+            // The gas on the blocks takes its part when the run is
+            // distributed.
+            Some(g) => g.restored = Some(st.fluid.into_vec()),
+            None => rerr(self.fluid.restore_state(st.fluid.as_slice().into()), "restart: fluid")?,
+        }
         match &mut self.statistics {
             Some(m) if !st.statistics.is_empty() => {
                 rerr(m.restore_state(st.statistics.as_slice().into()), "restart: statistics")?
@@ -192,7 +197,11 @@ impl Simulation {
             }
         }
         // The fluid at the particles of the restored state (derived, not
-        // stored): as the uninterrupted run has it after its step.
+        // stored): as the uninterrupted run has it after its step (with
+        // the gas on blocks, once the run is distributed).
+        if self.gas_on_block.is_some() {
+            return Ok(());
+        }
         self.interpolate()
     }
 }
