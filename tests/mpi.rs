@@ -314,6 +314,12 @@ fn run_on(np: usize, c: &TempCase, out: &std::path::Path, args: &[&str]) {
     );
 }
 
+/// `mpirun -np np mesoflow run CASE --out OUT -q`, whatever its outcome.
+fn ran_on(np: usize, c: &TempCase, out: &std::path::Path) -> std::process::Output {
+    let (file, out_s) = (c.file.display().to_string(), out.display().to_string());
+    mpirun(np, &bin(), &["run", &file, "--out", &out_s, "-q"])
+}
+
 /// The files of run directory `dir` that must be the serial run's, byte
 /// for byte: the monitor and every particle and field snapshot.
 fn results(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
@@ -511,8 +517,7 @@ fn the_filter_runs_on_each_block_or_says_why_it_runs_whole_and_both_are_the_seri
         for &(np, grid) in grids {
             let out = dir.path().join(format!("{name}-{}", grid.replace(", ", "x")));
             let c = make(&format!("[parallel]\ngrid = [{grid}]"));
-            let (file, out_s) = (c.file.display().to_string(), out.display().to_string());
-            let o = mpirun(np, &bin(), &["run", &file, "--out", &out_s, "-q"]);
+            let o = ran_on(np, &c, &out);
             let err = String::from_utf8_lossy(&o.stderr);
             assert!(o.status.success(), "{name} on {grid}: {err}");
             let notes = err.matches("runs on the whole box on every rank").count();
@@ -721,8 +726,7 @@ fn the_alpha_f_guard_with_the_gas_on_blocks_is_the_serial_run_bit_for_bit() {
     );
     let c = with("[parallel]\ngrid = [1, 2]\nfluid = \"blocks\"");
     let out = dir.path().join("b2");
-    let (file, out_s) = (c.file.display().to_string(), out.display().to_string());
-    let o = mpirun(2, &bin(), &["run", &file, "--out", &out_s, "-q"]);
+    let o = ran_on(2, &c, &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     assert_eq!(err.matches("warning: alpha_f fell to").count(), 1, "one warning: {err}");
@@ -766,17 +770,7 @@ fn a_moving_gas_under_fluid_body_force_on_blocks_is_refused_as_alone_before_anyt
     );
     let c = text("[parallel]\ngrid = [1, 2]\nfluid = \"blocks\"");
     let out = dir.path().join("r2");
-    let o = mpirun(
-        2,
-        &bin(),
-        &[
-            "run",
-            &c.file.display().to_string(),
-            "--out",
-            &out.display().to_string(),
-            "-q",
-        ],
-    );
+    let o = ran_on(2, &c, &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "the moving gas was accepted on 2 ranks: {err}");
     // The error names the case file, which differs: compare what follows it.
@@ -805,9 +799,7 @@ fn a_fluid_that_cannot_run_on_blocks_runs_whole_and_says_so() {
     let s = run_alone(&gas_in(fluid, "[drag]\nmodel = \"stokes\""), dir.path());
     let c = gas_in(fluid, "[drag]\nmodel = \"stokes\"\n[parallel]\nfluid = \"blocks\"");
     let out = dir.path().join("r2");
-    let file = c.file.display().to_string();
-    let out_s = out.display().to_string();
-    let o = mpirun(2, &bin(), &["run", &file, "--out", &out_s, "-q"]);
+    let o = ran_on(2, &c, &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     assert_eq!(
@@ -833,8 +825,7 @@ fn a_nan_in_the_gas_on_blocks_names_the_serial_run_s_cell() {
     let c = mesoflow_suite::nan_fluid_case("[parallel]\ngrid = [1, 2]\nfluid = \"blocks\"");
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("r2");
-    let (file, out_s) = (c.file.display().to_string(), out.display().to_string());
-    let o = mpirun(2, &bin(), &["run", &file, "--out", &out_s, "-q"]);
+    let o = ran_on(2, &c, &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
     assert!(
@@ -1189,17 +1180,7 @@ fn a_run_on_several_ranks_is_refused_before_it_writes_anything() {
     // cit-smoke with a grid of 4 ranks, started on 2.
     let smoke = std::fs::read_to_string(case("cit-smoke.toml")).unwrap();
     let c = TempCase::new(&format!("{smoke}\n[parallel]\ngrid = [2, 2]\n"));
-    let o = mpirun(
-        2,
-        &bin(),
-        &[
-            "run",
-            &c.file.display().to_string(),
-            "--out",
-            &out.display().to_string(),
-            "-q",
-        ],
-    );
+    let o = ran_on(2, &c, &out);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     // Rank 0 alone explains.

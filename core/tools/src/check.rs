@@ -412,18 +412,14 @@ fn distributed(
     // 6 whole-box arrays are formed on rank 0 only at an output or
     // statistics sample. Rank 0, the largest, is the one counted.
     let per_particle: u64 = fp.shares.iter().map(|s| s.particle_bytes).sum();
-    let fluid: u64 = fp
-        .shares
-        .iter()
-        .filter(|s| s.what.starts_with("[fluid]"))
-        .map(|s| s.bytes)
-        .sum();
-    let coupling: u64 = fp
-        .shares
-        .iter()
-        .filter(|s| s.what.starts_with("runtime: coupling fields"))
-        .map(|s| s.bytes)
-        .sum();
+    let bytes_of = |what: &str| -> u64 {
+        fp.shares
+            .iter()
+            .filter(|s| s.what.starts_with(what))
+            .map(|s| s.bytes)
+            .sum()
+    };
+    let (fluid, coupling) = (bytes_of("[fluid]"), bytes_of("runtime: coupling fields"));
     let n_cells = cells.iter().product::<usize>() as f64;
     let gas = fluid as f64 * share + 8.0 * n_cells * (12.0 + 6.0 * share);
     let whole = |b: u64| {

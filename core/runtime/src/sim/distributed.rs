@@ -57,6 +57,18 @@ pub(super) fn block_setup<'a>(
     setup
 }
 
+/// The whole box's fields, one after the other, assembled on every rank
+/// of `cart` from each rank's `block` (its interior fields one after the
+/// other; every rank calls this together).
+pub(super) fn assemble_fields(cart: &Cart<'_>, block: &[f64]) -> Vec<f64> {
+    let nb = cart.block.len();
+    let mut whole = Vec::with_capacity(block.len() / nb.max(1) * cart.decomp.global.iter().product::<usize>());
+    for part in block.chunks_exact(nb) {
+        whole.extend(cart.assemble(part));
+    }
+    whole
+}
+
 /// One choice for every rank: a model on the blocks only if each rank
 /// built its own (a rank without one would skip the exchanges the others
 /// wait in). Otherwise none, and rank 0 says `instead` and why.
@@ -611,11 +623,7 @@ impl Simulation {
     pub(super) fn deposit_values_on_blocks(&self, values: [&[f64]; 3], out: &mut [f64], what: &str) -> Result<bool> {
         let Some(d) = &self.dist else { return Ok(false) };
         let (block, filtered) = self.deposit_on_block(values, what)?;
-        let nc = self.mesh.n_cells();
-        for (f, part) in block.chunks_exact(d.cart.block.len()).enumerate() {
-            let whole = d.cart.assemble(part);
-            out[f * nc..(f + 1) * nc].copy_from_slice(&whole);
-        }
+        out.copy_from_slice(&assemble_fields(d.cart, &block));
         Ok(filtered)
     }
 

@@ -590,12 +590,8 @@ impl Simulation {
             on.project(cart, &block, ratio);
         } else {
             let nc = self.mesh.n_cells();
-            let mut dep = Vec::with_capacity(4 * nc);
-            for part in block.chunks_exact(nb) {
-                dep.extend(cart.assemble(part));
-            }
+            self.coupling.dep = super::distributed::assemble_fields(cart, &block);
             drop(block);
-            self.coupling.dep = dep;
             if whole_filter {
                 self.filter_whole_deposit()?;
             }

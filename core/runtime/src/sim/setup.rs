@@ -95,46 +95,46 @@ impl Simulation {
         ) -> Result<T> {
             let (m, plugin) = create(&t.model, &model_setup(case, t, host)).map_err(|e| creation_error(case, t, e))?;
             let text = rerr(config(&m), &format!("plugin '{}'", plugin.name))?;
+            record(configs, t, text);
+            Ok(m)
+        }
+        fn record(configs: &mut Vec<ModelConfig>, t: &ModelTable, text: abi_stable::std_types::RString) {
             configs.push(ModelConfig {
                 section: t.section.clone(),
                 model: t.model.clone(),
                 config: text.into_string(),
             });
-            Ok(m)
         }
         // The gas on this rank's block, if the case asks and every rank's
         // fluid takes one.
-        let blocks = cart.filter(|_| case.spec.parallel.fluid == Some(crate::case::FluidPlacement::Blocks));
-        let mut gas_on_block = None;
-        let mut on_block = None;
-        if let Some(cart) = blocks {
-            let fluid_host = crate::host::host_on(host.n_threads, cart);
-            on_block = super::fluid_blocks::build_on_block(&case, registry, cart, fluid_host)?;
-            if on_block.is_some() {
-                gas_on_block = Some(super::fluid_blocks::BlockGas {
-                    host: fluid_host,
-                    restored: None,
-                });
+        let block_gas = match cart.filter(|_| case.spec.parallel.fluid == Some(crate::case::FluidPlacement::Blocks)) {
+            Some(cart) => {
+                let fluid_host = crate::host::host_on(host.n_threads, cart);
+                super::fluid_blocks::build_on_block(&case, registry, cart, fluid_host)?.map(|f| (f, fluid_host))
             }
-        }
-        let fluid = match on_block {
-            Some(f) => {
-                let text = rerr(f.config(), &format!("fluid model '{}'", case.fluid.model))?;
-                model_configs.push(ModelConfig {
-                    section: case.fluid.section.clone(),
-                    model: case.fluid.model.clone(),
-                    config: text.into_string(),
-                });
-                f
+            None => None,
+        };
+        let (fluid, gas_on_block) = match block_gas {
+            Some((f, host)) => {
+                record(
+                    &mut model_configs,
+                    &case.fluid,
+                    rerr(f.config(), &format!("fluid model '{}'", case.fluid.model))?,
+                );
+                let gas = super::fluid_blocks::BlockGas { host, restored: None };
+                (f, Some(gas))
             }
-            None => make(
-                &case,
-                &case.fluid,
-                host,
-                &mut model_configs,
-                |n, s| registry.new_fluid(n, s),
-                |m| m.config(),
-            )?,
+            None => {
+                let f = make(
+                    &case,
+                    &case.fluid,
+                    host,
+                    &mut model_configs,
+                    |n, s| registry.new_fluid(n, s),
+                    |m| m.config(),
+                )?;
+                (f, None)
+            }
         };
         let accepts = rerr(fluid.accepts_exchange(), &format!("fluid model '{}'", case.fluid.model))?;
         if case.spec.coupling.mode == CouplingMode::TwoWay && !accepts {
