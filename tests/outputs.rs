@@ -326,3 +326,41 @@ model = "stokes"
         at("fluid_cfl")
     );
 }
+
+#[test]
+fn particle_snapshots_hold_each_particle_in_the_row_of_its_id() {
+    // The particles are sorted by cell as they move (the array's order is
+    // not the ids'), yet each snapshot writes row i for particle i: the
+    // `id` dataset is 0, 1, ..., n - 1, and a row moves between two
+    // snapshots no farther than its particle can (the largest speed at
+    // either snapshot times the time between them, twice over for the
+    // change of speed in between; the periodic box's nearest image).
+    let c = TempCase::new(&case("exponential"));
+    c.run(2).expect("run");
+    let snaps = mesoflow_suite::snapshots(&c.out(), "particles");
+    assert_eq!(snaps.len(), 4, "{snaps:?}");
+    let read = |p: &Path, name: &str| hdf5::File::open(p).unwrap().dataset(name).unwrap().read_raw::<f64>().unwrap();
+    for s in &snaps {
+        let ids = hdf5::File::open(s).unwrap().dataset("id").unwrap().read_raw::<u64>().unwrap();
+        assert!(ids.iter().copied().eq(0..20000u64), "{}: ids not in row order", s.display());
+    }
+    let domain = [2.0, 2.0, 1.0];
+    let mut moved = 0;
+    for w in snaps.windows(2) {
+        let (xa, xb) = (read(&w[0], "position"), read(&w[1], "position"));
+        let (va, vb) = (read(&w[0], "velocity"), read(&w[1], "velocity"));
+        let speed = |v: &[f64]| v.chunks(3).map(|u| (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt()).fold(0.0, f64::max);
+        let reach = 2.0 * speed(&va).max(speed(&vb)) * 4.0 * 0.05;
+        for (a, b) in xa.chunks(3).zip(xb.chunks(3)) {
+            let d2: f64 = (0..3)
+                .map(|k| {
+                    let d = (b[k] - a[k]).rem_euclid(domain[k]);
+                    d.min(domain[k] - d).powi(2)
+                })
+                .sum();
+            assert!(d2.sqrt() <= reach, "a row moved {} between snapshots, beyond {reach}", d2.sqrt());
+            moved += usize::from(d2 > 0.0);
+        }
+    }
+    assert!(moved > 50000, "the particles moved ({moved} row moves)");
+}

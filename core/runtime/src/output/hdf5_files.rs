@@ -4,6 +4,11 @@
 
 use super::*;
 
+/// Every dataset is allocated when it is created, as parallel HDF5
+/// allocates it: a file's bytes are then the same however many processes
+/// write it.
+const EARLY: Option<hdf5::plist::dataset_create::AllocTime> = Some(hdf5::plist::dataset_create::AllocTime::Early);
+
 pub(super) fn h5err(e: hdf5::Error) -> anyhow::Error {
     anyhow!("HDF5: {e}")
 }
@@ -55,26 +60,26 @@ pub(super) fn write_fields_h5(path: &Path, sim: &Simulation, extra: &[mesoflow_a
     };
     let file = hdf5::File::create(path).map_err(h5err)?;
     attrs(&file, sim)?;
-    file.new_dataset::<f64>()
+    file.new_dataset::<f64>().alloc_time(EARLY)
         .shape([nz, ny, nx, 3])
         .create("fluid_velocity")
         .and_then(|d| d.write_raw(&vel))
         .map_err(h5err)?;
-    file.new_dataset::<f64>()
+    file.new_dataset::<f64>().alloc_time(EARLY)
         .shape([nz, ny, nx])
         .create("alpha_p")
         .and_then(|d| d.write_raw(&alpha_p))
         .map_err(h5err)?;
-    file.new_dataset::<f64>()
+    file.new_dataset::<f64>().alloc_time(EARLY)
         .shape([nz, ny, nx])
         .create("alpha_f")
         .and_then(|d| d.write_raw(&alpha_f))
         .map_err(h5err)?;
     for f in extra {
         let ds = if f.components == 1 {
-            file.new_dataset::<f64>().shape([nz, ny, nx])
+            file.new_dataset::<f64>().alloc_time(EARLY).shape([nz, ny, nx])
         } else {
-            file.new_dataset::<f64>().shape([nz, ny, nx, f.components as usize])
+            file.new_dataset::<f64>().alloc_time(EARLY).shape([nz, ny, nx, f.components as usize])
         };
         ds.create(f.name.as_str())
             .and_then(|d| d.write_raw(f.values.as_slice()))
@@ -110,39 +115,47 @@ pub(super) fn write_particles_h5(path: &Path, sim: &Simulation) -> Result<()> {
     let mut pos = vec![0.0; 3 * n];
     let mut vel = vec![0.0; 3 * n];
     let mut omega = vec![0.0; 3 * n];
+    let mut id = vec![0; n];
+    let mut d = vec![0.0; n];
+    // Row r holds the particle of id r, in every snapshot.
     for i in 0..n {
-        for c in 0..3 {
-            pos[3 * i + c] = p.x[c][i];
-            vel[3 * i + c] = p.u[c][i];
-            omega[3 * i + c] = p.w[c][i];
+        let r = p.id[i] as usize;
+        if r >= n {
+            bail!("particle id {r} is not below the {n} particles (ids are 0 to n - 1)");
         }
+        for c in 0..3 {
+            pos[3 * r + c] = p.x[c][i];
+            vel[3 * r + c] = p.u[c][i];
+            omega[3 * r + c] = p.w[c][i];
+        }
+        (id[r], d[r]) = (p.id[i], p.d[i]);
     }
     let file = hdf5::File::create(path).map_err(h5err)?;
     attrs(&file, sim)?;
-    file.new_dataset::<f64>()
+    file.new_dataset::<f64>().alloc_time(EARLY)
         .shape([n, 3])
         .create("position")
         .and_then(|d| d.write_raw(&pos))
         .map_err(h5err)?;
-    file.new_dataset::<f64>()
+    file.new_dataset::<f64>().alloc_time(EARLY)
         .shape([n, 3])
         .create("velocity")
         .and_then(|d| d.write_raw(&vel))
         .map_err(h5err)?;
-    file.new_dataset::<f64>()
+    file.new_dataset::<f64>().alloc_time(EARLY)
         .shape([n, 3])
         .create("angular_velocity")
         .and_then(|d| d.write_raw(&omega))
         .map_err(h5err)?;
-    file.new_dataset::<u64>()
+    file.new_dataset::<u64>().alloc_time(EARLY)
         .shape([n])
         .create("id")
-        .and_then(|d| d.write_raw(&p.id))
+        .and_then(|ds| ds.write_raw(&id))
         .map_err(h5err)?;
-    file.new_dataset::<f64>()
+    file.new_dataset::<f64>().alloc_time(EARLY)
         .shape([n])
         .create("diameter")
-        .and_then(|d| d.write_raw(&p.d))
+        .and_then(|ds| ds.write_raw(&d))
         .map_err(h5err)?;
     Ok(())
 }
