@@ -1339,3 +1339,50 @@ fn a_step_refused_on_2_ranks_keeps_the_state_the_serial_run_keeps() {
     assert_eq!(a.step, 4);
     assert!(a == b, "the state kept on 2 ranks differs from the serial one");
 }
+
+#[test]
+fn every_rank_writes_its_part_of_the_snapshots_and_the_gas_is_assembled_only_for_monitor_rows() {
+    // The golden case without statistics, its snapshots every 5 steps and
+    // a monitor row every 10, the gas on 2 x 2 blocks: every snapshot is
+    // written by the four ranks into one file (parallel HDF5), each rank
+    // its block of the mesh fields and its own particles' rows, and the
+    // files are the serial run's byte for byte. The gas and its coupling
+    // are assembled on rank 0 only for the setup's outputs and the 4
+    // monitor rows, not for the 8 snapshots.
+    let text = GOLDEN_CASE.replace(
+        "[statistics]\nmodel = \"cit\"\nblock = 4\nadaptive_particles = 200\nadaptive_every = 2\neuler_stride = 4\n",
+        "",
+    );
+    let text = text
+        .replace("monitor_every = 1", "monitor_every = 10")
+        .replace("fields_every = 20", "fields_every = 5")
+        .replace("particles_every = 20", "particles_every = 5");
+    assert!(!text.contains("[statistics]") && text.contains("monitor_every = 10") && text.contains("fields_every = 5"));
+    let dir = tempfile::tempdir().unwrap();
+    let s = run_alone(&TempCase::new(&text), dir.path());
+    let want = results(&s);
+    assert_eq!(want.len(), 1 + 2 * 9, "the monitor and 9 snapshots of each kind");
+    let out = dir.path().join("b4");
+    run_on(
+        4,
+        &TempCase::new(&format!("{text}\n[parallel]\ngrid = [2, 2]\nfluid = \"blocks\"\n")),
+        &out,
+        &[],
+    );
+    assert!(fluid_on_blocks(&out), "the gas ran on the blocks");
+    same(&want, &results(&out), "snapshots written by 4 ranks");
+    let [assembled, _, _, coupling] = block_counts(&out);
+    assert_eq!(
+        [assembled, coupling],
+        [1 + 4, 1 + 4],
+        "the gas and the coupling assembled"
+    );
+    // ParaView's description of them is the serial run's.
+    for x in ["fields.xdmf", "particles.xdmf"] {
+        assert_eq!(
+            std::fs::read(s.join(x)).unwrap(),
+            std::fs::read(out.join(x)).unwrap(),
+            "{x}"
+        );
+    }
+}

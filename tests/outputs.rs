@@ -339,17 +339,37 @@ fn particle_snapshots_hold_each_particle_in_the_row_of_its_id() {
     c.run(2).expect("run");
     let snaps = mesoflow_suite::snapshots(&c.out(), "particles");
     assert_eq!(snaps.len(), 4, "{snaps:?}");
-    let read = |p: &Path, name: &str| hdf5::File::open(p).unwrap().dataset(name).unwrap().read_raw::<f64>().unwrap();
+    let read = |p: &Path, name: &str| {
+        hdf5::File::open(p)
+            .unwrap()
+            .dataset(name)
+            .unwrap()
+            .read_raw::<f64>()
+            .unwrap()
+    };
     for s in &snaps {
-        let ids = hdf5::File::open(s).unwrap().dataset("id").unwrap().read_raw::<u64>().unwrap();
-        assert!(ids.iter().copied().eq(0..20000u64), "{}: ids not in row order", s.display());
+        let ids = hdf5::File::open(s)
+            .unwrap()
+            .dataset("id")
+            .unwrap()
+            .read_raw::<u64>()
+            .unwrap();
+        assert!(
+            ids.iter().copied().eq(0..20000u64),
+            "{}: ids not in row order",
+            s.display()
+        );
     }
     let domain = [2.0, 2.0, 1.0];
     let mut moved = 0;
     for w in snaps.windows(2) {
         let (xa, xb) = (read(&w[0], "position"), read(&w[1], "position"));
         let (va, vb) = (read(&w[0], "velocity"), read(&w[1], "velocity"));
-        let speed = |v: &[f64]| v.chunks(3).map(|u| (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt()).fold(0.0, f64::max);
+        let speed = |v: &[f64]| {
+            v.chunks(3)
+                .map(|u| (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt())
+                .fold(0.0, f64::max)
+        };
         let reach = 2.0 * speed(&va).max(speed(&vb)) * 4.0 * 0.05;
         for (a, b) in xa.chunks(3).zip(xb.chunks(3)) {
             let d2: f64 = (0..3)
@@ -358,7 +378,11 @@ fn particle_snapshots_hold_each_particle_in_the_row_of_its_id() {
                     d.min(domain[k] - d).powi(2)
                 })
                 .sum();
-            assert!(d2.sqrt() <= reach, "a row moved {} between snapshots, beyond {reach}", d2.sqrt());
+            assert!(
+                d2.sqrt() <= reach,
+                "a row moved {} between snapshots, beyond {reach}",
+                d2.sqrt()
+            );
             moved += usize::from(d2 > 0.0);
         }
     }

@@ -410,6 +410,44 @@ fn truncated_corrupted_foreign_and_future_checkpoints_get_one_line_errors() {
         ds.write_raw(&v).unwrap();
     }
     refused(&d, &case, &c, "checksum mismatch");
+    // Two particles with one id, the checksum made to match: the ids
+    // must be 0 to n - 1, each once (a snapshot's row is its id).
+    let twice = copy("twice.h5");
+    {
+        let f = hdf5::File::open_rw(&twice).unwrap();
+        let ds = f.dataset("particles/id").unwrap();
+        let mut v = ds.read_raw::<u8>().unwrap();
+        let first: [u8; 8] = v[..8].try_into().unwrap();
+        v[8..16].copy_from_slice(&first);
+        ds.write_raw(&v).unwrap();
+        // The checkpoint's checksum: each blob's name, length and bytes
+        // (without the stored trailing byte), in the format's order.
+        let mut h = crc32fast::Hasher::new();
+        for name in [
+            "scalars",
+            "counters",
+            "strings",
+            "particles/id",
+            "particles/x",
+            "particles/u",
+            "particles/w",
+            "particles/d",
+            "coupling",
+            "contacts/pairs",
+            "contacts/history",
+            "fluid_state",
+            "statistics_state",
+            "outputs_state",
+        ] {
+            let mut b = f.dataset(name).unwrap().read_raw::<u8>().unwrap();
+            b.pop();
+            h.update(name.as_bytes());
+            h.update(&(b.len() as u64).to_le_bytes());
+            h.update(&b);
+        }
+        f.attr("checksum").unwrap().write_scalar(&h.finalize()).unwrap();
+    }
+    refused(&d, &case, &twice, "or held twice");
     // From a newer format.
     let v = copy("future.h5");
     {

@@ -617,6 +617,16 @@ fn decode(b: &Blobs, format: u32) -> Result<SimState> {
             d.len()
         );
     }
+    // Each of 0..n once: a snapshot's row is its particle's id.
+    let mut seen = vec![false; n];
+    for &i in &id {
+        match seen.get_mut(i as usize) {
+            Some(s) if !*s => *s = true,
+            _ => {
+                bail!("particles: id {i} is beyond the {n} particles or held twice (the ids are 0 to n - 1, each once)")
+            }
+        }
+    }
     // αp, αf, αf of the step before, and the fluid response's rate (3
     // more fields) when the case has one.
     let coupling = f64s(b.get("coupling"));

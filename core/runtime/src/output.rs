@@ -148,6 +148,7 @@ mod hdf5_files;
 mod stationarity;
 
 pub use hdf5_files::deposit_volume_fraction;
+pub use hdf5_files::RootFields;
 use hdf5_files::{fields_xdmf, particles_xdmf, write_fields_h5, write_particles_h5};
 pub use stationarity::Stationarity;
 
@@ -179,6 +180,85 @@ pub struct Outputs {
     monitor_every: u64,
     fields_every: u64,
     particles_every: u64,
+    /// The ranks of a distributed run write the snapshots together
+    /// ([`write_snapshots`]); these outputs list them.
+    ranks_write: bool,
+    /// The snapshots the ranks wrote last.
+    written: Written,
+}
+
+/// The snapshots every rank of a distributed run wrote together at one
+/// step, for rank 0's outputs to list.
+#[derive(Debug, Clone, Default)]
+pub struct Written {
+    step: u64,
+    fields: Option<Snap>,
+    /// The particle snapshot and the run's particle count.
+    particles: Option<(Snap, usize)>,
+}
+
+/// Write `sim`'s field and particle snapshots (as `fields` and `particles`
+/// say) into the run directory `dir`, every rank of a distributed run
+/// together, each its part into one file. Rank 0 adds what the whole state
+/// gives (the statistics model's fields; αp of a one-way coupling), the
+/// state gathered for it only when there is some.
+pub fn write_snapshots(sim: &mut Simulation, dir: &Path, fields: bool, particles: bool) -> Result<Written> {
+    let mut w = Written {
+        step: sim.clock.step,
+        ..Default::default()
+    };
+    if fields {
+        let root = match sim.case.statistics.is_some() || !sim.coupling.two_way {
+            true => sim.global(|g| RootFields::of(g))?.unwrap_or_default(),
+            false => RootFields::default(),
+        };
+        w.fields = Some(fields_snapshot(dir, sim, &root)?);
+    }
+    if particles {
+        let total = sim.particles_total();
+        w.particles = Some((particles_snapshot(dir, sim, total)?, total));
+    }
+    Ok(w)
+}
+
+/// Write a snapshot file `rel` of run directory `dir` by `write` into a
+/// temporary name, every rank together, then (once every rank has
+/// written) rename it.
+fn snapshot_file(dir: &Path, rel: &str, sim: &Simulation, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let path = dir.join(rel);
+    let tmp = tmp_name(&path);
+    let r = write(&tmp).with_context(|| format!("cannot write {}", path.display()));
+    if sim.any_rank(r.is_err()) {
+        r?;
+        bail!("cannot write {}: another rank failed to write its part", path.display());
+    }
+    if sim.is_root() {
+        fs::rename(&tmp, &path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))?;
+    }
+    Ok(())
+}
+
+fn fields_snapshot(dir: &Path, sim: &Simulation, root: &RootFields) -> Result<Snap> {
+    let rel = Outputs::snap_name("fields", sim.clock.step);
+    // The names of rank 0's fields, for every rank to create them.
+    let names: Vec<(String, u32)> = root.extra.iter().map(|(n, c, _)| (n.clone(), *c)).collect();
+    let extra: Vec<(String, u32)> = serde_json::from_slice(&sim.from_root(&serde_json::to_vec(&names)?))?;
+    snapshot_file(dir, &rel, sim, |tmp| write_fields_h5(tmp, sim, &extra, root))?;
+    Ok(Snap {
+        time: sim.clock.time,
+        file: rel,
+        extra,
+    })
+}
+
+fn particles_snapshot(dir: &Path, sim: &Simulation, total: usize) -> Result<Snap> {
+    let rel = Outputs::snap_name("particles", sim.clock.step);
+    snapshot_file(dir, &rel, sim, |tmp| write_particles_h5(tmp, sim, total))?;
+    Ok(Snap {
+        time: sim.clock.time,
+        file: rel,
+        extra: Vec::new(),
+    })
 }
 
 /// [`Outputs`] as checkpointed.
@@ -237,8 +317,9 @@ fn fmt_table(v: f64) -> String {
 
 impl Outputs {
     /// Create the outputs in `dir` (already prepared): `case.toml`, the
-    /// monitor header, and the snapshots of the initial state.
-    pub fn create(dir: &Path, sim: &Simulation) -> Result<Outputs> {
+    /// monitor header, and the snapshots of the initial state (those
+    /// `written` by the ranks of a distributed run).
+    pub fn create(dir: &Path, sim: &Simulation, written: Written) -> Result<Outputs> {
         write_atomic(&dir.join("case.toml"), case_toml(sim)?.as_bytes())?;
         let f = File::create(dir.join("monitor.csv"))
             .with_context(|| format!("cannot create {}/monitor.csv", dir.display()))?;
@@ -264,6 +345,8 @@ impl Outputs {
             monitor_every: o.monitor_every,
             fields_every: o.fields_every,
             particles_every: o.particles_every,
+            ranks_write: sim.distributed().is_some(),
+            written,
         };
         out.sample(sim)?;
         Ok(out)
@@ -357,7 +440,21 @@ impl Outputs {
             monitor_every: o.monitor_every,
             fields_every: o.fields_every,
             particles_every: o.particles_every,
+            ranks_write: sim.distributed().is_some(),
+            written: Written::default(),
         })
+    }
+
+    /// List the snapshots the ranks of a distributed run wrote together
+    /// ([`write_snapshots`]) at the step sampled next.
+    pub fn snapshots_written(&mut self, written: Written) {
+        self.written = written;
+    }
+
+    /// Whether [`Outputs::finish`] writes the final state's field and
+    /// particle snapshots (the last step did not).
+    pub fn final_snapshots(&self, sim: &Simulation) -> [bool; 2] {
+        [&self.fields, &self.particles].map(|v| v.last().map(|s| s.time) != Some(sim.clock.time))
     }
 
     fn monitor_row(&mut self, sim: &Simulation) -> Result<()> {
@@ -485,7 +582,9 @@ impl Outputs {
         Ok(())
     }
 
-    fn due(every: u64, step: u64) -> bool {
+    /// Whether an output every `every` steps (0: the first alone) is due
+    /// after `step`.
+    pub fn due(every: u64, step: u64) -> bool {
         step == 0 || (every > 0 && step.is_multiple_of(every))
     }
 }
@@ -506,10 +605,11 @@ impl Outputs {
         if self.last_row.first().map(|(_, v)| v.as_str()) != Some(sim.clock.step.to_string().as_str()) {
             self.monitor_row(sim)?;
         }
-        if self.fields.last().map(|s| s.time) != Some(sim.clock.time) {
+        let [fields, particles] = self.final_snapshots(sim);
+        if fields {
             self.write_fields(sim)?;
         }
-        if self.particles.last().map(|s| s.time) != Some(sim.clock.time) {
+        if particles {
             self.write_particles(sim)?;
         }
         write_summary(
@@ -527,40 +627,46 @@ impl Outputs {
         format!("{kind}/{step:06}.h5")
     }
 
+    /// The snapshot the ranks wrote at this step (`what` of [`Written`]).
+    fn written_at<T>(&self, sim: &Simulation, what: Option<T>, kind: &str) -> Result<T> {
+        what.filter(|_| self.written.step == sim.clock.step).ok_or_else(|| {
+            anyhow!(
+                "the {kind} snapshot of step {} was not written by the ranks (a defect of the runtime)",
+                sim.clock.step
+            )
+        })
+    }
+
     fn write_fields(&mut self, sim: &Simulation) -> Result<()> {
-        let rel = Self::snap_name("fields", sim.clock.step);
-        let path = self.dir.join(&rel);
-        let tmp = tmp_name(&path);
-        let extra = sim.statistics_fields()?;
-        write_fields_h5(&tmp, sim, &extra).with_context(|| format!("cannot write {}", path.display()))?;
-        fs::rename(&tmp, &path)?;
-        self.fields.push(Snap {
-            time: sim.clock.time,
-            file: rel,
-            extra: extra.iter().map(|f| (f.name.to_string(), f.components)).collect(),
-        });
+        let snap = match self.ranks_write {
+            true => self.written_at(sim, self.written.fields.clone(), "field")?,
+            false => fields_snapshot(&self.dir, sim, &RootFields::of(sim)?)?,
+        };
+        self.fields.push(snap);
         write_atomic(&self.dir.join("fields.xdmf"), fields_xdmf(sim, &self.fields).as_bytes())
     }
 
     fn write_particles(&mut self, sim: &Simulation) -> Result<()> {
-        let rel = Self::snap_name("particles", sim.clock.step);
-        let path = self.dir.join(&rel);
-        let tmp = tmp_name(&path);
-        write_particles_h5(&tmp, sim).with_context(|| format!("cannot write {}", path.display()))?;
-        fs::rename(&tmp, &path)?;
-        self.particles.push(Snap {
-            time: sim.clock.time,
-            file: rel,
-            extra: Vec::new(),
-        });
+        let (snap, total) = match self.ranks_write {
+            true => self.written_at(sim, self.written.particles.clone(), "particle")?,
+            false => (
+                particles_snapshot(&self.dir, sim, sim.particles.len())?,
+                sim.particles.len(),
+            ),
+        };
+        self.particles.push(snap);
         write_atomic(
             &self.dir.join("particles.xdmf"),
-            particles_xdmf(sim.particles.len(), &self.particles).as_bytes(),
+            particles_xdmf(total, &self.particles).as_bytes(),
         )
     }
 }
 
 impl Sampler for Outputs {
+    fn snapshots_written(&mut self, written: Written) {
+        Outputs::snapshots_written(self, written);
+    }
+
     fn sample(&mut self, sim: &Simulation) -> Result<()> {
         if Self::due(self.monitor_every, sim.clock.step) {
             self.monitor_row(sim)?;

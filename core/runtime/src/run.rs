@@ -301,16 +301,25 @@ fn run_in(
         };
         agree(cart, prepared)?;
     }
+    // A distributed run's ranks write their parts of the snapshots: those
+    // of the initial state now, together.
+    sim.write_snapshots_into(&dir);
+    let written = match (sim.distributed().is_some(), &restored) {
+        (true, None) => crate::output::write_snapshots(&mut sim, &dir, true, true),
+        _ => Ok(Default::default()),
+    };
     // Rank 0's outputs (alone: the run's).
-    let out = sim.global(|g| match &restored {
-        Some(state) => {
-            let mut out = Outputs::resume(&dir, g, state)?;
-            if opts.reset_statistics {
-                out.restart_statistics(g)?;
+    let out = written.and_then(|written| {
+        sim.global(|g| match &restored {
+            Some(state) => {
+                let mut out = Outputs::resume(&dir, g, state)?;
+                if opts.reset_statistics {
+                    out.restart_statistics(g)?;
+                }
+                Ok(out)
             }
-            Ok(out)
-        }
-        None => Outputs::create(&dir, g),
+            None => Outputs::create(&dir, g, written),
+        })
     });
     let failed = sim.any_rank(out.is_err());
     let mut out = match out {
@@ -416,6 +425,18 @@ fn run_in(
     progress.finish();
     let wall = start.elapsed();
     let mut finish = |sim: &mut Simulation, status: &str| -> Result<()> {
+        // The final state's snapshots, if the last step wrote none: by
+        // every rank of a distributed run, as rank 0's outputs say.
+        if sim.distributed().is_some() {
+            let [f, p] = out.as_ref().map_or([false; 2], |o| o.final_snapshots(sim));
+            let (f, p) = (sim.any_rank(f), sim.any_rank(p));
+            if f || p {
+                let written = crate::output::write_snapshots(sim, &dir, f, p)?;
+                if let Some(o) = &mut out {
+                    o.snapshots_written(written);
+                }
+            }
+        }
         sim.global(|g| match &mut out {
             Some(out) => out.finish(g, wall, threads, status),
             None => Ok(()),

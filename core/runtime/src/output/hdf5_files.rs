@@ -2,18 +2,153 @@
 //! mesh fields (cell-centred, with the statistics model's fields) and
 //! particle snapshots.
 
-use super::*;
+use ndarray::{ArrayView1, ArrayView3, ArrayView4};
 
-/// Every dataset is allocated when it is created, as parallel HDF5
-/// allocates it: a file's bytes are then the same however many processes
-/// write it.
-const EARLY: Option<hdf5::plist::dataset_create::AllocTime> = Some(hdf5::plist::dataset_create::AllocTime::Early);
+use super::*;
+use crate::parallel::{Block, Cart};
 
 pub(super) fn h5err(e: hdf5::Error) -> anyhow::Error {
     anyhow!("HDF5: {e}")
 }
 
-pub(super) fn attrs(file: &hdf5::File, sim: &Simulation) -> Result<()> {
+/// A snapshot file: written whole by one process, or by every rank of a
+/// distributed run, each its part, into the one file (parallel HDF5,
+/// independent transfers). Every dataset is allocated when it is created,
+/// as parallel HDF5 allocates it, so that the file's bytes are the same
+/// for any number of ranks. Every rank creates the file, its attributes
+/// and its datasets together, in the same order.
+pub(super) struct SnapFile {
+    file: hdf5::File,
+    /// This process writes what rank 0 alone holds.
+    root: bool,
+}
+
+impl SnapFile {
+    /// Create `path`: alone with HDF5's default driver, on several ranks
+    /// through MPI-IO on the decomposition's communicator (every rank calls
+    /// this together).
+    pub(super) fn create(path: &Path, cart: Option<&Cart<'_>>) -> Result<SnapFile> {
+        let root = cart.is_none_or(|c| c.rank == 0);
+        #[cfg(feature = "mpi")]
+        if let Some(comm) = cart.and_then(|c| c.raw_comm()) {
+            let file = hdf5::File::with_options()
+                .with_fapl(|p| p.mpio(comm, None))
+                .create(path)
+                .map_err(h5err)?;
+            return Ok(SnapFile { file, root });
+        }
+        Ok(SnapFile {
+            file: hdf5::File::create(path).map_err(h5err)?,
+            root,
+        })
+    }
+
+    /// The snapshot's time and step.
+    pub(super) fn attrs(&self, sim: &Simulation) -> Result<()> {
+        attrs(&self.file, sim)
+    }
+
+    fn dataset<T: hdf5::H5Type>(&self, name: &str, shape: &[usize]) -> Result<hdf5::Dataset> {
+        self.file
+            .new_dataset::<T>()
+            .shape(shape)
+            .alloc_time(Some(hdf5::plist::dataset_create::AllocTime::Early))
+            .create(name)
+            .map_err(h5err)
+    }
+
+    /// A mesh dataset of the box's `n` cells ([nz, ny, nx], and the
+    /// components last when `comps` > 1): this rank writes its `block`,
+    /// `part` its cells in order (x fastest, components innermost).
+    pub(super) fn cells(&self, name: &str, n: [usize; 3], comps: usize, block: Block, part: &[f64]) -> Result<()> {
+        let ds = self.dataset::<f64>(name, &mesh_shape(n, comps))?;
+        if block.cells == n {
+            return ds.write_raw(part).map_err(h5err);
+        }
+        let [bx, by, bz] = block.cells;
+        let o = block.offset;
+        let (z, y) = (o[2]..o[2] + bz, o[1]..o[1] + by);
+        let bad = |e: ndarray::ShapeError| {
+            anyhow!(
+                "{name}: a part of {} values for a block of {bx} x {by} x {bz} cells ({e})",
+                part.len()
+            )
+        };
+        match comps {
+            1 => ds.write_slice(ArrayView3::from_shape((bz, by, bx), part).map_err(bad)?, (z, y, ..)),
+            c => ds.write_slice(
+                ArrayView4::from_shape((bz, by, bx, c), part).map_err(bad)?,
+                (z, y, .., ..),
+            ),
+        }
+        .map_err(h5err)
+    }
+
+    /// A mesh dataset that rank 0 writes whole (`whole` there; the other
+    /// ranks hold none).
+    pub(super) fn cells_from_root(&self, name: &str, n: [usize; 3], comps: usize, whole: Option<&[f64]>) -> Result<()> {
+        let ds = self.dataset::<f64>(name, &mesh_shape(n, comps))?;
+        match (self.root, whole) {
+            (true, Some(w)) => ds.write_raw(w).map_err(h5err),
+            (true, None) => bail!("{name}: rank 0 holds none of it (a defect of the runtime)"),
+            (false, _) => Ok(()),
+        }
+    }
+
+    /// A particle dataset of `total` rows in id order, `comps` values per
+    /// row: this rank writes the rows of its particles `ids`, their values
+    /// `part` row after row.
+    pub(super) fn rows<T: hdf5::H5Type + Copy + Default>(
+        &self,
+        name: &str,
+        total: usize,
+        comps: usize,
+        ids: &[u64],
+        part: &[T],
+    ) -> Result<()> {
+        let shape = match comps {
+            1 => vec![total],
+            c => vec![total, c],
+        };
+        let ds = self.dataset::<T>(name, &shape)?;
+        if let Some(&id) = ids.iter().find(|&&id| id as usize >= total) {
+            bail!("{name}: particle id {id} is not below the {total} particles (ids are 0 to n - 1)");
+        }
+        if ids.len() == total {
+            // All here: the rows in id order, written whole.
+            let mut whole = vec![T::default(); total * comps];
+            for (r, &id) in ids.iter().enumerate() {
+                let id = id as usize;
+                whole[id * comps..(id + 1) * comps].copy_from_slice(&part[r * comps..(r + 1) * comps]);
+            }
+            return ds.write_raw(&whole).map_err(h5err);
+        }
+        if ids.is_empty() {
+            return Ok(());
+        }
+        // Each value at its (row, component).
+        let mut at = ndarray::Array2::<usize>::zeros((ids.len() * comps, shape.len()));
+        for (r, &id) in ids.iter().enumerate() {
+            for c in 0..comps {
+                at[[r * comps + c, 0]] = id as usize;
+                if comps > 1 {
+                    at[[r * comps + c, 1]] = c;
+                }
+            }
+        }
+        ds.write_slice(ArrayView1::from(part), hdf5::Selection::Points(at))
+            .map_err(h5err)
+    }
+}
+
+fn mesh_shape([nx, ny, nz]: [usize; 3], comps: usize) -> Vec<usize> {
+    match comps {
+        1 => vec![nz, ny, nx],
+        c => vec![nz, ny, nx, c],
+    }
+}
+
+fn attrs(file: &hdf5::File, sim: &Simulation) -> Result<()> {
     file.new_attr::<f64>()
         .create("time")
         .and_then(|a| a.write_scalar(&sim.clock.time))
@@ -25,65 +160,59 @@ pub(super) fn attrs(file: &hdf5::File, sim: &Simulation) -> Result<()> {
     Ok(())
 }
 
-/// Cell-centred fluid velocity (mean of the two faces), the particle
-/// volume fraction by trilinear (cloud-in-cell) deposition to cell centres,
-/// and the statistics model's fields.
-pub(super) fn write_fields_h5(path: &Path, sim: &Simulation, extra: &[mesoflow_abi::FieldV1]) -> Result<()> {
-    let mesh = sim.mesh;
-    let [nx, ny, nz] = mesh.cells;
-    let n = mesh.n_cells();
-    let f = sim.fluid_fields()?;
-    let mut vel = vec![0.0; 3 * n];
-    for c in 0..3 {
-        let v = f.velocity.slices()[c];
-        if v.is_empty() {
-            continue;
+/// What rank 0 alone adds to a field snapshot, from the whole state: the
+/// statistics model's fields, and αp and αf of the snapshot's own deposit
+/// when the coupling forms none (one-way).
+#[derive(Default)]
+pub struct RootFields {
+    /// The statistics model's fields (name, components, values).
+    pub extra: Vec<(String, u32, Vec<f64>)>,
+    /// αp by the snapshot's deposit (one-way coupling).
+    pub alpha_p: Option<Vec<f64>>,
+}
+
+impl RootFields {
+    /// Form them from the whole state `sim` (alone, or rank 0 inside
+    /// [`Simulation::global`]).
+    pub fn of(sim: &Simulation) -> Result<RootFields> {
+        Ok(RootFields {
+            extra: sim
+                .statistics_fields()?
+                .into_iter()
+                .map(|f| (f.name.to_string(), f.components, f.values.into_vec()))
+                .collect(),
+            alpha_p: (!sim.coupling.two_way).then(|| deposit_volume_fraction(sim)),
+        })
+    }
+}
+
+/// A field snapshot into `path`, every rank of `sim` together: the
+/// cell-centred fluid velocity, αp and αf, and rank 0's `root` fields
+/// (whose names and components `extra` gives on every rank).
+pub(super) fn write_fields_h5(path: &Path, sim: &Simulation, extra: &[(String, u32)], root: &RootFields) -> Result<()> {
+    let n = sim.mesh.cells;
+    let part = sim.field_part()?;
+    let (_, cart) = sim.snapshot_block();
+    let file = SnapFile::create(path, cart)?;
+    file.attrs(sim)?;
+    file.cells("fluid_velocity", n, 3, part.block, &part.velocity)?;
+    match &part.alpha {
+        Some([ap, af]) => {
+            file.cells("alpha_p", n, 1, part.block, ap)?;
+            file.cells("alpha_f", n, 1, part.block, af)?;
         }
-        for k in 0..nz {
-            for j in 0..ny {
-                for i in 0..nx {
-                    let mut up = [i, j, k];
-                    up[c] = (up[c] + 1) % mesh.cells[c];
-                    let a = mesh.index(i, j, k);
-                    let b = mesh.index(up[0], up[1], up[2]);
-                    vel[3 * a + c] = 0.5 * (v[a] + v[b]);
-                }
-            }
+        None => {
+            let af = root
+                .alpha_p
+                .as_ref()
+                .map(|a| a.iter().map(|v| 1.0 - v).collect::<Vec<f64>>());
+            file.cells_from_root("alpha_p", n, 1, root.alpha_p.as_deref())?;
+            file.cells_from_root("alpha_f", n, 1, af.as_deref())?;
         }
     }
-    let (alpha_p, alpha_f) = if sim.coupling.two_way {
-        (sim.coupling.alpha_p().to_vec(), sim.coupling.alpha_f.clone())
-    } else {
-        let a = deposit_volume_fraction(sim);
-        let f = a.iter().map(|v| 1.0 - v).collect();
-        (a, f)
-    };
-    let file = hdf5::File::create(path).map_err(h5err)?;
-    attrs(&file, sim)?;
-    file.new_dataset::<f64>().alloc_time(EARLY)
-        .shape([nz, ny, nx, 3])
-        .create("fluid_velocity")
-        .and_then(|d| d.write_raw(&vel))
-        .map_err(h5err)?;
-    file.new_dataset::<f64>().alloc_time(EARLY)
-        .shape([nz, ny, nx])
-        .create("alpha_p")
-        .and_then(|d| d.write_raw(&alpha_p))
-        .map_err(h5err)?;
-    file.new_dataset::<f64>().alloc_time(EARLY)
-        .shape([nz, ny, nx])
-        .create("alpha_f")
-        .and_then(|d| d.write_raw(&alpha_f))
-        .map_err(h5err)?;
-    for f in extra {
-        let ds = if f.components == 1 {
-            file.new_dataset::<f64>().alloc_time(EARLY).shape([nz, ny, nx])
-        } else {
-            file.new_dataset::<f64>().alloc_time(EARLY).shape([nz, ny, nx, f.components as usize])
-        };
-        ds.create(f.name.as_str())
-            .and_then(|d| d.write_raw(f.values.as_slice()))
-            .map_err(h5err)?;
+    for (k, (name, c)) in extra.iter().enumerate() {
+        let values = root.extra.get(k).map(|f| f.2.as_slice());
+        file.cells_from_root(name, n, *c as usize, values)?;
     }
     Ok(())
 }
@@ -109,54 +238,29 @@ pub fn deposit_volume_fraction(sim: &Simulation) -> Vec<f64> {
     a
 }
 
-pub(super) fn write_particles_h5(path: &Path, sim: &Simulation) -> Result<()> {
+/// A particle snapshot into `path`, every rank of `sim` together: each
+/// writes its own particles' rows, in id order, of the `total`.
+pub(super) fn write_particles_h5(path: &Path, sim: &Simulation, total: usize) -> Result<()> {
     let p = &sim.particles;
     let n = p.len();
     let mut pos = vec![0.0; 3 * n];
     let mut vel = vec![0.0; 3 * n];
     let mut omega = vec![0.0; 3 * n];
-    let mut id = vec![0; n];
-    let mut d = vec![0.0; n];
-    // Row r holds the particle of id r, in every snapshot.
     for i in 0..n {
-        let r = p.id[i] as usize;
-        if r >= n {
-            bail!("particle id {r} is not below the {n} particles (ids are 0 to n - 1)");
-        }
         for c in 0..3 {
-            pos[3 * r + c] = p.x[c][i];
-            vel[3 * r + c] = p.u[c][i];
-            omega[3 * r + c] = p.w[c][i];
+            pos[3 * i + c] = p.x[c][i];
+            vel[3 * i + c] = p.u[c][i];
+            omega[3 * i + c] = p.w[c][i];
         }
-        (id[r], d[r]) = (p.id[i], p.d[i]);
     }
-    let file = hdf5::File::create(path).map_err(h5err)?;
-    attrs(&file, sim)?;
-    file.new_dataset::<f64>().alloc_time(EARLY)
-        .shape([n, 3])
-        .create("position")
-        .and_then(|d| d.write_raw(&pos))
-        .map_err(h5err)?;
-    file.new_dataset::<f64>().alloc_time(EARLY)
-        .shape([n, 3])
-        .create("velocity")
-        .and_then(|d| d.write_raw(&vel))
-        .map_err(h5err)?;
-    file.new_dataset::<f64>().alloc_time(EARLY)
-        .shape([n, 3])
-        .create("angular_velocity")
-        .and_then(|d| d.write_raw(&omega))
-        .map_err(h5err)?;
-    file.new_dataset::<u64>().alloc_time(EARLY)
-        .shape([n])
-        .create("id")
-        .and_then(|ds| ds.write_raw(&id))
-        .map_err(h5err)?;
-    file.new_dataset::<f64>().alloc_time(EARLY)
-        .shape([n])
-        .create("diameter")
-        .and_then(|ds| ds.write_raw(&d))
-        .map_err(h5err)?;
+    let (_, cart) = sim.snapshot_block();
+    let file = SnapFile::create(path, cart)?;
+    file.attrs(sim)?;
+    file.rows("position", total, 3, &p.id, &pos)?;
+    file.rows("velocity", total, 3, &p.id, &vel)?;
+    file.rows("angular_velocity", total, 3, &p.id, &omega)?;
+    file.rows("id", total, 1, &p.id, &p.id)?;
+    file.rows("diameter", total, 1, &p.id, &p.d)?;
     Ok(())
 }
 

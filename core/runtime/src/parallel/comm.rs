@@ -498,6 +498,17 @@ impl Cart<'_> {
         self.gather_parts(local, false)
     }
 
+    /// The grid's communicator as MPI's own handle, for a library that
+    /// takes one (parallel HDF5); none for a single rank.
+    #[cfg(feature = "mpi")]
+    pub fn raw_comm(&self) -> Option<mpi::ffi::MPI_Comm> {
+        use mpi::raw::AsRaw;
+        match self.decomp.ranks() {
+            1 => None,
+            _ => self.grid.as_ref().map(|g| g.cart.as_raw()),
+        }
+    }
+
     /// Every rank's `local`, rank after rank, on every rank (`everywhere`)
     /// or on rank 0 alone.
     fn gather_parts<T: Plain + Default>(&self, local: &[T], everywhere: bool) -> Vec<Vec<T>> {

@@ -90,6 +90,8 @@ pub(super) fn agreed_on_blocks<T>(cart: &Cart<'_>, made: std::result::Result<T, 
 /// A rank's part of a distributed run.
 pub struct Distributed {
     cart: &'static Cart<'static>,
+    /// Where every rank writes its part of the snapshots (none: nowhere).
+    pub(super) snapshot_dir: Option<std::path::PathBuf>,
     /// The coupling filter on this rank's block (its y and z lines
     /// solved whole through the host's transposes), when the case's
     /// filter model takes a block; none: the filter runs on the assembled
@@ -292,6 +294,7 @@ impl Simulation {
         let d = Distributed {
             owners: Owners::new(&cart.decomp),
             cart,
+            snapshot_dir: None,
             block_filter,
             block_host,
             fluid_block: None,
@@ -801,6 +804,34 @@ impl Simulation {
             std::mem::swap(&mut c.history, &mut contacts);
         }
         r.map(Some)
+    }
+
+    /// Rank 0's `bytes` on every rank (alone: `bytes`; every rank calls
+    /// this together).
+    pub fn from_root(&self, bytes: &[u8]) -> Vec<u8> {
+        let Some(d) = &self.dist else {
+            return bytes.to_vec();
+        };
+        let mut words = vec![bytes.len() as u64];
+        words.extend(bytes.chunks(8).map(|c| {
+            let mut w = [0u8; 8];
+            w[..c.len()].copy_from_slice(c);
+            u64::from_le_bytes(w)
+        }));
+        let root = d.cart.all_gather(&words).swap_remove(0);
+        let len = root.first().map_or(0, |&n| n as usize);
+        let mut out: Vec<u8> = root.iter().skip(1).flat_map(|w| w.to_le_bytes()).collect();
+        out.truncate(len);
+        out
+    }
+
+    /// The run directory the ranks of a distributed run write their
+    /// snapshots into, every step they are due (none: no snapshots, as for
+    /// a run without outputs).
+    pub fn write_snapshots_into(&mut self, dir: &std::path::Path) {
+        if let Some(d) = self.dist.as_mut() {
+            d.snapshot_dir = Some(dir.to_path_buf());
+        }
     }
 
     /// Whether any rank says `flag` (alone: `flag`).

@@ -135,6 +135,17 @@ impl FluidOnBlock {
         (&self.samples, &self.inputs[1])
     }
 
+    /// The block's ghosted layout.
+    pub fn layout(&self) -> &GhostedV1 {
+        &self.layout
+    }
+
+    /// The block's αp and αf after the last projection, its interior
+    /// cells (x fastest; empty in one-way coupling).
+    pub fn alpha_part(&self) -> [Vec<f64>; 2] {
+        [self.alpha_p.clone(), self.layout.interior_of(&self.inputs[1])]
+    }
+
     /// The block's αf with ghosts, after the last projection (empty in
     /// one-way coupling).
     pub fn alpha_f(&self) -> &[f64] {

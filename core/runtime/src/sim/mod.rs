@@ -81,6 +81,8 @@ mod forces;
 mod limits;
 mod observe;
 mod setup;
+mod snapshot;
+pub use snapshot::FieldPart;
 mod state;
 
 pub use advance::phi12;
@@ -155,6 +157,10 @@ pub struct Timers {
 pub trait Sampler {
     /// Called after every step (and once before the first).
     fn sample(&mut self, sim: &Simulation) -> Result<()>;
+
+    /// In a distributed run, the snapshots the ranks wrote together
+    /// after this step, before [`Sampler::sample`] sees it (rank 0's).
+    fn snapshots_written(&mut self, _written: crate::output::Written) {}
 }
 
 impl Sampler for () {
@@ -426,15 +432,35 @@ impl Simulation {
         if self.dist.is_none() {
             return self.timed(Stage::Sample, |s| sampler.sample(s));
         }
-        // Distributed: rank 0 samples the whole state, gathered at the
-        // steps the outputs sample.
-        if crate::output::sampled_at(&self.case.spec.output, self.clock.step) {
-            self.timed(Stage::Sample, |s| s.global(|g| sampler.sample(g)).map(|_| ()))?;
+        // Distributed: every rank writes its part of the snapshots due;
+        // rank 0 samples the rest, from the whole state gathered at the
+        // steps a monitor row is due.
+        let o = &self.case.spec.output;
+        if !crate::output::sampled_at(o, self.clock.step) {
+            return Ok(());
         }
-        Ok(())
+        let step = self.clock.step;
+        let due = |every: u64| crate::output::Outputs::due(every, step);
+        let (fields, particles, monitor) = (due(o.fields_every), due(o.particles_every), due(o.monitor_every));
+        let dir = self.dist.as_ref().and_then(|d| d.snapshot_dir.clone());
+        if let Some(dir) = dir.filter(|_| fields || particles) {
+            let written = self.timed_value(Stage::Sample, |s| {
+                crate::output::write_snapshots(s, &dir, fields, particles)
+            })?;
+            sampler.snapshots_written(written);
+        }
+        match monitor {
+            true => self.timed(Stage::Sample, |s| s.global(|g| sampler.sample(g)).map(|_| ())),
+            false if self.is_root() => self.timed(Stage::Sample, |s| sampler.sample(s)),
+            false => Ok(()),
+        }
     }
 
     pub(super) fn timed(&mut self, stage: Stage, f: impl FnOnce(&mut Self) -> Result<()>) -> Result<()> {
+        self.timed_value(stage, f)
+    }
+
+    pub(super) fn timed_value<R>(&mut self, stage: Stage, f: impl FnOnce(&mut Self) -> Result<R>) -> Result<R> {
         let t0 = Instant::now();
         let r = f(self);
         let i = Stage::ALL.iter().position(|s| *s == stage).unwrap_or(0);
