@@ -700,7 +700,7 @@ mod tests {
             dt_source: "cfl x fluid".into(),
             motion: [0.1, 0.2],
             epoch: (40, 0.1225),
-            id: vec![3, 1, 2],
+            id: vec![2, 0, 1],
             x: [vec![0.1, 0.2, 0.3], vec![1.0, 2.0, 3.0], vec![-1.0, -2.0, -3.0]],
             u: [vec![1.5; 3], vec![2.5; 3], vec![3.5; 3]],
             w: [vec![0.0; 3], vec![0.0; 3], vec![f64::MIN_POSITIVE; 3]],
