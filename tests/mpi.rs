@@ -1341,14 +1341,16 @@ fn a_step_refused_on_2_ranks_keeps_the_state_the_serial_run_keeps() {
 }
 
 #[test]
-fn every_rank_writes_its_part_of_the_snapshots_and_the_gas_is_assembled_only_for_monitor_rows() {
+fn every_rank_writes_its_part_of_the_snapshots_and_reduces_the_monitor_rows_without_gathering_the_gas() {
     // The golden case without statistics, its snapshots every 5 steps and
     // a monitor row every 10, the gas on 2 x 2 blocks: every snapshot is
     // written by the four ranks into one file (parallel HDF5), each rank
     // its block of the mesh fields and its own particles' rows, and the
-    // files are the serial run's byte for byte. The gas and its coupling
-    // are assembled on rank 0 only for the setup's outputs and the 4
-    // monitor rows, not for the 8 snapshots.
+    // files are the serial run's byte for byte. The monitor rows are
+    // reduced over the ranks (exact sums), also the serial bytes. The gas
+    // and its coupling are assembled on rank 0 only for the setup's
+    // outputs and at the end (the final checkpoint and summary gather the
+    // state), not for the 8 snapshots nor the 4 monitor rows.
     let text = GOLDEN_CASE.replace(
         "[statistics]\nmodel = \"cit\"\nblock = 4\nadaptive_particles = 200\nadaptive_every = 2\neuler_stride = 4\n",
         "",
@@ -1372,11 +1374,7 @@ fn every_rank_writes_its_part_of_the_snapshots_and_the_gas_is_assembled_only_for
     assert!(fluid_on_blocks(&out), "the gas ran on the blocks");
     same(&want, &results(&out), "snapshots written by 4 ranks");
     let [assembled, _, _, coupling] = block_counts(&out);
-    assert_eq!(
-        [assembled, coupling],
-        [1 + 4, 1 + 4],
-        "the gas and the coupling assembled"
-    );
+    assert_eq!([assembled, coupling], [2, 2], "the gas and the coupling assembled");
     // ParaView's description of them is the serial run's.
     for x in ["fields.xdmf", "particles.xdmf"] {
         assert_eq!(

@@ -12,6 +12,7 @@ pub mod case;
 pub mod checkpoint;
 pub mod collide;
 pub mod deposit;
+pub mod exact;
 pub mod host;
 pub mod interp;
 pub mod loader;

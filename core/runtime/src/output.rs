@@ -458,8 +458,9 @@ impl Outputs {
     }
 
     fn monitor_row(&mut self, sim: &Simulation) -> Result<()> {
-        let up = sim.up_mean();
-        let uf = sim.uf_mean()?;
+        // The sums, exact and rounded once (reduced over the ranks).
+        let m = sim.monitors_now()?;
+        let (up, uf) = (m.up_mean, m.uf_mean);
         let mut row: Vec<(String, String)> = vec![
             ("step".into(), sim.clock.step.to_string()),
             ("time".into(), fmt_f(sim.clock.time)),
@@ -472,15 +473,15 @@ impl Outputs {
         for (c, v) in ["x", "y", "z"].iter().zip(uf) {
             row.push((format!("uf_mean_{c}"), fmt_f(v)));
         }
-        row.push(("ke_p".into(), fmt_f(sim.ke_p())));
-        row.push(("n_particles".into(), sim.particles.len().to_string()));
-        for (c, v) in ["x", "y", "z"].iter().zip(sim.uf_at_p_mean()) {
+        row.push(("ke_p".into(), fmt_f(m.ke_p)));
+        row.push(("n_particles".into(), m.n_particles.to_string()));
+        for (c, v) in ["x", "y", "z"].iter().zip(m.uf_at_p_mean) {
             row.push((format!("uf_at_p_mean_{c}"), fmt_f(v)));
         }
         for (c, v) in ["x", "y", "z"].iter().zip(sim.coupling.g_mean) {
             row.push((format!("body_force_{c}"), fmt_f(v)));
         }
-        for (c, v) in ["x", "y", "z"].iter().zip(sim.mixture_momentum()?) {
+        for (c, v) in ["x", "y", "z"].iter().zip(m.mixture_momentum) {
             row.push((format!("mixture_momentum_{c}"), fmt_f(v)));
         }
         let cp = &sim.coupling;
@@ -489,21 +490,17 @@ impl Outputs {
             fmt_f(if cp.two_way { cp.alpha_f_min_seen } else { 1.0 }),
         ));
         row.push(("alpha_f_guarded".into(), cp.guarded.to_string()));
-        let var = sim.alpha_p_variance();
+        let var = m.alpha_p_var;
         row.push(("alpha_p_var".into(), fmt_f(var)));
-        let (drift, stationary) = self.stationarity.update(sim, var);
+        let (drift, stationary) = self.stationarity.update(sim, var, m.up_mean);
         row.push(("stationarity_drift".into(), fmt_f(drift)));
         row.push(("stationary".into(), u8::from(stationary).to_string()));
-        let var = sim.up_var();
+        let var = m.up_var;
         row.push(("up_var".into(), fmt_f(var)));
         // κp = ½⟨|u_p − ⟨u_p⟩|²⟩ (CDF 2014 eq. 3.1) = (3/2) of the above.
         row.push(("kappa_p".into(), fmt_f(1.5 * var)));
-        let (nc, ov) = sim
-            .collider
-            .as_ref()
-            .map_or((0, 0.0), |c| (c.n_contacts, c.max_overlap));
-        row.push(("n_contacts".into(), nc.to_string()));
-        row.push(("max_overlap".into(), fmt_f(ov)));
+        row.push(("n_contacts".into(), m.n_contacts.to_string()));
+        row.push(("max_overlap".into(), fmt_f(m.max_overlap)));
         row.push(("n_substeps".into(), sim.clock.n_sub.to_string()));
         row.push((
             "dt_source".into(),

@@ -305,7 +305,9 @@ fn run_in(
     // of the initial state now, together.
     sim.write_snapshots_into(&dir);
     let written = match (sim.distributed().is_some(), &restored) {
-        (true, None) => crate::output::write_snapshots(&mut sim, &dir, true, true),
+        (true, None) => sim
+            .prepare_monitors()
+            .and_then(|_| crate::output::write_snapshots(&mut sim, &dir, true, true)),
         _ => Ok(Default::default()),
     };
     // Rank 0's outputs (alone: the run's).
@@ -425,9 +427,11 @@ fn run_in(
     progress.finish();
     let wall = start.elapsed();
     let mut finish = |sim: &mut Simulation, status: &str| -> Result<()> {
-        // The final state's snapshots, if the last step wrote none: by
-        // every rank of a distributed run, as rank 0's outputs say.
+        // The final state's snapshots, if the last step wrote none, and
+        // the sums of its monitor row: by every rank of a distributed run,
+        // as rank 0's outputs say.
         if sim.distributed().is_some() {
+            sim.prepare_monitors()?;
             let [f, p] = out.as_ref().map_or([false; 2], |o| o.final_snapshots(sim));
             let (f, p) = (sim.any_rank(f), sim.any_rank(p));
             if f || p {

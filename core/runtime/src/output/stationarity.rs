@@ -33,7 +33,7 @@ impl Stationarity {
 
     /// Add the current state; returns the largest drift (NaN until the
     /// window has filled) and whether the run is stationary.
-    pub(super) fn update(&mut self, sim: &Simulation, var_alpha: f64) -> (f64, bool) {
+    pub(super) fn update(&mut self, sim: &Simulation, var_alpha: f64, up_mean: [f64; 3]) -> (f64, bool) {
         let g = sim.case.gravity_direction;
         let along = |v: [f64; 3]| v[0] * g[0] + v[1] * g[1] + v[2] * g[2];
         let ke = sim
@@ -43,7 +43,7 @@ impl Stationarity {
             .map_or(0.0, |k| sim.fluid_monitors.get(k).copied().unwrap_or(0.0));
         self.push(
             sim.clock.time,
-            [var_alpha, ke, along(sim.up_mean()), along(sim.coupling.g_mean)],
+            [var_alpha, ke, along(up_mean), along(sim.coupling.g_mean)],
         )
     }
 

@@ -143,7 +143,16 @@ impl FluidOnBlock {
     /// The block's αp and αf after the last projection, its interior
     /// cells (x fastest; empty in one-way coupling).
     pub fn alpha_part(&self) -> [Vec<f64>; 2] {
+        if self.inputs[1].is_empty() {
+            return Default::default();
+        }
         [self.alpha_p.clone(), self.layout.interior_of(&self.inputs[1])]
+    }
+
+    /// The block's αp after the last projection, its interior cells (x
+    /// fastest; empty in one-way coupling).
+    pub fn alpha_p(&self) -> &[f64] {
+        &self.alpha_p
     }
 
     /// The block's αf with ghosts, after the last projection (empty in

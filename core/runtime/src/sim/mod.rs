@@ -79,8 +79,10 @@ pub use response::{phi3, Response};
 pub mod footprint;
 mod forces;
 mod limits;
+mod monitors;
 mod observe;
 mod setup;
+pub use monitors::MonitorValues;
 mod snapshot;
 pub use snapshot::FieldPart;
 mod state;
@@ -349,6 +351,9 @@ pub struct Simulation {
     /// The gas built for this rank's block at the setup, until the run is
     /// distributed (`fluid` is then the block's).
     gas_on_block: Option<fluid_blocks::BlockGas>,
+    /// The monitor row's sums, reduced over the ranks where a row is due
+    /// ([`Simulation::prepare_monitors`]).
+    monitors: Option<MonitorValues>,
 }
 
 pub(super) fn rerr<T>(r: RResult<T, PluginError>, what: &str) -> Result<T> {
@@ -432,9 +437,9 @@ impl Simulation {
         if self.dist.is_none() {
             return self.timed(Stage::Sample, |s| sampler.sample(s));
         }
-        // Distributed: every rank writes its part of the snapshots due;
-        // rank 0 samples the rest, from the whole state gathered at the
-        // steps a monitor row is due.
+        // Distributed: every rank writes its part of the snapshots due and
+        // reduces the sums of a monitor row due; rank 0 writes the row.
+        // Nothing is gathered.
         let o = &self.case.spec.output;
         if !crate::output::sampled_at(o, self.clock.step) {
             return Ok(());
@@ -449,9 +454,11 @@ impl Simulation {
             })?;
             sampler.snapshots_written(written);
         }
-        match monitor {
-            true => self.timed(Stage::Sample, |s| s.global(|g| sampler.sample(g)).map(|_| ())),
-            false if self.is_root() => self.timed(Stage::Sample, |s| sampler.sample(s)),
+        if monitor {
+            self.timed(Stage::Sample, Self::prepare_monitors)?;
+        }
+        match self.is_root() {
+            true => self.timed(Stage::Sample, |s| sampler.sample(s)),
             false => Ok(()),
         }
     }

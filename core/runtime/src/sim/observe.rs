@@ -17,29 +17,6 @@ impl Simulation {
         Ok(constant(&f.velocity) && constant(&f.grad_p) && constant(&f.div_sigma))
     }
 
-    /// Mean fluid velocity at the particles (the current fluid at their current positions).
-    pub fn uf_at_p_mean(&self) -> [f64; 3] {
-        let n = self.particles.len().max(1) as f64;
-        [0, 1, 2].map(|c| det_sum(&self.scratch.uf[c]) / n)
-    }
-
-    /// Mixture momentum per unit volume, ρf⟨αf uf⟩ + ρp Σ Vp up / V.
-    pub fn mixture_momentum(&self) -> Result<[f64; 3]> {
-        let f = self.fluid_fields()?;
-        let s = &self.case.scene;
-        let nc = self.mesh.n_cells() as f64;
-        let w = &self.scratch.weight;
-        let u = &self.particles.u;
-        let np = self.particles.len();
-        Ok([0, 1, 2].map(|c| {
-            let m = if f.momentum.is_empty() { f.velocity } else { f.momentum };
-            let fluid = if m.is_empty() { 0.0 } else { det_sum(m.slices()[c]) / nc };
-            // Σ Vp up / V = Σ (Vp/Vcell) up / n_cells.
-            let part = det_sum_by(np, |i| w[i] * u[c][i]) / nc;
-            s.rho_f * fluid + s.rho_p * part
-        }))
-    }
-
     /// The state as the statistics model sees it.
     pub(super) fn snapshot(&self) -> Result<SnapshotV1<'_>> {
         let fluid =
@@ -103,57 +80,11 @@ impl Simulation {
         }
     }
 
-    /// Variance over the cells of the filtered particle volume fraction
-    /// (0 without two-way coupling, where it is not formed).
-    pub fn alpha_p_variance(&self) -> f64 {
-        let a = self.coupling.alpha_p();
-        if a.is_empty() {
-            return 0.0;
-        }
-        let n = a.len() as f64;
-        let mean = det_sum(a) / n;
-        det_sum_by(a.len(), |i| (a[i] - mean) * (a[i] - mean)) / n
-    }
-
-    /// Mean particle velocity.
+    /// Mean velocity of this process's particles (exact sums, rounded
+    /// once; the monitor row's over every rank: [`Simulation::monitor_values`]).
     pub fn up_mean(&self) -> [f64; 3] {
-        let n = self.particles.len().max(1) as f64;
-        [0, 1, 2].map(|c| det_sum(&self.particles.u[c]) / n)
-    }
-
-    /// Mean fluid velocity over the mesh (mean of the staggered samples).
-    pub fn uf_mean(&self) -> Result<[f64; 3]> {
-        let f = self.fluid_fields()?;
-        let n = self.mesh.n_cells() as f64;
-        Ok([0, 1, 2].map(|c| {
-            let v = f.velocity.slices()[c];
-            if v.is_empty() {
-                0.0
-            } else {
-                det_sum(v) / n
-            }
-        }))
-    }
-
-    /// The particle velocity's variance per component, ⅓⟨|u_p − ⟨u_p⟩|²⟩
-    /// = ⅔ κp. It holds the correlated (cluster) motion as well as the
-    /// uncorrelated one, so it is not the granular temperature Θ except in
-    /// a homogeneous gas without mean-flow structure (the cooling gas).
-    pub fn up_var(&self) -> f64 {
-        let u = &self.particles.u;
         let n = self.particles.len();
-        let m = self.up_mean();
-        det_sum_by(n, |i| {
-            let v = [u[0][i] - m[0], u[1][i] - m[1], u[2][i] - m[2]];
-            v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
-        }) / (3.0 * n.max(1) as f64)
-    }
-
-    /// Mean particle kinetic energy per unit mass, ½⟨|u_p|²⟩.
-    pub fn ke_p(&self) -> f64 {
-        let u = &self.particles.u;
-        let n = self.particles.len();
-        0.5 * det_sum_by(n, |i| u[0][i] * u[0][i] + u[1][i] * u[1][i] + u[2][i] * u[2][i]) / n.max(1) as f64
+        [0, 1, 2].map(|c| crate::exact::exact_sum_by(n, CHUNK, |i| self.particles.u[c][i]).sum() / n.max(1) as f64)
     }
 
     /// Fluid velocity at the particles: the current fluid at their current

@@ -295,6 +295,7 @@ impl Simulation {
             case,
             dist: None,
             gas_on_block,
+            monitors: None,
         };
         if sim.gas_on_block.is_some() {
             // Formed on the blocks once the particles are distributed; the
