@@ -1,28 +1,50 @@
 //! Exact sums of doubles, rounded once: the same bits in any order, on any
 //! number of threads and ranks.
 //!
-//! [`ExactSum`] keeps the running sum exactly, as a short list of
-//! non-overlapping doubles whose sum is the exact sum of everything added
-//! (Shewchuk's partials, as Python's `math.fsum` keeps them); [`ExactSum::sum`]
-//! rounds that exact value to the nearest double (ties to even). Two
-//! accumulators merge exactly ([`ExactSum::merge`]), so a sum split over
-//! threads or ranks and merged in any order is the same double, and equal
-//! to the exactly rounded sum itself. The monitors use it: a monitor row of
-//! a distributed run is then reduced over the ranks' partials instead of
-//! gathered. (The crates that sum exactly, `accurate` and `xsum`, keep
-//! their state private: it cannot be sent to another rank.)
+//! [`ExactSum`] holds the running sum exactly, as one fixed-point number
+//! wide enough for every double (2^-1074 to 2^1024), in 32-bit digits
+//! kept in 64-bit words (a superaccumulator, after Neal, "Fast exact
+//! summation using small and large superaccumulators", 2015): a double
+//! adds its 53-bit significand into the two or three digits it covers,
+//! with no rounding; carries are settled only now and then.
+//! [`ExactSum::sum`] rounds the exact value once to the nearest double
+//! (ties to even). Two accumulators add exactly ([`ExactSum::merge`]), so
+//! a sum split over threads or ranks and merged in any order is the same
+//! double, and equal to the exactly rounded sum itself. The monitors use
+//! it: a monitor row of a distributed run is reduced over the ranks'
+//! accumulators instead of gathered. (The crates that sum exactly,
+//! `accurate` and `xsum`, keep their state private: it cannot be sent to
+//! another rank.)
+
+/// Digits of 32 bits from 2^-1074 up past 2^1024 (2098 bits and carries).
+const DIGITS: usize = 67;
+/// Adds between two settlings of the carries: each add puts less than
+/// 2^32 into a digit, so the 64-bit words cannot overflow.
+const SETTLE_EVERY: u32 = 1 << 30;
 
 /// An exact running sum (see the module's notes).
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ExactSum {
-    /// Non-overlapping, increasing in magnitude; their exact sum is the
-    /// sum of every finite value added.
-    partials: Vec<f64>,
+    /// Digit k weighs 2^(32 k - 1074); signed, carries unsettled.
+    digits: [i64; DIGITS],
+    /// Adds since the carries were settled.
+    adds: u32,
     /// The non-finite values added (inf, NaN), summed as doubles: the
     /// result when any was added.
     special: f64,
-    /// Whether a non-finite value (or an overflow) was added.
+    /// Whether a non-finite value was added.
     has_special: bool,
+}
+
+impl Default for ExactSum {
+    fn default() -> ExactSum {
+        ExactSum {
+            digits: [0; DIGITS],
+            adds: 0,
+            special: 0.0,
+            has_special: false,
+        }
+    }
 }
 
 impl ExactSum {
@@ -32,42 +54,64 @@ impl ExactSum {
     }
 
     /// Add `x` exactly.
+    #[inline]
     pub fn add(&mut self, x: f64) {
-        if !x.is_finite() {
+        let bits = x.to_bits();
+        let e = ((bits >> 52) & 0x7ff) as usize;
+        if e == 0x7ff {
             self.special += x;
             self.has_special = true;
             return;
         }
-        let mut x = x;
-        let mut i = 0;
-        for k in 0..self.partials.len() {
-            let mut y = self.partials[k];
-            if x.abs() < y.abs() {
-                std::mem::swap(&mut x, &mut y);
-            }
-            let hi = x + y;
-            if !hi.is_finite() {
-                // Beyond the largest double: the sum overflows.
-                self.special += hi;
-                self.has_special = true;
-                return;
-            }
-            let lo = y - (hi - x);
-            if lo != 0.0 {
-                self.partials[i] = lo;
-                i += 1;
-            }
-            x = hi;
+        let frac = bits & ((1 << 52) - 1);
+        // x = m 2^(p - 1074), p ≥ 0 (subnormals: p = 0, no hidden bit).
+        let (m, p) = match e {
+            0 => (frac, 0),
+            _ => (frac | (1 << 52), e - 1),
+        };
+        if m == 0 {
+            return;
         }
-        self.partials.truncate(i);
-        self.partials.push(x);
+        let (k, shift) = (p / 32, p % 32);
+        let wide = (m as u128) << shift;
+        let d = [wide as u32, (wide >> 32) as u32, (wide >> 64) as u32];
+        if bits >> 63 == 0 {
+            for (j, v) in d.iter().enumerate() {
+                self.digits[k + j] += *v as i64;
+            }
+        } else {
+            for (j, v) in d.iter().enumerate() {
+                self.digits[k + j] -= *v as i64;
+            }
+        }
+        self.adds += 1;
+        if self.adds >= SETTLE_EVERY {
+            self.settle();
+        }
     }
 
-    /// Add every value of `other`'s sum exactly.
-    pub fn merge(&mut self, other: &ExactSum) {
-        for &p in &other.partials {
-            self.add(p);
+    /// Settle the carries: every digit in 0..2^32 but the top one, which
+    /// holds the sign (the number in two's complement).
+    fn settle(&mut self) {
+        let mut carry = 0i64;
+        for k in 0..DIGITS - 1 {
+            let v = self.digits[k] + carry;
+            self.digits[k] = v & 0xffff_ffff;
+            carry = v >> 32;
         }
+        self.digits[DIGITS - 1] += carry;
+        self.adds = 0;
+    }
+
+    /// Add `other`'s sum exactly.
+    pub fn merge(&mut self, other: &ExactSum) {
+        let mut o = other.clone();
+        o.settle();
+        self.settle();
+        for (a, b) in self.digits.iter_mut().zip(o.digits) {
+            *a += b;
+        }
+        self.adds = 2;
         if other.has_special {
             self.special += other.special;
             self.has_special = true;
@@ -75,67 +119,93 @@ impl ExactSum {
     }
 
     /// The exact sum rounded to the nearest double (ties to even); with a
-    /// non-finite value added, their sum (inf or NaN).
+    /// non-finite value added, their sum (inf or NaN). A sum beyond the
+    /// largest double is infinite; one below the normal range (2^-1022)
+    /// may be rounded twice.
     pub fn sum(&self) -> f64 {
         if self.has_special {
             return self.special;
         }
-        let p = &self.partials;
-        let Some(mut n) = p.len().checked_sub(1) else {
+        let mut s = self.clone();
+        s.settle();
+        let negative = s.digits[DIGITS - 1] < 0;
+        if negative {
+            // The magnitude: every digit negated, the carries settled again.
+            for d in s.digits.iter_mut() {
+                *d = -*d;
+            }
+            s.settle();
+        }
+        let Some(top) = s.digits.iter().rposition(|&d| d != 0) else {
             return 0.0;
         };
-        let mut hi = p[n];
-        let mut lo = 0.0;
-        while n > 0 {
-            let x = hi;
-            n -= 1;
-            let y = p[n];
-            hi = x + y;
-            let yr = hi - x;
-            lo = y - yr;
-            if lo != 0.0 {
-                break;
-            }
+        // The top three digits (at least 65 significant bits) and a sticky
+        // bit for anything below: rounding these to 53 bits is rounding
+        // the exact value.
+        let lo = top.saturating_sub(2);
+        let mut v: u128 = 0;
+        for k in (lo..=top).rev() {
+            v = (v << 32) | s.digits[k] as u128;
         }
-        // A tie broken the wrong way by the last addition, when the
-        // partials below push the exact value past the half-way point.
-        if n > 0 && ((lo < 0.0 && p[n - 1] < 0.0) || (lo > 0.0 && p[n - 1] > 0.0)) {
-            let y = lo * 2.0;
-            let x = hi + y;
-            if y == x - hi {
-                hi = x;
-            }
+        let below = s.digits[..lo].iter().any(|&d| d != 0);
+        let scale = 32 * lo as i32 - 1074;
+        let r = match top < 2 {
+            // Every digit is in v: exact.
+            true => ldexp(v as f64, scale),
+            // The sticky bit below v's last: never a tie, on the side of
+            // the exact value.
+            false => ldexp(((v << 1) | u128::from(below)) as f64, scale - 1),
+        };
+        if negative {
+            -r
+        } else {
+            r
         }
-        hi
     }
 
     /// The accumulator as words (to send to another rank): the special
-    /// sum's bits and flag, then the partials' bits.
+    /// sum's bits and flag, then the settled digits.
     pub fn to_words(&self) -> Vec<u64> {
-        let mut w = vec![
-            self.special.to_bits(),
-            u64::from(self.has_special),
-            self.partials.len() as u64,
-        ];
-        w.extend(self.partials.iter().map(|p| p.to_bits()));
+        let mut s = self.clone();
+        s.settle();
+        let mut w = vec![self.special.to_bits(), u64::from(self.has_special)];
+        w.extend(s.digits.iter().map(|&d| d as u64));
         w
     }
 
     /// Read one accumulator off the front of `words` (as [`ExactSum::to_words`]
     /// writes it); the rest of `words` after it.
     pub fn from_words(words: &[u64]) -> Option<(ExactSum, &[u64])> {
-        let [special, flag, n, rest @ ..] = words else {
+        let [special, flag, rest @ ..] = words else {
             return None;
         };
-        let n = *n as usize;
-        let parts = rest.get(..n)?;
-        let s = ExactSum {
-            partials: parts.iter().map(|&b| f64::from_bits(b)).collect(),
+        let digits = rest.get(..DIGITS)?;
+        let mut s = ExactSum {
             special: f64::from_bits(*special),
             has_special: *flag != 0,
+            ..ExactSum::default()
         };
-        Some((s, &rest[n..]))
+        for (a, &b) in s.digits.iter_mut().zip(digits) {
+            *a = b as i64;
+        }
+        s.adds = 1;
+        Some((s, &rest[DIGITS..]))
     }
+}
+
+/// x 2^e, by exact powers of two (rounded once if the result is below the
+/// normal range or beyond the largest double).
+fn ldexp(mut x: f64, mut e: i32) -> f64 {
+    let pow2 = |k: i32| f64::from_bits(((k + 1023) as u64) << 52);
+    while e > 1000 {
+        x *= pow2(1000);
+        e -= 1000;
+    }
+    while e < -1000 {
+        x *= pow2(-1000);
+        e += 1000;
+    }
+    x * pow2(e)
 }
 
 /// The exact sum of `v` rounded once, on the pool's threads in chunks of
@@ -187,6 +257,12 @@ mod tests {
         assert_eq!(sum(&[1.0, e, 1e-300]), 1.0 + 2.0 * e);
         assert_eq!(sum(&[1.0, e, -1e-300]), 1.0);
         assert_eq!(sum(&[]), 0.0);
+        assert_eq!(sum(&[-1e100, -1.0, 1e100]), -1.0);
+        assert_eq!(sum(&[2f64.powi(300), 1.5, -2f64.powi(300), 2f64.powi(-300)]), 1.5);
+        assert_eq!(sum(&[-2f64.powi(-300), 2f64.powi(-301), 2f64.powi(-301)]), 0.0);
+        assert_eq!(sum(&[5e-324, 5e-324]), 1e-323);
+        assert_eq!(sum(&[-0.5, -0.25]), -0.75);
+        assert_eq!(sum(&[f64::MAX, -f64::MAX, 1.0]), 1.0);
         assert!(sum(&[1.0, f64::NAN]).is_nan());
         assert_eq!(sum(&[1.0, f64::INFINITY]), f64::INFINITY);
         assert!(sum(&[f64::INFINITY, f64::NEG_INFINITY]).is_nan());

@@ -35,32 +35,48 @@ pub struct MonitorValues {
     pub max_overlap: f64,
 }
 
-/// Particles or cells summed per task on the pool (the sums are exact:
-/// the split does not change them).
+/// Particles summed per task on the pool (the sums are exact: the split
+/// does not change them).
 const SUM_CHUNK: usize = 4096;
 
+/// The exact sum of g over the lines of `v` that start at `starts`, each
+/// `len` long, on the pool (any split: the sum is exact).
+fn lines_sum(v: &[f64], starts: &[usize], len: usize, g: impl Fn(f64) -> f64 + Sync) -> ExactSum {
+    starts
+        .par_iter()
+        .fold(ExactSum::new, |mut a, &s| {
+            for &x in &v[s..s + len] {
+                a.add(g(x));
+            }
+            a
+        })
+        .reduce(ExactSum::new, |mut a, b| {
+            a.merge(&b);
+            a
+        })
+}
+
 impl Simulation {
-    /// This rank's cells: where each is stored in the fluid's arrays (the
-    /// block's ghosted layout, or the whole box) and in αp (the block's
-    /// interior, or the whole box).
-    fn own_cells(&self) -> (Vec<usize>, Vec<usize>) {
+    /// This rank's cells as x lines (x is whole in every block): where
+    /// each line starts in the fluid's arrays (the block's ghosted layout,
+    /// or the whole box) and in αp (the block's interior, or the whole
+    /// box), and the line's length.
+    fn own_lines(&self) -> (Vec<usize>, Vec<usize>, usize) {
         let (block, _) = self.snapshot_block();
         let [bx, by, bz] = block.cells;
         let o = block.offset;
-        let whole: Vec<usize> = (0..bz)
-            .flat_map(|k| (0..by).flat_map(move |j| (0..bx).map(move |i| (i, j, k))))
-            .map(|(i, j, k)| self.mesh.index(i, o[1] + j, o[2] + k))
+        let lines = (0..bz).flat_map(|k| (0..by).map(move |j| (j, k)));
+        let whole: Vec<usize> = lines
+            .clone()
+            .map(|(j, k)| self.mesh.index(0, o[1] + j, o[2] + k))
             .collect();
         match on_block(&self.dist) {
             Some(on) => {
                 let l = on.layout();
-                let fluid = (0..bz)
-                    .flat_map(|k| (0..by).flat_map(move |j| (0..bx).map(move |i| (i, j, k))))
-                    .map(|(i, j, k)| l.at(i as isize, j as isize, k as isize))
-                    .collect();
-                (fluid, (0..block.len()).collect())
+                let fluid = lines.map(|(j, k)| l.at(0, j as isize, k as isize)).collect();
+                (fluid, (0..by * bz).map(|r| r * bx).collect(), bx)
             }
-            None => (whole.clone(), whole),
+            None => (whole.clone(), whole, bx),
         }
     }
 
@@ -72,14 +88,14 @@ impl Simulation {
         let u = &p.u;
         let uf = &self.scratch.uf;
         let w = &self.scratch.weight;
-        let (fluid_at, alpha_at) = self.own_cells();
+        let (fluid_at, alpha_at, bx) = self.own_lines();
         let f = match on_block(&self.dist) {
             Some(_) => rerr(self.fluid.fields(), "fluid")?,
             None => super::forces::validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?,
         };
         let cells = |v: &[f64]| match v.is_empty() {
             true => ExactSum::new(),
-            false => exact_sum_by(fluid_at.len(), SUM_CHUNK, |a| v[fluid_at[a]]),
+            false => lines_sum(v, &fluid_at, bx, |x| x),
         };
         let alpha_p = match (self.coupling.two_way, on_block(&self.dist)) {
             (false, _) => &[],
@@ -88,7 +104,7 @@ impl Simulation {
         };
         let alpha = |g: &(dyn Fn(f64) -> f64 + Sync)| match alpha_p.is_empty() {
             true => ExactSum::new(),
-            false => exact_sum_by(alpha_at.len(), SUM_CHUNK, |a| g(alpha_p[alpha_at[a]])),
+            false => lines_sum(alpha_p, &alpha_at, bx, g),
         };
         let mom = if f.momentum.is_empty() { f.velocity } else { f.momentum };
         let mut sums = Vec::with_capacity(17);
