@@ -2,10 +2,10 @@
 //! mesh fields (cell-centred, with the statistics model's fields) and
 //! particle snapshots.
 
-use ndarray::{ArrayView1, ArrayView3, ArrayView4};
+use ndarray::{ArrayView1, ArrayView2, ArrayView3, ArrayView4};
 
 use super::*;
-use crate::parallel::{Block, Cart};
+use crate::parallel::{Block, Cart, Group};
 
 pub(super) fn h5err(e: hdf5::Error) -> anyhow::Error {
     anyhow!("HDF5: {e}")
@@ -95,50 +95,93 @@ impl SnapFile {
         }
     }
 
-    /// A particle dataset of `total` rows in id order, `comps` values per
-    /// row: this rank writes the rows of its particles `ids`, their values
-    /// `part` row after row.
-    pub(super) fn rows<T: hdf5::H5Type + Copy + Default>(
+    /// A particle dataset of `total` rows, `comps` values per row: this
+    /// rank writes the rows from `lo` on, `part` row after row.
+    pub(super) fn rows_range<T: hdf5::H5Type>(
         &self,
         name: &str,
         total: usize,
         comps: usize,
-        ids: &[u64],
+        lo: usize,
         part: &[T],
     ) -> Result<()> {
-        let shape = match comps {
-            1 => vec![total],
-            c => vec![total, c],
+        let ds = match comps {
+            1 => self.dataset::<T>(name, &[total])?,
+            c => self.dataset::<T>(name, &[total, c])?,
         };
-        let ds = self.dataset::<T>(name, &shape)?;
-        if let Some(&id) = ids.iter().find(|&&id| id as usize >= total) {
-            bail!("{name}: particle id {id} is not below the {total} particles (ids are 0 to n - 1)");
+        let n = part.len() / comps;
+        if n == total {
+            return ds.write_raw(part).map_err(h5err);
         }
-        if ids.len() == total {
-            // All here: the rows in id order, written whole.
-            let mut whole = vec![T::default(); total * comps];
-            for (r, &id) in ids.iter().enumerate() {
-                let id = id as usize;
-                whole[id * comps..(id + 1) * comps].copy_from_slice(&part[r * comps..(r + 1) * comps]);
-            }
-            return ds.write_raw(&whole).map_err(h5err);
-        }
-        if ids.is_empty() {
+        if n == 0 {
             return Ok(());
         }
-        // Each value at its (row, component).
-        let mut at = ndarray::Array2::<usize>::zeros((ids.len() * comps, shape.len()));
-        for (r, &id) in ids.iter().enumerate() {
-            for c in 0..comps {
-                at[[r * comps + c, 0]] = id as usize;
-                if comps > 1 {
-                    at[[r * comps + c, 1]] = c;
-                }
-            }
+        let bad = |e: ndarray::ShapeError| anyhow!("{name}: {} values for {n} rows ({e})", part.len());
+        match comps {
+            1 => ds.write_slice(ArrayView1::from(part), lo..lo + n),
+            c => ds.write_slice(ArrayView2::from_shape((n, c), part).map_err(bad)?, (lo..lo + n, ..)),
         }
-        ds.write_slice(ArrayView1::from(part), hdf5::Selection::Points(at))
-            .map_err(h5err)
+        .map_err(h5err)
     }
+}
+
+/// The first id of the range of grid member `q` of `p` when `total`
+/// particles are dealt out in id order (the last range ends at `total`).
+fn range_start(q: usize, p: usize, total: usize) -> usize {
+    (q as u128 * total as u128 / p as u128) as usize
+}
+
+/// The member whose id range holds `id` (of `p` ranges over `total`).
+fn range_of(id: usize, p: usize, total: usize) -> usize {
+    let mut q = (id as u128 * p as u128 / total.max(1) as u128) as usize;
+    while q + 1 < p && range_start(q + 1, p, total) <= id {
+        q += 1;
+    }
+    while q > 0 && range_start(q, p, total) > id {
+        q -= 1;
+    }
+    q
+}
+
+/// Every rank's records (`w` words each, in `recs`) delivered to the rank
+/// at the grid coordinates `dest` gives each, through the grid's rows
+/// and then its columns (every rank together): the records this rank
+/// receives.
+fn route_to(cart: &Cart<'_>, w: usize, recs: &[u64], dest: &[[usize; 2]]) -> Vec<u64> {
+    // Each record travels with its destination in front.
+    let mut cur: Vec<u64> = Vec::with_capacity(recs.len() + 2 * dest.len());
+    for (r, d) in recs.chunks_exact(w).zip(dest) {
+        cur.extend([d[0] as u64, d[1] as u64]);
+        cur.extend_from_slice(r);
+    }
+    let w2 = w + 2;
+    for (g, axis) in [(Group::Row, 0), (Group::Col, 1)] {
+        let (members, _) = cart.group(g);
+        let mut counts = vec![0usize; members];
+        for r in cur.chunks_exact(w2) {
+            counts[r[axis] as usize] += 1;
+        }
+        let mut slot = vec![0usize; members + 1];
+        for m in 0..members {
+            slot[m + 1] = slot[m] + counts[m];
+        }
+        let mut send = vec![0u64; cur.len()];
+        for r in cur.chunks_exact(w2) {
+            let m = r[axis] as usize;
+            send[slot[m] * w2..][..w2].copy_from_slice(r);
+            slot[m] += 1;
+        }
+        let ones = vec![1usize; members];
+        let sc: Vec<u64> = counts.iter().map(|&c| c as u64).collect();
+        let mut rc = vec![0u64; members];
+        cart.alltoallv(g, &sc, &ones, &mut rc, &ones);
+        let recv_lens: Vec<usize> = rc.iter().map(|&c| c as usize * w2).collect();
+        let send_lens: Vec<usize> = counts.iter().map(|&c| c * w2).collect();
+        let mut recv = vec![0u64; recv_lens.iter().sum()];
+        cart.alltoallv(g, &send, &send_lens, &mut recv, &recv_lens);
+        cur = recv;
+    }
+    cur.chunks_exact(w2).flat_map(|r| r[2..].iter().copied()).collect()
 }
 
 fn mesh_shape([nx, ny, nz]: [usize; 3], comps: usize) -> Vec<usize> {
@@ -238,29 +281,80 @@ pub fn deposit_volume_fraction(sim: &Simulation) -> Vec<f64> {
     a
 }
 
-/// A particle snapshot into `path`, every rank of `sim` together: each
-/// writes its own particles' rows, in id order, of the `total`.
+/// A particle snapshot into `path`, every rank of `sim` together: row i
+/// holds the particle of id i. On several ranks the particles are dealt
+/// out to the ranks by id range first (through the grid's rows and
+/// columns), and each rank writes its range of rows whole.
 pub(super) fn write_particles_h5(path: &Path, sim: &Simulation, total: usize) -> Result<()> {
     let p = &sim.particles;
-    let n = p.len();
+    let (_, cart) = sim.snapshot_block();
+    // id, then x, u, ω (3 each) and d.
+    const W: usize = 11;
+    let (lo, recs) = match cart.filter(|c| c.decomp.ranks() > 1) {
+        None => (0, None),
+        Some(c) => {
+            let g = c.decomp.grid;
+            let ranks = g[0] * g[1];
+            let mut recs = Vec::with_capacity(p.len() * W);
+            let mut dest = Vec::with_capacity(p.len());
+            for i in 0..p.len() {
+                if p.id[i] as usize >= total {
+                    bail!(
+                        "particle id {} is not below the {total} particles (ids are 0 to n - 1)",
+                        p.id[i]
+                    );
+                }
+                let q = range_of(p.id[i] as usize, ranks, total);
+                dest.push([q % g[0], q / g[0]]);
+                recs.push(p.id[i]);
+                for c in 0..3 {
+                    recs.extend([p.x[c][i].to_bits(), p.u[c][i].to_bits(), p.w[c][i].to_bits()]);
+                }
+                recs.push(p.d[i].to_bits());
+            }
+            let q = c.coords[0] + g[0] * c.coords[1];
+            (range_start(q, ranks, total), Some(route_to(c, W, &recs, &dest)))
+        }
+    };
+    // This rank's rows in id order: from `lo`, as many as it holds.
+    let n = recs.as_ref().map_or(p.len(), |r| r.len() / W);
     let mut pos = vec![0.0; 3 * n];
     let mut vel = vec![0.0; 3 * n];
     let mut omega = vec![0.0; 3 * n];
-    for i in 0..n {
+    let mut id = vec![u64::MAX; n];
+    let mut d = vec![0.0; n];
+    let mut place = |k: u64, x: [f64; 3], u: [f64; 3], w: [f64; 3], dk: f64| -> Result<()> {
+        let r = (k as usize).checked_sub(lo).filter(|&r| r < n && id[r] == u64::MAX);
+        let Some(r) = r else {
+            bail!("particle id {k} is held twice or is beyond the {total} particles (ids are 0 to n - 1, each once)");
+        };
         for c in 0..3 {
-            pos[3 * i + c] = p.x[c][i];
-            vel[3 * i + c] = p.u[c][i];
-            omega[3 * i + c] = p.w[c][i];
+            (pos[3 * r + c], vel[3 * r + c], omega[3 * r + c]) = (x[c], u[c], w[c]);
+        }
+        (id[r], d[r]) = (k, dk);
+        Ok(())
+    };
+    match &recs {
+        None => {
+            for i in 0..p.len() {
+                let a = |v: &[Vec<f64>; 3]| [v[0][i], v[1][i], v[2][i]];
+                place(p.id[i], a(&p.x), a(&p.u), a(&p.w), p.d[i])?;
+            }
+        }
+        Some(recs) => {
+            for r in recs.chunks_exact(W) {
+                let v = |k: usize| f64::from_bits(r[k]);
+                place(r[0], [v(1), v(4), v(7)], [v(2), v(5), v(8)], [v(3), v(6), v(9)], v(10))?;
+            }
         }
     }
-    let (_, cart) = sim.snapshot_block();
     let file = SnapFile::create(path, cart)?;
     file.attrs(sim)?;
-    file.rows("position", total, 3, &p.id, &pos)?;
-    file.rows("velocity", total, 3, &p.id, &vel)?;
-    file.rows("angular_velocity", total, 3, &p.id, &omega)?;
-    file.rows("id", total, 1, &p.id, &p.id)?;
-    file.rows("diameter", total, 1, &p.id, &p.d)?;
+    file.rows_range("position", total, 3, lo, &pos)?;
+    file.rows_range("velocity", total, 3, lo, &vel)?;
+    file.rows_range("angular_velocity", total, 3, lo, &omega)?;
+    file.rows_range("id", total, 1, lo, &id)?;
+    file.rows_range("diameter", total, 1, lo, &d)?;
     Ok(())
 }
 
