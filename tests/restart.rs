@@ -423,22 +423,7 @@ fn truncated_corrupted_foreign_and_future_checkpoints_get_one_line_errors() {
         // The checkpoint's checksum: each blob's name, length and bytes
         // (without the stored trailing byte), in the format's order.
         let mut h = crc32fast::Hasher::new();
-        for name in [
-            "scalars",
-            "counters",
-            "strings",
-            "particles/id",
-            "particles/x",
-            "particles/u",
-            "particles/w",
-            "particles/d",
-            "coupling",
-            "contacts/pairs",
-            "contacts/history",
-            "fluid_state",
-            "statistics_state",
-            "outputs_state",
-        ] {
+        for name in mesoflow::checkpoint::NAMES {
             let mut b = f.dataset(name).unwrap().read_raw::<u8>().unwrap();
             b.pop();
             h.update(name.as_bytes());

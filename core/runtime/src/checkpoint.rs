@@ -386,8 +386,10 @@ fn u64s(b: &[u8]) -> Vec<u64> {
         .collect()
 }
 
-/// Dataset names, in the order they are hashed.
-const NAMES: [&str; 14] = [
+/// Dataset names, in the order they are hashed (the checksum is the
+/// CRC-32 of each one's name, its length as 8 little-endian bytes and its
+/// bytes without the stored trailing byte, in this order).
+pub const NAMES: [&str; 14] = [
     "scalars",
     "counters",
     "strings",

@@ -171,15 +171,7 @@ fn route_to(cart: &Cart<'_>, w: usize, recs: &[u64], dest: &[[usize; 2]]) -> Vec
             send[slot[m] * w2..][..w2].copy_from_slice(r);
             slot[m] += 1;
         }
-        let ones = vec![1usize; members];
-        let sc: Vec<u64> = counts.iter().map(|&c| c as u64).collect();
-        let mut rc = vec![0u64; members];
-        cart.alltoallv(g, &sc, &ones, &mut rc, &ones);
-        let recv_lens: Vec<usize> = rc.iter().map(|&c| c as usize * w2).collect();
-        let send_lens: Vec<usize> = counts.iter().map(|&c| c * w2).collect();
-        let mut recv = vec![0u64; recv_lens.iter().sum()];
-        cart.alltoallv(g, &send, &send_lens, &mut recv, &recv_lens);
-        cur = recv;
+        cur = cart.exchange_records(g, w2, &send, &counts);
     }
     cur.chunks_exact(w2).flat_map(|r| r[2..].iter().copied()).collect()
 }

@@ -487,6 +487,23 @@ impl Cart<'_> {
         unreachable!("a group of several ranks without MPI");
     }
 
+    /// Records of `w` words to the members of `group`: `send` holds,
+    /// member after member, `counts[m]` records for member `m`; the
+    /// counts travel first, then the records. What this rank receives,
+    /// member after member.
+    pub fn exchange_records(&self, g: Group, w: usize, send: &[u64], counts: &[usize]) -> Vec<u64> {
+        let (members, _) = self.group(g);
+        let ones = vec![1usize; members];
+        let sc: Vec<u64> = counts.iter().map(|&c| c as u64).collect();
+        let mut rc = vec![0u64; members];
+        self.alltoallv(g, &sc, &ones, &mut rc, &ones);
+        let recv_lens: Vec<usize> = rc.iter().map(|&c| c as usize * w).collect();
+        let send_lens: Vec<usize> = counts.iter().map(|&c| c * w).collect();
+        let mut recv = vec![0u64; recv_lens.iter().sum()];
+        self.alltoallv(g, send, &send_lens, &mut recv, &recv_lens);
+        recv
+    }
+
     /// Every rank's `local`, rank after rank, on every rank.
     pub fn all_gather<T: Plain + Default>(&self, local: &[T]) -> Vec<Vec<T>> {
         self.gather_parts(local, true)

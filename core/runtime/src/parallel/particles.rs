@@ -413,15 +413,7 @@ fn route(
             slot[d] += 1;
         }
     }
-    // Counts first (one per member), then the records.
-    let ones = vec![1usize; members];
-    let sc: Vec<u64> = counts.iter().map(|&c| c as u64).collect();
-    let mut rc = vec![0u64; members];
-    cart.alltoallv(g, &sc, &ones, &mut rc, &ones);
-    let recv_lens: Vec<usize> = rc.iter().map(|&c| c as usize * w).collect();
-    let send_lens: Vec<usize> = counts.iter().map(|&c| c * w).collect();
-    let mut recv = vec![0u64; recv_lens.iter().sum()];
-    cart.alltoallv(g, &send, &send_lens, &mut recv, &recv_lens);
+    let recv = cart.exchange_records(g, w, &send, &counts);
     for rec in recv.chunks_exact(w) {
         stay.unpack(rec);
     }

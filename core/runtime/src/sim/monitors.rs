@@ -66,17 +66,16 @@ impl Simulation {
         let [bx, by, bz] = block.cells;
         let o = block.offset;
         let lines = (0..bz).flat_map(|k| (0..by).map(move |j| (j, k)));
-        let whole: Vec<usize> = lines
-            .clone()
-            .map(|(j, k)| self.mesh.index(0, o[1] + j, o[2] + k))
-            .collect();
         match on_block(&self.dist) {
             Some(on) => {
                 let l = on.layout();
                 let fluid = lines.map(|(j, k)| l.at(0, j as isize, k as isize)).collect();
                 (fluid, (0..by * bz).map(|r| r * bx).collect(), bx)
             }
-            None => (whole.clone(), whole, bx),
+            None => {
+                let whole: Vec<usize> = lines.map(|(j, k)| self.mesh.index(0, o[1] + j, o[2] + k)).collect();
+                (whole.clone(), whole, bx)
+            }
         }
     }
 
@@ -89,10 +88,7 @@ impl Simulation {
         let uf = &self.scratch.uf;
         let w = &self.scratch.weight;
         let (fluid_at, alpha_at, bx) = self.own_lines();
-        let f = match on_block(&self.dist) {
-            Some(_) => rerr(self.fluid.fields(), "fluid")?,
-            None => super::forces::validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?,
-        };
+        let f = self.held_fluid_fields()?;
         let cells = |v: &[f64]| match v.is_empty() {
             true => ExactSum::new(),
             false => lines_sum(v, &fluid_at, bx, |x| x),

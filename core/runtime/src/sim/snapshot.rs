@@ -37,6 +37,19 @@ impl Simulation {
         }
     }
 
+    /// The fluid's fields as this rank holds them: its block's, ghosted
+    /// (the gas on blocks), or the whole box's; checked either way.
+    pub(super) fn held_fluid_fields(&self) -> Result<FluidFieldsV1<'_>> {
+        match on_block(&self.dist) {
+            Some(on) => {
+                let f = rerr(self.fluid.fields(), "fluid")?;
+                on.check_block_fields(&f)?;
+                Ok(f)
+            }
+            None => super::forces::validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model),
+        }
+    }
+
     /// This rank's part of a field snapshot, from the fields it holds: its
     /// block's (the gas on blocks) or the whole box's (alone, or the gas
     /// replicated on every rank). The cell-centre means are the whole
@@ -47,14 +60,7 @@ impl Simulation {
         let [bx, by, bz] = block.cells;
         let o = block.offset;
         let on = on_block(&self.dist);
-        let f = match on {
-            Some(on) => {
-                let f = rerr(self.fluid.fields(), "fluid")?;
-                on.check_block_fields(&f)?;
-                f
-            }
-            None => super::forces::validated_fields(&self.fluid, self.mesh.n_cells(), &self.case.fluid.model)?,
-        };
+        let f = self.held_fluid_fields()?;
         // Where cell (i, j, k) of the block is stored: the block's ghosted
         // layout (its upper neighbours in y and z are ghosts), or the whole
         // box with its periodic wrap. x is whole either way and wraps.
