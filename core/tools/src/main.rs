@@ -216,7 +216,10 @@ fn run_distributed(opts: &RunOptions) -> ExitCode {
         Err(e) if e.is::<StepFailure>() => {
             // The cause, from the rank that knows it; then every rank ends.
             let cause: Vec<String> = e.chain().skip(1).map(|c| c.to_string()).collect();
-            eprintln!("error: rank {}: {}", comm.rank(), cause.join(": "));
+            // One write, so that mpirun relays the line whole (its abort
+            // banner can come between the pieces of a formatted line).
+            let line = format!("error: rank {}: {}\n", comm.rank(), cause.join(": "));
+            let _ = std::io::Write::write_all(&mut std::io::stderr(), line.as_bytes());
             comm.abort(1)
         }
         Err(e) => {
