@@ -1347,16 +1347,21 @@ fn every_rank_writes_its_part_of_the_snapshots_and_reduces_the_monitor_rows_with
     // written by the four ranks into one file (parallel HDF5), each rank
     // its block of the mesh fields and its own particles' rows, and the
     // files are the serial run's byte for byte. The monitor rows are
-    // reduced over the ranks (exact sums), also the serial bytes. The gas
-    // and its coupling are assembled on rank 0 only for the setup's
-    // outputs and at the end (the final checkpoint and summary gather the
-    // state), not for the 8 snapshots nor the 4 monitor rows.
+    // reduced over the ranks (exact sums), also the serial bytes. A
+    // checkpoint every 10 steps is written the same way, each rank its
+    // block and its particles' rows, and holds the serial run's state. The
+    // gas and its coupling are assembled on rank 0 only for the setup's
+    // outputs and at the end (the summary gathers the state), not for the
+    // 8 snapshots, the 4 monitor rows nor the 4 checkpoints.
     let text = GOLDEN_CASE.replace(
         "[statistics]\nmodel = \"cit\"\nblock = 4\nadaptive_particles = 200\nadaptive_every = 2\neuler_stride = 4\n",
         "",
     );
     let text = text
-        .replace("monitor_every = 1", "monitor_every = 10")
+        .replace(
+            "monitor_every = 1",
+            "monitor_every = 10\ncheckpoint_every = 10\ncheckpoint_keep = 4",
+        )
         .replace("fields_every = 20", "fields_every = 5")
         .replace("particles_every = 20", "particles_every = 5");
     assert!(!text.contains("[statistics]") && text.contains("monitor_every = 10") && text.contains("fields_every = 5"));
@@ -1375,6 +1380,44 @@ fn every_rank_writes_its_part_of_the_snapshots_and_reduces_the_monitor_rows_with
     same(&want, &results(&out), "snapshots written by 4 ranks");
     let [assembled, _, _, coupling] = block_counts(&out);
     assert_eq!([assembled, coupling], [2, 2], "the gas and the coupling assembled");
+    let kept = |d: &std::path::Path| -> Vec<mesoflow::checkpoint::SimState> {
+        mesoflow::checkpoint::list(d)
+            .iter()
+            .map(|p| {
+                let mut s = mesoflow::checkpoint::read(p, None)
+                    .unwrap_or_else(|e| panic!("{e:#}"))
+                    .sim;
+                // Wall-clock timers; the neighbour list's motion bound
+                // (rewritten before it is read; see tests/restart.rs).
+                s.timers.clear();
+                s.motion = [0.0; 2];
+                s
+            })
+            .collect()
+    };
+    let (a, b) = (kept(&s), kept(&out));
+    assert_eq!(a.iter().map(|s| s.step).collect::<Vec<_>>(), [10, 20, 30, 40]);
+    for (a, b) in a.iter().zip(&b) {
+        let differ = [
+            (
+                "particles",
+                a.id != b.id || a.x != b.x || a.u != b.u || a.w != b.w || a.d != b.d,
+            ),
+            (
+                "coupling",
+                a.alpha_p != b.alpha_p || a.alpha_f != b.alpha_f || a.alpha_f_prev != b.alpha_f_prev,
+            ),
+            ("contacts", a.contacts != b.contacts || a.history != b.history),
+            ("fluid", a.fluid != b.fluid),
+            ("statistics", a.statistics != b.statistics),
+        ];
+        let names: Vec<&str> = differ.iter().filter(|d| d.1).map(|d| d.0).collect();
+        assert!(
+            a == b,
+            "the checkpoint of step {} written by 4 ranks holds another state: {names:?}",
+            a.step
+        );
+    }
     // ParaView's description of them is the serial run's.
     for x in ["fields.xdmf", "particles.xdmf"] {
         assert_eq!(

@@ -405,8 +405,8 @@ fn truncated_corrupted_foreign_and_future_checkpoints_get_one_line_errors() {
     {
         let f = hdf5::File::open_rw(&c).unwrap();
         let ds = f.dataset("particles/x").unwrap();
-        let mut v = ds.read_raw::<u8>().unwrap();
-        v[17] ^= 0x40;
+        let mut v = ds.read_raw::<f64>().unwrap();
+        v[5] = f64::from_bits(v[5].to_bits() ^ 0x40);
         ds.write_raw(&v).unwrap();
     }
     refused(&d, &case, &c, "checksum mismatch");
@@ -416,23 +416,16 @@ fn truncated_corrupted_foreign_and_future_checkpoints_get_one_line_errors() {
     {
         let f = hdf5::File::open_rw(&twice).unwrap();
         let ds = f.dataset("particles/id").unwrap();
-        let mut v = ds.read_raw::<u8>().unwrap();
-        let first: [u8; 8] = v[..8].try_into().unwrap();
-        v[8..16].copy_from_slice(&first);
+        let mut v = ds.read_raw::<u64>().unwrap();
+        v[1] = v[0];
         ds.write_raw(&v).unwrap();
-        // The checkpoint's checksum: each blob's name, length and bytes
-        // (without the stored trailing byte), in the format's order.
-        let mut h = crc32fast::Hasher::new();
-        for name in mesoflow::checkpoint::NAMES {
-            let mut b = f.dataset(name).unwrap().read_raw::<u8>().unwrap();
-            b.pop();
-            h.update(name.as_bytes());
-            h.update(&(b.len() as u64).to_le_bytes());
-            h.update(&b);
-        }
-        f.attr("checksum").unwrap().write_scalar(&h.finalize()).unwrap();
+        drop((ds, f));
+        // The checksum made to match what the datasets now give.
+        let sum = mesoflow::checkpoint::checksum_of(&twice).unwrap();
+        let f = hdf5::File::open_rw(&twice).unwrap();
+        f.attr("checksum").unwrap().write_scalar(&sum).unwrap();
     }
-    refused(&d, &case, &twice, "or held twice");
+    refused(&d, &case, &twice, "row 1 holds id 0");
     // From a newer format.
     let v = copy("future.h5");
     {

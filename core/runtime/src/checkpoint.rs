@@ -22,11 +22,17 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
 
-/// The checkpoint format this build writes and reads.
-pub const FORMAT_VERSION: u32 = 2;
+mod format3;
 
-/// Format 1 (before the time grid's epoch) is read too.
-const FORMAT_READ: [u32; 2] = [1, 2];
+pub use format3::{r3, whole_part, write, Field, FluidPart, ParticleSource, RankPart, COUPLING, PARTICLE_WORDS};
+
+/// The checkpoint format this build writes and reads: 3, written by every
+/// rank of a distributed run, each its part (`format3.rs`).
+pub const FORMAT_VERSION: u32 = 3;
+
+/// Formats 1 (before the time grid's epoch) and 2 (written whole, by one
+/// process) are read too.
+const FORMAT_READ: [u32; 3] = [1, 2, 3];
 
 /// The `format` attribute of every checkpoint file.
 const FORMAT_TAG: &str = "mesoflow-checkpoint";
@@ -104,53 +110,6 @@ pub struct SimState {
     pub fluid_monitors: Vec<f64>,
     /// Stage timers in seconds: stepping, then each stage.
     pub timers: Vec<f64>,
-}
-
-/// The large arrays of a state (particles and coupling fields), borrowed:
-/// what [`write`] writes them from, straight from a running simulation's
-/// own arrays, without copies.
-#[derive(Debug, Clone, Copy)]
-pub struct StateArrays<'a> {
-    /// Particle ids.
-    pub id: &'a [u64],
-    /// Positions.
-    pub x: [&'a [f64]; 3],
-    /// Velocities.
-    pub u: [&'a [f64]; 3],
-    /// Angular velocities.
-    pub w: [&'a [f64]; 3],
-    /// Diameters.
-    pub d: &'a [f64],
-    /// αp.
-    pub alpha_p: &'a [f64],
-    /// αf.
-    pub alpha_f: &'a [f64],
-    /// αf of the previous step.
-    pub alpha_f_prev: &'a [f64],
-    /// See [`SimState::response_rate`].
-    pub response_rate: [&'a [f64]; 3],
-}
-
-/// Three arrays as three slices.
-pub(crate) fn r3(v: &[Vec<f64>; 3]) -> [&[f64]; 3] {
-    [&v[0], &v[1], &v[2]]
-}
-
-impl SimState {
-    /// This state's own arrays, for [`write`].
-    pub fn arrays(&self) -> StateArrays<'_> {
-        StateArrays {
-            id: &self.id,
-            x: r3(&self.x),
-            u: r3(&self.u),
-            w: r3(&self.w),
-            d: &self.d,
-            alpha_p: &self.alpha_p,
-            alpha_f: &self.alpha_f,
-            alpha_f_prev: &self.alpha_f_prev,
-            response_rate: r3(&self.response_rate),
-        }
-    }
 }
 
 /// A checkpoint read back: the simulation's state and the outputs' state.
@@ -252,120 +211,6 @@ pub fn resolve(path: &Path) -> Result<PathBuf> {
 /// Everything hashed, in one order: named byte blobs (as read back).
 struct Blobs<'a>(Vec<(&'static str, Cow<'a, [u8]>)>);
 
-/// One blob to write: bytes, or arrays whose little-endian bytes follow one
-/// another (converted in small pieces as they are hashed and written, never
-/// as a whole).
-enum Part<'a> {
-    Bytes(Cow<'a, [u8]>),
-    F64(Vec<&'a [f64]>),
-    U64(&'a [u64]),
-}
-
-/// Values per piece when arrays are converted to bytes.
-const PIECE: usize = 4096;
-
-impl Part<'_> {
-    fn len(&self) -> usize {
-        match self {
-            Part::Bytes(b) => b.len(),
-            Part::F64(parts) => 8 * parts.iter().map(|p| p.len()).sum::<usize>(),
-            Part::U64(v) => 8 * v.len(),
-        }
-    }
-
-    /// Hand the bytes to `f` in order, piece by piece.
-    fn each_piece(&self, f: &mut dyn FnMut(&[u8]) -> Result<()>) -> Result<()> {
-        let mut buf = Vec::with_capacity(8 * PIECE);
-        match self {
-            Part::Bytes(b) => f(b),
-            Part::F64(parts) => {
-                for p in parts {
-                    for c in p.chunks(PIECE) {
-                        buf.clear();
-                        buf.extend(c.iter().flat_map(|x| x.to_le_bytes()));
-                        f(&buf)?;
-                    }
-                }
-                Ok(())
-            }
-            Part::U64(v) => {
-                for c in v.chunks(PIECE) {
-                    buf.clear();
-                    buf.extend(c.iter().flat_map(|x| x.to_le_bytes()));
-                    f(&buf)?;
-                }
-                Ok(())
-            }
-        }
-    }
-}
-
-/// The blobs of a checkpoint to write, in the order of [`NAMES`].
-struct WriteBlobs<'a>(Vec<(&'static str, Part<'a>)>);
-
-impl<'a> WriteBlobs<'a> {
-    fn of(s: &'a SimState, a: &StateArrays<'a>, outputs: &'a [u8]) -> WriteBlobs<'a> {
-        let mut scalars = vec![s.time, s.dt, s.dt_sub, s.limit_dt, s.motion[0], s.motion[1]];
-        scalars.extend(s.g_mean);
-        scalars.push(s.alpha_f_min_seen);
-        // Format 2: the epoch (n₀ exact as f64 below 2⁵³).
-        scalars.extend([s.epoch.0 as f64, s.epoch.1]);
-        scalars.extend(&s.fluid_monitors);
-        let mut counters = vec![
-            s.step,
-            s.n_sub,
-            s.statistics_samples,
-            s.guarded,
-            s.guarded_steps,
-            s.history_len,
-            a.id.len() as u64,
-            a.alpha_p.len() as u64,
-            s.fluid_monitors.len() as u64,
-        ];
-        counters.extend(s.timers.iter().map(|t| t.to_bits()));
-        let strings = serde_json::to_vec(&[&s.limit_name, &s.dt_source]).unwrap_or_default();
-        let own = |v: Vec<u8>| Part::Bytes(Cow::Owned(v));
-        WriteBlobs(vec![
-            (NAMES[0], own(f64_bytes(&scalars))),
-            (NAMES[1], own(u64_bytes(&counters))),
-            (NAMES[2], own(strings)),
-            (NAMES[3], Part::U64(a.id)),
-            (NAMES[4], Part::F64(a.x.to_vec())),
-            (NAMES[5], Part::F64(a.u.to_vec())),
-            (NAMES[6], Part::F64(a.w.to_vec())),
-            (NAMES[7], Part::F64(vec![a.d])),
-            (
-                NAMES[8],
-                Part::F64(
-                    [a.alpha_p, a.alpha_f, a.alpha_f_prev]
-                        .into_iter()
-                        .chain(a.response_rate)
-                        .collect(),
-                ),
-            ),
-            (NAMES[9], Part::U64(&s.contacts)),
-            (NAMES[10], Part::F64(vec![&s.history])),
-            (NAMES[11], Part::Bytes(Cow::Borrowed(s.fluid.as_slice()))),
-            (NAMES[12], Part::Bytes(Cow::Borrowed(s.statistics.as_slice()))),
-            (NAMES[13], Part::Bytes(Cow::Borrowed(outputs))),
-        ])
-    }
-
-    /// The same checksum as [`Blobs::checksum`] of the bytes read back.
-    fn checksum(&self) -> Result<u32> {
-        let mut h = crc32fast::Hasher::new();
-        for (name, b) in &self.0 {
-            h.update(name.as_bytes());
-            h.update(&(b.len() as u64).to_le_bytes());
-            b.each_piece(&mut |p| {
-                h.update(p);
-                Ok(())
-            })?;
-        }
-        Ok(h.finalize())
-    }
-}
-
 fn f64_bytes(v: &[f64]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
@@ -386,9 +231,10 @@ fn u64s(b: &[u8]) -> Vec<u64> {
         .collect()
 }
 
-/// Dataset names, in the order they are hashed (the checksum is the
-/// CRC-32 of each one's name, its length as 8 little-endian bytes and its
-/// bytes without the stored trailing byte, in this order).
+/// Format 1 and 2's dataset names, in the order they are hashed (the
+/// checksum is the CRC-32 of each one's name, its length as 8
+/// little-endian bytes and its bytes without the stored trailing byte, in
+/// this order).
 pub const NAMES: [&str; 14] = [
     "scalars",
     "counters",
@@ -426,83 +272,6 @@ fn h5(path: &Path) -> impl Fn(hdf5::Error) -> anyhow::Error + '_ {
     move |e| anyhow!("{}: {e}", path.display())
 }
 
-/// Write the checkpoint of `state` (with the outputs' state) to `path`:
-/// to a temporary name, then renamed.
-///
-/// The particle and coupling arrays come from `arrays` (a running
-/// simulation's own, or [`SimState::arrays`]); those of `state` are not
-/// read. Arrays are hashed and written in pieces straight from where they
-/// live: a checkpoint adds no copy of them to the memory.
-pub fn write(
-    path: &Path,
-    state: &SimState,
-    arrays: &StateArrays<'_>,
-    outputs: &[u8],
-    case_digest: u32,
-    case_name: &str,
-) -> Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let tmp = dir.join(format!(
-        ".{}.tmp",
-        path.file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-    ));
-    let blobs = WriteBlobs::of(state, arrays, outputs);
-    let checksum = blobs.checksum()?;
-    (|| -> Result<()> {
-        let e = h5(&tmp);
-        let f = hdf5::File::create(&tmp).map_err(&e)?;
-        let attr_str = |name: &str, v: &str| -> Result<()> {
-            let v: hdf5::types::VarLenUnicode = v.parse().map_err(|_| anyhow!("{name}: not storable as text"))?;
-            f.new_attr::<hdf5::types::VarLenUnicode>()
-                .create(name)
-                .and_then(|a| a.write_scalar(&v))
-                .map_err(&e)
-        };
-        attr_str("format", FORMAT_TAG)?;
-        attr_str("mesoflow_version", env!("CARGO_PKG_VERSION"))?;
-        attr_str("case_name", case_name)?;
-        for (name, v) in [
-            ("format_version", FORMAT_VERSION),
-            ("case_digest", case_digest),
-            ("checksum", checksum),
-        ] {
-            f.new_attr::<u32>()
-                .create(name)
-                .and_then(|a| a.write_scalar(&v))
-                .map_err(&e)?;
-        }
-        for (name, v) in [("step", state.step), ("n_particles", arrays.id.len() as u64)] {
-            f.new_attr::<u64>()
-                .create(name)
-                .and_then(|a| a.write_scalar(&v))
-                .map_err(&e)?;
-        }
-        for (name, b) in &blobs.0 {
-            // Stored as bytes, one extra so that no dataset is empty,
-            // written piece by piece (no copy of a large blob).
-            let len = b.len();
-            let d = f.new_dataset::<u8>().shape([len + 1]).create(*name).map_err(&e)?;
-            let mut at = 0;
-            b.each_piece(&mut |p| {
-                if !p.is_empty() {
-                    d.write_slice(p, at..at + p.len()).map_err(&e)?;
-                }
-                at += p.len();
-                Ok(())
-            })?;
-            d.write_slice(&[0u8][..], len..len + 1).map_err(&e)?;
-        }
-        f.close().map_err(&e)?;
-        Ok(())
-    })()
-    .with_context(|| format!("cannot write checkpoint {}", path.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))?;
-    Ok(())
-}
-
 /// Keep the newest `keep` checkpoints of `dir`.
 pub fn prune(dir: &Path, keep: usize) -> Result<()> {
     let all = list(dir);
@@ -538,7 +307,7 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
     match format {
         Some(v) if FORMAT_READ.contains(&v) => {}
         Some(v) => bail!(
-            "{p}: checkpoint format {v} (written by mesoflow {version}); this mesoflow ({}) reads formats 1 and {FORMAT_VERSION}",
+            "{p}: checkpoint format {v} (written by mesoflow {version}); this mesoflow ({}) reads formats 1 to {FORMAT_VERSION}",
             env!("CARGO_PKG_VERSION")
         ),
         None => bail!("{p}: checkpoint has no format_version"),
@@ -554,6 +323,18 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
             attr_u32("case_digest").unwrap_or(0)
         );
     }
+    let want = attr_u32("checksum").ok_or_else(|| anyhow!("{p}: checkpoint has no checksum"))?;
+    if format == Some(3) {
+        let (sim, outputs, _) = format3::read(&f, Some(want)).map_err(|e| anyhow!("{p}: {e}"))?;
+        if let Some(n) = n_particles.filter(|n| *n != sim.id.len()) {
+            bail!("{p}: checkpoint holds {} particles; the case has {n}", sim.id.len());
+        }
+        return Ok(Checkpoint {
+            path: path.to_path_buf(),
+            sim,
+            outputs,
+        });
+    }
     let mut blobs = Blobs(Vec::new());
     for name in NAMES {
         let mut v = f
@@ -565,7 +346,6 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
         }
         blobs.0.push((name, Cow::Owned(v)));
     }
-    let want = attr_u32("checksum").ok_or_else(|| anyhow!("{p}: checkpoint has no checksum"))?;
     let got = blobs.checksum();
     if got != want {
         bail!("{p}: checksum mismatch (stored {want:08x}, computed {got:08x}): the checkpoint is corrupted");
@@ -581,7 +361,15 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
     })
 }
 
-/// The state from its (checksum-verified) blobs.
+/// The checksum a format-3 checkpoint's datasets give (the one its
+/// `checksum` attribute must hold; see `format3.rs` for how it is formed).
+pub fn checksum_of(path: &Path) -> Result<u32> {
+    let f = hdf5::File::open(path).map_err(h5(path))?;
+    let (_, _, sum) = format3::read(&f, None).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok(sum)
+}
+
+/// The state from its (checksum-verified) blobs (formats 1 and 2).
 fn decode(b: &Blobs, format: u32) -> Result<SimState> {
     let counters = u64s(b.get("counters"));
     if counters.len() < 9 {
@@ -594,11 +382,6 @@ fn decode(b: &Blobs, format: u32) -> Result<SimState> {
     if scalars.len() != fixed + nmon {
         bail!("scalars: {} values, expected {}", scalars.len(), fixed + nmon);
     }
-    let epoch = if format >= 2 {
-        (scalars[10] as u64, scalars[11])
-    } else {
-        (0, 0.0)
-    };
     let strings: Vec<String> = serde_json::from_slice(b.get("strings")).map_err(|e| anyhow!("strings: {e}"))?;
     if strings.len() != 2 {
         bail!("strings: {} values, expected 2", strings.len());
@@ -651,24 +434,6 @@ fn decode(b: &Blobs, format: u32) -> Result<SimState> {
         );
     }
     Ok(SimState {
-        step: counters[0],
-        n_sub: counters[1],
-        statistics_samples: counters[2],
-        guarded: counters[3],
-        guarded_steps: counters[4],
-        history_len: counters[5],
-        timers: counters[9..].iter().map(|&t| f64::from_bits(t)).collect(),
-        time: scalars[0],
-        dt: scalars[1],
-        dt_sub: scalars[2],
-        limit_dt: scalars[3],
-        motion: [scalars[4], scalars[5]],
-        g_mean: [scalars[6], scalars[7], scalars[8]],
-        alpha_f_min_seen: scalars[9],
-        fluid_monitors: scalars[fixed..].to_vec(),
-        epoch,
-        limit_name: strings[0].clone(),
-        dt_source: strings[1].clone(),
         x: split3("particles/x")?,
         u: split3("particles/u")?,
         w: split3("particles/w")?,
@@ -682,7 +447,38 @@ fn decode(b: &Blobs, format: u32) -> Result<SimState> {
         history,
         fluid: b.get("fluid_state").to_vec().into(),
         statistics: b.get("statistics_state").to_vec().into(),
+        ..scalar_state(&counters, &scalars, &strings, fixed, 9)
     })
+}
+
+/// The scalar part of a state from its counters, scalars (`fixed` before
+/// the fluid's monitors; the epoch at 10 and 11 when `fixed` is 12) and
+/// strings, the timers from counter `timers` on (the arrays empty).
+fn scalar_state(counters: &[u64], scalars: &[f64], strings: &[String], fixed: usize, timers: usize) -> SimState {
+    SimState {
+        step: counters[0],
+        n_sub: counters[1],
+        statistics_samples: counters[2],
+        guarded: counters[3],
+        guarded_steps: counters[4],
+        history_len: counters[5],
+        timers: counters[timers..].iter().map(|&t| f64::from_bits(t)).collect(),
+        time: scalars[0],
+        dt: scalars[1],
+        dt_sub: scalars[2],
+        limit_dt: scalars[3],
+        motion: [scalars[4], scalars[5]],
+        g_mean: [scalars[6], scalars[7], scalars[8]],
+        alpha_f_min_seen: scalars[9],
+        epoch: match fixed >= 12 {
+            true => (scalars[10] as u64, scalars[11]),
+            false => (0, 0.0),
+        },
+        fluid_monitors: scalars[fixed..].to_vec(),
+        limit_name: strings[0].clone(),
+        dt_source: strings[1].clone(),
+        ..Default::default()
+    }
 }
 
 #[cfg(test)]
@@ -730,8 +526,17 @@ mod tests {
         let dir = tempfile_dir();
         let path = dir.join("checkpoints/000000042.h5");
         let s = state();
-        write(&path, &s, &s.arrays(), b"{}", 7, "c").unwrap();
+        write(
+            &path,
+            &s,
+            whole_part(&s, [2, 1, 1], FluidPart::Bytes(s.fluid.clone())),
+            b"{}",
+            7,
+            "c",
+        )
+        .unwrap();
         let r = read(&path, Some((7, 3))).unwrap();
+        assert_eq!(checksum_of(&path).unwrap(), stored_checksum(&path));
         // Bitwise (NaN monitors included).
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&r.sim.fluid_monitors), bits(&s.fluid_monitors));
@@ -765,6 +570,37 @@ mod tests {
         let e = read(&bad, Some((7, 3))).unwrap_err().to_string();
         assert_eq!(e.lines().count(), 1, "{e}");
         assert_eq!(resolve(&dir).unwrap(), path);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn stored_checksum(path: &Path) -> u32 {
+        hdf5::File::open(path)
+            .and_then(|f| f.attr("checksum"))
+            .and_then(|a| a.read_scalar::<u32>())
+            .unwrap()
+    }
+
+    #[test]
+    fn a_fluid_cell_state_is_written_as_mesh_fields_and_read_back_as_its_bytes() {
+        let dir = tempfile_dir();
+        let path = dir.join("checkpoints/000000042.h5");
+        let mut s = state();
+        let arrays = [vec![1.5, -2.5], vec![f64::MAX, f64::MIN_POSITIVE]];
+        let views: Vec<&[f64]> = arrays.iter().map(|a| a.as_slice()).collect();
+        s.fluid = mesoflow_abi::encode_cells(b"head", &views).into();
+        let fluid = FluidPart::Cells {
+            state: s.fluid.clone(),
+            whole: true,
+        };
+        write(&path, &s, whole_part(&s, [2, 1, 1], fluid), b"{}", 7, "c").unwrap();
+        let f = hdf5::File::open(&path).unwrap();
+        let a1 = f.dataset("fluid/cells/1").unwrap();
+        assert_eq!(a1.shape(), vec![1, 1, 2]);
+        assert_eq!(a1.read_raw::<f64>().unwrap(), vec![f64::MAX, f64::MIN_POSITIVE]);
+        drop(f);
+        let r = read(&path, Some((7, 3))).unwrap();
+        assert_eq!(r.sim.fluid, s.fluid);
+        assert_eq!(r.sim.id, s.id);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -149,6 +149,7 @@ mod stationarity;
 
 pub use hdf5_files::deposit_volume_fraction;
 pub use hdf5_files::RootFields;
+pub(crate) use hdf5_files::SnapFile;
 use hdf5_files::{fields_xdmf, particles_xdmf, write_fields_h5, write_particles_h5};
 pub use stationarity::Stationarity;
 

@@ -338,22 +338,26 @@ fn run_in(
     let mut last_checkpoint = Instant::now();
     let write_checkpoint = |sim: &mut Simulation, out: &mut Option<Outputs>| -> Result<PathBuf> {
         let path = checkpoint::file_name(&dir, sim.clock.step);
-        // The gas's state gathered from the ranks' blocks (every rank
-        // together), or the model's own.
-        let mut fluid = sim.fluid_state_gathered()?;
-        sim.global(|g| {
-            let Some(out) = out else { return Ok(()) };
-            out.flush_statistics(g)?;
-            checkpoint::write(
-                &path,
-                &g.checkpoint_state(fluid.take())?,
-                &g.checkpoint_arrays(),
-                &out.save_state(),
-                digest,
-                &g.case.name,
-            )?;
-            checkpoint::prune(&dir, o.checkpoint_keep as usize)
-        })?;
+        // Rank 0 flushes its statistics tables and gives its outputs'
+        // state; every rank gives its part (the ranks then agree, so that
+        // none waits in the write for one that failed).
+        let outputs = match out {
+            Some(o) => o.flush_statistics(sim).map(|_| o.save_state()),
+            None => Ok(Vec::new()),
+        };
+        let part = sim.checkpoint_part();
+        let state = sim.checkpoint_state();
+        let failed = sim.any_rank(outputs.is_err() || part.is_err() || state.is_err());
+        let (outputs, part, state) = (outputs?, part?, state?);
+        if failed {
+            return Err(anyhow!(FailedElsewhere));
+        }
+        checkpoint::write(&path, &state, part, &outputs, digest, &sim.case.name)?;
+        let pruned = match out {
+            Some(_) => checkpoint::prune(&dir, o.checkpoint_keep as usize),
+            None => Ok(()),
+        };
+        agree(cart, pruned)?;
         Ok(path)
     };
     let mut interrupted = None;

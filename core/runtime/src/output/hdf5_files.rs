@@ -5,7 +5,8 @@
 use ndarray::{ArrayView1, ArrayView2, ArrayView3, ArrayView4};
 
 use super::*;
-use crate::parallel::{Block, Cart, Group};
+use crate::parallel::ranges::deal_by_id;
+use crate::parallel::{Block, Cart};
 
 pub(super) fn h5err(e: hdf5::Error) -> anyhow::Error {
     anyhow!("HDF5: {e}")
@@ -17,7 +18,7 @@ pub(super) fn h5err(e: hdf5::Error) -> anyhow::Error {
 /// as parallel HDF5 allocates it, so that the file's bytes are the same
 /// for any number of ranks. Every rank creates the file, its attributes
 /// and its datasets together, in the same order.
-pub(super) struct SnapFile {
+pub(crate) struct SnapFile {
     file: hdf5::File,
     /// This process writes what rank 0 alone holds.
     root: bool,
@@ -27,7 +28,7 @@ impl SnapFile {
     /// Create `path`: alone with HDF5's default driver, on several ranks
     /// through MPI-IO on the decomposition's communicator (every rank calls
     /// this together).
-    pub(super) fn create(path: &Path, cart: Option<&Cart<'_>>) -> Result<SnapFile> {
+    pub(crate) fn create(path: &Path, cart: Option<&Cart<'_>>) -> Result<SnapFile> {
         let root = cart.is_none_or(|c| c.rank == 0);
         #[cfg(feature = "mpi")]
         if let Some(comm) = cart.and_then(|c| c.raw_comm()) {
@@ -48,6 +49,40 @@ impl SnapFile {
         attrs(&self.file, sim)
     }
 
+    /// A scalar attribute of the file (every rank with the same value).
+    pub(crate) fn attr<T: hdf5::H5Type>(&self, name: &str, v: &T) -> Result<()> {
+        self.file
+            .new_attr::<T>()
+            .create(name)
+            .and_then(|a| a.write_scalar(v))
+            .map_err(h5err)
+    }
+
+    /// A text attribute of the file (every rank with the same value).
+    pub(crate) fn attr_text(&self, name: &str, v: &str) -> Result<()> {
+        let v: hdf5::types::VarLenUnicode = v.parse().map_err(|_| anyhow!("{name}: not storable as text"))?;
+        self.attr(name, &v)
+    }
+
+    /// A dataset of `len` bytes and one more (no dataset is empty) that
+    /// rank 0 writes from `bytes` (every rank gives the same `len`).
+    pub(crate) fn bytes_from_root(&self, name: &str, len: usize, bytes: &[u8]) -> Result<()> {
+        let ds = self.dataset::<u8>(name, &[len + 1])?;
+        if !self.root {
+            return Ok(());
+        }
+        if bytes.len() != len {
+            bail!(
+                "{name}: {} bytes where {len} were announced (a defect of the runtime)",
+                bytes.len()
+            );
+        }
+        let mut v = Vec::with_capacity(len + 1);
+        v.extend_from_slice(bytes);
+        v.push(0);
+        ds.write_raw(&v).map_err(h5err)
+    }
+
     fn dataset<T: hdf5::H5Type>(&self, name: &str, shape: &[usize]) -> Result<hdf5::Dataset> {
         self.file
             .new_dataset::<T>()
@@ -60,7 +95,7 @@ impl SnapFile {
     /// A mesh dataset of the box's `n` cells ([nz, ny, nx], and the
     /// components last when `comps` > 1): this rank writes its `block`,
     /// `part` its cells in order (x fastest, components innermost).
-    pub(super) fn cells(&self, name: &str, n: [usize; 3], comps: usize, block: Block, part: &[f64]) -> Result<()> {
+    pub(crate) fn cells(&self, name: &str, n: [usize; 3], comps: usize, block: Block, part: &[f64]) -> Result<()> {
         let ds = self.dataset::<f64>(name, &mesh_shape(n, comps))?;
         if block.cells == n {
             return ds.write_raw(part).map_err(h5err);
@@ -84,6 +119,33 @@ impl SnapFile {
         .map_err(h5err)
     }
 
+    /// A mesh dataset of the box's `n` cells ([nz, ny, nx]): this rank
+    /// writes its `block` a z-plane at a time, from `line(j, k, out)`,
+    /// which appends the block's x-line (j, k).
+    pub(crate) fn cells_by_plane(
+        &self,
+        name: &str,
+        n: [usize; 3],
+        block: Block,
+        line: &dyn Fn(usize, usize, &mut Vec<f64>),
+    ) -> Result<()> {
+        let ds = self.dataset::<f64>(name, &mesh_shape(n, 1))?;
+        let [bx, by, bz] = block.cells;
+        let o = block.offset;
+        let mut plane = Vec::with_capacity(bx * by);
+        for k in 0..bz {
+            plane.clear();
+            for j in 0..by {
+                line(j, k, &mut plane);
+            }
+            let view = ArrayView3::from_shape((1, by, bx), &plane)
+                .map_err(|e| anyhow!("{name}: a plane of {} values for {bx} x {by} cells ({e})", plane.len()))?;
+            ds.write_slice(view, (o[2] + k..o[2] + k + 1, o[1]..o[1] + by, ..))
+                .map_err(h5err)?;
+        }
+        Ok(())
+    }
+
     /// A mesh dataset that rank 0 writes whole (`whole` there; the other
     /// ranks hold none).
     pub(super) fn cells_from_root(&self, name: &str, n: [usize; 3], comps: usize, whole: Option<&[f64]>) -> Result<()> {
@@ -97,7 +159,7 @@ impl SnapFile {
 
     /// A particle dataset of `total` rows, `comps` values per row: this
     /// rank writes the rows from `lo` on, `part` row after row.
-    pub(super) fn rows_range<T: hdf5::H5Type>(
+    pub(crate) fn rows_range<T: hdf5::H5Type>(
         &self,
         name: &str,
         total: usize,
@@ -123,57 +185,6 @@ impl SnapFile {
         }
         .map_err(h5err)
     }
-}
-
-/// The first id of the range of grid member `q` of `p` when `total`
-/// particles are dealt out in id order (the last range ends at `total`).
-fn range_start(q: usize, p: usize, total: usize) -> usize {
-    (q as u128 * total as u128 / p as u128) as usize
-}
-
-/// The member whose id range holds `id` (of `p` ranges over `total`).
-fn range_of(id: usize, p: usize, total: usize) -> usize {
-    let mut q = (id as u128 * p as u128 / total.max(1) as u128) as usize;
-    while q + 1 < p && range_start(q + 1, p, total) <= id {
-        q += 1;
-    }
-    while q > 0 && range_start(q, p, total) > id {
-        q -= 1;
-    }
-    q
-}
-
-/// Every rank's records (`w` words each, in `recs`) delivered to the rank
-/// at the grid coordinates `dest` gives each, through the grid's rows
-/// and then its columns (every rank together): the records this rank
-/// receives.
-fn route_to(cart: &Cart<'_>, w: usize, recs: &[u64], dest: &[[usize; 2]]) -> Vec<u64> {
-    // Each record travels with its destination in front.
-    let mut cur: Vec<u64> = Vec::with_capacity(recs.len() + 2 * dest.len());
-    for (r, d) in recs.chunks_exact(w).zip(dest) {
-        cur.extend([d[0] as u64, d[1] as u64]);
-        cur.extend_from_slice(r);
-    }
-    let w2 = w + 2;
-    for (g, axis) in [(Group::Row, 0), (Group::Col, 1)] {
-        let (members, _) = cart.group(g);
-        let mut counts = vec![0usize; members];
-        for r in cur.chunks_exact(w2) {
-            counts[r[axis] as usize] += 1;
-        }
-        let mut slot = vec![0usize; members + 1];
-        for m in 0..members {
-            slot[m + 1] = slot[m] + counts[m];
-        }
-        let mut send = vec![0u64; cur.len()];
-        for r in cur.chunks_exact(w2) {
-            let m = r[axis] as usize;
-            send[slot[m] * w2..][..w2].copy_from_slice(r);
-            slot[m] += 1;
-        }
-        cur = cart.exchange_records(g, w2, &send, &counts);
-    }
-    cur.chunks_exact(w2).flat_map(|r| r[2..].iter().copied()).collect()
 }
 
 fn mesh_shape([nx, ny, nz]: [usize; 3], comps: usize) -> Vec<usize> {
@@ -285,27 +296,17 @@ pub(super) fn write_particles_h5(path: &Path, sim: &Simulation, total: usize) ->
     let (lo, recs) = match cart.filter(|c| c.decomp.ranks() > 1) {
         None => (0, None),
         Some(c) => {
-            let g = c.decomp.grid;
-            let ranks = g[0] * g[1];
             let mut recs = Vec::with_capacity(p.len() * W);
-            let mut dest = Vec::with_capacity(p.len());
             for i in 0..p.len() {
-                if p.id[i] as usize >= total {
-                    bail!(
-                        "particle id {} is not below the {total} particles (ids are 0 to n - 1)",
-                        p.id[i]
-                    );
-                }
-                let q = range_of(p.id[i] as usize, ranks, total);
-                dest.push([q % g[0], q / g[0]]);
                 recs.push(p.id[i]);
                 for c in 0..3 {
                     recs.extend([p.x[c][i].to_bits(), p.u[c][i].to_bits(), p.w[c][i].to_bits()]);
                 }
                 recs.push(p.d[i].to_bits());
             }
-            let q = c.coords[0] + g[0] * c.coords[1];
-            (range_start(q, ranks, total), Some(route_to(c, W, &recs, &dest)))
+            let (lo, recs) = deal_by_id(Some(c), W, recs, total)
+                .map_err(|id| anyhow!("particle id {id} is not below the {total} particles (ids are 0 to n - 1)"))?;
+            (lo, Some(recs))
         }
     };
     // This rank's rows in id order: from `lo`, as many as it holds.

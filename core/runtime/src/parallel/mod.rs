@@ -13,6 +13,7 @@ pub mod decomp;
 pub mod deposit;
 pub mod halo;
 pub mod particles;
+pub mod ranges;
 pub mod transpose;
 
 pub use comm::{Cart, Comm, Group, Launch, Plain};

@@ -22,9 +22,11 @@
 //! order. What a rank does not distribute yet: by default the gas,
 //! advanced whole on every rank from the assembled deposit (the same bits
 //! everywhere); the statistics, sampled
-//! by rank 0 from the whole state. Outputs and checkpoints are written by
-//! rank 0 from the whole state gathered in the serial order
-//! ([`Simulation::global`]): the same files as the serial run.
+//! by rank 0 from the whole state gathered in the serial order
+//! ([`Simulation::global`]), with what else only the whole state gives
+//! (the setup's and the end's outputs). Snapshots and checkpoints are
+//! written by every rank, its part (`sim/snapshot.rs`,
+//! `checkpoint/format3.rs`), and monitor rows reduced.
 
 use std::collections::{HashMap, HashSet};
 
@@ -148,6 +150,12 @@ impl Distributed {
     /// The ranks' grid and this rank's place on it.
     pub fn cart(&self) -> &'static Cart<'static> {
         self.cart
+    }
+
+    /// Each own particle's key in the serial order: the cell of the last
+    /// sort (or 0) and its place there (or in the whole array).
+    pub(super) fn keys(&self) -> (&[u64], &[u64]) {
+        (&self.key_cell, &self.key_place)
     }
 
     fn columns(&self, p: &Particles) -> Columns {

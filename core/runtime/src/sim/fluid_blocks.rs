@@ -149,6 +149,20 @@ impl FluidOnBlock {
         [self.alpha_p.clone(), self.layout.interior_of(&self.inputs[1])]
     }
 
+    /// The block's αp, αf and αf at the step's start, its interior cells
+    /// (x fastest; empty in one-way coupling): its coupling for a
+    /// checkpoint.
+    pub fn coupling_parts(&self) -> [Vec<f64>; 3] {
+        if self.inputs[1].is_empty() {
+            return Default::default();
+        }
+        [
+            self.alpha_p.clone(),
+            self.layout.interior_of(&self.inputs[1]),
+            self.layout.interior_of(&self.inputs[0]),
+        ]
+    }
+
     /// The block's αp after the last projection, its interior cells (x
     /// fastest; empty in one-way coupling).
     pub fn alpha_p(&self) -> &[f64] {
@@ -630,29 +644,5 @@ impl Simulation {
             on.coupling_at = Assembled::Nowhere;
         }
         Ok(())
-    }
-
-    /// For a checkpoint: the whole box's fluid state, gathered from every
-    /// rank's block to rank 0 (every rank calls this together; rank 0 gets
-    /// it). None alone or with the gas whole on every rank: the model
-    /// saves its own.
-    pub fn fluid_state_gathered(&self) -> Result<Option<Vec<u8>>> {
-        let (Some(d), Some(on)) = (self.dist.as_ref(), self.fluid_block()) else {
-            return Ok(None);
-        };
-        let cart = d.cart();
-        let bytes = rerr(self.fluid.save_state(), "checkpoint: fluid")?;
-        let st = CellState::decode(&bytes).map_err(|e| anyhow!("checkpoint: fluid: its state on the block: {e}"))?;
-        drop(bytes);
-        debug_assert_eq!(on.interior.len(), st.arrays.first().map_or(0, |a| a.len()));
-        let mut arrays = Vec::with_capacity(st.arrays.len());
-        for a in &st.arrays {
-            arrays.extend(cart.assemble_on_root(a));
-        }
-        if cart.rank != 0 {
-            return Ok(None);
-        }
-        let views: Vec<&[f64]> = arrays.iter().map(|v| v.as_slice()).collect();
-        Ok(Some(encode_cells(&st.header, &views)))
     }
 }

@@ -21,6 +21,22 @@ pub struct FieldPart {
     pub alpha: Option<[Vec<f64>; 2]>,
 }
 
+/// The cells of `block` of a whole box's field `whole` (a box of `cells`,
+/// x fastest), in the block's order.
+pub(super) fn block_rows(whole: &[f64], cells: [usize; 3], block: Block) -> Vec<f64> {
+    let [nx, ny, _] = cells;
+    let [bx, by, bz] = block.cells;
+    let o = block.offset;
+    let mut part = Vec::with_capacity(block.len());
+    for k in 0..bz {
+        for j in 0..by {
+            let row = nx * ((o[1] + j) + ny * (o[2] + k));
+            part.extend_from_slice(&whole[row..row + bx]);
+        }
+    }
+    part
+}
+
 impl Simulation {
     /// This rank's block of the box (alone, the whole box) and its
     /// decomposition (none alone).
@@ -93,16 +109,7 @@ impl Simulation {
             (true, Some(on)) => Some(on.alpha_part()),
             (true, None) => {
                 let whole = [self.coupling.alpha_p(), self.coupling.alpha_f.as_slice()];
-                Some(whole.map(|w| {
-                    let mut part = Vec::with_capacity(block.len());
-                    for k in 0..bz {
-                        for j in 0..by {
-                            let row = self.mesh.index(0, o[1] + j, o[2] + k);
-                            part.extend_from_slice(&w[row..row + bx]);
-                        }
-                    }
-                    part
-                }))
+                Some(whole.map(|w| block_rows(w, n, block)))
             }
         };
         Ok(FieldPart { block, velocity, alpha })

@@ -1,51 +1,122 @@
-//! The state a checkpoint holds, written and restored whole.
+//! The state a checkpoint holds: written by every rank, its part; restored
+//! whole.
 
+use super::fluid_blocks::on_block;
 use super::setup::deposition_weights;
 use super::*;
+use mesoflow_abi::CellState;
 
 impl Simulation {
-    /// The particle and coupling arrays of the state, borrowed, for
-    /// [`crate::checkpoint::write`].
-    pub fn checkpoint_arrays(&self) -> crate::checkpoint::StateArrays<'_> {
-        let (p, c) = (&self.particles, &self.coupling);
-        crate::checkpoint::StateArrays {
-            id: &p.id,
-            x: crate::checkpoint::r3(&p.x),
-            u: crate::checkpoint::r3(&p.u),
-            w: crate::checkpoint::r3(&p.w),
-            d: &p.d,
-            alpha_p: c.alpha_p(),
-            alpha_f: &c.alpha_f,
-            alpha_f_prev: &c.alpha_f_prev,
-            response_rate: match &c.response {
-                Some(r) => crate::checkpoint::r3(&r.rate),
-                None => [&[], &[], &[]],
+    /// What this process writes of a checkpoint
+    /// ([`crate::checkpoint::write`]): the particles it holds with their
+    /// keys in the serial order, their contacts, and its block of the
+    /// coupling fields and of the fluid's state (alone: all of it). Every
+    /// rank calls this together.
+    pub fn checkpoint_part(&self) -> Result<crate::checkpoint::RankPart<'_>> {
+        use crate::checkpoint::{r3, Field, FluidPart, ParticleSource, PARTICLE_WORDS};
+        let total = self.particles_total();
+        let (block, cart) = self.snapshot_block();
+        let cells = self.mesh.cells;
+        let nc = self.mesh.n_cells();
+        let p = &self.particles;
+        let particles = match self.dist.as_ref().map(|d| d.keys()) {
+            // Alone: the arrays themselves, in the serial order.
+            None => ParticleSource::Arrays {
+                id: &p.id,
+                x: r3(&p.x),
+                u: r3(&p.u),
+                w: r3(&p.w),
+                d: &p.d,
             },
-        }
-    }
-
-    /// The rest of the state at a step boundary, for a checkpoint (with
-    /// [`Simulation::checkpoint_arrays`], the complete state); `fluid`, the
-    /// fluid's state when it was gathered from the ranks' blocks
-    /// ([`Simulation::fluid_state_gathered`]; none: the model's own).
-    pub fn checkpoint_state(&self, fluid: Option<Vec<u8>>) -> Result<crate::checkpoint::SimState> {
-        let c = &self.coupling;
-        let mut contacts = Vec::new();
-        let mut history = Vec::new();
-        let mut history_len = 0;
+            // Records with their keys, to be dealt out by id range.
+            Some((cell, place)) => {
+                let mut recs = Vec::with_capacity(p.len() * PARTICLE_WORDS);
+                for i in 0..p.len() {
+                    recs.extend([p.id[i], cell[i], place[i]]);
+                    for v in [&p.x, &p.u, &p.w] {
+                        recs.extend(v.iter().map(|c| c[i].to_bits()));
+                    }
+                    recs.push(p.d[i].to_bits());
+                }
+                ParticleSource::Records(recs)
+            }
+        };
+        let (mut contacts, mut history_len) = (Vec::new(), 0);
         if let Some(col) = &self.collider {
             history_len = col.history_len;
-            let mut keys: Vec<&(u64, u64)> = col.history.keys().collect();
-            keys.sort_unstable();
-            for k in keys {
-                contacts.extend([k.0, k.1]);
-                history.extend_from_slice(&col.history[k]);
+            for ((a, b), v) in &col.history {
+                contacts.extend([*a, *b]);
+                contacts.extend(v.iter().map(|x| x.to_bits()));
             }
         }
+        // The coupling fields: the gas's block holds its own (two-way);
+        // otherwise the whole box's, which every rank holds.
+        // A whole-box field, if the run holds it.
+        fn whole(v: &[f64], nc: usize) -> Field<'_> {
+            match v.len() == nc {
+                true => Field::held(v),
+                false => Field::Absent,
+            }
+        }
+        let c = &self.coupling;
+        let mut coupling: [Field<'_>; 6] = Default::default();
+        match on_block(&self.dist).filter(|_| c.two_way) {
+            Some(on) => {
+                for (k, v) in on.coupling_parts().into_iter().enumerate() {
+                    coupling[k] = if v.is_empty() { Field::Absent } else { Field::Block(v) };
+                }
+            }
+            None => {
+                for (k, v) in [c.alpha_p(), &c.alpha_f, &c.alpha_f_prev].into_iter().enumerate() {
+                    coupling[k] = whole(v, nc);
+                }
+            }
+        }
+        if let Some(r) = &c.response {
+            for k in 0..3 {
+                coupling[3 + k] = whole(&r.rate[k], nc);
+            }
+        }
+        // Kept as the plugin's vector: converting it would copy it.
+        let bytes = rerr(self.fluid.save_state(), "checkpoint: fluid")?;
+        let fluid = match on_block(&self.dist) {
+            // The block's cell state (the gas on blocks saves no other).
+            Some(_) => FluidPart::Cells {
+                state: bytes,
+                whole: false,
+            },
+            // A cell state of the whole box: each rank writes its block.
+            None => match CellState::parse(&bytes) {
+                Ok((_, arrays)) if arrays.iter().all(|a| a.len() == 8 * nc) => FluidPart::Cells {
+                    state: bytes,
+                    whole: true,
+                },
+                _ => FluidPart::Bytes(bytes),
+            },
+        };
+        Ok(crate::checkpoint::RankPart {
+            cart,
+            cells,
+            block,
+            total,
+            particles,
+            history_len,
+            contacts,
+            coupling,
+            fluid,
+        })
+    }
+
+    /// The state at a step boundary but the particles, contacts and
+    /// fields, for a checkpoint (with [`Simulation::checkpoint_part`], the
+    /// complete state): what rank 0 writes. The statistics model's state
+    /// is rank 0's (alone: the model's).
+    pub fn checkpoint_state(&self) -> Result<crate::checkpoint::SimState> {
+        let c = &self.coupling;
         let statistics = match &self.statistics {
             // Kept as the plugin's vector: converting it would copy it.
-            Some(st) => rerr(st.save_state(), "checkpoint: statistics")?,
-            None => Default::default(),
+            Some(st) if self.is_root() => rerr(st.save_state(), "checkpoint: statistics")?,
+            _ => Default::default(),
         };
         Ok(crate::checkpoint::SimState {
             step: self.clock.step,
@@ -59,8 +130,7 @@ impl Simulation {
             dt_source: self.clock.dt_source.clone(),
             motion: [self.clock.motion.0, self.clock.motion.1],
             epoch: self.clock.epoch,
-            // The particle and coupling arrays are written from where they
-            // live (`checkpoint_arrays`), not copied here.
+            // The particles, contacts and fields: `checkpoint_part`.
             id: Vec::new(),
             x: Default::default(),
             u: Default::default(),
@@ -74,13 +144,10 @@ impl Simulation {
             alpha_f_min_seen: c.alpha_f_min_seen,
             guarded: c.guarded as u64,
             guarded_steps: c.guarded_steps,
-            contacts,
-            history_len: history_len as u64,
-            history,
-            fluid: match fluid {
-                Some(bytes) => bytes.into(),
-                None => rerr(self.fluid.save_state(), "checkpoint: fluid")?,
-            },
+            contacts: Vec::new(),
+            history_len: 0,
+            history: Vec::new(),
+            fluid: Default::default(),
             statistics,
             fluid_monitors: self.fluid_monitors.clone(),
             timers: std::iter::once(self.timers.stepping)
