@@ -24,7 +24,9 @@ use anyhow::{anyhow, bail, Context, Result};
 
 mod format3;
 
-pub use format3::{r3, whole_part, write, Field, FluidPart, ParticleSource, RankPart, COUPLING, PARTICLE_WORDS};
+pub use format3::{
+    r3, whole_part, write, Field, FluidPart, ParticleSource, RankPart, RankRead, COUPLING, PARTICLE_WORDS,
+};
 
 /// The checkpoint format this build writes and reads: 3, written by every
 /// rank of a distributed run, each its part (`format3.rs`).
@@ -284,7 +286,10 @@ pub fn prune(dir: &Path, keep: usize) -> Result<()> {
 /// Read and verify a checkpoint; with `expect` = (case digest, particle
 /// count), also that it belongs to that case. Every failure is one line
 /// naming the file.
-pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
+/// `path` opened as a checkpoint of a format this build reads, of the case
+/// and particle count `expect` (if given): the file, its format and its
+/// stored checksum.
+fn open_checked(path: &Path, expect: Option<(u32, usize)>) -> Result<(hdf5::File, u32, u32)> {
     let p = path.display();
     let f = hdf5::File::open(path).map_err(|e| {
         anyhow!(
@@ -299,6 +304,7 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
             .map(|s| s.as_str().to_string())
     };
     let attr_u32 = |name: &str| f.attr(name).and_then(|a| a.read_scalar::<u32>()).ok();
+    let attr_u64 = |name: &str| f.attr(name).and_then(|a| a.read_scalar::<u64>()).ok();
     if attr_str("format").as_deref() != Some(FORMAT_TAG) {
         bail!("{p}: not a mesoflow checkpoint (no format = \"{FORMAT_TAG}\" attribute)");
     }
@@ -313,18 +319,33 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
         None => bail!("{p}: checkpoint has no format_version"),
     }
     let name = attr_str("case_name").unwrap_or_else(|| "?".into());
-    let (case_digest, n_particles) = match expect {
-        Some(e) => (Some(e.0), Some(e.1)),
-        None => (None, None),
-    };
-    if let Some(case_digest) = case_digest.filter(|d| attr_u32("case_digest") != Some(*d)) {
+    if let Some(case_digest) = expect.map(|e| e.0).filter(|d| attr_u32("case_digest") != Some(*d)) {
         bail!(
             "{p}: checkpoint of another case ('{name}', digest {:08x}; this case's is {case_digest:08x}): restart with the case it was written by (only [output] and the end time may change)",
             attr_u32("case_digest").unwrap_or(0)
         );
     }
     let want = attr_u32("checksum").ok_or_else(|| anyhow!("{p}: checkpoint has no checksum"))?;
-    if format == Some(3) {
+    if let Some(n) = expect
+        .map(|e| e.1)
+        .filter(|&n| attr_u64("n_particles").is_some_and(|m| m != n as u64))
+    {
+        bail!(
+            "{p}: checkpoint holds {} particles; the case has {n}",
+            attr_u64("n_particles").unwrap_or(0)
+        );
+    }
+    Ok((f, format.unwrap_or(FORMAT_VERSION), want))
+}
+
+/// Read and verify a checkpoint; with `expect` = (case digest, particle
+/// count), also that it belongs to that case. Every failure is one line
+/// naming the file.
+pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
+    let p = path.display();
+    let (f, format, want) = open_checked(path, expect)?;
+    let n_particles = expect.map(|e| e.1);
+    if format == 3 {
         let (sim, outputs, _) = format3::read(&f, Some(want)).map_err(|e| anyhow!("{p}: {e}"))?;
         if let Some(n) = n_particles.filter(|n| *n != sim.id.len()) {
             bail!("{p}: checkpoint holds {} particles; the case has {n}", sim.id.len());
@@ -350,7 +371,7 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
     if got != want {
         bail!("{p}: checksum mismatch (stored {want:08x}, computed {got:08x}): the checkpoint is corrupted");
     }
-    let sim = decode(&blobs, format.unwrap_or(FORMAT_VERSION)).map_err(|e| anyhow!("{p}: {e}"))?;
+    let sim = decode(&blobs, format).map_err(|e| anyhow!("{p}: {e}"))?;
     if let Some(n) = n_particles.filter(|n| *n != sim.id.len()) {
         bail!("{p}: checkpoint holds {} particles; the case has {n}", sim.id.len());
     }
@@ -359,6 +380,35 @@ pub fn read(path: &Path, expect: Option<(u32, usize)>) -> Result<Checkpoint> {
         sim,
         outputs: blobs.get(NAMES[13]).to_vec(),
     })
+}
+
+/// A checkpoint as the ranks of a distributed run read it: whole (formats
+/// 1 and 2), or each rank its part (format 3).
+pub enum Restored {
+    /// The whole state, on every rank.
+    Whole(Checkpoint),
+    /// This rank's part.
+    Part(RankRead),
+}
+
+/// Read and verify a checkpoint of the case and particle count `expect` on
+/// the ranks of `cart`, every rank together: each its part (format 3), or
+/// the whole on every rank (formats 1 and 2). Every rank gets the same
+/// verdict; each failure is one line naming the file.
+pub fn read_ranks(path: &Path, expect: (u32, usize), cart: &crate::parallel::Cart<'_>) -> Result<Restored> {
+    let p = path.display();
+    let opened = open_checked(path, Some(expect));
+    let failed = cart.all_gather(&[u64::from(opened.is_err())]).iter().any(|f| f[0] != 0);
+    let (f, format, want) = opened?;
+    if failed {
+        bail!("{p}: another rank could not open it");
+    }
+    if format != 3 {
+        drop(f);
+        return read(path, Some(expect)).map(Restored::Whole);
+    }
+    let (part, _) = format3::read_rank(&f, Some(want), Some(cart)).map_err(|e| anyhow!("{p}: {e}"))?;
+    Ok(Restored::Part(part))
 }
 
 /// The checksum a format-3 checkpoint's datasets give (the one its

@@ -236,14 +236,35 @@ fn run_in(
                     true => checkpoint::digest_before_step_change(&dir, &case_text)?,
                     false => digest,
                 };
-                let mut ck = checkpoint::read(&path, Some((expect, sim.particles.len())))?;
-                if opts.reset_statistics {
-                    // The statistics model then stays as `new` made it.
-                    ck.sim.statistics = Default::default();
-                    ck.sim.statistics_samples = 0;
-                }
-                sim.restore_checkpoint(ck.sim)
-                    .map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
+                let expect = (expect, sim.particles.len());
+                // On several ranks each reads its part (format 3).
+                let restored = match cart.filter(|c| c.decomp.ranks() > 1) {
+                    Some(c) => checkpoint::read_ranks(&path, expect, c)?,
+                    None => checkpoint::Restored::Whole(checkpoint::read(&path, Some(expect))?),
+                };
+                let reset = |st: &mut checkpoint::SimState| {
+                    if opts.reset_statistics {
+                        // The statistics model then stays as `new` made it.
+                        st.statistics = Default::default();
+                        st.statistics_samples = 0;
+                    }
+                };
+                let outputs = match restored {
+                    checkpoint::Restored::Whole(mut ck) => {
+                        reset(&mut ck.sim);
+                        sim.restore_checkpoint(ck.sim)
+                            .map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
+                        ck.outputs
+                    }
+                    checkpoint::Restored::Part(mut part) => {
+                        reset(&mut part.sim);
+                        let outputs = std::mem::take(&mut part.outputs);
+                        let c = cart.ok_or_else(|| anyhow!("a checkpoint's part without ranks (a defect)"))?;
+                        sim.restore_part(part, c)
+                            .map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
+                        outputs
+                    }
+                };
                 if !dir.join("monitor.csv").exists() {
                     return Err(anyhow!(
                     "{}: no run directory to continue (restart writes into the run directory of the case, here {}; give --out)",
@@ -276,7 +297,7 @@ fn run_in(
                         );
                     }
                 }
-                Some(ck.outputs)
+                Some(outputs)
             }
             None => {
                 // Checked now, written once the run is set up (with the gas

@@ -102,6 +102,16 @@ impl Columns {
         }
     }
 
+    /// Particles of `values` columns from records of `3 + values` words
+    /// (id, key, then the values' bits), in order.
+    pub fn from_records(values: usize, recs: &[u64]) -> Columns {
+        let mut c = Columns::new(values);
+        for r in recs.chunks_exact(3 + values) {
+            c.unpack(r);
+        }
+        c
+    }
+
     /// Append particle `i` of `src` (the same columns), key included.
     pub fn push_from(&mut self, src: &Columns, i: usize) {
         self.id.push(src.id[i]);

@@ -351,6 +351,9 @@ pub struct Simulation {
     /// The gas built for this rank's block at the setup, until the run is
     /// distributed (`fluid` is then the block's).
     gas_on_block: Option<fluid_blocks::BlockGas>,
+    /// A restart's own particles' keys in the serial order
+    /// ([`Simulation::restore_part`]), until the run is distributed.
+    restored_keys: Option<(Vec<u64>, Vec<u64>)>,
     /// The monitor row's sums, reduced over the ranks where a row is due
     /// ([`Simulation::prepare_monitors`]).
     monitors: Option<MonitorValues>,

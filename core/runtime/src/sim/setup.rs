@@ -295,6 +295,7 @@ impl Simulation {
             case,
             dist: None,
             gas_on_block,
+            restored_keys: None,
             monitors: None,
         };
         if sim.gas_on_block.is_some() {

@@ -160,8 +160,16 @@ impl Simulation {
     /// Continue from a checkpoint's state (already checked against this
     /// case by [`crate::checkpoint::read`]).
     pub fn restore_checkpoint(&mut self, st: crate::checkpoint::SimState) -> Result<()> {
+        self.restore_state(st, true)
+    }
+
+    /// [`Simulation::restore_checkpoint`]; with `whole` false, `st` holds
+    /// a rank's own particles (in the serial order) and their contacts,
+    /// which the rank's distribution takes as they are (no sort, no fluid
+    /// at them yet).
+    pub(super) fn restore_state(&mut self, st: crate::checkpoint::SimState, whole: bool) -> Result<()> {
         let n = self.particles.len();
-        if st.id.len() != n {
+        if whole && st.id.len() != n {
             bail!("the checkpoint holds {} particles; this case has {n}", st.id.len());
         }
         if st.alpha_p.len() != self.coupling.alpha_p().len() {
@@ -198,7 +206,7 @@ impl Simulation {
         self.scratch.weight = deposition_weights(&p.d, self.mesh.spacing.iter().product());
         self.scratch.mass.clear();
         self.clock.motion = (st.motion[0], st.motion[1]);
-        if self.coupling.two_way {
+        if self.coupling.two_way && whole {
             // Sorted by cell at every step: this sort keeps the order (it is
             // stable) and rebuilds the cell ranges the deposition reads.
             let s = &mut self.scratch;
@@ -266,7 +274,7 @@ impl Simulation {
         // The fluid at the particles of the restored state (derived, not
         // stored): as the uninterrupted run has it after its step (with
         // the gas on blocks, once the run is distributed).
-        if self.gas_on_block.is_some() {
+        if self.gas_on_block.is_some() || !whole {
             return Ok(());
         }
         self.interpolate()
