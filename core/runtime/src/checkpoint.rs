@@ -392,10 +392,16 @@ pub enum Restored {
 }
 
 /// Read and verify a checkpoint of the case and particle count `expect` on
-/// the ranks of `cart`, every rank together: each its part (format 3), or
-/// the whole on every rank (formats 1 and 2). Every rank gets the same
-/// verdict; each failure is one line naming the file.
-pub fn read_ranks(path: &Path, expect: (u32, usize), cart: &crate::parallel::Cart<'_>) -> Result<Restored> {
+/// the ranks of `cart`, every rank together: each its part (format 3; with
+/// `fluid_by_block`, also its block of the fluid's cell state), or the
+/// whole on every rank (formats 1 and 2). Every rank gets the same verdict;
+/// each failure is one line naming the file.
+pub fn read_ranks(
+    path: &Path,
+    expect: (u32, usize),
+    cart: &crate::parallel::Cart<'_>,
+    fluid_by_block: bool,
+) -> Result<Restored> {
     let p = path.display();
     let opened = open_checked(path, Some(expect));
     let failed = cart.all_gather(&[u64::from(opened.is_err())]).iter().any(|f| f[0] != 0);
@@ -407,7 +413,7 @@ pub fn read_ranks(path: &Path, expect: (u32, usize), cart: &crate::parallel::Car
         drop(f);
         return read(path, Some(expect)).map(Restored::Whole);
     }
-    let (part, _) = format3::read_rank(&f, Some(want), Some(cart)).map_err(|e| anyhow!("{p}: {e}"))?;
+    let (part, _) = format3::read_rank(&f, Some(want), Some(cart), fluid_by_block).map_err(|e| anyhow!("{p}: {e}"))?;
     Ok(Restored::Part(part))
 }
 

@@ -239,7 +239,7 @@ fn run_in(
                 let expect = (expect, sim.particles.len());
                 // On several ranks each reads its part (format 3).
                 let restored = match cart.filter(|c| c.decomp.ranks() > 1) {
-                    Some(c) => checkpoint::read_ranks(&path, expect, c)?,
+                    Some(c) => checkpoint::read_ranks(&path, expect, c, sim.gas_on_blocks())?,
                     None => checkpoint::Restored::Whole(checkpoint::read(&path, Some(expect))?),
                 };
                 let reset = |st: &mut checkpoint::SimState| {

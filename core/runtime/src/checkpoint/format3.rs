@@ -581,14 +581,24 @@ pub struct RankRead {
     pub particles: Vec<u64>,
     /// Its contact rows.
     pub contacts: Vec<u64>,
+    /// The fluid's state in `sim` is a cell state of this rank's block
+    /// (read so because the gas runs on the blocks), not of the whole box.
+    pub fluid_of_block: bool,
 }
 
 /// Read this process's part of a format-3 checkpoint (`cart`: its id range
-/// and share of the contacts; none: all of it), every rank together, and
-/// check the whole file against its checksum `want` (none: only form it).
-/// With the checksum formed over what every rank read.
-pub(super) fn read_rank(f: &hdf5::File, want: Option<u32>, cart: Option<&Cart<'_>>) -> Result<(RankRead, u32)> {
+/// and share of the contacts, and with `fluid_by_block` its block of the
+/// fluid's cell state; none: all of it), every rank together, and check
+/// the whole file against its checksum `want` (none: only form it). With
+/// the checksum formed over what every rank read.
+pub(super) fn read_rank(
+    f: &hdf5::File,
+    want: Option<u32>,
+    cart: Option<&Cart<'_>>,
+    fluid_by_block: bool,
+) -> Result<(RankRead, u32)> {
     let cart = cart.filter(|c| c.decomp.ranks() > 1);
+    let fluid_block = cart.filter(|_| fluid_by_block).map(|c| c.block);
     let root = cart.is_none_or(|c| c.rank == 0);
     let local = (|| -> Result<(RankRead, u32)> {
         let mut sum = 0u32;
@@ -664,7 +674,9 @@ pub(super) fn read_rank(f: &hdf5::File, want: Option<u32>, cart: Option<&Cart<'_
         // The mesh fields, whole on every process (their pieces formed by
         // rank 0): the box's cells from the datasets' shape.
         let mut box_cells: Option<[usize; 3]> = None;
-        let mut field = |name: &str, sum: &mut u32| -> Result<Vec<f64>> {
+        // A field of `block` (none: the whole box; its pieces then formed by
+        // rank 0, else by every rank for its block).
+        let mut field = |name: &str, block: Option<Block>, sum: &mut u32| -> Result<Vec<f64>> {
             let ds = f
                 .dataset(name)
                 .map_err(|e| anyhow!("dataset {name}: {}", first_line(&e)))?;
@@ -677,17 +689,24 @@ pub(super) fn read_rank(f: &hdf5::File, want: Option<u32>, cart: Option<&Cart<'_
                 bail!("dataset {name}: {cells:?} cells, where the other fields have {box_cells:?}");
             }
             box_cells = Some(cells);
-            let v = ds
-                .read_raw::<f64>()
-                .map_err(|e| anyhow!("dataset {name}: {}", first_line(&e)))?;
-            if root {
-                let whole = Block { offset: [0; 3], cells };
+            let e = |e: hdf5::Error| anyhow!("dataset {name}: {}", first_line(&e));
+            let (v, part) = match block {
+                None => (ds.read_raw::<f64>().map_err(e)?, Block { offset: [0; 3], cells }),
+                Some(b) => {
+                    let (o, n) = (b.offset, b.cells);
+                    let slab = ds
+                        .read_slice::<f64, _, ndarray::Ix3>((o[2]..o[2] + n[2], o[1]..o[1] + n[1], ..))
+                        .map_err(e)?;
+                    (slab.iter().copied().collect(), b)
+                }
+            };
+            if root || block.is_some() {
                 let view = View {
                     values: Values::F64(&v),
-                    whole: true,
+                    whole: false,
                 };
-                *sum = sum.wrapping_add(lines_piece(name, cells, whole, &|j, k, out| {
-                    view.line(cells, whole, j, k, out)
+                *sum = sum.wrapping_add(lines_piece(name, cells, part, &|j, k, out| {
+                    view.line(cells, part, j, k, out)
                 }));
             }
             Ok(v)
@@ -695,7 +714,7 @@ pub(super) fn read_rank(f: &hdf5::File, want: Option<u32>, cart: Option<&Cart<'_
         let mut coupling: [Vec<f64>; 6] = Default::default();
         for (k, name) in COUPLING.iter().enumerate() {
             if mask & (1 << k) != 0 {
-                coupling[k] = field(name, &mut sum)?;
+                coupling[k] = field(name, None, &mut sum)?;
             }
         }
         let fluid = match fluid_arrays {
@@ -703,7 +722,7 @@ pub(super) fn read_rank(f: &hdf5::File, want: Option<u32>, cart: Option<&Cart<'_
             a => {
                 let mut arrays = Vec::with_capacity(a as usize);
                 for k in 0..a {
-                    arrays.push(field(&format!("fluid/cells/{k}"), &mut sum)?);
+                    arrays.push(field(&format!("fluid/cells/{k}"), fluid_block, &mut sum)?);
                 }
                 let views: Vec<&[f64]> = arrays.iter().map(|v| v.as_slice()).collect();
                 mesoflow_abi::encode_cells(&blob[3], &views)
@@ -738,6 +757,7 @@ pub(super) fn read_rank(f: &hdf5::File, want: Option<u32>, cart: Option<&Cart<'_
             lo: rows.start,
             particles,
             contacts,
+            fluid_of_block: fluid_block.is_some() && fluid_arrays != u64::MAX,
         };
         Ok((read, sum))
     })();
@@ -780,7 +800,7 @@ pub(super) fn read_rank(f: &hdf5::File, want: Option<u32>, cart: Option<&Cart<'_
 /// outputs' state, and the checksum of what was read. Without `want` only
 /// the checksum is formed (the state and outputs returned are empty).
 pub(super) fn read(f: &hdf5::File, want: Option<u32>) -> Result<(SimState, Vec<u8>, u32)> {
-    let (r, sum) = read_rank(f, want, None)?;
+    let (r, sum) = read_rank(f, want, None, false)?;
     if want.is_none() {
         return Ok((SimState::default(), Vec::new(), sum));
     }

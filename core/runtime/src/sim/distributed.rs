@@ -452,8 +452,17 @@ impl Simulation {
         let p = own.into_particles();
         (st.id, st.x, st.u, st.w, st.d) = (p.id, p.x, p.u, p.w, p.d);
         self.restore_state(st, false)?;
+        if let Some(g) = &mut self.gas_on_block {
+            g.restored_of_block = part.fluid_of_block;
+        }
         self.restored_keys = Some(keys);
         Ok(())
+    }
+
+    /// Whether the gas was built for this rank's block at the setup (and
+    /// takes its part of a checkpoint's state when the run is distributed).
+    pub fn gas_on_blocks(&self) -> bool {
+        self.gas_on_block.is_some()
     }
 
     /// The case's filter built for `cart`'s block, with the host of the

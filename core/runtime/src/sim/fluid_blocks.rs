@@ -398,9 +398,12 @@ fn holds(at: Assembled, to: Assembled) -> bool {
 pub struct BlockGas {
     /// The host it was built with (the exchanges' counts).
     pub host: HostV2,
-    /// A checkpoint's whole cell state for it, kept until its block's
-    /// part is taken.
+    /// A checkpoint's cell state for it, kept until its block's part is
+    /// taken.
     pub restored: Option<Vec<u8>>,
+    /// `restored` is already the block's part (read by block), not the
+    /// whole box's.
+    pub restored_of_block: bool,
 }
 
 /// The case's fluid built for `cart`'s block (its domain with the
@@ -470,8 +473,10 @@ impl Simulation {
         };
         let on = d.fluid_block.insert(on);
         if let Some(state) = gas.restored {
-            let part = block_state(on, &state, &self.case.fluid.model, cart)?;
-            drop(state);
+            let part = match gas.restored_of_block {
+                true => state,
+                false => block_state(on, &state, &self.case.fluid.model, cart)?,
+            };
             return rerr(
                 self.fluid.restore_state(part.as_slice().into()),
                 "restart: fluid: its state on this rank's block",

@@ -121,7 +121,11 @@ impl Simulation {
                     &case.fluid,
                     rerr(f.config(), &format!("fluid model '{}'", case.fluid.model))?,
                 );
-                let gas = super::fluid_blocks::BlockGas { host, restored: None };
+                let gas = super::fluid_blocks::BlockGas {
+                    host,
+                    restored: None,
+                    restored_of_block: false,
+                };
                 (f, Some(gas))
             }
             None => {
