@@ -432,15 +432,6 @@ pub fn det_sum(v: &[f64]) -> f64 {
     parts.iter().sum()
 }
 
-/// Deterministic sum of f(i) for i in 0..n.
-pub fn det_sum_by(n: usize, f: impl Fn(usize) -> f64 + Sync) -> f64 {
-    let parts: Vec<f64> = (0..n.div_ceil(CHUNK))
-        .into_par_iter()
-        .map(|k| (k * CHUNK..((k + 1) * CHUNK).min(n)).map(&f).sum::<f64>())
-        .collect();
-    parts.iter().sum()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

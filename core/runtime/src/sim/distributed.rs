@@ -18,8 +18,8 @@
 //! too (`[parallel] fluid = "blocks"`, `fluid_blocks.rs`), where the
 //! block's deposit, αf and exchange source stay on it; the gas's local
 //! response deposits its particles' fluid forces the same way and sums
-//! its gas-weighted means over every rank's particles in the serial
-//! order. What a rank does not distribute yet: by default the gas,
+//! its gas-weighted means over every rank's particles exactly
+//! ([`Simulation::particle_sums`]). What a rank does not distribute yet: by default the gas,
 //! advanced whole on every rank from the assembled deposit (the same bits
 //! everywhere); the statistics, sampled
 //! by rank 0 from the whole state gathered in the serial order
@@ -775,35 +775,25 @@ impl Simulation {
         Ok((block, d.block_filter.is_some()))
     }
 
-    /// Σ Vp/Vcell over every particle, summed as the serial run sums its
-    /// array ([`det_sum`] in the serial order).
+    /// Σ Vp/Vcell over every particle ([`Simulation::particle_sums`]).
     pub(super) fn weight_sum(&self) -> f64 {
-        self.serial_sums(&[&self.scratch.weight])[0]
+        let w = &self.scratch.weight;
+        self.particle_sums(1, |_, i| w[i])[0]
     }
 
-    /// The sum over every rank's particles of each of the per-particle
-    /// `columns`, as the serial run sums its array ([`det_sum`] over the
-    /// particles in the serial order: each rank's values gathered with
-    /// their keys, then summed alike on every rank). Alone: [`det_sum`].
-    pub(super) fn serial_sums(&self, columns: &[&[f64]]) -> Vec<f64> {
-        let Some(d) = &self.dist else {
-            return columns.iter().map(|c| det_sum(c)).collect();
-        };
-        let k = columns.len();
-        let mut rec = Vec::with_capacity((2 + k) * self.particles.len());
-        for i in 0..self.particles.len() {
-            rec.extend([d.key_cell[i], d.key_place[i]]);
-            rec.extend(columns.iter().map(|c| c[i].to_bits()));
-        }
-        let all = d.cart.all_gather(&rec).concat();
-        let mut order: Vec<&[u64]> = all.chunks_exact(2 + k).collect();
-        order.sort_unstable_by_key(|r| (r[0], r[1]));
-        (0..k)
-            .map(|c| {
-                let v: Vec<f64> = order.iter().map(|r| f64::from_bits(r[2 + c])).collect();
-                det_sum(&v)
-            })
-            .collect()
+    /// For each of `k` per-particle values `f(c, i)` (value c of own
+    /// particle i), its sum over every rank's particles: each rank's exact
+    /// sum ([`ExactSum`]), merged exactly over the ranks and rounded once,
+    /// so the same bits alone, on any grid and on any thread count (every
+    /// rank calls this together).
+    ///
+    /// [`ExactSum`]: crate::exact::ExactSum
+    pub(super) fn particle_sums(&self, k: usize, f: impl Fn(usize, usize) -> f64 + Sync) -> Vec<f64> {
+        let n = self.particles.len();
+        let sums = (0..k)
+            .map(|c| crate::exact::exact_sum_by(n, CHUNK, |i| f(c, i)))
+            .collect();
+        self.reduce_exactly(sums, Vec::new(), Vec::new()).0
     }
 
     /// The largest of `v` over every rank (alone: `v`).

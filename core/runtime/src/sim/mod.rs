@@ -66,7 +66,7 @@ use crate::collide::Collider;
 use crate::deposit::deposit;
 use crate::interp::{interpolate_many, Stagger};
 use crate::loader::{CreateError, Plugin, Registry};
-use crate::particles::{det_sum, det_sum_by, min_len, view3, Particles, CHUNK};
+use crate::particles::{det_sum, min_len, view3, Particles, CHUNK};
 use crate::spans::Part;
 
 mod advance;

@@ -157,7 +157,12 @@ impl Simulation {
     /// Reduce over the ranks (every rank together; alone: as they are)
     /// the exact `sums` (merged exactly, then rounded), the `counts`
     /// (summed) and the `maxes` (the largest).
-    fn reduce_exactly(&self, sums: Vec<ExactSum>, counts: Vec<u64>, maxes: Vec<f64>) -> (Vec<f64>, Vec<u64>, Vec<f64>) {
+    pub(super) fn reduce_exactly(
+        &self,
+        sums: Vec<ExactSum>,
+        counts: Vec<u64>,
+        maxes: Vec<f64>,
+    ) -> (Vec<f64>, Vec<u64>, Vec<f64>) {
         let Some(d) = &self.dist else {
             return (sums.iter().map(ExactSum::sum).collect(), counts, maxes);
         };

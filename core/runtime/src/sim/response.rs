@@ -216,15 +216,9 @@ impl Simulation {
             // Particle i's mass (ρp w_i Vcell) over its φ.
             let share = |i: usize| if ph[i] > 0.0 { rho_p * w[i] * cell / ph[i] } else { 0.0 };
             // Σ share·A and Σ share·B per component, over every rank's
-            // particles on several (in the serial order; alone without
-            // the copies).
+            // particles (exact sums, the same bits on any grid).
             let col = |k: usize| if k < 3 { &r.a[k] } else { &r.b[k - 3] };
-            let sums: Vec<f64> = if self.dist.is_some() {
-                let cols: Vec<Vec<f64>> = (0..6).map(|k| (0..n).map(|i| share(i) * col(k)[i]).collect()).collect();
-                self.serial_sums(&cols.iter().map(|c| c.as_slice()).collect::<Vec<_>>())
-            } else {
-                (0..6).map(|k| det_sum_by(n, |i| share(i) * col(k)[i])).collect()
-            };
+            let sums = self.particle_sums(6, |k, i| share(i) * col(k)[i]);
             for c in 0..3 {
                 let (ma, mb) = (sums[c] / gas, sums[3 + c] / gas);
                 r.a[c].par_iter_mut().with_min_len(CHUNK).for_each(|v| *v -= ma);
