@@ -1350,9 +1350,9 @@ fn every_rank_writes_its_part_of_the_snapshots_and_reduces_the_monitor_rows_with
     // reduced over the ranks (exact sums), also the serial bytes. A
     // checkpoint every 10 steps is written the same way, each rank its
     // block and its particles' rows, and holds the serial run's state. The
-    // gas and its coupling are assembled on rank 0 only for the setup's
-    // outputs and at the end (the summary gathers the state), not for the
-    // 8 snapshots, the 4 monitor rows nor the 4 checkpoints.
+    // gas and its coupling are never assembled: not for the 8 snapshots,
+    // the 4 monitor rows, the 4 checkpoints, nor for the setup's outputs
+    // and the summary, which rank 0 writes from its own part.
     let text = GOLDEN_CASE.replace(
         "[statistics]\nmodel = \"cit\"\nblock = 4\nadaptive_particles = 200\nadaptive_every = 2\neuler_stride = 4\n",
         "",
@@ -1379,7 +1379,7 @@ fn every_rank_writes_its_part_of_the_snapshots_and_reduces_the_monitor_rows_with
     assert!(fluid_on_blocks(&out), "the gas ran on the blocks");
     same(&want, &results(&out), "snapshots written by 4 ranks");
     let [assembled, _, _, coupling] = block_counts(&out);
-    assert_eq!([assembled, coupling], [2, 2], "the gas and the coupling assembled");
+    assert_eq!([assembled, coupling], [0, 0], "the gas and the coupling assembled");
     let kept = |d: &std::path::Path| -> Vec<mesoflow::checkpoint::SimState> {
         mesoflow::checkpoint::list(d)
             .iter()

@@ -597,8 +597,15 @@ pub fn sampled_at(o: &crate::case::OutputSpec, step: u64) -> bool {
 
 impl Outputs {
     /// Write the final state's snapshots if the last step did not, and
-    /// `summary.json`.
-    pub fn finish(&mut self, sim: &Simulation, wall: Duration, threads: usize, status: &str) -> Result<()> {
+    /// `summary.json` (`n_particles`: the run's, over every rank).
+    pub fn finish(
+        &mut self,
+        sim: &Simulation,
+        n_particles: usize,
+        wall: Duration,
+        threads: usize,
+        status: &str,
+    ) -> Result<()> {
         self.flush_statistics(sim)?;
         if self.last_row.first().map(|(_, v)| v.as_str()) != Some(sim.clock.step.to_string().as_str()) {
             self.monitor_row(sim)?;
@@ -610,15 +617,7 @@ impl Outputs {
         if particles {
             self.write_particles(sim)?;
         }
-        write_summary(
-            &self.dir,
-            sim,
-            wall,
-            threads,
-            status,
-            &self.last_row,
-            self.stationarity.since,
-        )
+        write_summary(self, sim, n_particles, wall, threads, status)
     }
 
     fn snap_name(kind: &str, step: u64) -> String {
@@ -752,15 +751,16 @@ fn val<T: serde::Serialize>(v: &T) -> Result<toml::Value> {
     Ok(toml::Value::try_from(v)?)
 }
 
+/// `summary.json` of `out`'s run of `sim` (`n_particles` over every rank).
 fn write_summary(
-    dir: &Path,
+    out: &Outputs,
     sim: &Simulation,
+    n_particles: usize,
     wall: Duration,
     threads: usize,
     status: &str,
-    last_row: &[(String, String)],
-    stationary_since: Option<f64>,
 ) -> Result<()> {
+    let (dir, last_row, stationary_since) = (&out.dir, &out.last_row, out.stationarity.since);
     let steps = sim.clock.step.max(1) as f64;
     let total: f64 = sim.timers.total.iter().map(Duration::as_secs_f64).sum();
     let stages: serde_json::Map<String, serde_json::Value> = Stage::ALL
@@ -801,7 +801,7 @@ fn write_summary(
         "steps": sim.clock.step,
         "time": sim.clock.time,
         "time_unit": sim.case.time_unit(),
-        "n_particles": sim.particles.len(),
+        "n_particles": n_particles,
         "cells": sim.mesh.cells,
         "wall_time_s": wall.as_secs_f64(),
         "wall_per_step_ms": 1e3 * wall.as_secs_f64() / steps,

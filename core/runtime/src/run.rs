@@ -331,18 +331,22 @@ fn run_in(
             .and_then(|_| crate::output::write_snapshots(&mut sim, &dir, true, true)),
         _ => Ok(Default::default()),
     };
-    // Rank 0's outputs (alone: the run's).
-    let out = written.and_then(|written| {
-        sim.global(|g| match &restored {
+    // Rank 0's outputs (alone: the run's), from its own part of the state:
+    // what they read of the whole run the ranks reduced or wrote above.
+    let out = written.and_then(|written| -> Result<Option<Outputs>> {
+        if !root {
+            return Ok(None);
+        }
+        match &restored {
             Some(state) => {
-                let mut out = Outputs::resume(&dir, g, state)?;
+                let mut out = Outputs::resume(&dir, &sim, state)?;
                 if opts.reset_statistics {
-                    out.restart_statistics(g)?;
+                    out.restart_statistics(&sim)?;
                 }
-                Ok(out)
+                Ok(Some(out))
             }
-            None => Outputs::create(&dir, g, written),
-        })
+            None => Outputs::create(&dir, &sim, written).map(Some),
+        }
     });
     let failed = sim.any_rank(out.is_err());
     let mut out = match out {
@@ -466,11 +470,13 @@ fn run_in(
                 }
             }
         }
-        sim.global(|g| match &mut out {
-            Some(out) => out.finish(g, wall, threads, status),
+        // Rank 0's summary, from its own part of the state (the particle
+        // count summed over the ranks).
+        let total = sim.particles_total();
+        match &mut out {
+            Some(out) => out.finish(sim, total, wall, threads, status),
             None => Ok(()),
-        })
-        .map(|_| ())
+        }
     };
     match (result, interrupted) {
         (Ok(()), None) => {
