@@ -595,17 +595,23 @@ pub fn sampled_at(o: &crate::case::OutputSpec, step: u64) -> bool {
         .any(|e| Outputs::due(e, step))
 }
 
+/// How a run ended, for its `summary.json`.
+#[derive(Debug, Clone, Copy)]
+pub struct RunEnd<'a> {
+    /// The run's particles, over every rank.
+    pub n_particles: usize,
+    /// Wall time of the whole run.
+    pub wall: Duration,
+    /// Threads per process.
+    pub threads: usize,
+    /// "completed", "interrupted", or why it failed.
+    pub status: &'a str,
+}
+
 impl Outputs {
     /// Write the final state's snapshots if the last step did not, and
-    /// `summary.json` (`n_particles`: the run's, over every rank).
-    pub fn finish(
-        &mut self,
-        sim: &Simulation,
-        n_particles: usize,
-        wall: Duration,
-        threads: usize,
-        status: &str,
-    ) -> Result<()> {
+    /// `summary.json`.
+    pub fn finish(&mut self, sim: &Simulation, end: RunEnd<'_>) -> Result<()> {
         self.flush_statistics(sim)?;
         if self.last_row.first().map(|(_, v)| v.as_str()) != Some(sim.clock.step.to_string().as_str()) {
             self.monitor_row(sim)?;
@@ -617,7 +623,7 @@ impl Outputs {
         if particles {
             self.write_particles(sim)?;
         }
-        write_summary(self, sim, n_particles, wall, threads, status)
+        write_summary(self, sim, end)
     }
 
     fn snap_name(kind: &str, step: u64) -> String {
@@ -752,14 +758,13 @@ fn val<T: serde::Serialize>(v: &T) -> Result<toml::Value> {
 }
 
 /// `summary.json` of `out`'s run of `sim` (`n_particles` over every rank).
-fn write_summary(
-    out: &Outputs,
-    sim: &Simulation,
-    n_particles: usize,
-    wall: Duration,
-    threads: usize,
-    status: &str,
-) -> Result<()> {
+fn write_summary(out: &Outputs, sim: &Simulation, end: RunEnd<'_>) -> Result<()> {
+    let RunEnd {
+        n_particles,
+        wall,
+        threads,
+        status,
+    } = end;
     let (dir, last_row, stationary_since) = (&out.dir, &out.last_row, out.stationarity.since);
     let steps = sim.clock.step.max(1) as f64;
     let total: f64 = sim.timers.total.iter().map(Duration::as_secs_f64).sum();

@@ -474,7 +474,15 @@ fn run_in(
         // count summed over the ranks).
         let total = sim.particles_total();
         match &mut out {
-            Some(out) => out.finish(sim, total, wall, threads, status),
+            Some(out) => out.finish(
+                sim,
+                crate::output::RunEnd {
+                    n_particles: total,
+                    wall,
+                    threads,
+                    status,
+                },
+            ),
             None => Ok(()),
         }
     };

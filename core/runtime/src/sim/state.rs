@@ -4,6 +4,7 @@
 use super::fluid_blocks::on_block;
 use super::setup::deposition_weights;
 use super::*;
+use crate::parallel::{Cart, Columns, Owners, PARTICLE_VALUES};
 use mesoflow_abi::CellState;
 
 impl Simulation {
@@ -278,5 +279,96 @@ impl Simulation {
             return Ok(());
         }
         self.interpolate()
+    }
+
+    /// Continue from this rank's part of a checkpoint
+    /// ([`crate::checkpoint::read_ranks`]), every rank together: the
+    /// particles of each rank's id range go to the ranks of their cells,
+    /// which keep them in the serial order (by their keys), and each
+    /// contact to the ranks of its two particles (through the ranks of
+    /// their ids); the rest of the state is restored as
+    /// [`Simulation::restore_checkpoint`] restores it. The run is then
+    /// distributed with these particles ([`Simulation::distribute`]).
+    pub fn restore_part(&mut self, part: crate::checkpoint::RankRead, cart: &'static Cart<'static>) -> Result<()> {
+        use crate::checkpoint::PARTICLE_WORDS;
+        use crate::parallel::ranges::{coords_of, range_of, route_to};
+        let mesh = self.mesh;
+        let owners = Owners::new(&cart.decomp);
+        let [nx, ny, _] = mesh.cells;
+        let owner_of = |r: &[u64]| {
+            let x = [3, 4, 5].map(|k| f64::from_bits(r[k]));
+            let g = crate::particles::Particles::cell_of(&mesh, x);
+            owners.of((g / nx) % ny, g / (nx * ny))
+        };
+        // The particles of this rank's id range, to the ranks of their cells.
+        let dest: Vec<[usize; 2]> = part.particles.chunks_exact(PARTICLE_WORDS).map(owner_of).collect();
+        let mine = route_to(cart, PARTICLE_WORDS, &part.particles, &dest);
+        let mut own = Columns::from_records(PARTICLE_VALUES, &mine);
+        drop(mine);
+        // The serial order: by key.
+        let mut order: Vec<usize> = (0..own.len()).collect();
+        order.sort_unstable_by_key(|&i| (own.prev_cell[i], own.prev_place[i]));
+        let mut sorted = Columns::new(PARTICLE_VALUES);
+        for &i in &order {
+            sorted.push_from(&own, i);
+        }
+        own = sorted;
+        // Each contact to the id ranges of its two particles, then on to
+        // the ranks holding them.
+        let h = part.sim.history_len as usize;
+        let cw = 2 + h;
+        let (ranks, total) = (cart.decomp.ranks(), self.particles.len());
+        let mut recs = Vec::with_capacity(part.contacts.len() * 2);
+        let mut to = Vec::new();
+        for r in part.contacts.chunks_exact(cw) {
+            let (qa, qb) = (
+                range_of(r[0] as usize, ranks, total),
+                range_of(r[1] as usize, ranks, total),
+            );
+            let both = [qa, qb];
+            for &q in &both[..if qa == qb { 1 } else { 2 }] {
+                recs.extend_from_slice(r);
+                to.push(coords_of(cart, q));
+            }
+        }
+        let at_ranges = route_to(cart, cw, &recs, &to);
+        let (lo, held) = (part.lo, dest.len());
+        let (mut recs, mut to) = (Vec::new(), Vec::new());
+        for r in at_ranges.chunks_exact(cw) {
+            let mut owners: Vec<[usize; 2]> = r[..2]
+                .iter()
+                .filter_map(|&id| (id as usize).checked_sub(lo).filter(|&k| k < held))
+                .map(|k| dest[k])
+                .collect();
+            owners.dedup();
+            for o in owners {
+                recs.extend_from_slice(r);
+                to.push(o);
+            }
+        }
+        let contacts = route_to(cart, cw, &recs, &to);
+        let mut st = part.sim;
+        let mut pairs: Vec<&[u64]> = contacts.chunks_exact(cw).collect();
+        pairs.sort_unstable_by_key(|r| (r[0], r[1]));
+        pairs.dedup_by_key(|r| (r[0], r[1]));
+        for r in pairs {
+            st.contacts.extend_from_slice(&r[..2]);
+            st.history.extend(r[2..].iter().map(|&b| f64::from_bits(b)));
+        }
+        let keys = (std::mem::take(&mut own.prev_cell), std::mem::take(&mut own.prev_place));
+        let p = own.into_particles();
+        (st.id, st.x, st.u, st.w, st.d) = (p.id, p.x, p.u, p.w, p.d);
+        self.restore_state(st, false)?;
+        if let Some(g) = &mut self.gas_on_block {
+            g.restored_of_block = part.fluid_of_block;
+        }
+        self.restored_keys = Some(keys);
+        Ok(())
+    }
+
+    /// Whether the gas was built for this rank's block at the setup (and
+    /// takes its part of a checkpoint's state when the run is distributed).
+    pub fn gas_on_blocks(&self) -> bool {
+        self.gas_on_block.is_some()
     }
 }
